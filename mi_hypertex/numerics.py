@@ -1,0 +1,49 @@
+"""Safe arithmetic used everywhere in the field: no NaN or Inf may leave it.
+
+Every helper keeps both its value and its derivative finite at the singular point
+(x = 0 for division and square roots), so that AD through W stays finite on the
+skeleton (GP = 0), on the boundary (GR = GP) and where R does not exist.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+
+#: Smallest magnitude a denominator may take.
+EPS = 1e-12
+
+
+def safe_div(a, b, eps: float = EPS):
+    """a / b with |b| kept away from zero (its sign preserved)."""
+    b_safe = dr.select(dr.abs(b) < eps, dr.select(b < 0, -eps, eps), b)
+    return a / b_safe
+
+
+def safe_sqrt(x):
+    """sqrt(max(x, 0)) with a finite derivative at 0."""
+    return dr.safe_sqrt(x)
+
+
+def safe_norm(v, eps: float = EPS):
+    """|v|, with a finite (zero) derivative at v = 0."""
+    sq = dr.squared_norm(v)
+    small = sq < eps * eps
+    return dr.select(small, 0.0, dr.sqrt(dr.select(small, 1.0, sq)))
+
+
+def safe_normalize(v, fallback, eps: float = EPS):
+    """v / |v|, or ``fallback`` (a unit vector) where |v| is below ``eps``."""
+    sq = dr.squared_norm(v)
+    small = sq < eps * eps
+    inv = dr.rsqrt(dr.select(small, 1.0, sq))
+    return dr.select(small, fallback, v * inv)
+
+
+def safe_exp(x, limit: float = 80.0):
+    """exp(x) with x clamped to [-limit, limit] (float32 overflows near 88)."""
+    return dr.exp(dr.clip(x, -limit, limit))
+
+
+def finite_or(x, value=0.0):
+    """Replace NaN and Inf entries of ``x`` by ``value``."""
+    return dr.select(dr.isfinite(x), x, value)

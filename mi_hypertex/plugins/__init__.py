@@ -1,0 +1,54 @@
+"""Plugin registration.
+
+Each plugin module defines its class against the *active* variant's ``mi.Medium``/
+``mi.Texture``/… and registers it when imported.  On a variant change we re-import the
+modules (as Mitsuba does for its own Python integrators) so that the classes derive from
+the new variant's bases.
+"""
+
+from __future__ import annotations
+
+import importlib
+import warnings
+
+import mitsuba as mi
+
+#: Plugin modules, in registration order (a nested plugin before the ones that use it).
+PLUGIN_MODULES = (
+    "noise_texture",
+    "medium",
+)
+
+_registered_for: str | None = None   # variant the plugins are currently registered for
+_callback_installed = False
+
+
+def register_all() -> None:
+    """Register every plugin for the active variant; a no-op when already done."""
+    global _registered_for
+    variant = mi.variant()
+    if variant is None or variant == _registered_for:
+        return
+    if variant.startswith("scalar"):
+        warnings.warn(f"mi_hypertex: plugins are not available in variant '{variant}'"
+                      " (they need a JIT variant such as llvm_ad_rgb).", stacklevel=2)
+        return
+    from .._env import check_variant
+    check_variant(variant)
+    first = _registered_for is None
+    for name in PLUGIN_MODULES:
+        module_name = f"{__name__}.{name}"
+        module = importlib.import_module(module_name)
+        if not first:
+            module = importlib.reload(module)
+        module.register()
+    _registered_for = variant
+
+
+def follow_variant_changes() -> None:
+    """Re-register the plugins whenever Mitsuba's variant changes."""
+    global _callback_installed
+    if _callback_installed:
+        return
+    mi.detail.add_variant_callback(lambda *args: register_all())
+    _callback_installed = True
