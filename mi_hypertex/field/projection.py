@@ -1,0 +1,134 @@
+"""Projection schemes (paper §2.1 and §2.2): from a point P to G on the skeleton and R on H.
+
+* ``closest`` (§2.1): G is the closest point of S; R is where the ray G→P leaves H.
+* ``smooth`` (§2.2): every primitive Sᵢ contributes its own Gᵢ and Rᵢ, weighted by a
+  smooth kernel wᵢ of GᵢP, which removes the jump of W on equidistant regions (Fig. 3).
+
+The skeleton's primitives live in Dr.Jit arrays; with more than one primitive of a kind
+they are visited by a symbolic loop (kernel size independent of their number), a single
+primitive is projected directly, and kinds that are absent trace no code at all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+
+from ..geometry.boundary import to_points
+from ..geometry.closest import closest_on_segment, closest_on_triangle
+from ..geometry.skeleton import Skeleton
+from ..numerics import safe_div, safe_norm, safe_normalize
+
+PROJECTIONS = ("closest", "smooth")
+
+#: Direction used where P sits on its projection G (GP = 0, the direction is undefined:
+#: W = 1 there whatever R is).
+_FALLBACK = (0.0, 0.0, 1.0)
+
+
+def _project_point(p, a):
+    return a
+
+
+_PROJECT = {"point": _project_point, "segment": closest_on_segment,
+            "triangle": closest_on_triangle}
+
+
+@dataclass
+class Projection:
+    """What a projection scheme returns for each lane: the (weighted) distances GP and GR,
+    and the point R at which Φ is evaluated when ``phi_at='boundary'``."""
+
+    gp: object      # mi.Float, (weighted mean) GP
+    gr: object      # mi.Float, (weighted mean) GR; inf where H was not hit
+    r: object       # mi.Point3f, (weighted mean) R
+
+
+class Primitives:
+    """The skeleton S uploaded to Dr.Jit, with a fold over its primitives."""
+
+    def __init__(self, skeleton: Skeleton):
+        self.skeleton = skeleton
+        arrays = {"point": skeleton.points[:, None, :], "segment": skeleton.segments,
+                  "triangle": skeleton.triangles}
+        # kind -> tuple of mi.Point3f (one per vertex of the primitive), width = count
+        self.verts = {kind: tuple(to_points(a[:, k]) for k in range(a.shape[1]))
+                      for kind, a in arrays.items() if len(a)}
+        self.counts = {kind: len(a) for kind, a in arrays.items() if len(a)}
+
+    def fold(self, p, state: tuple, body) -> tuple:
+        """state ← body(state, Gᵢ) for every primitive i, with Gᵢ the projection of p."""
+        for kind, verts in self.verts.items():
+            project, n = _PROJECT[kind], self.counts[kind]
+            if n == 1:
+                state = tuple(body(state, project(p, *verts)))
+                continue
+
+            def cond(i, *s):
+                return i < n
+
+            def step(i, *s, verts=verts, project=project):
+                g = project(p, *(dr.gather(mi.Point3f, v, i) for v in verts))
+                return (i + 1, *body(s, g))
+
+            _, *state = dr.while_loop((mi.UInt32(0), *state), cond, step,
+                                      label=f"hypertexture_{kind}s")
+            state = tuple(state)
+        return state
+
+    def closest(self, p):
+        """(G, GP): the closest point of the whole skeleton and its distance."""
+        def body(s, g):
+            best_d2, best_g = s
+            d2 = dr.squared_norm(p - g)
+            closer = d2 < best_d2
+            return dr.select(closer, d2, best_d2), dr.select(closer, g, best_g)
+
+        d2, g = self.fold(p, (mi.Float(dr.inf), mi.Point3f(p)), body)
+        return g, dr.safe_sqrt(d2)
+
+
+def project_closest(prims: Primitives, boundary, p, active=True) -> Projection:
+    """§2.1: G = closest point of S, R = first hit of H on the ray from G through P."""
+    g, gp = prims.closest(p)
+    direction = safe_normalize(p - g, mi.Vector3f(*_FALLBACK))
+    gr = boundary.exit_distance(g, direction, active)
+    return Projection(gp, gr, dr.fma(direction, dr.select(dr.isfinite(gr), gr, 0.0), g))
+
+
+def smoothing_kernel(x):
+    """w(x) = (1 − x²)³ on [0, 1), 0 beyond: C² and compactly supported."""
+    t = dr.maximum(1.0 - x * x, 0.0)
+    return t * t * t
+
+
+def project_smooth(prims: Primitives, boundary, p, radius, active=True) -> Projection:
+    """§2.2: W = 1 − Σwᵢ·GᵢP / (σ·Σwᵢ·GᵢR), wᵢ = w((GᵢP − min_j GⱼP) / radius).
+
+    Measuring each kernel from the *closest* distance keeps the closest primitive at
+    weight 1 everywhere (so the sums never vanish) and makes the weights continuous,
+    since both GᵢP and minⱼ GⱼP are; as radius → 0 the scheme tends to ``closest``.
+    The weighted mean of the Rᵢ serves as R for Φ(R).
+    """
+    _, gp_min = prims.closest(p)
+    fallback = mi.Vector3f(*_FALLBACK)
+
+    def body(s, g):
+        sw, swp, swr, sr = s
+        gp = safe_norm(p - g)
+        w = smoothing_kernel(safe_div(gp - gp_min, radius))
+        direction = safe_normalize(p - g, fallback)
+        gr = boundary.exit_distance(g, direction, active & (w > 0))
+        w = dr.select(dr.isfinite(gr) & (w > 0), w, 0.0)
+        gr = dr.select(w > 0, gr, 0.0)
+        return (sw + w, dr.fma(w, gp, swp), dr.fma(w, gr, swr),
+                sr + (g + direction * gr) * w)
+
+    zero = mi.Float(0.0)
+    sw, swp, swr, sr = prims.fold(p, (zero, zero, zero, mi.Point3f(0.0)), body)
+    hit = sw > 0
+    gp = safe_div(swp, sw)
+    gr = dr.select(hit, safe_div(swr, sw), dr.inf)
+    return Projection(gp, gr, sr * safe_div(1.0, sw))

@@ -1,0 +1,126 @@
+"""The perturbed pseudo-implicit field W of the paper (§2.1, §2.2).
+
+    W(P) = 1 − GP / (σ·GR),   σ = 1 − α/2·(Φ − 1)
+
+W = 1 on the skeleton, 0 on H (unperturbed), negative outside.  Φ ∈ [−1, 1] is evaluated
+at P or at R (``phi_at``), so σ ∈ [1, 1 + α] and the perturbed object never leaves H
+scaled by 1 + α about the skeleton.  This module is the one place W is computed: the
+medium, the surface mesher, the ray-marcher and the bounds all call :meth:`Field.eval`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..numerics import safe_div
+from .projection import PROJECTIONS, Primitives, project_closest, project_smooth
+
+PHI_AT = ("point", "boundary")
+
+#: W on lanes where the ray from G missed H (G outside H, or a leaking mesh): outside.
+W_MISS = -1.0
+
+
+@dataclass
+class FieldSample:
+    """W and the quantities it is built from, per lane."""
+
+    w: object       # mi.Float, the perturbed field
+    gp: object      # mi.Float, GP
+    gr: object      # mi.Float, GR (inf where H was not hit)
+    sigma: object   # mi.Float, the perturbing factor σ ∈ [1, 1 + α]
+    r: object       # mi.Point3f, R
+
+
+class Field:
+    """W for one object: boundary H, skeleton S, projection scheme and perturbation Φ.
+
+    Continuous parameters (``alpha``, ``smoothing``) are opaque Dr.Jit variables in
+    :attr:`params`; the projection kind, ``phi_at`` and whether there is a perturbation
+    at all are Python choices that decide which code is traced.
+
+    ``perturbation`` is a callable point → Φ (e.g. :meth:`SolidNoise.eval`) or None.
+    """
+
+    def __init__(self, boundary, skeleton, projection="closest", smoothing=0.1,
+                 perturbation=None, alpha=0.0, phi_at="point", owner="hypertexture"):
+        if projection not in PROJECTIONS:
+            raise ValueError(f"{owner}: 'projection' must be one of {', '.join(PROJECTIONS)}"
+                             f" (or 'skin', not available yet), got '{projection}'")
+        if phi_at not in PHI_AT:
+            raise ValueError(f"{owner}: 'phi_at' must be one of {', '.join(PHI_AT)}, "
+                             f"got '{phi_at}'")
+        check_alpha(alpha, owner)
+        if projection == "smooth":
+            check_smoothing(smoothing, owner)
+        self.owner = owner
+        self.boundary = boundary                      # geometry.boundary.Boundary
+        self.primitives = Primitives(skeleton)        # S in Dr.Jit arrays
+        self.projection = projection                  # 'closest' | 'smooth'
+        self.phi_at = phi_at                          # 'point' | 'boundary'
+        self.perturbation = perturbation              # callable or None
+        self.params = {"alpha": dr.opaque(mi.Float, alpha),
+                       "smoothing": dr.opaque(mi.Float, smoothing)}
+
+    @property
+    def skeleton(self):
+        return self.primitives.skeleton
+
+    def eval(self, p, active=True) -> FieldSample:
+        """W at points ``p`` (mi.Point3f), all lanes at once."""
+        if self.projection == "smooth" and self.primitives.skeleton.count > 1:
+            proj = project_smooth(self.primitives, self.boundary, p,
+                                  self.params["smoothing"], active)
+        else:  # with one primitive the smooth mean *is* the closest projection
+            proj = project_closest(self.primitives, self.boundary, p, active)
+        sigma = self.sigma(p, proj.r)
+        hit = dr.isfinite(proj.gr)
+        w = 1.0 - safe_div(proj.gp, sigma * dr.select(hit, proj.gr, 1.0))
+        return FieldSample(dr.select(hit, w, W_MISS), proj.gp, proj.gr, sigma, proj.r)
+
+    def w(self, p, active=True):
+        """Just W (mi.Float)."""
+        return self.eval(p, active).w
+
+    def sigma(self, p, r):
+        """σ = 1 − α/2·(Φ − 1) with Φ at P or R; exactly 1 without a perturbation."""
+        if self.perturbation is None:
+            return mi.Float(1.0)
+        phi = dr.clip(self.perturbation(r if self.phi_at == "boundary" else p), -1.0, 1.0)
+        return 1.0 - 0.5 * self.params["alpha"] * (phi - 1.0)
+
+    # -- bounds ---------------------------------------------------------------------
+    def sigma_max(self) -> float:
+        """Largest σ over space: 1 + α (Φ ≥ −1), or 1 without a perturbation."""
+        if self.perturbation is None:
+            return 1.0
+        return 1.0 + float(self.params["alpha"][0])
+
+    def bbox(self) -> tuple[np.ndarray, np.ndarray]:
+        """Tight bounds of {W > 0}: H scaled by s = σ_max about the skeleton.
+
+        W > 0 needs GP < σ·GR ≤ s·GR, i.e. P = G + t·(R − G) with t < s, G ∈ S, R ∈ H.
+        For t ≤ 1 that is inside H's box; for t ∈ [1, s] P = tR − (t − 1)G lies in the
+        Minkowski box t·box(H) − (t − 1)·box(S), largest at t = s.
+        """
+        s = self.sigma_max()
+        h_min, h_max = self.boundary.bbox_min, self.boundary.bbox_max
+        s_min, s_max = self.skeleton.bbox()
+        lo = np.minimum(h_min, s * h_min - (s - 1.0) * s_max)
+        hi = np.maximum(h_max, s * h_max - (s - 1.0) * s_min)
+        return lo, hi
+
+
+def check_alpha(alpha, owner="hypertexture"):
+    if not (isinstance(alpha, (int, float)) and 0.0 <= alpha <= 1.0):
+        raise ValueError(f"{owner}: 'alpha' must be a number in [0, 1], got {alpha!r}")
+
+
+def check_smoothing(smoothing, owner="hypertexture"):
+    if not (isinstance(smoothing, (int, float)) and smoothing > 0 and np.isfinite(smoothing)):
+        raise ValueError(f"{owner}: 'smoothing' must be a positive finite length (the "
+                         f"kernel radius of projection 'smooth'), got {smoothing!r}")

@@ -1,0 +1,1 @@
+"""Geometry: skeletons, closest-point projections, boundary ray queries."""

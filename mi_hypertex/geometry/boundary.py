@@ -1,0 +1,131 @@
+"""The boundary H (paper §2.1) and the ray queries the projections need.
+
+R, the point where the line from G through P leaves H, is the first hit of a ray from G
+towards P in a private Mitsuba scene holding only H; so every shape Mitsuba can intersect
+(meshes of any format, analytic spheres, …) can be a boundary, accelerated by Embree or
+OptiX.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+#: Analytic Mitsuba shapes that enclose a volume.
+CLOSED_ANALYTIC = ("Sphere",)
+
+
+class BoundaryError(ValueError):
+    """A boundary that is not a closed, orientable surface."""
+
+
+class Boundary:
+    """H: a Mitsuba shape in a private scene, with the queries the field needs."""
+
+    def __init__(self, shape: mi.Shape, owner: str = "hypertexture"):
+        if not isinstance(shape, mi.Shape):
+            raise BoundaryError(f"{owner}: 'boundary' must be a nested shape (obj, ply, sphere,"
+                                f" cube, …), got {type(shape).__name__}")
+        self.shape = shape                               # the user's shape, world space
+        self.owner = owner                               # plugin name for messages
+        self.scene = mi.load_dict({"type": "scene", "boundary": shape})  # private BVH
+        bb = shape.bbox()
+        self.bbox_min = np.array(bb.min, dtype=np.float64)  # H's bounds (numpy)
+        self.bbox_max = np.array(bb.max, dtype=np.float64)
+
+    # -- ray queries (Dr.Jit, all lanes at once) -------------------------------------
+    def exit_distance(self, origin, direction, active=True):
+        """Distance from ``origin`` to the first hit of H along unit ``direction``;
+        ``inf`` on lanes where the ray misses."""
+        ray = mi.Ray3f(origin, direction)
+        pi = self.scene.ray_intersect_preliminary(ray, coherent=False, active=active)
+        return dr.select(pi.is_valid(), pi.t, dr.inf)
+
+    # -- checks at load time (numpy) -------------------------------------------------
+    def describe(self) -> str:
+        name = self.shape.class_name()
+        sid = self.shape.id()
+        return f"{name} '{sid}'" if sid else name
+
+    def mesh_arrays(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(vertices (N, 3), faces (M, 3)) in world space, or None for analytic shapes."""
+        if not self.shape.is_mesh():
+            return None
+        params = mi.traverse(self.shape)
+        v = np.array(params["vertex_positions"], dtype=np.float64).reshape(-1, 3)
+        f = np.array(params["faces"], dtype=np.int64).reshape(-1, 3)
+        return v, f
+
+    def check_closed(self) -> None:
+        """Raise unless H is closed and orientable (watertight, consistently wound)."""
+        arrays = self.mesh_arrays()
+        if arrays is None:
+            if self.shape.class_name() not in CLOSED_ANALYTIC:
+                raise BoundaryError(
+                    f"{self.owner}: 'boundary' {self.describe()} does not enclose a volume; "
+                    f"use a closed mesh or one of {', '.join(CLOSED_ANALYTIC)}")
+            return
+        import trimesh
+        v, f = arrays
+        # Loaders split vertices at UV/normal seams: weld by position first.
+        mesh = trimesh.Trimesh(v, f, process=True, validate=False)
+        problems = []
+        if not mesh.is_watertight:
+            problems.append("it has open edges (not watertight)")
+        if not mesh.is_winding_consistent:
+            problems.append("its faces are not consistently oriented")
+        if problems:
+            raise BoundaryError(
+                f"{self.owner}: 'boundary' {self.describe()} must be a closed, orientable "
+                f"surface, but {' and '.join(problems)}; close the holes (e.g. trimesh's "
+                "fill_holes) or use projection 'skin' for open meshes")
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """Inside test by ray parity along three skew directions, majority vote."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        dirs = np.array([[0.5774, 0.5771, 0.5777], [-0.3, 0.9, -0.31622777],
+                         [0.8, -0.36, 0.48]])
+        votes = np.zeros(len(pts), dtype=np.int32)
+        for d in dirs:
+            votes += self._crossings(pts, d / np.linalg.norm(d)) % 2
+        return votes >= 2
+
+    def min_distance_along_rays(self, points: np.ndarray, count: int = 26) -> np.ndarray:
+        """A cheap lower-bound proxy of the distance from each point to H: the shortest
+        ray distance over ``count`` fixed directions."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        rng = np.random.default_rng(1)
+        dirs = rng.normal(size=(count, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        best = np.full(len(pts), np.inf)
+        for d in dirs:
+            o = to_points(pts)
+            t = self.exit_distance(o, mi.Vector3f(*(float(x) for x in d)))
+            best = np.minimum(best, np.array(t, dtype=np.float64))
+        return best
+
+    def _crossings(self, pts: np.ndarray, d: np.ndarray, max_hits: int = 64) -> np.ndarray:
+        o = to_points(pts)
+        direction = mi.Vector3f(*(float(x) for x in d))
+        count = np.zeros(len(pts), dtype=np.int32)
+        active = np.ones(len(pts), dtype=bool)
+        for _ in range(max_hits):
+            ray = mi.Ray3f(o, direction)
+            si = self.scene.ray_intersect_preliminary(ray, active=mi.Bool(active))
+            hit = np.array(si.is_valid()) & active
+            if not hit.any():
+                break
+            count += hit
+            t = np.array(si.t)
+            # Step past the hit; spawn offset relative to the scene's size.
+            eps = 1e-5 * (1.0 + np.abs(self.bbox_max - self.bbox_min).max())
+            o = o + direction * mi.Float(np.where(hit, t + eps, 0.0))
+            active = hit
+        return count
+
+
+def to_points(a: np.ndarray):
+    """(N, 3) numpy → mi.Point3f."""
+    a = np.asarray(a, dtype=np.float32)
+    return mi.Point3f(*(np.ascontiguousarray(a[:, k]) for k in range(3)))

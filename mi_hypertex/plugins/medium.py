@@ -1,0 +1,323 @@
+"""The ``hypertexture`` medium: Dischler's perturbed pseudo-implicit field as a Mitsuba
+heterogeneous medium, rendered by ``volpath``, ``volpathmis`` and ``prbvolpath``."""
+
+from __future__ import annotations
+
+import os
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..field.profile import PROFILES, density_profile, ramp
+from ..field.pseudo_implicit import Field, check_alpha, check_smoothing
+from ..geometry.boundary import Boundary
+from ..geometry.skeleton import parse_skeleton
+
+NAME = "hypertexture"
+
+
+class HypertextureMedium(mi.Medium):
+    r"""
+    Hypertexture medium (:monosp:`hypertexture`)
+    --------------------------------------------
+
+    A volume whose density follows the perturbed pseudo-implicit field of Dischler's
+    "A General Model of Animated Shape Perturbation" (§2.1, §2.2):
+
+    .. math::  W(P) = 1 - \frac{GP}{\sigma\,GR}, \qquad
+               \sigma = 1 - \frac{\alpha}{2}(\Phi - 1), \qquad
+               \sigma_t(P) = \text{density}\cdot\text{profile}(W(P))
+
+    G is the projection of P on the skeleton S, R the point where the ray from G through P
+    leaves the boundary H, Φ ∈ [−1, 1] the perturbation (e.g. the ``noise`` texture).
+
+    .. list-table::
+       :header-rows: 1
+
+     * - Parameter
+       - Type
+       - Default
+       - Meaning
+     * - boundary
+       - nested shape
+       - (required)
+       - H: a closed, orientable surface: any Mitsuba mesh (obj, ply, cube, …) or a
+         ``sphere``, with its ``to_world``. Checked when the scene loads.
+     * - skeleton
+       - string
+       - (required)
+       - S, in world space: an OBJ path (``v`` + ``p``/``l``/``f``) resolved like any scene
+         file, or inline ``point x y z; segment x0 y0 z0 x1 y1 z1; triangle …``. Every
+         primitive must lie strictly inside H.
+     * - projection
+       - string
+       - ``closest``
+       - ``closest`` (§2.1, the closest point of S) or ``smooth`` (§2.2, a kernel-weighted
+         mean over the primitives, continuous across equidistant regions).
+     * - smoothing
+       - float
+       - 0.1
+       - Kernel radius of ``smooth`` (a length): primitive i weighs
+         w((GᵢP − minⱼ GⱼP)/smoothing), w(x) = (1 − x²)³ on [0, 1). JIT variable.
+     * - perturbation
+       - nested texture
+       - none
+       - Φ, evaluated at a point; our ``noise`` texture is called directly, any other
+         texture through ``eval_1`` at a surface interaction at that point. Clamped to
+         [−1, 1]. Without it W is unperturbed and no noise code is traced.
+     * - alpha
+       - float
+       - 0.5
+       - Perturbation depth α ∈ [0, 1]. JIT variable, differentiable.
+     * - phi_at
+       - string
+       - ``point``
+       - ``point`` (Φ(P)) or ``boundary`` (Φ(R): structures projected towards the
+         skeleton, the hairs and picks of Fig. 2).
+     * - profile
+       - string
+       - ``linear``
+       - W → σt/density: ``hard`` (1 where W > 0, a dense solid), ``linear``
+         (clamp(W, 0, 1), fuzzy, 1 on S to 0 on H), ``power`` (clamp(W, 0, 1)^exponent).
+     * - exponent
+       - float
+       - 2.0
+       - Exponent of ``power`` (> 0). JIT variable.
+     * - density
+       - float
+       - 1.0
+       - σt scale (per unit length, ≥ 0); also the majorant. JIT variable, differentiable.
+     * - albedo
+       - rgb, float or texture
+       - 0.75
+       - Single-scattering albedo, evaluated at the point. Differentiable.
+     * - albedo_skeleton, albedo_boundary
+       - rgb, float or texture
+       - (instead of albedo)
+       - A ramp along W: ``albedo_boundary`` at W ≤ 0, ``albedo_skeleton`` at W ≥ 1.
+     * - (nested phase)
+       - phase
+       - isotropic
+       - Phase function.
+
+    Bounds: :meth:`bbox` is H grown by σ_max = 1 + α about the skeleton (the proved
+    support of W > 0); ``intersect_aabb`` uses it and the majorant is ``density`` (every
+    profile is ≤ 1), a true upper bound. The container shape that holds this medium as
+    its ``interior`` must enclose :meth:`bbox`; :func:`mi_hypertex.check_scene` (run by
+    ``mi_hypertex.load_file`` and the CLI) warns otherwise.
+
+    Not supported here: emission (see the project's own integrator), spectral extinction.
+    Hard profiles have zero derivative almost everywhere: fit α with ``linear``/``power``.
+
+    .. code-block:: xml
+
+        <shape type="sphere">
+            <float name="radius" value="1.6"/>
+            <bsdf type="null"/>
+            <medium type="hypertexture" name="interior">
+                <shape type="sphere" name="boundary"/>
+                <string name="skeleton" value="point 0 0 0"/>
+                <texture type="noise" name="perturbation">
+                    <string name="fractal" value="turbulence"/>
+                    <float name="frequency" value="8"/>
+                </texture>
+                <float name="alpha" value="0.6"/>
+                <string name="phi_at" value="boundary"/>
+                <float name="density" value="30"/>
+                <rgb name="albedo" value="0.8, 0.6, 0.4"/>
+            </medium>
+        </shape>
+
+    .. code-block:: python
+
+        {'type': 'hypertexture', 'boundary': {'type': 'sphere'},
+         'skeleton': 'point 0 0 0', 'perturbation': {'type': 'noise'}, 'alpha': 0.6}
+    """
+
+    def __init__(self, props: mi.Properties):
+        mi.Medium.__init__(self, props)
+        self.m_is_homogeneous = False
+        self.m_has_spectral_extinction = False
+
+        shape = props.get("boundary", None)
+        if shape is None:
+            raise ValueError(f"{NAME}: 'boundary' is required: a nested closed shape "
+                             "(e.g. <shape type=\"sphere\" name=\"boundary\"/>)")
+        self.boundary = Boundary(shape, NAME)                       # H
+        self.boundary.check_closed()
+        spec = props.get("skeleton", None)
+        if spec is None:
+            raise ValueError(f"{NAME}: 'skeleton' is required: an OBJ path or inline "
+                             "primitives such as 'point 0 0 0'")
+        skeleton = parse_skeleton(_resolve(spec))                    # S
+        check_inside(self.boundary, skeleton)
+
+        projection = _choice(props, "projection", "closest", ("closest", "smooth", "skin"))
+        if projection == "skin":
+            raise ValueError(f"{NAME}: projection 'skin' (texel skins, §2.2) is not "
+                             "available yet; use 'closest' or 'smooth'")
+        smoothing = _number(props, "smoothing", 0.1)
+        check_smoothing(smoothing, NAME)
+        alpha = _number(props, "alpha", 0.5)
+        check_alpha(alpha, NAME)
+        self.perturbation = props.get("perturbation", None)        # Φ texture or None
+        if self.perturbation is not None and not isinstance(self.perturbation, mi.Texture):
+            raise ValueError(f"{NAME}: 'perturbation' must be a nested texture (e.g. "
+                             f"type 'noise'), got {type(self.perturbation).__name__}")
+        phi_at = _choice(props, "phi_at", "point", ("point", "boundary"))
+        self.field = Field(self.boundary, skeleton, projection, smoothing,
+                           _phi_function(self.perturbation), alpha, phi_at, NAME)
+
+        self.profile = _choice(props, "profile", "linear", PROFILES)
+        exponent = _number(props, "exponent", 2.0)
+        if not exponent > 0 or not np.isfinite(exponent):
+            raise ValueError(f"{NAME}: 'exponent' must be a positive number, got {exponent}")
+        density = _number(props, "density", 1.0)
+        if not (density >= 0 and np.isfinite(density)):
+            raise ValueError(f"{NAME}: 'density' must be a finite number >= 0, got {density}")
+        self.exponent = dr.opaque(mi.Float, exponent)                # JIT variable
+        self.density = dr.opaque(mi.Float, density)                  # JIT variable
+
+        ramp_keys = [k for k in ("albedo_skeleton", "albedo_boundary") if props.has_property(k)]
+        if ramp_keys and props.has_property("albedo"):
+            raise ValueError(f"{NAME}: give either 'albedo' or 'albedo_skeleton' + "
+                             "'albedo_boundary', not both")
+        if ramp_keys and len(ramp_keys) != 2:
+            raise ValueError(f"{NAME}: an albedo ramp needs both 'albedo_skeleton' and "
+                             "'albedo_boundary'")
+        if ramp_keys:
+            self.albedo = None
+            self.albedo_skeleton = props.get_texture("albedo_skeleton")
+            self.albedo_boundary = props.get_texture("albedo_boundary")
+        else:
+            self.albedo = props.get_texture("albedo", 0.75)
+            self.albedo_skeleton = self.albedo_boundary = None
+        self._update_bounds()
+
+    # -- Mitsuba interface -----------------------------------------------------------
+    def get_majorant(self, mei, active=True):
+        # Every profile is ≤ 1, so the density bounds σt everywhere (and does not depend
+        # on the position, which sample_interaction does not set here).
+        return mi.UnpolarizedSpectrum(self.density)
+
+    def intersect_aabb(self, ray):
+        return self._aabb.ray_intersect(ray)
+
+    def get_scattering_coefficients(self, mei, active=True):
+        sample = self.field.eval(mei.p, active)
+        sigma_t = self.density * density_profile(self.profile, sample.w, self.exponent)
+        albedo = dr.clip(self._albedo(mei, sample.w, active), 0.0, 1.0)
+        sigma_t = mi.UnpolarizedSpectrum(sigma_t)
+        sigma_n = mi.UnpolarizedSpectrum(self.density) - sigma_t
+        return albedo * sigma_t, sigma_n, sigma_t
+
+    def traverse(self, cb):
+        flags = mi.ParamFlags.Differentiable
+        cb.put("alpha", self.field.params["alpha"], flags)
+        cb.put("density", self.density, flags)
+        cb.put("smoothing", self.field.params["smoothing"], mi.ParamFlags.NonDifferentiable)
+        cb.put("exponent", self.exponent, flags)
+        for name in ("albedo", "albedo_skeleton", "albedo_boundary", "perturbation"):
+            obj = getattr(self, name)
+            if obj is not None:
+                cb.put(name, obj, flags)
+
+    def parameters_changed(self, keys=[]):
+        alpha = float(self.field.params["alpha"][0])
+        if not 0.0 <= alpha <= 1.0:
+            raise ValueError(f"{NAME}: 'alpha' must stay in [0, 1], was set to {alpha}")
+        if float(self.density[0]) < 0:
+            raise ValueError(f"{NAME}: 'density' must stay >= 0")
+        self._update_bounds()
+
+    def to_string(self):
+        lo, hi = self.bbox_arrays
+        skel = self.field.skeleton
+        return (f"HypertextureMedium[\n  boundary = {self.boundary.describe()},\n"
+                f"  skeleton = {skel!r},\n  projection = {self.field.projection},\n"
+                f"  perturbation = {type(self.perturbation).__name__ if self.perturbation else None},\n"
+                f"  phi_at = {self.field.phi_at},\n  profile = {self.profile},\n"
+                f"  alpha = {float(self.field.params['alpha'][0])},\n"
+                f"  density = {float(self.density[0])},\n"
+                f"  bbox = [{lo.tolist()}, {hi.tolist()}]\n]")
+
+    # -- our own ----------------------------------------------------------------------
+    def bbox(self) -> mi.ScalarBoundingBox3f:
+        """Tight bounds of the region where σt can be > 0."""
+        lo, hi = self.bbox_arrays
+        return mi.ScalarBoundingBox3f(mi.ScalarPoint3f(*lo), mi.ScalarPoint3f(*hi))
+
+    def _update_bounds(self):
+        lo, hi = self.field.bbox()
+        self.bbox_arrays = (lo, hi)
+        self._aabb = mi.BoundingBox3f(mi.Point3f(*(float(x) for x in lo)),
+                                      mi.Point3f(*(float(x) for x in hi)))
+
+    def _albedo(self, mei, w, active):
+        si = dr.zeros(mi.SurfaceInteraction3f)
+        si.p = mei.p
+        si.wavelengths = mei.wavelengths
+        if self.albedo is not None:
+            return self.albedo.eval(si, active)
+        return ramp(w, self.albedo_boundary.eval(si, active),
+                    self.albedo_skeleton.eval(si, active))
+
+
+def _phi_function(texture):
+    """A callable point → Φ for the field, or None without a perturbation."""
+    if texture is None:
+        return None
+    noise = getattr(texture, "noise", None)
+    if noise is not None:           # our own solid noise: call it directly
+        return noise.eval
+
+    def phi(p):
+        si = dr.zeros(mi.SurfaceInteraction3f)
+        si.p = p
+        return texture.eval_1(si)
+    return phi
+
+
+def check_inside(boundary: Boundary, skeleton, owner: str = NAME) -> None:
+    """Every skeleton primitive strictly inside H (paper §2.1: "S is put strictly inside
+    H"): points sampled on each primitive pass the parity test and sit at a positive
+    distance from H."""
+    pts, labels = skeleton.sample()
+    inside = boundary.contains(pts)
+    size = float(np.max(boundary.bbox_max - boundary.bbox_min))
+    near = boundary.min_distance_along_rays(pts) < 1e-5 * max(size, 1e-6)
+    bad = np.nonzero(~inside | near)[0]
+    if len(bad):
+        first = labels[bad[0]]
+        where = "on" if near[bad[0]] and inside[bad[0]] else "outside"
+        raise ValueError(f"{owner}: skeleton primitive {first} ({skeleton.source}) is not "
+                         f"strictly inside the boundary {boundary.describe()}: a point of it "
+                         f"at {np.round(pts[bad[0]], 4).tolist()} lies {where} H")
+
+
+def _resolve(spec: str) -> str:
+    """Resolve an OBJ skeleton path like Mitsuba resolves scene files."""
+    first = spec.strip().split(None, 1)[0].lower() if spec.strip() else ""
+    if first in ("point", "segment", "triangle"):
+        return spec
+    resolved = str(mi.Thread.thread().file_resolver().resolve(spec.strip()))
+    return resolved if os.path.isfile(resolved) else spec
+
+
+def _number(props, key, default):
+    value = props.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{NAME}: '{key}' must be a number, got {value!r}")
+    return float(value)
+
+
+def _choice(props, key, default, allowed):
+    value = props.get(key, default)
+    if value not in allowed:
+        raise ValueError(f"{NAME}: '{key}' must be one of {', '.join(allowed)}, got {value!r}")
+    return value
+
+
+def register():
+    mi.register_medium(NAME, lambda props: HypertextureMedium(props))
