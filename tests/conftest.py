@@ -1,0 +1,1 @@
+import mi_hypertex  # selects the variant and registers the plugins
