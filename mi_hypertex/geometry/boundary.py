@@ -53,6 +53,8 @@ class Boundary:
         if not self.shape.is_mesh():
             return None
         params = mi.traverse(self.shape)
+        if "vertex_positions" not in params or "faces" not in params:
+            return None
         v = np.array(params["vertex_positions"], dtype=np.float64).reshape(-1, 3)
         f = np.array(params["faces"], dtype=np.int64).reshape(-1, 3)
         return v, f

@@ -79,16 +79,14 @@ def parse_skeleton(spec: str, base_dir: str | None = None) -> Skeleton:
         raise SkeletonError("'skeleton' must be an OBJ path or inline primitives such as "
                             "'point 0 0 0; segment 0 0 0 0 1 0', got an empty value")
     text = spec.strip()
-    first = text.split(None, 1)[0].lower()
-    if first in ("point", "segment", "triangle"):
-        skel = _parse_inline(text)
-    else:
-        path = text if base_dir is None or os.path.isabs(text) else os.path.join(base_dir, text)
-        if not os.path.isfile(path):
-            raise SkeletonError(f"'skeleton': no such OBJ file '{path}' (and the value does "
-                                "not start with point/segment/triangle)")
+    path = text if base_dir is None or os.path.isabs(text) else os.path.join(base_dir, text)
+    if os.path.isfile(path):
         with open(path, encoding="utf-8", errors="replace") as f:
             skel = _parse_obj(f.read(), path)
+    elif text.lower().endswith(".obj"):
+        raise SkeletonError(f"'skeleton': no such OBJ file '{path}'")
+    else:
+        skel = _parse_inline(text)
     _check_degenerate(skel)
     return skel
 

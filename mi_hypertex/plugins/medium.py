@@ -179,8 +179,8 @@ class HypertextureMedium(mi.Medium):
         self.exponent = dr.opaque(mi.Float, exponent)                # JIT variable
         self.density = dr.opaque(mi.Float, density)                  # JIT variable
 
-        ramp_keys = [k for k in ("albedo_skeleton", "albedo_boundary") if props.has_property(k)]
-        if ramp_keys and props.has_property("albedo"):
+        ramp_keys = [k for k in ("albedo_skeleton", "albedo_boundary") if k in props]
+        if ramp_keys and "albedo" in props:
             raise ValueError(f"{NAME}: give either 'albedo' or 'albedo_skeleton' + "
                              "'albedo_boundary', not both")
         if ramp_keys and len(ramp_keys) != 2:
@@ -298,10 +298,9 @@ def check_inside(boundary: Boundary, skeleton, owner: str = NAME) -> None:
 
 def _resolve(spec: str) -> str:
     """Resolve an OBJ skeleton path like Mitsuba resolves scene files."""
-    first = spec.strip().split(None, 1)[0].lower() if spec.strip() else ""
-    if first in ("point", "segment", "triangle"):
+    if not spec.strip().lower().endswith(".obj"):
         return spec
-    resolved = str(mi.Thread.thread().file_resolver().resolve(spec.strip()))
+    resolved = str(mi.file_resolver().resolve(spec.strip()))
     return resolved if os.path.isfile(resolved) else spec
 
 
