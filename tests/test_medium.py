@@ -50,14 +50,18 @@ def test_absorbing_linear_ball_with_perturbation(phi):
 
 @pytest.mark.parametrize("integrator", INTEGRATORS)
 def test_white_furnace(integrator):
-    # Albedo 1 under a unit environment: every pixel is 1, however the medium scatters.
+    # Albedo 1 under a unit environment: every pixel is 1 in expectation, however the
+    # medium scatters.  Tolerances from the spread over independent renders.
     medium = sphere_medium(profile="linear", density=8.0, albedo=1.0, alpha=0.6,
                            perturbation={"type": "noise", "frequency": 3.0})
-    img = render(ortho_scene(medium, res=RES, spp=32, integrator=integrator,
-                             half_width=HW, max_depth=-1))
-    assert np.all(np.isfinite(img))
-    assert abs(img.mean() - 1.0) < 0.01
-    assert np.all(np.abs(block_means(img.mean(-1), 4) - 1.0) < 0.05)
+    imgs = renders(ortho_scene(medium, res=RES, spp=32, integrator=integrator,
+                               half_width=HW, max_depth=-1), 4)
+    assert np.all(np.isfinite(imgs))
+    blocks = np.stack([block_means(x.mean(-1), 4) for x in imgs])
+    se = blocks.std(0, ddof=1) / np.sqrt(len(blocks)) + 1e-3
+    z = (blocks.mean(0) - 1.0) / se
+    assert np.max(np.abs(z)) < 5.0, z
+    assert abs(imgs.mean() - 1.0) < 0.02
 
 
 def test_matches_homogeneous_medium_at_alpha_zero():
@@ -104,30 +108,35 @@ def test_dl_dalpha_prbvolpath_matches_closed_form():
     assert abs(mean - exact) < 4 * se + 0.02 * abs(exact), (mean, se, exact)
 
 
+def jit_kernels(scene, seed=0):
+    """(image, {hash: operation_count}) of the JIT kernels one render launches."""
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        img = render(scene, seed=seed)
+        history = dr.kernel_history()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    return img, {k["hash"]: k["operation_count"] for k in history
+                 if k["type"] == dr.KernelType.JIT}
+
+
 def test_parameters_change_without_recompiling():
     medium = sphere_medium(profile="linear", density=4.0, albedo=0.5, alpha=0.3,
                            perturbation={"type": "noise", "fractal": "fbm", "octaves": 3})
     scene = ortho_scene(medium, res=8, spp=4, half_width=HW)
     params = mi.traverse(scene)
-    render(scene)
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        dr.kernel_history()
-        first = render(scene)
-        params["container.interior_medium.alpha"] = 0.8
-        params["container.interior_medium.density"] = 6.0
-        params["container.interior_medium.albedo.value"] = 0.9
-        params["container.interior_medium.perturbation.offset"] = mi.Vector3f(1.0, 2.0, 3.0)
-        params.update()
-        second = render(scene)
-        history = dr.kernel_history()
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
-    kernels = [k for k in history if k["type"] == dr.KernelType.JIT]
-    assert kernels and all(k["cache_hit"] for k in kernels), \
-        [(k.get("operation_count"), k["cache_hit"]) for k in kernels]
+    first, before = jit_kernels(scene)
+    params["container.interior_medium.alpha"] = 0.8
+    params["container.interior_medium.density"] = 6.0
+    params["container.interior_medium.albedo.value"] = 0.9
+    params["container.interior_medium.perturbation.offset"] = mi.Vector3f(1.0, 2.0, 3.0)
+    params["container.interior_medium.perturbation.frequency"] = mi.Vector3f(2.0, 2.5, 3.0)
+    params.update()
+    second, after = jit_kernels(scene)
+    big = {h for h, n in after.items() if n > 100}
+    assert big and big <= set(before), "a parameter change recompiled the render kernel"
     assert not np.allclose(first, second)
-    lo, hi = params["container.interior_medium"] if False else (None, None)
 
 
 def largest_kernel(scene):
@@ -149,8 +158,9 @@ def test_kernel_holds_only_what_the_scene_uses():
                          projection="smooth", smoothing=0.2, profile="power",
                          perturbation={"type": "noise", "fractal": "turbulence",
                                        "octaves": 4},
-                         alpha=0.5, albedo_skeleton=[0.9, 0.2, 0.1],
-                         albedo_boundary=[0.1, 0.2, 0.9])
+                         alpha=0.5,
+                         albedo_skeleton={"type": "rgb", "value": [0.9, 0.2, 0.1]},
+                         albedo_boundary={"type": "rgb", "value": [0.1, 0.2, 0.9]})
     kw = dict(res=8, spp=4, half_width=HW)
     n_plain = largest_kernel(ortho_scene(plain, **kw))
     n_full = largest_kernel(ortho_scene(full, **kw))

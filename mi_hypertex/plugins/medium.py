@@ -224,6 +224,10 @@ class HypertextureMedium(mi.Medium):
                 cb.put(name, obj, flags)
 
     def parameters_changed(self, keys=[]):
+        # mi.traverse writes new values in place, as literals: make them opaque again so
+        # the next render reuses the compiled kernel.
+        dr.make_opaque(self.field.params["alpha"], self.field.params["smoothing"],
+                       self.density, self.exponent)
         alpha = float(self.field.params["alpha"][0])
         if not 0.0 <= alpha <= 1.0:
             raise ValueError(f"{NAME}: 'alpha' must stay in [0, 1], was set to {alpha}")
@@ -251,8 +255,9 @@ class HypertextureMedium(mi.Medium):
     def _update_bounds(self):
         lo, hi = self.field.bbox()
         self.bbox_arrays = (lo, hi)
-        self._aabb = mi.BoundingBox3f(mi.Point3f(*(float(x) for x in lo)),
-                                      mi.Point3f(*(float(x) for x in hi)))
+        # opaque corners: a new alpha moves the box without recompiling
+        self._aabb = mi.BoundingBox3f(dr.opaque(mi.Point3f, [float(x) for x in lo]),
+                                      dr.opaque(mi.Point3f, [float(x) for x in hi]))
 
     def _albedo(self, mei, w, active):
         si = dr.zeros(mi.SurfaceInteraction3f)
