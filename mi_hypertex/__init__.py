@@ -28,6 +28,7 @@ def set_variant(variant: str | None = None) -> str:
 
 
 def _startup() -> None:
+    """Select a variant if none (or a scalar one) is active and register the plugins."""
     current = _mi.variant()
     if current is None or current.startswith("scalar"):
         set_variant()
@@ -38,6 +39,26 @@ def _startup() -> None:
     _plugins.follow_variant_changes()
 
 
-_startup()
+def _deferred() -> bool:
+    # The `mi-hypertex` console script starts things itself, after reading --variant,
+    # so that a wrong LLVM becomes a one-line error instead of an import traceback.
+    import os
+    import sys
+    return (os.environ.get("MI_HYPERTEX_DEFER_STARTUP") == "1"
+            or os.path.basename(sys.argv[0] if sys.argv else "") == "mi-hypertex")
+
+
+def ensure_started(variant: str | None = None) -> str:
+    """Run the start-up now (used by the CLI after it parsed ``--variant``)."""
+    if variant:
+        set_variant(variant)
+    else:
+        _startup()
+    _plugins.follow_variant_changes()
+    return _mi.variant()
+
+
+if not _deferred():
+    _startup()
 
 from .scene import load_file, load_dict, check_scene  # noqa: E402,F401

@@ -258,8 +258,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.variant:
             os.environ[VARIANT_ENV] = args.variant
-            from . import set_variant
-            set_variant(args.variant)
+        from . import ensure_started
+        ensure_started(args.variant)
         return args.func(args)
     except (SceneError, CLIError, ImportError, ValueError, TypeError, OSError,
             RuntimeError) as e:
