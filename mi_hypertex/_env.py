@@ -17,8 +17,8 @@ MIN_LLVM_MAJOR = 16
 VARIANT_ENV = "MI_HYPERTEX_VARIANT"
 
 #: Variants the plugins support, in order of preference.
-SUPPORTED_VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "cuda_rgb", "llvm_rgb",
-                      "cuda_ad_spectral", "llvm_ad_spectral")
+SUPPORTED_VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "cuda_ad_spectral", "llvm_ad_spectral",
+                      "cuda_ad_mono", "llvm_ad_mono")
 
 INSTALL_HINT = (
     "Install a newer LLVM, e.g. on Debian/Ubuntu: `apt-get install libllvm19` "

@@ -4,16 +4,16 @@
      towards the skeleton and becomes a radial hair.
      mi-hypertex render scenes/fur_ball.xml -o out/fur_ball.exr -->
 <scene version="3.0.0">
-    <default name="spp" value="64"/>
-    <default name="resx" value="320"/>
-    <default name="resy" value="320"/>
+    <default name="spp" value="32"/>
+    <default name="resx" value="256"/>
+    <default name="resy" value="256"/>
     <default name="alpha" value="0.9"/>
-    <default name="density" value="40"/>
+    <default name="density" value="30"/>
     <default name="hair_frequency" value="14"/>
     <default name="integrator" value="volpath"/>
 
     <integrator type="$integrator">
-        <integer name="max_depth" value="12"/>
+        <integer name="max_depth" value="8"/>
     </integrator>
 
     <sensor type="perspective">

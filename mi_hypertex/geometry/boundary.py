@@ -127,6 +127,20 @@ class Boundary:
         return count
 
 
+def ray_box(o, d, lo, hi):
+    """Slab test of rays (o, d) against the box [lo, hi]: (hit, mint, maxt).
+
+    Written out because ``mi.BoundingBox3f.ray_intersect`` is bound to one variant's
+    ray type, and spectral variants share the box type with RGB ones."""
+    # axis-parallel rays: a huge finite reciprocal, so a ray in a slab's plane gives
+    # 0·1e30 = 0 and never 0·inf = NaN
+    inv = dr.rcp(dr.select(dr.abs(d) < 1e-30, dr.copysign(1e-30, d), d))
+    t0, t1 = (lo - o) * inv, (hi - o) * inv
+    mint = dr.max(dr.minimum(t0, t1))
+    maxt = dr.min(dr.maximum(t0, t1))
+    return (maxt >= mint) & (maxt >= 0), mint, maxt
+
+
 def to_points(a: np.ndarray):
     """(N, 3) numpy → mi.Point3f."""
     a = np.asarray(a, dtype=np.float32)

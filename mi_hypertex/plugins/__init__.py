@@ -35,12 +35,12 @@ def register_all() -> None:
         return
     from .._env import check_variant
     check_variant(variant)
-    first = _registered_for is None
     for name in PLUGIN_MODULES:
-        module_name = f"{__name__}.{name}"
-        module = importlib.import_module(module_name)
-        if not first:
+        module = importlib.import_module(f"{__name__}.{name}")
+        # A module's classes derive from the bases of the variant it was imported under.
+        if getattr(module, "_built_for_variant", variant) != variant:
             module = importlib.reload(module)
+        module._built_for_variant = variant
         module.register()
     _registered_for = variant
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..field.profile import PROFILES, density_profile, ramp
 from ..field.pseudo_implicit import Field, check_alpha, check_smoothing
-from ..geometry.boundary import Boundary
+from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
 
 NAME = "hypertexture"
@@ -202,7 +202,7 @@ class HypertextureMedium(mi.Medium):
         return mi.UnpolarizedSpectrum(self.density)
 
     def intersect_aabb(self, ray):
-        return self._aabb.ray_intersect(ray)
+        return ray_box(ray.o, ray.d, *self._aabb)
 
     def get_scattering_coefficients(self, mei, active=True):
         sample = self.field.eval(mei.p, active)
@@ -256,8 +256,8 @@ class HypertextureMedium(mi.Medium):
         lo, hi = self.field.bbox()
         self.bbox_arrays = (lo, hi)
         # opaque corners: a new alpha moves the box without recompiling
-        self._aabb = mi.BoundingBox3f(dr.opaque(mi.Point3f, [float(x) for x in lo]),
-                                      dr.opaque(mi.Point3f, [float(x) for x in hi]))
+        self._aabb = (dr.opaque(mi.Point3f, [float(x) for x in lo]),
+                      dr.opaque(mi.Point3f, [float(x) for x in hi]))
 
     def _albedo(self, mei, w, active):
         si = dr.zeros(mi.SurfaceInteraction3f)
