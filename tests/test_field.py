@@ -152,3 +152,16 @@ def test_miss_is_outside():
     field = Field(sphere_boundary(1.0), parse_skeleton("point 3 0 0"))
     w = np.array(field.w(points([[5, 0, 0], [4, 0, 0]])))
     assert np.all(w == W_MISS)
+
+
+@pytest.mark.parametrize("projection", ["closest", "smooth"])
+def test_symbolic_loop_and_unrolled_projection_agree(projection, monkeypatch, rng):
+    import mi_hypertex.field.projection as proj
+    skel = ("point 0.1 0.2 0; point -0.2 0 0.1; segment -0.3 0 0 0.3 0.1 0; "
+            "segment 0 -0.4 0 0 0.4 0.2; triangle 0 0 0 0.3 0 0 0 0.3 0; "
+            "triangle -0.2 -0.2 0 -0.1 -0.3 0.1 -0.3 -0.1 0.2")
+    P = rng.uniform(-1.4, 1.4, (3000, 3))
+    unrolled = Field(sphere_boundary(1.0), parse_skeleton(skel), projection, 0.2).w(points(P))
+    monkeypatch.setattr(proj, "UNROLL", 0)
+    looped = Field(sphere_boundary(1.0), parse_skeleton(skel), projection, 0.2).w(points(P))
+    assert np.allclose(np.array(unrolled), np.array(looped), atol=1e-5)

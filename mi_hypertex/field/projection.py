@@ -23,6 +23,9 @@ from ..numerics import safe_div, safe_norm, safe_normalize
 
 PROJECTIONS = ("closest", "smooth")
 
+#: Primitives of one kind up to which the projection loop is unrolled into the kernel.
+UNROLL = 48
+
 #: Direction used where P sits on its projection G (GP = 0, the direction is undefined:
 #: W = 1 there whatever R is).
 _FALLBACK = (0.0, 0.0, 1.0)
@@ -59,11 +62,17 @@ class Primitives:
         self.counts = {kind: len(a) for kind, a in arrays.items() if len(a)}
 
     def fold(self, p, state: tuple, body) -> tuple:
-        """state ← body(state, Gᵢ) for every primitive i, with Gᵢ the projection of p."""
+        """state ← body(state, Gᵢ) for every primitive i, with Gᵢ the projection of p.
+
+        Up to :data:`UNROLL` primitives of a kind are unrolled into the kernel (each one
+        read from opaque width-1 variables, so moving the skeleton does not recompile);
+        beyond that a symbolic loop gathers them, and the kernel stays small.
+        """
         for kind, verts in self.verts.items():
             project, n = _PROJECT[kind], self.counts[kind]
-            if n == 1:
-                state = tuple(body(state, project(p, *verts)))
+            if n <= UNROLL:
+                for prim in self._unrolled(kind):
+                    state = tuple(body(state, project(p, *prim)))
                 continue
 
             def cond(i, *s):
@@ -77,6 +86,17 @@ class Primitives:
                                       label=f"hypertexture_{kind}s")
             state = tuple(state)
         return state
+
+    def _unrolled(self, kind):
+        """Per-primitive opaque width-1 vertices of a kind (cached)."""
+        cache = self.__dict__.setdefault("_unrolled_cache", {})
+        if kind not in cache:
+            arrays = {"point": self.skeleton.points[:, None, :],
+                      "segment": self.skeleton.segments,
+                      "triangle": self.skeleton.triangles}[kind]
+            cache[kind] = [tuple(dr.opaque(mi.Point3f, [float(x) for x in v]) for v in prim)
+                           for prim in arrays]
+        return cache[kind]
 
     def closest(self, p):
         """(G, GP): the closest point of the whole skeleton and its distance."""
