@@ -48,6 +48,7 @@
             <string name="skeleton" value="point 0 0 0"/>
             <texture type="noise" name="perturbation">
                 <string name="basis" value="worley"/>
+                <string name="fractal" value="none"/>
                 <float name="frequency" value="$hair_frequency"/>
                 <float name="amplitude" value="2.5"/>
                 <integer name="seed" value="3"/>

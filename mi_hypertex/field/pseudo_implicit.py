@@ -80,7 +80,12 @@ class Field:
         sigma = self.sigma(p, proj.r)
         hit = dr.isfinite(proj.gr)
         w = 1.0 - safe_div(proj.gp, sigma * dr.select(hit, proj.gr, 1.0))
-        return FieldSample(dr.select(hit, w, W_MISS), proj.gp, proj.gr, sigma, proj.r)
+        sample = FieldSample(dr.select(hit, w, W_MISS), proj.gp, proj.gr, sigma, proj.r)
+        if not dr.flag(dr.JitFlag.SymbolicScope):
+            # Pending kernels hold raw pointers to the boundary's private scene: evaluate
+            # now, so a caller that drops this Field before reading W cannot crash.
+            dr.eval(sample.w, sample.gp, sample.gr, sample.sigma, sample.r)
+        return sample
 
     def w(self, p, active=True):
         """Just W (mi.Float)."""

@@ -40,7 +40,13 @@ class Boundary:
         ``inf`` on lanes where the ray misses."""
         ray = mi.Ray3f(origin, direction)
         pi = self.scene.ray_intersect_preliminary(ray, coherent=False, active=active)
-        return dr.select(pi.is_valid(), pi.t, dr.inf)
+        t = dr.select(pi.is_valid(), pi.t, dr.inf)
+        if not dr.flag(dr.JitFlag.SymbolicScope):
+            # A pending kernel holds a raw pointer to the private scene: evaluate now, or
+            # a caller that drops this Boundary before evaluating would crash the process.
+            # (Inside symbolic loops, e.g. a render, the owner outlives the kernel.)
+            dr.eval(t)
+        return t
 
     # -- checks at load time (numpy) -------------------------------------------------
     def describe(self) -> str:
