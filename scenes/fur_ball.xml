@@ -4,7 +4,7 @@
      towards the skeleton and becomes a radial hair.
      mi-hypertex render scenes/fur_ball.xml -o out/fur_ball.exr -->
 <scene version="3.0.0">
-    <default name="spp" value="32"/>
+    <default name="spp" value="16"/>
     <default name="resx" value="256"/>
     <default name="resy" value="256"/>
     <default name="alpha" value="0.9"/>
@@ -13,7 +13,7 @@
     <default name="integrator" value="volpath"/>
 
     <integrator type="$integrator">
-        <integer name="max_depth" value="8"/>
+        <integer name="max_depth" value="6"/>
     </integrator>
 
     <sensor type="perspective">
