@@ -100,8 +100,8 @@ class Boundary:
         return votes >= 2
 
     def min_distance_along_rays(self, points: np.ndarray, count: int = 26) -> np.ndarray:
-        """A cheap lower-bound proxy of the distance from each point to H: the shortest
-        ray distance over ``count`` fixed directions."""
+        """The shortest distance to H along ``count`` fixed directions: an upper bound of
+        the distance from each point to H, small (≈ 0) exactly for points on H."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         rng = np.random.default_rng(1)
         dirs = rng.normal(size=(count, 3))
