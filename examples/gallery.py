@@ -16,8 +16,8 @@ ROOT = Path(__file__).resolve().parent.parent
 #: scene -> extra `mi-hypertex render` arguments for the gallery picture
 GALLERY = {
     "fur_ball": ["--spp", "64"],
-    "box_discontinuity": ["--spp", "32"],
-    "teapot_disintegration": ["--spp", "32"],
+    "box_discontinuity": ["--spp", "24"],
+    "teapot_disintegration": ["--spp", "16"],
 }
 
 
