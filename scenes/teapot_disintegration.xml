@@ -75,7 +75,7 @@
         <transform name="to_world">
             <scale value="10"/>
             <rotate x="1" angle="-90"/>
-            <translate y="-0.9"/>
+            <translate y="-0.1"/>
         </transform>
         <bsdf type="diffuse">
             <rgb name="reflectance" value="0.4, 0.42, 0.45"/>
