@@ -165,3 +165,35 @@ def test_symbolic_loop_and_unrolled_projection_agree(projection, monkeypatch, rn
     monkeypatch.setattr(proj, "UNROLL", 0)
     looped = Field(sphere_boundary(1.0), parse_skeleton(skel), projection, 0.2).w(points(P))
     assert np.allclose(np.array(unrolled), np.array(looped), atol=1e-5)
+
+
+def test_spatial_gradient_sphere_closed_form(rng):
+    # point skeleton at the centre of a sphere of radius ρ: W = 1 − r/ρ, ∇W = −P/(r·ρ)
+    rho = 1.3
+    field = Field(sphere_boundary(rho), parse_skeleton("point 0 0 0"))
+    P = rng.uniform(-1.5, 1.5, (2000, 3))
+    _, g = field.grad(points(P))
+    expected = -P / np.linalg.norm(P, axis=1, keepdims=True) / rho
+    assert np.max(np.abs(np.array(g).T - expected)) < 1e-5
+
+
+@pytest.mark.parametrize("unroll", [48, 0])
+def test_spatial_gradient_against_finite_differences(unroll, monkeypatch, rng):
+    # capsule-like box with two segments and a noise Φ(P): AD ∇W (tangent-plane GR)
+    # against central differences of W, away from the creases of the closest projection
+    import mi_hypertex.field.projection as proj
+    from mi_hypertex.noise import SolidNoise
+    monkeypatch.setattr(proj, "UNROLL", unroll)
+    cube = mi.load_dict({"type": "cube", "to_world": mi.ScalarTransform4f().scale([1.0, 0.7, 0.6])})
+    noise = SolidNoise(frequency=1.5, octaves=2)
+    field = Field(Boundary(cube), parse_skeleton("segment -0.5 0 0 0.5 0.1 0; point 0 -0.3 0.1"),
+                  "smooth", 0.3, perturbation=noise.eval, alpha=0.5)
+    P = rng.uniform([-0.9, -0.6, -0.5], [0.9, 0.6, 0.5], (1500, 3))
+    w, g = field.grad(points(P))
+    g = np.array(g).T
+    h = 1e-3
+    fd = np.stack([(np.array(field.w(points(P + h * e))) - np.array(field.w(points(P - h * e))))
+                   / (2 * h) for e in np.eye(3)], 1)
+    rel = np.linalg.norm(g - fd, axis=1) / np.maximum(np.linalg.norm(fd, axis=1), 1e-2)
+    assert np.all(np.isfinite(g))
+    assert np.median(rel) < 2e-3 and np.quantile(rel, 0.9) < 0.05

@@ -82,8 +82,9 @@ class Primitives:
                 g = project(p, *(dr.gather(mi.Point3f, v, i) for v in verts))
                 return (i + 1, *body(s, g))
 
+            # max_iterations: the trip count is known, which reverse-mode AD (∇W) needs
             _, *state = dr.while_loop((mi.UInt32(0), *state), cond, step,
-                                      label=f"hypertexture_{kind}s")
+                                      label=f"hypertexture_{kind}s", max_iterations=n)
             state = tuple(state)
         return state
 
@@ -110,11 +111,13 @@ class Primitives:
         return g, dr.safe_sqrt(d2)
 
 
-def project_closest(prims: Primitives, boundary, p, active=True) -> Projection:
-    """§2.1: G = closest point of S, R = first hit of H on the ray from G through P."""
+def project_closest(prims: Primitives, boundary, p, active=True, exit_distance=None) -> Projection:
+    """§2.1: G = closest point of S, R = first hit of H on the ray from G through P.
+
+    ``exit_distance`` (default ``boundary.exit_distance``) measures GR."""
     g, gp = prims.closest(p)
     direction = safe_normalize(p - g, mi.Vector3f(*_FALLBACK))
-    gr = boundary.exit_distance(g, direction, active)
+    gr = (exit_distance or boundary.exit_distance)(g, direction, active)
     return Projection(gp, gr, dr.fma(direction, dr.select(dr.isfinite(gr), gr, 0.0), g))
 
 
@@ -124,7 +127,8 @@ def smoothing_kernel(x):
     return t * t * t
 
 
-def project_smooth(prims: Primitives, boundary, p, radius, active=True) -> Projection:
+def project_smooth(prims: Primitives, boundary, p, radius, active=True,
+                   exit_distance=None) -> Projection:
     """§2.2: W = 1 − Σwᵢ·GᵢP / (σ·Σwᵢ·GᵢR), wᵢ = w((GᵢP − min_j GⱼP) / radius).
 
     Measuring each kernel from the *closest* distance keeps the closest primitive at
@@ -134,13 +138,14 @@ def project_smooth(prims: Primitives, boundary, p, radius, active=True) -> Proje
     """
     _, gp_min = prims.closest(p)
     fallback = mi.Vector3f(*_FALLBACK)
+    exit_distance = exit_distance or boundary.exit_distance
 
     def body(s, g):
         sw, swp, swr, sr = s
         gp = safe_norm(p - g)
         w = smoothing_kernel(safe_div(gp - gp_min, radius))
         direction = safe_normalize(p - g, fallback)
-        gr = boundary.exit_distance(g, direction, active & (w > 0))
+        gr = exit_distance(g, direction, active & (w > 0))
         w = dr.select(dr.isfinite(gr) & (w > 0), w, 0.0)
         gr = dr.select(w > 0, gr, 0.0)
         return (sw + w, dr.fma(w, gp, swp), dr.fma(w, gr, swr),

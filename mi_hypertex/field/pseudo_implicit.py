@@ -16,7 +16,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..numerics import safe_div
+from ..numerics import finite_or, safe_div
 from .projection import PROJECTIONS, Primitives, project_closest, project_smooth
 
 PHI_AT = ("point", "boundary")
@@ -70,13 +70,19 @@ class Field:
     def skeleton(self):
         return self.primitives.skeleton
 
-    def eval(self, p, active=True) -> FieldSample:
-        """W at points ``p`` (mi.Point3f), all lanes at once."""
+    def eval(self, p, active=True, spatial_grad=False) -> FieldSample:
+        """W at points ``p`` (mi.Point3f), all lanes at once.
+
+        With ``spatial_grad`` GR is measured so that AD through W in P is exact (see
+        :meth:`Boundary.exit_distance_differentiable`); renders leave it off (derivatives
+        in the parameters do not need it)."""
+        exit_distance = (self.boundary.exit_distance_differentiable if spatial_grad
+                         else self.boundary.exit_distance)
         if self.projection == "smooth" and self.primitives.skeleton.count > 1:
             proj = project_smooth(self.primitives, self.boundary, p,
-                                  self.params["smoothing"], active)
+                                  self.params["smoothing"], active, exit_distance)
         else:  # with one primitive the smooth mean *is* the closest projection
-            proj = project_closest(self.primitives, self.boundary, p, active)
+            proj = project_closest(self.primitives, self.boundary, p, active, exit_distance)
         sigma = self.sigma(p, proj.r)
         hit = dr.isfinite(proj.gr)
         w = 1.0 - safe_div(proj.gp, sigma * dr.select(hit, proj.gr, 1.0))
@@ -90,6 +96,22 @@ class Field:
     def w(self, p, active=True):
         """Just W (mi.Float)."""
         return self.eval(p, active).w
+
+    def grad(self, p):
+        """(W, ∇W) at points ``p``: the spatial gradient by reverse-mode AD through the
+        field (closest points, the tangent-plane GR, the noise's own derivative), one
+        pass for all lanes since they are independent.  Finite everywhere: where the
+        derivative does not exist (on the skeleton, on a crease of H) a one-sided value
+        or zero is returned.  Top level only (it evaluates), not inside a symbolic loop.
+        """
+        p = mi.Point3f(dr.detach(p))
+        dr.enable_grad(p)
+        w = self.eval(p, spatial_grad=True).w
+        dr.backward_from(w)
+        g = finite_or(mi.Vector3f(dr.grad(p)))
+        w = dr.detach(w)
+        dr.eval(w, g)
+        return w, g
 
     def sigma(self, p, r):
         """σ = 1 − α/2·(Φ − 1) with Φ at P or R; exactly 1 without a perturbation."""

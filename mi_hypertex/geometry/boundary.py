@@ -12,6 +12,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..numerics import safe_div
+
 #: Analytic Mitsuba shapes that enclose a volume.
 CLOSED_ANALYTIC = ("Sphere",)
 
@@ -47,6 +49,19 @@ class Boundary:
             # (Inside symbolic loops, e.g. a render, the owner outlives the kernel.)
             dr.eval(t)
         return t
+
+    def exit_distance_differentiable(self, origin, direction, active=True):
+        """:meth:`exit_distance` whose derivative in ``origin`` and ``direction`` is that
+        of the distance to the tangent plane at the hit: t = n·(R₀ − o) / n·d with the hit
+        point R₀ and normal n held fixed, exact to first order wherever H is smooth at R.
+        Used for ∇W (normals, Newton steps); not inside renders."""
+        with dr.suspend_grad():
+            ray = mi.Ray3f(dr.detach(origin), dr.detach(direction))
+            si = self.scene.ray_intersect(ray, active)
+            r0, n = mi.Point3f(si.p), mi.Vector3f(si.n)
+            hit = si.is_valid()
+        t = safe_div(dr.dot(n, r0 - origin), dr.dot(n, direction))
+        return dr.select(hit, t, dr.inf)
 
     # -- checks at load time (numpy) -------------------------------------------------
     def describe(self) -> str:
