@@ -181,3 +181,17 @@ def test_bbox_and_container_warning():
     assert np.allclose(np.array(bb.min), -1.5) and np.allclose(np.array(bb.max), 1.5)
     with pytest.warns(UserWarning, match="clip"):
         mi_hypertex.check_scene(scene)
+
+
+@pytest.mark.parametrize("kw", [
+    dict(density=1e5, profile="hard"),                               # optically huge
+    dict(density=1e-6),                                              # nearly vacuum
+    dict(alpha=1.0, perturbation={"type": "noise", "amplitude": 1e3, "frequency": 1e4}),
+    dict(projection="smooth", smoothing=1e-8, skeleton="point 0 0 0; point 0.3 0 0"),
+    dict(profile="power", exponent=1e-3), dict(profile="power", exponent=50.0),
+    dict(skeleton="point 0.9999 0 0"),                               # almost on H
+])
+def test_extreme_parameters_stay_finite(kw):
+    img = render(ortho_scene(sphere_medium(**kw), res=8, spp=8, half_width=2.1,
+                             integrator="prbvolpath"))
+    assert np.all(np.isfinite(img)) and np.all(img >= 0)
