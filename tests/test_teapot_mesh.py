@@ -30,22 +30,12 @@ STEP = 0.01         # sampling step along skeleton segments
 
 def winding_numbers(tris: np.ndarray, pts: np.ndarray, chunk: int = 1 << 20) -> np.ndarray:
     """Generalised winding number of the triangles ``(T, 3, 3)`` at ``pts (P, 3)``
-    (Van Oosterom-Strackee solid angles): 1 inside a closed outward mesh, 0 outside."""
-    tris = np.asarray(tris, dtype=np.float64)
+    (the builder's Van Oosterom-Strackee solid angles, in float64 here): 1 inside a
+    closed outward mesh, 0 outside."""
+    from mi_hypertex.geometry.teapot import _solid_angles
     out = np.zeros(len(pts))
-    step = max(1, chunk // len(tris))
-    for s in range(0, len(pts), step):
-        q = pts[s:s + step]
-        ax, ay, az = (tris[:, 0, i] - q[:, i:i + 1] for i in range(3))
-        bx, by, bz = (tris[:, 1, i] - q[:, i:i + 1] for i in range(3))
-        cx, cy, cz = (tris[:, 2, i] - q[:, i:i + 1] for i in range(3))
-        la = np.sqrt(ax * ax + ay * ay + az * az)
-        lb = np.sqrt(bx * bx + by * by + bz * bz)
-        lc = np.sqrt(cx * cx + cy * cy + cz * cz)
-        det = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
-        den = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc
-               + (ax * cx + ay * cy + az * cz) * lb + (bx * cx + by * cy + bz * cz) * la)
-        out[s:s + step] = np.arctan2(det, den).sum(axis=1) / (2.0 * np.pi)
+    _solid_angles(np.asarray(pts, dtype=np.float64), np.asarray(tris, dtype=np.float64),
+                  out, chunk)
     return out
 
 
