@@ -17,6 +17,7 @@ import mitsuba as mi
 PLUGIN_MODULES = (
     "noise_texture",
     "medium",
+    "surface_shape",
 )
 
 _registered_for: str | None = None   # variant the plugins are currently registered for
