@@ -136,6 +136,10 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
         pts = (origin + ((blocks[:, None, :] * B + loc[None]) * h)).reshape(-1, 3)
         w = _eval_w(field, pts).reshape(len(blocks), B + 1, B + 1, B + 1)
         w[~np.isfinite(w)] = -1.0
+        # values at (or within float noise of) 0 on a node pinch two sheets into a
+        # non-manifold edge: push them off the level set (well below the cell size)
+        tiny = 1e-5 * max(lip, 1.0) * h
+        w[np.abs(w) < tiny] = tiny
         n_eval += len(pts)
         new = set()
         for b, wb in zip(todo, w):
