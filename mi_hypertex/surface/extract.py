@@ -138,7 +138,7 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
         w[~np.isfinite(w)] = -1.0
         # values at (or within float noise of) 0 on a node pinch two sheets into a
         # non-manifold edge: push them off the level set (well below the cell size)
-        tiny = 1e-5 * max(lip, 1.0) * h
+        tiny = 1e-4 * max(lip, 1.0) * h
         w[np.abs(w) < tiny] = tiny
         n_eval += len(pts)
         new = set()
