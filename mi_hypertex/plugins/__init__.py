@@ -18,6 +18,7 @@ PLUGIN_MODULES = (
     "noise_texture",
     "medium",
     "surface_shape",
+    "raymarch",
 )
 
 _registered_for: str | None = None   # variant the plugins are currently registered for
