@@ -18,6 +18,9 @@ GALLERY = {
     "fur_ball": ["--spp", "64"],
     "box_discontinuity": ["--spp", "24"],
     "teapot_disintegration": ["--spp", "16"],
+    "bumpy_ball": ["--spp", "128"],
+    "teapot_holes": ["--spp", "128"],
+    "rock": ["--spp", "128"],
 }
 
 
