@@ -13,6 +13,7 @@ from ..field.profile import PROFILES, density_profile, ramp
 from ..field.pseudo_implicit import Field, check_alpha, check_smoothing
 from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
+from ._props import choice, number
 
 NAME = "hypertexture"
 
@@ -153,27 +154,27 @@ class HypertextureMedium(mi.Medium):
         skeleton = parse_skeleton(_resolve(spec))                    # S
         check_inside(self.boundary, skeleton)
 
-        projection = _choice(props, "projection", "closest", ("closest", "smooth", "skin"))
+        projection = choice(props, NAME, "projection", "closest", ("closest", "smooth", "skin"))
         if projection == "skin":
             raise ValueError(f"{NAME}: projection 'skin' (texel skins, §2.2) is not "
                              "available yet; use 'closest' or 'smooth'")
-        smoothing = _number(props, "smoothing", 0.1)
+        smoothing = number(props, NAME, "smoothing", 0.1)
         check_smoothing(smoothing, NAME)
-        alpha = _number(props, "alpha", 0.5)
+        alpha = number(props, NAME, "alpha", 0.5)
         check_alpha(alpha, NAME)
         self.perturbation = props.get("perturbation", None)        # Φ texture or None
         if self.perturbation is not None and not isinstance(self.perturbation, mi.Texture):
             raise ValueError(f"{NAME}: 'perturbation' must be a nested texture (e.g. "
                              f"type 'noise'), got {type(self.perturbation).__name__}")
-        phi_at = _choice(props, "phi_at", "point", ("point", "boundary"))
+        phi_at = choice(props, NAME, "phi_at", "point", ("point", "boundary"))
         self.field = Field(self.boundary, skeleton, projection, smoothing,
                            _phi_function(self.perturbation), alpha, phi_at, NAME)
 
-        self.profile = _choice(props, "profile", "linear", PROFILES)
-        exponent = _number(props, "exponent", 2.0)
+        self.profile = choice(props, NAME, "profile", "linear", PROFILES)
+        exponent = number(props, NAME, "exponent", 2.0)
         if not exponent > 0 or not np.isfinite(exponent):
             raise ValueError(f"{NAME}: 'exponent' must be a positive number, got {exponent}")
-        density = _number(props, "density", 1.0)
+        density = number(props, NAME, "density", 1.0)
         if not (density >= 0 and np.isfinite(density)):
             raise ValueError(f"{NAME}: 'density' must be a finite number >= 0, got {density}")
         self.exponent = dr.opaque(mi.Float, exponent)                # JIT variable
@@ -307,20 +308,6 @@ def _resolve(spec: str) -> str:
         return spec
     resolved = str(mi.file_resolver().resolve(spec.strip()))
     return resolved if os.path.isfile(resolved) else spec
-
-
-def _number(props, key, default):
-    value = props.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{NAME}: '{key}' must be a number, got {value!r}")
-    return float(value)
-
-
-def _choice(props, key, default, allowed):
-    value = props.get(key, default)
-    if value not in allowed:
-        raise ValueError(f"{NAME}: '{key}' must be one of {', '.join(allowed)}, got {value!r}")
-    return value
 
 
 def register():

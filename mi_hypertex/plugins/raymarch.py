@@ -10,6 +10,7 @@ import numpy as np
 
 from ..geometry.boundary import ray_box
 from ..numerics import safe_normalize
+from ._props import boolean, integer, positive
 
 NAME = "hypertexture_raymarch"
 
@@ -97,12 +98,12 @@ class HypertextureRaymarch(mi.SamplingIntegrator):
         self.bsdf = _nested_bsdf(props)                  # BSDF of W = 0
         lo, hi = self.field.bbox()
         diagonal = float(np.linalg.norm(hi - lo))
-        self.step = _positive(props, "step", diagonal / 256)
-        self.tolerance = _positive(props, "tolerance", diagonal / 2048)
-        self.bisection = _int(props, "bisection", 12, 0, 64)
-        self.max_depth = _int(props, "max_depth", 3, 1, 16)
-        self.hide_emitters = _bool(props, "hide_emitters", False)
-        self.safe = _bool(props, "safe", False)
+        self.step = positive(props, NAME, "step", diagonal / 256, "length")
+        self.tolerance = positive(props, NAME, "tolerance", diagonal / 2048, "length")
+        self.bisection = integer(props, NAME, "bisection", 12, 0, 64)
+        self.max_depth = integer(props, NAME, "max_depth", 3, 1, 16)
+        self.hide_emitters = boolean(props, NAME, "hide_emitters", False)
+        self.safe = boolean(props, NAME, "safe", False)
         if self.safe:
             lipschitz_bound(medium)                      # fail now, not at render
 
@@ -331,29 +332,6 @@ def _nested_bsdf(props):
     if bsdfs:
         return bsdfs[0][1]
     return mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.5}})
-
-
-def _positive(props, key, default):
-    value = props.get(key, default) if key in props else default
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not (value > 0 and np.isfinite(value)):
-        raise ValueError(f"{NAME}: '{key}' must be a positive finite length, got {value!r}")
-    return float(value)
-
-
-def _int(props, key, default, lo, hi):
-    value = props.get(key, default) if key in props else default
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value \
-            or not lo <= value <= hi:
-        raise ValueError(f"{NAME}: '{key}' must be an integer in [{lo}, {hi}], got {value!r}")
-    return int(value)
-
-
-def _bool(props, key, default):
-    value = props.get(key, default) if key in props else default
-    if not isinstance(value, bool):
-        raise ValueError(f"{NAME}: '{key}' must be a boolean, got {value!r}")
-    return value
 
 
 def register():

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..surface.differentiable import attach_derivative, detached, has_grad, primal_snapshot
 from ..surface.extract import extract_surface
+from ._props import integer
 
 NAME = "hypertexture_surface"
 
@@ -102,8 +103,8 @@ class HypertextureSurface(mi.Mesh):
             got = "nothing" if medium is None else type(medium).__name__
             raise ValueError(f"{NAME}: 'field' must be a nested or referenced "
                              f"'hypertexture' medium, got {got}")
-        self.resolution = _int(props, "resolution", 128, 8, 1024)
-        self.refine_steps = _int(props, "refine_steps", 4, 0, 32)
+        self.resolution = integer(props, NAME, "resolution", 128, 8, 1024)
+        self.refine_steps = integer(props, NAME, "refine_steps", 4, 0, 32)
         self.field_medium = medium
         self.field = medium.field       # W (Field), as the ray-marcher exposes it
         v, f, n = self._extract()
@@ -162,14 +163,6 @@ class HypertextureSurface(mi.Mesh):
     def to_string(self):
         return (f"HypertextureSurface[vertices={self.vertex_count()}, "
                 f"faces={self.face_count()}, watertight={self.extraction.get('watertight')}]")
-
-
-def _int(props, key, default, lo, hi):
-    value = props.get(key, default) if key in props else default
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value \
-            or not lo <= value <= hi:
-        raise ValueError(f"{NAME}: '{key}' must be an integer in [{lo}, {hi}], got {value!r}")
-    return int(value)
 
 
 def register():
