@@ -17,6 +17,7 @@ import mitsuba as mi
 PLUGIN_MODULES = (
     "noise_texture",
     "medium",
+    "blend_medium",
     "surface_shape",
     "raymarch",
 )

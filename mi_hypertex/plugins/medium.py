@@ -18,7 +18,93 @@ from ._props import choice, number
 NAME = "hypertexture"
 
 
-class HypertextureMedium(mi.Medium):
+class FieldMedium(mi.Medium):
+    """What every medium over a field shares: the profile, density and albedo read from
+    the props, the majorant, the bounds and the scattering coefficients.  A subclass sets
+    ``self.field`` (an object with ``eval(p, active).w`` and ``bbox()``), then calls
+    :meth:`_parse_appearance` and :meth:`_update_bounds`."""
+
+    def _parse_appearance(self, props, owner):
+        self.profile = choice(props, owner, "profile", "linear", PROFILES)
+        exponent = number(props, owner, "exponent", 2.0)
+        if not exponent > 0 or not np.isfinite(exponent):
+            raise ValueError(f"{owner}: 'exponent' must be a positive number, got {exponent}")
+        density = number(props, owner, "density", 1.0)
+        if not (density >= 0 and np.isfinite(density)):
+            raise ValueError(f"{owner}: 'density' must be a finite number >= 0, got {density}")
+        self.exponent = dr.opaque(mi.Float, exponent)                # JIT variable
+        self.density = dr.opaque(mi.Float, density)                  # JIT variable
+
+        ramp_keys = [k for k in ("albedo_skeleton", "albedo_boundary") if k in props]
+        if ramp_keys and "albedo" in props:
+            raise ValueError(f"{owner}: give either 'albedo' or 'albedo_skeleton' + "
+                             "'albedo_boundary', not both")
+        if ramp_keys and len(ramp_keys) != 2:
+            raise ValueError(f"{owner}: an albedo ramp needs both 'albedo_skeleton' and "
+                             "'albedo_boundary'")
+        if ramp_keys:
+            self.albedo = None
+            self.albedo_skeleton = props.get_texture("albedo_skeleton")
+            self.albedo_boundary = props.get_texture("albedo_boundary")
+        else:
+            self.albedo = props.get_texture("albedo", 0.75)
+            self.albedo_skeleton = self.albedo_boundary = None
+
+    def _traverse_appearance(self, cb):
+        flags = mi.ParamFlags.Differentiable
+        cb.put("density", self.density, flags)
+        cb.put("exponent", self.exponent, flags)
+        for name in ("albedo", "albedo_skeleton", "albedo_boundary"):
+            obj = getattr(self, name)
+            if obj is not None:
+                cb.put(name, obj, flags)
+
+    def _appearance_changed(self, owner):
+        dr.make_opaque(self.density, self.exponent)
+        if float(self.density[0]) < 0:
+            raise ValueError(f"{owner}: 'density' must stay >= 0")
+
+    # -- Mitsuba interface -----------------------------------------------------------
+    def get_majorant(self, mei, active=True):
+        # Every profile is ≤ 1, so the density bounds σt everywhere (and does not depend
+        # on the position, which sample_interaction does not set here).
+        return mi.UnpolarizedSpectrum(self.density)
+
+    def intersect_aabb(self, ray):
+        return ray_box(ray.o, ray.d, *self._aabb)
+
+    def get_scattering_coefficients(self, mei, active=True):
+        sample = self.field.eval(mei.p, active)
+        sigma_t = self.density * density_profile(self.profile, sample.w, self.exponent)
+        albedo = dr.clip(self._albedo(mei, sample.w, active), 0.0, 1.0)
+        sigma_t = mi.UnpolarizedSpectrum(sigma_t)
+        sigma_n = mi.UnpolarizedSpectrum(self.density) - sigma_t
+        return albedo * sigma_t, sigma_n, sigma_t
+
+    # -- our own ----------------------------------------------------------------------
+    def bbox(self) -> mi.ScalarBoundingBox3f:
+        """Tight bounds of the region where σt can be > 0."""
+        lo, hi = self.bbox_arrays
+        return mi.ScalarBoundingBox3f(mi.ScalarPoint3f(*lo), mi.ScalarPoint3f(*hi))
+
+    def _update_bounds(self):
+        lo, hi = self.field.bbox()
+        self.bbox_arrays = (lo, hi)
+        # opaque corners: a new alpha moves the box without recompiling
+        self._aabb = (dr.opaque(mi.Point3f, [float(x) for x in lo]),
+                      dr.opaque(mi.Point3f, [float(x) for x in hi]))
+
+    def _albedo(self, mei, w, active):
+        si = dr.zeros(mi.SurfaceInteraction3f)
+        si.p = mei.p
+        si.wavelengths = mei.wavelengths
+        if self.albedo is not None:
+            return self.albedo.eval(si, active)
+        return ramp(w, self.albedo_boundary.eval(si, active),
+                    self.albedo_skeleton.eval(si, active))
+
+
+class HypertextureMedium(FieldMedium):
     r"""
     Hypertexture medium (:monosp:`hypertexture`)
     --------------------------------------------
@@ -170,49 +256,10 @@ class HypertextureMedium(mi.Medium):
         self.field = Field(self.boundary, skeleton, projection, smoothing,
                            _phi_function(self.perturbation), alpha, phi_at, NAME)
 
-        self.profile = choice(props, NAME, "profile", "linear", PROFILES)
-        exponent = number(props, NAME, "exponent", 2.0)
-        if not exponent > 0 or not np.isfinite(exponent):
-            raise ValueError(f"{NAME}: 'exponent' must be a positive number, got {exponent}")
-        density = number(props, NAME, "density", 1.0)
-        if not (density >= 0 and np.isfinite(density)):
-            raise ValueError(f"{NAME}: 'density' must be a finite number >= 0, got {density}")
-        self.exponent = dr.opaque(mi.Float, exponent)                # JIT variable
-        self.density = dr.opaque(mi.Float, density)                  # JIT variable
-
-        ramp_keys = [k for k in ("albedo_skeleton", "albedo_boundary") if k in props]
-        if ramp_keys and "albedo" in props:
-            raise ValueError(f"{NAME}: give either 'albedo' or 'albedo_skeleton' + "
-                             "'albedo_boundary', not both")
-        if ramp_keys and len(ramp_keys) != 2:
-            raise ValueError(f"{NAME}: an albedo ramp needs both 'albedo_skeleton' and "
-                             "'albedo_boundary'")
-        if ramp_keys:
-            self.albedo = None
-            self.albedo_skeleton = props.get_texture("albedo_skeleton")
-            self.albedo_boundary = props.get_texture("albedo_boundary")
-        else:
-            self.albedo = props.get_texture("albedo", 0.75)
-            self.albedo_skeleton = self.albedo_boundary = None
+        self._parse_appearance(props, NAME)
         self._update_bounds()
 
     # -- Mitsuba interface -----------------------------------------------------------
-    def get_majorant(self, mei, active=True):
-        # Every profile is ≤ 1, so the density bounds σt everywhere (and does not depend
-        # on the position, which sample_interaction does not set here).
-        return mi.UnpolarizedSpectrum(self.density)
-
-    def intersect_aabb(self, ray):
-        return ray_box(ray.o, ray.d, *self._aabb)
-
-    def get_scattering_coefficients(self, mei, active=True):
-        sample = self.field.eval(mei.p, active)
-        sigma_t = self.density * density_profile(self.profile, sample.w, self.exponent)
-        albedo = dr.clip(self._albedo(mei, sample.w, active), 0.0, 1.0)
-        sigma_t = mi.UnpolarizedSpectrum(sigma_t)
-        sigma_n = mi.UnpolarizedSpectrum(self.density) - sigma_t
-        return albedo * sigma_t, sigma_n, sigma_t
-
     def traverse(self, cb):
         flags = mi.ParamFlags.Differentiable
         cb.put("alpha", self.field.params["alpha"], flags)
@@ -246,28 +293,6 @@ class HypertextureMedium(mi.Medium):
                 f"  alpha = {float(self.field.params['alpha'][0])},\n"
                 f"  density = {float(self.density[0])},\n"
                 f"  bbox = [{lo.tolist()}, {hi.tolist()}]\n]")
-
-    # -- our own ----------------------------------------------------------------------
-    def bbox(self) -> mi.ScalarBoundingBox3f:
-        """Tight bounds of the region where σt can be > 0."""
-        lo, hi = self.bbox_arrays
-        return mi.ScalarBoundingBox3f(mi.ScalarPoint3f(*lo), mi.ScalarPoint3f(*hi))
-
-    def _update_bounds(self):
-        lo, hi = self.field.bbox()
-        self.bbox_arrays = (lo, hi)
-        # opaque corners: a new alpha moves the box without recompiling
-        self._aabb = (dr.opaque(mi.Point3f, [float(x) for x in lo]),
-                      dr.opaque(mi.Point3f, [float(x) for x in hi]))
-
-    def _albedo(self, mei, w, active):
-        si = dr.zeros(mi.SurfaceInteraction3f)
-        si.p = mei.p
-        si.wavelengths = mei.wavelengths
-        if self.albedo is not None:
-            return self.albedo.eval(si, active)
-        return ramp(w, self.albedo_boundary.eval(si, active),
-                    self.albedo_skeleton.eval(si, active))
 
 
 def _phi_function(texture):

@@ -92,7 +92,7 @@ class HypertextureRaymarch(mi.SamplingIntegrator):
         if medium is None or not hasattr(medium, "field"):
             got = "nothing" if medium is None else type(medium).__name__
             raise ValueError(f"{NAME}: 'field' must be a nested or referenced "
-                             f"'hypertexture' medium, got {got}")
+                             f"'hypertexture' or 'hypertexture_blend' medium, got {got}")
         self.field_medium = medium                       # the hypertexture medium
         self.field = medium.field                        # W (Field)
         self.bsdf = _nested_bsdf(props)                  # BSDF of W = 0
@@ -279,6 +279,10 @@ def lipschitz_bound(medium) -> float:
     does not increase it).  Other boundaries, skeletons or perturbations raise.
     """
     field = medium.field
+    if getattr(field, "members", None) is not None:
+        raise ValueError(f"{NAME}: 'safe' is not available for a blend "
+                         "('hypertexture_blend'): a Lipschitz bound of W is proved only for "
+                         "one sphere around one point; use safe=false")
     shape = field.boundary.shape
     if shape.class_name() != "Sphere":
         raise ValueError(f"{NAME}: 'safe' needs a 'sphere' boundary (a Lipschitz bound of "

@@ -34,7 +34,7 @@ class HypertextureSurface(mi.Mesh):
      * - field
        - nested or referenced medium
        - (required)
-       - A ``hypertexture`` medium; only its field (boundary, skeleton, projection,
+       - A ``hypertexture`` (or ``hypertexture_blend``) medium; only its field (boundary, skeleton, projection,
          perturbation, alpha, phi_at) is used, its density/albedo/phase are ignored.
      * - resolution
        - integer
@@ -102,7 +102,7 @@ class HypertextureSurface(mi.Mesh):
         if medium is None or not hasattr(medium, "field"):
             got = "nothing" if medium is None else type(medium).__name__
             raise ValueError(f"{NAME}: 'field' must be a nested or referenced "
-                             f"'hypertexture' medium, got {got}")
+                             f"'hypertexture' or 'hypertexture_blend' medium, got {got}")
         self.resolution = integer(props, NAME, "resolution", 128, 8, 1024)
         self.refine_steps = integer(props, NAME, "refine_steps", 4, 0, 32)
         self.field_medium = medium

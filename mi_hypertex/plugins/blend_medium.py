@@ -1,0 +1,126 @@
+"""The ``hypertexture_blend`` medium: several ``hypertexture`` objects blended into one
+(paper §2.3)."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from ..field.blend import BlendField, check_pw
+from ._props import number
+from .medium import FieldMedium, HypertextureMedium
+
+NAME = "hypertexture_blend"
+
+
+class HypertextureBlendMedium(FieldMedium):
+    r"""
+    Blended hypertextures (:monosp:`hypertexture_blend`)
+    ----------------------------------------------------
+
+    Several perturbed objects merged into one (Dischler §2.3, Fig. 7):
+
+    .. math::  W = \frac{\sum_i m_i W_i}{\sum_i m_i}, \qquad
+               m_i = \left(\frac{\sigma_i G_iR_i}{G_iP}\right)^{1/pw}, \qquad
+               \sigma_t = \text{density}\cdot\text{profile}(W)
+
+    Each member is a nested ``hypertexture`` medium (any names), with its own boundary,
+    skeleton, projection, perturbation, α and phi_at.  Only the members' *fields* are
+    used: their density, albedo, profile and phase are ignored; the blend's own
+    ``profile``, ``exponent``, ``density``, ``albedo`` (or ``albedo_skeleton`` +
+    ``albedo_boundary``, a ramp along the blended W) and nested phase apply, with the
+    meanings and defaults of ``hypertexture``.
+
+    .. list-table::
+       :header-rows: 1
+
+     * - Parameter
+       - Type
+       - Default
+       - Meaning
+     * - (nested media)
+       - ``hypertexture``
+       - (at least 2)
+       - The objects to blend.
+     * - pw
+       - float
+       - 0.5
+       - Blending exponent (> 0). pw → 0 tends to the unblended union (W → maxᵢ Wᵢ);
+         larger pw blends more smoothly and shrinks the objects. JIT variable,
+         differentiable.
+     * - profile, exponent, density, albedo, albedo_skeleton, albedo_boundary, phase
+       -
+       -
+       - As in ``hypertexture``.
+
+    The weights use σᵢGᵢRᵢ (the perturbed radius; the paper's GᵢRᵢ where σ = 1), so mᵢ
+    increases with Wᵢ.  Bounds are the union of the members' bounds (W is a convex
+    combination of the Wᵢ).  ``mi.traverse`` lists ``pw``, ``density``, ``exponent``,
+    the albedo, and each member under its name (``<name>.alpha``,
+    ``<name>.perturbation.offset``, …).  The ``hypertexture_surface`` shape accepts a
+    blend as its ``field``; ``hypertexture_raymarch`` too, but not in ``safe`` mode.
+
+    .. code-block:: xml
+
+        <medium type="hypertexture_blend" name="interior">
+            <float name="pw" value="0.5"/>
+            <float name="density" value="20"/>
+            <medium type="hypertexture" name="a">
+                <shape type="sphere" name="boundary"/>
+                <string name="skeleton" value="point 0 0 0"/>
+            </medium>
+            <medium type="hypertexture" name="b">
+                <shape type="sphere" name="boundary">
+                    <point name="center" x="1" y="0" z="0"/>
+                </shape>
+                <string name="skeleton" value="point 1 0 0"/>
+            </medium>
+        </medium>
+    """
+
+    def __init__(self, props: mi.Properties):
+        mi.Medium.__init__(self, props)
+        self.m_is_homogeneous = False
+        self.m_has_spectral_extinction = False
+        self.members = {}                               # name -> HypertextureMedium
+        for key in props.keys():
+            value = props.get(key)
+            if isinstance(value, HypertextureMedium):
+                self.members[key] = value
+            elif isinstance(value, mi.Medium):
+                raise ValueError(f"{NAME}: nested medium '{key}' must be of type "
+                                 f"'hypertexture', got {type(value).__name__}")
+        if len(self.members) < 2:
+            raise ValueError(f"{NAME}: needs at least 2 nested 'hypertexture' media to "
+                             f"blend, got {len(self.members)}")
+        pw = number(props, NAME, "pw", 0.5)
+        check_pw(pw, NAME)
+        self.field = BlendField([m.field for m in self.members.values()], pw, NAME)
+        self._parse_appearance(props, NAME)
+        self._update_bounds()
+
+    def traverse(self, cb):
+        flags = mi.ParamFlags.Differentiable
+        cb.put("pw", self.field.params["pw"], flags)
+        self._traverse_appearance(cb)
+        for name, member in self.members.items():
+            cb.put(name, member, flags)
+
+    def parameters_changed(self, keys=[]):
+        dr.make_opaque(self.field.params["pw"])
+        self._appearance_changed(NAME)
+        pw = float(self.field.params["pw"][0])
+        if not pw > 0:
+            raise ValueError(f"{NAME}: 'pw' must stay > 0, was set to {pw}")
+        self._update_bounds()           # a member's alpha may have moved its bounds
+
+    def to_string(self):
+        lo, hi = self.bbox_arrays
+        return (f"HypertextureBlendMedium[\n  members = {list(self.members)},\n"
+                f"  pw = {float(self.field.params['pw'][0])},\n  profile = {self.profile},\n"
+                f"  density = {float(self.density[0])},\n"
+                f"  bbox = [{lo.tolist()}, {hi.tolist()}]\n]")
+
+
+def register():
+    mi.register_medium(NAME, lambda props: HypertextureBlendMedium(props))
