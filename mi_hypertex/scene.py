@@ -91,6 +91,10 @@ def load_file(path: str | os.PathLike, defaults: Mapping[str, str] | None = None
         what = "is a directory, not a scene file" if os.path.isdir(path) else "not found"
         raise SceneError(f"scene file '{path}' {what}")
     kwargs = _defaults(defaults, kw)
+    if "optimize" not in kwargs and _has_python_meshes(path):
+        # Mitsuba's parser merges meshes that share a BSDF into one plain Mesh, which
+        # would drop our surfaces' fields and traversed parameters.
+        kwargs["optimize"] = False
     try:
         scene = mi.load_file(path, **kwargs)
     except (RuntimeError, ValueError, TypeError) as e:
@@ -102,6 +106,15 @@ def load_file(path: str | os.PathLike, defaults: Mapping[str, str] | None = None
     if check:
         check_scene(scene)
     return scene
+
+
+def _has_python_meshes(path: str) -> bool:
+    """Whether the XML file declares one of our Mesh plugins (``hypertexture_surface``)."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            return "hypertexture_surface" in f.read()
+    except OSError:
+        return False
 
 
 def load_dict(d: Mapping[str, Any], check: bool = True, **kw: Any) -> Any:

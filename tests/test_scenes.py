@@ -34,3 +34,16 @@ def test_default_scene_is_the_fur_ball():
     # the README's first command renders scenes/fur_ball.xml
     readme = open(os.path.join(ROOT, "README.md"), encoding="utf-8").read()
     assert "mi-hypertex render scenes/fur_ball.xml" in readme
+
+
+def test_surfaces_sharing_a_bsdf_are_not_merged(tmp_path):
+    # Mitsuba's parser merges meshes with one BSDF into a plain Mesh; load_file keeps ours.
+    surface = ('<shape type="hypertexture_surface"><integer name="resolution" value="16"/>'
+               '<ref id="m"/><medium type="hypertexture" name="field">'
+               '<shape type="sphere" name="boundary"><point name="center" x="{x}" y="0" z="0"/>'
+               '</shape><string name="skeleton" value="point {x} 0 0"/></medium></shape>')
+    path = tmp_path / "two.xml"
+    path.write_text('<scene version="3.0.0"><bsdf type="diffuse" id="m"/>'
+                    + surface.format(x=0) + surface.format(x=3) + "</scene>")
+    shapes = mi_hypertex.load_file(str(path)).shapes()
+    assert len(shapes) == 2 and all(hasattr(s, "field") for s in shapes)
