@@ -29,8 +29,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..numerics import finite_or
-from .pseudo_implicit import W_MISS
+from .pseudo_implicit import W_MISS, spatial_gradient
 
 #: GP below this length counts as "on the skeleton" in the weights.
 GP_MIN = 1e-12
@@ -101,14 +100,7 @@ class BlendField:
 
     def grad(self, p):
         """(W, ∇W) by reverse-mode AD, as :meth:`Field.grad`; top level only."""
-        p = mi.Point3f(dr.detach(p))
-        dr.enable_grad(p)
-        w = self.eval(p, spatial_grad=True).w
-        dr.backward_from(w)
-        g = finite_or(mi.Vector3f(dr.grad(p)))
-        w = dr.detach(w)
-        dr.eval(w, g)
-        return w, g
+        return spatial_gradient(self, p)
 
     def bbox(self) -> tuple[np.ndarray, np.ndarray]:
         """Union of the members' bounds: W is a convex combination of the Wᵢ, so W > 0

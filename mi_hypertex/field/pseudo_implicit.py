@@ -104,14 +104,7 @@ class Field:
         derivative does not exist (on the skeleton, on a crease of H) a one-sided value
         or zero is returned.  Top level only (it evaluates), not inside a symbolic loop.
         """
-        p = mi.Point3f(dr.detach(p))
-        dr.enable_grad(p)
-        w = self.eval(p, spatial_grad=True).w
-        dr.backward_from(w)
-        g = finite_or(mi.Vector3f(dr.grad(p)))
-        w = dr.detach(w)
-        dr.eval(w, g)
-        return w, g
+        return spatial_gradient(self, p)
 
     def sigma(self, p, r):
         """σ = 1 − α/2·(Φ − 1) with Φ at P or R; exactly 1 without a perturbation."""
@@ -140,6 +133,20 @@ class Field:
         lo = np.minimum(h_min, s * h_min - (s - 1.0) * s_max)
         hi = np.maximum(h_max, s * h_max - (s - 1.0) * s_min)
         return lo, hi
+
+
+def spatial_gradient(field, p):
+    """(W, ∇W) of any field with ``eval(p, spatial_grad=True)`` (a :class:`Field`, a
+    blend): reverse-mode AD in P, one pass for all lanes since they are independent;
+    non-finite derivatives become 0.  Evaluates, so top level only."""
+    p = mi.Point3f(dr.detach(p))
+    dr.enable_grad(p)
+    w = field.eval(p, spatial_grad=True).w
+    dr.backward_from(w)
+    g = finite_or(mi.Vector3f(dr.grad(p)))
+    w = dr.detach(w)
+    dr.eval(w, g)
+    return w, g
 
 
 def check_alpha(alpha, owner="hypertexture"):
