@@ -13,10 +13,15 @@ Reference: the ray-marcher at a very fine step (bbox diagonal / 2048, 24 bisecti
   towards random points of the central half of the box (points on the exact W = 0 surface
   that are visible from outside; not area-uniform).
 * Distances: exact → mesh is the exact point-to-triangle distance (candidate triangles:
-  those around the 8 nearest mesh vertices); mesh → exact is the first-order estimate
-  |W|/|∇W| (exact ∇W by AD) at the mesh vertices and the face centroids (the centroids
-  carry the chordal error; refined vertices sit on W = 0).  Hausdorff = max of both
-  directions, Chamfer = mean of the two directions' means.
+  those around the 8 nearest mesh vertices); mesh → exact is the distance from the mesh
+  vertices and face centroids (the centroids carry the chordal error) to the nearest
+  exact-surface sample (k-d tree).  The latter is an upper bound of the true distance,
+  too large by at most about the sampling spacing (printed: median nearest-neighbour
+  distance among the exact samples).  (A first-order |W|/|∇W| estimate is not used: W
+  jumps on the closest projection's equidistant sets, marching cubes bridges the jumps
+  with walls, and |W|/|∇W| on those walls is meaningless.)  Hausdorff = max of both
+  directions, Chamfer = mean of the two directions' means.  *Far area*: fraction of the
+  mesh area whose face centroids lie more than 5 cells from every exact sample.
 * Images: ``max_depth`` 2 (direct lighting, shadow rays through the field) for every
   method, the same spp and seed, so that camera, light and BSDF samples coincide and the
   RMSE measures geometry and shading normals, not Monte Carlo noise.
@@ -48,7 +53,7 @@ SECTION = "bench_surface_vs_raymarch"
 MESHES = os.path.join(common.ROOT, "scenes", "meshes")
 
 FULL = dict(width=64, spp=8, resolutions=(64, 128, 256, 512), steps=(64, 128, 256, 512),
-            ref_step=2048, n_exact=20000, miss_scale=2)
+            ref_step=2048, n_exact=200000, miss_scale=2)
 QUICK = dict(width=32, spp=4, resolutions=(32, 64), steps=(64, 256), ref_step=1024,
              n_exact=2000, miss_scale=1)
 
@@ -173,16 +178,15 @@ def exact_to_mesh(points, v, f):
     return best
 
 
-def mesh_to_exact(field, pts):
-    """First-order distance |W|/|∇W| at ``pts`` (∇W by AD)."""
-    out = np.empty(len(pts))
-    for s in range(0, len(pts), 1 << 20):
-        q = pts[s:s + (1 << 20)]
-        w, g = field.grad(p3(q))
-        w = np.array(w, np.float64).reshape(-1)
-        gn = np.sqrt(sum(np.array(g[k], np.float64) ** 2 for k in range(3)))
-        out[s:s + len(q)] = np.abs(w) / np.maximum(gn, 1e-6)
-    return out
+def mesh_to_exact(tree, pts):
+    """Distance from ``pts`` to the nearest exact-surface sample (an upper bound of the
+    distance to the exact surface, by at most about the sampling spacing)."""
+    return tree.query(pts)[0]
+
+
+def sample_spacing(tree):
+    """Median nearest-neighbour distance among the exact samples."""
+    return float(np.median(tree.query(tree.data, k=2)[0][:, 1]))
 
 
 def ground_t(o, d, y):
@@ -220,7 +224,11 @@ def run_scene(name, spec, cfg, log):
     h_ref = h_ref.astype(bool) & (t_ref < tg)
     samples = exact_samples(field, ref, cfg["n_exact"], rng)
     res["n_exact"] = len(samples)
-    log(f"  reference: {res['ref_s']:.1f} s, {len(samples)} exact samples, "
+    from scipy.spatial import cKDTree
+    tree = cKDTree(samples)
+    res["spacing"] = sample_spacing(tree)
+    log(f"  reference: {res['ref_s']:.1f} s, {len(samples)} exact samples "
+        f"(median spacing {res['spacing']:.4f}), "
         f"{h_ref.mean():.3f} of camera rays on the object")
 
     # (a) meshes
@@ -237,7 +245,13 @@ def run_scene(name, spec, cfg, log):
         images, secs, winfo = common.warm_and_time(scene, spp, seeds=(0,))
         e2m = exact_to_mesh(samples, v, f)
         cent = v[f].mean(axis=1)
-        m2e = np.concatenate([mesh_to_exact(field, v), mesh_to_exact(field, cent)])
+        dc = mesh_to_exact(tree, cent)
+        m2e = np.concatenate([mesh_to_exact(tree, v), dc])
+        cell = float(np.max(info["cell"]))
+        area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]],
+                                             v[f[:, 2]] - v[f[:, 0]]), axis=1)
+        far = float(area[dc > 5 * cell].sum() / area.sum())
+        hd_near = float(max(e2m.max(), m2e[m2e <= 5 * cell].max()))
         si = scene.ray_intersect(mi.Ray3f(p3(o), v3(d)))
         on = np.array(si.is_valid()) & np.array(si.shape == mi.ShapePtr(mesh))
         wrong, missed = wrong_fraction(np.array(si.t), on, t_ref, h_ref, tol)
@@ -247,8 +261,10 @@ def run_scene(name, spec, cfg, log):
                    evaluations=info["evaluations"], watertight=info["watertight"],
                    hausdorff=float(max(e2m.max(), m2e.max())),
                    chamfer=float(0.5 * (e2m.mean() + m2e.mean())),
+                   far_area=far, hausdorff_near=hd_near, h_e2m=float(e2m.max()),
+                   h_m2e=float(m2e.max()),
                    render_s=secs[0], rmse=common.rmse(images[0], ref_img), wrong=wrong,
-                   missed=missed, cell=info["cell"])
+                   missed=missed, cell=cell)
         res["mesh"].append(row)
         log(f"  mesh {r}: {row}")
         del scene, mesh, params
@@ -335,9 +351,21 @@ def report(results, cfg, info, png, quick):
          "kernels).",
          "", "Distances (scene units): exact → mesh = point-to-triangle distance from "
          f"{{n}} points of the exact surface (reference `first_hit` along random rays from "
-         "outside); mesh → exact = |W|/|∇W| (first-order, exact AD gradient) at the "
-         "vertices and face centroids.  Hausdorff = max, Chamfer = ½(mean exact→mesh + "
-         "mean mesh→exact).  Memory = vertex positions + normals (24 B/vertex) + faces "
+         "outside); mesh → exact = distance from the mesh vertices and face centroids to "
+         "the nearest of those exact samples (k-d tree).  This is an **upper bound** of "
+         "the true distance to the exact surface, too large by about the sampling spacing "
+         "(median nearest-neighbour distance among the samples, listed per scene) for a "
+         "typical point, but by up to the largest gap between samples (a few times that: "
+         "crevices seen from few rays) for the max, so at fine resolutions the max "
+         "mesh → exact (~0.03–0.04 here) is a sampling floor, not mesh error — read the "
+         "max exact → mesh column (exact, falls with resolution) for convergence; it also counts mesh "
+         "parts that face no exact sample (surface not visible from outside) as far.  "
+         "(The earlier first-order |W|/|∇W| estimate was dropped: W jumps on the closest "
+         "projection's equidistant sets, marching cubes bridges the jumps with walls, and "
+         "|W|/|∇W| there is meaningless.)  Hausdorff = max, Chamfer = ½(mean exact→mesh + "
+         "mean mesh→exact).  *Far area* = fraction of mesh area whose face centroids are "
+         "more than 5 cells from every exact sample (walls bridging W's jumps, or hidden "
+         "surface); *Hausdorff ≤5 cells* = Hausdorff without those far mesh points.  Memory = vertex positions + normals (24 B/vertex) + faces "
          "(12 B/face); dense = a float32 W grid of the same resolution over the padded "
          "box.  *Wrong rays*: fraction of camera rays (pixel centres, "
          f"{cfg['miss_scale']}× finer grid) whose first hit is missed, spurious, or more "
@@ -349,18 +377,21 @@ def report(results, cfg, info, png, quick):
         nm = len(res["mesh"])
         L += [f"### {res['name']}", "",
               f"bbox diagonal {res['diag']:.3f}, tol {res['tol']:.4f}, "
-              f"{res['n_exact']} exact samples, reference render {res['ref_s']:.1f} s.", "",
+              f"{res['n_exact']} exact samples (median spacing {res['spacing']:.4f}), "
+              f"reference render {res['ref_s']:.1f} s.", "",
               "(a) mesh (`hypertexture_surface`, default resolution 128, refine_steps 4):", ""]
         rows = []
         for i, m in enumerate(res["mesh"]):
             rows.append([m["resolution"] if m["resolution"] != 128 else "128 (default)",
                          m["extract_s"], m["triangles"], m["bytes"] / 2 ** 20,
-                         m["dense_bytes"] / 2 ** 20, m["hausdorff"], m["chamfer"],
+                         m["dense_bytes"] / 2 ** 20, m["cell"], m["hausdorff"], m["h_e2m"],
+                         m["h_m2e"], m["chamfer"],
+                         m["far_area"], m["hausdorff_near"],
                          m["render_s"], m["rmse"], m["wrong"], m["missed"],
                          "yes" if m["watertight"] else "no", "yes" if i in front else "no"])
         L.append(common.markdown_table(
             ["resolution", "extract s", "triangles", "mesh MiB", "dense grid MiB",
-             "Hausdorff", "Chamfer", "render s", "image RMSE", "wrong rays", "missed",
+             "cell", "Hausdorff", "max exact→mesh", "max mesh→exact", "Chamfer", "far area", "Hausdorff ≤5 cells", "render s", "image RMSE", "wrong rays", "missed",
              "watertight", "on front"], rows))
         L += ["", "(b) ray-marcher (`hypertexture_raymarch`, default step diagonal/256):", ""]
         rows = []
