@@ -56,10 +56,19 @@ class Primitives:
         self.skeleton = skeleton
         arrays = {"point": skeleton.points[:, None, :], "segment": skeleton.segments,
                   "triangle": skeleton.triangles}
-        # kind -> tuple of mi.Point3f (one per vertex of the primitive), width = count
-        self.verts = {kind: tuple(to_points(a[:, k]) for k in range(a.shape[1]))
-                      for kind, a in arrays.items() if len(a)}
         self.counts = {kind: len(a) for kind, a in arrays.items() if len(a)}
+        # Up to UNROLL primitives of a kind: one tuple of opaque width-1 vertices per
+        # primitive, unrolled into the kernel; beyond: wide arrays for a symbolic loop.
+        self.unrolled = {}  # kind -> [tuple of mi.Point3f (width 1)]
+        self.verts = {}     # kind -> tuple of mi.Point3f (width = count), one per vertex
+        for kind, n in self.counts.items():
+            a = arrays[kind]
+            if n <= UNROLL:
+                self.unrolled[kind] = [
+                    tuple(dr.opaque(mi.Point3f, [float(x) for x in v]) for v in prim)
+                    for prim in a]
+            else:
+                self.verts[kind] = tuple(to_points(a[:, k]) for k in range(a.shape[1]))
 
     def fold(self, p, state: tuple, body) -> tuple:
         """state ← body(state, Gᵢ) for every primitive i, with Gᵢ the projection of p.
@@ -68,17 +77,17 @@ class Primitives:
         read from opaque width-1 variables, so moving the skeleton does not recompile);
         beyond that a symbolic loop gathers them, and the kernel stays small.
         """
-        for kind, verts in self.verts.items():
-            project, n = _PROJECT[kind], self.counts[kind]
-            if n <= UNROLL:
-                for prim in self._unrolled(kind):
+        for kind, n in self.counts.items():
+            project = _PROJECT[kind]
+            if kind in self.unrolled:
+                for prim in self.unrolled[kind]:
                     state = tuple(body(state, project(p, *prim)))
                 continue
 
             def cond(i, *s):
                 return i < n
 
-            def step(i, *s, verts=verts, project=project):
+            def step(i, *s, verts=self.verts[kind], project=project):
                 g = project(p, *(dr.gather(mi.Point3f, v, i) for v in verts))
                 return (i + 1, *body(s, g))
 
@@ -87,17 +96,6 @@ class Primitives:
                                       label=f"hypertexture_{kind}s", max_iterations=n)
             state = tuple(state)
         return state
-
-    def _unrolled(self, kind):
-        """Per-primitive opaque width-1 vertices of a kind (cached)."""
-        cache = self.__dict__.setdefault("_unrolled_cache", {})
-        if kind not in cache:
-            arrays = {"point": self.skeleton.points[:, None, :],
-                      "segment": self.skeleton.segments,
-                      "triangle": self.skeleton.triangles}[kind]
-            cache[kind] = [tuple(dr.opaque(mi.Point3f, [float(x) for x in v]) for v in prim)
-                           for prim in arrays]
-        return cache[kind]
 
     def closest(self, p):
         """(G, GP): the closest point of the whole skeleton and its distance."""

@@ -39,16 +39,12 @@ class Boundary:
     # -- ray queries (Dr.Jit, all lanes at once) -------------------------------------
     def exit_distance(self, origin, direction, active=True):
         """Distance from ``origin`` to the first hit of H along unit ``direction``;
-        ``inf`` on lanes where the ray misses."""
+        ``inf`` on lanes where the ray misses.  The pending kernel holds a raw pointer
+        to the private scene: keep this Boundary alive until the result is evaluated
+        (:meth:`Field.eval` evaluates at top level for its callers)."""
         ray = mi.Ray3f(origin, direction)
         pi = self.scene.ray_intersect_preliminary(ray, coherent=False, active=active)
-        t = dr.select(pi.is_valid(), pi.t, dr.inf)
-        if not dr.flag(dr.JitFlag.SymbolicScope):
-            # A pending kernel holds a raw pointer to the private scene: evaluate now, or
-            # a caller that drops this Boundary before evaluating would crash the process.
-            # (Inside symbolic loops, e.g. a render, the owner outlives the kernel.)
-            dr.eval(t)
-        return t
+        return dr.select(pi.is_valid(), pi.t, dr.inf)
 
     def exit_distance_differentiable(self, origin, direction, active=True):
         """:meth:`exit_distance` whose derivative in ``origin`` and ``direction`` is that
@@ -122,8 +118,8 @@ class Boundary:
         dirs = rng.normal(size=(count, 3))
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         best = np.full(len(pts), np.inf)
+        o = to_points(pts)
         for d in dirs:
-            o = to_points(pts)
             t = self.exit_distance(o, mi.Vector3f(*(float(x) for x in d)))
             best = np.minimum(best, np.array(t, dtype=np.float64))
         return best
