@@ -1,5 +1,5 @@
-"""The ``mi-hypertex`` command line: ``render`` and ``info`` (later: animate, fit, bench,
-preview).
+"""The ``mi-hypertex`` command line: ``render`` and ``info`` here, the other sub-commands
+in :mod:`mi_hypertex.commands`.
 
 Every user error (missing file, bad ``-D``, a scene Mitsuba or one of our plugins
 rejects) prints ``mi-hypertex: error: <message>`` on stderr and exits with status 2;
@@ -241,6 +241,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("info", parents=[common], help="versions, LLVM, variant, plugins")
     p.set_defaults(func=_cmd_info)
+
+    import importlib
+
+    from . import commands
+    for name in commands.COMMANDS:
+        importlib.import_module(f"{commands.__name__}.{name}").add_parser(sub, common)
     return parser
 
 
