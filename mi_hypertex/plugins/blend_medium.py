@@ -48,7 +48,8 @@ class HypertextureBlendMedium(FieldMedium):
        - Blending exponent (> 0). pw → 0 tends to the unblended union (W → maxᵢ Wᵢ);
          larger pw blends more smoothly and shrinks the objects. JIT variable,
          differentiable.
-     * - profile, exponent, density, albedo, albedo_skeleton, albedo_boundary, phase
+     * - profile, exponent, density, albedo, albedo_skeleton, albedo_boundary, phase,
+         majorant_resolution
        -
        -
        - As in ``hypertexture``.

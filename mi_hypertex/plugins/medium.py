@@ -9,13 +9,17 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..field.majorant import MAX_RESOLUTION, build_majorant_grid, fingerprint
 from ..field.profile import PROFILES, density_profile, ramp
 from ..field.pseudo_implicit import Field, check_alpha, check_smoothing
 from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
-from ._props import choice, number
+from ._props import choice, integer, number
 
 NAME = "hypertexture"
+
+#: Default ``majorant_resolution`` (cells along the longest axis of the bounds).
+MAJORANT_RESOLUTION = 32
 
 
 class FieldMedium(mi.Medium):
@@ -25,6 +29,7 @@ class FieldMedium(mi.Medium):
     :meth:`_parse_appearance` and :meth:`_update_bounds`."""
 
     def _parse_appearance(self, props, owner):
+        self._parse_majorant(props, owner)
         self.profile = choice(props, owner, "profile", "linear", PROFILES)
         exponent = number(props, owner, "exponent", 2.0)
         if not exponent > 0 or not np.isfinite(exponent):
@@ -93,6 +98,35 @@ class FieldMedium(mi.Medium):
         # opaque corners: a new alpha moves the box without recompiling
         self._aabb = (dr.opaque(mi.Point3f, [float(x) for x in lo]),
                       dr.opaque(mi.Point3f, [float(x) for x in hi]))
+
+    # -- majorant grid (issue 6 §3) ----------------------------------------------------
+    def _parse_majorant(self, props, owner):
+        self.majorant_resolution = integer(props, owner, "majorant_resolution",
+                                           MAJORANT_RESOLUTION, 0, MAX_RESOLUTION)
+        self._majorant = None               # (fingerprint, MajorantGrid), built lazily
+
+    def majorant_grid(self):
+        """The :class:`~mi_hypertex.field.majorant.MajorantGrid` of proved per-cell upper
+        bounds of σt (None when ``majorant_resolution`` is 0).  Built on first use and
+        rebuilt whenever a parameter σt depends on has changed since (density, exponent,
+        alpha, smoothing, pw, the noise's parameters, the resolution).  Call it at top
+        level, before an integrator's loops."""
+        if not self.majorant_resolution:
+            return None
+        key = (self.majorant_resolution, float(self.density[0]), float(self.exponent[0]),
+               fingerprint(self.field, self._noise_of))
+        if self._majorant is None or self._majorant[0] != key:
+            grid = build_majorant_grid(self.field, self.majorant_resolution, self.density,
+                                       self.profile, self.exponent, self._noise_of)
+            self._majorant = (key, grid)
+        return self._majorant[1]
+
+    def _noise_of(self, field):
+        """The SolidNoise (proved Lipschitz bound) perturbing ``field``, if any."""
+        for medium in (self, *getattr(self, "members", {}).values()):
+            if medium.field is field:
+                return getattr(getattr(medium, "perturbation", None), "noise", None)
+        return None
 
     def _albedo(self, mei, w, active):
         si = dr.zeros(mi.SurfaceInteraction3f)
@@ -175,6 +209,12 @@ class HypertextureMedium(FieldMedium):
        - float
        - 1.0
        - σt scale (per unit length, ≥ 0); also the majorant. JIT variable, differentiable.
+     * - majorant_resolution
+       - integer
+       - 32
+       - Cells along the longest axis of :meth:`bbox` of the majorant grid
+         (:meth:`majorant_grid`: proved per-cell upper bounds of σt for our own
+         integrator's tracking), in [0, 256]; 0 = none (one global majorant).
      * - albedo
        - rgb, float or texture
        - 0.75

@@ -1,0 +1,14 @@
+"""Majorant grids (issue 6 §3): coarse grids of proved per-cell upper bounds of σt for the
+field media, traversed with ``drjit.dda`` so delta/ratio tracking takes long steps
+through empty space.  The proofs are in :mod:`._bounds`, the grid and its traversal in
+:mod:`._grid`, the empirical check in :mod:`._verify`."""
+
+from ._bounds import W_MARGIN as W_MARGIN
+from ._bounds import PHI_MARGIN as PHI_MARGIN
+from ._bounds import fingerprint as fingerprint
+from ._grid import BUDGET as BUDGET
+from ._grid import MAX_RESOLUTION as MAX_RESOLUTION
+from ._grid import MajorantGrid as MajorantGrid
+from ._grid import build_majorant_grid as build_majorant_grid
+from ._verify import MajorantCheck as MajorantCheck
+from ._verify import verify_majorant as verify_majorant

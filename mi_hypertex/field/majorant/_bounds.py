@@ -1,0 +1,229 @@
+r"""Proved upper bounds of W over axis-aligned boxes (the majorant grid's maths).
+
+For a box B with centre c and half-diagonal h, :func:`w_upper` returns W⁺(B) with
+W(P) ≤ W⁺(B) for every P ∈ B, from the structure of
+
+    W = 1 − GP / (σ·GR),   σ = 1 + α/2·(1 − Φ),   Φ ∈ [−v, v] (v = min(1, |amplitude|))
+
+(paper §2.1; :mod:`..pseudo_implicit`).  Since GP ≥ 0, GR > 0 and σ ≥ 1,
+
+    W ≤ 1 − GP⁻ / (σ⁺·GR⁺)   whenever  GP ≥ GP⁻ ≥ 0,  σ ≤ σ⁺,  GR ≤ GR⁺   on B.
+
+The three bounds, each proved for every projection and ``phi_at`` the field supports:
+
+GP⁻ (distance to the skeleton).  ``closest``: GP = d_S(P), the distance from P to S.
+``smooth``: GP = Σwᵢ·GᵢP/Σwᵢ with wᵢ ≥ 0 is a mean of distances to primitives, each ≥
+d_S(P).  So GP ≥ d_S(P) for both.  A skeleton of points gives the exact distance from
+the box to the nearest point (|max(lo − G, 0, G − hi)|); otherwise d_S is 1-Lipschitz,
+so d_S(P) ≥ d_S(c) − h.
+
+GR⁺ (distance to the boundary).  R lies on H and G on S (``closest``), so GR ≤
+max{|r − g| : g ∈ S, r ∈ H}; ``smooth`` averages such distances.  |r − g| is convex in
+g and r, so its maximum over S (a union of points, segments, triangles) and over H (in
+its convex hull) is reached at vertices: mesh vertices of H, or for a round sphere
+(centre C, radius ρ) |C − g| + ρ, or the corners of H's box for other shapes.
+For a sphere H and one point skeleton G, |C − G| = e < ρ, R is the exit of the ray from
+G along u = (P − G)/GP: GR = g(u) = s + √(s² + ρ² − e²), s = u·(C − G), and along the
+unit sphere of directions |∂g/∂u| ≤ T = (ρ + e)e/√(ρ² − e²), |∂R/∂u| ≤ K = √(T² + (ρ + e)²)
+(R = G + g(u)·u with u ⊥ ∂u).  Every P ∈ B ⊂ ball(c, h) sees G under a direction within
+θ = asin(h/|c − G|) of u_c (θ = π when |c − G| ≤ h), so GR ≤ min(ρ + e, g(u_c) + T·θ).
+
+σ⁺ (perturbation).  σ ≤ 1 + α/2·(1 − Φ⁻) for any lower bound Φ⁻ of Φ on B:
+- no perturbation: σ = 1;
+- always: Φ ≥ −v (the noise's ``value_bound``; −1 for any other texture, clamped);
+- ``phi_at='point'`` with our noise (proved Lipschitz constant L of Φ, ``lipschitz_bound``):
+  Φ(P) ≥ Φ(c) − L·h;
+- ``phi_at='boundary'``, sphere H and one point skeleton: Φ(R(u)) ≥ Φ(R(u_c)) − L·K·θ;
+- other ``phi_at='boundary'`` cases (R jumps across equidistant regions of S or across a
+  non-convex H): only Φ ≥ −v.
+
+Blends (§2.3): W = Σmᵢ·Wᵢ/Σmᵢ with mᵢ ≥ 0 over the members whose ray hit (W_MISS = −1
+elsewhere) is a convex combination, so W ≤ maxᵢ W⁺ᵢ(B).
+
+Float32 rounding: W⁺ is raised by :data:`W_MARGIN` and Φ⁻ lowered by :data:`PHI_MARGIN`;
+they cover the rounding of GP, GR and σ and a float32 noise lattice of up to ~10³ cells
+of coordinate magnitude (the medium evaluates the same code at the same points).
+"""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ...numerics import safe_div, safe_normalize
+
+#: Absolute margin added to W⁺ (W ∈ (−∞, 1]; covers float32 rounding of W's terms).
+W_MARGIN = 1e-4
+#: Absolute margin subtracted from Φ⁻ (rounding of the noise and of R).
+PHI_MARGIN = 1e-3
+
+
+class FieldBound:
+    """The scalar constants of the bounds for one :class:`Field`, read from its current
+    parameters (opaque JIT scalars, so new values never recompile the build kernel)."""
+
+    def __init__(self, field, noise):
+        self.field = field
+        skel = field.skeleton
+        self.points_only = len(skel.points) == skel.count
+        self.sphere = _round_sphere(field.boundary.shape)         # (C, ρ) or None
+        one_point = skel.count == 1 and len(skel.points) == 1
+        self.sphere_point = self.sphere is not None and one_point  # GR = g(u) exactly
+        if self.sphere_point:
+            c, rho = self.sphere
+            g = skel.points[0]
+            e = float(np.linalg.norm(c - g))
+            t = (rho + e) * e / math.sqrt(max(rho * rho - e * e, 1e-30))
+            self.geometry = {"G": _point(g), "CG": _vector(c - g), "rho": _opaque(rho),
+                             "e": _opaque(e), "rho2_e2": _opaque(rho * rho - e * e),
+                             "T": _opaque(t), "K": _opaque(math.hypot(t, rho + e))}
+        self.gr_max = _opaque(_gr_max(field.boundary, skel, self.sphere) * (1.0 + 1e-5))
+
+        # how Φ is bounded (a Python choice: it decides which code is traced)
+        if field.perturbation is None:
+            self.phi_mode = "none"
+        elif noise is None:
+            self.phi_mode = "range"                  # a foreign texture: Φ ∈ [−1, 1]
+        elif field.phi_at == "point":
+            self.phi_mode = "point"
+        elif self.sphere_point:
+            self.phi_mode = "boundary_sphere"
+        else:
+            self.phi_mode = "range"
+        v = 1.0 if noise is None else noise.value_bound()
+        self.phi_floor = _opaque(-v)
+        self.lipschitz = _opaque(noise.lipschitz_bound() if noise is not None else 0.0)
+
+    def w_upper(self, lo, hi):
+        """W⁺ over the boxes [lo, hi] (mi.Point3f per lane)."""
+        field = self.field
+        c = 0.5 * (lo + hi)
+        h = 0.5 * dr.norm(hi - lo)
+        gp_lo = self._gp_lower(c, lo, hi, h)
+        gr_hi = mi.Float(self.gr_max)
+        theta = None
+        if self.sphere_point:
+            geo = self.geometry
+            to_c = c - geo["G"]
+            dist = dr.norm(to_c)
+            u = safe_normalize(to_c, mi.Vector3f(0.0, 0.0, 1.0))
+            theta = dr.select(dist > h, dr.asin(dr.minimum(safe_div(h, dist), 1.0)), dr.pi)
+            s = dr.dot(u, geo["CG"])
+            g = s + dr.safe_sqrt(s * s + geo["rho2_e2"])
+            gr_hi = dr.minimum(geo["rho"] + geo["e"], g + geo["T"] * theta)
+        sigma_hi = mi.Float(1.0)
+        if self.phi_mode != "none":
+            phi_lo = mi.Float(self.phi_floor)
+            if self.phi_mode == "point":
+                phi = dr.clip(field.perturbation(c), -1.0, 1.0)
+                phi_lo = dr.maximum(phi_lo, phi - self.lipschitz * h - PHI_MARGIN)
+            elif self.phi_mode == "boundary_sphere":
+                r = geo["G"] + u * g
+                phi = dr.clip(field.perturbation(r), -1.0, 1.0)
+                spread = self.lipschitz * geo["K"] * theta
+                phi_lo = dr.maximum(phi_lo, phi - spread - PHI_MARGIN)
+            sigma_hi = 1.0 + 0.5 * field.params["alpha"] * (1.0 - phi_lo)
+        w = 1.0 - safe_div(gp_lo, sigma_hi * gr_hi)
+        return dr.minimum(w + W_MARGIN, 1.0 + W_MARGIN)
+
+    def _gp_lower(self, c, lo, hi, h):
+        prims = self.field.primitives
+        if self.points_only:
+            # exact distance from the box to the nearest skeleton point
+            def body(state, g):
+                (best,) = state
+                gap = dr.maximum(dr.maximum(lo - g, g - hi), 0.0)
+                return (dr.minimum(best, dr.squared_norm(gap)),)
+            (d2,) = prims.fold(c, (mi.Float(dr.inf),), body)
+            return dr.safe_sqrt(d2)
+        _, d = prims.closest(c)             # d_S is 1-Lipschitz
+        return dr.maximum(d - h, 0.0)
+
+    def fingerprint(self) -> tuple:
+        return _values(self.field.params)
+
+
+def bounds_for(field, noise_of) -> list:
+    """:class:`FieldBound` of every object whose W bounds ``field`` (a Field, or the
+    members of a blend); ``noise_of(member) -> SolidNoise | None``."""
+    members = getattr(field, "members", None)
+    return [FieldBound(f, noise_of(f)) for f in (members if members is not None else [field])]
+
+
+def w_upper(bounds: list, lo, hi):
+    """W⁺ of a field (one bound) or of a blend (the max over its members)."""
+    w = bounds[0].w_upper(lo, hi)
+    for b in bounds[1:]:
+        w = dr.maximum(w, b.w_upper(lo, hi))
+    return w
+
+
+def fingerprint(field, noise_of) -> tuple:
+    """Every continuous parameter W depends on, as Python floats: a changed value means
+    a stale grid (whether it was changed through ``mi.traverse`` or directly)."""
+    out = list(_values(field.params))
+    for f in getattr(field, "members", None) or [field]:
+        if f is not field:
+            out += _values(f.params)
+        noise = noise_of(f)
+        if noise is not None:
+            out += _values(noise.params) + [int(noise.seed[0])]
+    return tuple(out)
+
+
+# -- helpers -----------------------------------------------------------------------------
+def _values(params) -> list:
+    out = []
+    for key in sorted(params):
+        out += [float(x) for x in np.ravel(np.array(params[key]))]
+    return out
+
+
+def _opaque(x: float):
+    return dr.opaque(mi.Float, float(x))
+
+
+def _point(a):
+    return dr.opaque(mi.Point3f, [float(x) for x in a])
+
+
+def _vector(a):
+    return dr.opaque(mi.Vector3f, [float(x) for x in a])
+
+
+def _round_sphere(shape):
+    """(centre, radius) of a ``sphere`` shape whose to_world is a similarity, else None."""
+    if shape.class_name() != "Sphere":
+        return None
+    m = np.array(mi.traverse(shape)["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+    a = m[:3, :3]
+    gram = a.T @ a
+    rho2 = float(gram[0, 0])
+    if not np.allclose(gram, rho2 * np.eye(3), rtol=1e-5, atol=1e-9 * rho2):
+        return None
+    return m[:3, 3].copy(), math.sqrt(rho2)
+
+
+def _gr_max(boundary, skeleton, sphere) -> float:
+    """max |r − g| over r ∈ H, g ∈ S, reached at vertices (convexity)."""
+    verts = skeleton.vertices()
+    if sphere is not None:
+        c, rho = sphere
+        return float(np.max(np.linalg.norm(verts - c, axis=1)) + rho)
+    arrays = boundary.mesh_arrays()
+    if arrays is not None:
+        h = arrays[0]
+    else:
+        lo, hi = boundary.bbox_min, boundary.bbox_max
+        h = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                      for z in (lo[2], hi[2])])
+    best = 0.0
+    step = max(1, (1 << 20) // max(len(verts), 1))  # bounded memory for large meshes
+    for start in range(0, len(h), step):
+        chunk = h[start:start + step]
+        d2 = np.max(np.sum((chunk[:, None, :] - verts[None, :, :]) ** 2, axis=-1))
+        best = max(best, float(d2))
+    return math.sqrt(best)

@@ -1,0 +1,192 @@
+r"""The majorant grid: per-cell proved upper bounds μ̄ of σt, and tracking through it.
+
+Build (:func:`build_majorant_grid`): the field's bounding box (:meth:`Field.bbox`, the
+proved support of W > 0) is cut into cells, ``resolution`` along its longest axis; each
+cell into k³ sub-boxes (k from a fixed evaluation budget, so a coarse grid still bounds
+the noise finely); :func:`._bounds.w_upper` bounds W on every sub-box in one Dr.Jit
+kernel over all of them, a block max gives the cell's W⁺ and, every profile being
+non-decreasing in W, μ̄ = density·profile(W⁺) ≥ σt on the whole cell.  Outside the box
+σt = 0 and so is the grid.
+
+Traversal (:meth:`MajorantGrid.sample_distance`, :meth:`MajorantGrid.optical_depth`):
+``drjit.dda`` walks the cells a ray segment crosses; μ̄ is constant per cell, so the
+optical depth ∫μ̄ ds is a sum of μ̄ᵢ·Δsᵢ and the free-flight distance for a target
+depth τ is found in closed form inside the cell where the sum passes τ.
+"""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+from drjit.dda import dda
+import mitsuba as mi
+import numpy as np
+
+from ..profile import density_profile
+from ._bounds import bounds_for, w_upper
+
+#: Sub-box evaluations one build may spend (cells × k³): about 0.1–0.5 s on 2 CPU cores.
+BUDGET = 1 << 23
+#: Most sub-boxes per cell axis.
+MAX_SUBDIVISION = 16
+#: Largest ``resolution`` accepted.
+MAX_RESOLUTION = 256
+#: Relative margin on μ̄ (rounding of the profile, e.g. exp(e·log W) of ``power``).
+REL_MARGIN = 1e-4
+
+
+def build_majorant_grid(field, resolution: int, density, profile: str, exponent=None,
+                        noise_of=None, budget: int = BUDGET) -> "MajorantGrid":
+    """A :class:`MajorantGrid` of ``field`` (a Field or a BlendField) with σt =
+    density·profile(W).  ``noise_of(field) -> SolidNoise | None`` gives the noise of a
+    field's perturbation when it has a proved Lipschitz bound (else Φ is only bounded by
+    [−1, 1]).  Top level only: it evaluates."""
+    if isinstance(resolution, bool) or not isinstance(resolution, int) \
+            or not 1 <= resolution <= MAX_RESOLUTION:
+        raise ValueError(f"majorant grid: 'resolution' must be an integer in "
+                         f"[1, {MAX_RESOLUTION}], got {resolution!r}")
+    if dr.flag(dr.JitFlag.SymbolicScope):
+        raise RuntimeError("majorant grid: cannot be built inside a symbolic loop or call; "
+                           "call medium.majorant_grid() before the integrator's loop")
+    noise_of = noise_of or (lambda f: None)
+    lo, hi = (np.asarray(a, dtype=np.float64) for a in field.bbox())
+    ext = np.maximum(hi - lo, 1e-12)
+    n = [max(1, math.ceil(resolution * e / ext.max() - 1e-6)) for e in ext]
+    cells = n[0] * n[1] * n[2]
+    k = int(max(1, min(MAX_SUBDIVISION, math.floor((budget / cells) ** (1 / 3) + 1e-9))))
+    k3 = k ** 3
+    bounds = bounds_for(field, noise_of)
+    with dr.suspend_grad():
+        i = dr.arange(mi.UInt32, cells * k3)
+        cell, sub = i // k3, i % k3
+        nx, ny = dr.opaque(mi.UInt32, n[0]), dr.opaque(mi.UInt32, n[1])
+        ix, rest = cell % nx, cell // nx
+        iy, iz = rest % ny, rest // ny
+        sx, sy, sz = sub % k, (sub // k) % k, sub // (k * k)
+        h = dr.opaque(mi.Vector3f, [float(x) for x in ext / (np.array(n) * k)])
+        corner = mi.Vector3f(mi.Float(ix * k + sx), mi.Float(iy * k + sy),
+                             mi.Float(iz * k + sz))
+        lo_s = dr.opaque(mi.Point3f, [float(x) for x in lo]) + corner * h
+        pad = 1e-4 * h                       # sub-boxes overlap by rounding's width
+        w = w_upper(bounds, lo_s - pad, lo_s + h + pad)
+        if k3 > 1:
+            w = dr.block_reduce(dr.ReduceOp.Max, w, k3)
+        mu = mi.Float(dr.detach(density)) * density_profile(profile, w, dr.detach(exponent)
+                                                            if exponent is not None else None)
+        mu = dr.maximum(mu * (1.0 + REL_MARGIN), 0.0)
+        dr.eval(mu)
+    return MajorantGrid(mi.TensorXf(mu, shape=(n[2], n[1], n[0])), lo, hi, k)
+
+
+class MajorantGrid:
+    r"""Piecewise-constant upper bounds μ̄ ≥ σt on a regular grid over a medium's bounds.
+
+    - :attr:`values`: mi.TensorXf of shape (nz, ny, nx) (Dr.Jit's texture/DDA order:
+      cell (ix, iy, iz) is ``values[iz, iy, ix]``, flat index (iz·ny + iy)·nx + ix);
+    - :attr:`bbox_min`, :attr:`bbox_max`: the world-space box (opaque mi.Point3f), cut
+      into nx × ny × nz equal cells; μ̄ = 0 outside it;
+    - :attr:`resolution` (nx, ny, nz), :attr:`subdivision` (k: sub-boxes per cell axis
+      the bounds were evaluated on).
+
+    Usage inside an integrator (the grid is built at top level, before any loop)::
+
+        grid = medium.majorant_grid()                 # None when disabled
+        tau = -dr.log(1 - sampler.next_1d())
+        t, mu_bar, collided = grid.sample_distance(ray.o, ray.d, mint, maxt, tau, active)
+        # collided: a tentative collision at ray(t), accept with σt(ray(t)) / mu_bar
+    """
+
+    def __init__(self, values, bbox_min, bbox_max, subdivision=1):
+        self.values = values                                   # TensorXf (nz, ny, nx)
+        nz, ny, nx = values.shape
+        self.resolution = (nx, ny, nz)                         # cells per axis, XYZ
+        self.subdivision = subdivision                         # sub-boxes per cell axis
+        self.bbox_arrays = (np.array(bbox_min, dtype=np.float64),
+                            np.array(bbox_max, dtype=np.float64))
+        lo, hi = self.bbox_arrays
+        self.bbox_min = dr.opaque(mi.Point3f, [float(x) for x in lo])   # world box
+        self.bbox_max = dr.opaque(mi.Point3f, [float(x) for x in hi])
+        size = (hi - lo) / np.array(self.resolution)
+        self._cell = dr.opaque(mi.Vector3f, [float(x) for x in size])   # cell size
+        self._inv_cell = dr.opaque(mi.Vector3f, [float(x) for x in 1.0 / size])
+        self._res = dr.opaque(dr.uint32_array_t(mi.Vector3f), [nz, ny, nx])  # ZYX
+        self._nx, self._ny = dr.opaque(mi.UInt32, nx), dr.opaque(mi.UInt32, ny)
+        self._max = float(dr.max(values.array, axis=None)[0]) if values.array.index else \
+            float(np.max(np.array(values.array)))
+
+    # -- queries ---------------------------------------------------------------------
+    def max_value(self) -> float:
+        """The largest μ̄: a global majorant, never above the medium's ``density``."""
+        return self._max
+
+    def lookup(self, p, active=True):
+        """μ̄ at world points ``p`` (mi.Float), 0 outside the box."""
+        with dr.suspend_grad():
+            p = mi.Point3f(dr.detach(p))
+            inside = mi.Bool(active) & dr.all((p >= self.bbox_min) & (p <= self.bbox_max))
+            rel = (p - self.bbox_min) * self._inv_cell
+            top = mi.Vector3i(self.resolution) - 1
+            idx = dr.clip(mi.Vector3i(dr.floor(rel)), 0, top)
+            flat = mi.UInt32((idx.z * self._ny + idx.y) * self._nx + idx.x)
+            return dr.select(inside, dr.gather(mi.Float, self.values.array, flat, inside), 0.0)
+
+    def sample_distance(self, o, d, mint, maxt, tau, active=True):
+        """(t, μ̄, collided): the first t ≥ ``mint`` with ∫_mint^t μ̄(o + s·d)·|d| ds = τ,
+        μ̄ there, and whether that t is ≤ ``maxt``.  Where the depth over [mint, maxt]
+        stays below τ: t = maxt, μ̄ = 0, collided = False.  ``d`` need not be unit; t is
+        the ray parameter.  Works at top level and inside symbolic loops, gradients
+        suspended."""
+        acc, t, mu, hit = self._walk(o, d, mint, maxt, tau, active, stop=True)
+        return dr.select(hit, t, mi.Float(maxt)), dr.select(hit, mu, 0.0), hit
+
+    def optical_depth(self, o, d, mint, maxt, active=True):
+        """∫_mint^maxt μ̄(o + s·d)·|d| ds (mi.Float), e.g. for ratio-tracking weights."""
+        return self._walk(o, d, mint, maxt, None, active, stop=False)[0]
+
+    # -- the DDA walk ----------------------------------------------------------------
+    def _walk(self, o, d, mint, maxt, tau, active, stop):
+        with dr.suspend_grad():
+            o, d = mi.Vector3f(dr.detach(o)), mi.Vector3f(dr.detach(d))
+            mint, maxt = mi.Float(dr.detach(mint)), mi.Float(dr.detach(maxt))
+            tau = mi.Float(dr.detach(tau)) if stop else mi.Float(dr.inf)
+            active = mi.Bool(active) & (maxt > mint)
+            dd = dr.squared_norm(d)
+            norm_d = dr.sqrt(dd)
+            inv_dd = dr.rcp(dr.select(dd > 0, dd, 1.0))
+            start = dr.fma(d, mint, o)
+            lo, cell = mi.Vector3f(self.bbox_min), self._cell
+            values, nx, ny = self.values.array, self._nx, self._ny
+
+            def visit(state, index, p_in, p_out, act):
+                acc, t, mu_hit, hit = state
+                flat = (index[0] * ny + index[1]) * nx + index[2]        # index is ZYX
+                mu = dr.gather(mi.Float, values, flat, act)
+                base = mi.Vector3f(mi.Float(index[2]), mi.Float(index[1]), mi.Float(index[0]))
+                t_in = mint + dr.dot(dr.fma(base + p_in, cell, lo) - start, d) * inv_dd
+                t_out = mint + dr.dot(dr.fma(base + p_out, cell, lo) - start, d) * inv_dd
+                depth = mu * dr.maximum(t_out - t_in, 0.0) * norm_d
+                new = act & (mu > 0) & (acc + depth >= tau)
+                t_new = dr.minimum(t_in + (tau - acc) * dr.rcp(dr.select(new, mu, 1.0))
+                                   / norm_d, t_out)
+                t = dr.select(new, dr.maximum(t_new, t_in), t)
+                mu_hit = dr.select(new, mu, mu_hit)
+                acc = dr.select(act & ~new, acc + depth, acc)
+                return (acc, t, mu_hit, hit | new), ~new
+
+            state = (mi.Float(0.0), mi.Float(maxt), mi.Float(0.0), mi.Bool(False))
+            return dda(start, d, maxt - mint, self._res, lo,
+                              mi.Vector3f(self.bbox_max), visit, state, active)
+
+    @property
+    def nbytes(self) -> int:
+        """Memory of the values (float32)."""
+        nx, ny, nz = self.resolution
+        return 4 * nx * ny * nz
+
+    def __repr__(self):
+        lo, hi = self.bbox_arrays
+        nx, ny, nz = self.resolution
+        return (f"MajorantGrid[\n  resolution = {nx} x {ny} x {nz} (values[z, y, x]),\n"
+                f"  subdivision = {self.subdivision},\n  bbox = [{lo.tolist()}, "
+                f"{hi.tolist()}],\n  max = {self._max:g}\n]")
