@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from helpers import linear_ball_depth, points, sphere_medium
-from mi_hypertex.field.majorant import MajorantGrid, build_majorant_grid, verify_majorant
+from mi_hypertex.field.majorant import (MajorantGrid, build_majorant_grid, track_transmittance,
+                                        verify_majorant)
 
 MESHES = os.path.join(os.path.dirname(__file__), "..", "scenes", "meshes")
 
@@ -210,26 +211,6 @@ def test_lookup_is_zero_outside_the_box():
     assert np.array(grid.lookup(points([[0, 0, 0]])))[0] > 0
 
 
-@dr.syntax
-def delta_tracking(medium, grid, o, d, maxt, sampler):
-    """Transmittance estimates (0 or 1) by delta tracking through the grid, a symbolic
-    loop around the grid's own (nested) DDA loop."""
-    t = mi.Float(0.0)
-    alive = mi.Bool(True)
-    active = mi.Bool(True)
-    while active:
-        tau = -dr.log(1.0 - sampler.next_1d(active))
-        t_new, mu, collided = grid.sample_distance(o, d, t, maxt, tau, active)
-        mei = dr.zeros(mi.MediumInteraction3f)
-        mei.p = dr.fma(d, t_new, o)
-        sigma_t = medium.get_scattering_coefficients(mei, active & collided)[2][0]
-        real = collided & (sampler.next_1d(active) * mu < sigma_t)
-        alive &= ~(active & real)
-        active &= collided & ~real
-        t = dr.select(collided, t_new, t)
-    return dr.select(alive, 1.0, 0.0)
-
-
 def test_delta_tracking_reproduces_the_transmittance_of_a_ball():
     rho, density = 1.0, 6.0
     medium = mi.load_dict(sphere_medium(density=density))      # σt = density·(1 − r)
@@ -240,12 +221,21 @@ def test_delta_tracking_reproduces_the_transmittance_of_a_ball():
     o = np.stack([b, np.zeros(n), np.full(n, -3.0)], axis=1)
     sampler = mi.load_dict({"type": "independent"})
     sampler.seed(3, n)
-    est = np.array(delta_tracking(medium, grid, points(o), mi.Vector3f(0, 0, 1),
-                                  mi.Float(6.0), sampler)).reshape(bins, per_bin)
+    est, count = track_transmittance(medium, grid, points(o), mi.Vector3f(0, 0, 1),
+                                     mi.Float(6.0), sampler)
+    est = np.array(est).reshape(bins, per_bin)
     expected = np.exp(-linear_ball_depth(b.reshape(bins, per_bin)[:, 0], rho, density))
     std = np.sqrt(expected * (1 - expected) / per_bin) + 1e-4
     z = (est.mean(axis=1) - expected) / std
     assert np.all(np.abs(z) < 4.5), (est.mean(axis=1), expected)
+    # the global majorant gives the same answer with more tentative collisions
+    sampler.seed(4, n)
+    est_global, count_global = track_transmittance(medium, None, points(o),
+                                                   mi.Vector3f(0, 0, 1), mi.Float(6.0), sampler)
+    est_global = np.array(est_global).reshape(bins, per_bin)
+    z = (est_global.mean(axis=1) - expected) / std
+    assert np.all(np.abs(z) < 4.5), (est_global.mean(axis=1), expected)
+    assert np.array(count).sum() < 0.8 * np.array(count_global).sum()
 
 
 # -- parameters ----------------------------------------------------------------------------
@@ -256,7 +246,6 @@ def test_grid_follows_parameter_changes_without_recompiling():
     assert medium.majorant_grid() is g1                      # cached
     o, d = points([[0.0, 0.05, -3.0]]), mi.Vector3f(0, 0, 1)
     dr.eval(g1.sample_distance(o, d, mi.Float(0), mi.Float(6), mi.Float(1.0)))
-    v1 = np.array(g1.values.array)
     params["alpha"] = 0.6
     params.update()
     dr.kernel_history()
@@ -277,8 +266,10 @@ def test_grid_follows_parameter_changes_without_recompiling():
         [k.get("operation_count") for k in history if not k.get("cache_hit")]
     # alpha up: the box and the bounds grow (σ⁺ = 1 + α/2·(1 − Φ⁻) grows with α)
     assert np.all(g_high.bbox_arrays[1] > g_low.bbox_arrays[1])
-    assert np.array(g_high.values.array).sum() > np.array(g_low.values.array).sum()
-    assert np.array(g_low.values.array).sum() < v1.sum()
+    probe = points(np.random.default_rng(0).uniform(-2.0, 2.0, size=(4096, 3)))
+    mean = [np.array(g.lookup(probe)).mean() for g in (g_low, g_high)]
+    assert mean[1] > mean[0] * 1.05
+    assert np.array(g1.lookup(probe)).mean() > mean[1]          # alpha 1 > 0.9 > 0.6
     assert verify_majorant(medium, g_high, n=8).valid
     # the density scales the grid; 0 disables it
     params["density"] = 4.0

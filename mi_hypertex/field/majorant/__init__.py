@@ -12,3 +12,4 @@ from ._grid import MajorantGrid as MajorantGrid
 from ._grid import build_majorant_grid as build_majorant_grid
 from ._verify import MajorantCheck as MajorantCheck
 from ._verify import verify_majorant as verify_majorant
+from ._verify import track_transmittance as track_transmittance

@@ -31,11 +31,22 @@ unit sphere of directions |∂g/∂u| ≤ T = (ρ + e)e/√(ρ² − e²), |∂R
 σ⁺ (perturbation).  σ ≤ 1 + α/2·(1 − Φ⁻) for any lower bound Φ⁻ of Φ on B:
 - no perturbation: σ = 1;
 - always: Φ ≥ −v (the noise's ``value_bound``; −1 for any other texture, clamped);
-- ``phi_at='point'`` with our noise (proved Lipschitz constant L of Φ, ``lipschitz_bound``):
-  Φ(P) ≥ Φ(c) − L·h;
-- ``phi_at='boundary'``, sphere H and one point skeleton: Φ(R(u)) ≥ Φ(R(u_c)) − L·K·θ;
+- ``phi_at='point'`` with our noise: Φ(P) ≥ Φ(c) − ω(h), ω a proved modulus of
+  continuity of Φ (:class:`NoiseSpread`);
+- ``phi_at='boundary'``, sphere H and one point skeleton: Φ(R(u)) ≥ Φ(R(u_c)) − ω(K·θ);
 - other ``phi_at='boundary'`` cases (R jumps across equidistant regions of S or across a
   non-convex H): only Φ ≥ −v.
+
+ω (:class:`NoiseSpread`) refines the noise's Lipschitz bound (``lipschitz_bound``) per
+octave.  Octave o is the normalised basis n (|n| ≤ 1, Lipschitz L_n per noise unit:
+Perlin 53/(4√3), Worley 2 or 4) at a rotated, shifted λᵒ·q, q = p ⊙ f + offset, so
+|n_o(x) − n_o(y)| ≤ min(2, L_n·λᵒ·f_max·r) for |x − y| ≤ r (and ≤ min(1, …) for |n_o|).
+With weights gᵒ/G (G = Σgᵒ): fbm (and none) |ΔF| ≤ Σ gᵒ/G·min(2, L_n λᵒ f r);
+turbulence (F = 2t − 1, t = Σgᵒ|n_o|/G) |ΔF| ≤ 2·Σ gᵒ/G·min(1, L_n λᵒ f r);
+squared turbulence (F = 2t² − 1, t ∈ [0, 1]) |ΔF| ≤ min(2, 4·Σ gᵒ/G·min(1, L_n λᵒ f r));
+Φ = clamp(a·F, ±1) is |a|-Lipschitz in F and its range is 2 wide: ω(r) = min(2, |a|·|ΔF|).
+Without the caps this is exactly ``lipschitz_bound``·r; the caps matter at the coarse
+octaves' scale, where a Lipschitz bound alone is useless.
 
 Blends (§2.3): W = Σmᵢ·Wᵢ/Σmᵢ with mᵢ ≥ 0 over the members whose ray hit (W_MISS = −1
 elsewhere) is a convex combination, so W ≤ maxᵢ W⁺ᵢ(B).
@@ -53,6 +64,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ...noise import PERLIN_LIPSCHITZ, WORLEY_LIPSCHITZ
 from ...numerics import safe_div, safe_normalize
 
 #: Absolute margin added to W⁺ (W ∈ (−∞, 1]; covers float32 rounding of W's terms).
@@ -95,7 +107,7 @@ class FieldBound:
             self.phi_mode = "range"
         v = 1.0 if noise is None else noise.value_bound()
         self.phi_floor = _opaque(-v)
-        self.lipschitz = _opaque(noise.lipschitz_bound() if noise is not None else 0.0)
+        self.spread = NoiseSpread(noise) if noise is not None else None
 
     def w_upper(self, lo, hi):
         """W⁺ over the boxes [lo, hi] (mi.Point3f per lane)."""
@@ -119,12 +131,11 @@ class FieldBound:
             phi_lo = mi.Float(self.phi_floor)
             if self.phi_mode == "point":
                 phi = dr.clip(field.perturbation(c), -1.0, 1.0)
-                phi_lo = dr.maximum(phi_lo, phi - self.lipschitz * h - PHI_MARGIN)
+                phi_lo = dr.maximum(phi_lo, phi - self.spread(h) - PHI_MARGIN)
             elif self.phi_mode == "boundary_sphere":
                 r = geo["G"] + u * g
                 phi = dr.clip(field.perturbation(r), -1.0, 1.0)
-                spread = self.lipschitz * geo["K"] * theta
-                phi_lo = dr.maximum(phi_lo, phi - spread - PHI_MARGIN)
+                phi_lo = dr.maximum(phi_lo, phi - self.spread(geo["K"] * theta) - PHI_MARGIN)
             sigma_hi = 1.0 + 0.5 * field.params["alpha"] * (1.0 - phi_lo)
         w = 1.0 - safe_div(gp_lo, sigma_hi * gr_hi)
         return dr.minimum(w + W_MARGIN, 1.0 + W_MARGIN)
@@ -144,6 +155,35 @@ class FieldBound:
 
     def fingerprint(self) -> tuple:
         return _values(self.field.params)
+
+
+class NoiseSpread:
+    """ω(r) ≥ |Φ(x) − Φ(y)| for all |x − y| ≤ r (module docstring): the noise's
+    Lipschitz bound split per octave, each octave capped by its range."""
+
+    def __init__(self, noise):
+        floats = lambda key: [float(x) for x in np.ravel(np.array(noise.params[key]))]
+        f_max = max(abs(x) for x in floats("frequency"))
+        lacunarity, gain = floats("lacunarity")[0], floats("gain")[0]
+        l_n = (PERLIN_LIPSCHITZ if noise.basis == "perlin"
+               else WORLEY_LIPSCHITZ[noise.worley_feature])
+        count = 1 if noise.fractal == "none" else noise.octaves
+        total = sum(gain ** o for o in range(count))
+        self.fractal = noise.fractal
+        self.cap = 1.0 if noise.fractal in ("turbulence", "squared_turbulence") else 2.0
+        self.terms = [(_opaque(gain ** o / total), _opaque(l_n * lacunarity ** o * f_max))
+                      for o in range(count)]               # (weight, rate) per octave
+        self.amplitude = _opaque(abs(floats("amplitude")[0]))
+
+    def __call__(self, r):
+        s = mi.Float(0.0)
+        for weight, rate in self.terms:
+            s += weight * dr.minimum(self.cap, rate * r)
+        if self.fractal == "turbulence":
+            s = 2.0 * s
+        elif self.fractal == "squared_turbulence":
+            s = dr.minimum(2.0, 4.0 * s)
+        return dr.minimum(2.0, self.amplitude * s)
 
 
 def bounds_for(field, noise_of) -> list:

@@ -26,8 +26,8 @@ import numpy as np
 from ..profile import density_profile
 from ._bounds import bounds_for, w_upper
 
-#: Sub-box evaluations one build may spend (cells × k³): about 0.1–0.5 s on 2 CPU cores.
-BUDGET = 1 << 23
+#: Sub-box evaluations one build may spend (cells × k³): about 0.1–0.4 s on 2 CPU cores.
+BUDGET = 1 << 22
 #: Most sub-boxes per cell axis.
 MAX_SUBDIVISION = 16
 #: Largest ``resolution`` accepted.

@@ -8,6 +8,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ...geometry.boundary import ray_box
+
 
 @dataclass
 class MajorantCheck:
@@ -80,3 +82,43 @@ def verify_majorant(medium, grid, n: int = 8, seed: int = 0, shell: float = 0.05
 
 def _vec(a):
     return mi.Vector3f(*(float(x) for x in a))
+
+
+@dr.syntax
+def track_transmittance(medium, grid, o, d, maxt, sampler, active=True):
+    """Delta tracking along rays (o, d) over [0, maxt] through ``medium``: per ray 1 if
+    it passed without a real collision, else 0 (an unbiased transmittance estimate),
+    and the number of tentative collisions (σt evaluations).  The majorant is ``grid``
+    (a :class:`MajorantGrid`, its DDA nested in this loop), or with ``grid=None`` the
+    medium's global ``density`` inside its bounds.  A reference estimator for tests and
+    benchmarks, in the form an integrator's medium loop takes."""
+    o, d = mi.Point3f(o), mi.Vector3f(d)
+    lo, hi = (dr.opaque(mi.Point3f, [float(x) for x in a]) for a in medium.bbox_arrays)
+    in_box, t_lo, t_hi = ray_box(o, d, lo, hi)
+    t = dr.maximum(t_lo, 0.0)
+    t_end = dr.minimum(t_hi, mi.Float(maxt))
+    density = mi.Float(medium.density)
+    alive = mi.Bool(True)
+    tracking = mi.Bool(active) & in_box & (t < t_end)
+    count = mi.UInt32(0)
+    while tracking:
+        tau = -dr.log(1.0 - sampler.next_1d(tracking))
+        t_new, mu, collided = _free_flight(grid, density, o, d, t, t_end, tau, tracking)
+        collided &= tracking
+        mei = dr.zeros(mi.MediumInteraction3f)
+        mei.p = dr.fma(d, t_new, o)
+        sigma_t = medium.get_scattering_coefficients(mei, collided)[2][0]
+        real = collided & (sampler.next_1d(tracking) * mu < sigma_t)
+        count += dr.select(collided, 1, 0)
+        alive &= ~real
+        tracking &= collided & ~real
+        t = dr.select(collided, t_new, t)
+    return dr.select(alive, 1.0, 0.0), count
+
+
+
+def _free_flight(grid, density, o, d, t, t_end, tau, active):
+    if grid is None:                      # the global majorant: one exponential step
+        t_new = t + tau / (density * dr.norm(d))
+        return t_new, mi.Float(density), t_new < t_end
+    return grid.sample_distance(o, d, t, t_end, tau, active)
