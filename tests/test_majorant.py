@@ -96,6 +96,16 @@ def test_fur_ball_grid_is_much_tighter_than_the_global_majorant():
     assert check.tightness > 4 * global_fraction, (check.tightness, global_fraction)
 
 
+def test_teapot_grid_sees_the_empty_space_around_the_mesh():
+    # hard profile (teapot_disintegration.xml): only the outside bound (distance to the
+    # mesh) can clear cells, since every W⁺ > 0 gives the full density
+    medium = mi.load_dict(teapot(profile="hard", alpha=0.6, density=80.0))
+    check = verify_majorant(medium, grid_of(medium, 24), n=8)
+    assert check.valid
+    global_fraction = check.mean_sigma_t / 80.0
+    assert check.tightness > 1.5 * global_fraction, (check.tightness, global_fraction)
+
+
 def test_lowered_grid_is_detected():
     medium = mi.load_dict(fur_ball())
     grid = grid_of(medium, 12)
@@ -252,8 +262,7 @@ def test_grid_follows_parameter_changes_without_recompiling():
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         g_low = medium.majorant_grid()
-        t, _, _ = g_low.sample_distance(o, d, mi.Float(0), mi.Float(6), mi.Float(1.0))
-        dr.eval(t)
+        dr.eval(g_low.sample_distance(o, d, mi.Float(0), mi.Float(6), mi.Float(1.0)))
         params["alpha"] = 0.9
         params.update()
         g_high = medium.majorant_grid()
@@ -271,11 +280,13 @@ def test_grid_follows_parameter_changes_without_recompiling():
     assert mean[1] > mean[0] * 1.05
     assert np.array(g1.lookup(probe)).mean() > mean[1]          # alpha 1 > 0.9 > 0.6
     assert verify_majorant(medium, g_high, n=8).valid
-    # the density scales the grid; 0 disables it
+    # the density scales the grid, without rebuilding W⁺; resolution 0 disables it
+    w_upper = medium._majorant_w[1]
     params["density"] = 4.0
     params.update()
     np.testing.assert_allclose(np.array(medium.majorant_grid().values.array),
                                np.array(g_high.values.array) / 2, rtol=1e-5)
+    assert medium._majorant_w[1] is w_upper
     medium.majorant_resolution = 0
     assert medium.majorant_grid() is None
 

@@ -9,7 +9,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..field.majorant import MAX_RESOLUTION, build_majorant_grid, fingerprint
+from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint
 from ..field.profile import PROFILES, density_profile, ramp
 from ..field.pseudo_implicit import Field, check_alpha, check_smoothing
 from ..geometry.boundary import Boundary, ray_box
@@ -19,7 +19,7 @@ from ._props import choice, integer, number
 NAME = "hypertexture"
 
 #: Default ``majorant_resolution`` (cells along the longest axis of the bounds).
-MAJORANT_RESOLUTION = 32
+MAJORANT_RESOLUTION = 64
 
 
 class FieldMedium(mi.Medium):
@@ -103,23 +103,27 @@ class FieldMedium(mi.Medium):
     def _parse_majorant(self, props, owner):
         self.majorant_resolution = integer(props, owner, "majorant_resolution",
                                            MAJORANT_RESOLUTION, 0, MAX_RESOLUTION)
-        self._majorant = None               # (fingerprint, MajorantGrid), built lazily
+        self._majorant = None               # (key, MajorantGrid), built lazily
+        self._majorant_w = None             # (key, WUpperGrid): W⁺ per cell
 
     def majorant_grid(self):
         """The :class:`~mi_hypertex.field.majorant.MajorantGrid` of proved per-cell upper
-        bounds of σt (None when ``majorant_resolution`` is 0).  Built on first use and
-        rebuilt whenever a parameter σt depends on has changed since (density, exponent,
-        alpha, smoothing, pw, the noise's parameters, the resolution).  Call it at top
+        bounds of σt (None when ``majorant_resolution`` is 0).  Built on first use; W⁺ is
+        rebuilt when the field's parameters changed (alpha, smoothing, pw, the noise's),
+        the cheap density·profile(W⁺) step when density or exponent did.  Call it at top
         level, before an integrator's loops."""
         if not self.majorant_resolution:
             return None
-        key = (self.majorant_resolution, float(self.density[0]), float(self.exponent[0]),
-               fingerprint(self.field, self._noise_of))
-        if self._majorant is None or self._majorant[0] != key:
-            grid = build_majorant_grid(self.field, self.majorant_resolution, self.density,
-                                       self.profile, self.exponent, self._noise_of)
-            self._majorant = (key, grid)
-        return self._majorant[1]
+        geometry = (self.majorant_resolution, fingerprint(self.field, self._noise_of))
+        key = (geometry, float(self.density[0]), float(self.exponent[0]))
+        if self._majorant is not None and self._majorant[0] == key:
+            return self._majorant[1]
+        if self._majorant_w is None or self._majorant_w[0] != geometry:
+            self._majorant_w = (geometry, build_w_upper(self.field, self.majorant_resolution,
+                                                        self._noise_of))
+        grid = self._majorant_w[1].majorant(self.density, self.profile, self.exponent)
+        self._majorant = (key, grid)
+        return grid
 
     def _noise_of(self, field):
         """The SolidNoise (proved Lipschitz bound) perturbing ``field``, if any."""
@@ -211,7 +215,7 @@ class HypertextureMedium(FieldMedium):
        - σt scale (per unit length, ≥ 0); also the majorant. JIT variable, differentiable.
      * - majorant_resolution
        - integer
-       - 32
+       - 64
        - Cells along the longest axis of :meth:`bbox` of the majorant grid
          (:meth:`majorant_grid`: proved per-cell upper bounds of σt for our own
          integrator's tracking), in [0, 256]; 0 = none (one global majorant).

@@ -10,6 +10,8 @@ from ._grid import BUDGET as BUDGET
 from ._grid import MAX_RESOLUTION as MAX_RESOLUTION
 from ._grid import MajorantGrid as MajorantGrid
 from ._grid import build_majorant_grid as build_majorant_grid
+from ._grid import build_w_upper as build_w_upper
+from ._grid import WUpperGrid as WUpperGrid
 from ._verify import MajorantCheck as MajorantCheck
 from ._verify import verify_majorant as verify_majorant
 from ._verify import track_transmittance as track_transmittance

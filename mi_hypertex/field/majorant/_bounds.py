@@ -48,6 +48,10 @@ squared turbulence (F = 2t² − 1, t ∈ [0, 1]) |ΔF| ≤ min(2, 4·Σ gᵒ/G�
 Without the caps this is exactly ``lipschitz_bound``·r; the caps matter at the coarse
 octaves' scale, where a Lipschitz bound alone is useless.
 
+Outside H (:mod:`._outside`): on boxes proved to lie outside H at a distance ≥ D⁻,
+GR ≤ GP − D, so W ≤ 1 − GP⁺/(σ⁺·(GP⁺ − D⁻)) as well; W⁺ is the smaller of the two.  This
+clears the empty space around a non-convex mesh, which the global GR⁺ cannot.
+
 Blends (§2.3): W = Σmᵢ·Wᵢ/Σmᵢ with mᵢ ≥ 0 over the members whose ray hit (W_MISS = −1
 elsewhere) is a convex combination, so W ≤ maxᵢ W⁺ᵢ(B).
 
@@ -66,6 +70,7 @@ import numpy as np
 
 from ...noise import PERLIN_LIPSCHITZ, WORLEY_LIPSCHITZ
 from ...numerics import safe_div, safe_normalize
+from ._outside import mesh_cell_outside, sphere_box_outside
 
 #: Absolute margin added to W⁺ (W ∈ (−∞, 1]; covers float32 rounding of W's terms).
 W_MARGIN = 1e-4
@@ -93,6 +98,19 @@ class FieldBound:
                              "e": _opaque(e), "rho2_e2": _opaque(rho * rho - e * e),
                              "T": _opaque(t), "K": _opaque(math.hypot(t, rho + e))}
         self.gr_max = _opaque(_gr_max(field.boundary, skel, self.sphere) * (1.0 + 1e-5))
+        # the outside bound (``_outside``): exact for a sphere, clusters for a mesh; not
+        # needed where GR is already exact (sphere and one point)
+        if self.sphere_point:
+            self.outside_mode = None
+        elif self.sphere is not None:
+            self.outside_mode = "sphere"
+            self.centre, self.rho = _point(self.sphere[0]), _opaque(self.sphere[1])
+        elif field.boundary.mesh_arrays() is not None:
+            self.outside_mode = "mesh"
+        else:
+            self.outside_mode = None
+        self.smooth = field.projection == "smooth" and skel.count > 1
+        self.cells = None                  # per-cell (outside, D⁻) of a mesh, see prepare
 
         # how Φ is bounded (a Python choice: it decides which code is traced)
         if field.perturbation is None:
@@ -109,8 +127,16 @@ class FieldBound:
         self.phi_floor = _opaque(-v)
         self.spread = NoiseSpread(noise) if noise is not None else None
 
-    def w_upper(self, lo, hi):
-        """W⁺ over the boxes [lo, hi] (mi.Point3f per lane)."""
+    def prepare(self, cell_lo, cell_hi, clusters):
+        """Per-cell work done once before the sub-box kernel (a mesh's outside test)."""
+        if self.outside_mode == "mesh":
+            c = 0.5 * (cell_lo + cell_hi)
+            self.cells = mesh_cell_outside(self.field.boundary, c,
+                                           0.5 * dr.norm(cell_hi - cell_lo), clusters)
+
+    def w_upper(self, lo, hi, cell=None):
+        """W⁺ over the boxes [lo, hi] (mi.Point3f per lane), ``cell`` the index of the
+        grid cell holding each box (for the per-cell data of :meth:`prepare`)."""
         field = self.field
         c = 0.5 * (lo + hi)
         h = 0.5 * dr.norm(hi - lo)
@@ -138,7 +164,24 @@ class FieldBound:
                 phi_lo = dr.maximum(phi_lo, phi - self.spread(geo["K"] * theta) - PHI_MARGIN)
             sigma_hi = 1.0 + 0.5 * field.params["alpha"] * (1.0 - phi_lo)
         w = 1.0 - safe_div(gp_lo, sigma_hi * gr_hi)
+        if self.outside_mode is not None:
+            w = dr.minimum(w, self._w_outside(c, lo, hi, h, sigma_hi, cell))
         return dr.minimum(w + W_MARGIN, 1.0 + W_MARGIN)
+
+    def _w_outside(self, c, lo, hi, h, sigma_hi, cell):
+        """1 − GP⁺/(σ⁺·(GP⁺ − D⁻)) on boxes outside H, +inf (no bound) elsewhere."""
+        if self.outside_mode == "sphere":
+            outside, d_lo = sphere_box_outside(self.centre, self.rho, lo, hi)
+        else:
+            outside = dr.gather(mi.Bool, self.cells[0], cell)
+            d_lo = dr.gather(mi.Float, self.cells[1], cell)
+        _, gp_hi = self.field.primitives.closest(c)
+        gp_hi = gp_hi + h
+        if self.smooth:
+            gp_hi = gp_hi + self.field.params["smoothing"]
+        # GP ≥ GR + D > D⁻ on the box; the max only guards the rounding
+        w = 1.0 - safe_div(gp_hi, sigma_hi * dr.maximum(gp_hi - d_lo, 1e-12))
+        return dr.select(outside, w, dr.inf)
 
     def _gp_lower(self, c, lo, hi, h):
         prims = self.field.primitives
@@ -193,11 +236,11 @@ def bounds_for(field, noise_of) -> list:
     return [FieldBound(f, noise_of(f)) for f in (members if members is not None else [field])]
 
 
-def w_upper(bounds: list, lo, hi):
+def w_upper(bounds: list, lo, hi, cell=None):
     """W⁺ of a field (one bound) or of a blend (the max over its members)."""
-    w = bounds[0].w_upper(lo, hi)
+    w = bounds[0].w_upper(lo, hi, cell)
     for b in bounds[1:]:
-        w = dr.maximum(w, b.w_upper(lo, hi))
+        w = dr.maximum(w, b.w_upper(lo, hi, cell))
     return w
 
 

@@ -17,6 +17,7 @@ depth τ is found in closed form inside the cell where the sum passes τ.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import drjit as dr
 from drjit.dda import dda
@@ -25,6 +26,7 @@ import numpy as np
 
 from ..profile import density_profile
 from ._bounds import bounds_for, w_upper
+from ._outside import MAX_CLUSTERS
 
 #: Sub-box evaluations one build may spend (cells × k³): about 0.1–0.4 s on 2 CPU cores.
 BUDGET = 1 << 22
@@ -42,6 +44,37 @@ def build_majorant_grid(field, resolution: int, density, profile: str, exponent=
     density·profile(W).  ``noise_of(field) -> SolidNoise | None`` gives the noise of a
     field's perturbation when it has a proved Lipschitz bound (else Φ is only bounded by
     [−1, 1]).  Top level only: it evaluates."""
+    return build_w_upper(field, resolution, noise_of, budget).majorant(density, profile,
+                                                                       exponent)
+
+
+@dataclass
+class WUpperGrid:
+    """W⁺ per cell (the part of a majorant grid that depends on the field's geometry and
+    perturbation); :meth:`majorant` applies density and profile, a cheap kernel, so a new
+    density or exponent does not rebuild it."""
+
+    w: object            # mi.Float, W⁺ per cell, flat index (iz·ny + iy)·nx + ix
+    resolution: tuple    # (nx, ny, nz)
+    bbox_min: np.ndarray
+    bbox_max: np.ndarray
+    subdivision: int     # k
+
+    def majorant(self, density, profile: str, exponent=None) -> "MajorantGrid":
+        """μ̄ = density·profile(W⁺) (profiles are non-decreasing in W)."""
+        with dr.suspend_grad():
+            e = dr.detach(exponent) if exponent is not None else None
+            mu = mi.Float(dr.detach(density)) * density_profile(profile, self.w, e)
+            mu = dr.maximum(mu * (1.0 + REL_MARGIN), 0.0)
+            dr.eval(mu)
+        nx, ny, nz = self.resolution
+        return MajorantGrid(mi.TensorXf(mu, shape=(nz, ny, nx)), self.bbox_min,
+                            self.bbox_max, self.subdivision)
+
+
+def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET) -> WUpperGrid:
+    """W⁺ of ``field`` on every cell: the bounds of :mod:`._bounds` on k³ sub-boxes per
+    cell, all at once in one kernel, and their block maximum."""
     if isinstance(resolution, bool) or not isinstance(resolution, int) \
             or not 1 <= resolution <= MAX_RESOLUTION:
         raise ValueError(f"majorant grid: 'resolution' must be an integer in "
@@ -57,7 +90,16 @@ def build_majorant_grid(field, resolution: int, density, profile: str, exponent=
     k = int(max(1, min(MAX_SUBDIVISION, math.floor((budget / cells) ** (1 / 3) + 1e-9))))
     k3 = k ** 3
     bounds = bounds_for(field, noise_of)
+    box_lo = dr.opaque(mi.Point3f, [float(x) for x in lo])
     with dr.suspend_grad():
+        if any(b.outside_mode == "mesh" for b in bounds):
+            j = dr.arange(mi.UInt32, cells)
+            size = dr.opaque(mi.Vector3f, [float(x) for x in ext / np.array(n)])
+            c_lo = box_lo + mi.Vector3f(mi.Float(j % n[0]), mi.Float((j // n[0]) % n[1]),
+                                        mi.Float(j // (n[0] * n[1]))) * size
+            clusters = int(np.clip((1 << 27) // cells, 64, MAX_CLUSTERS))
+            for b in bounds:
+                b.prepare(c_lo - 1e-4 * size, c_lo + size * (1 + 1e-4), clusters)
         i = dr.arange(mi.UInt32, cells * k3)
         cell, sub = i // k3, i % k3
         nx, ny = dr.opaque(mi.UInt32, n[0]), dr.opaque(mi.UInt32, n[1])
@@ -67,16 +109,13 @@ def build_majorant_grid(field, resolution: int, density, profile: str, exponent=
         h = dr.opaque(mi.Vector3f, [float(x) for x in ext / (np.array(n) * k)])
         corner = mi.Vector3f(mi.Float(ix * k + sx), mi.Float(iy * k + sy),
                              mi.Float(iz * k + sz))
-        lo_s = dr.opaque(mi.Point3f, [float(x) for x in lo]) + corner * h
+        lo_s = box_lo + corner * h
         pad = 1e-4 * h                       # sub-boxes overlap by rounding's width
-        w = w_upper(bounds, lo_s - pad, lo_s + h + pad)
+        w = w_upper(bounds, lo_s - pad, lo_s + h + pad, cell)
         if k3 > 1:
             w = dr.block_reduce(dr.ReduceOp.Max, w, k3)
-        mu = mi.Float(dr.detach(density)) * density_profile(profile, w, dr.detach(exponent)
-                                                            if exponent is not None else None)
-        mu = dr.maximum(mu * (1.0 + REL_MARGIN), 0.0)
-        dr.eval(mu)
-    return MajorantGrid(mi.TensorXf(mu, shape=(n[2], n[1], n[0])), lo, hi, k)
+        dr.eval(w)
+    return WUpperGrid(w, tuple(n), lo, hi, k)
 
 
 class MajorantGrid:
@@ -112,8 +151,7 @@ class MajorantGrid:
         self._inv_cell = dr.opaque(mi.Vector3f, [float(x) for x in 1.0 / size])
         self._res = dr.opaque(dr.uint32_array_t(mi.Vector3f), [nz, ny, nx])  # ZYX
         self._nx, self._ny = dr.opaque(mi.UInt32, nx), dr.opaque(mi.UInt32, ny)
-        self._max = float(dr.max(values.array, axis=None)[0]) if values.array.index else \
-            float(np.max(np.array(values.array)))
+        self._max = float(np.max(np.array(values.array)))     # global majorant
 
     # -- queries ---------------------------------------------------------------------
     def max_value(self) -> float:
