@@ -21,8 +21,8 @@ D⁻ and "outside" per box:
   is the convex hull of its vertices), so D(P) ≥ minⱼ dist(P, Bⱼ).  D is 1-Lipschitz, so
   D⁻ = that at the cell centre minus the half-diagonal.  When D⁻ > 0 the cell does not meet H and lies on one
   side of it: the side of its centre, from the orientation of the first surface hit along
-  three skew rays (H is closed and consistently wound, checked at load; its outward sense
-  from the sign of its volume), by majority.
+  three skew rays, by majority (H is closed and consistently wound, checked at load; the
+  outward sense of its normals is read from rays entering it from outside its box).
 """
 
 from __future__ import annotations
@@ -95,8 +95,7 @@ def _clusters(boundary, count):
     tri = v[f]                                              # (T, 3, 3)
     size = float(np.max(v.max(axis=0) - v.min(axis=0)))
     slack = 1e-6 * (size + float(np.max(np.abs(v))))
-    volume = np.sum(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))) / 6
-    outward = 1.0 if volume > 0 else -1.0
+    outward = _outward_sign(boundary, v)
     if len(tri) <= count:
         value = ("triangles", tuple(_points(tri[:, k]) for k in range(3)) + (slack,), outward)
     else:
@@ -110,6 +109,23 @@ def _clusters(boundary, count):
         value = ("boxes", (_points(box_lo), _points(box_hi), slack), outward)
     _CLUSTERS[boundary] = (count, value)
     return value
+
+
+def _outward_sign(boundary, v):
+    """+1 if the shape's normals ``si.n`` point out of H, −1 if in (e.g. a mesh loaded
+    with ``flip_normals``): rays from outside H's box towards it enter H at their first
+    hit, so dot(n, d) < 0 there for outward normals; majority over 26 rays."""
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    centre, size = 0.5 * (lo + hi), float(np.max(hi - lo)) + 1e-6
+    dirs = np.array([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)
+                     if (x, y, z) != (0, 0, 0)], dtype=np.float64)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    origins = centre + 2.0 * size * dirs
+    si = boundary.scene.ray_intersect(mi.Ray3f(_points(origins), mi.Vector3f(_points(-dirs))))
+    n = np.array(si.n, dtype=np.float64).reshape(3, -1).T
+    hit = np.array(si.is_valid())
+    entering = np.einsum("ij,ij->i", n, -dirs)[hit]
+    return 1.0 if np.sum(entering < 0) >= np.sum(entering > 0) else -1.0
 
 
 def _points(a):
