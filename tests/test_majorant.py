@@ -309,6 +309,17 @@ def test_noise_parameters_make_the_grid_stale():
     assert verify_majorant(medium, g2, n=16).valid
 
 
+def test_blend_member_change_makes_the_grid_stale():
+    medium = mi.load_dict({**blend(), "majorant_resolution": 8})
+    g1 = medium.majorant_grid()
+    params = mi.traverse(medium)
+    params["a.alpha"] = 0.9
+    params.update()
+    g2 = medium.majorant_grid()
+    assert g2 is not g1 and np.all(g2.bbox_arrays[0] <= g1.bbox_arrays[0])
+    assert verify_majorant(medium, g2, n=16).valid
+
+
 def test_bad_resolution_is_an_error():
     with pytest.raises((ValueError, RuntimeError), match="majorant_resolution"):
         mi.load_dict(sphere_medium(majorant_resolution=-1))
