@@ -196,9 +196,6 @@ class FieldBound:
         _, d = prims.closest(c)             # d_S is 1-Lipschitz
         return dr.maximum(d - h, 0.0)
 
-    def fingerprint(self) -> tuple:
-        return _values(self.field.params)
-
 
 class NoiseSpread:
     """ω(r) ≥ |Φ(x) − Φ(y)| for all |x − y| ≤ r (module docstring): the noise's

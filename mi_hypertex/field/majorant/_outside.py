@@ -19,8 +19,8 @@ D⁻ and "outside" per box:
   :data:`MAX_CLUSTERS`; otherwise the triangles are grouped in spatial clusters (Morton
   order of their centroids), each inside the bounding box Bⱼ of its vertices (a triangle
   is the convex hull of its vertices), so D(P) ≥ minⱼ dist(P, Bⱼ).  D is 1-Lipschitz, so
-  D⁻ = that at the cell centre minus the half-diagonal.  When D⁻ > 0 the cell does not meet H and lies on one
-  side of it: the side of its centre, from the orientation of the first surface hit along
+  D⁻ = that at the cell centre minus the half-diagonal.  When D⁻ > 0 the cell does not
+  meet H and lies on one side of it: the side of its centre, from the orientation of the first surface hit along
   three skew rays, by majority (H is closed and consistently wound, checked at load; the
   outward sense of its normals is read from rays entering it from outside its box).
 """
