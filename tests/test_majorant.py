@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from helpers import linear_ball_depth, points, sphere_medium
-from mi_hypertex.field.majorant import (MajorantGrid, build_majorant_grid, track_transmittance,
-                                        verify_majorant)
+from mi_hypertex.field.majorant import (MajorantGrid, build_majorant_grid, ratio_transmittance,
+                                        track_transmittance, verify_majorant)
 
 MESHES = os.path.join(os.path.dirname(__file__), "..", "scenes", "meshes")
 
@@ -227,7 +227,7 @@ def test_lookup_is_zero_outside_the_box():
     assert np.array(grid.lookup(points([[0, 0, 0]])))[0] > 0
 
 
-def test_delta_tracking_reproduces_the_transmittance_of_a_ball():
+def test_delta_and_ratio_tracking_reproduce_the_transmittance_of_a_ball():
     rho, density = 1.0, 6.0
     medium = mi.load_dict(sphere_medium(density=density))      # σt = density·(1 − r)
     grid = grid_of(medium, 8)
@@ -252,6 +252,15 @@ def test_delta_tracking_reproduces_the_transmittance_of_a_ball():
     z = (est_global.mean(axis=1) - expected) / std
     assert np.all(np.abs(z) < 4.5), (est_global.mean(axis=1), expected)
     assert np.array(count).sum() < 0.8 * np.array(count_global).sum()
+    # ratio tracking: the same mean, a smaller spread than delta tracking's 0/1
+    sampler.seed(5, n)
+    est_ratio, _ = ratio_transmittance(medium, grid, points(o), mi.Vector3f(0, 0, 1),
+                                       mi.Float(6.0), sampler)
+    est_ratio = np.array(est_ratio).reshape(bins, per_bin)
+    std_ratio = est_ratio.std(axis=1) / np.sqrt(per_bin) + 1e-6
+    z = (est_ratio.mean(axis=1) - expected) / std_ratio
+    assert np.all(np.abs(z) < 4.5), (est_ratio.mean(axis=1), expected)
+    assert np.all(est_ratio.std(axis=1) <= est.std(axis=1) + 1e-3)
 
 
 # -- parameters ----------------------------------------------------------------------------

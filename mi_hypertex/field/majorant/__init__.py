@@ -15,3 +15,4 @@ from ._grid import WUpperGrid as WUpperGrid
 from ._verify import MajorantCheck as MajorantCheck
 from ._verify import verify_majorant as verify_majorant
 from ._verify import track_transmittance as track_transmittance
+from ._verify import ratio_transmittance as ratio_transmittance

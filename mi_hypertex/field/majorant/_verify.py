@@ -117,6 +117,36 @@ def track_transmittance(medium, grid, o, d, maxt, sampler, active=True):
 
 
 
+@dr.syntax
+def ratio_transmittance(medium, grid, o, d, maxt, sampler, active=True):
+    """Ratio tracking along rays (o, d) over [0, maxt]: per ray the product of
+    (1 − σt/μ̄) over the tentative collisions (an unbiased transmittance estimate with
+    less variance than delta tracking's 0/1, as for shadow rays), and their count.
+    ``grid`` as in :func:`track_transmittance`."""
+    o, d = mi.Point3f(o), mi.Vector3f(d)
+    lo, hi = (dr.opaque(mi.Point3f, [float(x) for x in a]) for a in medium.bbox_arrays)
+    in_box, t_lo, t_hi = ray_box(o, d, lo, hi)
+    t = dr.maximum(t_lo, 0.0)
+    t_end = dr.minimum(t_hi, mi.Float(maxt))
+    density = mi.Float(medium.density)
+    weight = mi.Float(1.0)
+    tracking = mi.Bool(active) & in_box & (t < t_end)
+    count = mi.UInt32(0)
+    while tracking:
+        tau = -dr.log(1.0 - sampler.next_1d(tracking))
+        t_new, mu, collided = _free_flight(grid, density, o, d, t, t_end, tau, tracking)
+        collided &= tracking
+        mei = dr.zeros(mi.MediumInteraction3f)
+        mei.p = dr.fma(d, t_new, o)
+        sigma_t = medium.get_scattering_coefficients(mei, collided)[2][0]
+        ratio = dr.clip(1.0 - sigma_t * dr.rcp(dr.select(mu > 0, mu, 1.0)), 0.0, 1.0)
+        weight = dr.select(collided, weight * ratio, weight)
+        count += dr.select(collided, 1, 0)
+        tracking &= collided & (weight > 0)
+        t = dr.select(collided, t_new, t)
+    return weight, count
+
+
 def _free_flight(grid, density, o, d, t, t_end, tau, active):
     if grid is None:                      # the global majorant: one exponential step
         t_new = t + tau / (density * dr.norm(d))
