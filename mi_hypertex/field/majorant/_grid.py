@@ -4,9 +4,10 @@ Build (:func:`build_majorant_grid`): the field's bounding box (:meth:`Field.bbox
 proved support of W > 0) is cut into cells, ``resolution`` along its longest axis; each
 cell into k³ sub-boxes (k from a fixed evaluation budget, so a coarse grid still bounds
 the noise finely); :func:`._bounds.w_upper` bounds W on every sub-box in one Dr.Jit
-kernel over all of them, a block max gives the cell's W⁺ and, every profile being
-non-decreasing in W, μ̄ = density·profile(W⁺) ≥ σt on the whole cell.  Outside the box
-σt = 0 and so is the grid.
+kernel over all of them (after one kernel over the cells for a mesh boundary's outside
+test, :mod:`._outside`), a block max gives the cell's W⁺ and, every profile being
+non-decreasing in W, μ̄ = density·profile(W⁺) ≥ σt on the whole cell (a separate, cheap
+step: :class:`WUpperGrid`).  Outside the box σt = 0 and so is the grid.
 
 Traversal (:meth:`MajorantGrid.sample_distance`, :meth:`MajorantGrid.optical_depth`):
 ``drjit.dda`` walks the cells a ray segment crosses; μ̄ is constant per cell, so the
@@ -133,7 +134,11 @@ class MajorantGrid:
         grid = medium.majorant_grid()                 # None when disabled
         tau = -dr.log(1 - sampler.next_1d())
         t, mu_bar, collided = grid.sample_distance(ray.o, ray.d, mint, maxt, tau, active)
-        # collided: a tentative collision at ray(t), accept with σt(ray(t)) / mu_bar
+        # collided: a tentative collision at ray(t), real with probability
+        # σt(ray(t)) / mu_bar (delta tracking) or weight *= 1 − σt/mu_bar (ratio
+        # tracking); then continue with mint = t.  Not collided: t = maxt.
+
+    See :func:`track_transmittance` and :func:`ratio_transmittance` for both loops.
     """
 
     def __init__(self, values, bbox_min, bbox_max, subdivision=1):
