@@ -65,6 +65,9 @@ class Field:
         self.perturbation = perturbation              # callable or None
         self.params = {"alpha": dr.opaque(mi.Float, alpha),
                        "smoothing": dr.opaque(mi.Float, smoothing)}
+        # Ω⁻¹ (§3), set by the medium: an object with inverse(p), moves_object (apply to
+        # P before projecting, or only where Φ is evaluated) and bound_margin(); or None
+        self.deformation = None
 
     @property
     def skeleton(self):
@@ -78,6 +81,8 @@ class Field:
         in the parameters do not need it)."""
         exit_distance = (self.boundary.exit_distance_differentiable if spatial_grad
                          else self.boundary.exit_distance)
+        if self.deformation is not None and self.deformation.moves_object:
+            p = self.deformation.inverse(p, active)     # §3: W on the original H at Ω⁻¹(P)
         if self.projection == "smooth" and self.primitives.skeleton.count > 1:
             proj = project_smooth(self.primitives, self.boundary, p,
                                   self.params["smoothing"], active, exit_distance)
@@ -110,7 +115,10 @@ class Field:
         """σ = 1 − α/2·(Φ − 1) with Φ at P or R; exactly 1 without a perturbation."""
         if self.perturbation is None:
             return mi.Float(1.0)
-        phi = dr.clip(self.perturbation(r if self.phi_at == "boundary" else p), -1.0, 1.0)
+        q = r if self.phi_at == "boundary" else p
+        if self.deformation is not None and not self.deformation.moves_object:
+            q = self.deformation.inverse(q)             # burning: only Φ is deformed
+        phi = dr.clip(self.perturbation(q), -1.0, 1.0)
         return 1.0 - 0.5 * self.params["alpha"] * (phi - 1.0)
 
     # -- bounds ---------------------------------------------------------------------
@@ -132,6 +140,9 @@ class Field:
         s_min, s_max = self.skeleton.bbox()
         lo = np.minimum(h_min, s * h_min - (s - 1.0) * s_max)
         hi = np.maximum(h_max, s * h_max - (s - 1.0) * s_min)
+        if self.deformation is not None:   # |Ω⁻¹(P) − P| ≤ margin: grow by it
+            m = self.deformation.bound_margin()
+            lo, hi = lo - m, hi + m
         return lo, hi
 
 

@@ -14,6 +14,7 @@ from ..field.pseudo_implicit import Field, check_alpha, check_smoothing
 from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._props import choice, number
+from .deformation import attach as attach_deformation
 
 NAME = "hypertexture"
 
@@ -183,6 +184,12 @@ class HypertextureMedium(FieldMedium):
        - rgb, float or texture
        - (instead of albedo)
        - A ramp along W: ``albedo_boundary`` at W ≤ 0, ``albedo_skeleton`` at W ≥ 1.
+     * - deformation
+       - nested texture
+       - none
+       - Ω⁻¹ (§3): a ``particle_deformation`` texture (mass-spring particles, wind,
+         ``time``); W is evaluated on the original H at Ω⁻¹(P), and the bounds grow by
+         the particles' largest displacement. Without it no deformation code is traced.
      * - (nested phase)
        - phase
        - isotropic
@@ -255,6 +262,9 @@ class HypertextureMedium(FieldMedium):
         phi_at = choice(props, NAME, "phi_at", "point", ("point", "boundary"))
         self.field = Field(self.boundary, skeleton, projection, smoothing,
                            _phi_function(self.perturbation), alpha, phi_at, NAME)
+        self.deformation = props.get("deformation", None)          # Ω⁻¹ texture (§3)
+        if self.deformation is not None:
+            attach_deformation(self.deformation, self.field, NAME)
 
         self._parse_appearance(props, NAME)
         self._update_bounds()
@@ -266,7 +276,8 @@ class HypertextureMedium(FieldMedium):
         cb.put("density", self.density, flags)
         cb.put("smoothing", self.field.params["smoothing"], mi.ParamFlags.NonDifferentiable)
         cb.put("exponent", self.exponent, flags)
-        for name in ("albedo", "albedo_skeleton", "albedo_boundary", "perturbation"):
+        for name in ("albedo", "albedo_skeleton", "albedo_boundary", "perturbation",
+                     "deformation"):
             obj = getattr(self, name)
             if obj is not None:
                 cb.put(name, obj, flags)

@@ -283,6 +283,9 @@ def lipschitz_bound(medium) -> float:
         raise ValueError(f"{NAME}: 'safe' is not available for a blend "
                          "('hypertexture_blend'): a Lipschitz bound of W is proved only for "
                          "one sphere around one point; use safe=false")
+    if getattr(field, "deformation", None) is not None:
+        raise ValueError(f"{NAME}: 'safe' is not available with a 'deformation' (no "
+                         "Lipschitz bound of Ω⁻¹ is proved); use safe=false")
     shape = field.boundary.shape
     if shape.class_name() != "Sphere":
         raise ValueError(f"{NAME}: 'safe' needs a 'sphere' boundary (a Lipschitz bound of "

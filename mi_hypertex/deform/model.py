@@ -1,0 +1,300 @@
+"""`ParticleDeformation`: the whole deformation model of the paper's §3 as one object —
+particles in H, per-particle stiffness, forces, time stepping with a cache of simulated
+frames, and the inverse deformation Ω⁻¹ the field calls.
+
+Two modes: ``spring`` (every particle hangs on a spring at its rest position; Ω moves the
+object, Fig. 9, 11, 12 left) and ``burning`` (no springs, particles pushed away from the
+skeleton; only the perturbation is deformed, Fig. 12 right).
+"""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .dynamics import SCHEMES, advance, energy, substep_count
+from .forces import Forces
+from .inverse import ParticleGrid
+from .particles import MODULATIONS, modulated_stiffness, seed_particles, skeleton_distance
+
+MODES = ("spring", "burning")
+
+#: Continuous parameters: name -> (default, size, lower bound, lower bound open).
+PARAMS = {
+    "mass": (1.0, 1, 0.0, True),
+    "stiffness": (50.0, 1, 0.0, True),
+    "stiffness_axis": (None, 1, 0.0, True),     # default: 100 × stiffness
+    "friction": (1.0, 1, 0.0, False),
+    "gravity": ((0.0, 0.0, 0.0), 3, None, False),
+    "force": ((0.0, 0.0, 0.0), 3, None, False),
+    "wind_strength": (0.0, 1, 0.0, False),
+    "wind_frequency": (0.5, 1, 0.0, True),
+    "wind_rate": (0.5, 1, 0.0, False),
+    "wind_direction": ((1.0, 0.0, 0.0), 3, None, False),
+    "burn_strength": (1.0, 1, 0.0, False),
+    "cutoff": (None, 1, 0.0, True),             # default: 2 × spacing
+    "time": (0.0, 1, 0.0, False),
+}
+
+#: Largest magnitude any continuous parameter may take (float32 range with room).
+LIMIT = 1e15
+
+#: Memory the cache of simulated frames may use before it keeps every other frame.
+CACHE_BYTES = 256 << 20
+
+
+class ParticleDeformation:
+    """The deformation model; :meth:`bind` attaches it to a boundary and skeleton.
+
+    ``params`` holds the continuous values (opaque mi.Float / mi.Vector3f of width 1):
+    changing them never recompiles; :meth:`refresh` re-validates them after in-place
+    edits and moves the simulation to ``params['time']``.  Discrete options (``mode``,
+    ``scheme``, ``modulation``, ``spacing``, ``fps``, ``substeps``, ``max_substeps``,
+    ``wind_seed``) are Python values.
+
+    Usage::
+
+        d = ParticleDeformation(stiffness=40, wind_strength=3, modulation='exponential')
+        d.bind(boundary, primitives)          # seeds particles, simulates to 'time'
+        d.params['time'] = mi.Float(1.5); d.refresh()
+        p0 = d.inverse(p)                      # Ω⁻¹(p), for the field
+    """
+
+    def __init__(self, mode="spring", scheme="exact", modulation="none", spacing=None,
+                 fps=24.0, substeps=1, max_substeps=100_000, wind_seed=0,
+                 owner="particle_deformation", **values):
+        self.owner = owner
+        unknown = set(values) - set(PARAMS)
+        if unknown:
+            raise ValueError(f"{owner}: unknown parameter(s) {', '.join(sorted(unknown))}")
+        self.mode = _choice(owner, "mode", mode, MODES)
+        self.scheme = _choice(owner, "scheme", scheme, SCHEMES)
+        self.modulation = _choice(owner, "modulation", modulation, MODULATIONS)
+        if spacing is not None and not (_real(spacing) and 0 < spacing < LIMIT):
+            raise ValueError(f"{owner}: 'spacing' must be a positive length, got {spacing!r}")
+        self.spacing = None if spacing is None else float(spacing)   # None: from H's box
+        if not (_real(fps) and 0 < fps <= 1e6):
+            raise ValueError(f"{owner}: 'fps' must be a frame rate in (0, 1e6], got {fps!r}")
+        self.fps = float(fps)
+        self.substeps = _int(owner, "substeps", substeps, 1, 1_000_000)
+        self.max_substeps = _int(owner, "max_substeps", max_substeps, 1, 10_000_000)
+        self.wind_seed = _int(owner, "wind_seed", wind_seed, 0, 2 ** 32 - 1)
+        self._given = dict(values)                  # resolved at bind (spacing-relative)
+        self.params = {}
+        for name, (default, size, _, _) in PARAMS.items():
+            value = values.get(name, default)
+            if value is None:
+                value = 100.0 * float(values.get("stiffness", 50.0)) \
+                    if name == "stiffness_axis" else 1.0           # cutoff: set at bind
+            self.params[name] = _opaque(size, value)
+        self.validate()
+        self.bound = False
+
+    # -- binding ----------------------------------------------------------------------
+    def bind(self, boundary, primitives) -> None:
+        """Seed the particles in H (``boundary``), measure their distance to the skeleton
+        (``primitives``, a field.projection.Primitives) and simulate to ``time``."""
+        if self.bound:
+            raise ValueError(f"{self.owner}: this deformation is already bound to a medium;"
+                             " give each medium its own <texture name=\"deformation\">")
+        extent = float(np.max(boundary.bbox_max - boundary.bbox_min))
+        if self.spacing is None:
+            self.spacing = extent / 12.0
+        if self._given.get("cutoff") is None:
+            self.params["cutoff"] = _opaque(1, 2.0 * self.spacing)
+        self.rest, self.grid_count, self.faces = seed_particles(boundary, self.spacing,
+                                                                self.owner)
+        self.boundary = boundary
+        n = len(self.rest)
+        rest = mi.Point3d(*(np.ascontiguousarray(self.rest[:, k]) for k in range(3)))
+        self.rest_d = rest                                # xᵢ(0), float64
+        dist = skeleton_distance(primitives, self.rest)
+        self.distance = dist                              # to the skeleton (numpy)
+        self.u_norm = mi.Float64(dist / max(float(dist.max()), 1e-30))
+        outward = None
+        if self.mode == "burning":
+            g, _ = primitives.closest(mi.Point3f(rest))
+            away = rest - mi.Point3d(g)
+            fallback = mi.Vector3d(0.0, 0.0, 1.0)
+            norm = dr.norm(away)
+            outward = dr.select(norm > 1e-12 * extent, away / dr.maximum(norm, 1e-300),
+                                fallback)
+            dr.eval(outward)
+        self._outward = outward
+        self.grid = ParticleGrid(float(self.params["cutoff"][0]))
+        self.count = n
+        self.bound = True
+        self._key = None
+        self.forces = None
+        self.refresh()
+
+    # -- parameters -------------------------------------------------------------------
+    def validate(self) -> None:
+        """Check every continuous value (ValueError naming the parameter)."""
+        for name, (_, size, lo, lo_open) in PARAMS.items():
+            values = _floats(self.params[name], size)
+            if not all(math.isfinite(v) and abs(v) <= LIMIT for v in values):
+                raise ValueError(f"{self.owner}: '{name}' must be finite (|value| <= "
+                                 f"{LIMIT:g}), got {values if size > 1 else values[0]}")
+            if lo is not None and any(v < lo or (lo_open and v == lo) for v in values):
+                what = "> 0" if lo_open else ">= 0"
+                extra = " (a particle needs a mass)" if name == "mass" else ""
+                raise ValueError(f"{self.owner}: '{name}' must be {what}{extra}, got "
+                                 f"{values[0]:g}")
+
+    def refresh(self) -> None:
+        """After values changed: validate, make opaque, drop stale simulated frames and
+        move the simulation to ``time`` (a change of time alone reuses the cache)."""
+        for name, (_, size, _, _) in PARAMS.items():
+            value = self.params[name]
+            if not isinstance(value, mi.Vector3f if size == 3 else mi.Float):
+                value = _opaque(size, _floats(value, size))
+            dr.make_opaque(value)
+            self.params[name] = value
+        self.validate()
+        if not self.bound:
+            return
+        key = tuple((k, tuple(_floats(v, PARAMS[k][1]))) for k, v in self.params.items()
+                    if k != "time")
+        if key != self._key:
+            self._restart()
+            self._key = key
+        self._simulate_to(float(self.params["time"][0]))
+
+    # -- simulation -------------------------------------------------------------------
+    def _restart(self) -> None:
+        prm = self.params
+        n = self.count
+        if self.mode == "spring":
+            k = modulated_stiffness(self.u_norm, mi.Float64(prm["stiffness"]),
+                                    mi.Float64(prm["stiffness_axis"]), self.modulation)
+        else:
+            k = dr.zeros(mi.Float64, n)           # burning: no springs
+        self.stiffness = k
+        self.omega2 = k / mi.Float64(prm["mass"])
+        dr.eval(self.stiffness, self.omega2)
+        w2 = np.array(self.omega2)
+        self.gamma = dr.opaque(mi.Float64, float(prm["friction"][0]) / float(prm["mass"][0]))
+        self.frame_substeps = substep_count(
+            self.scheme, 1.0 / self.fps, float(w2.min()), float(w2.max()),
+            float(self.gamma[0]), self.substeps, self.max_substeps, self.owner)
+        wind = float(prm["wind_strength"][0]) != 0.0
+        if self.forces is None or (self.forces.channels is not None) != wind:
+            self.forces = Forces(prm, wind, self.wind_seed, self._outward)
+        zero = dr.zeros(mi.Vector3d, n)
+        self.cache = {0: (zero, zero)}            # frame index -> (u, v)
+        radius = float(prm["cutoff"][0])
+        if radius != float(self.grid.radius[0]):
+            self.grid = ParticleGrid(radius)
+
+    def _simulate_to(self, t: float) -> None:
+        dt = 1.0 / self.fps
+        frame = int(math.floor(t * self.fps + 1e-6))
+        start = max(f for f in self.cache if f <= frame)
+        u, v = self.cache[start]
+        for f in range(start, frame):
+            u, v = self._advance(u, v, f * dt, dt, self.frame_substeps)
+            self._store(f + 1, u, v)
+        rest_of = t - frame * dt
+        if rest_of > 1e-6 * dt:
+            n = max(1, math.ceil(self.frame_substeps * rest_of / dt))
+            u, v = self._advance(u, v, frame * dt, rest_of, n)
+        self.u, self.v, self.time = u, v, t
+        x = self.rest_d + u
+        self.grid.build(mi.Point3f(x), mi.Vector3f(-u))
+
+    def _advance(self, u, v, t0, dt, n):
+        u, v = advance(self.scheme, u, v, self.rest_d, self.omega2, self.gamma, self.forces,
+                       dr.opaque(mi.Float64, t0), dr.opaque(mi.Float64, dt),
+                       dr.opaque(mi.UInt32, n))
+        dr.eval(u, v)
+        return u, v
+
+    def _store(self, frame, u, v) -> None:
+        self.cache[frame] = (u, v)
+        if len(self.cache) * self.count * 48 > CACHE_BYTES:   # keep every other frame
+            keys = sorted(self.cache)
+            for f in keys[1:-1:2]:
+                del self.cache[f]
+
+    # -- what the field and the tools read --------------------------------------------
+    @property
+    def moves_object(self) -> bool:
+        """Whether Ω⁻¹ applies to the sample point (``spring``) or only to the point
+        where Φ is evaluated (``burning``)."""
+        return self.mode == "spring"
+
+    def inverse(self, p, active=True):
+        """Ω⁻¹(p) at points ``p`` (mi.Point3f)."""
+        return self.grid.inverse(p, active)
+
+    def bound_margin(self) -> float:
+        """Proved bound of |Ω⁻¹(P) − P| over space (0 in burning mode, where the object's
+        support does not move)."""
+        return self.grid.max_displacement if self.moves_object else 0.0
+
+    def positions(self) -> np.ndarray:
+        """Current particle positions xᵢ(t), (N, 3) float64."""
+        return self.rest + np.array(self.u, dtype=np.float64).T
+
+    def stiffness_array(self) -> np.ndarray:
+        return np.array(self.stiffness, dtype=np.float64)
+
+    def energy(self) -> float:
+        """Σ ½(|v|² + ω²|u|²): mechanical energy per unit mass (springs + motion)."""
+        return energy(self.u, self.v, self.omega2)
+
+    def deformed_mesh(self):
+        """(vertices (V, 3), faces (F, 3)) of Ω(H): H's vertex particles at xᵢ(t), or
+        None for an analytic boundary."""
+        if self.faces is None:
+            return None
+        return self.positions()[self.grid_count:], self.faces - self.grid_count
+
+    def __repr__(self) -> str:
+        vals = {k: _floats(v, PARAMS[k][1]) for k, v in self.params.items()}
+        shown = ", ".join(f"{k}={v[0]:g}" if len(v) == 1 else
+                          f"{k}=({', '.join(f'{x:g}' for x in v)})" for k, v in vals.items())
+        return (f"ParticleDeformation[mode={self.mode}, scheme={self.scheme}, "
+                f"modulation={self.modulation}, particles={getattr(self, 'count', 0)}, "
+                f"spacing={self.spacing}, fps={self.fps:g}, {shown}]")
+
+
+def _real(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _choice(owner, name, value, allowed):
+    if value not in allowed:
+        raise ValueError(f"{owner}: '{name}' must be one of {', '.join(allowed)}, "
+                         f"got {value!r}")
+    return value
+
+
+def _int(owner, name, value, lo, hi) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value \
+            or not lo <= value <= hi:
+        raise ValueError(f"{owner}: '{name}' must be an integer in [{lo}, {hi}], "
+                         f"got {value!r}")
+    return int(value)
+
+
+def _floats(value, size) -> list[float]:
+    if dr.is_jit_v(value) or dr.is_array_v(value):
+        a = np.array(dr.detach(value), dtype=np.float64).ravel()
+    else:
+        a = np.array(value, dtype=np.float64).ravel()
+    if a.size == 1 and size == 3:
+        a = np.repeat(a, 3)
+    if a.size != size:
+        raise ValueError(f"expected {size} value(s), got {a.size}")
+    return [float(x) for x in a]
+
+
+def _opaque(size, value):
+    if size == 3:
+        return dr.opaque(mi.Vector3f, [float(x) for x in _floats(value, 3)])
+    return dr.opaque(mi.Float, float(_floats(value, 1)[0]))

@@ -1,0 +1,235 @@
+"""The ``particle_deformation`` texture: the paper's animated deformation (§3) as a
+nested texture named ``deformation`` inside a ``hypertexture`` medium."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from ..deform import ParticleDeformation
+from ..deform.model import PARAMS
+
+NAME = "particle_deformation"
+
+#: Discrete options: name -> default.
+_OPTIONS = {"mode": "spring", "scheme": "exact", "modulation": "none", "spacing": None,
+            "fps": 24.0, "substeps": 1, "max_substeps": 100_000, "wind_seed": 0}
+
+
+class ParticleDeformationTexture(mi.Texture):
+    r"""
+    Particle deformation (:monosp:`particle_deformation`)
+    ------------------------------------------------------
+
+    Dischler's deformation by smoothed particles (§3, Fig. 9, 11, 12): particles fill H
+    (a regular grid inside H by ray parity, plus H's mesh vertices), each hangs on a
+    spring-damper at its rest position xᵢ(0) (``m ẍ = m g − k x − f ẋ + F``, x the
+    displacement), is pushed by gravity, a constant force and a noise wind, and is
+    stepped in time in Dr.Jit over all particles at once.  The field then evaluates W
+    on the original H at the inverse deformation (§3)
+
+    .. math::  \Omega^{-1}(P) = P + s\,\frac{\sum_i K(|P - x_i(t)|)\,(x_i(0) - x_i(t))}
+               {\sum_i K(|P - x_i(t)|)},\qquad K(r) = \Big(\frac{(R - r)_+}{R\,r}\Big)^2
+
+    (inverse distance with cutoff radius R, zero displacement blended in smoothly where
+    no particle is within reach, see :mod:`mi_hypertex.deform.inverse`), found through a
+    uniform voxel grid of the current particles rebuilt at every time change.  Nest it
+    in a ``hypertexture`` medium as ``<texture type="particle_deformation"
+    name="deformation">``; the medium, ``hypertexture_surface`` and
+    ``hypertexture_raymarch`` all see the deformed field.
+
+    .. list-table::
+       :header-rows: 1
+
+     * - Parameter
+       - Type
+       - Default
+       - Meaning
+     * - mode
+       - string
+       - ``spring``
+       - ``spring``: springs to the rest positions, Ω moves the object and its bounds.
+         ``burning`` (Fig. 12 right): no springs, particles pushed away from the
+         skeleton by ``burn_strength``; only the point where Φ is evaluated is deformed.
+     * - scheme
+       - string
+       - ``exact``
+       - ``exact`` (closed-form step of each linear spring-damper, unconditionally
+         stable), ``semi_implicit_euler`` or ``explicit_euler`` (the paper's; refused
+         with springs and no friction, where it is unstable at every step size).
+         Conditionally stable schemes take sub-steps from their stability limit.
+     * - mass
+       - float
+       - 1
+       - Particle mass m (> 0). JIT variable.
+     * - stiffness
+       - float
+       - 50
+       - Spring stiffness k (> 0), at the particles farthest from the skeleton when
+         modulated. JIT variable.
+     * - stiffness_axis
+       - float
+       - 100 × stiffness
+       - Stiffness on the skeleton (the rigid "deepest interior", > 0). JIT variable.
+     * - modulation
+       - string
+       - ``none``
+       - k along u = distance to the skeleton / largest distance: ``none`` (k =
+         stiffness), ``linear`` (k_axis + (k − k_axis)·u), ``exponential``
+         (k_axis·(k/k_axis)^u).
+     * - friction
+       - float
+       - 1
+       - Friction coefficient f (≥ 0), force −f·ẋ. JIT variable.
+     * - gravity
+       - vector
+       - 0, 0, 0
+       - Acceleration g. JIT variable.
+     * - force
+       - vector
+       - 0, 0, 0
+       - Constant external force F on every particle. JIT variable.
+     * - wind_strength
+       - float
+       - 0
+       - Wind force scale (≥ 0); 0 traces no wind code. JIT variable.
+     * - wind_frequency
+       - float
+       - 0.5
+       - Spatial frequency of the wind noise (cells per unit length, > 0). JIT variable.
+     * - wind_rate
+       - float
+       - 0.5
+       - How fast the gusts change (noise cells per second, ≥ 0). JIT variable.
+     * - wind_direction
+       - vector
+       - 1, 0, 0
+       - Mean wind, relative to the gusts: wind = strength·(direction + N(q)), N three
+         decorrelated Perlin fBm channels in [−1, 1]. JIT variable.
+     * - wind_seed
+       - integer
+       - 0
+       - Seed of the wind noise (channels use seed, seed + 1, seed + 2).
+     * - burn_strength
+       - float
+       - 1
+       - ``burning`` mode: outward force away from the skeleton (≥ 0). JIT variable.
+     * - spacing
+       - float
+       - longest side of H's box / 12
+       - Pitch of the particle grid inside H.
+     * - cutoff
+       - float
+       - 2 × spacing
+       - Kernel radius R (> 0; ≥ √3·spacing keeps constant motions exact inside H).
+         JIT variable (a change rebuilds the grid).
+     * - time
+       - float
+       - 0
+       - Simulated time in seconds (≥ 0). Traversed: setting it advances the simulation
+         (simulated frames are cached; going back reuses the cache) without recompiling.
+     * - fps
+       - float
+       - 24
+       - Frames per second of the simulation: one frame step is 1/fps.
+     * - substeps
+       - integer
+       - 1
+       - Least sub-steps per frame (forces are sampled once per sub-step).
+     * - max_substeps
+       - integer
+       - 100000
+       - Most sub-steps per frame a stability limit may ask for; beyond, a clear error.
+
+    Evaluated as a texture it returns the displacement Ω⁻¹(p) − p (``eval_3``) or its
+    length (``eval``, ``eval_1``), useful to look at the motion.  Bounds: the medium's
+    box grows by maxᵢ |xᵢ(t) − xᵢ(0)|, a proved bound of |Ω⁻¹(P) − P|; the container
+    shape must enclose it (``mi_hypertex.check_scene`` warns otherwise).  Parameters are
+    not differentiable (the simulation is detached).
+
+    .. code-block:: xml
+
+        <medium type="hypertexture" name="interior">
+            <shape type="ply" name="boundary"><string name="filename" value="meshes/pawn.ply"/></shape>
+            <string name="skeleton" value="segment 0 0.1 0 0 1.6 0"/>
+            <texture type="particle_deformation" name="deformation">
+                <float name="stiffness" value="30"/>
+                <string name="modulation" value="exponential"/>
+                <float name="wind_strength" value="4"/>
+                <float name="time" value="1.5"/>
+            </texture>
+        </medium>
+    """
+
+    def __init__(self, props: mi.Properties):
+        super().__init__(props)
+        options = {k: props.get(k, d) if k in props else d for k, d in _OPTIONS.items()}
+        values = {k: _value(props.get(k)) for k in PARAMS if k in props}
+        self.model = ParticleDeformation(owner=NAME, **options, **values)
+
+    # -- evaluation -------------------------------------------------------------------
+    def _displacement(self, si, active=True):
+        if not self.model.bound:
+            return mi.Vector3f(0.0)
+        return self.model.grid.displacement(si.p, active)
+
+    def eval(self, si, active=True):
+        return mi.UnpolarizedSpectrum(dr.norm(self._displacement(si, active)))
+
+    def eval_1(self, si, active=True):
+        return dr.norm(self._displacement(si, active))
+
+    def eval_3(self, si, active=True):
+        return mi.Color3f(self._displacement(si, active))
+
+    def mean(self):
+        if not self.model.bound:
+            return 0.0
+        return float(dr.mean(dr.norm(self.model.u))[0])
+
+    def max(self):
+        return self.model.grid.max_displacement if self.model.bound else 0.0
+
+    def is_spatially_varying(self):
+        return True
+
+    # -- parameters -------------------------------------------------------------------
+    def traverse(self, cb):
+        for name, value in self.model.params.items():
+            cb.put(name, value, mi.ParamFlags.NonDifferentiable)
+
+    def parameters_changed(self, keys=[]):
+        self.model.refresh()
+
+    def to_string(self):
+        return repr(self.model)
+
+
+def attach(texture, field, owner: str) -> None:
+    """Bind a ``deformation`` texture to a medium's field (its H and skeleton)."""
+    model = getattr(texture, "model", None)
+    if not isinstance(model, ParticleDeformation):
+        raise ValueError(f"{owner}: 'deformation' must be a nested '{NAME}' texture, got "
+                         f"{type(texture).__name__}")
+    model.bind(field.boundary, field.primitives)
+    field.deformation = model
+
+
+def _value(v):
+    """A property as a float or a 3-tuple (vectors, points, or 'x, y, z' strings)."""
+    if isinstance(v, (bool, int, float)) or v is None:
+        return v
+    if isinstance(v, str):
+        try:
+            parts = [float(x) for x in v.replace(",", " ").split()]
+        except ValueError:
+            raise ValueError(f"{NAME}: expected a number or 'x, y, z', got {v!r}") from None
+        return parts[0] if len(parts) == 1 else tuple(parts)
+    try:
+        return tuple(float(x) for x in v)
+    except TypeError:
+        raise ValueError(f"{NAME}: expected a number or a vector, got {v!r}") from None
+
+
+def register():
+    mi.register_texture(NAME, lambda props: ParticleDeformationTexture(props))
