@@ -209,3 +209,24 @@ def test_inverse_is_continuous_across_voxels_and_at_the_cutoff():
     v = query(g, np.column_stack([r, np.zeros(6), np.zeros(6)]))[:, 0]
     assert v[0] == pytest.approx(1.0) and np.all(np.diff(v) <= 0)
     assert v[3] < 1e-4 and v[4] == 0.0 and v[5] == 0.0
+
+
+@pytest.mark.parametrize("wind", [1.5, 6.0])   # motion ≈ R, and ≈ 4R
+def test_baked_lattice_matches_the_kernel_sum_and_is_continuous(wind):
+    d = at(bound(spacing=0.2, stiffness=8.0, wind_strength=wind, wind_frequency=1.5), 1.0)
+    rng = np.random.default_rng(5)
+    p = rng.uniform(-1.6, 1.6, (20000, 3))
+    baked = np.array(d.displacement(points(p))).T
+    exact = np.array(d.grid.displacement(points(p))).T
+    scale = d.bound_margin()
+    assert scale > 0.05
+    # trilinear error, largest at the frontier of the moved cloud (measured ≈ 0.2–0.25)
+    assert np.abs(baked - exact).max() < 0.35 * scale
+    assert np.sqrt(np.mean((baked - exact) ** 2)) < 0.03 * scale
+    a, b = np.array([-2.0, -0.6, 0.3]), np.array([2.0, 0.7, -0.2])
+    jumps = []
+    for n in (4000, 40000):
+        s = np.linspace(0, 1, n)[:, None]
+        v = np.array(d.displacement(points(a + s * (b - a)))).T
+        jumps.append(np.abs(np.diff(v, axis=0)).max())
+    assert jumps[1] < 0.2 * jumps[0]

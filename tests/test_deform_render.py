@@ -27,9 +27,17 @@ def test_bounds_cover_the_motion_and_follow_time():
     model = medium.field.deformation
     u = np.array(model.u).T
     lo, hi = medium.bbox_arrays
-    margin = np.abs(u).max()
-    assert margin > 0.05
-    assert np.allclose(lo, lo0 - model.bound_margin()) and model.bound_margin() >= margin - 1e-6
+    assert np.abs(u).max() > 0.05 and np.all(u[:, 1] <= 0)       # sagging
+    d = -u                                                          # xᵢ(0) − xᵢ(t)
+    assert np.allclose(lo, lo0 - np.maximum(d.max(0), 0), atol=1e-6)
+    assert np.allclose(hi, hi0 - np.minimum(d.min(0), 0), atol=1e-6)
+    assert lo[1] < lo0[1] - 0.05 and np.allclose(hi, hi0)        # grows downwards only
+    # the bound holds: W ≤ 0 outside the box, W > 0 inside it somewhere
+    rng = np.random.default_rng(4)
+    p = rng.uniform(lo - 0.5, hi + 0.5, (20000, 3))
+    w = np.array(medium.field.w(points(p)))
+    outside = np.any((p < lo) | (p > hi), axis=1)
+    assert np.all(w[outside] <= 0) and np.any(w[~outside] > 0)
     moved = model.positions()
     assert np.all(moved >= lo) and np.all(moved <= hi)
     # intersect_aabb reads the new box: a ray just below the old box now hits it
@@ -91,7 +99,7 @@ def test_render_differs_only_where_particles_moved():
     common = dict(boundary=box, skeleton="point -1.7 0 0", density=6.0, alpha=0.3,
                   albedo=0.0, perturbation={"type": "noise", "frequency": 3.0})
     deformation = {"type": "particle_deformation", "modulation": "exponential",
-                   "stiffness": 2.0, "stiffness_axis": 1e6, "friction": 3.0,
+                   "stiffness": 0.5, "stiffness_axis": 1e4, "friction": 3.0,
                    "gravity": [0.0, -1.5, 0.0], "spacing": 0.2, "time": 2.0}
     images = {}
     for name, extra in (("rest", {}), ("moved", {"deformation": deformation})):

@@ -61,6 +61,7 @@ class ParticleGrid:
         self.count = 0                                # particles in the grid
         self.cells = 0                                # cells in the grid
         self.max_displacement = 0.0                   # maxᵢ |dᵢ| (Python float)
+        self.displacement_range = (np.zeros(3), np.zeros(3))   # per-axis min/max of dᵢ
         self.positions = self.displacements = None    # cell-ordered mi.Point3f / Vector3f
         self.starts = None                            # mi.UInt32, cells + 1 entries
         self.origin = self.inv_cell = self.dims = None
@@ -74,10 +75,11 @@ class ParticleGrid:
         lo = np.array(dr.min(positions, axis=1), dtype=np.float64).ravel()
         hi = np.array(dr.max(positions, axis=1), dtype=np.float64).ravel()
         extent = np.maximum(hi - lo, 0.0)
-        cell = r
         cap = max(64, CELLS_PER_PARTICLE * n)
+        cell = max(r, float(extent.max()) / MAX_AXIS_CELLS, float(np.prod(extent)) ** (1 / 3)
+                   / cap ** (1 / 3))
         dims = np.floor(extent / cell).astype(np.int64) + 1
-        while int(np.prod(dims)) > cap or int(dims.max()) > MAX_AXIS_CELLS:
+        while float(np.prod(dims.astype(np.float64))) > cap or int(dims.max()) > MAX_AXIS_CELLS:
             cell *= 2.0 ** (1.0 / 3.0)             # a larger side still covers radius R
             dims = np.floor(extent / cell).astype(np.int64) + 1
         cells = int(np.prod(dims))
@@ -97,6 +99,9 @@ class ParticleGrid:
         dr.scatter(self.displacements, displacements, dest)
         norms = dr.norm(displacements)
         self.max_displacement = float(dr.max(norms)[0]) if n else 0.0
+        self.displacement_range = (   # per-axis min and max of the dᵢ (numpy)
+            np.array(dr.min(displacements, axis=1), dtype=np.float64).ravel(),
+            np.array(dr.max(displacements, axis=1), dtype=np.float64).ravel())
         dr.eval(self.starts, self.positions, self.displacements)
         self.count, self.cells = n, cells
 

@@ -15,12 +15,17 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .baked import BakedInverse, default_pitch
 from .dynamics import SCHEMES, advance, energy, substep_count
 from .forces import Forces
 from .inverse import ParticleGrid
 from .particles import MODULATIONS, modulated_stiffness, seed_particles, skeleton_distance
 
 MODES = ("spring", "burning")
+
+#: How renders evaluate Ω⁻¹: trilinear on a lattice baked per time change, or the kernel
+#: sum over the particles of the 27 voxels around each sample (the paper's way).
+LOOKUPS = ("baked", "particles")
 
 #: Continuous parameters: name -> (default, size, lower bound, lower bound open).
 PARAMS = {
@@ -65,7 +70,7 @@ class ParticleDeformation:
 
     def __init__(self, mode="spring", scheme="exact", modulation="none", spacing=None,
                  fps=24.0, substeps=1, max_substeps=100_000, wind_seed=0,
-                 owner="particle_deformation", **values):
+                 lookup="baked", bake_pitch=None, owner="particle_deformation", **values):
         self.owner = owner
         unknown = set(values) - set(PARAMS)
         if unknown:
@@ -73,6 +78,11 @@ class ParticleDeformation:
         self.mode = _choice(owner, "mode", mode, MODES)
         self.scheme = _choice(owner, "scheme", scheme, SCHEMES)
         self.modulation = _choice(owner, "modulation", modulation, MODULATIONS)
+        self.lookup = _choice(owner, "lookup", lookup, LOOKUPS)
+        if bake_pitch is not None and not (_real(bake_pitch) and 0 < bake_pitch < LIMIT):
+            raise ValueError(f"{owner}: 'bake_pitch' must be a positive length, got "
+                             f"{bake_pitch!r}")
+        self.bake_pitch = None if bake_pitch is None else float(bake_pitch)  # None: R/4
         if spacing is not None and not (_real(spacing) and 0 < spacing < LIMIT):
             raise ValueError(f"{owner}: 'spacing' must be a positive length, got {spacing!r}")
         self.spacing = None if spacing is None else float(spacing)   # None: from H's box
@@ -94,8 +104,9 @@ class ParticleDeformation:
         self.bound = False
 
     # -- binding ----------------------------------------------------------------------
-    def bind(self, boundary, primitives) -> None:
-        """Seed the particles in H (``boundary``), measure their distance to the skeleton
+    def bind(self, boundary, primitives, support=None) -> None:
+        """Seed the particles in H (``boundary``; or in ``support``, see
+        :func:`~.particles.perturbed_support`), measure their distance to the skeleton
         (``primitives``, a field.projection.Primitives) and simulate to ``time``."""
         if self.bound:
             raise ValueError(f"{self.owner}: this deformation is already bound to a medium;"
@@ -106,7 +117,7 @@ class ParticleDeformation:
         if self._given.get("cutoff") is None:
             self.params["cutoff"] = _opaque(1, 2.0 * self.spacing)
         self.rest, self.grid_count, self.faces = seed_particles(boundary, self.spacing,
-                                                                self.owner)
+                                                                self.owner, support)
         self.boundary = boundary
         n = len(self.rest)
         rest = mi.Point3d(*(np.ascontiguousarray(self.rest[:, k]) for k in range(3)))
@@ -125,6 +136,7 @@ class ParticleDeformation:
             dr.eval(outward)
         self._outward = outward
         self.grid = ParticleGrid(float(self.params["cutoff"][0]))
+        self.baked = None
         self.count = n
         self.bound = True
         self._key = None
@@ -205,6 +217,11 @@ class ParticleDeformation:
         self.u, self.v, self.time = u, v, t
         x = self.rest_d + u
         self.grid.build(mi.Point3f(x), mi.Vector3f(-u))
+        if self.lookup == "baked":
+            pitch = self.bake_pitch or default_pitch(float(self.grid.radius[0]))
+            if self.baked is None or self.baked.pitch != pitch:
+                self.baked = BakedInverse(pitch)
+            self.baked.bake(self.grid)
 
     def _advance(self, u, v, t0, dt, n):
         u, v = advance(self.scheme, u, v, self.rest_d, self.omega2, self.gamma, self.forces,
@@ -229,12 +246,29 @@ class ParticleDeformation:
 
     def inverse(self, p, active=True):
         """Ω⁻¹(p) at points ``p`` (mi.Point3f)."""
-        return self.grid.inverse(p, active)
+        return mi.Point3f(p) + self.displacement(p, active)
+
+    def displacement(self, p, active=True):
+        """Ω⁻¹(p) − p, through the baked lattice or the particles (``lookup``)."""
+        source = self.baked if self.lookup == "baked" else self.grid
+        return source.displacement(p, active)
 
     def bound_margin(self) -> float:
         """Proved bound of |Ω⁻¹(P) − P| over space (0 in burning mode, where the object's
         support does not move)."""
         return self.grid.max_displacement if self.moves_object else 0.0
+
+    def deformed_bounds(self, lo, hi):
+        """The box of Ω(B) for the box B = [lo, hi] of the undeformed support.  W > 0 at
+        P needs Ω⁻¹(P) = P + δ(P) ∈ B, and each component δₖ(P) is s·(a convex
+        combination of the dᵢₖ) with s ∈ [0, 1], so δₖ ∈ [min(0, minᵢ dᵢₖ),
+        max(0, maxᵢ dᵢₖ)]: P ∈ [lo − max(0, max d), hi − min(0, min d)] (proved; the
+        same bound holds for the baked lattice, whose values are such δ).  Burning mode
+        leaves B as it is."""
+        if not self.moves_object:
+            return lo, hi
+        d_lo, d_hi = self.grid.displacement_range
+        return lo - np.maximum(d_hi, 0.0), hi - np.minimum(d_lo, 0.0)
 
     def positions(self) -> np.ndarray:
         """Current particle positions xᵢ(t), (N, 3) float64."""
@@ -259,7 +293,7 @@ class ParticleDeformation:
         shown = ", ".join(f"{k}={v[0]:g}" if len(v) == 1 else
                           f"{k}=({', '.join(f'{x:g}' for x in v)})" for k, v in vals.items())
         return (f"ParticleDeformation[mode={self.mode}, scheme={self.scheme}, "
-                f"modulation={self.modulation}, particles={getattr(self, 'count', 0)}, "
+                f"modulation={self.modulation}, lookup={self.lookup}, particles={getattr(self, 'count', 0)}, "
                 f"spacing={self.spacing}, fps={self.fps:g}, {shown}]")
 
 

@@ -19,12 +19,20 @@ MODULATIONS = ("none", "linear", "exponential")
 MAX_GRID_NODES = 4_000_000
 
 
-def seed_particles(boundary, spacing: float, owner: str = "particle_deformation"):
+def seed_particles(boundary, spacing: float, owner: str = "particle_deformation",
+                   support=None):
     """Rest positions xᵢ(0), shape (N, 3) float64: the nodes of a regular grid of pitch
     ``spacing`` (centred in H's box) that lie inside H by ray parity, then H's mesh
     vertices (welded; none for an analytic shape).  Returns (positions, grid count,
-    H's faces as indices of particles, or None for an analytic shape)."""
+    H's faces as indices of particles, or None for an analytic shape).
+
+    ``support`` = (lo, hi, inside): seed over the box [lo, hi] and keep the nodes where
+    ``inside(points) -> bool array`` holds instead (see :func:`perturbed_support`)."""
     lo, hi = boundary.bbox_min, boundary.bbox_max
+    inside_test = boundary.contains
+    if support is not None:
+        lo, hi, inside_test = support
+        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     extent = hi - lo
     counts = np.maximum(np.floor(extent / spacing).astype(np.int64), 1)   # ≥ s/2 from the box
     if int(np.prod(counts)) > MAX_GRID_NODES:
@@ -34,7 +42,7 @@ def seed_particles(boundary, spacing: float, owner: str = "particle_deformation"
     start = lo + 0.5 * (extent - (counts - 1) * spacing)      # centred lattice
     axes = [start[k] + spacing * np.arange(counts[k]) for k in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    inside = np.concatenate([boundary.contains(chunk)
+    inside = np.concatenate([inside_test(chunk)
                              for chunk in np.array_split(grid, max(1, len(grid) // 250_000))])
     grid = grid[inside]
     arrays = boundary.mesh_arrays()
@@ -52,6 +60,26 @@ def seed_particles(boundary, spacing: float, owner: str = "particle_deformation"
     if arrays is not None:
         faces = len(grid) + inverse.reshape(-1)[arrays[1]]
     return rest, len(grid), faces
+
+
+def perturbed_support(field):
+    """(lo, hi, inside) of the region a perturbed field can fill: {GP < σ_max·GR} (H
+    scaled by σ_max = 1 + α about the skeleton, closest projection) united with H, over
+    the field's box.  Seeding particles there (not only in H, as the paper does for
+    α = 0) lets hairs and picks beyond H follow the motion instead of being cut off at
+    the kernel's reach.  Uses α as it is when the deformation is bound."""
+    from ..field.projection import project_closest
+
+    s = field.sigma_max()
+    lo, hi = field.bbox()
+
+    def inside(pts):
+        p = mi.Point3f(*(np.ascontiguousarray(pts[:, k], dtype=np.float32) for k in range(3)))
+        proj = project_closest(field.primitives, field.boundary, p)
+        grown = np.array(proj.gp < s * proj.gr, dtype=bool)
+        return grown | field.boundary.contains(pts) if s > 1.0 else \
+            field.boundary.contains(pts)
+    return lo, hi, inside
 
 
 def skeleton_distance(primitives, rest: np.ndarray) -> np.ndarray:

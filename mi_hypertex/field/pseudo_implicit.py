@@ -66,7 +66,7 @@ class Field:
         self.params = {"alpha": dr.opaque(mi.Float, alpha),
                        "smoothing": dr.opaque(mi.Float, smoothing)}
         # Ω⁻¹ (§3), set by the medium: an object with inverse(p), moves_object (apply to
-        # P before projecting, or only where Φ is evaluated) and bound_margin(); or None
+        # P before projecting, or only where Φ is evaluated) and deformed_bounds(lo, hi)
         self.deformation = None
 
     @property
@@ -140,9 +140,8 @@ class Field:
         s_min, s_max = self.skeleton.bbox()
         lo = np.minimum(h_min, s * h_min - (s - 1.0) * s_max)
         hi = np.maximum(h_max, s * h_max - (s - 1.0) * s_min)
-        if self.deformation is not None:   # |Ω⁻¹(P) − P| ≤ margin: grow by it
-            m = self.deformation.bound_margin()
-            lo, hi = lo - m, hi + m
+        if self.deformation is not None:   # §3: the box of Ω(support), proved
+            lo, hi = self.deformation.deformed_bounds(lo, hi)
         return lo, hi
 
 

@@ -8,12 +8,14 @@ import mitsuba as mi
 
 from ..deform import ParticleDeformation
 from ..deform.model import PARAMS
+from ..deform.particles import perturbed_support
 
 NAME = "particle_deformation"
 
 #: Discrete options: name -> default.
 _OPTIONS = {"mode": "spring", "scheme": "exact", "modulation": "none", "spacing": None,
-            "fps": 24.0, "substeps": 1, "max_substeps": 100_000, "wind_seed": 0}
+            "fps": 24.0, "substeps": 1, "max_substeps": 100_000, "wind_seed": 0,
+            "lookup": "baked", "bake_pitch": None}
 
 
 class ParticleDeformationTexture(mi.Texture):
@@ -22,7 +24,9 @@ class ParticleDeformationTexture(mi.Texture):
     ------------------------------------------------------
 
     Dischler's deformation by smoothed particles (§3, Fig. 9, 11, 12): particles fill H
-    (a regular grid inside H by ray parity, plus H's mesh vertices), each hangs on a
+    (a regular grid inside H by ray parity, plus H's mesh vertices; with α > 0 the grid
+    also fills H scaled by 1 + α about the skeleton, where hairs and picks live, for
+    the α the scene loads with), each hangs on a
     spring-damper at its rest position xᵢ(0) (``m ẍ = m g − k x − f ẋ + F``, x the
     displacement), is pushed by gravity, a constant force and a noise wind, and is
     stepped in time in Dr.Jit over all particles at once.  The field then evaluates W
@@ -33,7 +37,8 @@ class ParticleDeformationTexture(mi.Texture):
 
     (inverse distance with cutoff radius R, zero displacement blended in smoothly where
     no particle is within reach, see :mod:`mi_hypertex.deform.inverse`), found through a
-    uniform voxel grid of the current particles rebuilt at every time change.  Nest it
+    uniform voxel grid of the current particles rebuilt at every time change (and, by
+    default, sampled onto a lattice that renders interpolate, see ``lookup``).  Nest it
     in a ``hypertexture`` medium as ``<texture type="particle_deformation"
     name="deformation">``; the medium, ``hypertexture_surface`` and
     ``hypertexture_raymarch`` all see the deformed field.
@@ -123,6 +128,17 @@ class ParticleDeformationTexture(mi.Texture):
        - 2 × spacing
        - Kernel radius R (> 0; ≥ √3·spacing keeps constant motions exact inside H).
          JIT variable (a change rebuilds the grid).
+     * - lookup
+       - string
+       - ``baked``
+       - How samples evaluate Ω⁻¹: ``baked`` (the kernel sum sampled on a lattice after
+         each time change, trilinear per sample: 8 gathers, continuous, exact for
+         constant motions) or ``particles`` (the kernel sum over the particles of the 27
+         voxels around every sample, the paper's way; slower).
+     * - bake_pitch
+       - float
+       - cutoff / 6
+       - Lattice pitch of ``baked``.
      * - time
        - float
        - 0
@@ -143,7 +159,8 @@ class ParticleDeformationTexture(mi.Texture):
 
     Evaluated as a texture it returns the displacement Ω⁻¹(p) − p (``eval_3``) or its
     length (``eval``, ``eval_1``), useful to look at the motion.  Bounds: the medium's
-    box grows by maxᵢ |xᵢ(t) − xᵢ(0)|, a proved bound of |Ω⁻¹(P) − P|; the container
+    box grows along each axis by the particles' largest displacement that way (a proved
+    bound, see ``ParticleDeformation.deformed_bounds``); the container
     shape must enclose it (``mi_hypertex.check_scene`` warns otherwise).  Parameters are
     not differentiable (the simulation is detached).
 
@@ -171,7 +188,7 @@ class ParticleDeformationTexture(mi.Texture):
     def _displacement(self, si, active=True):
         if not self.model.bound:
             return mi.Vector3f(0.0)
-        return self.model.grid.displacement(si.p, active)
+        return self.model.displacement(si.p, active)
 
     def eval(self, si, active=True):
         return mi.UnpolarizedSpectrum(dr.norm(self._displacement(si, active)))
@@ -211,7 +228,7 @@ def attach(texture, field, owner: str) -> None:
     if not isinstance(model, ParticleDeformation):
         raise ValueError(f"{owner}: 'deformation' must be a nested '{NAME}' texture, got "
                          f"{type(texture).__name__}")
-    model.bind(field.boundary, field.primitives)
+    model.bind(field.boundary, field.primitives, perturbed_support(field))
     field.deformation = model
 
 

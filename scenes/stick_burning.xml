@@ -1,0 +1,93 @@
+<?xml version="1.0" encoding="utf-8"?>
+<!-- Burning stick (paper Fig. 12 right): a capsule (scenes/meshes/stick.ply, made by
+     scripts/make_deform_meshes.py) with a segment skeleton on its axis and a squared
+     turbulence perturbation.  The deformation runs in 'burning' mode: no springs, the
+     particles are pushed away from the axis and lifted (gravity up, as buoyancy), and
+     only the perturbation is deformed, not the object.  Reddish albedo for now: the
+     fire colours (emission) come with the emission feature.
+     mi-hypertex render scenes/stick_burning.xml -o out/stick_burning.exr -D time=1 -->
+<scene version="3.0.0">
+    <default name="spp" value="16"/>
+    <default name="resx" value="160"/>
+    <default name="resy" value="256"/>
+    <default name="time" value="1.0"/>
+    <default name="burn_strength" value="1.5"/>
+    <default name="buoyancy" value="1.5"/>
+    <default name="friction" value="2.0"/>
+    <default name="mass" value="1"/>
+    <default name="wind_strength" value="0.5"/>
+    <default name="wind_frequency" value="1.5"/>
+    <default name="wind_rate" value="2.0"/>
+    <default name="spacing" value="0.08"/>
+    <default name="alpha" value="1.0"/>
+    <default name="density" value="18"/>
+    <default name="flame_frequency" value="3.5"/>
+    <default name="integrator" value="volpath"/>
+
+    <integrator type="$integrator">
+        <integer name="max_depth" value="4"/>
+    </integrator>
+
+    <sensor type="perspective">
+        <float name="fov" value="40"/>
+        <transform name="to_world">
+            <lookat origin="0, 0.3, 6.0" target="0, 0.3, 0" up="0, 1, 0"/>
+        </transform>
+        <sampler type="independent">
+            <integer name="sample_count" value="$spp"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$resx"/>
+            <integer name="height" value="$resy"/>
+            <rfilter type="gaussian"/>
+        </film>
+    </sensor>
+
+    <emitter type="constant">
+        <rgb name="radiance" value="0.2, 0.2, 0.24"/>
+    </emitter>
+    <emitter type="directional">
+        <vector name="direction" value="-0.4, -0.5, -0.8"/>
+        <rgb name="irradiance" value="3.0, 2.8, 2.5"/>
+    </emitter>
+
+    <!-- The container encloses H grown by 1 + alpha about the skeleton. -->
+    <shape type="cube">
+        <transform name="to_world">
+            <scale x="1.2" y="3.0" z="1.2"/>
+        </transform>
+        <bsdf type="null"/>
+        <medium type="hypertexture" name="interior">
+            <shape type="ply" name="boundary">
+                <string name="filename" value="meshes/stick.ply"/>
+            </shape>
+            <string name="skeleton" value="segment 0 -0.75 0 0 0.75 0"/>
+            <texture type="noise" name="perturbation">
+                <string name="basis" value="perlin"/>
+                <string name="fractal" value="squared_turbulence"/>
+                <integer name="octaves" value="4"/>
+                <float name="frequency" value="$flame_frequency"/>
+                <integer name="seed" value="11"/>
+            </texture>
+            <float name="alpha" value="$alpha"/>
+            <string name="phi_at" value="point"/>
+            <string name="profile" value="linear"/>
+            <float name="density" value="$density"/>
+            <rgb name="albedo_skeleton" value="0.95, 0.75, 0.3"/>
+            <rgb name="albedo_boundary" value="0.8, 0.2, 0.05"/>
+            <texture type="particle_deformation" name="deformation">
+                <string name="mode" value="burning"/>
+                <float name="spacing" value="$spacing"/>
+                <float name="mass" value="$mass"/>
+                <float name="burn_strength" value="$burn_strength"/>
+                <vector name="gravity" x="0" y="$buoyancy" z="0"/>
+                <float name="friction" value="$friction"/>
+                <float name="wind_strength" value="$wind_strength"/>
+                <float name="wind_frequency" value="$wind_frequency"/>
+                <float name="wind_rate" value="$wind_rate"/>
+                <vector name="wind_direction" x="0" y="0" z="0"/>
+                <float name="time" value="$time"/>
+            </texture>
+        </medium>
+    </shape>
+</scene>
