@@ -10,12 +10,12 @@
     <default name="resx" value="192"/>
     <default name="resy" value="256"/>
     <default name="time" value="1.5"/>
-    <default name="stiffness" value="6"/>
-    <default name="stiffness_axis" value="600"/>
+    <default name="stiffness" value="10"/>
+    <default name="stiffness_axis" value="1000"/>
     <default name="modulation" value="exponential"/>
     <default name="friction" value="1.5"/>
     <default name="mass" value="1"/>
-    <default name="wind_strength" value="2.5"/>
+    <default name="wind_strength" value="2"/>
     <default name="wind_frequency" value="0.6"/>
     <default name="wind_rate" value="0.6"/>
     <default name="scheme" value="exact"/>

@@ -124,7 +124,12 @@ class ParticleDeformation:
         self.rest_d = rest                                # xᵢ(0), float64
         dist = skeleton_distance(primitives, self.rest)
         self.distance = dist                              # to the skeleton (numpy)
-        self.u_norm = mi.Float64(dist / max(float(dist.max()), 1e-30))
+        # u = distance / the largest one inside H (vertices included), clipped to 1:
+        # the fur beyond H is as soft as H's extremities
+        in_h = boundary.contains(self.rest)
+        in_h[self.grid_count:] = True
+        reach = float(dist[in_h].max()) if in_h.any() else float(dist.max())
+        self.u_norm = mi.Float64(np.minimum(dist / max(reach, 1e-30), 1.0))
         outward = None
         if self.mode == "burning":
             g, _ = primitives.closest(mi.Point3f(rest))
@@ -176,6 +181,22 @@ class ParticleDeformation:
             self._key = key
         self._simulate_to(float(self.params["time"][0]))
 
+    def set_fps(self, fps: float) -> None:
+        """A new frame rate (a new time step: the simulated frames are dropped)."""
+        if not (_real(fps) and 0 < fps <= 1e6):
+            raise ValueError(f"{self.owner}: 'fps' must be a frame rate in (0, 1e6], "
+                             f"got {fps!r}")
+        self.fps = float(fps)
+        if self.bound:
+            self._key = None
+            self.refresh()
+
+    def set_time(self, t: float) -> None:
+        """Move the simulation to time ``t`` (as setting ``params['time']``); Ω⁻¹'s grid
+        is rebuilt when next needed, so stepping through frames costs only the steps."""
+        self.params["time"] = dr.opaque(mi.Float, float(t))
+        self.refresh()
+
     # -- simulation -------------------------------------------------------------------
     def _restart(self) -> None:
         prm = self.params
@@ -215,8 +236,16 @@ class ParticleDeformation:
             n = max(1, math.ceil(self.frame_substeps * rest_of / dt))
             u, v = self._advance(u, v, frame * dt, rest_of, n)
         self.u, self.v, self.time = u, v, t
+        self._lookup_time = None          # Ω⁻¹'s grid is rebuilt when first needed
+
+    def _ensure_lookup(self) -> None:
+        """Rebuild the voxel grid (and the baked lattice) for the current time."""
+        if self._lookup_time == self.time:
+            return
+        u = self.u
         x = self.rest_d + u
         self.grid.build(mi.Point3f(x), mi.Vector3f(-u))
+        self._lookup_time = self.time
         if self.lookup == "baked":
             pitch = self.bake_pitch or default_pitch(float(self.grid.radius[0]))
             if self.baked is None or self.baked.pitch != pitch:
@@ -250,12 +279,14 @@ class ParticleDeformation:
 
     def displacement(self, p, active=True):
         """Ω⁻¹(p) − p, through the baked lattice or the particles (``lookup``)."""
+        self._ensure_lookup()
         source = self.baked if self.lookup == "baked" else self.grid
         return source.displacement(p, active)
 
     def bound_margin(self) -> float:
         """Proved bound of |Ω⁻¹(P) − P| over space (0 in burning mode, where the object's
         support does not move)."""
+        self._ensure_lookup()
         return self.grid.max_displacement if self.moves_object else 0.0
 
     def deformed_bounds(self, lo, hi):
@@ -267,6 +298,7 @@ class ParticleDeformation:
         leaves B as it is."""
         if not self.moves_object:
             return lo, hi
+        self._ensure_lookup()
         d_lo, d_hi = self.grid.displacement_range
         return lo - np.maximum(d_hi, 0.0), hi - np.minimum(d_lo, 0.0)
 

@@ -90,7 +90,8 @@ def skeleton_distance(primitives, rest: np.ndarray) -> np.ndarray:
 
 
 def modulated_stiffness(u, stiffness, stiffness_axis, modulation: str):
-    """kᵢ along the normalised distance u ∈ [0, 1] to the skeleton (§3): ``stiffness`` at
+    """kᵢ along the normalised distance u ∈ [0, 1] to the skeleton (§3; u = distance over
+    the largest distance of a particle in H, clipped to 1): ``stiffness`` at
     the farthest particles, ``stiffness_axis`` on the skeleton, interpolated linearly or
     geometrically (``exponential``: k_axis·(k/k_axis)^u); ``none``: ``stiffness``.
     Dr.Jit arrays in, Dr.Jit array out (the parameters stay opaque)."""

@@ -70,8 +70,8 @@ class ParticleDeformationTexture(mi.Texture):
      * - stiffness
        - float
        - 50
-       - Spring stiffness k (> 0), at the particles farthest from the skeleton when
-         modulated. JIT variable.
+       - Spring stiffness k (> 0); when modulated, at H's particles farthest from the
+         skeleton and beyond (the fur). JIT variable.
      * - stiffness_axis
        - float
        - 100 × stiffness
@@ -79,7 +79,8 @@ class ParticleDeformationTexture(mi.Texture):
      * - modulation
        - string
        - ``none``
-       - k along u = distance to the skeleton / largest distance: ``none`` (k =
+       - k along u = min(1, distance to the skeleton / largest such distance of a
+         particle in H): ``none`` (k =
          stiffness), ``linear`` (k_axis + (k − k_axis)·u), ``exponential``
          (k_axis·(k/k_axis)^u).
      * - friction
@@ -205,7 +206,7 @@ class ParticleDeformationTexture(mi.Texture):
         return float(dr.mean(dr.norm(self.model.u))[0])
 
     def max(self):
-        return self.model.grid.max_displacement if self.model.bound else 0.0
+        return self.model.bound_margin() if self.model.bound else 0.0
 
     def is_spatially_varying(self):
         return True
