@@ -91,7 +91,7 @@ def run_frames(scene_path, frames: int, fps=None, start: float = 0.0, defaults=N
     times = start + np.arange(frames) / model.fps
     positions = np.empty((frames, model.count, 3), np.float32)
     for k, t in enumerate(times):
-        model.set_time(float(t))
+        model.set_time(float(t), lookup=False)
         positions[k] = model.positions()
     return model, times, positions
 

@@ -162,9 +162,10 @@ class ParticleDeformation:
                 raise ValueError(f"{self.owner}: '{name}' must be {what}{extra}, got "
                                  f"{values[0]:g}")
 
-    def refresh(self) -> None:
+    def refresh(self, lookup: bool = True) -> None:
         """After values changed: validate, make opaque, drop stale simulated frames and
-        move the simulation to ``time`` (a change of time alone reuses the cache)."""
+        move the simulation to ``time`` (a change of time alone reuses the cache), then
+        rebuild Ω⁻¹'s grid (``lookup``; else when first needed, at top level)."""
         for name, (_, size, _, _) in PARAMS.items():
             value = self.params[name]
             if not isinstance(value, mi.Vector3f if size == 3 else mi.Float):
@@ -180,6 +181,8 @@ class ParticleDeformation:
             self._restart()
             self._key = key
         self._simulate_to(float(self.params["time"][0]))
+        if lookup:          # now, not lazily inside a render's symbolic loop
+            self._ensure_lookup()
 
     def set_fps(self, fps: float) -> None:
         """A new frame rate (a new time step: the simulated frames are dropped)."""
@@ -191,11 +194,12 @@ class ParticleDeformation:
             self._key = None
             self.refresh()
 
-    def set_time(self, t: float) -> None:
-        """Move the simulation to time ``t`` (as setting ``params['time']``); Ω⁻¹'s grid
-        is rebuilt when next needed, so stepping through frames costs only the steps."""
+    def set_time(self, t: float, lookup: bool = True) -> None:
+        """Move the simulation to time ``t`` (as setting ``params['time']``); with
+        ``lookup=False`` Ω⁻¹'s grid waits until needed, so stepping through frames to
+        read positions costs only the steps."""
         self.params["time"] = dr.opaque(mi.Float, float(t))
-        self.refresh()
+        self.refresh(lookup)
 
     # -- simulation -------------------------------------------------------------------
     def _restart(self) -> None:
@@ -242,6 +246,9 @@ class ParticleDeformation:
         """Rebuild the voxel grid (and the baked lattice) for the current time."""
         if self._lookup_time == self.time:
             return
+        if dr.flag(dr.JitFlag.SymbolicScope):
+            raise RuntimeError(f"{self.owner}: the grid of Ω⁻¹ is out of date inside a "
+                               "kernel; call refresh() (or set_time) before rendering")
         u = self.u
         x = self.rest_d + u
         self.grid.build(mi.Point3f(x), mi.Vector3f(-u))
