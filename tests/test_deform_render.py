@@ -46,12 +46,13 @@ def test_bounds_cover_the_motion_and_follow_time():
     assert bool(hit[0])
 
 
-def test_the_field_is_evaluated_at_the_inverse_deformation():
+@pytest.mark.parametrize("lookup", ["baked", "particles"])
+def test_the_field_is_evaluated_at_the_inverse_deformation(lookup):
     plain = mi.load_dict(sphere_medium(alpha=0.5, perturbation={"type": "noise",
                                                                 "frequency": 3.0}))
     moved = mi.load_dict(sphere_medium(alpha=0.5, perturbation={"type": "noise",
                                                                 "frequency": 3.0},
-                                       deformation=GRAVITY_ONLY))
+                                       deformation=dict(GRAVITY_ONLY, lookup=lookup)))
     u = np.array(moved.field.deformation.u).T[0]            # every particle alike
     assert abs(u[1]) > 0.05
     p = np.random.default_rng(0).uniform(-0.7, 0.7, (2000, 3))

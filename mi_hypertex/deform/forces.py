@@ -13,7 +13,6 @@ gusts, whose channels are each at most 1).
 
 from __future__ import annotations
 
-import drjit as dr
 import mitsuba as mi
 
 from ..noise import SolidNoise

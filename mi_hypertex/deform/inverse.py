@@ -23,8 +23,6 @@ Grid origin, size and cell side are opaque variables: a rebuild never recompiles
 
 from __future__ import annotations
 
-import math
-
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -177,7 +175,3 @@ def brute_force_displacement(p: np.ndarray, positions: np.ndarray,
     mean = (k @ np.asarray(displacements, np.float64)) / np.where(sw > 0, sw, 1.0)[:, None]
     t = np.clip(sw * radius * radius, 0.0, 1.0)
     return mean * (t * t * (3 - 2 * t))[:, None]
-
-
-def grid_cell_side(grid: ParticleGrid) -> float:
-    return 1.0 / float(grid.inv_cell[0]) if grid.inv_cell is not None else math.nan
