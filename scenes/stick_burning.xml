@@ -1,10 +1,12 @@
 <?xml version="1.0" encoding="utf-8"?>
-<!-- Burning stick (paper Fig. 12 right): a capsule (scenes/meshes/stick.ply, made by
-     scripts/make_deform_meshes.py) with a segment skeleton on its axis and a squared
-     turbulence perturbation.  The deformation runs in 'burning' mode: no springs, the
-     particles are pushed away from the axis and lifted (gravity up, as buoyancy), and
-     only the perturbation is deformed, not the object.  Reddish albedo for now: the
-     fire colours (emission) come with the emission feature.
+<!-- Burning stick (paper Fig. 12 right): the capsule of scenes/meshes/stick.ply (made by
+     scripts/make_deform_meshes.py), widened into the envelope H of the fire, with a
+     segment skeleton on the stick's axis and a squared turbulence perturbation (of
+     cellular noise, negated: σ = 1 + α·t², tongues where the turbulence t is strong).
+     The deformation runs in 'burning' mode: no springs, the particles are pushed away
+     from the axis and lifted (gravity up, as buoyancy), and only the perturbation is
+     deformed, not the object.  Reddish albedo for now: the fire colours (emission)
+     come with the emission feature.
      mi-hypertex render scenes/stick_burning.xml -o out/stick_burning.exr -D time=1 -->
 <scene version="3.0.0">
     <default name="spp" value="16"/>
@@ -20,8 +22,13 @@
     <default name="wind_rate" value="2.0"/>
     <default name="spacing" value="0.08"/>
     <default name="alpha" value="1.0"/>
-    <default name="density" value="18"/>
-    <default name="flame_frequency" value="3.5"/>
+    <default name="density" value="12"/>
+    <default name="flame_frequency" value="4"/>
+    <default name="flame_amplitude" value="-1"/>
+    <default name="flame_basis" value="worley"/>
+    <default name="phi_at" value="boundary"/>
+    <default name="flame_octaves" value="2"/>
+    <default name="envelope" value="2.5"/>
     <default name="integrator" value="volpath"/>
 
     <integrator type="$integrator">
@@ -29,9 +36,9 @@
     </integrator>
 
     <sensor type="perspective">
-        <float name="fov" value="40"/>
+        <float name="fov" value="27"/>
         <transform name="to_world">
-            <lookat origin="0, 0.3, 6.0" target="0, 0.3, 0" up="0, 1, 0"/>
+            <lookat origin="0, 0.1, 6.0" target="0, 0.1, 0" up="0, 1, 0"/>
         </transform>
         <sampler type="independent">
             <integer name="sample_count" value="$spp"/>
@@ -54,23 +61,28 @@
     <!-- The container encloses H grown by 1 + alpha about the skeleton. -->
     <shape type="cube">
         <transform name="to_world">
-            <scale x="1.2" y="3.0" z="1.2"/>
+            <scale x="2.0" y="3.2" z="2.0"/>
         </transform>
         <bsdf type="null"/>
         <medium type="hypertexture" name="interior">
+            <!-- H: the stick's capsule widened into the envelope of the fire -->
             <shape type="ply" name="boundary">
                 <string name="filename" value="meshes/stick.ply"/>
+                <transform name="to_world">
+                    <scale x="$envelope" y="1.1" z="$envelope"/>
+                </transform>
             </shape>
             <string name="skeleton" value="segment 0 -0.75 0 0 0.75 0"/>
             <texture type="noise" name="perturbation">
-                <string name="basis" value="perlin"/>
+                <string name="basis" value="$flame_basis"/>
                 <string name="fractal" value="squared_turbulence"/>
-                <integer name="octaves" value="4"/>
+                <integer name="octaves" value="$flame_octaves"/>
                 <float name="frequency" value="$flame_frequency"/>
+                <float name="amplitude" value="$flame_amplitude"/>
                 <integer name="seed" value="11"/>
             </texture>
             <float name="alpha" value="$alpha"/>
-            <string name="phi_at" value="point"/>
+            <string name="phi_at" value="$phi_at"/>
             <string name="profile" value="linear"/>
             <float name="density" value="$density"/>
             <rgb name="albedo_skeleton" value="0.95, 0.75, 0.3"/>
