@@ -144,6 +144,12 @@ def test_invalid_parameters(kw, message):
         bound(**{"spacing": 0.5, **kw})
 
 
+def test_absurd_times_fail_fast():
+    d = bound(spacing=0.5)
+    with pytest.raises(ValueError, match="'time' 1e\\+09 s needs"):
+        at(d, 1e9)
+
+
 def test_going_back_in_time_reuses_the_cache():
     kw = dict(spacing=0.4, stiffness=20.0, wind_strength=4.0)
     d = bound(**kw)

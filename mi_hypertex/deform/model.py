@@ -47,6 +47,9 @@ PARAMS = {
 #: Largest magnitude any continuous parameter may take (float32 range with room).
 LIMIT = 1e15
 
+#: Most frames one time change may simulate (a typo like time = 1e9 fails fast).
+MAX_FRAMES = 1_000_000
+
 #: Memory the cache of simulated frames may use before it keeps every other frame.
 CACHE_BYTES = 256 << 20
 
@@ -231,6 +234,9 @@ class ParticleDeformation:
         dt = 1.0 / self.fps
         frame = int(math.floor(t * self.fps + 1e-6))
         start = max(f for f in self.cache if f <= frame)
+        if frame - start > MAX_FRAMES:
+            raise ValueError(f"{self.owner}: 'time' {t:g} s needs {frame - start} more "
+                             f"frames at {self.fps:g} fps (at most {MAX_FRAMES} per change)")
         u, v = self.cache[start]
         for f in range(start, frame):
             u, v = self._advance(u, v, f * dt, dt, self.frame_substeps)
