@@ -3,7 +3,7 @@
      mass-spring particles in a wind of higher spatial and temporal frequency than the
      waving pawn's, so the hairs flutter instead of swaying.
      mi-hypertex render scenes/ball_fluttering.xml -o out/ball_fluttering.exr -D time=1
-     mi-hypertex simulate scenes/ball_fluttering.xml -frames 48 -o out/ball.npz -->
+     mi-hypertex simulate scenes/ball_fluttering.xml --frames 48 -o out/ball.npz -->
 <scene version="3.0.0">
     <default name="spp" value="16"/>
     <default name="resx" value="256"/>

@@ -4,7 +4,7 @@
      by mass-spring particles in a low-frequency noise wind.  The stiffness grows
      exponentially towards the axis, so the core stays rigid and the extremities wave.
      mi-hypertex render scenes/pawn_waving.xml -o out/pawn_waving.exr -D time=2
-     mi-hypertex preview scenes/pawn_waving.xml -frames 48 -o out/pawn_preview -->
+     mi-hypertex preview scenes/pawn_waving.xml --frames 48 -o out/pawn_preview -->
 <scene version="3.0.0">
     <default name="spp" value="16"/>
     <default name="resx" value="192"/>
