@@ -15,6 +15,7 @@ from ..field.pseudo_implicit import Field, check_alpha, check_smoothing
 from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._props import choice, integer, number
+from .deformation import attach as attach_deformation
 
 NAME = "hypertexture"
 
@@ -114,6 +115,9 @@ class FieldMedium(mi.Medium):
         level, before an integrator's loops."""
         if not self.majorant_resolution:
             return None
+        fields = [self.field, *(m.field for m in getattr(self, "members", {}).values())]
+        if any(getattr(f, "deformation", None) is not None for f in fields):
+            return None     # the bounds are proved for the undeformed field only
         geometry = (self.majorant_resolution, fingerprint(self.field, self._noise_of))
         key = (geometry, float(self.density[0]), float(self.exponent[0]))
         if self._majorant is not None and self._majorant[0] == key:
@@ -227,6 +231,12 @@ class HypertextureMedium(FieldMedium):
        - rgb, float or texture
        - (instead of albedo)
        - A ramp along W: ``albedo_boundary`` at W ≤ 0, ``albedo_skeleton`` at W ≥ 1.
+     * - deformation
+       - nested texture
+       - none
+       - Ω⁻¹ (§3): a ``particle_deformation`` texture (mass-spring particles, wind,
+         ``time``); W is evaluated on the original H at Ω⁻¹(P), and the bounds grow by
+         the particles' largest displacement. Without it no deformation code is traced.
      * - (nested phase)
        - phase
        - isotropic
@@ -299,6 +309,9 @@ class HypertextureMedium(FieldMedium):
         phi_at = choice(props, NAME, "phi_at", "point", ("point", "boundary"))
         self.field = Field(self.boundary, skeleton, projection, smoothing,
                            _phi_function(self.perturbation), alpha, phi_at, NAME)
+        self.deformation = props.get("deformation", None)          # Ω⁻¹ texture (§3)
+        if self.deformation is not None:
+            attach_deformation(self.deformation, self.field, NAME)
 
         self._parse_appearance(props, NAME)
         self._update_bounds()
@@ -310,7 +323,8 @@ class HypertextureMedium(FieldMedium):
         cb.put("density", self.density, flags)
         cb.put("smoothing", self.field.params["smoothing"], mi.ParamFlags.NonDifferentiable)
         cb.put("exponent", self.exponent, flags)
-        for name in ("albedo", "albedo_skeleton", "albedo_boundary", "perturbation"):
+        for name in ("albedo", "albedo_skeleton", "albedo_boundary", "perturbation",
+                     "deformation"):
             obj = getattr(self, name)
             if obj is not None:
                 cb.put(name, obj, flags)
