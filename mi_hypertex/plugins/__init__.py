@@ -20,6 +20,7 @@ PLUGIN_MODULES = (
     "blend_medium",
     "surface_shape",
     "raymarch",
+    "volpath",
 )
 
 _registered_for: str | None = None   # variant the plugins are currently registered for

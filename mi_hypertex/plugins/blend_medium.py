@@ -52,6 +52,12 @@ class HypertextureBlendMedium(FieldMedium):
        -
        -
        - As in ``hypertexture``.
+     * - emission, emission_skeleton, emission_boundary, temperature_skeleton,
+         temperature_boundary, emission_scale
+       -
+       - none
+       - As in ``hypertexture`` (ramps along the blended W); rendered by
+         ``hypertexture_volpath`` only.
 
     The weights use σᵢGᵢRᵢ (the perturbed radius; the paper's GᵢRᵢ where σ = 1), so mᵢ
     increases with Wᵢ.  Bounds are the union of the members' bounds (W is a convex

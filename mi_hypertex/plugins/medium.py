@@ -13,6 +13,7 @@ from ..field.profile import PROFILES, density_profile, ramp
 from ..field.pseudo_implicit import Field, check_alpha, check_smoothing
 from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
+from ._emission import MediumEmission
 from ._props import choice, number
 
 NAME = "hypertexture"
@@ -49,6 +50,7 @@ class FieldMedium(mi.Medium):
         else:
             self.albedo = props.get_texture("albedo", 0.75)
             self.albedo_skeleton = self.albedo_boundary = None
+        self.emission_model = MediumEmission(props, owner)              # Le, or none
 
     def _traverse_appearance(self, cb):
         flags = mi.ParamFlags.Differentiable
@@ -58,9 +60,11 @@ class FieldMedium(mi.Medium):
             obj = getattr(self, name)
             if obj is not None:
                 cb.put(name, obj, flags)
+        self.emission_model.traverse(cb)
 
     def _appearance_changed(self, owner):
         dr.make_opaque(self.density, self.exponent)
+        self.emission_model.changed()
         if float(self.density[0]) < 0:
             raise ValueError(f"{owner}: 'density' must stay >= 0")
 
@@ -82,6 +86,20 @@ class FieldMedium(mi.Medium):
         return albedo * sigma_t, sigma_n, sigma_t
 
     # -- our own ----------------------------------------------------------------------
+    @property
+    def has_emission(self) -> bool:
+        """Whether the medium emits (a Python bool: integrators trace emission code only
+        for media that have it)."""
+        return self.emission_model.mode is not None
+
+    def emission(self, mei, active=True):
+        """Emitted radiance Le at ``mei.p`` (Spectrum, ≥ 0, 0 without emission); the
+        source term of the radiative transfer equation is σa·Le, σa = σt − σs."""
+        if not self.has_emission:
+            return mi.Spectrum(0.0)
+        w = self.field.eval(mei.p, active).w if self.emission_model.needs_w else None
+        return self.emission_model.eval(mei, w, active)
+
     def bbox(self) -> mi.ScalarBoundingBox3f:
         """Tight bounds of the region where σt can be > 0."""
         lo, hi = self.bbox_arrays
@@ -183,6 +201,26 @@ class HypertextureMedium(FieldMedium):
        - rgb, float or texture
        - (instead of albedo)
        - A ramp along W: ``albedo_boundary`` at W ≤ 0, ``albedo_skeleton`` at W ≥ 1.
+     * - emission
+       - rgb, float or texture
+       - none
+       - Emitted radiance Le (an emissive texture, like an area light's ``radiance``).
+         Differentiable.
+     * - emission_skeleton, emission_boundary
+       - rgb, float or texture
+       - (instead of emission)
+       - Le as a ramp along W: ``emission_boundary`` at W ≤ 0, ``emission_skeleton`` at
+         W ≥ 1 (the paper's fire colours, Fig. 12). Differentiable.
+     * - temperature_skeleton, temperature_boundary
+       - float
+       - (instead of emission)
+       - Le as a blackbody of temperature (Kelvin, > 0) ramped along W, normalised to
+         luminance 1 at every temperature (see :mod:`mi_hypertex.field.emission`; RGB
+         variants clip out-of-gamut components to 0). JIT variables, differentiable.
+     * - emission_scale
+       - float
+       - 1.0
+       - Factor on Le (≥ 0; only with an emission). JIT variable, differentiable.
      * - (nested phase)
        - phase
        - isotropic
@@ -194,7 +232,14 @@ class HypertextureMedium(FieldMedium):
     its ``interior`` must enclose :meth:`bbox`; :func:`mi_hypertex.check_scene` (run by
     ``mi_hypertex.load_file`` and the CLI) warns otherwise.
 
-    Not supported here: emission (see the project's own integrator), spectral extinction.
+    Emission follows pbrt-v4's convention: the source term is σa·Le with σa = σt·(1 −
+    albedo), so an optically thick emitter shows radiance Le and an albedo-1 medium emits
+    nothing. Only the ``hypertexture_volpath`` integrator renders it (through
+    :meth:`emission`); Mitsuba's own ``volpath``, ``volpathmis`` and ``prbvolpath``
+    ignore emission. At most one of ``emission``, the emission ramp and the temperature
+    ramp may be given.
+
+    Not supported here: spectral extinction.
     Hard profiles have zero derivative almost everywhere: fit α with ``linear``/``power``.
 
     .. code-block:: xml
@@ -270,6 +315,7 @@ class HypertextureMedium(FieldMedium):
             obj = getattr(self, name)
             if obj is not None:
                 cb.put(name, obj, flags)
+        self.emission_model.traverse(cb)
 
     def parameters_changed(self, keys=[]):
         # mi.traverse writes new values in place, as literals: make them opaque again so
@@ -281,6 +327,7 @@ class HypertextureMedium(FieldMedium):
             raise ValueError(f"{NAME}: 'alpha' must stay in [0, 1], was set to {alpha}")
         if float(self.density[0]) < 0:
             raise ValueError(f"{NAME}: 'density' must stay >= 0")
+        self.emission_model.changed()
         self._update_bounds()
 
     def to_string(self):

@@ -1,0 +1,412 @@
+"""The ``hypertexture_volpath`` integrator: null-scattering volumetric path tracing with
+medium emission, differentiable by path replay in reverse and forward mode."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from ..tracking import channel_value, field_step
+from ._props import integer
+
+NAME = "hypertexture_volpath"
+
+
+class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
+    r"""
+    Emissive volumetric path tracer (:monosp:`hypertexture_volpath`)
+    -----------------------------------------------------------------
+
+    A volumetric path tracer in the style of Mitsuba's ``volpath``/``prbvolpath`` that
+    also renders the emission of ``hypertexture`` and ``hypertexture_blend`` media
+    (fire), with derivatives by path replay (Vicini et al. 2021) in **both** reverse
+    mode (``render_backward``, ``dr.backward`` of ``mi.render``) and forward mode
+    (``render_forward``: Jacobian columns for fitting; ``prbvolpath`` has none).
+
+    .. list-table::
+       :header-rows: 1
+
+     * - Parameter
+       - Type
+       - Default
+       - Meaning
+     * - max_depth
+       - integer
+       - 6
+       - Longest path (−1: unbounded; 1: emitters and medium emission seen directly,
+         2: plus single scattering, …).
+     * - rr_depth
+       - integer
+       - 5
+       - Depth from which Russian roulette may end paths (≥ 1).
+     * - hide_emitters
+       - boolean
+       - false
+       - Hide directly visible emitters (medium emission stays visible).
+
+    Estimators.
+
+    - *Free flights*: delta tracking against a majorant σ̄ (null scattering): a tentative
+      collision is real with probability mean(σt/σ̄), null otherwise.  Field media are
+      tracked by :func:`mi_hypertex.tracking.field_step` (global majorant ``density``
+      today; the seam :func:`~mi_hypertex.tracking.free_flight` takes a medium's
+      majorant grid when it has one); Mitsuba's own media (``homogeneous``,
+      ``heterogeneous``) by their ``sample_interaction``.
+    - *Medium emission*: the source term σa·Le (σa = σt − σs) is collected at *every*
+      tentative collision, real or null, with weight β·σa·Le/σ̄: the collision estimator
+      of ∫ T̄(t) σa Le dt, unbiased for any majorant (as pbrt-v4).  An optically thick
+      emitter shows Le.  There is no light sampling of emissive media.
+    - *Next-event estimation* at surfaces (smooth BSDFs) and at real medium collisions,
+      with ratio tracking (∏ σn/σ̄) through every medium and null surface, combined
+      with BSDF/phase sampling by the power heuristic, as ``volpath`` does.
+    - Surfaces with any BSDF and area/point/environment emitters; media are entered and
+      left through shapes' ``interior``/``exterior``; the sensor's ``medium`` is used.
+
+    Derivatives: detached sampling (σt, σs, albedo, emission, phase, BSDF and emitter
+    values are differentiated; sampling decisions are not), the majorant's own derivative
+    kept in the free-flight weights, so ``density`` is differentiable too.  Not
+    differentiable: shape and geometry parameters (no reparameterisation: use ``prb_projective``
+    for visibility), ideal specular parameters.  Not supported: polarised variants, AOVs.
+
+    Python media methods are not callable through Mitsuba's ``MediumPtr``: at trace
+    time the integrator collects the scene's field media (from shapes and sensors) and
+    dispatches per medium by masking lanes, so a scene pays only for the media it has,
+    and a scene without emission traces no emission code.
+
+    .. code-block:: python
+
+        {'type': 'hypertexture_volpath', 'max_depth': 8, 'rr_depth': 5}
+    """
+
+    def __init__(self, props: mi.Properties):
+        integer(props, NAME, "max_depth", 6, -1, 2 ** 31 - 1)
+        integer(props, NAME, "rr_depth", 5, 1, 2 ** 31 - 1)
+        super().__init__(props)
+        self._sensor_medium = None
+
+    # -- Mitsuba interface -----------------------------------------------------------
+    def sample_rays(self, scene, sensor, sampler):
+        self._sensor_medium = sensor.get_medium()        # the camera may sit in a medium
+        return super().sample_rays(scene, sensor, sampler)
+
+    @dr.syntax
+    def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
+        self._collect_media(scene)
+        primal = mode == dr.ADMode.Primal
+        ctx = mi.BSDFContext()
+
+        ray = mi.Ray3f(dr.detach(ray))
+        L = mi.Spectrum(0 if primal else state_in)      # radiance (remaining, in replay)
+        δL = mi.Spectrum(δL if δL is not None else 0)   # adjoint / tangent radiance
+        β = mi.Spectrum(1)                              # path throughput
+        η = mi.Float(1)
+        active = mi.Bool(active)
+        depth = mi.UInt32(0)
+        si = dr.zeros(mi.SurfaceInteraction3f)
+        needs_intersection = mi.Bool(True)
+        prev_event = dr.zeros(mi.Interaction3f)         # last real scattering vertex
+        prev_pdf = mi.Float(1.0)                        # its directional sampling pdf
+        specular_chain = mi.Bool(True)
+        valid_ray = mi.Bool(False)
+        medium = dr.zeros(mi.MediumPtr)
+        if dr.hint(self._sensor_medium is not None, mode="scalar"):
+            medium = dr.select(active, mi.MediumPtr(self._sensor_medium), medium)
+        channel = mi.UInt32(0)
+        if dr.hint(mi.is_rgb, mode="scalar"):           # channel that drives free flights
+            channel = mi.UInt32(dr.minimum(3 * sampler.next_1d(active), 2))
+
+        while dr.hint(active, label=f"{NAME} ({mode.name})"):
+            active &= dr.any(β != 0.0)
+
+            # ---------------------- Russian roulette ----------------------------------
+            q = dr.minimum(dr.max(β) * dr.square(η), 0.99)
+            rr = depth > self.rr_depth
+            active &= (sampler.next_1d(active) < q) | ~rr
+            β[rr] = β * dr.rcp(q)
+
+            in_medium = active & (medium != None)
+            on_surface = active & ~in_medium
+
+            with dr.resume_grad(when=not primal):
+                intersect = needs_intersection & in_medium
+                si[intersect] = scene.ray_intersect(ray, intersect)
+                needs_intersection &= ~in_medium
+
+                # ---------------------- free flight -----------------------------------
+                mei, w = self._medium_step(medium, ray, si, sampler.next_1d(in_medium),
+                                           channel, in_medium)
+                collided = in_medium & mei.is_valid()
+                escaped = in_medium & ~collided
+
+                # ---------------------- medium emission σa·Le -------------------------
+                if dr.hint(len(self._emissive) > 0, mode="scalar"):
+                    emitted = β * w * self._emission(medium, mei, collided)
+                    L[collided] += dr.detach(emitted if primal else -emitted)
+                    if dr.hint(not primal, mode="scalar"):
+                        δL = self._propagate(mode, δL, emitted)
+
+                # ---------------------- real or null collision ------------------------
+                p_real = dr.mean(_safe_ratio(mei.sigma_t, mei.combined_extinction))
+                null = collided & (sampler.next_1d(collided) >= p_real)
+                real = collided & ~null
+                w[null] *= mei.sigma_n / dr.detach(1.0 - p_real)
+                depth[real] += 1
+                prev_event[real] = dr.detach(mei)
+                active &= depth < self.max_depth
+                real &= active
+                ray.o[null] = dr.detach(mei.p)
+                si.t[null] = si.t - dr.detach(mei.t)
+                w[real] *= mei.sigma_s / dr.detach(p_real)
+                β *= dr.detach(w)
+                if dr.hint(not primal and dr.grad_enabled(w), mode="scalar"):
+                    Lo = dr.detach(dr.select(in_medium, L / dr.maximum(1e-8, w), 0.0))
+                    δL = self._propagate(mode, δL, w * Lo)
+                mei = dr.detach(mei)
+                phase_ctx = mi.PhaseFunctionContext(sampler)
+                phase = mei.medium.phase_function()
+                phase[~real] = dr.zeros(mi.PhaseFunctionPtr)
+
+                # ---------------------- surfaces and emitters -------------------------
+                on_surface |= escaped
+                intersect = on_surface & needs_intersection
+                si[intersect] = scene.ray_intersect(ray, intersect)
+                if dr.hint(self.hide_emitters, mode="scalar"):
+                    skip = si.is_valid() & (si.shape.emitter() != None) & (depth == 0) \
+                        & intersect
+                    pi = self.skip_area_emitters(scene, si.spawn_ray(ray.d), True, skip)
+                    si[skip] = pi.compute_surface_interaction(ray, mi.RayFlags.All, skip)
+
+                count_direct = (on_surface & (depth == 0)) | specular_chain
+                emitter = si.emitter(scene)
+                active_e = on_surface & (emitter != None) \
+                    & ~((depth == 0) & self.hide_emitters)
+                ds = mi.DirectionSample3f(scene, si, prev_event)
+                em_pdf = scene.pdf_emitter_direction(prev_event, ds, active_e & ~count_direct)
+                Le = emitter.eval(si, active_e)
+                contrib = dr.select(count_direct, β * Le,
+                                    β * _mis_weight(prev_pdf, em_pdf) * Le)
+                L[active_e] += dr.detach(contrib if primal else -contrib)
+                if dr.hint(not primal and dr.grad_enabled(contrib), mode="scalar"):
+                    δL = self._propagate(mode, δL, dr.select(active_e, contrib, 0.0))
+
+                on_surface &= si.is_valid()
+                bsdf = si.bsdf(ray)
+
+                # ---------------------- next-event estimation -------------------------
+                nee_surface = on_surface & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth) \
+                    & (depth + 1 < self.max_depth)
+                nee_medium = real & mei.medium.use_emitter_sampling()
+                specular_chain &= ~real
+                specular_chain |= real & ~nee_medium
+                nee = nee_surface | nee_medium
+                nee_sampler = sampler if primal else sampler.clone()
+                em_val, ds, _ = self._sample_emitter(
+                    dr.ADMode.Primal, scene, sampler, mei, si, nee_medium, nee_surface,
+                    medium, channel, nee)
+                bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), nee_surface)
+                phase_val, phase_pdf = phase.eval_pdf(phase_ctx, mei, ds.d, nee_medium)
+                nee_weight = dr.select(nee_surface, bsdf_val, phase_val)
+                nee_pdf = dr.select(ds.delta, 0.0, dr.select(nee_surface, bsdf_pdf, phase_pdf))
+                contrib = β * nee_weight * _mis_weight(ds.pdf, nee_pdf) * em_val
+                L[nee] += dr.detach(contrib if primal else -contrib)
+                if dr.hint(not primal, mode="scalar"):
+                    _, _, δ_tr = self._sample_emitter(
+                        mode, scene, nee_sampler, mei, si, nee_medium, nee_surface, medium,
+                        channel, nee, adjoint=dr.detach(contrib), δL=δL)
+                    δL += δ_tr
+                    if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
+                        δL = self._propagate(mode, δL, dr.select(nee, contrib, 0.0))
+
+                # ---------------------- phase function sampling -----------------------
+                valid_ray |= real
+                with dr.suspend_grad():
+                    wo, phase_weight, phase_pdf = phase.sample(
+                        phase_ctx, mei, sampler.next_1d(real), sampler.next_2d(real), real)
+                real &= phase_pdf > 0.0
+                phase_eval, _ = phase.eval_pdf(phase_ctx, mei, wo, real)
+                if dr.hint(not primal and dr.grad_enabled(phase_eval), mode="scalar"):
+                    Lo = dr.detach(dr.select(real, L / dr.maximum(1e-8, phase_eval), 0.0))
+                    δL = self._propagate(mode, δL, phase_eval * Lo)
+                β[real] *= phase_weight
+                ray[real] = mei.spawn_ray(wo)
+                needs_intersection |= real
+                prev_pdf[real] = phase_pdf
+
+                # ---------------------- BSDF sampling ---------------------------------
+                with dr.suspend_grad():
+                    bs, bsdf_weight = bsdf.sample(ctx, si, sampler.next_1d(on_surface),
+                                                  sampler.next_2d(on_surface), on_surface)
+                    on_surface &= bs.pdf > 0
+                bsdf_eval = bsdf.eval(ctx, si, bs.wo, on_surface)
+                if dr.hint(not primal and dr.grad_enabled(bsdf_eval), mode="scalar"):
+                    Lo = dr.detach(dr.select(on_surface, L / dr.maximum(1e-8, bsdf_eval), 0.0))
+                    δL = self._propagate(mode, δL, bsdf_eval * Lo)
+                β[on_surface] *= bsdf_weight
+                η[on_surface] *= bs.eta
+                ray[on_surface] = si.spawn_ray(si.to_world(bs.wo))
+                needs_intersection |= on_surface
+                non_null = on_surface & ~mi.has_flag(bs.sampled_type, mi.BSDFFlags.Null)
+                depth[non_null] += 1
+                prev_event[non_null] = si
+                prev_pdf[non_null] = bs.pdf
+                valid_ray |= non_null
+                specular_chain |= non_null & mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+                specular_chain &= ~(on_surface & mi.has_flag(bs.sampled_type,
+                                                             mi.BSDFFlags.Smooth))
+                transition = on_surface & si.is_medium_transition()
+                medium[transition] = si.target_medium(ray.d)
+                active &= on_surface | in_medium
+
+        return (L if primal else δL), valid_ray, [], L
+
+    def aov_names(self):
+        return []
+
+    def to_string(self):
+        return (f"HypertextureVolpath[\n  max_depth = {self.max_depth},\n"
+                f"  rr_depth = {self.rr_depth},\n  hide_emitters = {self.hide_emitters}\n]")
+
+    # -- our own ----------------------------------------------------------------------
+    def _collect_media(self, scene):
+        """The scene's media, split into field media (Python, dispatched by mask) and
+        Mitsuba's own (called through the MediumPtr); trace-time Python lists."""
+        found = []
+        for shape in scene.shapes():
+            found += [shape.interior_medium(), shape.exterior_medium()]
+        found += [s.get_medium() for s in scene.sensors()]
+        if self._sensor_medium is not None:
+            found.append(self._sensor_medium)
+        self._field, self._other = [], []
+        for m in found:
+            if m is None:
+                continue
+            group = self._field if _is_field_medium(m) else self._other
+            if not any(m is g for g in group):
+                group.append(m)
+        self._emissive = [m for m in self._field if m.has_emission]
+        self._homogeneous = any(m.is_homogeneous() for m in self._other)
+
+    def _medium_step(self, medium, ray, si, u, channel, active):
+        """A delta-tracking step for every lane in a medium: (mei, T̄/pdf weight)."""
+        mei = dr.zeros(mi.MediumInteraction3f)
+        weight = mi.Spectrum(1.0)
+        rest = mi.Bool(active)
+        for m in self._field:
+            lanes = active & (medium == mi.MediumPtr(m))
+            mei_m, weight_m, _ = field_step(m, ray, si.t, u, lanes)
+            mei[lanes] = mei_m
+            weight[lanes] = weight_m
+            rest &= ~lanes
+        if dr.hint(len(self._other) > 0, mode="scalar"):
+            mei_o = medium.sample_interaction(ray, u, channel, rest)
+            mei_o.t[rest & (si.t < mei_o.t)] = dr.inf
+            tr, pdf = medium.transmittance_eval_pdf(mei_o, si, rest)
+            pdf_c = channel_value(pdf, channel)
+            mei[rest] = mei_o
+            weight[rest] = dr.select(pdf_c > 0.0, tr / dr.detach(pdf_c), 0.0)
+        return mei, weight
+
+    def _emission(self, medium, mei, collided):
+        """σa·Le at tentative collisions, per emissive field medium."""
+        source = mi.Spectrum(0.0)
+        sigma_a = dr.maximum(mei.sigma_t - mei.sigma_s, 0.0)
+        for m in self._emissive:
+            lanes = collided & (medium == mi.MediumPtr(m))
+            source[lanes] = sigma_a * m.emission(mei, lanes)
+        return source
+
+    @dr.syntax
+    def _sample_emitter(self, mode, scene, sampler, mei, si, on_medium, on_surface, medium,
+                        channel, active, adjoint=None, δL=None):
+        """Emitter sample from a medium or surface vertex, its visibility estimated by
+        ratio tracking: (emitter value × transmittance, ds, tangent).  In the adjoint or
+        tangent replay (``adjoint`` = the NEE contribution), derivatives of the
+        transmittance factors are propagated; the tangent is returned in forward mode."""
+        primal = mode == dr.ADMode.Primal
+        active = mi.Bool(active)
+        ref = dr.zeros(mi.Interaction3f)
+        ref[on_medium] = mei
+        ref[on_surface] = si
+        ds, em_val = scene.sample_emitter_direction(ref, sampler.next_2d(active), False, active)
+        ds = dr.detach(ds)
+        invalid = ds.pdf == 0.0
+        em_val[invalid] = 0.0
+        active &= ~invalid
+        medium = dr.select(active, medium, dr.zeros(mi.MediumPtr))
+        medium[on_surface & si.is_medium_transition()] = si.target_medium(ds.d)
+
+        ray = ref.spawn_ray_to(ds.p)
+        max_dist = mi.Float(ray.maxt)
+        travelled = mi.Float(0.0)
+        si_s = dr.zeros(mi.SurfaceInteraction3f)
+        needs_intersection = mi.Bool(True)
+        transmittance = mi.Spectrum(1.0)
+        tangent = mi.Spectrum(0.0)
+        while dr.hint(active, label=f"{NAME} shadow ray ({mode.name})"):
+            remaining = max_dist - travelled
+            ray.maxt = dr.detach(remaining)
+            active &= remaining > 0.0
+            needs_intersection &= active
+            si_s[needs_intersection] = scene.ray_intersect(ray, needs_intersection)
+            needs_intersection &= False
+            in_medium = active & (medium != None)
+            on_surf = active & ~in_medium
+
+            # ratio tracking: ∏ σn/σ̄ (homogeneous media: their exact transmittance)
+            mei_s, w = self._medium_step(medium, ray, si_s, sampler.next_1d(in_medium),
+                                         channel, in_medium)
+            collided = in_medium & mei_s.is_valid()
+            multiplier = dr.select(collided, w * mei_s.sigma_n, w)
+            if dr.hint(self._homogeneous, mode="scalar"):
+                homog = in_medium & medium.is_homogeneous()
+                mei_h = dr.detach(mei_s)
+                mei_h.t = dr.minimum(remaining, si_s.t)
+                multiplier[homog] = medium.transmittance_eval_pdf(mei_h, si_s, homog)[0]
+                collided &= ~homog
+            escaped = in_medium & ~collided
+            on_surf |= escaped
+            on_surf &= si_s.is_valid()
+            bsdf = si_s.bsdf(ray)
+            multiplier[on_surf] *= bsdf.eval_null_transmission(si_s, on_surf)
+            if dr.hint(not primal and dr.grad_enabled(multiplier), mode="scalar"):
+                lanes = (on_surf | collided | escaped) & (multiplier > 0.0)
+                x = multiplier * dr.detach(dr.select(lanes, adjoint / multiplier, 0.0))
+                tangent = self._propagate(mode, tangent, x, δL)
+            transmittance *= dr.detach(multiplier)
+
+            ray.o[collided] = dr.detach(mei_s.p)
+            si_s.t[collided] = dr.detach(si_s.t - mei_s.t)
+            ray[on_surf] = dr.detach(si_s.spawn_ray(mi.Vector3f(ray.d)))
+            ray.maxt = dr.detach(remaining)
+            needs_intersection |= on_surf
+            active &= (collided | on_surf) & dr.any(transmittance != 0.0)
+            travelled[active] += dr.select(collided, mei_s.t, si_s.t)
+            medium[on_surf & si_s.is_medium_transition()] = si_s.target_medium(ray.d)
+        return em_val * dr.detach(transmittance), ds, tangent
+
+    @staticmethod
+    def _propagate(mode, δ, x, adjoint_weight=None):
+        """Path replay: backward mode pushes δL·x into the parameters' gradients (δL is
+        ``adjoint_weight`` when given, else ``δ``); forward mode adds x's tangent to δ."""
+        if mode == dr.ADMode.Backward:
+            dr.backward_from((δ if adjoint_weight is None else adjoint_weight) * x)
+            return δ
+        return δ + dr.forward_to(x)
+
+
+def _is_field_medium(medium) -> bool:
+    """A medium over our field (Python methods: emission, field, intersect_aabb)."""
+    return hasattr(medium, "field") and hasattr(medium, "has_emission")
+
+
+def _mis_weight(pdf_a, pdf_b):
+    """Power heuristic (Mitsuba's, for the active variant)."""
+    return mi.ad.integrators.common.mis_weight(pdf_a, pdf_b)
+
+
+def _safe_ratio(a, b):
+    return dr.select(b > 0.0, a / dr.select(b > 0.0, b, 1.0), 0.0)
+
+
+def register():
+    mi.register_integrator(NAME, lambda props: HypertextureVolpath(props))
