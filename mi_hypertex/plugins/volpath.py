@@ -133,8 +133,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 needs_intersection &= ~in_medium
 
                 # ---------------------- free flight -----------------------------------
-                mei, w = self._medium_step(medium, ray, si, sampler.next_1d(in_medium),
-                                           channel, in_medium)
+                mei, w, _ = self._medium_step(medium, ray, si, sampler.next_1d(in_medium),
+                                              channel, in_medium)
                 collided = in_medium & mei.is_valid()
                 escaped = in_medium & ~collided
 
@@ -200,9 +200,13 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 specular_chain |= real & ~nee_medium
                 nee = nee_surface | nee_medium
                 nee_sampler = sampler if primal else sampler.clone()
-                em_val, ds, _ = self._sample_emitter(
-                    dr.ADMode.Primal, scene, sampler, mei, si, nee_medium, nee_surface,
-                    medium, channel, nee)
+                em_val, ds = self._emitter_sample(scene, sampler, mei, si, nee_medium,
+                                                  nee_surface, nee)
+                with dr.suspend_grad():        # visibility: detached, replayed below
+                    tr, _ = self._sample_emitter(
+                        dr.ADMode.Primal, scene, sampler, mei, si, ds, nee_surface, medium,
+                        channel, nee)
+                em_val *= tr
                 bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), nee_surface)
                 phase_val, phase_pdf = phase.eval_pdf(phase_ctx, mei, ds.d, nee_medium)
                 nee_weight = dr.select(nee_surface, bsdf_val, phase_val)
@@ -210,8 +214,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 contrib = β * nee_weight * _mis_weight(ds.pdf, nee_pdf) * em_val
                 L[nee] += dr.detach(contrib if primal else -contrib)
                 if dr.hint(not primal, mode="scalar"):
-                    _, _, δ_tr = self._sample_emitter(
-                        mode, scene, nee_sampler, mei, si, nee_medium, nee_surface, medium,
+                    nee_sampler.next_2d(nee)    # the emitter sample, replayed as is
+                    _, δ_tr = self._sample_emitter(
+                        mode, scene, nee_sampler, mei, si, ds, nee_surface, medium,
                         channel, nee, adjoint=dr.detach(contrib), δL=δL)
                     δL += δ_tr
                     if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
@@ -287,24 +292,40 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         self._homogeneous = any(m.is_homogeneous() for m in self._other)
 
     def _medium_step(self, medium, ray, si, u, channel, active):
-        """A delta-tracking step for every lane in a medium: (mei, T̄/pdf weight)."""
+        """A delta-tracking step for every lane in a medium: (mei, T̄/pdf weight, lanes
+        in a homogeneous medium).  Each medium of the scene is called directly on its
+        own lanes (no virtual call through the MediumPtr, which would trace every
+        registered medium)."""
         mei = dr.zeros(mi.MediumInteraction3f)
         weight = mi.Spectrum(1.0)
-        rest = mi.Bool(active)
+        homogeneous = mi.Bool(False)
         for m in self._field:
             lanes = active & (medium == mi.MediumPtr(m))
             mei_m, weight_m, _ = field_step(m, ray, si.t, u, lanes)
             mei[lanes] = mei_m
             weight[lanes] = weight_m
-            rest &= ~lanes
-        if dr.hint(len(self._other) > 0, mode="scalar"):
-            mei_o = medium.sample_interaction(ray, u, channel, rest)
-            mei_o.t[rest & (si.t < mei_o.t)] = dr.inf
-            tr, pdf = medium.transmittance_eval_pdf(mei_o, si, rest)
+        for m in self._other:
+            lanes = active & (medium == mi.MediumPtr(m))
+            mei_o = m.sample_interaction(ray, u, channel, lanes)
+            mei_o.t[lanes & (si.t < mei_o.t)] = dr.inf
+            tr, pdf = m.transmittance_eval_pdf(mei_o, si, lanes)
             pdf_c = channel_value(pdf, channel)
-            mei[rest] = mei_o
-            weight[rest] = dr.select(pdf_c > 0.0, tr / dr.detach(pdf_c), 0.0)
-        return mei, weight
+            mei[lanes] = mei_o
+            weight[lanes] = dr.select(pdf_c > 0.0, tr / dr.detach(pdf_c), 0.0)
+            if m.is_homogeneous():
+                homogeneous |= lanes
+        return mei, weight, homogeneous
+
+    def _homogeneous_transmittance(self, medium, mei, si, distance, active):
+        """exp(−σt·distance) over the rest of a shadow segment in homogeneous media."""
+        tr = mi.Spectrum(1.0)
+        mei = dr.detach(mei)
+        mei.t = distance
+        for m in self._other:
+            if m.is_homogeneous():
+                lanes = active & (medium == mi.MediumPtr(m))
+                tr[lanes] = m.transmittance_eval_pdf(mei, si, lanes)[0]
+        return tr
 
     def _emission(self, medium, mei, collided):
         """σa·Le at tentative collisions, per emissive field medium."""
@@ -315,23 +336,29 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             source[lanes] = sigma_a * m.emission(mei, lanes)
         return source
 
-    @dr.syntax
-    def _sample_emitter(self, mode, scene, sampler, mei, si, on_medium, on_surface, medium,
-                        channel, active, adjoint=None, δL=None):
-        """Emitter sample from a medium or surface vertex, its visibility estimated by
-        ratio tracking: (emitter value × transmittance, ds, tangent).  In the adjoint or
-        tangent replay (``adjoint`` = the NEE contribution), derivatives of the
-        transmittance factors are propagated; the tangent is returned in forward mode."""
-        primal = mode == dr.ADMode.Primal
-        active = mi.Bool(active)
+    def _emitter_sample(self, scene, sampler, mei, si, on_medium, on_surface, active):
+        """An emitter sample from a medium or surface vertex (visibility not included):
+        (emitter value / pdf, detached ds)."""
         ref = dr.zeros(mi.Interaction3f)
         ref[on_medium] = mei
         ref[on_surface] = si
         ds, em_val = scene.sample_emitter_direction(ref, sampler.next_2d(active), False, active)
         ds = dr.detach(ds)
-        invalid = ds.pdf == 0.0
-        em_val[invalid] = 0.0
-        active &= ~invalid
+        em_val = dr.select(active & (ds.pdf != 0.0), em_val, 0.0)
+        return em_val, ds
+
+    @dr.syntax
+    def _sample_emitter(self, mode, scene, sampler, mei, si, ds, on_surface, medium,
+                        channel, active, adjoint=None, δL=None):
+        """Visibility of the emitter sample ``ds`` by ratio tracking through media and
+        null surfaces: (transmittance, tangent).  In the adjoint or tangent replay
+        (``adjoint`` = the NEE contribution), derivatives of the transmittance factors
+        are propagated; the tangent is returned in forward mode."""
+        primal = mode == dr.ADMode.Primal
+        active = mi.Bool(active) & (ds.pdf != 0.0)
+        ref = dr.zeros(mi.Interaction3f)
+        ref[~on_surface] = mei
+        ref[on_surface] = si
         medium = dr.select(active, medium, dr.zeros(mi.MediumPtr))
         medium[on_surface & si.is_medium_transition()] = si.target_medium(ds.d)
 
@@ -353,15 +380,13 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             on_surf = active & ~in_medium
 
             # ratio tracking: ∏ σn/σ̄ (homogeneous media: their exact transmittance)
-            mei_s, w = self._medium_step(medium, ray, si_s, sampler.next_1d(in_medium),
-                                         channel, in_medium)
+            mei_s, w, homog = self._medium_step(medium, ray, si_s,
+                                                sampler.next_1d(in_medium), channel, in_medium)
             collided = in_medium & mei_s.is_valid()
             multiplier = dr.select(collided, w * mei_s.sigma_n, w)
             if dr.hint(self._homogeneous, mode="scalar"):
-                homog = in_medium & medium.is_homogeneous()
-                mei_h = dr.detach(mei_s)
-                mei_h.t = dr.minimum(remaining, si_s.t)
-                multiplier[homog] = medium.transmittance_eval_pdf(mei_h, si_s, homog)[0]
+                multiplier[homog] = self._homogeneous_transmittance(
+                    medium, mei_s, si_s, dr.minimum(remaining, si_s.t), homog)
                 collided &= ~homog
             escaped = in_medium & ~collided
             on_surf |= escaped
@@ -382,7 +407,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             active &= (collided | on_surf) & dr.any(transmittance != 0.0)
             travelled[active] += dr.select(collided, mei_s.t, si_s.t)
             medium[on_surf & si_s.is_medium_transition()] = si_s.target_medium(ray.d)
-        return em_val * dr.detach(transmittance), ds, tangent
+        return dr.detach(transmittance), tangent
 
     @staticmethod
     def _propagate(mode, δ, x, adjoint_weight=None):
