@@ -56,6 +56,13 @@ def blackbody(temperature, wavelengths=None):
     return mi.Spectrum(dr.maximum(rgb, 0.0))
 
 
+def prepare_blackbody() -> None:
+    """Build the colour-matching table for the active variant.  Call it outside kernels
+    (e.g. when a medium loads): :func:`blackbody` may be traced inside a symbolic loop,
+    where Mitsuba's CIE tables cannot be read back."""
+    _cmf_table()
+
+
 def temperature_ramp(w, at_boundary, at_skeleton):
     """Temperature along W: ``at_boundary`` where W ≤ 0, ``at_skeleton`` where W ≥ 1."""
     return ramp(w, at_boundary, at_skeleton)

@@ -9,7 +9,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..field.emission import blackbody, temperature_ramp
+from ..field.emission import blackbody, prepare_blackbody, temperature_ramp
 from ..field.profile import ramp
 from ._props import number
 
@@ -48,6 +48,7 @@ class MediumEmission:
             for key in MODES[self.mode]:
                 self.textures[key] = props.get_emissive_texture(key)
         elif self.mode == "blackbody":
+            prepare_blackbody()
             for key in MODES[self.mode]:
                 value = number(props, owner, key, 0.0)
                 _check_temperature(value, owner, key)
