@@ -21,6 +21,7 @@ GALLERY = {
     "bumpy_ball": ["--spp", "128"],
     "teapot_holes": ["--spp", "128"],
     "rock": ["--spp", "128"],
+    "fireball": [],
 }
 
 

@@ -48,7 +48,7 @@
     </emitter>
 
     <!-- The container must enclose H grown by 1 + alpha about the skeleton. -->
-    <shape type="sphere">
+    <shape type="sphere" id="fireball">
         <float name="radius" value="2.05"/>
         <bsdf type="null"/>
         <medium type="hypertexture" name="interior">

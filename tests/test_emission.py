@@ -2,6 +2,12 @@
 the emissive ball against L = Le·(1 − exp(−τ)) with hypertexture_volpath, including
 derivatives of the emission parameters."""
 
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -151,3 +157,29 @@ def test_no_nan_at_extreme_emission():
     params["container.interior_medium.density"] = 1e5
     params.update()
     assert np.max(np.array(mi.render(scene))) == 0.0
+
+
+def test_blackbody_spectral_variant_matches_rgb_variant():
+    """The same luminance-normalised blackbody in both variants: a thick emitter at
+    4000 K renders the same colour through the spectral film as in RGB."""
+    code = textwrap.dedent("""
+        import json, numpy as np, mitsuba as mi, mi_hypertex, sys
+        sys.path.insert(0, 'tests')
+        from helpers import ortho_scene, sphere_medium
+        out = []
+        for variant in ('llvm_ad_rgb', 'llvm_ad_spectral'):
+            mi.set_variant(variant)
+            med = sphere_medium(profile='hard', density=50.0, albedo=0.0,
+                                temperature_skeleton=4000.0, temperature_boundary=4000.0)
+            scene = ortho_scene(med, res=8, spp=64, integrator='hypertexture_volpath',
+                                emitter=1.0, half_width=0.5)   # opaque: unseen
+            out.append(np.array(mi.render(scene))[..., :3].mean(axis=(0, 1)))
+        print(json.dumps([o.tolist() for o in out]))
+    """)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=600, cwd=root)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rgb, spectral = np.array(json.loads(r.stdout.strip().splitlines()[-1]))
+    assert rgb == pytest.approx(_bb([4000.0])[0], rel=0.01)
+    assert spectral == pytest.approx(rgb, rel=0.05, abs=0.02)

@@ -49,7 +49,7 @@ def blackbody(temperature, wavelengths=None):
     inv_y = dr.rcp(dr.maximum(y, 1e-30))
     if mi.is_spectral:
         lam = mi.Spectrum(wavelengths)
-        return dr.exp(_log_planck(lam, t) - peak) * inv_y
+        return mi.Spectrum(dr.exp(_log_planck(lam, t) - peak) * inv_y)
     x = sum(w * xb * r for w, xb, r in zip(weights, xbar, rel)) * inv_y
     z = sum(w * zb * r for w, zb, r in zip(weights, zbar, rel)) * inv_y
     rgb = mi.xyz_to_srgb(mi.Color3f(x, 1.0 + 0.0 * x, z))

@@ -74,7 +74,7 @@ class MediumEmission:
                                  self.temperatures["temperature_skeleton"])
             le = blackbody(t, mei.wavelengths)
         le = dr.maximum(mi.Spectrum(le), 0.0) * self.scale
-        return dr.select(active & dr.isfinite(le), le, 0.0)
+        return mi.Spectrum(dr.select(active & dr.isfinite(le), le, 0.0))
 
     def traverse(self, cb):
         if self.mode is None:

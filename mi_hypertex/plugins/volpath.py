@@ -333,7 +333,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         sigma_a = dr.maximum(mei.sigma_t - mei.sigma_s, 0.0)
         for m in self._emissive:
             lanes = collided & (medium == mi.MediumPtr(m))
-            source[lanes] = sigma_a * m.emission(mei, lanes)
+            source[lanes] = mi.Spectrum(sigma_a * m.emission(mei, lanes))
         return source
 
     def _emitter_sample(self, scene, sampler, mei, si, on_medium, on_surface, active):
