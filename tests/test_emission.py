@@ -183,3 +183,40 @@ def test_blackbody_spectral_variant_matches_rgb_variant():
     rgb, spectral = np.array(json.loads(r.stdout.strip().splitlines()[-1]))
     assert rgb == pytest.approx(_bb([4000.0])[0], rel=0.01)
     assert spectral == pytest.approx(rgb, rel=0.05, abs=0.02)
+
+
+def test_emission_parameters_change_without_recompiling():
+    from test_medium import jit_kernels
+    scene = _emissive_scene(sphere_medium(profile="linear", density=4.0, albedo=0.2,
+                                          temperature_skeleton=3000.0,
+                                          temperature_boundary=1200.0), res=8, spp=4)
+    params = mi.traverse(scene)
+    first, before = jit_kernels(scene)
+    params["container.interior_medium.temperature_skeleton"] = 5000.0
+    params["container.interior_medium.temperature_boundary"] = 2000.0
+    params["container.interior_medium.emission_scale"] = 3.0
+    params.update()
+    second, after = jit_kernels(scene)
+    big = {h for h, n in after.items() if n > 100}
+    assert big and big <= set(before), "an emission parameter change recompiled"
+    assert not np.allclose(first, second)
+
+
+def test_medium_without_emission_traces_no_emission_code():
+    scene = _emissive_scene(_ball(), res=8, spp=4)
+    medium = scene.shapes()[0].interior_medium()
+    assert not medium.has_emission
+
+    def fail(*args, **kwargs):
+        raise AssertionError("emission() traced for a medium without emission")
+    medium.emission = fail
+    assert np.max(np.array(mi.render(scene))) == 0.0
+    emissive = _emissive_scene(_ball(emission=1.0), res=8, spp=4)
+    emissive.shapes()[0].interior_medium().emission = fail     # the probe does fire
+    with pytest.raises(Exception) as info:
+        mi.render(emissive)
+    chain, e = [], info.value
+    while e is not None:
+        chain.append(str(e))
+        e = e.__cause__ or e.__context__
+    assert any("emission() traced" in m for m in chain)
