@@ -196,3 +196,30 @@ def test_no_nan_at_extreme_parameters():
         params["ball.interior_medium.alpha"] = alpha
         params.update()
         assert np.all(np.isfinite(np.array(mi.render(scene))))
+
+
+def _camera_in_fog(integrator, hide):
+    """A perspective camera inside a scattering hypertexture (the sensor's medium) facing
+    a small area light."""
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": integrator, "max_depth": 6, "hide_emitters": hide},
+        "fog": sphere_medium(profile="linear", density=2.0, albedo=0.7,
+                             boundary={"type": "sphere", "radius": 2.0}),
+        "sensor": {"type": "perspective", "fov": 60, "medium": {"type": "ref", "id": "fog"},
+                   "to_world": T().look_at(origin=[0, 0, 1], target=[0, 0, -1], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16,
+                            "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+                   "sampler": {"type": "independent", "sample_count": 32}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": 0.5}},
+        "lamp": {"type": "rectangle", "to_world": T().translate([0.3, 0, -0.8]).scale(0.3),
+                 "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 5.0}}},
+        "container": {"type": "sphere", "radius": 2.1, "bsdf": {"type": "null"},
+                      "interior": {"type": "ref", "id": "fog"}},
+    })
+
+
+@pytest.mark.parametrize("hide", [False, True])
+def test_sensor_medium_and_hide_emitters_agree_with_volpath(hide):
+    check_z(block_z(seeds(_camera_in_fog(INTEGRATOR, hide), 6), None,
+                    b=seeds(_camera_in_fog("volpath", hide), 6)))
