@@ -203,7 +203,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 em_val, ds = self._emitter_sample(scene, sampler, mei, si, nee_medium,
                                                   nee_surface, nee)
                 with dr.suspend_grad():        # visibility: detached, replayed below
-                    tr, _ = self._sample_emitter(
+                    tr, _ = self._visibility(
                         dr.ADMode.Primal, scene, sampler, mei, si, ds, nee_surface, medium,
                         channel, nee)
                 em_val *= tr
@@ -215,7 +215,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 L[nee] += dr.detach(contrib if primal else -contrib)
                 if dr.hint(not primal, mode="scalar"):
                     nee_sampler.next_2d(nee)    # the emitter sample, replayed as is
-                    _, δ_tr = self._sample_emitter(
+                    _, δ_tr = self._visibility(
                         mode, scene, nee_sampler, mei, si, ds, nee_surface, medium,
                         channel, nee, adjoint=dr.detach(contrib), δL=δL)
                     δL += δ_tr
@@ -348,7 +348,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         return em_val, ds
 
     @dr.syntax
-    def _sample_emitter(self, mode, scene, sampler, mei, si, ds, on_surface, medium,
+    def _visibility(self, mode, scene, sampler, mei, si, ds, on_surface, medium,
                         channel, active, adjoint=None, δL=None):
         """Visibility of the emitter sample ``ds`` by ratio tracking through media and
         null surfaces: (transmittance, tangent).  In the adjoint or tangent replay
