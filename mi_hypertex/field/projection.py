@@ -3,6 +3,9 @@
 * ``closest`` (§2.1): G is the closest point of S; R is where the ray G→P leaves H.
 * ``smooth`` (§2.2): every primitive Sᵢ contributes its own Gᵢ and Rᵢ, weighted by a
   smooth kernel wᵢ of GᵢP, which removes the jump of W on equidistant regions (Fig. 3).
+* ``skin`` (§2.2, Fig. 4–5): H itself is the projection primitive; G is the point of H
+  whose interpolated normal line passes through P, R that line's point on the offset H′
+  (:mod:`..geometry.skin`).
 
 The skeleton's primitives live in Dr.Jit arrays; with more than one primitive of a kind
 they are visited by a symbolic loop (kernel size independent of their number), a single
@@ -21,7 +24,7 @@ from ..geometry.closest import closest_on_segment, closest_on_triangle
 from ..geometry.skeleton import Skeleton
 from ..numerics import safe_div, safe_norm, safe_normalize
 
-PROJECTIONS = ("closest", "smooth")
+PROJECTIONS = ("closest", "smooth", "skin")
 
 #: Primitives of one kind up to which the projection loop is unrolled into the kernel.
 UNROLL = 48
@@ -155,3 +158,13 @@ def project_smooth(prims: Primitives, boundary, p, radius, active=True,
     gp = safe_div(swp, sw)
     gr = dr.select(hit, safe_div(swr, sw), dr.inf)
     return Projection(gp, gr, sr * safe_div(1.0, sw))
+
+
+def project_skin(skin, p, span, active=True) -> Projection:
+    """§2.2 texel skin: P = G + h·N(u, v) in the prism of a triangle of H, R = G + span·N,
+    so GP = h·|N| and GR = span·|N| (W = 1 − h/(σ·span)).  Points in no prism (below H,
+    above the tallest offset, beside an open mesh's rim) get GR = inf: W = W_MISS."""
+    loc = skin.locate(p, active)
+    length = safe_norm(loc.n)
+    gr = dr.select(loc.found, span * length, dr.inf)
+    return Projection(loc.h * length, gr, dr.fma(loc.n, span, loc.g))

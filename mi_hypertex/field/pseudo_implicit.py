@@ -17,7 +17,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..numerics import finite_or, safe_div
-from .projection import PROJECTIONS, Primitives, project_closest, project_smooth
+from .projection import PROJECTIONS, Primitives, project_closest, project_skin, project_smooth
 
 PHI_AT = ("point", "boundary")
 
@@ -44,13 +44,18 @@ class Field:
     at all are Python choices that decide which code is traced.
 
     ``perturbation`` is a callable point → Φ (e.g. :meth:`SolidNoise.eval`) or None.
+
+    With ``projection='skin'`` there is no skeleton (pass None): H, a triangle mesh, is
+    the projection primitive, offset by ``span`` (an opaque JIT variable) along its
+    vertex normals (:class:`~..geometry.skin.Skin`).
     """
 
     def __init__(self, boundary, skeleton, projection="closest", smoothing=0.1,
-                 perturbation=None, alpha=0.0, phi_at="point", owner="hypertexture"):
+                 perturbation=None, alpha=0.0, phi_at="point", owner="hypertexture",
+                 span=None):
         if projection not in PROJECTIONS:
             raise ValueError(f"{owner}: 'projection' must be one of {', '.join(PROJECTIONS)}"
-                             f" (or 'skin', not available yet), got '{projection}'")
+                             f", got '{projection}'")
         if phi_at not in PHI_AT:
             raise ValueError(f"{owner}: 'phi_at' must be one of {', '.join(PHI_AT)}, "
                              f"got '{phi_at}'")
@@ -59,16 +64,32 @@ class Field:
             check_smoothing(smoothing, owner)
         self.owner = owner
         self.boundary = boundary                      # geometry.boundary.Boundary
-        self.primitives = Primitives(skeleton)        # S in Dr.Jit arrays
-        self.projection = projection                  # 'closest' | 'smooth'
+        self.projection = projection                  # 'closest' | 'smooth' | 'skin'
         self.phi_at = phi_at                          # 'point' | 'boundary'
         self.perturbation = perturbation              # callable or None
         self.params = {"alpha": dr.opaque(mi.Float, alpha),
                        "smoothing": dr.opaque(mi.Float, smoothing)}
+        self.primitives = self.skin = None
+        if projection == "skin":
+            check_span(span, owner)
+            self.params["span"] = dr.opaque(mi.Float, span)
+            self.skin = _make_skin(boundary, span, span * self.sigma_max(), owner)
+        else:
+            self.primitives = Primitives(skeleton)    # S in Dr.Jit arrays
 
     @property
     def skeleton(self):
-        return self.primitives.skeleton
+        return None if self.primitives is None else self.primitives.skeleton
+
+    def update(self):
+        """Re-derive what depends on parameter values after a change: the skin's prisms
+        (their height span·σ_max) and its fold check.  Nothing to do for a skeleton."""
+        if self.skin is not None:
+            span = float(self.params["span"][0])
+            check_span(span, self.owner)
+            h_top = span * self.sigma_max()
+            self.skin.rebuild(h_top)
+            self.skin.check(span, h_top)
 
     def eval(self, p, active=True, spatial_grad=False) -> FieldSample:
         """W at points ``p`` (mi.Point3f), all lanes at once.
@@ -78,7 +99,9 @@ class Field:
         in the parameters do not need it)."""
         exit_distance = (self.boundary.exit_distance_differentiable if spatial_grad
                          else self.boundary.exit_distance)
-        if self.projection == "smooth" and self.primitives.skeleton.count > 1:
+        if self.projection == "skin":
+            proj = project_skin(self.skin, p, self.params["span"], active)
+        elif self.projection == "smooth" and self.primitives.skeleton.count > 1:
             proj = project_smooth(self.primitives, self.boundary, p,
                                   self.params["smoothing"], active, exit_distance)
         else:  # with one primitive the smooth mean *is* the closest projection
@@ -125,9 +148,12 @@ class Field:
 
         W > 0 needs GP < σ·GR ≤ s·GR, i.e. P = G + t·(R − G) with t < s, G ∈ S, R ∈ H.
         For t ≤ 1 that is inside H's box; for t ∈ [1, s] P = tR − (t − 1)G lies in the
-        Minkowski box t·box(H) − (t − 1)·box(S), largest at t = s.
+        Minkowski box t·box(H) − (t − 1)·box(S), largest at t = s.  For the skin:
+        h < s·span, and each prism up to that height lies in the hull of its corners.
         """
         s = self.sigma_max()
+        if self.skin is not None:  # W > 0 needs h < σ·span: the prisms up to s·span
+            return self.skin.bbox(float(self.params["span"][0]) * s)
         h_min, h_max = self.boundary.bbox_min, self.boundary.bbox_max
         s_min, s_max = self.skeleton.bbox()
         lo = np.minimum(h_min, s * h_min - (s - 1.0) * s_max)
@@ -152,6 +178,24 @@ def spatial_gradient(field, p):
 def check_alpha(alpha, owner="hypertexture"):
     if not (isinstance(alpha, (int, float)) and 0.0 <= alpha <= 1.0):
         raise ValueError(f"{owner}: 'alpha' must be a number in [0, 1], got {alpha!r}")
+
+
+def check_span(span, owner="hypertexture"):
+    if isinstance(span, bool) or not isinstance(span, (int, float)) \
+            or not (span > 0 and np.isfinite(span)):
+        raise ValueError(f"{owner}: 'span' must be a positive finite length (the depth of "
+                         f"the texel skin of projection 'skin'), got {span!r}")
+
+
+def _make_skin(boundary, span, h_top, owner):
+    from ..geometry.skin import Skin
+    arrays = boundary.mesh_arrays()
+    if arrays is None:
+        raise ValueError(f"{owner}: projection 'skin' needs a triangle mesh as 'boundary' "
+                         f"(obj, ply, rectangle, cube, …), got {boundary.describe()}")
+    skin = Skin(*arrays, h_top, owner)
+    skin.check(span, h_top)
+    return skin
 
 
 def check_smoothing(smoothing, owner="hypertexture"):

@@ -10,7 +10,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..field.profile import PROFILES, density_profile, ramp
-from ..field.pseudo_implicit import Field, check_alpha, check_smoothing
+from ..field.pseudo_implicit import Field, check_alpha, check_smoothing, check_span
 from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._props import choice, number
@@ -130,23 +130,36 @@ class HypertextureMedium(FieldMedium):
        - nested shape
        - (required)
        - H: a closed, orientable surface: any Mitsuba mesh (obj, ply, cube, …) or a
-         ``sphere``, with its ``to_world``. Checked when the scene loads.
+         ``sphere``, with its ``to_world``. Checked when the scene loads. With
+         ``projection="skin"``: any triangle mesh, open or closed.
      * - skeleton
        - string
        - (required)
        - S, in world space: an OBJ path (``v`` + ``p``/``l``/``f``) resolved like any scene
          file, or inline ``point x y z; segment x0 y0 z0 x1 y1 z1; triangle …``. Every
-         primitive must lie strictly inside H.
+         primitive must lie strictly inside H. Not with ``skin`` (an error).
      * - projection
        - string
        - ``closest``
-       - ``closest`` (§2.1, the closest point of S) or ``smooth`` (§2.2, a kernel-weighted
-         mean over the primitives, continuous across equidistant regions).
+       - ``closest`` (§2.1, the closest point of S), ``smooth`` (§2.2, a kernel-weighted
+         mean over the primitives, continuous across equidistant regions) or ``skin``
+         (§2.2, Fig. 4–6: a texel skin of depth ``span`` over the mesh H, which is the
+         projection primitive; W = 1 on H, 0 on its offset H′, W = −1 below H and
+         outside the prisms, so a closed H is a hollow shell: see
+         :mod:`mi_hypertex.geometry.skin`).
      * - smoothing
        - float
        - 0.1
        - Kernel radius of ``smooth`` (a length): primitive i weighs
          w((GᵢP − minⱼ GⱼP)/smoothing), w(x) = (1 − x²)³ on [0, 1). JIT variable.
+     * - span
+       - float
+       - (required by ``skin``)
+       - Depth of the skin (a length > 0): H′ = H offset by span along the unit,
+         angle-weighted vertex normals, linearly interpolated across each triangle.
+         A span that folds or self-overlaps the skin up to height (1 + α)·span is an
+         error at load time naming the largest safe span. JIT variable,
+         differentiable; a new value rebuilds the prism grid (no recompilation).
      * - perturbation
        - nested texture
        - none
@@ -227,23 +240,27 @@ class HypertextureMedium(FieldMedium):
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
 
+        projection = choice(props, NAME, "projection", "closest", ("closest", "smooth", "skin"))
         shape = props.get("boundary", None)
         if shape is None:
             raise ValueError(f"{NAME}: 'boundary' is required: a nested closed shape "
                              "(e.g. <shape type=\"sphere\" name=\"boundary\"/>)")
         self.boundary = Boundary(shape, NAME)                       # H
-        self.boundary.check_closed()
-        spec = props.get("skeleton", None)
-        if spec is None:
-            raise ValueError(f"{NAME}: 'skeleton' is required: an OBJ path or inline "
-                             "primitives such as 'point 0 0 0'")
-        skeleton = parse_skeleton(_resolve(spec))                    # S
-        check_inside(self.boundary, skeleton)
+        skeleton, span = None, None
+        if projection == "skin":  # H is the projection primitive: open meshes are fine
+            skeleton, span = _skin_props(props)
+        elif "span" in props:
+            raise ValueError(f"{NAME}: 'span' is only used by projection 'skin', "
+                             f"not '{projection}'")
+        else:
+            self.boundary.check_closed()
+            spec = props.get("skeleton", None)
+            if spec is None:
+                raise ValueError(f"{NAME}: 'skeleton' is required: an OBJ path or inline "
+                                 "primitives such as 'point 0 0 0'")
+            skeleton = parse_skeleton(_resolve(spec))                # S
+            check_inside(self.boundary, skeleton)
 
-        projection = choice(props, NAME, "projection", "closest", ("closest", "smooth", "skin"))
-        if projection == "skin":
-            raise ValueError(f"{NAME}: projection 'skin' (texel skins, §2.2) is not "
-                             "available yet; use 'closest' or 'smooth'")
         smoothing = number(props, NAME, "smoothing", 0.1)
         check_smoothing(smoothing, NAME)
         alpha = number(props, NAME, "alpha", 0.5)
@@ -254,7 +271,7 @@ class HypertextureMedium(FieldMedium):
                              f"type 'noise'), got {type(self.perturbation).__name__}")
         phi_at = choice(props, NAME, "phi_at", "point", ("point", "boundary"))
         self.field = Field(self.boundary, skeleton, projection, smoothing,
-                           _phi_function(self.perturbation), alpha, phi_at, NAME)
+                           _phi_function(self.perturbation), alpha, phi_at, NAME, span)
 
         self._parse_appearance(props, NAME)
         self._update_bounds()
@@ -265,6 +282,8 @@ class HypertextureMedium(FieldMedium):
         cb.put("alpha", self.field.params["alpha"], flags)
         cb.put("density", self.density, flags)
         cb.put("smoothing", self.field.params["smoothing"], mi.ParamFlags.NonDifferentiable)
+        if "span" in self.field.params:
+            cb.put("span", self.field.params["span"], flags)
         cb.put("exponent", self.exponent, flags)
         for name in ("albedo", "albedo_skeleton", "albedo_boundary", "perturbation"):
             obj = getattr(self, name)
@@ -281,6 +300,9 @@ class HypertextureMedium(FieldMedium):
             raise ValueError(f"{NAME}: 'alpha' must stay in [0, 1], was set to {alpha}")
         if float(self.density[0]) < 0:
             raise ValueError(f"{NAME}: 'density' must stay >= 0")
+        if "span" in self.field.params:
+            dr.make_opaque(self.field.params["span"])
+        self.field.update()   # the skin's prisms follow span and alpha
         self._update_bounds()
 
     def to_string(self):
@@ -325,6 +347,19 @@ def check_inside(boundary: Boundary, skeleton, owner: str = NAME) -> None:
         raise ValueError(f"{owner}: skeleton primitive {first} ({skeleton.source}) is not "
                          f"strictly inside the boundary {boundary.describe()}: a point of it "
                          f"at {np.round(pts[bad[0]], 4).tolist()} lies {where} H")
+
+
+def _skin_props(props):
+    """(skeleton, span) of projection 'skin': no skeleton (H is the primitive), a span."""
+    if "skeleton" in props:
+        raise ValueError(f"{NAME}: 'skeleton' is not used by projection 'skin' (the "
+                         "boundary mesh itself is the projection primitive); remove it")
+    if "span" not in props:
+        raise ValueError(f"{NAME}: projection 'skin' needs 'span', the depth of the skin "
+                         "(a positive length)")
+    span = number(props, NAME, "span", 0.0)
+    check_span(span, NAME)
+    return None, span
 
 
 def _resolve(spec: str) -> str:

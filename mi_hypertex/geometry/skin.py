@@ -1,0 +1,326 @@
+"""Texel skins (paper §2.2, Fig. 4–5): H itself as the projection primitive.
+
+Every vertex i of the mesh H gets the unit, **angle-weighted** mean nᵢ of the normals of
+the faces around it (each face weighs its corner angle at i: a property of the surface,
+independent of how the faces are split).  On a triangle (a, b, c) with barycentric
+(u, v) the point and the *linearly interpolated* (not renormalised) normal are
+
+    A(u, v) = a + u·(b − a) + v·(c − a),   N(u, v) = nₐ + u·(n_b − nₐ) + v·(n_c − nₐ),
+
+and X(u, v, h) = A + h·N sweeps the texel prism between the triangle (h = 0, on H) and
+its offset (h = span, on H′).  Neighbouring prisms share their ruled side faces (the
+normals are per vertex), so the prisms tile the skin without cracks.
+
+For a point P the local solve finds (u, v, h) with X(u, v, h) = P: P lies in the plane of
+the offset triangle T(h) iff f(h) = det(e₁ + h·d₁, e₂ + h·d₂, P − a − h·nₐ) = 0, a cubic in
+h (eᵢ the edges, dᵢ the normal differences); it is solved by a bracketed Newton–bisection
+on [0, h_top] (branch-free, fixed iteration count), then (u, v) are P's barycentric
+coordinates in T(h).  G = A(u, v) and R = G + span·N(u, v), so GP = h·|N| and GR = span·|N|:
+W = 1 − h/(σ·span) whatever the length of N.
+
+Containment: X is, for fixed (u, v), linear in h and, for fixed h, affine in (u, v), so
+X(u, v, h) for h ∈ [h₀, h₁] is a convex combination of the six corners at h₀ and h₁: the
+prism (or a height slab of it) lies in their convex hull.  That proves the bounds of
+:meth:`Skin.bbox` and the grid's bins.
+
+Folds (the paper's "impossible objects"): the map X is injective on a prism iff its
+Jacobian det(∂X/∂u, ∂X/∂v, ∂X/∂h) = N(u, v)·(e₁(h) × e₂(h)) stays positive; being linear
+in (u, v) it does iff nᵢ·(e₁(h) × e₂(h)) > 0 for the three vertex normals, a quadratic in
+h each, whose first positive root is where the offset triangle flips (:func:`fold_heights`).
+Distant parts of the skin colliding (a torus' hole) are found by querying the prisms at
+points of each prism's axis (:meth:`Skin.overlaps`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..numerics import safe_div
+from .skin_grid import PrismGrid
+
+#: A point counts as inside a prism down to this (negative) smallest barycentric
+#: coordinate: float32 rounding on shared edges, never a visible extension.
+BARY_TOL = 1e-4
+
+#: Newton–bisection iterations of the cubic; the start is the regula falsi point of
+#: [0, h_top], from which Newton converges quadratically on a fold-free prism.
+ITERATIONS = 6
+
+
+class SkinFoldError(ValueError):
+    """A span too large for the mesh's curvature: the skin self-intersects."""
+
+
+@dataclass
+class SkinLocation:
+    """Where points lie in the skin, per lane."""
+
+    found: object   # mi.Bool: inside some prism, 0 ≤ h ≤ h_top
+    face: object    # mi.UInt32
+    u: object       # mi.Float, barycentric (b)
+    v: object       # mi.Float, barycentric (c)
+    h: object       # mi.Float, height along N (h ≥ 0 where found)
+    g: object       # mi.Point3f, G = A(u, v) on H
+    n: object       # mi.Vector3f, N(u, v), |N| ≤ 1
+
+
+class Skin:
+    """The texel skin of a triangle mesh: prisms of heights [0, ``h_top``] in a grid.
+
+    ``vertices`` (N, 3) and ``faces`` (M, 3) in world space (numpy); coincident
+    vertices are welded first (loaders split them at UV seams, which would crack the
+    skin) and zero-area faces dropped.  ``h_top`` is the tallest height used: span times
+    the largest σ, since W > 0 needs h < σ·span.
+    """
+
+    def __init__(self, vertices, faces, h_top: float, owner: str = "hypertexture"):
+        self.owner = owner
+        self.vertices, self.faces = weld(vertices, faces)          # numpy, float64
+        if len(self.faces) == 0:
+            raise ValueError(f"{owner}: the boundary mesh has no faces of non-zero area")
+        self.normals = vertex_normals(self.vertices, self.faces)    # unit, angle-weighted
+        v, f, n = self.vertices, self.faces, self.normals
+        a, b, c = (v[f[:, k]] for k in range(3))
+        na, nb, nc = (n[f[:, k]] for k in range(3))
+        self.edge = float(np.mean(np.linalg.norm(np.concatenate([b - a, c - b, a - c]),
+                                                 axis=1)))          # mean edge length
+        self._face_np = (a, b - a, c - a, na, nb - na, nc - na)
+        arrays = [_vec(x) for x in self._face_np]
+        arrays[0] = mi.Point3f(arrays[0])
+        self.face_arrays = tuple(arrays)                            # Dr.Jit, width M
+        self.grid = None
+        self.h_top = None
+        self.rebuild(h_top)
+
+    @property
+    def face_count(self) -> int:
+        return len(self.faces)
+
+    def rebuild(self, h_top: float) -> None:
+        """(Re)bin the prisms for heights [0, ``h_top``] (after a new span or α)."""
+        if self.h_top is not None and float(self.h_top[0]) == h_top:
+            return
+        lo, hi = self.bbox(h_top)
+        pad = 1e-4 * max(float(np.max(hi - lo)), 1e-9)
+        self.grid = PrismGrid(self.face_arrays, h_top, lo - pad, hi + pad, self.edge)
+        self.h_top = dr.opaque(mi.Float, h_top)                     # JIT variable
+
+    def bbox(self, h_top: float) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the skin up to ``h_top``: the vertices and their offsets by
+        h_top·nᵢ (every prism lies in the hull of its corners)."""
+        pts = np.concatenate([self.vertices, self.vertices + h_top * self.normals])
+        used = np.zeros(len(self.vertices), dtype=bool)
+        used[self.faces.ravel()] = True
+        pts = pts[np.concatenate([used, used])]
+        return pts.min(axis=0), pts.max(axis=0)
+
+    # -- the projection (Dr.Jit, all lanes at once) --------------------------------
+    def locate(self, p, active=True) -> SkinLocation:
+        """The prism holding each point and its (u, v, h).  The candidate search runs
+        without AD; one Newton step from the found h then carries the exact derivative
+        in ``p`` (that of the implicit function f(h; P) = 0)."""
+        with dr.suspend_grad():
+            face, score, h0 = self._scan(dr.detach(p), active)
+        found = mi.Bool(active) & (score >= -BARY_TOL)
+        a, e1, e2, na, d1, d2 = (dr.gather(type(x), x, face, found) for x in self.face_arrays)
+        coeffs = _cubic(p - a, e1, e2, na, d1, d2)
+        f, df = _poly(coeffs, h0)
+        h = dr.maximum(h0 - safe_div(f, df), 0.0)
+        u, v = _barycentric(p - a, e1, e2, na, d1, d2, h)
+        g = mi.Point3f(a + e1 * u + e2 * v)
+        n = mi.Vector3f(na + d1 * u + d2 * v)
+        return SkinLocation(found, face, u, v, h, g, n)
+
+    def _scan(self, p, active, exclude=None):
+        """Best prism over the candidates of p's cell: the one where p's smallest
+        barycentric coordinate is largest (ties on shared edges agree on h).  With
+        ``exclude`` (face ids) count instead the prisms other than it holding p well
+        inside (the overlap check)."""
+        start, end = self.grid.cell_range(p, active)
+        lo, hi = mi.Float(0.0), self.h_top
+        faces, entries = self.face_arrays, self.grid.entries
+
+        def cond(i, *state):
+            return i < end
+
+        def body(i, best, score, best_h, hits):
+            f = dr.gather(mi.UInt32, entries, i)
+            a, e1, e2, na, d1, d2 = (dr.gather(type(x), x, f) for x in faces)
+            q = p - a
+            h, ok = _root(_cubic(q, e1, e2, na, d1, d2), lo, hi)
+            u, v = _barycentric(q, e1, e2, na, d1, d2, h)
+            s = dr.select(ok, dr.minimum(dr.minimum(u, v), 1.0 - u - v), -dr.inf)
+            if exclude is not None:
+                deep = (s > 1e-3) & (h > 1e-3 * hi) & (h < (1.0 - 1e-3) * hi)
+                hits += dr.select(deep & (f != exclude), mi.UInt32(1), mi.UInt32(0))
+            better = s > score
+            return (i + 1, dr.select(better, f, best), dr.select(better, s, score),
+                    dr.select(better, h, best_h), hits)
+
+        state = (mi.UInt32(start), mi.UInt32(0), mi.Float(-dr.inf), mi.Float(0.0),
+                 mi.UInt32(0))
+        _, best, score, h, hits = dr.while_loop(state, cond, body, label="skin_prisms")
+        return (best, score, h) if exclude is None else hits
+
+    # -- load-time checks (numpy + one query) ----------------------------------------
+    def check(self, span: float, h_top: float) -> None:
+        """Raise :class:`SkinFoldError` if the prisms fold or overlap below ``h_top``,
+        naming the largest safe span and where the skin breaks."""
+        scale = h_top / span
+        heights, vertex = fold_heights(*self._face_np)
+        t = int(np.argmin(heights))
+        if heights[t] <= h_top:
+            vi = int(self.faces[t, vertex[t]])
+            where = self.vertices[vi] + heights[t] * self.normals[vi]
+            raise SkinFoldError(
+                f"{self.owner}: 'span' = {span:g} folds the skin (paper §2.2, the skin "
+                f"self-intersects): the prism of triangle {t} inverts at height "
+                f"{heights[t]:.4g} above its vertex {vi} (near {np.round(where, 4).tolist()}); "
+                f"heights up to {scale:g}·span are used (σ ≤ {scale:g}), so the largest "
+                f"safe span is {heights[t] / scale:.4g}")
+        overlap = self.overlaps(h_top)
+        if overlap is not None:
+            t, g, h, where = overlap
+            raise SkinFoldError(
+                f"{self.owner}: 'span' = {span:g} makes the skin overlap itself (paper "
+                f"§2.2): the prism of triangle {t} runs into that of triangle {g} at "
+                f"height {h:.4g} (near {np.round(where, 4).tolist()}); the largest safe "
+                f"span is below {h / scale:.4g}")
+
+    def overlaps(self, h_top: float, samples: int = 4):
+        """The lowest of ``samples`` points on each prism's axis (the line from its
+        centroid along its normal) that lies well inside another prism, as (triangle,
+        other triangle, height, position); None if there is none."""
+        a, e1, e2, na, d1, d2 = self._face_np
+        m = len(a)
+        frac = (np.arange(samples) + 1.0) / samples * (1.0 - 2e-3)
+        hs = np.repeat(frac * h_top, m)
+        centre = np.tile(a + (e1 + e2) / 3.0, (samples, 1))
+        normal = np.tile(na + (d1 + d2) / 3.0, (samples, 1))
+        pts = centre + hs[:, None] * normal
+        own = np.tile(np.arange(m, dtype=np.uint32), samples)
+        hits = np.array(self._scan(_vec(pts), True, exclude=mi.UInt32(own)))
+        bad = np.nonzero(hits > 0)[0]
+        if not len(bad):
+            return None
+        k = bad[np.argmin(hs[bad])]
+        with dr.suspend_grad():
+            other, _, _ = self._scan(_vec(pts[k:k + 1]), True)
+        # the best prism may be its own: report any other one that holds it
+        return int(own[k]), int(np.array(other)[0]), float(hs[k]), pts[k]
+
+
+def fold_heights(a, e1, e2, na, d1, d2):
+    """Per triangle, the smallest height h > 0 where its prism's Jacobian vanishes at a
+    vertex (nᵢ·(e₁(h) × e₂(h)) = 0), inf if never; 0 where a vertex normal already
+    points below the face.  Returns (heights (M,), vertex corner 0/1/2 (M,))."""
+    k0, k1, k2 = np.cross(e1, e2), np.cross(d1, e2) + np.cross(e1, d2), np.cross(d1, d2)
+    normals = (na, na + d1, na + d2)
+    out = np.empty((len(a), 3))
+    for j, n in enumerate(normals):
+        c0, c1, c2 = (np.einsum("ij,ij->i", n, k) for k in (k0, k1, k2))
+        out[:, j] = _first_positive_root(c0, c1, c2)
+    corner = np.argmin(out, axis=1)
+    return out[np.arange(len(a)), corner], corner
+
+
+def _first_positive_root(c0, c1, c2):
+    """Smallest h > 0 with c0 + c1·h + c2·h² = 0 (c0 > 0 expected), inf if none; 0 where
+    c0 ≤ 0 (already inverted at h = 0)."""
+    scale = np.maximum(np.abs(c0), 1e-300)
+    quad = np.abs(c2) > 1e-12 * scale
+    disc = c1 * c1 - 4.0 * c0 * c2
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r1 = np.where(quad, (-c1 - sq) / (2.0 * c2), np.where(c1 < 0, -c0 / c1, np.inf))
+        r2 = np.where(quad, (-c1 + sq) / (2.0 * c2), np.inf)
+    r1 = np.where(quad & (disc < 0), np.inf, r1)
+    r2 = np.where(quad & (disc < 0), np.inf, r2)
+    r1 = np.where(r1 > 0, r1, np.inf)
+    r2 = np.where(r2 > 0, r2, np.inf)
+    return np.where(c0 <= 0, 0.0, np.minimum(r1, r2))
+
+
+def weld(vertices, faces):
+    """Merge coincident vertices and drop zero-area faces (trimesh)."""
+    import trimesh
+    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64),
+                           np.asarray(faces, dtype=np.int64), process=True, validate=False)
+    area = mesh.area_faces
+    keep = area > 1e-14 * max(float(mesh.scale) ** 2, 1e-30)
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces[keep],
+                                                                    dtype=np.int64)
+
+
+def vertex_normals(v, f):
+    """Unit vertex normals, each face's unit normal weighted by its corner angle."""
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    acc = np.zeros_like(v)
+    for k in range(3):  # the three corners of every face at once
+        e1 = v[f[:, (k + 1) % 3]] - v[f[:, k]]
+        e2 = v[f[:, (k + 2) % 3]] - v[f[:, k]]
+        cos = np.einsum("ij,ij->i", e1, e2) / np.maximum(
+            np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300)
+        np.add.at(acc, f[:, k], n * np.arccos(np.clip(cos, -1.0, 1.0))[:, None])
+    return acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-300)
+
+
+# -- the local solve (Dr.Jit, branch-free) -------------------------------------------
+def _cubic(q, e1, e2, na, d1, d2):
+    """Coefficients of f(h) = det(e1 + h·d1, e2 + h·d2, q − h·na), q = P − a."""
+    k0 = dr.cross(e1, e2)
+    k1 = dr.cross(d1, e2) + dr.cross(e1, d2)
+    k2 = dr.cross(d1, d2)
+    return (dr.dot(k0, q), dr.dot(k1, q) - dr.dot(k0, na),
+            dr.dot(k2, q) - dr.dot(k1, na), -dr.dot(k2, na))
+
+
+def _poly(c, h):
+    """(f(h), f′(h)) by Horner."""
+    c0, c1, c2, c3 = c
+    f = dr.fma(dr.fma(dr.fma(c3, h, c2), h, c1), h, c0)
+    df = dr.fma(dr.fma(3.0 * c3, h, 2.0 * c2), h, c1)
+    return f, df
+
+
+def _root(c, lo, hi):
+    """The root of the cubic in [lo, hi] where f goes from ≥ 0 (P above the triangle)
+    to ≤ 0 (below its offset): (h, ok).  Newton steps that leave the bracket are
+    replaced by bisection, so it always converges; no division can blow up.  Near the
+    root f's sign is rounding noise, which can send a step out of the bracket: the
+    iterate with the smallest |f| is returned."""
+    f_lo, _ = _poly(c, lo)
+    f_hi, _ = _poly(c, hi)
+    ok = (f_lo >= 0) & (f_hi <= 0)
+    a, b = mi.Float(lo), mi.Float(hi)
+    h = dr.clip(lo + (hi - lo) * safe_div(f_lo, f_lo - f_hi), lo, hi)
+    best, best_f = mi.Float(h), mi.Float(dr.inf)
+    for k in range(ITERATIONS + 1):
+        f, df = _poly(c, h)
+        closer = dr.abs(f) < best_f
+        best, best_f = dr.select(closer, h, best), dr.select(closer, dr.abs(f), best_f)
+        if k == ITERATIONS:
+            break
+        above = f >= 0
+        a, b = dr.select(above, h, a), dr.select(above, b, h)
+        step = h - safe_div(f, df)
+        h = dr.select((step >= a) & (step <= b), step, 0.5 * (a + b))
+    return best, ok
+
+
+def _barycentric(q, e1, e2, na, d1, d2, h):
+    """(u, v) of the point q (relative to a) in the offset triangle T(h)."""
+    e1h, e2h, qh = dr.fma(d1, h, e1), dr.fma(d2, h, e2), q - na * h
+    n = dr.cross(e1h, e2h)
+    inv = safe_div(1.0, dr.squared_norm(n))
+    return dr.dot(dr.cross(qh, e2h), n) * inv, dr.dot(dr.cross(e1h, qh), n) * inv
+
+
+def _vec(a):
+    a = np.asarray(a, dtype=np.float32)
+    return mi.Vector3f(*(np.ascontiguousarray(a[:, k]) for k in range(3)))

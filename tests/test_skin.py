@@ -1,0 +1,236 @@
+"""Texel skins (projection 'skin', paper §2.2): the shell of a sphere against its closed
+form and its chord lengths, continuity across texel boundaries, open meshes, the fold
+and overlap checks, and the medium's parameters."""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+import trimesh
+
+from helpers import block_means, ortho_scene, pixel_impact, points, render
+
+from mi_hypertex.field.pseudo_implicit import W_MISS, Field
+from mi_hypertex.geometry.boundary import Boundary
+from mi_hypertex.geometry.skin import SkinFoldError
+
+
+def make_mesh(v, f, name="h"):
+    v, f = np.asarray(v, np.float32), np.asarray(f, np.uint32)
+    mesh = mi.Mesh(name, len(v), len(f))
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = v.ravel()
+    params["faces"] = f.ravel()
+    params.update()
+    return mesh
+
+
+def skin_field(v, f, span, **kw):
+    return Field(Boundary(make_mesh(v, f)), None, "skin", span=span, **kw)
+
+
+def grid_plane(n=8, size=1.0):
+    """An open square [-size, size]² in z = 0, n×n quads split in two, normals +z."""
+    x = np.linspace(-size, size, n + 1)
+    xx, yy = np.meshgrid(x, x)
+    v = np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)], 1)
+    i = np.arange(n)[:, None] * (n + 1) + np.arange(n)[None, :]
+    i = i.ravel()
+    f = np.concatenate([np.stack([i, i + 1, i + n + 2], 1), np.stack([i, i + n + 2, i + n + 1], 1)])
+    return v, f
+
+
+R, S = 1.0, 0.3
+SPHERE = trimesh.creation.icosphere(subdivisions=4, radius=R)
+
+
+def sphere_tessellation():
+    """ρ_min: the smallest distance of a face plane to the centre (every point of the
+    mesh is at least that far), and θ: the largest angle between a vertex normal and
+    the radial direction, which bound how far the mesh's skin is from the true shell."""
+    v, f = SPHERE.vertices, SPHERE.faces
+    rho = np.abs(np.einsum("ij,ij->i", SPHERE.face_normals, v[f[:, 0]])).min()
+    from mi_hypertex.geometry.skin import vertex_normals
+    n = vertex_normals(v, f)
+    cos = np.einsum("ij,ij->i", n, v / np.linalg.norm(v, axis=1, keepdims=True))
+    return rho, float(np.arccos(np.clip(cos.min(), -1, 1)))
+
+
+def test_sphere_skin_is_the_shell():
+    # α = 0: W = 1 − (|P| − r)/s on r ≤ |P| ≤ r + s, and no prism elsewhere.
+    field = skin_field(SPHERE.vertices, SPHERE.faces, S, alpha=0.0)
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(40000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    rad = rng.uniform(0.5, 1.6, len(d))
+    w = np.array(field.w(points(d * rad[:, None])))
+    rho, theta = sphere_tessellation()
+    # P = A + h·N with ρ ≤ |A| ≤ r and N within θ of radial: |P| = |A| + h·(1 ± θ²)
+    # up to O(θ²), so (|P| − r)/s and h/s differ by at most (r − ρ)/s + θ² + float noise.
+    tol = (R - rho) * (R + S) / (rho * S) + theta ** 2 + 1e-4
+    shell = (rad >= R) & (rad <= rho * (1 + S / R) - 1e-4)
+    assert np.all(np.abs(w[shell] - (1 - (rad[shell] - R) / S)) <= tol), tol
+    outside = (rad < rho - 1e-4) | (rad > (R + S) * (1 + theta ** 2) + 1e-4)
+    assert np.all(w[outside] == W_MISS)
+    assert np.all(np.isfinite(w))
+    assert tol < 0.02   # the test is sharp: a fine mesh is close to the sphere
+
+
+def test_sphere_skin_absorption_render():
+    # Hard profile, albedo 0: T = exp(−density·(chord(r + s) − chord(r))) per ray.
+    density, spp, res, hw = 2.0, 96, 16, 1.45
+    medium = {"type": "hypertexture", "boundary": make_mesh(SPHERE.vertices, SPHERE.faces),
+              "projection": "skin", "span": S, "profile": "hard", "density": density,
+              "albedo": 0.0, "alpha": 0.0}
+    img = render(ortho_scene(medium, res=res, spp=spp, half_width=hw)).mean(-1)
+    b = pixel_impact(res, hw)
+    rho, theta = sphere_tessellation()
+
+    def transmittance(inner, outer):
+        chord = lambda rr: 2 * np.sqrt(np.maximum(rr * rr - b * b, 0))  # noqa: E731
+        return np.exp(-density * (chord(outer) - chord(inner))).mean(-1)
+
+    # the mesh's shell lies between these two spherical shells
+    t_a = transmittance(rho, R + S)
+    t_b = transmittance(R, rho * (1 + S / R))
+    lo, hi = block_means(np.minimum(t_a, t_b), 4), block_means(np.maximum(t_a, t_b), 4)
+    m = block_means(img, 4)
+    se = np.sqrt(np.maximum(0.5 * (lo + hi) * (1 - 0.5 * (lo + hi)), 1e-4) / (spp * 16))
+    z = np.maximum(0, np.maximum(m - hi, lo - m)) / se
+    assert np.max(z) < 4.5, z
+
+
+def jittered_sphere(seed=1):
+    rng = np.random.default_rng(seed)
+    m = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    v = m.vertices * (1 + 0.08 * rng.uniform(-1, 1, (len(m.vertices), 1)))
+    return v, m.faces
+
+
+def test_continuous_across_shared_edges_and_vertices():
+    # Points on the ruled side faces of the prisms (edge lines) and on vertex lines,
+    # nudged by ±ε in random directions: always inside some prism, W differs by O(ε).
+    v, f = jittered_sphere()
+    span = 0.25
+    field = skin_field(v, f, span, alpha=0.0)
+    skin = field.skin
+    sv, sf, sn = skin.vertices, skin.faces, skin.normals
+    rng = np.random.default_rng(0)
+    edges = np.concatenate([sf[:, [0, 1]], sf[:, [1, 2]], sf[:, [2, 0]]])
+    k = rng.integers(0, len(edges), 3000)
+    t = rng.uniform(0, 1, (len(k), 1))
+    h = rng.uniform(0.02, 0.98, (len(k), 1)) * span
+    i, j = edges[k, 0], edges[k, 1]
+    base = (1 - t) * sv[i] + t * sv[j]
+    normal = (1 - t) * sn[i] + t * sn[j]
+    on_edges = base + h * normal
+    kv = rng.integers(0, len(sv), 1000)
+    hv = rng.uniform(0.02, 0.98, (len(kv), 1)) * span
+    on_verts = sv[kv] + hv * sn[kv]
+    pts = np.concatenate([on_edges, on_verts])
+    hs = np.concatenate([h, hv])[:, 0]
+    eps = 1e-4
+    dirs = rng.normal(size=pts.shape)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    w0 = np.array(field.w(points(pts)))
+    w1 = np.array(field.w(points(pts + eps * dirs)))
+    w2 = np.array(field.w(points(pts - eps * dirs)))
+    assert np.all(w0 > -0.01) and np.all(w1 > -0.01) and np.all(w2 > -0.01)  # no crack
+    assert np.max(np.abs(w0 - (1 - hs / span))) < 2e-3
+    # |∇W| = 1/(span·|∂X/∂h| component) is at most a few /span on this mesh
+    assert np.max(np.abs(w1 - w2)) < 40 * eps / span
+
+
+def test_open_plane():
+    # An open mesh: W = 1 − z/span above the square, W_MISS below it and beside it.
+    v, f = grid_plane()
+    span = 0.4
+    field = skin_field(v, f, span, alpha=0.0)
+    rng = np.random.default_rng(2)
+    p = np.stack([rng.uniform(-1.5, 1.5, 20000), rng.uniform(-1.5, 1.5, 20000),
+                  rng.uniform(-0.5, 0.6, 20000)], 1)
+    w = np.array(field.w(points(p)))
+    inside = (np.abs(p[:, 0]) < 0.999) & (np.abs(p[:, 1]) < 0.999)
+    above = inside & (p[:, 2] >= 0) & (p[:, 2] <= span * 0.999)
+    assert np.allclose(w[above], 1 - p[above, 2] / span, atol=2e-5)
+    miss = ~inside | (p[:, 2] < -1e-4) | (p[:, 2] > span * 1.001)
+    assert np.all(w[miss & ((np.abs(p[:, 0]) > 1.001) | (np.abs(p[:, 1]) > 1.001)
+                            | (p[:, 2] < -1e-4) | (p[:, 2] > span * 1.001))] == W_MISS)
+    # the exact spatial gradient through the local solve: ∇W = (0, 0, −1/span)
+    q = points([[0.1, 0.2, 0.1], [-0.33, 0.71, 0.25]])
+    _, g = field.grad(q)
+    assert np.allclose(np.array(g).T, [[0, 0, -1 / span]] * 2, atol=1e-4)
+
+
+def test_open_plane_slab_render():
+    # Through the skin of a plane at normal incidence: T = exp(−density·span) exactly.
+    v, f = grid_plane(n=4, size=2.0)
+    density, span, spp, res = 1.5, 0.5, 128, 8
+    medium = {"type": "hypertexture", "boundary": make_mesh(v, f), "projection": "skin",
+              "span": span, "profile": "hard", "density": density, "albedo": 0.0,
+              "alpha": 0.0}
+    img = render(ortho_scene(medium, res=res, spp=spp, half_width=1.0)).mean(-1)
+    e = np.exp(-density * span)
+    z = (img.mean() - e) / np.sqrt(e * (1 - e) / (spp * res * res))
+    assert abs(z) < 4.5, (img.mean(), e)
+
+
+def torus(major=1.0, minor=0.3):
+    return trimesh.creation.torus(major_radius=major, minor_radius=minor,
+                                  major_sections=48, minor_sections=16)
+
+
+def test_fold_check_fires_on_too_large_span():
+    # The inner equator of a torus is saddle-shaped: offset along the normals by more
+    # than its distance to the axis (R − r = 0.7), the skin folds.
+    t = torus()
+    skin_field(t.vertices, t.faces, 0.2)                   # silent (h_top = 0.3 < 0.7)
+    with pytest.raises(SkinFoldError, match="largest safe span is") as err:
+        skin_field(t.vertices, t.faces, 0.6, alpha=0.5,   # (1 + α)·span = 0.9 > 0.7
+                   perturbation=lambda p: mi.Float(0.0))
+    safe = float(str(err.value).rsplit("is ", 1)[1].split()[0])
+    assert 0.4 < safe < 0.7 / 1.5 * 1.01
+    skin_field(t.vertices, t.faces, 0.97 * safe, alpha=0.5,
+               perturbation=lambda p: mi.Float(0.0))      # the reported span is safe
+
+
+def test_overlap_check_two_facing_planes():
+    # Two parallel squares 0.5 apart, normals towards each other: no prism folds, but
+    # the skins meet once span > 0.25.
+    v, f = grid_plane(n=4)
+    v2 = v.copy()
+    v2[:, 2] = 0.5
+    verts = np.concatenate([v, v2])
+    faces = np.concatenate([f, f[:, ::-1] + len(v)])
+    skin_field(verts, faces, 0.2)
+    with pytest.raises(SkinFoldError, match="overlap"):
+        skin_field(verts, faces, 0.3)
+
+
+def test_medium_parameters_and_errors():
+    v, f = grid_plane()
+    base = {"type": "hypertexture", "boundary": make_mesh(v, f), "projection": "skin",
+            "span": 0.4}
+    medium = mi.load_dict(base)
+    params = mi.traverse(medium)
+    params["span"] = 0.2
+    params.update()
+    w = np.array(medium.field.w(points([[0.1, 0.1, 0.1]])))
+    assert np.allclose(w, 1 - 0.1 / 0.2, atol=1e-5)
+    lo, hi = medium.bbox_arrays
+    # no perturbation: σ ≤ 1, the prisms (and the box) end at h = span
+    assert np.isclose(hi[2], 0.2, rtol=1e-5) and np.isclose(lo[2], 0.0, atol=1e-6)
+
+    for bad, match in [({"skeleton": "point 0 0 0"}, "not used by projection 'skin'"),
+                       ({"span": -1.0}, "'span' must be a positive"),
+                       ({"span": float("inf")}, "'span' must be a positive"),
+                       ({"boundary": {"type": "sphere"}}, "needs a triangle mesh")]:
+        with pytest.raises(Exception, match=match):
+            mi.load_dict({**base, **bad})
+    no_span = dict(base)
+    del no_span["span"]
+    with pytest.raises(Exception, match="needs 'span'"):
+        mi.load_dict(no_span)
+    with pytest.raises(Exception, match="only used by projection 'skin'"):
+        mi.load_dict({"type": "hypertexture", "boundary": {"type": "sphere"},
+                      "skeleton": "point 0 0 0", "span": 0.3})
