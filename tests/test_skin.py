@@ -234,3 +234,23 @@ def test_medium_parameters_and_errors():
     with pytest.raises(Exception, match="only used by projection 'skin'"):
         mi.load_dict({"type": "hypertexture", "boundary": {"type": "sphere"},
                       "skeleton": "point 0 0 0", "span": 0.3})
+
+
+def test_cost_independent_of_far_geometry():
+    # A second sphere 100 radii away: the hashed grid neither grows its cells nor visits
+    # more candidates around the first sphere, and W there is unchanged.
+    v, f = SPHERE.vertices, SPHERE.faces
+    far_v = np.concatenate([v, v + [100.0, 0.0, 0.0]])
+    far_f = np.concatenate([f, f + len(v)])
+    near, both = skin_field(v, f, S), skin_field(far_v, far_f, S)
+    assert both.skin.grid.cell == pytest.approx(near.skin.grid.cell)
+    rng = np.random.default_rng(5)
+    d = rng.normal(size=(20000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    p = points(d * rng.uniform(R, R + S, (len(d), 1)))
+    counts = []
+    for field in (near, both):
+        start, end = field.skin.grid.cell_range(p)
+        counts.append(np.array(end - start).mean())
+    assert counts[1] < 1.1 * counts[0], counts
+    assert np.allclose(np.array(near.w(p)), np.array(both.w(p)), atol=1e-5)

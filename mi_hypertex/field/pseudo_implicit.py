@@ -88,8 +88,8 @@ class Field:
             span = float(self.params["span"][0])
             check_span(span, self.owner)
             h_top = span * self.sigma_max()
-            self.skin.rebuild(h_top)
-            self.skin.check(span, h_top)
+            if self.skin.rebuild(h_top):   # only a new height can fold the skin
+                self.skin.check(span, h_top)
 
     def eval(self, p, active=True, spatial_grad=False) -> FieldSample:
         """W at points ``p`` (mi.Point3f), all lanes at once.

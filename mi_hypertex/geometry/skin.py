@@ -100,14 +100,16 @@ class Skin:
     def face_count(self) -> int:
         return len(self.faces)
 
-    def rebuild(self, h_top: float) -> None:
-        """(Re)bin the prisms for heights [0, ``h_top``] (after a new span or α)."""
+    def rebuild(self, h_top: float) -> bool:
+        """(Re)bin the prisms for heights [0, ``h_top``] (after a new span or α); False
+        if they already were."""
         if self.h_top is not None and float(self.h_top[0]) == h_top:
-            return
+            return False
         lo, hi = self.bbox(h_top)
         pad = 1e-4 * max(float(np.max(hi - lo)), 1e-9)
         self.grid = PrismGrid(self.face_arrays, h_top, lo - pad, hi + pad, self.edge)
         self.h_top = dr.opaque(mi.Float, h_top)                     # JIT variable
+        return True
 
     def bbox(self, h_top: float) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the skin up to ``h_top``: the vertices and their offsets by

@@ -1,13 +1,19 @@
-"""A uniform grid over the texel prisms of a skin, built and queried in Dr.Jit.
+"""A hashed uniform grid over the texel prisms of a skin, built and queried in Dr.Jit.
 
 Each prism is cut into height slabs about one cell thick; every slab's bounding box (of
 its six corners, which contain it: see :mod:`.skin`) is binned into the cells it
-overlaps.  The bins are filled by a counting sort (``dr.scatter_inc`` for the slot of
-each entry in its cell, exclusive prefix sums for the cell offsets), without a Python
-loop over triangles.  Cells are about one mean edge long, so a cell holds a bounded
-number of prism pieces however fine the mesh: the cost of a query does not grow with
-the triangle count.  The grid's origin, cell size and dimensions are opaque JIT
-variables, so rebuilding it (a new ``span``) does not recompile the kernels that read it.
+overlaps, less the cells its hull misses along the face normal (one separating axis:
+a tilted triangle's box is mostly empty).  Cells are about one mean edge long, so a cell
+holds a bounded number of prism pieces however fine the mesh: the cost of a query does
+not grow with the triangle count.
+
+Only occupied cells cost memory: a cell (i, j, k) is stored in bucket hash(i, j, k) of a
+table about as large as the number of entries (a collision only adds candidates, whose
+solve then fails), so a far-away part of the mesh enlarges neither the table nor the
+cells.  The buckets are filled by a counting sort (``dr.scatter_inc`` for each entry's
+slot, an exclusive prefix sum for the bucket offsets), without a Python loop over
+triangles.  Origin, cell size, table mask and box are opaque JIT variables, so a rebuilt
+grid (a new ``span``) does not recompile the kernels that read it.
 """
 
 from __future__ import annotations
@@ -16,9 +22,14 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-#: Upper bounds on the memory the grid may take (cells, and face references).
-MAX_CELLS = 1 << 22
+#: Upper bound on the face references the grid may hold (cells grow past it).
 MAX_ENTRIES = 1 << 24
+
+#: First cell size tried, in mean edge lengths of H.
+CELL_FACTOR = 1.0
+
+#: Spatial-hash multipliers (large primes).
+_PRIMES = (73856093, 19349663, 83492791)
 
 
 class PrismGrid:
@@ -30,22 +41,19 @@ class PrismGrid:
         prisms span heights [0, ``h_top``]; [``lo``, ``hi``]: a box holding every prism
         (numpy); ``edge``: the mean edge length of H (the first cell size tried)."""
         extent = np.maximum(hi - lo, 1e-9)
-        cell = max(float(edge), float(np.max(extent)) * 1e-6)
-        while True:
-            dims = np.maximum(np.ceil(extent / cell).astype(np.int64), 1)
-            if int(np.prod(dims)) <= MAX_CELLS:
-                built = self._build(faces, h_top, lo, cell, dims)
-                if built is not None:
-                    break
+        # at most 2^20 cells along an axis keeps the integer cell coordinates exact
+        cell = max(CELL_FACTOR * float(edge), float(np.max(extent)) * 2.0 ** -20)
+        while (built := self._build(faces, h_top, lo, cell)) is None:
             cell *= 1.5
         self.cell = cell                                    # cell edge (host)
-        self.dims = dims                                    # cells per axis (host)
-        self.entries, self.cell_start, self.cell_count, self.max_count = built
+        self.entries, self.bucket_start, self.bucket_count, self.max_count = built
         self.origin = dr.opaque(mi.Point3f, [float(x) for x in lo])  # grid corner
         self.inv_cell = dr.opaque(mi.Float, 1.0 / cell)
-        self.dims_jit = tuple(dr.opaque(mi.Int32, int(d)) for d in dims)
+        self.mask = dr.opaque(mi.UInt32, dr.width(self.bucket_count) - 1)
+        self.box = (dr.opaque(mi.Point3f, [float(x) for x in lo]),
+                    dr.opaque(mi.Point3f, [float(x) for x in hi]))
 
-    def _build(self, faces, h_top, lo, cell, dims):
+    def _build(self, faces, h_top, lo, cell):
         a, e1, e2, na, d1, d2 = faces
         nf = dr.width(a)
         slabs = max(int(np.ceil(h_top / cell)), 1)          # height pieces per prism
@@ -62,59 +70,73 @@ class PrismGrid:
         bmin, bmax = corners[0], corners[0]
         for x in corners[1:]:
             bmin, bmax = dr.minimum(bmin, x), dr.maximum(bmax, x)
+        # the slab's extent along its face normal: a separating axis of its hull
+        fn = dr.normalize(dr.cross(dr.gather(mi.Vector3f, e1, face),
+                                   dr.gather(mi.Vector3f, e2, face)))
+        smin = smax = dr.dot(fn, corners[0])
+        for x in corners[1:]:
+            smin, smax = dr.minimum(smin, dr.dot(fn, x)), dr.maximum(smax, dr.dot(fn, x))
         origin = mi.Point3f(*(float(x) for x in lo))
-        dims_i = [int(d) for d in dims]
         # a slack of 1e-4 cell on either side covers rounding in the corners
         i0 = mi.Vector3i(dr.floor((bmin - origin) / cell - 1e-4))
-        i1 = mi.Vector3i(dr.floor((bmax - origin) / cell + 1e-4))
-        for k in range(3):
-            i0[k] = dr.clip(i0[k], 0, dims_i[k] - 1)
-            i1[k] = dr.clip(i1[k], 0, dims_i[k] - 1)
-        n = i1 - i0 + 1
+        n = mi.Vector3i(dr.floor((bmax - origin) / cell + 1e-4)) - i0 + 1
         count = mi.UInt32(n.x * n.y * n.z)
-        total = int(dr.sum(count)[0]) if dr.width(count) else 0
-        if total > MAX_ENTRIES:
+        # (a float sum first: a 32-bit integer sum could wrap for far too small cells)
+        if float(dr.sum(mi.Float(count))[0]) > MAX_ENTRIES:
             return None
+        total = int(dr.sum(count)[0])
         offset = dr.prefix_sum(count)                       # exclusive
         # owner item of every entry: a 1 where each item's run starts, summed up
         marks = dr.zeros(mi.UInt32, total)
         dr.scatter(marks, mi.UInt32(1), offset, active=item > 0)
         owner = dr.prefix_reduce(dr.ReduceOp.Add, marks, exclusive=False)
-        entry = dr.arange(mi.UInt32, total)
-        local = mi.Int32(entry - dr.gather(mi.UInt32, offset, owner))
+        local = mi.Int32(dr.arange(mi.UInt32, total) - dr.gather(mi.UInt32, offset, owner))
         o0 = dr.gather(mi.Vector3i, i0, owner)
         # ≥ 1 even in the masked tail lanes of a packet, which integer division would trap
         on = dr.maximum(dr.gather(mi.Vector3i, n, owner), 1)
-        ix = o0.x + local % on.x
-        iy = o0.y + (local // on.x) % on.y
-        iz = o0.z + local // (on.x * on.y)
-        cell_id = mi.UInt32(ix + dims_i[0] * (iy + dims_i[1] * iz))
-        # counting sort by cell
-        cell_count = dr.zeros(mi.UInt32, int(np.prod(dims)))
-        slot = dr.scatter_inc(cell_count, cell_id)
-        dr.eval(slot, cell_count)
-        cell_start = dr.prefix_sum(cell_count)
-        entries = dr.zeros(mi.UInt32, total)
+        ijk = mi.Vector3i(o0.x + local % on.x, o0.y + (local // on.x) % on.y,
+                          o0.z + local // (on.x * on.y))
+        # drop the cells of the box that the slab's hull misses along its face normal
+        centre = origin + (mi.Vector3f(ijk) + 0.5) * cell
+        f_n = dr.gather(mi.Vector3f, fn, owner)
+        reach = 0.5 * cell * (dr.abs(f_n.x) + dr.abs(f_n.y) + dr.abs(f_n.z)) * (1 + 1e-4)
+        c_n = dr.dot(f_n, centre)
+        keep = ((c_n + reach >= dr.gather(mi.Float, smin, owner))
+                & (c_n - reach <= dr.gather(mi.Float, smax, owner)))
+        # counting sort into the buckets of a table ~ as large as the entries
+        size = 1 << max(int(np.ceil(np.log2(max(total, 1) / 4 + 1))), 10)
+        bucket = _hash(ijk, mi.UInt32(size - 1))
+        bucket_count = dr.zeros(mi.UInt32, size)
+        slot = dr.scatter_inc(bucket_count, bucket, keep)
+        dr.eval(slot, bucket_count)
+        bucket_start = dr.prefix_sum(bucket_count)
+        entries = dr.zeros(mi.UInt32, max(int(dr.sum(bucket_count)[0]), 1))
         dr.scatter(entries, owner // slabs,
-                   dr.gather(mi.UInt32, cell_start, cell_id) + slot)
-        dr.eval(entries, cell_start)
-        max_count = int(dr.max(cell_count)[0])
-        return entries, cell_start, cell_count, max_count
+                   dr.gather(mi.UInt32, bucket_start, bucket) + slot, keep)
+        dr.eval(entries, bucket_start)
+        max_count = int(dr.max(bucket_count)[0])
+        return entries, bucket_start, bucket_count, max_count
 
     def cell_range(self, p, active=True):
-        """(start, end) into :attr:`entries` of the cell holding ``p``; empty outside."""
-        ijk = mi.Vector3i(dr.floor((p - self.origin) * self.inv_cell))
-        nx, ny, nz = self.dims_jit
-        inside = (active & (ijk.x >= 0) & (ijk.y >= 0) & (ijk.z >= 0)
-                  & (ijk.x < nx) & (ijk.y < ny) & (ijk.z < nz))
-        c = mi.UInt32(dr.select(inside, ijk.x + nx * (ijk.y + ny * ijk.z), 0))
-        start = dr.gather(mi.UInt32, self.cell_start, c, inside)
-        count = dr.gather(mi.UInt32, self.cell_count, c, inside)
+        """(start, end) into :attr:`entries` of the bucket of ``p``'s cell; empty
+        outside the grid's box."""
+        lo, hi = self.box
+        inside = mi.Bool(active) & dr.all((p >= lo) & (p <= hi))
+        ijk = mi.Vector3i(dr.floor((dr.clip(p, lo, hi) - self.origin) * self.inv_cell))
+        b = _hash(ijk, self.mask)
+        start = dr.gather(mi.UInt32, self.bucket_start, b, inside)
+        count = dr.gather(mi.UInt32, self.bucket_count, b, inside)
         return start, start + dr.select(inside, count, 0)
 
     def stats(self) -> dict:
-        counts = np.array(self.cell_count)
+        counts = np.array(self.bucket_count)
         nonempty = counts[counts > 0]
-        return {"cells": int(np.prod(self.dims)), "cell": self.cell,
+        return {"buckets": len(counts), "cell": self.cell,
                 "entries": int(dr.width(self.entries)), "max_per_cell": self.max_count,
                 "mean_per_nonempty_cell": float(nonempty.mean()) if len(nonempty) else 0.0}
+
+
+def _hash(ijk, mask):
+    """Bucket of integer cell coordinates (wrapping unsigned arithmetic)."""
+    x, y, z = (mi.UInt32(c) for c in ijk)
+    return ((x * _PRIMES[0]) ^ (y * _PRIMES[1]) ^ (z * _PRIMES[2])) & mask
