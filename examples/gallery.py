@@ -21,6 +21,8 @@ GALLERY = {
     "bumpy_ball": ["--spp", "128"],
     "teapot_holes": ["--spp", "128"],
     "rock": ["--spp", "128"],
+    "cotton_torus": ["--spp", "32"],
+    "skin_ground": ["--spp", "24"],
 }
 
 

@@ -11,8 +11,8 @@
      mi-hypertex render scenes/cotton_torus.xml -o out/cotton_torus.exr -->
 <scene version="3.0.0">
     <default name="spp" value="32"/>
-    <default name="resx" value="320"/>
-    <default name="resy" value="240"/>
+    <default name="resx" value="256"/>
+    <default name="resy" value="192"/>
     <default name="span" value="0.2"/>
     <default name="alpha" value="0.8"/>
     <default name="density" value="10"/>

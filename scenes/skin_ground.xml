@@ -9,14 +9,14 @@
      also the soil, inside the medium (its exterior is the same medium).
      mi-hypertex render scenes/skin_ground.xml -o out/skin_ground.exr -->
 <scene version="3.0.0">
-    <default name="spp" value="32"/>
-    <default name="resx" value="320"/>
-    <default name="resy" value="200"/>
+    <default name="spp" value="24"/>
+    <default name="resx" value="256"/>
+    <default name="resy" value="160"/>
     <default name="span" value="0.1"/>
     <default name="alpha" value="1.0"/>
-    <default name="density" value="60"/>
+    <default name="density" value="40"/>
     <default name="frequency" value="10"/>
-    <default name="max_depth" value="8"/>
+    <default name="max_depth" value="6"/>
 
     <integrator type="volpath">
         <integer name="max_depth" value="$max_depth"/>

@@ -254,3 +254,25 @@ def test_cost_independent_of_far_geometry():
         counts.append(np.array(end - start).mean())
     assert counts[1] < 1.1 * counts[0], counts
     assert np.allclose(np.array(near.w(p)), np.array(both.w(p)), atol=1e-5)
+
+
+def test_span_derivative_through_prbvolpath():
+    # Linear profile over a plane: σt = density·(1 − z/span) on [0, span], so
+    # T = exp(−density·span/2) and dT/dspan = −density/2·T, estimated by prbvolpath.
+    v, f = grid_plane(n=4, size=2.0)
+    density, span, spp, res = 2.0, 0.5, 256, 4
+    medium = {"type": "hypertexture", "boundary": make_mesh(v, f), "projection": "skin",
+              "span": span, "profile": "linear", "density": density, "albedo": 0.0,
+              "alpha": 0.0}
+    scene = ortho_scene(medium, res=res, spp=spp, half_width=1.0, integrator="prbvolpath")
+    params = mi.traverse(scene)
+    key = "container.interior_medium.span"
+    params.keep([key])
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, spp=spp, seed=3)
+    dr.backward(dr.mean(img[..., 0], axis=None))
+    grad = float(dr.grad(params[key])[0])
+    t = np.exp(-density * span / 2)
+    assert np.isfinite(grad)
+    assert abs(grad - (-density / 2 * t)) < 0.25 * density / 2 * t, (grad, -density / 2 * t)

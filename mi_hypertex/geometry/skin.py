@@ -73,8 +73,9 @@ class Skin:
 
     ``vertices`` (N, 3) and ``faces`` (M, 3) in world space (numpy); coincident
     vertices are welded first (loaders split them at UV seams, which would crack the
-    skin) and zero-area faces dropped.  ``h_top`` is the tallest height used: span times
-    the largest σ, since W > 0 needs h < σ·span.
+    skin) and zero-area faces dropped; triangle and vertex indices in messages refer to
+    the welded mesh (positions are given too).  ``h_top`` is the tallest height used:
+    span times the largest σ, since W > 0 needs h < σ·span.
     """
 
     def __init__(self, vertices, faces, h_top: float, owner: str = "hypertexture"):
@@ -187,11 +188,12 @@ class Skin:
         overlap = self.overlaps(h_top)
         if overlap is not None:
             t, g, h, where = overlap
+            other = f"that of triangle {g}" if g != t else "another prism"
             raise SkinFoldError(
                 f"{self.owner}: 'span' = {span:g} makes the skin overlap itself (paper "
-                f"§2.2): the prism of triangle {t} runs into that of triangle {g} at "
-                f"height {h:.4g} (near {np.round(where, 4).tolist()}); the largest safe "
-                f"span is below {h / scale:.4g}")
+                f"§2.2): the prism of triangle {t} runs into {other} at height {h:.4g} "
+                f"(near {np.round(where, 4).tolist()}); the largest safe span is below "
+                f"{h / scale:.4g}")
 
     def overlaps(self, h_top: float, samples: int = 4):
         """The lowest of ``samples`` points on each prism's axis (the line from its
@@ -210,9 +212,8 @@ class Skin:
         if not len(bad):
             return None
         k = bad[np.argmin(hs[bad])]
-        with dr.suspend_grad():
+        with dr.suspend_grad():  # the prism holding it best (it may be its own)
             other, _, _ = self._scan(_vec(pts[k:k + 1]), True)
-        # the best prism may be its own: report any other one that holds it
         return int(own[k]), int(np.array(other)[0]), float(hs[k]), pts[k]
 
 

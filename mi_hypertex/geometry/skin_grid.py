@@ -101,8 +101,17 @@ class PrismGrid:
         f_n = dr.gather(mi.Vector3f, fn, owner)
         reach = 0.5 * cell * (dr.abs(f_n.x) + dr.abs(f_n.y) + dr.abs(f_n.z)) * (1 + 1e-4)
         c_n = dr.dot(f_n, centre)
-        keep = ((c_n + reach >= dr.gather(mi.Float, smin, owner))
-                & (c_n - reach <= dr.gather(mi.Float, smax, owner)))
+
+        def covers(it, valid):
+            """Does slab ``it`` (of the same face) keep this cell?"""
+            lo_i = dr.gather(mi.Vector3i, i0, it, valid)
+            hi_i = lo_i + dr.gather(mi.Vector3i, n, it, valid) - 1
+            return (valid & dr.all((ijk >= lo_i) & (ijk <= hi_i))
+                    & (c_n + reach >= dr.gather(mi.Float, smin, it, valid))
+                    & (c_n - reach <= dr.gather(mi.Float, smax, it, valid)))
+
+        # ... and keep a face once per cell: only its lowest slab that covers the cell
+        keep = covers(owner, True) & ~covers(owner - 1, owner % slabs > 0)
         # counting sort into the buckets of a table ~ as large as the entries
         size = 1 << max(int(np.ceil(np.log2(max(total, 1) / 4 + 1))), 10)
         bucket = _hash(ijk, mi.UInt32(size - 1))
