@@ -276,3 +276,42 @@ def test_span_derivative_through_prbvolpath():
     t = np.exp(-density * span / 2)
     assert np.isfinite(grad)
     assert abs(grad - (-density / 2 * t)) < 0.25 * density / 2 * t, (grad, -density / 2 * t)
+
+
+def test_blend_of_two_identical_skins_is_one():
+    # A skin is a field like any other: blending it with itself changes nothing (§2.3).
+    from mi_hypertex.field.blend import BlendField
+    v, f = grid_plane()
+    one = skin_field(v, f, 0.4, alpha=0.0)
+    blend = BlendField([one, skin_field(v, f, 0.4, alpha=0.0)], pw=0.5)
+    rng = np.random.default_rng(4)
+    p = points(np.stack([rng.uniform(-1.2, 1.2, 4000), rng.uniform(-1.2, 1.2, 4000),
+                         rng.uniform(-0.2, 0.5, 4000)], 1))
+    assert np.allclose(np.array(blend.w(p)), np.array(one.w(p)), atol=1e-5)
+
+
+def test_new_span_does_not_recompile():
+    # span is an opaque JIT variable and the rebuilt grid's parameters too: after one
+    # change (which may compile the build kernels once), changes compile nothing.
+    v, f = grid_plane(n=4)
+    medium = {"type": "hypertexture", "boundary": make_mesh(v, f), "projection": "skin",
+              "span": 0.3, "profile": "linear", "density": 2.0, "albedo": 0.5}
+    scene = ortho_scene(medium, res=8, spp=4, half_width=1.0)
+    params = mi.traverse(scene)
+    key = "container.interior_medium.span"
+    compiled = []
+    # fresh values each run, so that Dr.Jit's on-disk kernel cache cannot hide a
+    # recompilation caused by a value baked into a kernel
+    fresh = np.random.default_rng().uniform(0.2, 0.45, 2)
+    for span in (0.3, 0.35, *fresh):
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history()
+        params[key] = span
+        params.update()              # rebuilds the prism grid
+        img = render(scene)
+        history = dr.kernel_history()
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        compiled.append(sum(1 for k in history if k.get("type") == dr.KernelType.JIT
+                            and not k.get("cache_hit", False)))
+        assert np.all(np.isfinite(img))
+    assert compiled[2:] == [0, 0], compiled

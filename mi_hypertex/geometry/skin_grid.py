@@ -56,11 +56,14 @@ class PrismGrid:
     def _build(self, faces, h_top, lo, cell):
         a, e1, e2, na, d1, d2 = faces
         nf = dr.width(a)
-        slabs = max(int(np.ceil(h_top / cell)), 1)          # height pieces per prism
-        item = dr.arange(mi.UInt32, nf * slabs)
+        n_slabs = max(int(np.ceil(h_top / cell)), 1)        # height pieces per prism
+        # opaque, so that a new span or mesh rebuilds without recompiling
+        slabs = dr.opaque(mi.UInt32, n_slabs)
+        dh = dr.opaque(mi.Float, h_top / n_slabs)
+        item = dr.arange(mi.UInt32, nf * n_slabs)
         face = item // slabs
         s = mi.Float(item % slabs)
-        h0, h1 = s * (h_top / slabs), (s + 1.0) * (h_top / slabs)
+        h0, h1 = s * dh, (s + 1.0) * dh
         base = dr.gather(mi.Point3f, a, face)
         normal = dr.gather(mi.Vector3f, na, face)
         verts = ((base, normal),
@@ -76,10 +79,11 @@ class PrismGrid:
         smin = smax = dr.dot(fn, corners[0])
         for x in corners[1:]:
             smin, smax = dr.minimum(smin, dr.dot(fn, x)), dr.maximum(smax, dr.dot(fn, x))
-        origin = mi.Point3f(*(float(x) for x in lo))
+        origin = dr.opaque(mi.Point3f, [float(x) for x in lo])
+        cell_j = dr.opaque(mi.Float, cell)
         # a slack of 1e-4 cell on either side covers rounding in the corners
-        i0 = mi.Vector3i(dr.floor((bmin - origin) / cell - 1e-4))
-        n = mi.Vector3i(dr.floor((bmax - origin) / cell + 1e-4)) - i0 + 1
+        i0 = mi.Vector3i(dr.floor((bmin - origin) / cell_j - 1e-4))
+        n = mi.Vector3i(dr.floor((bmax - origin) / cell_j + 1e-4)) - i0 + 1
         count = mi.UInt32(n.x * n.y * n.z)
         # (a float sum first: a 32-bit integer sum could wrap for far too small cells)
         if float(dr.sum(mi.Float(count))[0]) > MAX_ENTRIES:
@@ -97,9 +101,9 @@ class PrismGrid:
         ijk = mi.Vector3i(o0.x + local % on.x, o0.y + (local // on.x) % on.y,
                           o0.z + local // (on.x * on.y))
         # drop the cells of the box that the slab's hull misses along its face normal
-        centre = origin + (mi.Vector3f(ijk) + 0.5) * cell
+        centre = origin + (mi.Vector3f(ijk) + 0.5) * cell_j
         f_n = dr.gather(mi.Vector3f, fn, owner)
-        reach = 0.5 * cell * (dr.abs(f_n.x) + dr.abs(f_n.y) + dr.abs(f_n.z)) * (1 + 1e-4)
+        reach = 0.5 * cell_j * (dr.abs(f_n.x) + dr.abs(f_n.y) + dr.abs(f_n.z)) * (1 + 1e-4)
         c_n = dr.dot(f_n, centre)
 
         def covers(it, valid):
@@ -114,7 +118,7 @@ class PrismGrid:
         keep = covers(owner, True) & ~covers(owner - 1, owner % slabs > 0)
         # counting sort into the buckets of a table ~ as large as the entries
         size = 1 << max(int(np.ceil(np.log2(max(total, 1) / 4 + 1))), 10)
-        bucket = _hash(ijk, mi.UInt32(size - 1))
+        bucket = _hash(ijk, dr.opaque(mi.UInt32, size - 1))
         bucket_count = dr.zeros(mi.UInt32, size)
         slot = dr.scatter_inc(bucket_count, bucket, keep)
         dr.eval(slot, bucket_count)
