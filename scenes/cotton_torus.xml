@@ -3,21 +3,23 @@
      mesh H (scenes/meshes/torus.ply, ring radius 1, tube radius 0.35, made by
      scripts/make_skin_meshes.py) is the projection primitive (projection="skin"): H'
      is H offset by span along its vertex normals, W = 1 on H, 0 on H', and a Perlin
-     turbulence at P (alpha 0.6) frays the skin into cotton-like tufts; linear profile,
+     turbulence at P (alpha 1) frays the skin into cotton-like tufts; linear profile,
      bright albedo, forward-scattering phase.  The skin is a hollow shell (W = -1 below
      H), so the torus itself is also an opaque core inside the medium: its exterior is
      the same medium (ref), so light bounced off it keeps travelling through the cotton.
-     The fold check passes: span·(1 + alpha) = 0.36 is below the hole radius 0.65.
+     The fold check passes: span·(1 + alpha) = 0.4 is below the hole radius 0.65.
      mi-hypertex render scenes/cotton_torus.xml -o out/cotton_torus.exr -->
 <scene version="3.0.0">
     <default name="spp" value="32"/>
     <default name="resx" value="256"/>
     <default name="resy" value="192"/>
     <default name="span" value="0.2"/>
-    <default name="alpha" value="0.8"/>
+    <default name="alpha" value="1.0"/>
     <default name="density" value="10"/>
-    <default name="frequency" value="5"/>
+    <default name="frequency" value="6"/>
     <default name="max_depth" value="8"/>
+    <default name="amplitude" value="1.0"/>
+    <default name="phi_at" value="point"/>
 
     <integrator type="volpath">
         <integer name="max_depth" value="$max_depth"/>
@@ -57,11 +59,11 @@
             <string name="fractal" value="turbulence"/>
             <integer name="octaves" value="4"/>
             <float name="frequency" value="$frequency"/>
-            <float name="amplitude" value="1.4"/>
+            <float name="amplitude" value="$amplitude"/>
             <integer name="seed" value="5"/>
         </texture>
         <float name="alpha" value="$alpha"/>
-        <string name="phi_at" value="point"/>
+        <string name="phi_at" value="$phi_at"/>
         <string name="profile" value="linear"/>
         <float name="density" value="$density"/>
         <rgb name="albedo_skeleton" value="0.93, 0.90, 0.86"/>
