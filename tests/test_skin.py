@@ -315,3 +315,30 @@ def test_new_span_does_not_recompile():
                             and not k.get("cache_hit", False)))
         assert np.all(np.isfinite(img))
     assert compiled[2:] == [0, 0], compiled
+
+
+def test_phi_at_boundary_is_constant_along_the_normal_lines():
+    # Φ(R) depends on the line only: on a plane W = 1 − z/(σ(x, y)·span), so two points
+    # of one normal line give the same σ, and σ ∈ [1, 1 + α].
+    v, f = grid_plane()
+    span, alpha = 0.3, 0.8
+    field = skin_field(v, f, span, alpha=alpha, phi_at="boundary",
+                       perturbation=lambda p: dr.sin(7.0 * p.x) * dr.cos(5.0 * p.y))
+    rng = np.random.default_rng(6)
+    xy = rng.uniform(-0.9, 0.9, (2000, 2))
+    z1, z2 = rng.uniform(0.01, 0.3, (2, 2000))
+    w1 = np.array(field.w(points(np.c_[xy, z1])))
+    w2 = np.array(field.w(points(np.c_[xy, z2])))
+    s1, s2 = z1 / ((1 - w1) * span), z2 / ((1 - w2) * span)
+    assert np.allclose(s1, s2, rtol=1e-3)
+    assert s1.min() > 1 - 1e-3 and s1.max() < 1 + alpha + 1e-3 and s1.max() > 1.5
+
+
+def test_span_set_out_of_range_is_an_error():
+    v, f = grid_plane()
+    medium = mi.load_dict({"type": "hypertexture", "boundary": make_mesh(v, f),
+                           "projection": "skin", "span": 0.3})
+    params = mi.traverse(medium)
+    params["span"] = -0.1
+    with pytest.raises(ValueError, match="'span' must be a positive"):
+        params.update()
