@@ -73,16 +73,20 @@ class Skin:
 
     ``vertices`` (N, 3) and ``faces`` (M, 3) in world space (numpy); coincident
     vertices are welded first (loaders split them at UV seams, which would crack the
-    skin) and zero-area faces dropped; triangle and vertex indices in messages refer to
-    the welded mesh (positions are given too).  ``h_top`` is the tallest height used:
+    skin), zero-area faces dropped and the rest sorted along a Z-order curve; messages
+    name triangles and vertices by the input's indices (and give positions).  ``h_top`` is the tallest height used:
     span times the largest σ, since W > 0 needs h < σ·span.
     """
 
     def __init__(self, vertices, faces, h_top: float, owner: str = "hypertexture"):
         self.owner = owner
-        self.vertices, self.faces = weld(vertices, faces)          # numpy, float64
-        if len(self.faces) == 0:
+        self.vertices, welded, source = weld(vertices, faces)      # numpy, float64
+        if len(welded) == 0:
             raise ValueError(f"{owner}: the boundary mesh has no faces of non-zero area")
+        order = morton_order(self.vertices[welded].mean(axis=1))
+        self.faces = welded[order]                                  # welded, Z-ordered
+        self._source = (None if source is None else source[order],  # for messages
+                        np.asarray(faces))
         self.normals = vertex_normals(self.vertices, self.faces)    # unit, angle-weighted
         v, f, n = self.vertices, self.faces, self.normals
         a, b, c = (v[f[:, k]] for k in range(3))
@@ -181,19 +185,28 @@ class Skin:
             where = self.vertices[vi] + heights[t] * self.normals[vi]
             raise SkinFoldError(
                 f"{self.owner}: 'span' = {span:g} folds the skin (paper §2.2, the skin "
-                f"self-intersects): the prism of triangle {t} inverts at height "
-                f"{heights[t]:.4g} above its vertex {vi} (near {np.round(where, 4).tolist()}); "
+                f"self-intersects): the prism of {self._describe(t)[0]} inverts at height "
+                f"{heights[t]:.4g} above its vertex {self._describe(t, vertex[t])[1]} "
+                f"(near {np.round(where, 4).tolist()}); "
                 f"heights up to {scale:g}·span are used (σ ≤ {scale:g}), so the largest "
                 f"safe span is {heights[t] / scale:.4g}")
         overlap = self.overlaps(h_top)
         if overlap is not None:
             t, g, h, where = overlap
-            other = f"that of triangle {g}" if g != t else "another prism"
+            other = f"that of {self._describe(g)[0]}" if g != t else "another prism"
             raise SkinFoldError(
                 f"{self.owner}: 'span' = {span:g} makes the skin overlap itself (paper "
-                f"§2.2): the prism of triangle {t} runs into {other} at height {h:.4g} "
+                f"§2.2): the prism of {self._describe(t)[0]} runs into {other} at height "
+                f"{h:.4g} "
                 f"(near {np.round(where, 4).tolist()}); the largest safe span is below "
                 f"{h / scale:.4g}")
+
+    def _describe(self, t, corner=0) -> tuple[str, int]:
+        """("triangle i", vertex j) of welded face t by the input mesh's indices."""
+        source, faces = self._source
+        if source is None:  # trimesh changed the face list: welded indices
+            return f"triangle {t} of the welded mesh", int(self.faces[t, corner])
+        return f"triangle {int(source[t])}", int(faces[source[t], corner])
 
     def overlaps(self, h_top: float, samples: int = 4):
         """The lowest of ``samples`` points on each prism's axis (the line from its
@@ -249,14 +262,29 @@ def _first_positive_root(c0, c1, c2):
 
 
 def weld(vertices, faces):
-    """Merge coincident vertices and drop zero-area faces (trimesh)."""
+    """Merge coincident vertices and drop zero-area faces (trimesh): (vertices, faces,
+    the input index of each face kept, or None if trimesh changed the face list)."""
     import trimesh
-    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64),
-                           np.asarray(faces, dtype=np.int64), process=True, validate=False)
+    faces = np.asarray(faces, dtype=np.int64)
+    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), faces, process=True,
+                           validate=False)
     area = mesh.area_faces
     keep = area > 1e-14 * max(float(mesh.scale) ** 2, 1e-30)
-    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces[keep],
-                                                                    dtype=np.int64)
+    source = np.nonzero(keep)[0] if len(mesh.faces) == len(faces) else None
+    return (np.asarray(mesh.vertices, dtype=np.float64),
+            np.asarray(mesh.faces[keep], dtype=np.int64), source)
+
+
+def morton_order(points):
+    """Permutation sorting points along a Z-order curve (10 bits per axis), so that
+    faces near in space are near in memory (fewer cache misses per query)."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    q = ((points - lo) / np.maximum(hi - lo, 1e-30) * 1023).astype(np.uint64)
+    code = np.zeros(len(points), dtype=np.uint64)
+    for bit in range(10):
+        for k in range(3):
+            code |= ((q[:, k] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + k)
+    return np.argsort(code, kind="stable")
 
 
 def vertex_normals(v, f):
