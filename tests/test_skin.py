@@ -342,3 +342,4 @@ def test_span_set_out_of_range_is_an_error():
     params["span"] = -0.1
     with pytest.raises(ValueError, match="'span' must be a positive"):
         params.update()
+

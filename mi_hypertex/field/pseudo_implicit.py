@@ -192,7 +192,7 @@ def _make_skin(boundary, span, h_top, owner):
     arrays = boundary.mesh_arrays()
     if arrays is None:
         raise ValueError(f"{owner}: projection 'skin' needs a triangle mesh as 'boundary' "
-                         f"(obj, ply, rectangle, cube, …), got {boundary.describe()}")
+                         f"with vertex buffers (obj, ply, cube, …), got {boundary.describe()}")
     skin = Skin(*arrays, h_top, owner)
     skin.check(span, h_top)
     return skin

@@ -203,8 +203,8 @@ class HypertextureMedium(FieldMedium):
 
     Bounds: :meth:`bbox` is H grown by σ_max = 1 + α about the skeleton (the proved
     support of W > 0; with ``skin``: H's vertices and their offsets by σ_max·span along
-    the normals, which hold every prism); ``intersect_aabb`` uses it and the majorant is ``density`` (every
-    profile is ≤ 1), a true upper bound. The container shape that holds this medium as
+    the normals, which hold every prism); ``intersect_aabb`` uses it and the majorant is
+    ``density`` (every profile is ≤ 1), a true upper bound. The container shape that holds this medium as
     its ``interior`` must enclose :meth:`bbox`; :func:`mi_hypertex.check_scene` (run by
     ``mi_hypertex.load_file`` and the CLI) warns otherwise.
 
