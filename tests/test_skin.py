@@ -343,3 +343,11 @@ def test_span_set_out_of_range_is_an_error():
     with pytest.raises(ValueError, match="'span' must be a positive"):
         params.update()
 
+
+
+def test_inconsistent_winding_is_reported():
+    v, f = grid_plane(n=4)
+    f = f.copy()
+    f[5] = f[5, ::-1]                     # one face flipped: normals disagree around it
+    with pytest.raises(SkinFoldError, match="wound inconsistently"):
+        skin_field(v, f, 0.1)

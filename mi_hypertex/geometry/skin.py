@@ -180,6 +180,13 @@ class Skin:
         scale = h_top / span
         heights, vertex = fold_heights(*self._face_np)
         t = int(np.argmin(heights))
+        if heights[t] == 0.0:  # no span works: the normals contradict the winding
+            name, vi = self._describe(t, vertex[t])
+            raise SkinFoldError(
+                f"{self.owner}: no span works for this boundary: the vertex normal at "
+                f"vertex {vi} (near {np.round(self.vertices[self.faces[t, vertex[t]]], 4).tolist()}) "
+                f"points below {name}; the faces are wound inconsistently or the surface "
+                "folds back on itself (orient it consistently, e.g. trimesh's fix_normals)")
         if heights[t] <= h_top:
             vi = int(self.faces[t, vertex[t]])
             where = self.vertices[vi] + heights[t] * self.normals[vi]
