@@ -22,6 +22,9 @@ GALLERY = {
     "teapot_holes": ["--spp", "128"],
     "rock": ["--spp", "128"],
     "fireball": [],
+
+    "cotton_torus": ["--spp", "32"],
+    "skin_ground": ["--spp", "24"],
 }
 
 

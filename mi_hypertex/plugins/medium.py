@@ -11,7 +11,7 @@ import numpy as np
 
 from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint
 from ..field.profile import PROFILES, density_profile, ramp
-from ..field.pseudo_implicit import Field, check_alpha, check_smoothing
+from ..field.pseudo_implicit import Field, check_alpha, check_smoothing, check_span
 from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._emission import MediumEmission
@@ -196,23 +196,36 @@ class HypertextureMedium(FieldMedium):
        - nested shape
        - (required)
        - H: a closed, orientable surface: any Mitsuba mesh (obj, ply, cube, …) or a
-         ``sphere``, with its ``to_world``. Checked when the scene loads.
+         ``sphere``, with its ``to_world``. Checked when the scene loads. With
+         ``projection="skin"``: any triangle mesh, open or closed.
      * - skeleton
        - string
        - (required)
        - S, in world space: an OBJ path (``v`` + ``p``/``l``/``f``) resolved like any scene
          file, or inline ``point x y z; segment x0 y0 z0 x1 y1 z1; triangle …``. Every
-         primitive must lie strictly inside H.
+         primitive must lie strictly inside H. Not with ``skin`` (an error).
      * - projection
        - string
        - ``closest``
-       - ``closest`` (§2.1, the closest point of S) or ``smooth`` (§2.2, a kernel-weighted
-         mean over the primitives, continuous across equidistant regions).
+       - ``closest`` (§2.1, the closest point of S), ``smooth`` (§2.2, a kernel-weighted
+         mean over the primitives, continuous across equidistant regions) or ``skin``
+         (§2.2, Fig. 4–6: a texel skin of depth ``span`` over the mesh H, which is the
+         projection primitive; W = 1 on H, 0 on its offset H′, W = −1 below H and
+         outside the prisms, so a closed H is a hollow shell: see
+         :mod:`mi_hypertex.geometry.skin`).
      * - smoothing
        - float
        - 0.1
        - Kernel radius of ``smooth`` (a length): primitive i weighs
          w((GᵢP − minⱼ GⱼP)/smoothing), w(x) = (1 − x²)³ on [0, 1). JIT variable.
+     * - span
+       - float
+       - (required by ``skin``)
+       - Depth of the skin (a length > 0): H′ = H offset by span along the unit,
+         angle-weighted vertex normals, linearly interpolated across each triangle.
+         A span that folds or self-overlaps the skin up to height (1 + α)·span is an
+         error at load time naming the largest safe span. JIT variable,
+         differentiable; a new value rebuilds the prism grid (no recompilation).
      * - perturbation
        - nested texture
        - none
@@ -288,8 +301,9 @@ class HypertextureMedium(FieldMedium):
        - Phase function.
 
     Bounds: :meth:`bbox` is H grown by σ_max = 1 + α about the skeleton (the proved
-    support of W > 0); ``intersect_aabb`` uses it and the majorant is ``density`` (every
-    profile is ≤ 1), a true upper bound. The container shape that holds this medium as
+    support of W > 0; with ``skin``: H's vertices and their offsets by σ_max·span along
+    the normals, which hold every prism); ``intersect_aabb`` uses it and the majorant is
+    ``density`` (every profile is ≤ 1), a true upper bound. The container shape that holds this medium as
     its ``interior`` must enclose :meth:`bbox`; :func:`mi_hypertex.check_scene` (run by
     ``mi_hypertex.load_file`` and the CLI) warns otherwise.
 
@@ -333,23 +347,27 @@ class HypertextureMedium(FieldMedium):
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
 
+        projection = choice(props, NAME, "projection", "closest", ("closest", "smooth", "skin"))
         shape = props.get("boundary", None)
         if shape is None:
             raise ValueError(f"{NAME}: 'boundary' is required: a nested closed shape "
                              "(e.g. <shape type=\"sphere\" name=\"boundary\"/>)")
         self.boundary = Boundary(shape, NAME)                       # H
-        self.boundary.check_closed()
-        spec = props.get("skeleton", None)
-        if spec is None:
-            raise ValueError(f"{NAME}: 'skeleton' is required: an OBJ path or inline "
-                             "primitives such as 'point 0 0 0'")
-        skeleton = parse_skeleton(_resolve(spec))                    # S
-        check_inside(self.boundary, skeleton)
+        skeleton, span = None, None
+        if projection == "skin":  # H is the projection primitive: open meshes are fine
+            skeleton, span = _skin_props(props)
+        elif "span" in props:
+            raise ValueError(f"{NAME}: 'span' is only used by projection 'skin', "
+                             f"not '{projection}'")
+        else:
+            self.boundary.check_closed()
+            spec = props.get("skeleton", None)
+            if spec is None:
+                raise ValueError(f"{NAME}: 'skeleton' is required: an OBJ path or inline "
+                                 "primitives such as 'point 0 0 0'")
+            skeleton = parse_skeleton(_resolve(spec))                # S
+            check_inside(self.boundary, skeleton)
 
-        projection = choice(props, NAME, "projection", "closest", ("closest", "smooth", "skin"))
-        if projection == "skin":
-            raise ValueError(f"{NAME}: projection 'skin' (texel skins, §2.2) is not "
-                             "available yet; use 'closest' or 'smooth'")
         smoothing = number(props, NAME, "smoothing", 0.1)
         check_smoothing(smoothing, NAME)
         alpha = number(props, NAME, "alpha", 0.5)
@@ -360,7 +378,7 @@ class HypertextureMedium(FieldMedium):
                              f"type 'noise'), got {type(self.perturbation).__name__}")
         phi_at = choice(props, NAME, "phi_at", "point", ("point", "boundary"))
         self.field = Field(self.boundary, skeleton, projection, smoothing,
-                           _phi_function(self.perturbation), alpha, phi_at, NAME)
+                           _phi_function(self.perturbation), alpha, phi_at, NAME, span)
         self.deformation = props.get("deformation", None)          # Ω⁻¹ texture (§3)
         if self.deformation is not None:
             attach_deformation(self.deformation, self.field, NAME)
@@ -374,6 +392,8 @@ class HypertextureMedium(FieldMedium):
         cb.put("alpha", self.field.params["alpha"], flags)
         cb.put("density", self.density, flags)
         cb.put("smoothing", self.field.params["smoothing"], mi.ParamFlags.NonDifferentiable)
+        if "span" in self.field.params:
+            cb.put("span", self.field.params["span"], flags)
         cb.put("exponent", self.exponent, flags)
         for name in ("albedo", "albedo_skeleton", "albedo_boundary", "perturbation",
                      "deformation"):
@@ -393,6 +413,10 @@ class HypertextureMedium(FieldMedium):
         if float(self.density[0]) < 0:
             raise ValueError(f"{NAME}: 'density' must stay >= 0")
         self.emission_model.changed()
+
+        if "span" in self.field.params:
+            dr.make_opaque(self.field.params["span"])
+        self.field.update()   # the skin's prisms follow span and alpha
         self._update_bounds()
 
     def to_string(self):
@@ -437,6 +461,19 @@ def check_inside(boundary: Boundary, skeleton, owner: str = NAME) -> None:
         raise ValueError(f"{owner}: skeleton primitive {first} ({skeleton.source}) is not "
                          f"strictly inside the boundary {boundary.describe()}: a point of it "
                          f"at {np.round(pts[bad[0]], 4).tolist()} lies {where} H")
+
+
+def _skin_props(props):
+    """(skeleton, span) of projection 'skin': no skeleton (H is the primitive), a span."""
+    if "skeleton" in props:
+        raise ValueError(f"{NAME}: 'skeleton' is not used by projection 'skin' (the "
+                         "boundary mesh itself is the projection primitive); remove it")
+    if "span" not in props:
+        raise ValueError(f"{NAME}: projection 'skin' needs 'span', the depth of the skin "
+                         "(a positive length)")
+    span = number(props, NAME, "span", 0.0)
+    check_span(span, NAME)
+    return None, span
 
 
 def _resolve(spec: str) -> str:

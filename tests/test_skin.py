@@ -1,0 +1,353 @@
+"""Texel skins (projection 'skin', paper §2.2): the shell of a sphere against its closed
+form and its chord lengths, continuity across texel boundaries, open meshes, the fold
+and overlap checks, and the medium's parameters."""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+import trimesh
+
+from helpers import block_means, ortho_scene, pixel_impact, points, render
+
+from mi_hypertex.field.pseudo_implicit import W_MISS, Field
+from mi_hypertex.geometry.boundary import Boundary
+from mi_hypertex.geometry.skin import SkinFoldError
+
+
+def make_mesh(v, f, name="h"):
+    v, f = np.asarray(v, np.float32), np.asarray(f, np.uint32)
+    mesh = mi.Mesh(name, len(v), len(f))
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = v.ravel()
+    params["faces"] = f.ravel()
+    params.update()
+    return mesh
+
+
+def skin_field(v, f, span, **kw):
+    return Field(Boundary(make_mesh(v, f)), None, "skin", span=span, **kw)
+
+
+def grid_plane(n=8, size=1.0):
+    """An open square [-size, size]² in z = 0, n×n quads split in two, normals +z."""
+    x = np.linspace(-size, size, n + 1)
+    xx, yy = np.meshgrid(x, x)
+    v = np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)], 1)
+    i = np.arange(n)[:, None] * (n + 1) + np.arange(n)[None, :]
+    i = i.ravel()
+    f = np.concatenate([np.stack([i, i + 1, i + n + 2], 1), np.stack([i, i + n + 2, i + n + 1], 1)])
+    return v, f
+
+
+R, S = 1.0, 0.3
+SPHERE = trimesh.creation.icosphere(subdivisions=4, radius=R)
+
+
+def sphere_tessellation():
+    """ρ_min: the smallest distance of a face plane to the centre (every point of the
+    mesh is at least that far), and θ: the largest angle between a vertex normal and
+    the radial direction, which bound how far the mesh's skin is from the true shell."""
+    v, f = SPHERE.vertices, SPHERE.faces
+    rho = np.abs(np.einsum("ij,ij->i", SPHERE.face_normals, v[f[:, 0]])).min()
+    from mi_hypertex.geometry.skin import vertex_normals
+    n = vertex_normals(v, f)
+    cos = np.einsum("ij,ij->i", n, v / np.linalg.norm(v, axis=1, keepdims=True))
+    return rho, float(np.arccos(np.clip(cos.min(), -1, 1)))
+
+
+def test_sphere_skin_is_the_shell():
+    # α = 0: W = 1 − (|P| − r)/s on r ≤ |P| ≤ r + s, and no prism elsewhere.
+    field = skin_field(SPHERE.vertices, SPHERE.faces, S, alpha=0.0)
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(40000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    rad = rng.uniform(0.5, 1.6, len(d))
+    w = np.array(field.w(points(d * rad[:, None])))
+    rho, theta = sphere_tessellation()
+    # P = A + h·N with ρ ≤ |A| ≤ r and N within θ of radial: |P| = |A| + h·(1 ± θ²)
+    # up to O(θ²), so (|P| − r)/s and h/s differ by at most (r − ρ)/s + θ² + float noise.
+    tol = (R - rho) * (R + S) / (rho * S) + theta ** 2 + 1e-4
+    shell = (rad >= R) & (rad <= rho * (1 + S / R) - 1e-4)
+    assert np.all(np.abs(w[shell] - (1 - (rad[shell] - R) / S)) <= tol), tol
+    outside = (rad < rho - 1e-4) | (rad > (R + S) * (1 + theta ** 2) + 1e-4)
+    assert np.all(w[outside] == W_MISS)
+    assert np.all(np.isfinite(w))
+    assert tol < 0.02   # the test is sharp: a fine mesh is close to the sphere
+
+
+def test_sphere_skin_absorption_render():
+    # Hard profile, albedo 0: T = exp(−density·(chord(r + s) − chord(r))) per ray.
+    density, spp, res, hw = 2.0, 96, 16, 1.45
+    medium = {"type": "hypertexture", "boundary": make_mesh(SPHERE.vertices, SPHERE.faces),
+              "projection": "skin", "span": S, "profile": "hard", "density": density,
+              "albedo": 0.0, "alpha": 0.0}
+    img = render(ortho_scene(medium, res=res, spp=spp, half_width=hw)).mean(-1)
+    b = pixel_impact(res, hw)
+    rho, theta = sphere_tessellation()
+
+    def transmittance(inner, outer):
+        chord = lambda rr: 2 * np.sqrt(np.maximum(rr * rr - b * b, 0))  # noqa: E731
+        return np.exp(-density * (chord(outer) - chord(inner))).mean(-1)
+
+    # the mesh's shell lies between these two spherical shells
+    t_a = transmittance(rho, R + S)
+    t_b = transmittance(R, rho * (1 + S / R))
+    lo, hi = block_means(np.minimum(t_a, t_b), 4), block_means(np.maximum(t_a, t_b), 4)
+    m = block_means(img, 4)
+    se = np.sqrt(np.maximum(0.5 * (lo + hi) * (1 - 0.5 * (lo + hi)), 1e-4) / (spp * 16))
+    z = np.maximum(0, np.maximum(m - hi, lo - m)) / se
+    assert np.max(z) < 4.5, z
+
+
+def jittered_sphere(seed=1):
+    rng = np.random.default_rng(seed)
+    m = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    v = m.vertices * (1 + 0.08 * rng.uniform(-1, 1, (len(m.vertices), 1)))
+    return v, m.faces
+
+
+def test_continuous_across_shared_edges_and_vertices():
+    # Points on the ruled side faces of the prisms (edge lines) and on vertex lines,
+    # nudged by ±ε in random directions: always inside some prism, W differs by O(ε).
+    v, f = jittered_sphere()
+    span = 0.25
+    field = skin_field(v, f, span, alpha=0.0)
+    skin = field.skin
+    sv, sf, sn = skin.vertices, skin.faces, skin.normals
+    rng = np.random.default_rng(0)
+    edges = np.concatenate([sf[:, [0, 1]], sf[:, [1, 2]], sf[:, [2, 0]]])
+    k = rng.integers(0, len(edges), 3000)
+    t = rng.uniform(0, 1, (len(k), 1))
+    h = rng.uniform(0.02, 0.98, (len(k), 1)) * span
+    i, j = edges[k, 0], edges[k, 1]
+    base = (1 - t) * sv[i] + t * sv[j]
+    normal = (1 - t) * sn[i] + t * sn[j]
+    on_edges = base + h * normal
+    kv = rng.integers(0, len(sv), 1000)
+    hv = rng.uniform(0.02, 0.98, (len(kv), 1)) * span
+    on_verts = sv[kv] + hv * sn[kv]
+    pts = np.concatenate([on_edges, on_verts])
+    hs = np.concatenate([h, hv])[:, 0]
+    eps = 1e-4
+    dirs = rng.normal(size=pts.shape)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    w0 = np.array(field.w(points(pts)))
+    w1 = np.array(field.w(points(pts + eps * dirs)))
+    w2 = np.array(field.w(points(pts - eps * dirs)))
+    assert np.all(w0 > -0.01) and np.all(w1 > -0.01) and np.all(w2 > -0.01)  # no crack
+    assert np.max(np.abs(w0 - (1 - hs / span))) < 2e-3
+    # |∇W| = 1/(span·|∂X/∂h| component) is at most a few /span on this mesh
+    assert np.max(np.abs(w1 - w2)) < 40 * eps / span
+
+
+def test_open_plane():
+    # An open mesh: W = 1 − z/span above the square, W_MISS below it and beside it.
+    v, f = grid_plane()
+    span = 0.4
+    field = skin_field(v, f, span, alpha=0.0)
+    rng = np.random.default_rng(2)
+    p = np.stack([rng.uniform(-1.5, 1.5, 20000), rng.uniform(-1.5, 1.5, 20000),
+                  rng.uniform(-0.5, 0.6, 20000)], 1)
+    w = np.array(field.w(points(p)))
+    inside = (np.abs(p[:, 0]) < 0.999) & (np.abs(p[:, 1]) < 0.999)
+    above = inside & (p[:, 2] >= 0) & (p[:, 2] <= span * 0.999)
+    assert np.allclose(w[above], 1 - p[above, 2] / span, atol=2e-5)
+    miss = ~inside | (p[:, 2] < -1e-4) | (p[:, 2] > span * 1.001)
+    assert np.all(w[miss & ((np.abs(p[:, 0]) > 1.001) | (np.abs(p[:, 1]) > 1.001)
+                            | (p[:, 2] < -1e-4) | (p[:, 2] > span * 1.001))] == W_MISS)
+    # the exact spatial gradient through the local solve: ∇W = (0, 0, −1/span)
+    q = points([[0.1, 0.2, 0.1], [-0.33, 0.71, 0.25]])
+    _, g = field.grad(q)
+    assert np.allclose(np.array(g).T, [[0, 0, -1 / span]] * 2, atol=1e-4)
+
+
+def test_open_plane_slab_render():
+    # Through the skin of a plane at normal incidence: T = exp(−density·span) exactly.
+    v, f = grid_plane(n=4, size=2.0)
+    density, span, spp, res = 1.5, 0.5, 128, 8
+    medium = {"type": "hypertexture", "boundary": make_mesh(v, f), "projection": "skin",
+              "span": span, "profile": "hard", "density": density, "albedo": 0.0,
+              "alpha": 0.0}
+    img = render(ortho_scene(medium, res=res, spp=spp, half_width=1.0)).mean(-1)
+    e = np.exp(-density * span)
+    z = (img.mean() - e) / np.sqrt(e * (1 - e) / (spp * res * res))
+    assert abs(z) < 4.5, (img.mean(), e)
+
+
+def torus(major=1.0, minor=0.3):
+    return trimesh.creation.torus(major_radius=major, minor_radius=minor,
+                                  major_sections=48, minor_sections=16)
+
+
+def test_fold_check_fires_on_too_large_span():
+    # The inner equator of a torus is saddle-shaped: offset along the normals by more
+    # than its distance to the axis (R − r = 0.7), the skin folds.
+    t = torus()
+    skin_field(t.vertices, t.faces, 0.2)                   # silent (h_top = 0.3 < 0.7)
+    with pytest.raises(SkinFoldError, match="largest safe span is") as err:
+        skin_field(t.vertices, t.faces, 0.6, alpha=0.5,   # (1 + α)·span = 0.9 > 0.7
+                   perturbation=lambda p: mi.Float(0.0))
+    safe = float(str(err.value).rsplit("is ", 1)[1].split()[0])
+    assert 0.4 < safe < 0.7 / 1.5 * 1.01
+    skin_field(t.vertices, t.faces, 0.97 * safe, alpha=0.5,
+               perturbation=lambda p: mi.Float(0.0))      # the reported span is safe
+
+
+def test_overlap_check_two_facing_planes():
+    # Two parallel squares 0.5 apart, normals towards each other: no prism folds, but
+    # the skins meet once span > 0.25.
+    v, f = grid_plane(n=4)
+    v2 = v.copy()
+    v2[:, 2] = 0.5
+    verts = np.concatenate([v, v2])
+    faces = np.concatenate([f, f[:, ::-1] + len(v)])
+    skin_field(verts, faces, 0.2)
+    with pytest.raises(SkinFoldError, match="overlap"):
+        skin_field(verts, faces, 0.3)
+
+
+def test_medium_parameters_and_errors():
+    v, f = grid_plane()
+    base = {"type": "hypertexture", "boundary": make_mesh(v, f), "projection": "skin",
+            "span": 0.4}
+    medium = mi.load_dict(base)
+    params = mi.traverse(medium)
+    params["span"] = 0.2
+    params.update()
+    w = np.array(medium.field.w(points([[0.1, 0.1, 0.1]])))
+    assert np.allclose(w, 1 - 0.1 / 0.2, atol=1e-5)
+    lo, hi = medium.bbox_arrays
+    # no perturbation: σ ≤ 1, the prisms (and the box) end at h = span
+    assert np.isclose(hi[2], 0.2, rtol=1e-5) and np.isclose(lo[2], 0.0, atol=1e-6)
+
+    for bad, match in [({"skeleton": "point 0 0 0"}, "not used by projection 'skin'"),
+                       ({"span": -1.0}, "'span' must be a positive"),
+                       ({"span": float("inf")}, "'span' must be a positive"),
+                       ({"boundary": {"type": "sphere"}}, "needs a triangle mesh")]:
+        with pytest.raises(Exception, match=match):
+            mi.load_dict({**base, **bad})
+    no_span = dict(base)
+    del no_span["span"]
+    with pytest.raises(Exception, match="needs 'span'"):
+        mi.load_dict(no_span)
+    with pytest.raises(Exception, match="only used by projection 'skin'"):
+        mi.load_dict({"type": "hypertexture", "boundary": {"type": "sphere"},
+                      "skeleton": "point 0 0 0", "span": 0.3})
+
+
+def test_cost_independent_of_far_geometry():
+    # A second sphere 100 radii away: the hashed grid neither grows its cells nor visits
+    # more candidates around the first sphere, and W there is unchanged.
+    v, f = SPHERE.vertices, SPHERE.faces
+    far_v = np.concatenate([v, v + [100.0, 0.0, 0.0]])
+    far_f = np.concatenate([f, f + len(v)])
+    near, both = skin_field(v, f, S), skin_field(far_v, far_f, S)
+    assert both.skin.grid.cell == pytest.approx(near.skin.grid.cell)
+    rng = np.random.default_rng(5)
+    d = rng.normal(size=(20000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    p = points(d * rng.uniform(R, R + S, (len(d), 1)))
+    counts = []
+    for field in (near, both):
+        start, end = field.skin.grid.cell_range(p)
+        counts.append(np.array(end - start).mean())
+    assert counts[1] < 1.1 * counts[0], counts
+    assert np.allclose(np.array(near.w(p)), np.array(both.w(p)), atol=1e-5)
+
+
+def test_span_derivative_through_prbvolpath():
+    # Linear profile over a plane: σt = density·(1 − z/span) on [0, span], so
+    # T = exp(−density·span/2) and dT/dspan = −density/2·T, estimated by prbvolpath.
+    v, f = grid_plane(n=4, size=2.0)
+    density, span, spp, res = 2.0, 0.5, 256, 4
+    medium = {"type": "hypertexture", "boundary": make_mesh(v, f), "projection": "skin",
+              "span": span, "profile": "linear", "density": density, "albedo": 0.0,
+              "alpha": 0.0}
+    scene = ortho_scene(medium, res=res, spp=spp, half_width=1.0, integrator="prbvolpath")
+    params = mi.traverse(scene)
+    key = "container.interior_medium.span"
+    params.keep([key])
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, spp=spp, seed=3)
+    dr.backward(dr.mean(img[..., 0], axis=None))
+    grad = float(dr.grad(params[key])[0])
+    t = np.exp(-density * span / 2)
+    assert np.isfinite(grad)
+    assert abs(grad - (-density / 2 * t)) < 0.25 * density / 2 * t, (grad, -density / 2 * t)
+
+
+def test_blend_of_two_identical_skins_is_one():
+    # A skin is a field like any other: blending it with itself changes nothing (§2.3).
+    from mi_hypertex.field.blend import BlendField
+    v, f = grid_plane()
+    one = skin_field(v, f, 0.4, alpha=0.0)
+    blend = BlendField([one, skin_field(v, f, 0.4, alpha=0.0)], pw=0.5)
+    rng = np.random.default_rng(4)
+    p = points(np.stack([rng.uniform(-1.2, 1.2, 4000), rng.uniform(-1.2, 1.2, 4000),
+                         rng.uniform(-0.2, 0.5, 4000)], 1))
+    assert np.allclose(np.array(blend.w(p)), np.array(one.w(p)), atol=1e-5)
+
+
+def test_new_span_does_not_recompile():
+    # span is an opaque JIT variable and the rebuilt grid's parameters too: after one
+    # change (which may compile the build kernels once), changes compile nothing.
+    v, f = grid_plane(n=4)
+    medium = {"type": "hypertexture", "boundary": make_mesh(v, f), "projection": "skin",
+              "span": 0.3, "profile": "linear", "density": 2.0, "albedo": 0.5}
+    scene = ortho_scene(medium, res=8, spp=4, half_width=1.0)
+    params = mi.traverse(scene)
+    key = "container.interior_medium.span"
+    compiled = []
+    # fresh values each run, so that Dr.Jit's on-disk kernel cache cannot hide a
+    # recompilation caused by a value baked into a kernel
+    fresh = np.random.default_rng().uniform(0.2, 0.45, 2)
+    for span in (0.3, 0.35, *fresh):
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history()
+        params[key] = span
+        params.update()              # rebuilds the prism grid
+        img = render(scene)
+        history = dr.kernel_history()
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        compiled.append(sum(1 for k in history if k.get("type") == dr.KernelType.JIT
+                            and not k.get("cache_hit", False)))
+        assert np.all(np.isfinite(img))
+    assert compiled[2:] == [0, 0], compiled
+
+
+def test_phi_at_boundary_is_constant_along_the_normal_lines():
+    # Φ(R) depends on the line only: on a plane W = 1 − z/(σ(x, y)·span), so two points
+    # of one normal line give the same σ, and σ ∈ [1, 1 + α].
+    v, f = grid_plane()
+    span, alpha = 0.3, 0.8
+    field = skin_field(v, f, span, alpha=alpha, phi_at="boundary",
+                       perturbation=lambda p: dr.sin(7.0 * p.x) * dr.cos(5.0 * p.y))
+    rng = np.random.default_rng(6)
+    xy = rng.uniform(-0.9, 0.9, (2000, 2))
+    z1, z2 = rng.uniform(0.01, 0.3, (2, 2000))
+    w1 = np.array(field.w(points(np.c_[xy, z1])))
+    w2 = np.array(field.w(points(np.c_[xy, z2])))
+    s1, s2 = z1 / ((1 - w1) * span), z2 / ((1 - w2) * span)
+    assert np.allclose(s1, s2, rtol=1e-3)
+    assert s1.min() > 1 - 1e-3 and s1.max() < 1 + alpha + 1e-3 and s1.max() > 1.5
+
+
+def test_span_set_out_of_range_is_an_error():
+    v, f = grid_plane()
+    medium = mi.load_dict({"type": "hypertexture", "boundary": make_mesh(v, f),
+                           "projection": "skin", "span": 0.3})
+    params = mi.traverse(medium)
+    params["span"] = -0.1
+    with pytest.raises(ValueError, match="'span' must be a positive"):
+        params.update()
+
+
+
+def test_inconsistent_winding_is_reported():
+    v, f = grid_plane(n=4)
+    f = f.copy()
+    f[5] = f[5, ::-1]                     # one face flipped: normals disagree around it
+    with pytest.raises(SkinFoldError, match="wound inconsistently"):
+        skin_field(v, f, 0.1)
