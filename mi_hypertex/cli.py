@@ -86,33 +86,18 @@ def _as_rgb(img) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------ render
-def render(scene_path, output, spp: int | None = None, res: tuple[int, int] | None = None,
-           seed: int = 0, defaults: dict[str, str] | None = None, passes: int = 1,
-           progress: bool = True) -> dict:
-    """Render ``scene_path`` into ``output`` (.exr) and a tonemapped .png beside it.
-
-    ``defaults`` fill the scene's ``$name`` defaults; ``res`` = (W, H) sets the
-    defaults ``resx``/``resy``, which the scene must declare and use as its film size.
-    ``spp`` (default: the scene's sampler) is split over ``passes`` renders, each with
-    its own seed, averaged with weights proportional to their sample counts.
-    Returns a summary dict (paths, size, spp, passes, seconds).
-    """
-    import drjit as dr
-    import mitsuba as mi
-    from tqdm import tqdm
-
+def load_scene(scene_path, defaults: dict[str, str] | None = None,
+               res: tuple[int, int] | None = None):
+    """Load ``scene_path`` with its ``$name`` defaults filled, ``res`` = (W, H) setting
+    ``resx``/``resy``; returns (scene, first sensor, film size (W, H))."""
     from .scene import load_file
 
-    output = Path(output)
-    if output.suffix.lower() != ".exr":
-        raise CLIError(f"output '{output}' must end in .exr (a .png is written beside it)")
     defaults = dict(defaults or {})
     if res is not None:
         for name in ("resx", "resy"):
             if name in defaults:
                 raise CLIError(f"give either --res or -D {name}=..., not both")
         defaults["resx"], defaults["resy"] = str(res[0]), str(res[1])
-    t0 = time.perf_counter()
     try:
         scene = load_file(scene_path, defaults)
     except SceneError as e:
@@ -130,6 +115,29 @@ def render(scene_path, output, spp: int | None = None, res: tuple[int, int] | No
     if res is not None and size != tuple(res):
         raise CLIError(f"--res {res[0]}x{res[1]}: the scene declares resx/resy but its film "
                        f"is {size[0]}x{size[1]}; use $resx/$resy as the film's width/height")
+    return scene, sensor, size
+
+
+def render(scene_path, output, spp: int | None = None, res: tuple[int, int] | None = None,
+           seed: int = 0, defaults: dict[str, str] | None = None, passes: int = 1,
+           progress: bool = True) -> dict:
+    """Render ``scene_path`` into ``output`` (.exr) and a tonemapped .png beside it.
+
+    ``defaults`` fill the scene's ``$name`` defaults; ``res`` = (W, H) sets the
+    defaults ``resx``/``resy``, which the scene must declare and use as its film size.
+    ``spp`` (default: the scene's sampler) is split over ``passes`` renders, each with
+    its own seed, averaged with weights proportional to their sample counts.
+    Returns a summary dict (paths, size, spp, passes, seconds).
+    """
+    import drjit as dr
+    import mitsuba as mi
+    from tqdm import tqdm
+
+    output = Path(output)
+    if output.suffix.lower() != ".exr":
+        raise CLIError(f"output '{output}' must end in .exr (a .png is written beside it)")
+    t0 = time.perf_counter()
+    scene, sensor, size = load_scene(scene_path, defaults, res)
     total = spp if spp is not None else int(sensor.sampler().sample_count())
     if passes > total:
         raise CLIError(f"--passes {passes} exceeds the sample count ({total} spp)")
@@ -279,4 +287,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m mi_hypertex.cli`: run the package's module, not this __main__ copy, so
+    # that CLIError raised by mi_hypertex.commands is the class main() catches.
+    from mi_hypertex.cli import main as _main
+    sys.exit(_main())
