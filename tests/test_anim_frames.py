@@ -158,3 +158,13 @@ def test_camera_transform_track_does_not_recompile(tmp_path):
     w = 3 * 0.75 ** 2 - 2 * 0.75 ** 3
     np.testing.assert_allclose(m[:3, 3], (1 - w) * start[:3, 3] + w * end[:3, 3], rtol=1e-5)
     np.testing.assert_allclose(m[:3, :3], start[:3, :3], atol=1e-6)
+
+
+def test_without_ray_the_frames_render_here(tmp_path, timeline_file, capsys, monkeypatch):
+    from mi_hypertex.anim import farm
+    monkeypatch.setattr(farm, "ray_available", lambda: False)
+    code, stdout, err = animate(capsys, FUR, "--frames", "0:2", "--timeline", timeline_file,
+                                "--ray", "auto", "-o", tmp_path / "o", "--no-video")
+    assert code == 0, err
+    assert "Ray is not installed" in err and "rendering the frames here" in err
+    assert "2 frame(s) rendered" in stdout
