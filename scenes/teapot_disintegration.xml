@@ -5,7 +5,9 @@
      handle (Fig. 1 left).  A solid noise evaluated at P perturbs W; with a hard profile
      the region between H and H grown by 1 + alpha breaks into disconnected blobs that
      get denser towards the skeleton.
-     mi-hypertex render scenes/teapot_disintegration.xml -o out/teapot_disintegration.exr -->
+     mi-hypertex render scenes/teapot_disintegration.xml -o out/teapot_disintegration.exr
+     Animated (Fig. 10 top, alpha from 0 to 1: scenes/teapot_disintegration.anim.json):
+     mi-hypertex animate scenes/teapot_disintegration.xml -o out/teapot_disintegration -->
 <scene version="3.0.0">
     <default name="spp" value="32"/>
     <default name="resx" value="384"/>
@@ -42,11 +44,12 @@
         <rgb name="irradiance" value="3.0, 2.8, 2.5"/>
     </emitter>
 
-    <!-- The container encloses the medium's bounds at alpha = 0.6 (medium.bbox()). -->
+    <!-- The container encloses the medium's bounds (medium.bbox()) for every alpha up to
+         1, so that scenes/teapot_disintegration.anim.json can take alpha from 0 to 1. -->
     <shape type="cube">
         <transform name="to_world">
-            <scale value="3.46, 1.67, 1.61"/>
-            <translate value="0.175, 0.7725, 0"/>
+            <scale value="4.6, 2.25, 2.01"/>
+            <translate value="0.128, 0.7625, 0"/>
         </transform>
         <bsdf type="null"/>
         <medium type="hypertexture" name="interior">

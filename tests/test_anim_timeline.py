@@ -128,7 +128,7 @@ def test_file_roundtrip_json_and_toml(tmp_path):
         '[[morphs]]\nframes = [0, 8]\nfrom = {density = 1}\nto = {density = 9}\n')
     for name in ("a.anim.json", "a.anim.toml"):
         tl = Timeline.from_file(tmp_path / name)
-        assert tl.fps == 12 and tl.frames == (0, 8)
+        assert tl.fps == 12 and tl.frames == range(8)
         v = tl.values(4)
         assert v["alpha"] == 0.5 and v["density"] == 5.0
         np.testing.assert_allclose(v["offset"], [0.5, 1.0, 1.5])
@@ -151,8 +151,9 @@ def test_bad_timelines_are_clear_errors(spec, needle):
 
 
 def test_frame_ranges():
-    assert parse_frames("0:48") == (0, 48) and parse_frames("7") == (7, 8)
-    for bad in ("5:5", "a:b", "-1:3", "3:1"):
+    assert parse_frames("0:48") == range(48) and parse_frames("7") == range(7, 8)
+    assert list(parse_frames("4:32:9")) == [4, 13, 22, 31]
+    for bad in ("5:5", "a:b", "-1:3", "3:1", "0:4:0", "1:2:3:4"):
         with pytest.raises(TimelineError, match="frame range"):
             parse_frames(bad)
 
@@ -241,3 +242,22 @@ def test_binding_errors(fur_params):
     with pytest.raises(TimelineError, match="both name"):
         Timeline().add("alpha", [(0, 0.1)]).add("interior_medium.alpha",
                                                  [(0, 0.2)]).bind(fur_params)
+
+
+SIDE_FILES = sorted(__import__("glob").glob(f"{ROOT}/scenes/*.anim.*"))
+
+
+@pytest.mark.parametrize("path", SIDE_FILES, ids=[p.split("/")[-1] for p in SIDE_FILES])
+def test_shipped_timelines_bind_to_their_scenes(path):
+    from mi_hypertex.anim import side_file
+    scene_path = path.split(".anim.")[0] + ".xml"
+    assert side_file(scene_path) == path
+    defaults = {"resx": "8", "resy": "8", "spp": "1"}
+    if 'name="resolution"' in open(scene_path).read():
+        defaults["resolution"] = "24"          # a coarse mesh for hypertexture_surface
+    scene = mi_hypertex.load_file(scene_path, defaults)
+    tl = Timeline.from_file(path)
+    assert tl.frames is not None and len(tl.frames) > 1
+    bound = tl.bind(mi.traverse(scene))
+    for frame in (tl.frames[0], tl.frames[len(tl.frames) // 2], tl.frames[-1]):
+        bound.apply(frame)                     # the plugins validate every value

@@ -25,6 +25,7 @@ import json
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -111,20 +112,28 @@ class FrameRenderer:
         import mitsuba as mi
 
         from ..cli import _as_rgb
+        from ..scene import ClippedMediumWarning, check_scene
         seed = frame_seed(self.job.seed, frame)
         t0 = time.perf_counter()
         with KernelCounter() as kernels:
             self.timeline.apply(frame)
+            with warnings.catch_warnings(record=True) as caught:
+                # a growing alpha can push a medium out of its container: say so
+                warnings.simplefilter("always", ClippedMediumWarning)
+                check_scene(self.scene)
             img = mi.render(self.scene, sensor=self.sensor, spp=self.spp, seed=seed)
             dr.eval(img)
         image = _as_rgb(img)
         seconds = time.perf_counter() - t0
         if not np.all(np.isfinite(image)):
             raise FloatingPointError(f"{PROG}: frame {frame} has non-finite pixels")
-        return image, {"frame": int(frame), "seconds": round(seconds, 6),
-                       "kernels_compiled": kernels.compiled,
-                       "kernels_from_disk_cache": kernels.from_disk,
-                       "kernels_launched": kernels.launched, "seed": seed}
+        entry = {"frame": int(frame), "seconds": round(seconds, 6),
+                 "kernels_compiled": kernels.compiled,
+                 "kernels_from_disk_cache": kernels.from_disk,
+                 "kernels_launched": kernels.launched, "seed": seed}
+        if caught:
+            entry["warnings"] = [str(w.message) for w in caught]
+        return image, entry
 
 
 # ----------------------------------------------------------------------- the range
@@ -137,10 +146,11 @@ def is_done(out_dir, frame: int) -> bool:
     return all(p.is_file() for p in frame_paths(out_dir, frame))
 
 
-def render_animation(job: FrameJob, out_dir, frames: tuple[int, int], *, fps: float = 24.0,
+def render_animation(job: FrameJob, out_dir, frames, *, fps: float = 24.0,
                      video: bool = True, progress: bool = True, ray: str | None = None,
                      workers: int | None = None, retries: int = 2, log=None) -> dict:
-    """Render frames ``[A, B)`` of ``job`` into ``out_dir``; see the module docstring.
+    """Render ``frames`` (a range, or (A, B) for A … B−1) of ``job`` into ``out_dir``;
+    see the module docstring.
 
     ``ray``: ``None`` renders here; ``'auto'`` or a cluster address farms the frames out
     as Ray tasks (:mod:`mi_hypertex.anim.farm`; falls back to here, with a message,
@@ -151,13 +161,13 @@ def render_animation(job: FrameJob, out_dir, frames: tuple[int, int], *, fps: fl
     log = log or (lambda msg: print(msg, file=sys.stderr))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    a, b = frames
-    todo = [f for f in range(a, b) if not is_done(out_dir, f)]
-    skipped = [f for f in range(a, b) if f not in set(todo)]
+    frames = range(*frames) if isinstance(frames, tuple) else frames
+    todo = [f for f in frames if not is_done(out_dir, f)]
+    skipped = [f for f in frames if f not in set(todo)]
     stats_path = out_dir / "stats.json"
     stats = _read_stats(stats_path)
     stats.update({"scene": str(job.scene), "spp": job.spp, "fps": fps,
-                  "seed": job.seed, "frames_range": [a, b]})
+                  "seed": job.seed, "frames_range": [frames.start, frames.stop, frames.step]})
     entries = {e["frame"]: e for e in stats.get("frames", []) if "frame" in e}
     if skipped:
         log(f"{PROG}: {len(skipped)} frame(s) already in {out_dir}, skipped "
@@ -171,7 +181,12 @@ def render_animation(job: FrameJob, out_dir, frames: tuple[int, int], *, fps: fl
     t0 = time.perf_counter()
     with tqdm(total=len(todo), unit="frame", desc=PROG, disable=not progress or not todo,
               file=sys.stderr, dynamic_ncols=True) as bar:
+        warned = set()
         for frame, image, entry in source:
+            for message in entry.get("warnings", []):
+                if message.split(" (")[0] not in warned:     # once per shape
+                    warned.add(message.split(" (")[0])
+                    bar.write(f"{PROG}: frame {frame}: {message}", file=sys.stderr)
             _write_frame(out_dir, frame, image)
             entries[frame] = entry
             stats["frames"] = [entries[f] for f in sorted(entries)]
@@ -181,8 +196,8 @@ def render_animation(job: FrameJob, out_dir, frames: tuple[int, int], *, fps: fl
     _write_json(stats_path, stats)
 
     movie = None
-    if video and b - a > 1:
-        movie = write_video(out_dir, Path(job.scene).stem, range(a, b), fps, log)
+    if video and len(frames) > 1:
+        movie = write_video(out_dir, Path(job.scene).stem, frames, fps, log)
     return {"dir": str(out_dir), "rendered": todo, "skipped": skipped, "video": movie,
             "stats": str(stats_path), "seconds": time.perf_counter() - t0,
             "frames": stats["frames"]}

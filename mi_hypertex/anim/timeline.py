@@ -80,7 +80,7 @@ class Timeline:
 
     fps: float = 24.0
     interpolation: str = "smooth"       # default of tracks that do not name one
-    frames: tuple[int, int] | None = None   # default range [A, B) for the CLI
+    frames: range | None = None         # default frames for the CLI
     advance_time: bool = True           # drive '...time' keys as frame / fps
     tracks: dict[str, Track] = field(default_factory=dict)
 
@@ -196,24 +196,25 @@ def side_file(scene_path: str | os.PathLike) -> str | None:
     return None
 
 
-def parse_frames(text) -> tuple[int, int]:
-    """``'A:B'`` (frames A … B−1, like a Python slice) or ``'N'`` (frame N alone)."""
-    if isinstance(text, (list, tuple)) and len(text) == 2:
-        a, b = text
+def parse_frames(text) -> range:
+    """``'A:B'`` (frames A … B−1, like a Python slice), ``'A:B:S'`` (every S-th) or
+    ``'N'`` (frame N alone), or a list ``[A, B]``."""
+    if isinstance(text, (list, tuple)) and len(text) in (2, 3):
+        parts = list(text)
     else:
-        s = str(text).strip()
-        a, sep, b = s.partition(":")
-        if not sep:
-            b = None
-        try:
-            a = int(a)
-            b = a + 1 if b is None else int(b)
-        except ValueError:
-            raise TimelineError(f"bad frame range '{text}': expected A:B (frames A to "
-                                "B-1), e.g. 0:48") from None
-    if not (isinstance(a, int) and isinstance(b, int)) or a < 0 or b <= a:
-        raise TimelineError(f"bad frame range '{text}': need 0 <= A < B")
-    return a, b
+        parts = str(text).strip().split(":")
+    try:
+        if len(parts) == 1:
+            parts = [int(parts[0]), int(parts[0]) + 1]
+        if len(parts) not in (2, 3):
+            raise ValueError
+        a, b, step = (int(p) for p in parts + [1] * (3 - len(parts)))
+    except (TypeError, ValueError):
+        raise TimelineError(f"bad frame range '{text}': expected A:B (frames A to B-1) "
+                            "or A:B:STEP, e.g. 0:48") from None
+    if a < 0 or b <= a or step < 1:
+        raise TimelineError(f"bad frame range '{text}': need 0 <= A < B and STEP >= 1")
+    return range(a, b, step)
 
 
 # ----------------------------------------------------------------------- binding

@@ -33,7 +33,7 @@ def add_parser(sub, common) -> None:
         "without ffmpeg). Frames already in DIR are skipped.")
     p.add_argument("scene", metavar="SCENE.xml")
     p.add_argument("--frames", type=_frames, metavar="A:B",
-                   help="frames A to B-1 (default: the timeline's 'frames')")
+                   help="frames A to B-1, or A:B:STEP (default: the timeline's 'frames')")
     p.add_argument("--fps", type=_fps, help="frames per second of the video and of "
                    "automatic 'time' parameters (default: the timeline's, else 24)")
     p.add_argument("--res", type=_resolution, metavar="WxH", help="film size; the scene "
