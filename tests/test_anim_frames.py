@@ -26,10 +26,20 @@ TIMELINE = {"fps": 8, "interpolation": "linear",
                        "albedo_boundary.value": [[0, [0.9, 0.8, 0.5]], [3, [0.5, 0.6, 0.9]]]}}
 
 
+def fresh(timeline: dict) -> dict:
+    """The timeline with end values never used before: a value baked into a kernel as a
+    literal would then show up as a compilation instead of hiding in Dr.Jit's disk cache."""
+    t = json.loads(json.dumps(timeline))
+    jitter = float(np.random.default_rng().uniform(0, 0.05))
+    t["tracks"]["alpha"]["keys"][-1][1] -= jitter
+    t["tracks"]["perturbation.offset"][-1][1][2] = jitter
+    return t
+
+
 @pytest.fixture
 def timeline_file(tmp_path):
     path = tmp_path / "fur.anim.json"
-    path.write_text(json.dumps(TIMELINE))
+    path.write_text(json.dumps(fresh(TIMELINE)))
     return path
 
 
@@ -148,7 +158,7 @@ def test_camera_transform_track_does_not_recompile(tmp_path):
     scene = mi_hypertex.load_file(str(xml), {"resx": "8", "resy": "8", "spp": "1"})
     start = np.array(mi.traverse(scene)["camera.to_world"].matrix)[..., 0]
     end = start.copy()
-    end[:3, 3] += [0.8, 0.0, -0.2]
+    end[:3, 3] += [0.8, 0.0, -0.2 - np.random.default_rng().uniform(0, 0.1)]   # fresh values
     job = FrameJob(scene=str(xml), spp=1, res=(8, 8),
                    timeline=Timeline().add("camera.to_world", [(0, start), (4, end)]))
     r = FrameRenderer(job)

@@ -518,10 +518,12 @@ def _to_param(current, value):
 
     t = type(current)
     if _is_transform(current):
-        matrix_type = mi.Matrix4f if t is mi.AffineTransform4f or t is mi.Transform4f else None
-        if matrix_type is None:                        # scalar transforms
-            return t(np.asarray(value, float).tolist())
-        return t(dr.opaque(matrix_type, np.asarray(value, float).tolist()))
+        m = np.asarray(value, float)
+        if t.__name__.startswith("Scalar"):            # (dr.is_jit_v is False for both)
+            return t(m.tolist())
+        # both matrices uploaded: inverting inside a kernel would trace a new one
+        return t(dr.opaque(mi.Matrix4f, m.tolist()),
+                 dr.opaque(mi.Matrix4f, np.linalg.inv(m).T.tolist()))
     if isinstance(current, bool):
         return bool(np.asarray(value) >= 0.5)
     if isinstance(current, int):

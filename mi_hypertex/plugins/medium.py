@@ -11,6 +11,7 @@ import numpy as np
 
 from ..field.profile import PROFILES, density_profile, ramp
 from ..field.pseudo_implicit import Field, check_alpha, check_smoothing
+from ..field.transform import TransformedField
 from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._props import choice, number
@@ -183,6 +184,15 @@ class HypertextureMedium(FieldMedium):
        - rgb, float or texture
        - (instead of albedo)
        - A ramp along W: ``albedo_boundary`` at W ≤ 0, ``albedo_skeleton`` at W ≥ 1.
+     * - to_world
+       - transform
+       - none
+       - Moves the whole hypertexture (H, S and Φ) by a rotation, uniform scale and
+         translation: W(to_world⁻¹·P). Traversed (``interior_medium.to_world``) and
+         opaque, so keyframing it (``mi-hypertex animate``) does not recompile. Without
+         it no transform is traced. A ``hypertexture_surface`` is extracted with the
+         transform but not re-extracted when only ``to_world`` changes;
+         ``hypertexture_raymarch`` refuses ``safe`` stepping with it.
      * - (nested phase)
        - phase
        - isotropic
@@ -255,6 +265,9 @@ class HypertextureMedium(FieldMedium):
         phi_at = choice(props, NAME, "phi_at", "point", ("point", "boundary"))
         self.field = Field(self.boundary, skeleton, projection, smoothing,
                            _phi_function(self.perturbation), alpha, phi_at, NAME)
+        to_world = props.get("to_world", None)     # H, S and Φ moved together (§4.1)
+        if to_world is not None:
+            self.field = TransformedField(self.field, np.array(to_world.matrix), NAME)
 
         self._parse_appearance(props, NAME)
         self._update_bounds()
@@ -270,6 +283,8 @@ class HypertextureMedium(FieldMedium):
             obj = getattr(self, name)
             if obj is not None:
                 cb.put(name, obj, flags)
+        if isinstance(self.field, TransformedField):
+            cb.put("to_world", self.field.to_world, mi.ParamFlags.NonDifferentiable)
 
     def parameters_changed(self, keys=[]):
         # mi.traverse writes new values in place, as literals: make them opaque again so
@@ -281,6 +296,8 @@ class HypertextureMedium(FieldMedium):
             raise ValueError(f"{NAME}: 'alpha' must stay in [0, 1], was set to {alpha}")
         if float(self.density[0]) < 0:
             raise ValueError(f"{NAME}: 'density' must stay >= 0")
+        if isinstance(self.field, TransformedField):
+            self.field.refresh()
         self._update_bounds()
 
     def to_string(self):

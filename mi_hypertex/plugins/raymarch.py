@@ -279,6 +279,10 @@ def lipschitz_bound(medium) -> float:
     does not increase it).  Other boundaries, skeletons or perturbations raise.
     """
     field = medium.field
+    if getattr(field, "to_local", None) is not None:
+        raise ValueError(f"{NAME}: 'safe' is not available for a medium with 'to_world' "
+                         "(the bound below is proved in the field's own frame); use "
+                         "safe=false")
     if getattr(field, "members", None) is not None:
         raise ValueError(f"{NAME}: 'safe' is not available for a blend "
                          "('hypertexture_blend'): a Lipschitz bound of W is proved only for "

@@ -1,0 +1,105 @@
+"""A field moved as a whole: boundary H, skeleton S and perturbation Φ under one
+similarity transform T (rotation, uniform scale s, translation) — the paper's "moving
+the projection primitive and the interacting polyhedrons" (§4.1) as one rigid motion.
+
+    W_T(P) = W(T⁻¹P)
+
+is exact for a similarity: closest points and ray exits commute with T, and GP, GR both
+scale by s, so their ratio (and W) is unchanged; R maps to T·R.  Φ moves with the object
+(it is evaluated at T⁻¹P or at the local R): animate the noise's ``offset`` for a
+pattern that flows through the moving object.  A non-uniform scale or a shear would not
+be a moved hypertexture (closest points do not commute with it) and is refused.
+
+The transform lives in opaque JIT variables, so a new T (a keyframed motion) reuses the
+compiled kernels.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .pseudo_implicit import FieldSample, spatial_gradient
+
+
+class TransformedField:
+    """``field`` (anything with ``eval(p, active, spatial_grad)`` and ``bbox()``) moved
+    by the 4×4 similarity ``to_world``; every other attribute is the inner field's."""
+
+    def __init__(self, field, to_world, owner: str = "hypertexture"):
+        self.inner = field
+        self.owner = owner
+        m = _matrix(to_world)
+        similarity_scale(m, owner)
+        # the traversed value: mi.traverse writes into this very object, so it is
+        # created once and never replaced; set_transform derives what eval uses
+        self.to_world = _opaque_transform(m, np.linalg.inv(m))
+        self.set_transform(m)
+
+    def set_transform(self, matrix) -> None:
+        """Validate and upload T (a 4×4 array-like); :meth:`eval` uses it from now on."""
+        m = _matrix(matrix)
+        self.scale = similarity_scale(m, self.owner)
+        inv = np.linalg.inv(m)
+        self.matrix = m
+        self._to_world = _opaque_transform(m, inv)
+        self.to_local = _opaque_transform(inv, m)
+        self._scale = dr.opaque(mi.Float, self.scale)
+
+    def refresh(self) -> None:
+        """Re-read the traversed :attr:`to_world` (after ``params.update()``)."""
+        self.set_transform(np.array(self.to_world.matrix, dtype=np.float64))
+
+    def eval(self, p, active=True, spatial_grad=False) -> FieldSample:
+        s = self.inner.eval(self.to_local @ mi.Point3f(p), active, spatial_grad)
+        return FieldSample(s.w, s.gp * self._scale, s.gr * self._scale, s.sigma,
+                           self._to_world @ s.r)
+
+    def w(self, p, active=True):
+        return self.eval(p, active).w
+
+    def grad(self, p):
+        return spatial_gradient(self, p)
+
+    def bbox(self) -> tuple[np.ndarray, np.ndarray]:
+        """The world box of the inner field's box (its 8 corners moved by T)."""
+        lo, hi = self.inner.bbox()
+        corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                            for z in (lo[2], hi[2])])
+        moved = corners @ self.matrix.T
+        return moved[:, :3].min(axis=0), moved[:, :3].max(axis=0)
+
+    def __getattr__(self, name):
+        # skeleton, boundary, perturbation, params, phi_at, sigma_max, … (local space)
+        return getattr(self.__dict__["inner"], name)
+
+
+def _matrix(m) -> np.ndarray:
+    m = np.asarray(m, dtype=np.float64)
+    return m[..., 0] if m.ndim == 3 else m
+
+
+def _opaque_transform(m, inv):
+    # matrix and inverse transpose both uploaded: no inversion traced into a kernel
+    return mi.AffineTransform4f(dr.opaque(mi.Matrix4f, m.tolist()),
+                                dr.opaque(mi.Matrix4f, inv.T.tolist()))
+
+
+def similarity_scale(m: np.ndarray, owner: str = "hypertexture") -> float:
+    """s of a 4×4 similarity (A = s·Q, Q orthogonal, last row 0 0 0 1); a clear error
+    for anything else."""
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        raise ValueError(f"{owner}: 'to_world' must be a finite 4x4 transform")
+    if not np.allclose(m[3], [0, 0, 0, 1], atol=1e-6):
+        raise ValueError(f"{owner}: 'to_world' must be affine (last row 0 0 0 1), got "
+                         f"{m[3].tolist()}")
+    a = m[:3, :3]
+    gram = a.T @ a
+    s2 = float(np.trace(gram)) / 3.0
+    if not s2 > 1e-12 or not np.allclose(gram, s2 * np.eye(3), rtol=0, atol=1e-4 * s2):
+        raise ValueError(f"{owner}: 'to_world' must be a rotation, a uniform scale and a "
+                         "translation (a similarity): a non-uniform scale or a shear does "
+                         "not move a hypertexture rigidly; scale the boundary and "
+                         "skeleton themselves instead")
+    return float(np.sqrt(s2))
