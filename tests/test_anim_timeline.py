@@ -12,8 +12,8 @@ import mitsuba as mi
 
 import mi_hypertex
 from mi_hypertex.anim import Timeline, TimelineError, parse_frames, resolve
-from mi_hypertex.anim.timeline import (compose, decompose, interpolate, slerp,
-                                       transform_matrix)
+from mi_hypertex.anim.keys import (compose, decompose, interpolate, slerp,
+                                   transform_matrix)
 
 ROOT = __import__("os").path.dirname(__import__("os").path.dirname(__file__))
 

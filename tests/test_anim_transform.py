@@ -12,7 +12,7 @@ import mitsuba as mi
 
 import mi_hypertex  # noqa: F401
 from mi_hypertex.anim import KernelCounter, Timeline
-from mi_hypertex.anim.timeline import transform_matrix
+from mi_hypertex.anim.keys import transform_matrix
 
 from helpers import ortho_scene
 

@@ -68,7 +68,8 @@ def frame_seed(seed: int, frame: int) -> int:
 
 class KernelCounter:
     """``with KernelCounter() as k: …`` → ``k.compiled`` (JIT kernels compiled, not
-    found in a cache), ``k.from_disk`` (loaded from the on-disk cache), ``k.launched``."""
+    found in a cache), ``k.compile_seconds`` (their code generation), ``k.from_disk``
+    (loaded from the on-disk cache), ``k.launched``."""
 
     def __enter__(self):
         import drjit as dr
@@ -83,7 +84,11 @@ class KernelCounter:
         jit = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
         dr.set_flag(dr.JitFlag.KernelHistory, self._was)
         self.launched = len(jit)
-        self.compiled = sum(1 for k in jit if not k.get("cache_hit", False))
+        fresh = [k for k in jit if not k.get("cache_hit", False)]
+        self.compiled = len(fresh)
+        # Dr.Jit's own code-generation + backend (LLVM/PTX) time of those, in seconds
+        self.compile_seconds = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0)
+                                   for k in fresh) / 1000.0
         self.from_disk = sum(1 for k in jit if k.get("cache_hit") and k.get("cache_disk"))
         return False
 
@@ -129,6 +134,7 @@ class FrameRenderer:
             raise FloatingPointError(f"{PROG}: frame {frame} has non-finite pixels")
         entry = {"frame": int(frame), "seconds": round(seconds, 6),
                  "kernels_compiled": kernels.compiled,
+                 "compile_seconds": round(kernels.compile_seconds, 6),
                  "kernels_from_disk_cache": kernels.from_disk,
                  "kernels_launched": kernels.launched, "seed": seed}
         if caught:
