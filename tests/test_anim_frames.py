@@ -178,3 +178,19 @@ def test_without_ray_the_frames_render_here(tmp_path, timeline_file, capsys, mon
     assert code == 0, err
     assert "Ray is not installed" in err and "rendering the frames here" in err
     assert "2 frame(s) rendered" in stdout
+
+
+def test_animate_error_in_a_real_process_has_no_traceback(tmp_path):
+    # `python -m mi_hypertex.cli`: the CLIError a sub-command raises is the one main()
+    # catches (not a second copy of the class in __main__)
+    import subprocess
+    import sys
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"tracks": {"nope": [[0, 1.0]]}}))
+    env = dict(os.environ, MI_HYPERTEX_VARIANT=mi.variant())
+    p = subprocess.run([sys.executable, "-m", "mi_hypertex.cli", "animate", FUR, "--frames",
+                        "0:1", "--timeline", str(bad), "--res", "8x8", "-o", str(tmp_path)],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.strip().startswith("mi-hypertex: error: timeline: no scene parameter")
+    assert "Traceback" not in p.stderr

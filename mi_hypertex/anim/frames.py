@@ -160,7 +160,8 @@ def render_animation(job: FrameJob, out_dir, frames, *, fps: float = 24.0,
 
     ``ray``: ``None`` renders here; ``'auto'`` or a cluster address farms the frames out
     as Ray tasks (:mod:`mi_hypertex.anim.farm`; falls back to here, with a message,
-    when Ray is not installed).  Returns a summary (paths, rendered/skipped frames,
+    when Ray is not installed).  The scene is loaded and the timeline bound here first
+    in either case, so a bad scene or timeline fails before any frame starts.  Returns a summary (paths, rendered/skipped frames,
     stats)."""
     from tqdm import tqdm
 
@@ -179,11 +180,19 @@ def render_animation(job: FrameJob, out_dir, frames, *, fps: float = 24.0,
         log(f"{PROG}: {len(skipped)} frame(s) already in {out_dir}, skipped "
             f"({_ranges(skipped)})")
 
-    source = _local_frames(job, todo)
+    # load the scene and bind the timeline here first, so that a bad scene or timeline
+    # is one clear error before any progress bar or Ray worker starts
+    renderer = FrameRenderer(job) if todo else None
+    source = _local_frames(renderer, todo)
     if ray is not None and todo:
         from . import farm
-        source = farm.ray_frames(job, todo, ray, workers=workers, retries=retries, log=log) \
-            if farm.ray_available() else _fallback(job, todo, log)
+        if farm.ray_available():
+            renderer = None                          # the workers load their own
+            source = farm.ray_frames(job, todo, ray, workers=workers, retries=retries,
+                                     log=log)
+        else:
+            log(f"{PROG}: Ray is not installed (pip install 'mi-hypertex[anim]'); "
+                "rendering the frames here, one after another")
     t0 = time.perf_counter()
     with tqdm(total=len(todo), unit="frame", desc=PROG, disable=not progress or not todo,
               file=sys.stderr, dynamic_ncols=True) as bar:
@@ -209,19 +218,10 @@ def render_animation(job: FrameJob, out_dir, frames, *, fps: float = 24.0,
             "frames": stats["frames"]}
 
 
-def _local_frames(job, todo):
-    if not todo:
-        return
-    renderer = FrameRenderer(job)
+def _local_frames(renderer, todo):
     for frame in todo:
         image, entry = renderer.render(frame)
         yield frame, image, entry
-
-
-def _fallback(job, todo, log):
-    log(f"{PROG}: Ray is not installed (pip install 'mi-hypertex[anim]'); rendering "
-        "the frames here, one after another")
-    return _local_frames(job, todo)
 
 
 # ----------------------------------------------------------------------- files
