@@ -12,6 +12,7 @@ import numpy as np
 from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint
 from ..field.profile import PROFILES, density_profile, ramp
 from ..field.pseudo_implicit import Field, check_alpha, check_smoothing, check_span
+from ..field.transform import TransformedField
 from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._emission import MediumEmission
@@ -136,6 +137,8 @@ class FieldMedium(mi.Medium):
         fields = [self.field, *(m.field for m in getattr(self, "members", {}).values())]
         if any(getattr(f, "deformation", None) is not None for f in fields):
             return None     # the bounds are proved for the undeformed field only
+        if any(isinstance(f, TransformedField) for f in fields):
+            return None     # the bounds are proved in the untransformed frame only
         if dr.flag(dr.JitFlag.SymbolicScope):
             # inside an integrator's loop: the grid its top level refreshed
             if self._majorant is None:
@@ -295,6 +298,16 @@ class HypertextureMedium(FieldMedium):
        - float
        - 1.0
        - Factor on Le (≥ 0; only with an emission). JIT variable, differentiable.
+
+     * - to_world
+       - transform
+       - none
+       - Moves the whole hypertexture (H, S and Φ) by a rotation, uniform scale and
+         translation: W(to_world⁻¹·P). Traversed (``interior_medium.to_world``) and
+         opaque, so keyframing it (``mi-hypertex animate``) does not recompile. Without
+         it no transform is traced. A ``hypertexture_surface`` is extracted with the
+         transform but not re-extracted when only ``to_world`` changes;
+         ``hypertexture_raymarch`` refuses ``safe`` stepping with it.
      * - (nested phase)
        - phase
        - isotropic
@@ -382,6 +395,9 @@ class HypertextureMedium(FieldMedium):
         self.deformation = props.get("deformation", None)          # Ω⁻¹ texture (§3)
         if self.deformation is not None:
             attach_deformation(self.deformation, self.field, NAME)
+        to_world = props.get("to_world", None)     # H, S and Φ moved together (§4.1)
+        if to_world is not None:
+            self.field = TransformedField(self.field, np.array(to_world.matrix), NAME)
 
         self._parse_appearance(props, NAME)
         self._update_bounds()
@@ -402,6 +418,9 @@ class HypertextureMedium(FieldMedium):
                 cb.put(name, obj, flags)
         self.emission_model.traverse(cb)
 
+        if isinstance(self.field, TransformedField):
+            cb.put("to_world", self.field.to_world, mi.ParamFlags.NonDifferentiable)
+
     def parameters_changed(self, keys=[]):
         # mi.traverse writes new values in place, as literals: make them opaque again so
         # the next render reuses the compiled kernel.
@@ -413,10 +432,11 @@ class HypertextureMedium(FieldMedium):
         if float(self.density[0]) < 0:
             raise ValueError(f"{NAME}: 'density' must stay >= 0")
         self.emission_model.changed()
-
         if "span" in self.field.params:
             dr.make_opaque(self.field.params["span"])
         self.field.update()   # the skin's prisms follow span and alpha
+        if isinstance(self.field, TransformedField):
+            self.field.refresh()
         self._update_bounds()
 
     def to_string(self):
