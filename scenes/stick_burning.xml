@@ -5,14 +5,15 @@
      cellular noise, negated: σ = 1 + α·t², tongues where the turbulence t is strong).
      The deformation runs in 'burning' mode: no springs, the particles are pushed away
      from the axis and lifted (gravity up, as buoyancy), and only the perturbation is
-     deformed, not the object.  Reddish albedo for now: the fire colours (emission)
-     come with the emission feature.
+     deformed, not the object.  The fire colours: the medium emits a ramp along W from
+     yellow at the skeleton to red at H (σa·Le, rendered by hypertexture_volpath; Mitsuba's
+     own integrators ignore medium emission), with little scattering.
      mi-hypertex render scenes/stick_burning.xml -o out/stick_burning.exr -D time=1 -->
 <scene version="3.0.0">
     <default name="spp" value="16"/>
     <default name="resx" value="160"/>
     <default name="resy" value="256"/>
-    <default name="time" value="1.0"/>
+    <default name="time" value="2.0"/>
     <default name="burn_strength" value="1.5"/>
     <default name="buoyancy" value="1.5"/>
     <default name="friction" value="2.0"/>
@@ -22,14 +23,18 @@
     <default name="wind_rate" value="2.0"/>
     <default name="spacing" value="0.08"/>
     <default name="alpha" value="1.0"/>
-    <default name="density" value="12"/>
+    <default name="density" value="5"/>
     <default name="flame_frequency" value="4"/>
+    <default name="flame_frequency_y" value="1.2"/>
     <default name="flame_amplitude" value="-1"/>
     <default name="flame_basis" value="worley"/>
     <default name="phi_at" value="boundary"/>
     <default name="flame_octaves" value="2"/>
+    <default name="flame_fractal" value="squared_turbulence"/>
+    <default name="profile" value="power"/>
     <default name="envelope" value="2.5"/>
-    <default name="integrator" value="volpath"/>
+    <default name="integrator" value="hypertexture_volpath"/>
+    <default name="brightness" value="2.0"/>
 
     <integrator type="$integrator">
         <integer name="max_depth" value="4"/>
@@ -51,11 +56,11 @@
     </sensor>
 
     <emitter type="constant">
-        <rgb name="radiance" value="0.2, 0.2, 0.24"/>
+        <rgb name="radiance" value="0.02, 0.02, 0.03"/>
     </emitter>
     <emitter type="directional">
         <vector name="direction" value="-0.4, -0.5, -0.8"/>
-        <rgb name="irradiance" value="3.0, 2.8, 2.5"/>
+        <rgb name="irradiance" value="0.3, 0.28, 0.25"/>
     </emitter>
 
     <!-- The container encloses H grown by 1 + alpha about the skeleton. -->
@@ -75,18 +80,21 @@
             <string name="skeleton" value="segment 0 -0.75 0 0 0.75 0"/>
             <texture type="noise" name="perturbation">
                 <string name="basis" value="$flame_basis"/>
-                <string name="fractal" value="squared_turbulence"/>
+                <string name="fractal" value="$flame_fractal"/>
                 <integer name="octaves" value="$flame_octaves"/>
-                <float name="frequency" value="$flame_frequency"/>
+                <vector name="frequency" x="$flame_frequency" y="$flame_frequency_y" z="$flame_frequency"/>
                 <float name="amplitude" value="$flame_amplitude"/>
                 <integer name="seed" value="11"/>
             </texture>
             <float name="alpha" value="$alpha"/>
             <string name="phi_at" value="$phi_at"/>
-            <string name="profile" value="linear"/>
+            <string name="profile" value="$profile"/>
+            <float name="exponent" value="1.5"/>
             <float name="density" value="$density"/>
-            <rgb name="albedo_skeleton" value="0.95, 0.75, 0.3"/>
-            <rgb name="albedo_boundary" value="0.8, 0.2, 0.05"/>
+            <float name="albedo" value="0.1"/>
+            <rgb name="emission_skeleton" value="3.0, 1.9, 0.45"/>
+            <rgb name="emission_boundary" value="0.9, 0.12, 0.01"/>
+            <float name="emission_scale" value="$brightness"/>
             <texture type="particle_deformation" name="deformation">
                 <string name="mode" value="burning"/>
                 <float name="spacing" value="$spacing"/>
