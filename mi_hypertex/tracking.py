@@ -13,11 +13,11 @@ For derivatives by path replay the weight is f/p with the sampling pdf p detache
 exp(−(μ̄ − μ̄₀)Δ)/μ̄₀ (μ̄₀ the detached value, Δ the tracked length), so a majorant that
 depends on a parameter (the global one is ``density``) keeps its derivative.
 
-The seam for a majorant grid is :func:`free_flight`: when a medium offers
-``majorant_grid()`` returning a grid (not None), the grid's
-``sample_distance(o, d, mint, maxt, tau, active) -> (t, sigma_maj, collided)`` replaces
-the global majorant; its majorant is treated as a constant (detached), which is exact
-except where σt reaches the majorant (then scale it by density/detach(density)).
+Majorant grids: when a medium offers ``majorant_grid()`` returning a grid (not None),
+its ``sample_distance`` (a ``drjit.dda`` walk) replaces the global majorant.  Its values
+are detached and scaled by s = density/detach(density) (μ̄ ∝ density, so this derivative
+is exact); the weight then needs the whole tracked depth, exp(−(s − 1)·∫μ̄₀), not μ̄ at
+the collision times the length (μ̄ varies along the ray).
 """
 
 from __future__ import annotations
@@ -27,32 +27,32 @@ import mitsuba as mi
 
 from .numerics import safe_div
 
-#: Whether free flights use a medium's majorant grid (off until its DDA traversal is
-#: validated inside the integrator's loops; the global majorant is always sound).
-GRID_TRACKING = False
-
-
-def free_flight(medium, ray, mint, maxt, u, active):
+def free_flight(medium, ray, mint, maxt, u, active, grid=True):
     """Tentative collision of a field medium on [mint, maxt] along ``ray``:
-    (t, σ̄ at t (Float, grey), collided), t sampled with density σ̄·exp(−∫σ̄)."""
+    (t, σ̄ at t (Float, grey), collided, ∫σ̄ over [mint, min(t, maxt)] with the
+    majorant's derivatives), t sampled with density σ̄·exp(−∫σ̄).  ``grid``: use the
+    medium's majorant grid when it has one (else its global majorant)."""
     tau = -dr.log(dr.maximum(1.0 - u, 1e-30))               # Exp(1) optical depth
-    grid_of = getattr(medium, "majorant_grid", None) if GRID_TRACKING else None
+    grid_of = getattr(medium, "majorant_grid", None) if grid else None
     grid = grid_of() if callable(grid_of) else None
-    if grid is not None:                                     # per-cell majorants (seam)
-        t, sigma_maj, collided = grid.sample_distance(ray.o, ray.d, mint, maxt, tau, active)
-        sigma_maj = dr.detach(mi.Float(sigma_maj))
+    if grid is not None:                                     # per-cell majorants
+        t, sigma_maj, collided, depth = grid.sample_distance(ray.o, ray.d, mint, maxt,
+                                                             tau, active, with_depth=True)
+        sigma_maj, depth = dr.detach(mi.Float(sigma_maj)), dr.detach(mi.Float(depth))
         density = getattr(medium, "density", None)
         if density is not None:     # μ̄ ∝ density: keep that derivative (exact)
-            sigma_maj = sigma_maj * safe_div(density, dr.detach(density))
-        return t, sigma_maj, mi.Bool(collided) & active
+            scale = safe_div(density, dr.detach(density))
+            sigma_maj, depth = sigma_maj * scale, depth * scale
+        return t, sigma_maj, mi.Bool(collided) & active, depth
     # global majorant: independent of the position (Mitsuba's get_majorant contract)
     sigma_maj = mi.Float(medium.get_majorant(dr.zeros(mi.MediumInteraction3f), active)[0])
     t = mint + tau / dr.detach(sigma_maj)
     collided = active & (sigma_maj > 0.0) & (t <= maxt)
-    return t, sigma_maj, collided
+    depth = sigma_maj * dr.maximum(dr.select(collided, t, maxt) - mint, 0.0)
+    return t, sigma_maj, collided, depth
 
 
-def field_step(medium, ray, si_t, u, active):
+def field_step(medium, ray, si_t, u, active, grid=True):
     """One delta-tracking step in a field medium up to the surface at ``si_t``:
     (mei, weight, collided).  ``mei`` holds σt, σs, σn = σ̄ − σt and σ̄ at a tentative
     collision (t = inf where there is none); ``weight`` is T̄/pdf (see the module
@@ -61,7 +61,7 @@ def field_step(medium, ray, si_t, u, active):
     mint = dr.maximum(mint, 0.0)
     maxt = dr.minimum(dr.minimum(maxt, ray.maxt), si_t)
     active = mi.Bool(active) & hit & (maxt > mint)
-    t, sigma_maj, collided = free_flight(medium, ray, mint, maxt, u, active)
+    t, sigma_maj, collided, depth = free_flight(medium, ray, mint, maxt, u, active, grid)
 
     mei = dr.zeros(mi.MediumInteraction3f)
     mei.t = dr.select(collided, t, dr.inf)
@@ -79,9 +79,8 @@ def field_step(medium, ray, si_t, u, active):
     mei.sigma_n = majorant - sigma_t
     mei.combined_extinction = majorant
 
-    span = dr.maximum(dr.select(collided, t, maxt) - mint, 0.0)
     detached = dr.detach(sigma_maj)
-    weight = dr.exp(-(sigma_maj - detached) * span) \
+    weight = dr.exp(-(depth - dr.detach(depth))) \
         * dr.select(collided, dr.rcp(dr.maximum(detached, 1e-30)), 1.0)
     return mei, mi.Spectrum(dr.select(active, weight, 1.0)), collided
 

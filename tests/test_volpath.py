@@ -181,7 +181,7 @@ def test_density_gradient_of_shadowed_plane_matches_closed_form():
     tau = linear_ball_depth(pixel_impact(res, 1.6), 1.0, rho)
     ref_img = (0.5 * np.exp(-2 * tau)).mean(-1)
     ref_grad = (0.5 * np.exp(-2 * tau) * (-2 * tau / rho)).mean()
-    img = seeds(scene, 3)
+    img = seeds(scene, 8)       # n ≥ 6 seeds (check_z's t statistics), as elsewhere
     check_z(block_z(img, np.repeat(ref_img[..., None], 3, -1)))
     g = [_grad_backward(scene, "container.interior_medium.density", s, 64) for s in range(4)]
     se = np.std(g, ddof=1) / 2

@@ -6,9 +6,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .. import tracking
 from ..tracking import channel_value, field_step
-from ._props import integer
+from ._props import boolean, integer
 
 NAME = "hypertexture_volpath"
 
@@ -44,15 +43,21 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
        - boolean
        - false
        - Hide directly visible emitters (medium emission stays visible).
+     * - majorant_grid
+       - boolean
+       - true
+       - Track field media through their majorant grids (per-cell proved bounds of
+         σt, the medium's ``majorant_resolution``; long steps through empty space);
+         false: one global majorant ``density`` (for comparisons and benchmarks).
 
     Estimators.
 
     - *Free flights*: delta tracking against a majorant σ̄ (null scattering): a tentative
       collision is real with probability mean(σt/σ̄), null otherwise.  Field media are
-      tracked by :func:`mi_hypertex.tracking.field_step` (global majorant ``density``
-      today; the seam :func:`~mi_hypertex.tracking.free_flight` takes a medium's
-      majorant grid when it has one); Mitsuba's own media (``homogeneous``,
-      ``heterogeneous``) by their ``sample_interaction``.
+      tracked by :func:`mi_hypertex.tracking.field_step` through the medium's majorant
+      grid (``drjit.dda``; the global majorant ``density`` where the medium has none,
+      ``majorant_resolution`` 0, or ``majorant_grid`` is false); Mitsuba's own media
+      (``homogeneous``, ``heterogeneous``) by their ``sample_interaction``.
     - *Medium emission*: the source term σa·Le (σa = σt − σs) is collected at *every*
       tentative collision, real or null, with weight β·σa·Le/σ̄: the collision estimator
       of ∫ T̄(t) σa Le dt, unbiased for any majorant (as pbrt-v4).  An optically thick
@@ -82,6 +87,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
     def __init__(self, props: mi.Properties):
         integer(props, NAME, "max_depth", 6, -1, 2 ** 31 - 1)
         integer(props, NAME, "rr_depth", 5, 1, 2 ** 31 - 1)
+        self.use_majorant_grid = boolean(props, NAME, "majorant_grid", True)
         super().__init__(props)
         self._sensor_medium = None
 
@@ -270,7 +276,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
 
     def to_string(self):
         return (f"HypertextureVolpath[\n  max_depth = {self.max_depth},\n"
-                f"  rr_depth = {self.rr_depth},\n  hide_emitters = {self.hide_emitters}\n]")
+                f"  rr_depth = {self.rr_depth},\n  hide_emitters = {self.hide_emitters},\n"
+                f"  majorant_grid = {self.use_majorant_grid}\n]")
 
     # -- our own ----------------------------------------------------------------------
     def _collect_media(self, scene):
@@ -291,7 +298,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 group.append(m)
         for m in self._field:        # build (or refresh) majorant grids at top level
             grid_of = getattr(m, "majorant_grid", None)
-            if callable(grid_of) and tracking.GRID_TRACKING:
+            if callable(grid_of) and self.use_majorant_grid:
                 grid_of()
         self._emissive = [m for m in self._field if m.has_emission]
         self._homogeneous = any(m.is_homogeneous() for m in self._other)
@@ -306,7 +313,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         homogeneous = mi.Bool(False)
         for m in self._field:
             lanes = active & (medium == mi.MediumPtr(m))
-            mei_m, weight_m, _ = field_step(m, ray, si.t, u, lanes)
+            mei_m, weight_m, _ = field_step(m, ray, si.t, u, lanes, self.use_majorant_grid)
             mei[lanes] = mei_m
             weight[lanes] = weight_m
         for m in self._other:

@@ -18,7 +18,6 @@ depth τ is found in closed form inside the cell where the sum passes τ.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import drjit as dr
 from drjit.dda import dda
@@ -49,17 +48,21 @@ def build_majorant_grid(field, resolution: int, density, profile: str, exponent=
                                                                        exponent)
 
 
-@dataclass
 class WUpperGrid:
     """W⁺ per cell (the part of a majorant grid that depends on the field's geometry and
     perturbation); :meth:`majorant` applies density and profile, a cheap kernel, so a new
-    density or exponent does not rebuild it."""
+    density or exponent does not rebuild it.
 
-    w: object            # mi.Float, W⁺ per cell, flat index (iz·ny + iy)·nx + ix
-    resolution: tuple    # (nx, ny, nz)
-    bbox_min: np.ndarray
-    bbox_max: np.ndarray
-    subdivision: int     # k
+    A plain class on purpose (like :class:`MajorantGrid`): Dr.Jit traverses dataclasses,
+    and a medium is part of an integrator loop's state, so a dataclass here would make
+    the per-cell array a loop variable (a loop of the grid's size)."""
+
+    def __init__(self, w, resolution, bbox_min, bbox_max, subdivision):
+        self.w = w                      # mi.Float, W⁺ per cell, (iz·ny + iy)·nx + ix
+        self.resolution = resolution    # (nx, ny, nz)
+        self.bbox_min = bbox_min
+        self.bbox_max = bbox_max
+        self.subdivision = subdivision  # k
 
     def majorant(self, density, profile: str, exponent=None) -> "MajorantGrid":
         """μ̄ = density·profile(W⁺) (profiles are non-decreasing in W)."""
@@ -174,14 +177,18 @@ class MajorantGrid:
             flat = mi.UInt32((idx.z * self._ny + idx.y) * self._nx + idx.x)
             return dr.select(inside, dr.gather(mi.Float, self.values.array, flat, inside), 0.0)
 
-    def sample_distance(self, o, d, mint, maxt, tau, active=True):
+    def sample_distance(self, o, d, mint, maxt, tau, active=True, with_depth=False):
         """(t, μ̄, collided): the first t ≥ ``mint`` with ∫_mint^t μ̄(o + s·d)·|d| ds = τ,
         μ̄ there, and whether that t is ≤ ``maxt``.  Where the depth over [mint, maxt]
         stays below τ: t = maxt, μ̄ = 0, collided = False.  ``d`` need not be unit; t is
         the ray parameter.  Works at top level and inside symbolic loops, gradients
-        suspended."""
+        suspended.  ``with_depth``: also the optical depth ∫_mint^t μ̄ (τ at a collision,
+        that of [mint, maxt] otherwise), as a fourth value."""
         acc, t, mu, hit = self._walk(o, d, mint, maxt, tau, active, stop=True)
-        return dr.select(hit, t, mi.Float(maxt)), dr.select(hit, mu, 0.0), hit
+        out = dr.select(hit, t, mi.Float(maxt)), dr.select(hit, mu, 0.0), hit
+        if with_depth:
+            out += (dr.select(hit, dr.detach(mi.Float(tau)), acc),)
+        return out
 
     def optical_depth(self, o, d, mint, maxt, active=True):
         """∫_mint^maxt μ̄(o + s·d)·|d| ds (mi.Float), e.g. for ratio-tracking weights."""
