@@ -302,6 +302,14 @@ class ParticleDeformation:
         self._ensure_lookup()
         return self.grid.max_displacement if self.moves_object else 0.0
 
+    def inverse_offset_range(self):
+        """Per-axis (lo, hi) (numpy) with Ω⁻¹(P) − P ∈ [lo, hi] for every P, in both
+        modes: [min(0, minᵢ dᵢₖ), max(0, maxᵢ dᵢₖ)] (the proof of :meth:`deformed_bounds`).
+        The majorant grid bounds W or Φ on boxes shifted by it."""
+        self._ensure_lookup()
+        d_lo, d_hi = self.grid.displacement_range
+        return np.minimum(d_lo, 0.0), np.maximum(d_hi, 0.0)
+
     def deformed_bounds(self, lo, hi):
         """The box of Ω(B) for the box B = [lo, hi] of the undeformed support.  W > 0 at
         P needs Ω⁻¹(P) = P + δ(P) ∈ B, and each component δₖ(P) is s·(a convex

@@ -9,7 +9,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint
+from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint, verify_majorant
 from ..field.profile import PROFILES, density_profile, ramp
 from ..field.pseudo_implicit import Field, check_alpha, check_smoothing
 from ..geometry.boundary import Boundary, ray_box
@@ -22,6 +22,9 @@ NAME = "hypertexture"
 
 #: Default ``majorant_resolution`` (cells along the longest axis of the bounds).
 MAJORANT_RESOLUTION = 64
+#: Debug mode: with this environment variable set (to a positive integer n, samples per
+#: cell), every new majorant grid is checked by ``verify_majorant`` and a violation raises.
+CHECK_MAJORANT_ENV = "MI_HYPERTEX_CHECK_MAJORANT"
 
 
 class FieldMedium(mi.Medium):
@@ -128,14 +131,12 @@ class FieldMedium(mi.Medium):
     def majorant_grid(self):
         """The :class:`~mi_hypertex.field.majorant.MajorantGrid` of proved per-cell upper
         bounds of σt (None when ``majorant_resolution`` is 0).  Built on first use; W⁺ is
-        rebuilt when the field's parameters changed (alpha, smoothing, pw, the noise's),
-        the cheap density·profile(W⁺) step when density or exponent did.  Call it at top
+        rebuilt when the field's parameters changed (alpha, smoothing, pw, the noise's, a
+        deformation's time: bounds on boxes shifted by Ω⁻¹'s proved offset range), the
+        cheap density·profile(W⁺) step when density or exponent did.  Call it at top
         level, before an integrator's loops."""
         if not self.majorant_resolution:
             return None
-        fields = [self.field, *(m.field for m in getattr(self, "members", {}).values())]
-        if any(getattr(f, "deformation", None) is not None for f in fields):
-            return None     # the bounds are proved for the undeformed field only
         if dr.flag(dr.JitFlag.SymbolicScope):
             # inside an integrator's loop: the grid its top level refreshed
             if self._majorant is None:
@@ -150,6 +151,13 @@ class FieldMedium(mi.Medium):
             self._majorant_w = (geometry, build_w_upper(self.field, self.majorant_resolution,
                                                         self._noise_of))
         grid = self._majorant_w[1].majorant(self.density, self.profile, self.exponent)
+        samples = int(os.environ.get(CHECK_MAJORANT_ENV, "0") or 0)
+        if samples > 0:                  # debug mode: sample σt densely against the grid
+            check = verify_majorant(self, grid, n=samples)
+            if not check.valid:
+                raise RuntimeError(f"{type(self).__name__}: majorant grid below σt "
+                                   f"({check.violations} of {check.samples} samples, max "
+                                   f"σt/μ̄ = {check.max_ratio:g} at {check.worst_point})")
         self._majorant = (key, grid)
         return grid
 
@@ -247,6 +255,9 @@ class HypertextureMedium(FieldMedium):
        - Cells along the longest axis of :meth:`bbox` of the majorant grid
          (:meth:`majorant_grid`: proved per-cell upper bounds of σt for our own
          integrator's tracking), in [0, 256]; 0 = none (one global majorant).
+         Sound under a ``deformation`` too (rebuilt when its ``time`` changes).
+         Debug: environment variable MI_HYPERTEX_CHECK_MAJORANT=n checks each new
+         grid with n samples per cell.
      * - albedo
        - rgb, float or texture
        - 0.75

@@ -52,6 +52,11 @@ Outside H (:mod:`._outside`): on boxes proved to lie outside H at a distance ≥
 GR ≤ GP − D, so W ≤ 1 − GP⁺/(σ⁺·(GP⁺ − D⁻)) as well; W⁺ is the smaller of the two.  This
 clears the empty space around a non-convex mesh, which the global GR⁺ cannot.
 
+Deformations (§3, :mod:`...deform`): Ω⁻¹(P) − P ∈ [δ⁻, δ⁺] per axis everywhere
+(``inverse_offset_range``).  ``spring`` (W_def(P) = W(Ω⁻¹(P))):
+W_def⁺(B) = W⁺(B + [δ⁻, δ⁺]), the undeformed field's bound on the shifted, grown box.  ``burning`` (Φ at Ω⁻¹(q)):
+Φ⁻ from the noise at the centre shifted by (δ⁻ + δ⁺)/2 and a radius grown by |δ⁺ − δ⁻|/2.
+
 Blends (§2.3): W = Σmᵢ·Wᵢ/Σmᵢ with mᵢ ≥ 0 over the members whose ray hit (W_MISS = −1
 elsewhere) is a convex combination, so W ≤ maxᵢ W⁺ᵢ(B).
 
@@ -111,6 +116,16 @@ class FieldBound:
             self.outside_mode = None
         self.smooth = field.projection == "smooth" and skel.count > 1
         self.cells = None                  # per-cell (outside, D⁻) of a mesh, see prepare
+        # a deformation: Ω⁻¹(P) − P ∈ [δ⁻, δ⁺] (opaque: a new time does not recompile)
+        deform = getattr(field, "deformation", None)
+        self.shift = self.phi_shift = None
+        if deform is not None:
+            d_lo, d_hi = deform.inverse_offset_range()
+            if deform.moves_object:          # spring: W at Ω⁻¹(P), P in the box
+                self.shift = (_vector(d_lo), _vector(d_hi))
+            else:                            # burning: only Φ's argument moves
+                self.phi_shift = (_vector(0.5 * (d_lo + d_hi)),
+                                  _opaque(0.5 * float(np.linalg.norm(d_hi - d_lo))))
 
         # how Φ is bounded (a Python choice: it decides which code is traced)
         if field.perturbation is None:
@@ -130,6 +145,8 @@ class FieldBound:
     def prepare(self, cell_lo, cell_hi, clusters):
         """Per-cell work done once before the sub-box kernel (a mesh's outside test)."""
         if self.outside_mode == "mesh":
+            if self.shift is not None:
+                cell_lo, cell_hi = cell_lo + self.shift[0], cell_hi + self.shift[1]
             c = 0.5 * (cell_lo + cell_hi)
             self.cells = mesh_cell_outside(self.field.boundary, c,
                                            0.5 * dr.norm(cell_hi - cell_lo), clusters)
@@ -138,8 +155,11 @@ class FieldBound:
         """W⁺ over the boxes [lo, hi] (mi.Point3f per lane), ``cell`` the index of the
         grid cell holding each box (for the per-cell data of :meth:`prepare`)."""
         field = self.field
+        if self.shift is not None:           # spring: the preimage box of [lo, hi]
+            lo, hi = lo + self.shift[0], hi + self.shift[1]
         c = 0.5 * (lo + hi)
         h = 0.5 * dr.norm(hi - lo)
+        mid, grow = self.phi_shift if self.phi_shift is not None else (0.0, 0.0)
         gp_lo = self._gp_lower(c, lo, hi, h)
         gr_hi = mi.Float(self.gr_max)
         theta = None
@@ -156,12 +176,13 @@ class FieldBound:
         if self.phi_mode != "none":
             phi_lo = mi.Float(self.phi_floor)
             if self.phi_mode == "point":
-                phi = dr.clip(field.perturbation(c), -1.0, 1.0)
-                phi_lo = dr.maximum(phi_lo, phi - self.spread(h) - PHI_MARGIN)
+                phi = dr.clip(field.perturbation(c + mid), -1.0, 1.0)
+                phi_lo = dr.maximum(phi_lo, phi - self.spread(h + grow) - PHI_MARGIN)
             elif self.phi_mode == "boundary_sphere":
-                r = geo["G"] + u * g
+                r = geo["G"] + u * g + mid
                 phi = dr.clip(field.perturbation(r), -1.0, 1.0)
-                phi_lo = dr.maximum(phi_lo, phi - self.spread(geo["K"] * theta) - PHI_MARGIN)
+                phi_lo = dr.maximum(phi_lo, phi - self.spread(geo["K"] * theta + grow)
+                                    - PHI_MARGIN)
             sigma_hi = 1.0 + 0.5 * field.params["alpha"] * (1.0 - phi_lo)
         w = 1.0 - safe_div(gp_lo, sigma_hi * gr_hi)
         if self.outside_mode is not None:
@@ -251,6 +272,9 @@ def fingerprint(field, noise_of) -> tuple:
         noise = noise_of(f)
         if noise is not None:
             out += _values(noise.params) + [int(noise.seed[0])]
+        deform = getattr(f, "deformation", None)
+        if deform is not None:               # a new time moves the particles
+            out += [float(getattr(deform, "time", 0.0)), *np.concatenate(deform.inverse_offset_range())]
     return tuple(out)
 
 
