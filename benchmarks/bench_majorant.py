@@ -15,13 +15,15 @@ The resolution with the fastest tracking wins.
 
 Part 2 (needs the ``hypertexture_volpath`` integrator; skipped with a message when it
 is not registered): RMSE against a high-spp reference versus seconds, on the fur ball
-and the fire, for (a) Mitsuba's volpath, (b) hypertexture_volpath with the global
-majorant (majorant_resolution = 0), (c) hypertexture_volpath with the grid at the
-winning resolution of part 1 when both parts run, else ``--resolution`` (default 32); and
-the time ratio at equal error.  Each part writes its own section of RESULTS.md.
+and the fire (scenes/fireball.xml), for (a) Mitsuba's volpath (not on the fire: it ignores
+emission), (b) hypertexture_volpath with the global majorant (``majorant_grid`` false),
+(c) hypertexture_volpath with the grid at the fastest of 16³, 32³, 64³ on that scene (or
+``--resolution``); and the time ratio at equal error.  Each part writes its own section
+of RESULTS.md.
 
     python benchmarks/bench_majorant.py                 # both parts, writes RESULTS.md
     python benchmarks/bench_majorant.py --part 1        # grid only
+    python benchmarks/bench_majorant.py --part 2        # the path tracers only
     python benchmarks/bench_majorant.py --quick         # smoke run, to a temp dir
 """
 
@@ -48,9 +50,9 @@ SECTION = "bench_majorant"
 SCENES = os.path.join(common.ROOT, "scenes")
 
 FULL = dict(resolutions=(8, 16, 32, 64, 128), samples=1 << 21, rays=1 << 16, builds=3,
-            img=64, ladder=(2, 8, 32), ref_spp=512, max_depth=6)
+            img=64, ladder=(2, 8, 32), ref_spp=512, max_depth=6, sweep=(16, 32, 64))
 QUICK = dict(resolutions=(8, 16), samples=1 << 16, rays=1 << 12, builds=1,
-             img=16, ladder=(2, 4), ref_spp=16, max_depth=3)
+             img=16, ladder=(2, 4), ref_spp=16, max_depth=3, sweep=(8, 16))
 
 #: The fireball-like sparse turbulent sphere of part 1 (when no --fire scene is given):
 #: Φ = clamp(−2.5·(2t − 1)), t a 4-octave Perlin turbulence, is +1 (σ = 1) where the
@@ -193,44 +195,54 @@ def render(scene, integrator, spp, seed):
 
 
 def part2(name, scene, resolution, cfg):
+    """Rows (method, spp, seconds, RMSE), the equal-error table and the notes of one
+    scene.  ``resolution`` None: the fastest of ``cfg['sweep']`` at ``cfg['ladder'][1]``
+    spp (same estimator, so equal spp is equal error up to noise)."""
     medium = field_medium(scene)
-    methods = []
-    if getattr(medium, "emission", None) is None:
-        methods.append(("(a) volpath", "volpath", None))
-    methods += [("(b) hypertexture_volpath, global majorant", "hypertexture_volpath", 0),
-                (f"(c) hypertexture_volpath, grid {resolution}³", "hypertexture_volpath",
-                 resolution)]
-    integrators = {t: mi.load_dict({"type": t, "max_depth": cfg["max_depth"]})
-                   for t in {m[1] for m in methods}}
-    ref_kind = "hypertexture_volpath"
-    medium.majorant_resolution = resolution
-    ref = render(scene, integrators[ref_kind], cfg["ref_spp"], 12345)
-    rows, curves = [], {}
-    for label, kind, res in methods:
-        if res is not None:
+    depth = cfg["max_depth"]
+
+    def ours(grid):
+        return mi.load_dict({"type": "hypertexture_volpath", "max_depth": depth,
+                             "majorant_grid": grid})
+    notes, sweep = [], []
+    if resolution is None:
+        for res in cfg["sweep"]:
             medium.majorant_resolution = res
-        render(scene, integrators[kind], cfg["ladder"][0], 999)                 # warm-up
-        curve = []
+            render(scene, ours(True), cfg["ladder"][1], 999)           # build, compile
+            _, s = common.timed(render, scene, ours(True), cfg["ladder"][1], 7)
+            sweep.append([f"{res}³", s])
+            print(f"[{name}] grid {res}³: {s:.2f} s at {cfg['ladder'][1]} spp", flush=True)
+        resolution = cfg["sweep"][int(np.argmin([r[1] for r in sweep]))]
+    medium.majorant_resolution = resolution
+    methods = []
+    if not medium.has_emission:
+        methods.append(("(a) volpath", mi.load_dict({"type": "volpath", "max_depth": depth})))
+    else:
+        notes.append("(a) volpath is left out: it ignores medium emission.")
+    methods += [("(b) hypertexture_volpath, global majorant", ours(False)),
+                (f"(c) hypertexture_volpath, grid {resolution}³", ours(True))]
+    # reference: two independent halves, so its own noise can be taken out of the MSE
+    half = cfg["ref_spp"] // 2
+    h1 = render(scene, ours(True), half, 12345)
+    h2 = render(scene, ours(True), half, 54321)
+    ref, ref_mse = 0.5 * (h1 + h2), float(np.mean((h1 - h2) ** 2)) / 4
+    rows, points = [], {}
+    for label, integrator in methods:
         for spp in cfg["ladder"]:
-            img, s = common.timed(render, scene, integrators[kind], spp, spp)
-            e = common.rmse(img, ref)
-            curve.append((s, e))
-            rows.append([label, spp, s, e])
-            print(f"[{name}] {label} spp {spp}: {s:.2f} s, RMSE {e:.4g}", flush=True)
-        curves[label] = curve
-    # time to reach a common error, by log-log interpolation of each curve
-    target = max(min(e for _, e in c) for c in curves.values())
-    at = {k: time_at(c, target) for k, c in curves.items()}
+            render(scene, integrator, spp, 999)        # warm-up: kernels depend on spp
+            img, s = common.timed(render, scene, integrator, spp, spp)
+            mse = max(common.rmse(img, ref) ** 2 - ref_mse, 1e-30)
+            rows.append([label, spp, s, np.sqrt(mse)])
+            print(f"[{name}] {label} spp {spp}: {s:.2f} s, RMSE {np.sqrt(mse):.4g}",
+                  flush=True)
+        points[label] = (s, mse)              # the largest spp: least launch overhead
+    # equal error: MSE ∝ 1/spp, so the time to reach MSE e² is s·mse/e²
+    target = max(mse for _, mse in points.values())
+    at = {k: s * mse / target for k, (s, mse) in points.items()}
     grid_label = methods[-1][0]
     ratios = [[k, at[k], at[k] / at[grid_label]] for k in at]
-    return rows, ratios, target
-
-
-def time_at(curve, target):
-    s = np.log([c[0] for c in curve])
-    e = np.log([c[1] for c in curve])
-    order = np.argsort(e)
-    return float(np.exp(np.interp(np.log(target), e[order], s[order])))
+    notes.append(f"Reference noise (MSE {ref_mse:.3g}) subtracted from every MSE.")
+    return rows, ratios, float(np.sqrt(target)), sweep, notes
 
 
 # -- main ---------------------------------------------------------------------------------
@@ -239,7 +251,7 @@ def main():
     ap.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run")
     ap.add_argument("--part", choices=("1", "2", "both"), default="both")
     ap.add_argument("--resolution", type=int, help="grid resolution of part 2 (default: "
-                    "the winner of part 1 on each scene)")
+                    "the fastest of 16, 32, 64 on each scene)")
     ap.add_argument("--fire", help="an XML scene for the fire (default: the built-in "
                     "sparse turbulent sphere; part 2 uses scenes/fireball.xml if present)")
     ap.add_argument("--out", help="folder for RESULTS.md (default: benchmarks/, quick: temp)")
@@ -287,17 +299,23 @@ def main():
             print(msg)
             text += [msg, ""]
         else:
+            text += ["RMSE against a reference of hypertexture_volpath with the grid "
+                     f"({cfg['ref_spp']} spp, two halves of independent seeds), each render "
+                     "warm (compiled); equal-error time from each method's largest spp "
+                     "with MSE ∝ 1/spp.", ""]
             for name in ("fur ball", "fire"):        # the scenes of issue 6 §6
                 make = scenes[name]
-                res = args.resolution or winners.get(name, 32)
                 scene = make(cfg["img"], 1, 2)
-                rows, ratios, target = part2(name, scene, res, cfg)
-                text += [f"**{name}**, {cfg['img']}², reference {cfg['ref_spp']} spp "
-                         f"(hypertexture_volpath with the grid)", "",
-                         common.markdown_table(["method", "spp", "seconds", "RMSE"], rows), "",
-                         f"Time to reach RMSE {target:.4g} (log-log interpolation):", "",
+                rows, ratios, target, sweep, notes = part2(name, scene, args.resolution, cfg)
+                text += [f"**{name}**, {cfg['img']}², max_depth {cfg['max_depth']}", ""]
+                if sweep:
+                    text += [f"Grid resolution (seconds at {cfg['ladder'][1]} spp; the "
+                             "fastest is used):", "",
+                             common.markdown_table(["grid", "seconds"], sweep), ""]
+                text += [common.markdown_table(["method", "spp", "seconds", "RMSE"], rows),
+                         "", f"Time to reach RMSE {target:.4g}:", "",
                          common.markdown_table(["method", "seconds", "× the grid's"], ratios),
-                         ""]
+                         "", *notes, ""]
         common.write_section(SECTION + "_render", "\n".join(text),
                              os.path.join(out_dir, "RESULTS.md"))
     print(f"wrote {os.path.join(out_dir, 'RESULTS.md')}")
