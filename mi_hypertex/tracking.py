@@ -27,6 +27,7 @@ import mitsuba as mi
 
 from .numerics import safe_div
 
+
 def free_flight(medium, ray, mint, maxt, u, active, grid=True):
     """Tentative collision of a field medium on [mint, maxt] along ``ray``:
     (t, σ̄ at t (Float, grey), collided, ∫σ̄ over [mint, min(t, maxt)] with the

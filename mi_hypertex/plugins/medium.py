@@ -137,6 +137,11 @@ class FieldMedium(mi.Medium):
         level, before an integrator's loops."""
         if not self.majorant_resolution:
             return None
+        fields = [self.field, *(m.field for m in getattr(self, "members", {}).values())]
+        # a deformation is bounded through its proved offset range (``_bounds``)
+        if any(getattr(f, "deformation", None) is not None
+               and not hasattr(f.deformation, "inverse_offset_range") for f in fields):
+            return None     # the bounds are proved for the undeformed field only
         if dr.flag(dr.JitFlag.SymbolicScope):
             # inside an integrator's loop: the grid its top level refreshed
             if self._majorant is None:
