@@ -75,6 +75,10 @@ def test_time_change_does_not_recompile():
     medium = sphere_medium(density=10.0, perturbation={"type": "noise", "frequency": 4.0},
                            deformation={"type": "particle_deformation", "stiffness": 20.0,
                                         "wind_strength": 3.0, "time": 0.25})
+    # flush work other tests left pending, so that it cannot fuse into (and rename) the
+    # kernels compared below
+    dr.eval()
+    dr.sync_thread()
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         dr.kernel_history()
