@@ -9,4 +9,5 @@ time; heavy dependencies load inside ``func``.  Errors are raised as
 
 #: Modules of this package that add sub-commands, in the order of ``--help``.
 COMMANDS: tuple[str, ...] = (
+    "fit",
 )

@@ -1,0 +1,22 @@
+"""Inverse tuning: fit α and the noise parameters (any continuous ``mi.traverse`` key) to
+target images, with Dr.Jit's Adam or with optimistix (Levenberg–Marquardt, Gauss–Newton,
+BFGS) through a JAX bridge whose derivatives come from Dr.Jit.
+
+    from mi_hypertex.fit import fit
+    result = fit(scene, "target.exr", "alpha,perturbation.frequency", optimizer="lm")
+
+JAX and optimistix load only when an optimistix optimiser is chosen (``pip install
+'mi-hypertex[fit]'``).  Modules: :mod:`.params` (names, bounds, targets), :mod:`.losses`,
+:mod:`.objective` (renders and derivatives), :mod:`.adam`, :mod:`.bridge`,
+:mod:`.result`, :mod:`.xml` (writing fitted values into a scene file).
+"""
+
+from .fit import OPTIMIZERS, fit
+from .losses import Loss, l1, l2, multiscale
+from .objective import ForwardModeError, Objective, choose_integrator, supports_forward
+from .params import FitError, read_target, resolve
+from .result import FitResult
+
+__all__ = ["fit", "OPTIMIZERS", "Loss", "l1", "l2", "multiscale", "ForwardModeError",
+           "Objective", "choose_integrator", "supports_forward", "FitError",
+           "read_target", "resolve", "FitResult"]

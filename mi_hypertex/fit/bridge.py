@@ -1,0 +1,198 @@
+"""optimistix on a Dr.Jit objective, through a JAX bridge.
+
+``dr.wrap`` does not map JAX to Dr.Jit, so the bridge is a ``jax.custom_jvp`` whose rule
+calls the renderer on the host through ``jax.pure_callback``:
+
+* least squares (Levenberg–Marquardt, Gauss–Newton): the rule returns r(u) and J(u)
+  (m × n, n forward-mode passes, see :meth:`Objective.residual_jacobian`); the tangent
+  J·t is computed in JAX, so ``jax.jvp``/``jax.linearize`` cost one Jacobian and
+  ``jax.grad``/``jax.vjp`` work by transposing J·t;
+* minimisation (BFGS): the rule returns L(u) and ∇L(u) from one reverse-mode pass
+  (:meth:`Objective.loss_grad`), the tangent ∇L·t in JAX; only reverse mode is needed.
+
+The seed is fixed (common random numbers), so the function optimistix sees is
+deterministic and its derivatives are exactly those of that function.  JAX (64-bit) and
+optimistix are imported only here, when such an optimiser is chosen.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .params import FitError
+
+__all__ = ["residual_function", "loss_function", "run_optimistix", "SOLVERS", "import_jax"]
+
+#: Optimiser names → (optimistix class name, least squares?).
+SOLVERS = {"lm": ("LevenbergMarquardt", True), "gauss-newton": ("GaussNewton", True),
+           "bfgs": ("BFGS", False)}
+
+
+def import_jax():
+    try:
+        import jax
+        import optimistix
+    except ImportError as e:
+        raise FitError("fit: optimisers lm, gauss-newton and bfgs need JAX and optimistix: "
+                       "pip install 'mi-hypertex[fit]' (or: pip install jax optimistix)"
+                       ) from e
+    jax.config.update("jax_enable_x64", True)
+    return jax, optimistix
+
+
+class _Host:
+    """Host-side evaluations in u with a one-entry cache each, and the first error
+    raised inside a callback (re-raised after the solver returns)."""
+
+    def __init__(self, objective, bounds, seed, recorder, scale=1.0):
+        self.obj, self.bounds, self.seed, self.rec = objective, bounds, int(seed), recorder
+        self.scale = float(scale)          # r and L as optimistix sees them, ×scale
+        self.error = None
+        self._cache = {}
+
+    def theta(self, u):
+        return np.array([float(b.to_theta(x)) for b, x in zip(self.bounds, u)])
+
+    def chain(self, u):
+        return np.array([float(b.dtheta_du(x)) for b, x in zip(self.bounds, u)])
+
+    def _cached(self, kind, u, fn, shapes):
+        u = np.asarray(u, np.float64).reshape(-1)
+        key = (kind, u.tobytes())
+        if key in self._cache:
+            return self._cache[key]
+        if self.error is not None:
+            return tuple(np.full(s, np.nan) for s in shapes)
+        try:
+            out = fn(u)
+        except Exception as e:  # surfaced after the solve
+            self.error = e
+            return tuple(np.full(s, np.nan) for s in shapes)
+        self._cache = {k: v for k, v in self._cache.items() if k[0] != kind}
+        self._cache[key] = out
+        return out
+
+    # -- least squares ---------------------------------------------------------------
+    def r(self, u, m):
+        def go(u):
+            theta = self.theta(u)
+            r = self.obj.residual(theta, self.seed)
+            self.rec.record(float(r @ r), theta)
+            return (r * self.scale,)
+        return self._cached("r", u, go, [(m,)])[0]
+
+    def rj(self, u, m, n):
+        def go(u):
+            theta = self.theta(u)
+            r, J = self.obj.residual_jacobian(theta, self.seed)
+            self.rec.step()
+            self.rec.record(float(r @ r), theta)
+            return r * self.scale, J * (self.scale * self.chain(u))[None, :]
+        return self._cached("rj", u, go, [(m,), (m, n)])
+
+    # -- minimisation ----------------------------------------------------------------
+    def f(self, u):
+        def go(u):
+            theta = self.theta(u)
+            value = self.obj.value(theta, self.seed)
+            self.rec.record(value, theta)
+            return (np.asarray(value * self.scale),)
+        return self._cached("f", u, go, [()])[0]
+
+    def fg(self, u, n):
+        def go(u):
+            theta = self.theta(u)
+            value, g = self.obj.loss_grad(theta, self.seed)
+            self.rec.step()
+            self.rec.record(value, theta)
+            return np.asarray(value * self.scale), g * self.scale * self.chain(u)
+        return self._cached("fg", u, go, [(), (n,)])
+
+
+def residual_function(host: _Host, m: int, n: int):
+    """u ↦ r(u) as a JAX function with a custom JVP (r, J·t)."""
+    jax, _ = import_jax()
+    import jax.numpy as jnp
+    f64 = jnp.float64
+
+    @jax.custom_jvp
+    def r(u):
+        return jax.pure_callback(lambda u: np.asarray(host.r(u, m), np.float64),
+                                 jax.ShapeDtypeStruct((m,), f64), u,
+                                 vmap_method="sequential")
+
+    @r.defjvp
+    def r_jvp(primals, tangents):
+        (u,), (t,) = primals, tangents
+        value, J = jax.pure_callback(
+            lambda u: tuple(np.asarray(a, np.float64) for a in host.rj(u, m, n)),
+            (jax.ShapeDtypeStruct((m,), f64), jax.ShapeDtypeStruct((m, n), f64)), u,
+            vmap_method="sequential")
+        return value, J @ t
+
+    return r
+
+
+def loss_function(host: _Host, n: int):
+    """u ↦ L(u) as a JAX function with a custom JVP (L, ∇L·t)."""
+    jax, _ = import_jax()
+    import jax.numpy as jnp
+    f64 = jnp.float64
+
+    @jax.custom_jvp
+    def f(u):
+        return jax.pure_callback(lambda u: np.asarray(host.f(u), np.float64),
+                                 jax.ShapeDtypeStruct((), f64), u,
+                                 vmap_method="sequential")
+
+    @f.defjvp
+    def f_jvp(primals, tangents):
+        (u,), (t,) = primals, tangents
+        value, g = jax.pure_callback(
+            lambda u: tuple(np.asarray(a, np.float64) for a in host.fg(u, n)),
+            (jax.ShapeDtypeStruct((), f64), jax.ShapeDtypeStruct((n,), f64)), u,
+            vmap_method="sequential")
+        return value, jnp.dot(g, t)
+
+    return f
+
+
+def run_optimistix(name: str, objective, u0, bounds, recorder, iterations: int,
+                   seed: int = 1, rtol: float = 1e-4, atol: float = 1e-6):
+    """Run optimistix's ``name`` (lm | gauss-newton | bfgs) for at most ``iterations``
+    steps on the fixed-seed objective; returns (u, message).
+
+    The residual (or loss) is divided by its value at the start, a constant that leaves
+    the minimiser alone: image losses are small numbers (1e-3 …), against which LM's
+    initial damping and BFGS's identity Hessian would make the first steps tiny.
+    ``rtol``/``atol`` are optimistix's Cauchy tolerances on u and on that scaled loss."""
+    if name not in SOLVERS:
+        raise FitError(f"fit: unknown optimistix optimiser '{name}' "
+                       f"(one of {', '.join(SOLVERS)})")
+    jax, optx = import_jax()
+    import jax.numpy as jnp
+    cls, least_squares = SOLVERS[name]
+    host = _Host(objective, bounds, seed, recorder)
+    n = len(u0)
+    y0 = jnp.asarray(np.asarray(u0, np.float64))
+    solver = getattr(optx, cls)(rtol=rtol, atol=atol)
+    if least_squares:
+        r0 = objective.residual(host.theta(np.asarray(u0)), seed)
+        m = int(r0.shape[0])
+        host.scale = 1.0 / max(float(np.linalg.norm(r0)), 1e-30)
+        fn = residual_function(host, m, n)
+        sol = optx.least_squares(lambda y, args: fn(y), solver, y0, max_steps=iterations,
+                                 throw=False)
+    else:
+        host.scale = 1.0 / max(objective.value(host.theta(np.asarray(u0)), seed), 1e-30)
+        fn = loss_function(host, n)
+        sol = optx.minimise(lambda y, args: fn(y), solver, y0, max_steps=iterations,
+                            throw=False)
+    if host.error is not None:
+        raise host.error
+    steps = int(sol.stats.get("num_steps", -1))
+    result = sol.result
+    ok = result == optx.RESULTS.successful
+    message = (f"optimistix {cls}: " + (f"converged after {steps} steps" if ok else
+               f"stopped after {steps} steps (not converged: step limit or no progress)"))
+    return np.asarray(sol.value, np.float64), message

@@ -1,0 +1,286 @@
+"""The objective of a fit: θ ↦ rendered images ↦ loss, with derivatives from Dr.Jit.
+
+:class:`Objective` owns the scene's parameters, the targets (one per sensor), the
+integrator, the spp and the loss, and offers, all on host arrays in θ (the scene's own
+values; the reparameterisation u ↦ θ lives in the optimisers):
+
+* :meth:`loss_grad` — L and dL/dθ by one primal render and one ``render_backward`` per
+  target (reverse mode, any differentiable integrator);
+* :meth:`residual_jacobian` — r and J = ∂r/∂θ (m × n) by n ``render_forward`` passes per
+  target, one per unknown (forward mode; ``prbvolpath`` has none, see
+  :class:`ForwardModeError`).
+
+Both use Mitsuba's standard integrator API (``render``, ``render_forward``,
+``render_backward``) with an explicit seed, so with the same seed for the primal and the
+derivative passes (common random numbers) the loss is a deterministic function and the
+derivatives are those of that function — what quasi-Newton and least-squares solvers need.
+With different seeds (Adam) the gradient is decorrelated from the primal, as ``mi.render``
+does.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .losses import Loss
+from .params import FitError, Unknown
+
+__all__ = ["Objective", "ForwardModeError", "choose_integrator", "supports_forward",
+           "FORWARD_INTEGRATOR"]
+
+#: Our volumetric path tracer with forward mode (preferred for media when registered).
+FORWARD_INTEGRATOR = "hypertexture_volpath"
+
+
+class ForwardModeError(FitError):
+    """The integrator cannot give Jacobian columns (no forward-mode derivatives)."""
+
+
+# -- integrators -------------------------------------------------------------------------
+def _registered(name: str) -> bool:
+    try:
+        mi.load_dict({"type": name})
+        return True
+    except Exception:
+        return False
+
+
+def _is_ad(integrator) -> bool:
+    return isinstance(integrator, mi.CppADIntegrator)
+
+
+def supports_forward(integrator) -> bool:
+    """Whether ``integrator`` has a forward mode of its own: Mitsuba's Python AD
+    integrators except ``prbvolpath`` (whose ``sample`` raises in forward mode).  C++
+    integrators (``path``, ``volpath``) only offer naive AD through the whole render,
+    which takes minutes even for tiny images: not counted."""
+    if not _is_ad(integrator):
+        return False
+    return "PRBVolpath" not in type(integrator).__name__
+
+
+def _has_media(scene) -> bool:
+    return any(s.interior_medium() is not None or s.exterior_medium() is not None
+               for s in scene.shapes())
+
+
+def choose_integrator(scene, integrator=None, max_depth: int = 6):
+    """The integrator a fit renders with.
+
+    * ``integrator`` given: an ``mi.Integrator``, a plugin name or a dict for
+      ``mi.load_dict``;
+    * else the scene's own when it is differentiable (prb, prb_projective, prbvolpath,
+      direct_projective, hypertexture_volpath, …);
+    * else, for a scene with media, ``hypertexture_volpath`` when it is registered (it
+      has forward mode), otherwise ``prbvolpath`` (reverse mode only); for surfaces only,
+      ``prb``.  ``max_depth`` is used for these defaults.
+    """
+    if integrator is not None:
+        if isinstance(integrator, mi.Integrator):
+            return integrator
+        spec = {"type": integrator} if isinstance(integrator, str) else dict(integrator)
+        if spec.get("type") not in ("prb_projective", "direct_projective"):
+            spec.setdefault("max_depth", max_depth)
+        try:
+            return mi.load_dict(spec)
+        except Exception as e:
+            raise FitError(f"fit: cannot create integrator {spec}: {e}") from e
+    own = scene.integrator()
+    if _is_ad(own):
+        return own
+    if _has_media(scene):
+        name = FORWARD_INTEGRATOR if _registered(FORWARD_INTEGRATOR) else "prbvolpath"
+    else:
+        name = "prb"
+    return mi.load_dict({"type": name, "max_depth": max_depth})
+
+
+def integrator_name(integrator) -> str:
+    name = type(integrator).__name__
+    try:
+        name = integrator.class_().name() if hasattr(integrator, "class_") else name
+    except Exception:
+        pass
+    return name
+
+
+# -- the objective -------------------------------------------------------------------------
+class Objective:
+    """L(θ) = (1/T)·Σ_t loss(render(scene, sensor_t, θ), target_t)."""
+
+    def __init__(self, scene, unknowns: list[Unknown], targets, integrator, spp: int,
+                 loss: Loss):
+        self.scene = scene
+        self.params = mi.traverse(scene)
+        self.unknowns = unknowns                 # the n scalar unknowns
+        self.targets = targets                   # [(sensor, H×W×3 float array)]
+        self.integrator = integrator
+        self.spp = int(spp)
+        self.loss = loss
+        self.evaluations = 0                     # primal renders done (per target set)
+        self._theta = None
+        self._keys = list(dict.fromkeys(u.key for u in unknowns))
+        self._base = {k: _host(self.params[k]) for k in self._keys}
+
+    @property
+    def n(self) -> int:
+        return len(self.unknowns)
+
+    @property
+    def start(self) -> np.ndarray:
+        return np.array([u.start for u in self.unknowns], np.float64)
+
+    # -- writing θ into the scene ----------------------------------------------------
+    def set(self, theta, grad: bool = False) -> list:
+        """Write θ into the scene (``params.update()``, which re-extracts a surface on a
+        new value); with ``grad`` the width-1 θ variables (returned) have gradients
+        enabled and every written value is linked to them."""
+        theta = np.asarray(theta, np.float64).reshape(-1)
+        if not np.all(np.isfinite(theta)):
+            raise FitError(f"fit: the optimiser produced non-finite values {theta}")
+        variables = []
+        for u, t in zip(self.unknowns, theta):
+            v = dr.opaque(mi.Float, float(t))
+            if grad:
+                dr.enable_grad(v)
+            variables.append(v)
+        for key in self._keys:
+            base = self._base[key]
+            comps = [mi.Float(float(c)) for c in base]
+            for u, v in zip(self.unknowns, variables):
+                if u.key != key:
+                    continue
+                for i in (range(len(comps)) if u.index is None else [u.index]):
+                    comps[i] = v
+                    base[i] = float(v[0])
+            old = self.params[key]
+            self.params[key] = comps[0] if len(comps) == 1 and isinstance(old, mi.Float) \
+                else type(old)(*comps)
+        try:
+            self.params.update()
+        except ValueError as e:
+            raise FitError(f"fit: the scene rejected θ = {theta.tolist()}: {e}") from e
+        self._theta = theta
+        return variables
+
+    # -- primal ----------------------------------------------------------------------
+    def render(self, seed: int, sensor, full: bool = False):
+        """The image (H×W×3; ``full``: every channel the film writes)."""
+        img = np.asarray(self.integrator.render(self.scene, sensor, seed=int(seed),
+                                                spp=self.spp), np.float64)
+        return img if full else img[..., :3]
+
+    def images(self, theta, seed: int) -> list[np.ndarray]:
+        self.set(theta)
+        with dr.suspend_grad():
+            out = [self.render(seed, s) for s, _ in self.targets]
+        self.evaluations += 1
+        return out
+
+    def value(self, theta, seed: int) -> float:
+        imgs = self.images(theta, seed)
+        return sum(self.loss.value(i, t) for i, (_, t) in zip(imgs, self.targets)) / \
+            len(self.targets)
+
+    # -- reverse mode ------------------------------------------------------------------
+    def loss_grad(self, theta, seed: int, seed_grad: int | None = None):
+        """(L, dL/dθ) with the primal rendered at ``seed`` and the backward pass at
+        ``seed_grad`` (default: the same seed — the exact derivative of the deterministic
+        L(θ; seed))."""
+        seed_grad = seed if seed_grad is None else seed_grad
+        variables = self.set(theta, grad=True)
+        total, T = 0.0, len(self.targets)
+        for sensor, target in self.targets:
+            with dr.suspend_grad():
+                img = self.render(seed, sensor, full=True)
+            value, dimg = self.loss.value_and_grad(img[..., :3], target)
+            total += value / T
+            grad_in = _tensor(dimg / T, img.shape[2])
+            self.integrator.render_backward(self.scene, self.params, grad_in, sensor,
+                                            seed=int(seed_grad), spp=self.spp)
+        self.evaluations += 1
+        g = np.array([float(dr.grad(v)[0]) for v in variables])
+        self._release(variables)
+        return total, _finite_grad(g)
+
+    # -- forward mode ------------------------------------------------------------------
+    def residual(self, theta, seed: int) -> np.ndarray:
+        self._need_squares()
+        imgs = self.images(theta, seed)
+        return np.concatenate([self.loss.residual(i - t) for i, (_, t) in
+                               zip(imgs, self.targets)]) / np.sqrt(len(self.targets))
+
+    def residual_jacobian(self, theta, seed: int):
+        """(r, J): r (m,) with L = Σ r², J = ∂r/∂θ (m × n), column j by one
+        ``render_forward`` per target with tangent e_j."""
+        self._need_squares()
+        if not supports_forward(self.integrator):
+            raise forward_mode_error(self.integrator)
+        T = len(self.targets)
+        r = self.residual(theta, seed)
+        cols = []
+        for j in range(self.n):
+            variables = self.set(theta, grad=True)
+            dr.set_grad(variables[j], 1.0)
+            # push the tangent through whatever links θ to the scene (e.g. the surface's
+            # vertex positions) now: the integrator's isolated AD scope cannot reach it
+            dr.enqueue(dr.ADMode.Forward, variables[j])
+            dr.traverse(dr.ADMode.Forward, dr.ADFlag.ClearEdges)
+            col = []
+            for sensor, _ in self.targets:
+                try:
+                    d = self.integrator.render_forward(self.scene, self.params, sensor,
+                                                       seed=int(seed), spp=self.spp)
+                except RuntimeError as e:
+                    if "forward" in str(e).lower():
+                        raise forward_mode_error(self.integrator) from e
+                    raise
+                col.append(self.loss.residual(np.asarray(d, np.float64)[..., :3]))
+            cols.append(np.concatenate(col) / np.sqrt(T))
+            self._release(variables)
+        self.set(theta)
+        J = np.stack(cols, axis=1)
+        return r, np.where(np.isfinite(J), J, 0.0)
+
+    # -- helpers ---------------------------------------------------------------------
+    def _release(self, variables):
+        for v in variables:
+            dr.disable_grad(v)
+        self.set(self._theta)          # drop the graph: written values without grads
+
+    def _need_squares(self):
+        if not self.loss.least_squares:
+            raise FitError(f"fit: loss '{self.loss.name}' is not a sum of squares; "
+                           "least-squares optimisers (lm, gauss-newton) need 'l2' or "
+                           "'multiscale' (use adam or bfgs for 'l1')")
+
+
+def _host(value) -> list[float]:
+    return [float(x) for x in np.asarray(dr.detach(value).numpy(), np.float64).ravel()]
+
+
+def _tensor(img3: np.ndarray, channels: int):
+    """An H×W×channels mi.TensorXf holding ``img3`` in its first 3 channels."""
+    h, w, _ = img3.shape
+    full = np.zeros((h, w, channels), np.float32)
+    full[..., :3] = img3
+    return mi.TensorXf(full)
+
+
+def _finite_grad(g: np.ndarray) -> np.ndarray:
+    if not np.all(np.isfinite(g)):
+        raise FitError(f"fit: the renderer returned a non-finite gradient {g.tolist()}")
+    return g
+
+
+def forward_mode_error(integrator) -> ForwardModeError:
+    name = integrator_name(integrator)
+    return ForwardModeError(
+        f"fit: integrator '{name}' has no forward-mode derivatives, which Levenberg–"
+        "Marquardt and Gauss–Newton need for their Jacobian columns (prbvolpath raises in "
+        "forward mode; C++ integrators only have naive AD, minutes per tiny image). Use "
+        f"optimizer 'bfgs' (reverse mode only) or 'adam', or an integrator with "
+        f"render_forward: '{FORWARD_INTEGRATOR}' for media (when installed), 'prb' / "
+        "'prb_projective' for surfaces.")
