@@ -158,7 +158,7 @@ def loss_function(host: _Host, n: int):
 
 
 def run_optimistix(name: str, objective, u0, bounds, recorder, iterations: int,
-                   seed: int = 1, rtol: float = 1e-4, atol: float = 1e-6):
+                   seed: int = 1, rtol: float = 1e-3, atol: float = 1e-6):
     """Run optimistix's ``name`` (lm | gauss-newton | bfgs) for at most ``iterations``
     steps on the fixed-seed objective; returns (u, message).
 

@@ -21,7 +21,7 @@ _ALIASES = {"levenberg-marquardt": "lm", "gn": "gauss-newton", "gauss_newton": "
 
 def fit(scene, targets, params, *, loss="l2", optimizer: str = "adam",
         iterations: int = 100, spp: int = 4, integrator=None, max_depth: int = 6,
-        lr: float = 0.05, seed: int = 1, coarse_to_fine: int = 1, rtol: float = 1e-4,
+        lr: float = 0.05, seed: int = 1, coarse_to_fine: int = 1, rtol: float = 1e-3,
         atol: float = 1e-6, time_budget: float | None = None, progress: bool = False,
         callback=None) -> FitResult:
     """Fit ``params`` of ``scene`` so that its renders match ``targets``.

@@ -225,8 +225,9 @@ class Objective:
             variables = self.set(theta, grad=True)
             dr.set_grad(variables[j], 1.0)
             # push the tangent through whatever links θ to the scene (e.g. the surface's
-            # vertex positions) now: the integrator's isolated AD scope cannot reach it
-            dr.enqueue(dr.ADMode.Forward, variables[j])
+            # vertex positions) now, from every θ so that no edge from outside is left:
+            # the integrator's isolated AD scope cannot cross one
+            dr.enqueue(dr.ADMode.Forward, *variables)
             dr.traverse(dr.ADMode.Forward, dr.ADFlag.ClearEdges)
             col = []
             for sensor, _ in self.targets:
