@@ -19,7 +19,8 @@ texture's amplitude, which reaches the image directly, matches them to float pre
 
 from __future__ import annotations
 
-import drjit as dr
+import os
+
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -28,6 +29,7 @@ pytest.importorskip("jax")
 pytest.importorskip("optimistix")
 pytest.importorskip("skimage")
 
+from mi_hypertex import load_file  # noqa: E402
 from mi_hypertex.fit import Objective, fit, l2, multiscale, resolve  # noqa: E402
 from mi_hypertex.fit.bridge import _Host, loss_function, residual_function  # noqa: E402
 from mi_hypertex.fit.result import Recorder  # noqa: E402
@@ -35,26 +37,15 @@ from mi_hypertex.fit.result import Recorder  # noqa: E402
 RES = 16
 
 
+SCENE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                     "scenes", "fit_closeup.xml")
+
+
 def surface_scene(alpha=0.5, amplitude=1.0, res=RES, spp=4):
-    """A close-up of a hypertexture_surface with a solid-noise albedo, rendered by prb."""
-    cam = mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0]) @ \
-        mi.ScalarTransform4f().scale([0.45, 0.45, 1])
-    return mi.load_dict({
-        "type": "scene", "integrator": {"type": "prb", "max_depth": 2},
-        "emitter": {"type": "constant"},
-        "sensor": {"type": "orthographic", "to_world": cam,
-                   "film": {"type": "hdrfilm", "width": res, "height": res,
-                            "rfilter": {"type": "box"}, "pixel_format": "rgb"},
-                   "sampler": {"type": "independent", "sample_count": spp}},
-        "s": {"type": "hypertexture_surface", "resolution": 32,
-              "field": {"type": "hypertexture", "boundary": {"type": "sphere"},
-                        "skeleton": "point 0 0 0", "alpha": alpha, "phi_at": "boundary",
-                        "perturbation": {"type": "noise", "basis": "perlin",
-                                         "fractal": "fbm", "octaves": 2,
-                                         "frequency": 1.5, "seed": 3}},
-              "bsdf": {"type": "diffuse",
-                       "reflectance": {"type": "noise", "frequency": 3.0, "remap": True,
-                                       "amplitude": amplitude, "seed": 9}}}})
+    """scenes/fit_closeup.xml: a close-up of a hypertexture_surface with a solid-noise
+    albedo, rendered by prb."""
+    return load_file(SCENE, {"alpha": alpha, "albedo_amplitude": amplitude, "resx": res,
+                             "resy": res, "spp": spp})
 
 
 @pytest.fixture(scope="module")
@@ -111,7 +102,7 @@ def test_lm_recovers_alpha_on_a_surface_with_prb(surface_target):
     scene = surface_scene(0.25)                                  # 50 % off
     result = fit(scene, surface_target, "field.alpha", optimizer="lm", iterations=10,
                  spp=4)
-    alpha = result.values["s.field.alpha"]
+    alpha = result.values["ball.field.alpha"]
     assert abs(alpha - 0.5) < 0.02 * 0.5, result.values
     assert result.integrator.lower().startswith("prb")
     assert result.iterations <= 10 and result.curve[-1]["loss"] < result.curve[0]["loss"]
@@ -121,8 +112,10 @@ def test_bfgs_recovers_alpha_of_a_medium_with_prbvolpath():
     from test_fit import medium_scene
     truth = 0.6
     target = np.array(mi.render(medium_scene(truth, spp=1024), seed=99))[..., :3]
+    # 16 spp: the fixed-seed loss of a 4-spp delta-tracking render is too rough for the
+    # line search (prbvolpath differentiates the expected loss, not the seed's decisions)
     result = fit(medium_scene(0.5 * truth), target, "alpha", optimizer="bfgs",
-                 iterations=15, spp=4)
+                 iterations=15, spp=16)
     alpha = result.values["container.interior_medium.alpha"]
     assert abs(alpha - truth) < 0.02 * truth, result.values
     assert "PRBVolpath" in result.integrator
@@ -134,4 +127,4 @@ def test_coarse_to_fine_stages_run(surface_target):
     assert [s["loss"] for s in result.stages] == ["multiscale-l2(levels 2..2)",
                                                   "multiscale-l2"]
     assert result.iterations == 2
-    assert abs(result.values["s.field.alpha"] - 0.5) < abs(0.4 - 0.5)
+    assert abs(result.values["ball.field.alpha"] - 0.5) < abs(0.4 - 0.5)

@@ -48,6 +48,8 @@ class _Host:
         self.obj, self.bounds, self.seed, self.rec = objective, bounds, int(seed), recorder
         self.scale = float(scale)          # r and L as optimistix sees them, ×scale
         self.error = None
+        self.best = None                   # (loss, u) of the best evaluation so far
+        self._values = {}                  # u bytes -> loss
         self._cache = {}
 
     def theta(self, u):
@@ -72,12 +74,22 @@ class _Host:
         self._cache[key] = out
         return out
 
+    def note(self, u, loss):
+        u = np.asarray(u, np.float64).reshape(-1)
+        self._values[u.tobytes()] = float(loss)
+        if self.best is None or loss < self.best[0]:
+            self.best = (float(loss), u.copy())
+
+    def value_at(self, u) -> float:
+        return self._values.get(np.asarray(u, np.float64).reshape(-1).tobytes(), np.inf)
+
     # -- least squares ---------------------------------------------------------------
     def r(self, u, m):
         def go(u):
             theta = self.theta(u)
             r = self.obj.residual(theta, self.seed)
             self.rec.record(float(r @ r), theta)
+            self.note(u, float(r @ r))
             return (r * self.scale,)
         return self._cached("r", u, go, [(m,)])[0]
 
@@ -87,6 +99,7 @@ class _Host:
             r, J = self.obj.residual_jacobian(theta, self.seed)
             self.rec.step()
             self.rec.record(float(r @ r), theta)
+            self.note(u, float(r @ r))
             return r * self.scale, J * (self.scale * self.chain(u))[None, :]
         return self._cached("rj", u, go, [(m,), (m, n)])
 
@@ -96,6 +109,7 @@ class _Host:
             theta = self.theta(u)
             value = self.obj.value(theta, self.seed)
             self.rec.record(value, theta)
+            self.note(u, value)
             return (np.asarray(value * self.scale),)
         return self._cached("f", u, go, [()])[0]
 
@@ -105,6 +119,7 @@ class _Host:
             value, g = self.obj.loss_grad(theta, self.seed)
             self.rec.step()
             self.rec.record(value, theta)
+            self.note(u, value)
             return np.asarray(value * self.scale), g * self.scale * self.chain(u)
         return self._cached("fg", u, go, [(), (n,)])
 
@@ -158,13 +173,15 @@ def loss_function(host: _Host, n: int):
 
 
 def run_optimistix(name: str, objective, u0, bounds, recorder, iterations: int,
-                   seed: int = 1, rtol: float = 1e-3, atol: float = 1e-6):
+                   seed: int = 1, rtol: float = 1e-3, atol: float = 1e-6,
+                   first_step: float = 0.3):
     """Run optimistix's ``name`` (lm | gauss-newton | bfgs) for at most ``iterations``
     steps on the fixed-seed objective; returns (u, message).
 
-    The residual (or loss) is divided by its value at the start, a constant that leaves
-    the minimiser alone: image losses are small numbers (1e-3 …), against which LM's
-    initial damping and BFGS's identity Hessian would make the first steps tiny.
+    The residual (or loss) is multiplied by a constant, which leaves the minimiser
+    alone: for least squares 1/|r(u0)| (image losses are small numbers, 1e-3 …, against
+    which LM's initial damping would make the first steps tiny); for BFGS the constant
+    that makes its first step, −∇L(u0), ``first_step`` long in u.
     ``rtol``/``atol`` are optimistix's Cauchy tolerances on u and on that scaled loss."""
     if name not in SOLVERS:
         raise FitError(f"fit: unknown optimistix optimiser '{name}' "
@@ -184,15 +201,34 @@ def run_optimistix(name: str, objective, u0, bounds, recorder, iterations: int,
         sol = optx.least_squares(lambda y, args: fn(y), solver, y0, max_steps=iterations,
                                  throw=False)
     else:
-        host.scale = 1.0 / max(objective.value(host.theta(np.asarray(u0)), seed), 1e-30)
+        # BFGS starts with the identity Hessian, i.e. a first step of -∇L: scale L so
+        # that this step is ``first_step`` long in u (a 30 % change of a log-
+        # parameterised one), instead of a jump to extreme values that render slowly
+        theta0 = host.theta(np.asarray(u0))
+        value0, g0 = objective.loss_grad(theta0, seed)
+        recorder.record(value0, theta0)
+        host.note(u0, value0)
+        gu = np.linalg.norm(g0 * host.chain(np.asarray(u0)))
+        host.scale = first_step / max(gu, 1e-30)
+        u0 = np.asarray(u0, np.float64).reshape(-1)      # the first fg call reuses it
+        host._cache[("fg", u0.tobytes())] = (np.asarray(value0 * host.scale),
+                                             g0 * host.scale * host.chain(u0))
+        recorder.step()
         fn = loss_function(host, n)
         sol = optx.minimise(lambda y, args: fn(y), solver, y0, max_steps=iterations,
                             throw=False)
     if host.error is not None:
         raise host.error
+    # the loss is deterministic: return the best point evaluated (a line search may end
+    # on a rejected trial's predecessor when the renderer's derivative is only that of
+    # the expected loss, e.g. prbvolpath's delta-tracking decisions)
+    if host.best is not None and host.best[0] < host.value_at(np.asarray(sol.value)):
+        return host.best[1], _message(optx, cls, sol) + "; returned the best evaluated point"
+    return np.asarray(sol.value, np.float64), _message(optx, cls, sol)
+
+
+def _message(optx, cls, sol) -> str:
     steps = int(sol.stats.get("num_steps", -1))
-    result = sol.result
-    ok = result == optx.RESULTS.successful
-    message = (f"optimistix {cls}: " + (f"converged after {steps} steps" if ok else
-               f"stopped after {steps} steps (not converged: step limit or no progress)"))
-    return np.asarray(sol.value, np.float64), message
+    ok = sol.result == optx.RESULTS.successful
+    return (f"optimistix {cls}: " + (f"converged after {steps} steps" if ok else
+            f"stopped after {steps} steps (not converged: step limit or no progress)"))
