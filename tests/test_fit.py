@@ -305,7 +305,7 @@ def test_write_fitted_xml(tmp_path):
     assert tuple(load_file(out).sensors()[0].film().size()) == (12, 12)
 
 
-def test_cli_fit_adam(tmp_path):
+def test_cli_fit_adam(tmp_path, capsys):
     from mi_hypertex.cli import main, write_exr
     src = tmp_path / "s.xml"
     src.write_text(SCENE_XML)
@@ -322,6 +322,12 @@ def test_cli_fit_adam(tmp_path):
     assert {"iteration", "seconds", "loss", "params"} <= set(data["curve"][0])
     assert os.path.exists(tmp_path / "fit.png")
     assert (tmp_path / "f.xml").exists()
-    # a bad parameter is a one-line error, status 2
+    # a bad parameter, or LM with prbvolpath, is a one-line error, status 2
+    capsys.readouterr()
     assert main(["fit", str(src), "--target", str(tmp_path / "t.exr"), "--params",
                  "alfa", "-q"]) == 2
+    assert "unknown parameter 'alfa'" in capsys.readouterr().err
+    assert main(["fit", str(src), "--target", str(tmp_path / "t.exr"), "--params",
+                 "alpha", "--optimizer", "lm", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "no forward-mode derivatives" in err and "bfgs" in err
