@@ -44,7 +44,7 @@ from mi_hypertex.fit.objective import FORWARD_INTEGRATOR, _registered  # noqa: E
 SECTION = "bench_fit"
 SCENES = os.path.join(common.ROOT, "scenes")
 
-FULL = dict(res=32, spp=4, target_spp=256, adam=50, lm=12, bfgs=20, media_res=24,
+FULL = dict(res=32, spp=4, target_spp=256, adam=100, lm=12, bfgs=20, media_res=24,
             media_adam=40, media_bfgs=15, basin=(0.1, 0.3, 0.6), basin_its=8)
 QUICK = dict(res=16, spp=2, target_spp=32, adam=6, lm=3, bfgs=3, media_res=12,
              media_adam=4, media_bfgs=3, basin=(0.1, 0.5), basin_its=3)
@@ -118,6 +118,12 @@ def run_problem(problem, cfg):
     target = target_of(problem, cfg)
     rows, curves = [], {}
     for opt in problem["optimizers"]:
+        # warm-up: one iteration compiles this optimiser's kernels (primal, forward or
+        # reverse mode), so that the timed run compares optimisers, not compilers
+        t0 = time.perf_counter()
+        fit(load(problem, problem["start"], cfg["spp"]), target, list(problem["names"]),
+            optimizer=opt, iterations=1, spp=cfg["spp"], integrator=problem["integrator"])
+        warm = time.perf_counter() - t0
         scene = load(problem, problem["start"], cfg["spp"])
         its = {"adam": cfg["adam"] if problem["name"] == "closeup" else cfg["media_adam"],
                "bfgs": cfg["bfgs"] if problem["name"] == "closeup" else cfg["media_bfgs"]
@@ -130,7 +136,7 @@ def run_problem(problem, cfg):
         final = param_error([result.values[n] for n in result.names], problem["truth"])
         t1, i1 = time_to(err, sec, it)
         curves[opt] = (it, sec, loss, err)
-        rows.append(dict(optimizer=opt, integrator=result.integrator,
+        rows.append(dict(optimizer=opt, integrator=result.integrator, warm=warm,
                          iterations=result.iterations, evaluations=result.evaluations,
                          seconds=wall, final_error=final, loss=result.loss,
                          t_1pct=t1, it_1pct=i1,
@@ -209,8 +215,10 @@ def markdown(cfg, results, basin_rows, info, total):
              "BFGS by reverse mode). *error*: max relative parameter error of the "
              "result; *to 1 %*: the wall time and iteration after which every iterate "
              "stays below 1 %; *iterations* count derivative evaluations; *renders* "
-             "count primal evaluations. Seconds include tracing/compilation of the "
-             "first renders and the surface's re-extraction at every new value.", ""]
+             "count primal evaluations. Each optimiser first runs a 1-iteration warm-up "
+             "fit (its time: *warm-up*, mostly tracing and compiling its kernels); "
+             "*seconds* is the timed run after it, including the surface's "
+             "re-extraction at every new value.", ""]
     for name, (rows, _) in results.items():
         lines += [f"### {name}", ""]
         truth = [p for p in problems(cfg) if p["name"] == name][0]
@@ -219,10 +227,10 @@ def markdown(cfg, results, basin_rows, info, total):
                      f"{', '.join(f'{t:g}' for t in truth['start'])}.")
         lines.append("")
         lines.append(common.markdown_table(
-            ["optimizer", "integrator", "iterations", "renders", "seconds", "error",
-             "to 1 % (s)", "to 1 % (it)", "final loss", "fitted"],
+            ["optimizer", "integrator", "iterations", "renders", "seconds", "warm-up (s)",
+             "error", "to 1 % (s)", "to 1 % (it)", "final loss", "fitted"],
             [[r["optimizer"], r["integrator"], r["iterations"], r["evaluations"],
-              r["seconds"], r["final_error"], r["t_1pct"], r["it_1pct"], r["loss"],
+              r["seconds"], r["warm"], r["final_error"], r["t_1pct"], r["it_1pct"], r["loss"],
               ", ".join(f"{v:.4g}" for v in r["values"])] for r in rows]))
         lines.append("")
         by = {r["optimizer"]: r for r in rows}

@@ -194,7 +194,10 @@ def run_optimistix(name: str, objective, u0, bounds, recorder, iterations: int,
     y0 = jnp.asarray(np.asarray(u0, np.float64))
     solver = getattr(optx, cls)(rtol=rtol, atol=atol)
     if least_squares:
-        r0 = objective.residual(host.theta(np.asarray(u0)), seed)
+        theta0 = host.theta(np.asarray(u0))
+        r0 = objective.residual(theta0, seed)
+        recorder.record(float(r0 @ r0), theta0)
+        host.note(u0, float(r0 @ r0))
         m = int(r0.shape[0])
         host.scale = 1.0 / max(float(np.linalg.norm(r0)), 1e-30)
         fn = residual_function(host, m, n)
