@@ -45,9 +45,11 @@ SECTION = "bench_fit"
 SCENES = os.path.join(common.ROOT, "scenes")
 
 FULL = dict(res=32, spp=4, target_spp=256, adam=100, lm=12, bfgs=20, media_res=24,
-            media_adam=40, media_bfgs=15, basin=(0.1, 0.3, 0.6), basin_its=8)
+            media_adam=40, media_bfgs=12, media_bfgs_spp=16, teapot_res=(24, 16),
+            teapot_adam=25, basin=(0.1, 0.3, 0.6), basin_its=8)
 QUICK = dict(res=16, spp=2, target_spp=32, adam=6, lm=3, bfgs=3, media_res=12,
-             media_adam=4, media_bfgs=3, basin=(0.1, 0.5), basin_its=3)
+             media_adam=4, media_bfgs=3, media_bfgs_spp=4, teapot_res=(12, 8),
+             teapot_adam=3, basin=(0.1, 0.5), basin_its=3)
 
 
 def problems(cfg):
@@ -61,13 +63,13 @@ def problems(cfg):
              optimizers=["adam", "lm", "gauss-newton", "bfgs"], lr=0.05),
         dict(name="fur_ball", path="fur_ball.xml",
              defaults={"resx": mr, "resy": mr, "integrator": volpath},
-             names=("interior_medium.alpha", "interior_medium.density"), truth=(0.9, 30.0),
-             start=(0.6, 20.0), integrator=volpath, optimizers=media_opts, lr=0.05),
+             names=("interior_medium.alpha",), truth=(0.9,), start=(0.6,),
+             integrator=volpath, optimizers=media_opts, lr=0.1),
         dict(name="teapot", path="teapot_disintegration.xml",
-             defaults={"resx": int(mr * 1.5), "resy": mr, "profile": "linear"},
+             defaults={"resx": cfg["teapot_res"][0], "resy": cfg["teapot_res"][1],
+                       "profile": "linear"},
              names=("interior_medium.alpha",), truth=(0.6,), start=(0.4,),
-             integrator=volpath, optimizers=[o for o in media_opts if o != "lm"] +
-             (["lm"] if "lm" in media_opts else []), lr=0.05),
+             integrator=volpath, optimizers=media_opts, lr=0.1),
     ]
 
 
@@ -118,25 +120,28 @@ def run_problem(problem, cfg):
     target = target_of(problem, cfg)
     rows, curves = [], {}
     for opt in problem["optimizers"]:
+        medium = problem["name"] != "closeup"
+        its = {"adam": cfg["adam"] if not medium else cfg["teapot_adam"]
+               if problem["name"] == "teapot" else cfg["media_adam"],
+               "bfgs": cfg["bfgs"] if not medium else cfg["media_bfgs"]}.get(opt, cfg["lm"])
+        # a 4-spp delta-tracking loss at a fixed seed is too rough for BFGS's line search
+        spp = cfg["media_bfgs_spp"] if medium and opt == "bfgs" else cfg["spp"]
         # warm-up: one iteration compiles this optimiser's kernels (primal, forward or
         # reverse mode), so that the timed run compares optimisers, not compilers
         t0 = time.perf_counter()
-        fit(load(problem, problem["start"], cfg["spp"]), target, list(problem["names"]),
-            optimizer=opt, iterations=1, spp=cfg["spp"], integrator=problem["integrator"])
+        fit(load(problem, problem["start"], spp), target, list(problem["names"]),
+            optimizer=opt, iterations=1, spp=spp, integrator=problem["integrator"])
         warm = time.perf_counter() - t0
-        scene = load(problem, problem["start"], cfg["spp"])
-        its = {"adam": cfg["adam"] if problem["name"] == "closeup" else cfg["media_adam"],
-               "bfgs": cfg["bfgs"] if problem["name"] == "closeup" else cfg["media_bfgs"]
-               }.get(opt, cfg["lm"])
+        scene = load(problem, problem["start"], spp)
         t0 = time.perf_counter()
         result = fit(scene, target, list(problem["names"]), optimizer=opt, iterations=its,
-                     spp=cfg["spp"], integrator=problem["integrator"], lr=problem["lr"])
+                     spp=spp, integrator=problem["integrator"], lr=problem["lr"])
         wall = time.perf_counter() - t0
         it, sec, loss, err = curve_errors(result, problem["truth"])
         final = param_error([result.values[n] for n in result.names], problem["truth"])
         t1, i1 = time_to(err, sec, it)
         curves[opt] = (it, sec, loss, err)
-        rows.append(dict(optimizer=opt, integrator=result.integrator, warm=warm,
+        rows.append(dict(optimizer=opt, integrator=result.integrator, warm=warm, spp=spp,
                          iterations=result.iterations, evaluations=result.evaluations,
                          seconds=wall, final_error=final, loss=result.loss,
                          t_1pct=t1, it_1pct=i1,
@@ -207,9 +212,10 @@ def markdown(cfg, results, basin_rows, info, total):
              f"Command: `{common.command_line()}` (total {total:.0f} s; the machine was "
              "shared with other jobs, so compare ratios within this run).", "",
              "Method. Targets are rendered from known parameters at "
-             f"{cfg['target_spp']} spp; every fit renders at {cfg['spp']} spp from a start "
-             "30–50 % off. Adam (Dr.Jit, re-seeded every step, cosine step size from "
-             "0.05 in the unconstrained coordinates, result = mean of the last quarter) "
+             f"{cfg['target_spp']} spp; the fits render at the *spp* of their row from a "
+             "start 30–50 % off. Adam (Dr.Jit, re-seeded every step, cosine step size "
+             "from 0.05 (surface) or 0.1 (media) in the unconstrained coordinates, "
+             "result = mean of the last quarter of the iterates) "
              "against optimistix's Levenberg–Marquardt, Gauss–Newton and BFGS on the "
              "fixed-seed loss through the JAX bridge (Jacobian by forward-mode passes, "
              "BFGS by reverse mode). *error*: max relative parameter error of the "
@@ -227,9 +233,9 @@ def markdown(cfg, results, basin_rows, info, total):
                      f"{', '.join(f'{t:g}' for t in truth['start'])}.")
         lines.append("")
         lines.append(common.markdown_table(
-            ["optimizer", "integrator", "iterations", "renders", "seconds", "warm-up (s)",
-             "error", "to 1 % (s)", "to 1 % (it)", "final loss", "fitted"],
-            [[r["optimizer"], r["integrator"], r["iterations"], r["evaluations"],
+            ["optimizer", "integrator", "spp", "iterations", "renders", "seconds",
+             "warm-up (s)", "error", "to 1 % (s)", "to 1 % (it)", "final loss", "fitted"],
+            [[r["optimizer"], r["integrator"], r["spp"], r["iterations"], r["evaluations"],
               r["seconds"], r["warm"], r["final_error"], r["t_1pct"], r["it_1pct"], r["loss"],
               ", ".join(f"{v:.4g}" for v in r["values"])] for r in rows]))
         lines.append("")
