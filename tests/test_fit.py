@@ -152,6 +152,22 @@ def test_least_squares_needs_forward_mode_and_squares(scene):
             integrator="prb")
 
 
+def test_integrator_choice_and_forward_support(scene):
+    from mi_hypertex.fit import choose_integrator, supports_forward
+    prb, pvp, path = (mi.load_dict({"type": t}) for t in ("prb", "prbvolpath", "path"))
+    assert supports_forward(prb) and not supports_forward(pvp) and not supports_forward(path)
+
+    class Custom(mi.SamplingIntegrator):          # a Python integrator with forward mode
+        def render_forward(self, *a, **kw):
+            raise NotImplementedError
+    assert supports_forward(Custom(mi.Properties()))
+    assert choose_integrator(scene) is scene.integrator()          # prbvolpath: kept
+    volpath_scene = ortho_scene(medium(), res=RES, spp=1, integrator="volpath")
+    chosen = type(choose_integrator(volpath_scene)).__name__
+    assert "PRBVolpath" in chosen or "olpath" in chosen            # AD, for media
+    assert "PRB" in type(choose_integrator(volpath_scene, "prb")).__name__
+
+
 # -- losses -----------------------------------------------------------------------------
 @pytest.mark.parametrize("loss", [l2(), l1(), multiscale(3), Loss("l2", 3, first=1)])
 def test_loss_gradient_and_adjoint(loss):

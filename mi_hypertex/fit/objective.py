@@ -51,14 +51,31 @@ def _is_ad(integrator) -> bool:
     return isinstance(integrator, mi.CppADIntegrator)
 
 
+def _python_defines(integrator, method: str) -> bool:
+    """Whether a Python class (not Mitsuba's own) in the integrator's MRO defines
+    ``method`` (e.g. our ``hypertexture_volpath``, whatever its base class)."""
+    for cls in type(integrator).__mro__:
+        if cls.__module__.startswith("mitsuba"):
+            return False
+        if method in vars(cls):
+            return True
+    return False
+
+
+def _differentiable(integrator) -> bool:
+    return _is_ad(integrator) or _python_defines(integrator, "render_backward") or \
+        _python_defines(integrator, "render_forward")
+
+
 def supports_forward(integrator) -> bool:
     """Whether ``integrator`` has a forward mode of its own: Mitsuba's Python AD
-    integrators except ``prbvolpath`` (whose ``sample`` raises in forward mode).  C++
-    integrators (``path``, ``volpath``) only offer naive AD through the whole render,
-    which takes minutes even for tiny images: not counted."""
-    if not _is_ad(integrator):
+    integrators except ``prbvolpath`` (whose ``sample`` raises in forward mode), and any
+    Python integrator that defines ``render_forward``.  C++ integrators (``path``,
+    ``volpath``) only offer naive AD through the whole render, which takes minutes even
+    for tiny images: not counted."""
+    if "PRBVolpath" in type(integrator).__name__:
         return False
-    return "PRBVolpath" not in type(integrator).__name__
+    return _is_ad(integrator) or _python_defines(integrator, "render_forward")
 
 
 def _has_media(scene) -> bool:
@@ -88,7 +105,7 @@ def choose_integrator(scene, integrator=None, max_depth: int = 6):
         except Exception as e:
             raise FitError(f"fit: cannot create integrator {spec}: {e}") from e
     own = scene.integrator()
-    if _is_ad(own):
+    if _differentiable(own):
         return own
     if _has_media(scene):
         name = FORWARD_INTEGRATOR if _registered(FORWARD_INTEGRATOR) else "prbvolpath"
