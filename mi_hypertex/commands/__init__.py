@@ -11,4 +11,5 @@ time; heavy dependencies load inside ``func``.  Errors are raised as
 COMMANDS: tuple[str, ...] = (
     "simulate",
     "animate",
+    "fit",
 )
