@@ -72,16 +72,17 @@ def test_the_field_is_evaluated_at_the_inverse_deformation(lookup):
 
 
 def test_time_change_does_not_recompile():
-    medium = sphere_medium(density=10.0, perturbation={"type": "noise", "frequency": 4.0},
-                           deformation={"type": "particle_deformation", "stiffness": 20.0,
-                                        "wind_strength": 3.0, "time": 0.25})
-    # flush work other tests left pending, so that it cannot fuse into (and rename) the
-    # kernels compared below
+    # flush work other tests left pending (it could fuse into, and rename, the kernels
+    # compared below), then record everything from the medium's construction on: its
+    # first simulation step belongs to the kernels that later frames must reuse
     dr.eval()
     dr.sync_thread()
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         dr.kernel_history()
+        medium = sphere_medium(density=10.0, perturbation={"type": "noise", "frequency": 4.0},
+                               deformation={"type": "particle_deformation", "stiffness": 20.0,
+                                            "wind_strength": 3.0, "time": 0.25})
         scene = ortho_scene(medium, res=16, spp=4, half_width=2.0)   # simulates to 0.25
         params = mi.traverse(scene)
         dr.eval(mi.render(scene, seed=1))
