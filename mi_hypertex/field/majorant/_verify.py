@@ -92,14 +92,8 @@ def track_transmittance(medium, grid, o, d, maxt, sampler, active=True):
     (a :class:`MajorantGrid`, its DDA nested in this loop), or with ``grid=None`` the
     medium's global ``density`` inside its bounds.  A reference estimator for tests and
     benchmarks, in the form an integrator's medium loop takes."""
-    o, d = mi.Point3f(o), mi.Vector3f(d)
-    lo, hi = (dr.opaque(mi.Point3f, [float(x) for x in a]) for a in medium.bbox_arrays)
-    in_box, t_lo, t_hi = ray_box(o, d, lo, hi)
-    t = dr.maximum(t_lo, 0.0)
-    t_end = dr.minimum(t_hi, mi.Float(maxt))
-    density = mi.Float(medium.density)
+    o, d, t, t_end, density, tracking = _segment(medium, o, d, maxt, active)
     alive = mi.Bool(True)
-    tracking = mi.Bool(active) & in_box & (t < t_end)
     count = mi.UInt32(0)
     while tracking:
         tau = -dr.log(1.0 - sampler.next_1d(tracking))
@@ -123,14 +117,8 @@ def ratio_transmittance(medium, grid, o, d, maxt, sampler, active=True):
     (1 − σt/μ̄) over the tentative collisions (an unbiased transmittance estimate with
     less variance than delta tracking's 0/1, as for shadow rays), and their count.
     ``grid`` as in :func:`track_transmittance`."""
-    o, d = mi.Point3f(o), mi.Vector3f(d)
-    lo, hi = (dr.opaque(mi.Point3f, [float(x) for x in a]) for a in medium.bbox_arrays)
-    in_box, t_lo, t_hi = ray_box(o, d, lo, hi)
-    t = dr.maximum(t_lo, 0.0)
-    t_end = dr.minimum(t_hi, mi.Float(maxt))
-    density = mi.Float(medium.density)
+    o, d, t, t_end, density, tracking = _segment(medium, o, d, maxt, active)
     weight = mi.Float(1.0)
-    tracking = mi.Bool(active) & in_box & (t < t_end)
     count = mi.UInt32(0)
     while tracking:
         tau = -dr.log(1.0 - sampler.next_1d(tracking))
@@ -152,3 +140,14 @@ def _free_flight(grid, density, o, d, t, t_end, tau, active):
         t_new = t + tau / (density * dr.norm(d))
         return t_new, mi.Float(density), t_new < t_end
     return grid.sample_distance(o, d, t, t_end, tau, active)
+
+
+def _segment(medium, o, d, maxt, active):
+    """The part of rays (o, d) over [0, maxt] inside the medium's bounds, for the
+    reference trackers: (o, d, t, t_end, density, lanes to track)."""
+    o, d = mi.Point3f(o), mi.Vector3f(d)
+    lo, hi = (dr.opaque(mi.Point3f, [float(x) for x in a]) for a in medium.bbox_arrays)
+    in_box, t_lo, t_hi = ray_box(o, d, lo, hi)
+    t = dr.maximum(t_lo, 0.0)
+    t_end = dr.minimum(t_hi, mi.Float(maxt))
+    return o, d, t, t_end, mi.Float(medium.density), mi.Bool(active) & in_box & (t < t_end)
