@@ -31,7 +31,11 @@ unit sphere of directions |∂g/∂u| ≤ T = (ρ + e)e/√(ρ² − e²), |∂R
 σ⁺ (perturbation).  σ ≤ 1 + α/2·(1 − Φ⁻) for any lower bound Φ⁻ of Φ on B:
 - no perturbation: σ = 1;
 - always: Φ ≥ −v (the noise's ``value_bound``; −1 for any other texture, clamped);
-- ``phi_at='point'`` with our noise: Φ(P) ≥ Φ(c) − ω(h), ω a proved modulus of
+- ``phi_at='point'`` with our Perlin noise: Φ ≥ Φ⁻(B), the enclosure of Φ on the box
+  (``noise.box_interval``: interval and mean-value forms of the gradient-noise polynomial
+  inside each lattice cell the box meets, octave by octave, composed through the fractal,
+  the amplitude and the clamp; trivial only for octaves much finer than the box);
+- ``phi_at='point'`` with our Worley noise: Φ(P) ≥ Φ(c) − ω(h), ω a proved modulus of
   continuity of Φ (:class:`NoiseSpread`);
 - ``phi_at='boundary'``, sphere H and one point skeleton: Φ(R(u)) ≥ Φ(R(u_c)) − ω(K·θ);
 - other ``phi_at='boundary'`` cases (R jumps across equidistant regions of S or across a
@@ -55,7 +59,8 @@ clears the empty space around a non-convex mesh, which the global GR⁺ cannot.
 Deformations (§3, :mod:`...deform`): Ω⁻¹(P) − P ∈ [δ⁻, δ⁺] per axis everywhere
 (``inverse_offset_range``).  ``spring`` (W_def(P) = W(Ω⁻¹(P))):
 W_def⁺(B) = W⁺(B + [δ⁻, δ⁺]), the undeformed field's bound on the shifted, grown box.  ``burning`` (Φ at Ω⁻¹(q)):
-Φ⁻ from the noise at the centre shifted by (δ⁻ + δ⁺)/2 and a radius grown by |δ⁺ − δ⁻|/2.
+Φ⁻ from the noise at the centre shifted by (δ⁻ + δ⁺)/2 and a radius grown by |δ⁺ − δ⁻|/2
+(Perlin: the enclosure on the box [lo + δ⁻, hi + δ⁺], which holds every Ω⁻¹(P), P ∈ B).
 
 Blends (§2.3): W = Σmᵢ·Wᵢ/Σmᵢ with mᵢ ≥ 0 over the members whose ray hit (W_MISS = −1
 elsewhere) is a convex combination, so W ≤ maxᵢ W⁺ᵢ(B).
@@ -73,7 +78,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ...noise import PERLIN_LIPSCHITZ, WORLEY_LIPSCHITZ
+from ...noise import PERLIN_LIPSCHITZ, WORLEY_LIPSCHITZ, box_interval
 from ...numerics import safe_div, safe_normalize
 from ._outside import mesh_cell_outside, sphere_box_outside
 
@@ -118,7 +123,7 @@ class FieldBound:
         self.cells = None                  # per-cell (outside, D⁻) of a mesh, see prepare
         # a deformation: Ω⁻¹(P) − P ∈ [δ⁻, δ⁺] (opaque: a new time does not recompile)
         deform = getattr(field, "deformation", None)
-        self.shift = self.phi_shift = None
+        self.shift = self.phi_shift = self.phi_box = None
         if deform is not None:
             d_lo, d_hi = deform.inverse_offset_range()
             if deform.moves_object:          # spring: W at Ω⁻¹(P), P in the box
@@ -126,6 +131,7 @@ class FieldBound:
             else:                            # burning: only Φ's argument moves
                 self.phi_shift = (_vector(0.5 * (d_lo + d_hi)),
                                   _opaque(0.5 * float(np.linalg.norm(d_hi - d_lo))))
+                self.phi_box = (_vector(d_lo), _vector(d_hi))
 
         # how Φ is bounded (a Python choice: it decides which code is traced)
         if field.perturbation is None:
@@ -141,6 +147,7 @@ class FieldBound:
         v = 1.0 if noise is None else noise.value_bound()
         self.phi_floor = _opaque(-v)
         self.spread = NoiseSpread(noise) if noise is not None else None
+        self.noise = noise
 
     def prepare(self, cell_lo, cell_hi, clusters):
         """Per-cell work done once before the sub-box kernel (a mesh's outside test)."""
@@ -175,7 +182,12 @@ class FieldBound:
         sigma_hi = mi.Float(1.0)
         if self.phi_mode != "none":
             phi_lo = mi.Float(self.phi_floor)
-            if self.phi_mode == "point":
+            if self.phi_mode == "point" and self.noise.basis == "perlin":
+                # the noise's enclosure on the box (burning: grown by Ω⁻¹'s offset range)
+                box = (lo, hi) if self.phi_box is None else (lo + self.phi_box[0],
+                                                             hi + self.phi_box[1])
+                phi_lo = dr.maximum(phi_lo, box_interval(self.noise, *box)[0] - PHI_MARGIN)
+            elif self.phi_mode == "point":
                 phi = dr.clip(field.perturbation(c + mid), -1.0, 1.0)
                 phi_lo = dr.maximum(phi_lo, phi - self.spread(h + grow) - PHI_MARGIN)
             elif self.phi_mode == "boundary_sphere":

@@ -1,0 +1,190 @@
+r"""Proved enclosures [Φ⁻, Φ⁺] of the solid noise over axis-aligned boxes.
+
+For boxes B = [lo, hi] (world space, one per lane), :func:`box_interval` returns Φ⁻, Φ⁺
+with Φ⁻ ≤ Φ(p) ≤ Φ⁺ for every p ∈ B, built octave by octave and composed exactly as
+``_solid`` / ``_fractal`` evaluate Φ.
+
+Octave boxes.  q = p ⊙ f + offset maps B onto a box (f > 0); octave o evaluates the basis
+at q_o = R_o(λᵒ q) + s_o, so q_o ranges over a box with centre R_o(λᵒ q_c) + s_o and
+half-widths |R_o|·(λᵒ f ⊙ h) (|R_o| the entrywise absolute matrix): the axis-aligned hull
+of the rotated box, grown by a float32 rounding pad (the medium evaluates q_o in float32).
+
+Per octave, a proved enclosure of the normalised basis n_o:
+
+1. Worley: the Lipschitz enclosure n_o ∈ n_o(q_c,o) ± L_n·|half|, and n_o ∈ [−1, 1].
+2. Perlin, when the octave box meets at most two lattice cells per axis: the box is cut
+   along the lattice faces into ≤ 2×2×2 pieces, each inside one closed cell, where n is
+   the single polynomial of ``_perlin`` (n is C¹, so the polynomial of a cell also holds
+   on its faces), and the pieces' enclosures are joined (min of lows, max of highs).  On a
+   piece with local coordinates t ∈ [ta, tb] ⊂ [0, 1]³, corners c ∈ {0, 1}³, fade s
+   increasing: ω(1, t_i) = s(t_i) ∈ [s(ta_i), s(tb_i)], ω(0, t_i) = 1 − s(t_i) ∈
+   [1 − s(tb_i), 1 − s(ta_i)], so w_c = Π ω(c_i, t_i) ∈ [Π lower, Π upper] (all factors
+   ≥ 0) and g_c·(t − c) ∈ g_c·(t_m − c) ± Σ|g_ci|·hw_i (t_m the centre, hw the half-widths).
+   Then, intersected:
+   (a) naive interval arithmetic: n ∈ Σ_c [w_c]·[g_c·(t − c)] (products of intervals);
+   (b) mean-value form: n(t) = n(t_m) + ∇n(ξ)·(t − t_m) for some ξ in the piece, and
+       ∂_i n = Σ_c (w_c g_ci + (g_c·(t − c)) ∂_i w_c) with ∂_i w_c = ±s'(t_i) Π_{j≠i} ω(c_j, t_j),
+       s'(t) = 30t²(1 − t)² ∈ [min(s'(ta), s'(tb)), max(s'(ta), s'(tb)) or 15/8 if ½ ∈ [ta, tb]]
+       (s' rises on [0, ½] and falls on [½, 1]); so with [∂_i n] the interval sum,
+       n ∈ n(t_m) ± Σ_i max|[∂_i n]|·hw_i.  This one is tight to first order in the box
+       size: at a peak of n (∇n ≈ 0) its width is O(hw²), where the Lipschitz bound
+       pays the worst slope 53/8 of the whole noise.
+   Both are scaled by 2/√3 like the noise (the normalisation of ``_perlin``).  A box wider
+   than that (an octave much finer than the box) keeps the trivial [−1, 1], which is also
+   all a Lipschitz bound gives there (L_n·|half| > 2 once a half-width exceeds ½).
+
+Composition (monotone maps of intervals; w_o = gainᵒ/G, G = Σ gainᵒ):
+none, fbm: F ∈ Σ w_o [n_o⁻, n_o⁺];  turbulence: |n_o| ∈ [0 if 0 ∈ [n_o], else min|n_o|;
+max|n_o|], t ∈ Σ w_o [|n_o|], F = 2t − 1;  squared turbulence: F = 2t² − 1 (increasing in
+t ≥ 0);  Φ = clamp(a·F, ±1): the interval is swapped for a < 0, and clamp is monotone.
+An octave whose box leaves the ±2²² coordinate clamp keeps the trivial [−1, 1].
+
+Float32 rounding is covered by the caller's margin (``PHI_MARGIN`` of the majorant bounds):
+n, s and the products are polynomials of small degree on [0, 1], each rounded to ~1e−6.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from ..numerics import safe_div
+from ._fractal import _octave_frame, _rotate, octave_count
+from ._lattice import COORD_LIMIT, lattice_hashes, octave_key, unit_vector
+from ._perlin import PERLIN_SCALE, _fade, _fade_derivative
+from ._worley import WORLEY_LIPSCHITZ
+
+#: Relative float32 pad of an octave box (several ulps of the coordinate's magnitude).
+COORD_PAD = 1e-5
+
+
+def box_interval(noise, lo, hi):
+    """(Φ⁻, Φ⁺), mi.Float, over the world boxes [lo, hi] (mi.Point3f per lane) of the
+    :class:`SolidNoise` ``noise`` at its current parameters (module docstring)."""
+    prm = noise.params
+    f = mi.Vector3f(prm["frequency"])
+    c = 0.5 * (mi.Vector3f(lo) + mi.Vector3f(hi))
+    h = 0.5 * dr.abs(mi.Vector3f(hi) - mi.Vector3f(lo))
+    qc = c * f + mi.Vector3f(prm["offset"])
+    qh = h * dr.abs(f)
+    lacunarity, gain = mi.Float(prm["lacunarity"]), mi.Float(prm["gain"])
+    count = octave_count(noise.fractal, noise.octaves)
+    absolute = noise.fractal in ("turbulence", "squared_turbulence")
+    s_lo, s_hi, weight_sum = mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)
+    weight, scale = mi.Float(1.0), mi.Float(1.0)
+    for o in range(count):
+        rotation, shift = _octave_frame(o)
+        if o == 0:
+            centre, half = qc, qh
+        else:
+            centre = _rotate(rotation, qc * scale) + mi.Vector3f(*shift)
+            absr = tuple(tuple(abs(x) for x in row) for row in rotation)
+            half = _rotate(absr, qh * scale)
+        half = half + COORD_PAD * (1.0 + dr.abs(centre) + half)
+        inside = dr.all(dr.abs(centre) + half < COORD_LIMIT)
+        key = octave_key(noise.seed, o)
+        if noise.basis == "perlin":
+            n_lo, n_hi, ok = perlin_box(centre, half, key)
+        else:                      # the Lipschitz enclosure about the centre's value
+            n_c = noise._basis()(dr.clip(centre, -COORD_LIMIT, COORD_LIMIT), key, False)[0]
+            spread = WORLEY_LIPSCHITZ[noise.worley_feature] * dr.norm(half)
+            n_lo, n_hi, ok = dr.maximum(n_c - spread, -1.0), dr.minimum(n_c + spread, 1.0), True
+        ok = inside & ok
+        n_lo = dr.select(ok, n_lo, -1.0)
+        n_hi = dr.select(ok, n_hi, 1.0)
+        if absolute:
+            a_hi = dr.maximum(dr.abs(n_lo), dr.abs(n_hi))
+            a_lo = dr.select(n_lo > 0.0, n_lo, dr.select(n_hi < 0.0, -n_hi, 0.0))
+            n_lo, n_hi = a_lo, a_hi
+        s_lo += weight * n_lo
+        s_hi += weight * n_hi
+        weight_sum += weight
+        if o + 1 < count:
+            weight, scale = weight * gain, scale * lacunarity
+    t_lo, t_hi = safe_div(s_lo, weight_sum), safe_div(s_hi, weight_sum)
+    if noise.fractal == "turbulence":
+        f_lo, f_hi = 2.0 * t_lo - 1.0, 2.0 * t_hi - 1.0
+    elif noise.fractal == "squared_turbulence":
+        t_lo, t_hi = dr.maximum(t_lo, 0.0), dr.maximum(t_hi, 0.0)
+        f_lo, f_hi = 2.0 * t_lo * t_lo - 1.0, 2.0 * t_hi * t_hi - 1.0
+    else:
+        f_lo, f_hi = t_lo, t_hi
+    a = mi.Float(prm["amplitude"])
+    p_lo = dr.minimum(a * f_lo, a * f_hi)
+    p_hi = dr.maximum(a * f_lo, a * f_hi)
+    return dr.clip(p_lo, -1.0, 1.0), dr.clip(p_hi, -1.0, 1.0)
+
+
+def perlin_box(centre, half, key):
+    """Enclosure [n⁻, n⁺] of the normalised Perlin noise of one octave (hash ``key``) on
+    the lattice-space boxes ``centre`` ± ``half``, and whether it holds (``ok``: the box
+    meets at most two cells per axis).  The box is cut along the lattice faces into up to
+    2×2×2 pieces, each inside one closed cell (n is C¹, so a cell's polynomial holds on
+    its closed cell), and the pieces' enclosures (:func:`perlin_cell`) are joined."""
+    a, b = centre - half, centre + half
+    fa, fb = dr.floor(a), dr.floor(b)
+    ok = dr.all(fb - fa <= 1.0)
+    lo, hi = mi.Float(dr.inf), mi.Float(-dr.inf)
+    for dx in (0, 1):
+        for dy in (0, 1):
+            for dz in (0, 1):
+                base = fa + mi.Vector3f(dx, dy, dz)
+                ta = dr.clip(a - base, 0.0, 1.0)
+                tb = dr.clip(b - base, 0.0, 1.0)
+                used = dr.all(base <= fb)          # the piece meets the box
+                p_lo, p_hi = perlin_cell(base, ta, tb, key)
+                lo = dr.select(used, dr.minimum(lo, p_lo), lo)
+                hi = dr.select(used, dr.maximum(hi, p_hi), hi)
+    return dr.maximum(lo, -1.0), dr.minimum(hi, 1.0), ok
+
+
+def perlin_cell(base, ta, tb, key):
+    """[n⁻, n⁺] of the normalised Perlin noise on the boxes base + [ta, tb] (0 ≤ ta ≤ tb
+    ≤ 1 per axis, one lattice cell): the interval and mean-value forms of the module
+    docstring, intersected."""
+    cell = [dr.reinterpret_array(mi.UInt32, mi.Int32(base[i])) for i in range(3)]
+    tm = 0.5 * (ta + tb)
+    half = 0.5 * (tb - ta)
+    s_m = [_fade(tm[i]) for i in range(3)]
+    s_a = [_fade(ta[i]) for i in range(3)]
+    s_b = [_fade(tb[i]) for i in range(3)]
+    d_a = [_fade_derivative(ta[i]) for i in range(3)]
+    d_b = [_fade_derivative(tb[i]) for i in range(3)]
+    peak = [(ta[i] <= 0.5) & (tb[i] >= 0.5) for i in range(3)]
+    ds_lo = [dr.minimum(d_a[i], d_b[i]) for i in range(3)]
+    ds_hi = [dr.select(peak[i], 1.875, dr.maximum(d_a[i], d_b[i])) for i in range(3)]
+
+    value = mi.Float(0.0)
+    ia_lo, ia_hi = mi.Float(0.0), mi.Float(0.0)
+    g_lo = [mi.Float(0.0) for _ in range(3)]
+    g_hi = [mi.Float(0.0) for _ in range(3)]
+    for corner, hsh in lattice_hashes(cell, (0, 1), key).items():
+        g = unit_vector(hsh)
+        along = dr.dot(g, tm - mi.Vector3f(*corner))
+        reach = dr.abs(g.x) * half.x + dr.abs(g.y) * half.y + dr.abs(g.z) * half.z
+        al, ah = along - reach, along + reach
+        # per-axis weight factors at the centre and their ranges over the box (≥ 0)
+        w_m = [s_m[i] if corner[i] else 1.0 - s_m[i] for i in range(3)]
+        w_l = [s_a[i] if corner[i] else 1.0 - s_b[i] for i in range(3)]
+        w_h = [s_b[i] if corner[i] else 1.0 - s_a[i] for i in range(3)]
+        value += w_m[0] * w_m[1] * w_m[2] * along
+        wl, wh = w_l[0] * w_l[1] * w_l[2], w_h[0] * w_h[1] * w_h[2]
+        # (a) [w]·[along] with w ≥ 0
+        ia_lo += dr.minimum(wl * al, wh * al)
+        ia_hi += dr.maximum(wl * ah, wh * ah)
+        # (b) the gradient's interval, axis by axis
+        for i in range(3):
+            j, k = (i + 1) % 3, (i + 2) % 3
+            gi = g[i]
+            t1a, t1b = wl * gi, wh * gi
+            others_l, others_h = w_l[j] * w_l[k], w_h[j] * w_h[k]
+            p_lo, p_hi = ds_lo[i] * others_l, ds_hi[i] * others_h        # ≥ 0
+            if not corner[i]:                                            # ∂ω(0, t) = −s'
+                p_lo, p_hi = -p_hi, -p_lo
+            q1, q2, q3, q4 = al * p_lo, al * p_hi, ah * p_lo, ah * p_hi
+            g_lo[i] += dr.minimum(t1a, t1b) + dr.minimum(dr.minimum(q1, q2), dr.minimum(q3, q4))
+            g_hi[i] += dr.maximum(t1a, t1b) + dr.maximum(dr.maximum(q1, q2), dr.maximum(q3, q4))
+    slope = sum(dr.maximum(dr.abs(g_lo[i]), dr.abs(g_hi[i])) * half[i] for i in range(3))
+    lo = dr.maximum(ia_lo, value - slope)
+    hi = dr.minimum(ia_hi, value + slope)
+    return PERLIN_SCALE * lo, PERLIN_SCALE * hi
