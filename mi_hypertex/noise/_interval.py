@@ -124,17 +124,22 @@ def perlin_box(centre, half, key):
     a, b = centre - half, centre + half
     fa, fb = dr.floor(a), dr.floor(b)
     ok = dr.all(fb - fa <= 1.0)
-    lo, hi = mi.Float(dr.inf), mi.Float(-dr.inf)
-    for dx in (0, 1):
-        for dy in (0, 1):
-            for dz in (0, 1):
-                base = fa + mi.Vector3f(dx, dy, dz)
-                ta = dr.clip(a - base, 0.0, 1.0)
-                tb = dr.clip(b - base, 0.0, 1.0)
-                used = dr.all(base <= fb)          # the piece meets the box
-                p_lo, p_hi = perlin_cell(base, ta, tb, key)
-                lo = dr.select(used, dr.minimum(lo, p_lo), lo)
-                hi = dr.select(used, dr.maximum(hi, p_hi), hi)
+    # cells met per axis (1 or 2); a symbolic loop over each lane's own pieces, so most
+    # lanes of a coarse octave (no face inside the box) pay for one piece only
+    m = [mi.UInt32(dr.clip(fb[i] - fa[i], 0.0, 1.0)) + 1 for i in range(3)]
+    count = dr.select(ok, m[0] * m[1] * m[2], 0)
+
+    def body(j, lo, hi):
+        d = mi.Vector3f(mi.Float(j % m[0]), mi.Float((j // m[0]) % m[1]),
+                        mi.Float(j // (m[0] * m[1])))
+        base = fa + d
+        p_lo, p_hi = perlin_cell(base, dr.clip(a - base, 0.0, 1.0),
+                                 dr.clip(b - base, 0.0, 1.0), key)
+        return j + 1, dr.minimum(lo, p_lo), dr.maximum(hi, p_hi)
+
+    _, lo, hi = dr.while_loop((mi.UInt32(0), mi.Float(dr.inf), mi.Float(-dr.inf)),
+                              lambda j, lo, hi: j < count, body,
+                              labels=("piece", "lo", "hi"), label="perlin_box")
     return dr.maximum(lo, -1.0), dr.minimum(hi, 1.0), ok
 
 
