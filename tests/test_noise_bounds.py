@@ -125,3 +125,16 @@ def test_grid_with_the_enclosure_bounds_the_fire(fractal):
     check = verify_majorant(medium, grid, n=24)
     assert check.valid, (check.max_ratio, check.worst_point)
     assert check.max_ratio > 0.5                # not trivially loose
+
+
+@pytest.mark.parametrize("mode", ["spring", "burning"])
+def test_grid_with_the_enclosure_bounds_the_deformed_fire(mode):
+    """Spring: the enclosure on the preimage box; burning: on the box grown by Ω⁻¹'s
+    offset range (only Φ's argument moves)."""
+    deformation = {"type": "particle_deformation", "mode": mode, "time": 0.5,
+                   "wind_strength": 3.0, "spacing": 0.3}
+    medium = mi.load_dict(fire_like(deformation=deformation))
+    grid = build_majorant_grid(medium.field, 10, medium.density, medium.profile,
+                               medium.exponent, noise_of=medium._noise_of, budget=1 << 16)
+    check = verify_majorant(medium, grid, n=24, seed=4)
+    assert check.valid and check.mean_sigma_t > 0, (check.max_ratio, check.worst_point)
