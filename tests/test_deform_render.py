@@ -72,22 +72,25 @@ def test_the_field_is_evaluated_at_the_inverse_deformation(lookup):
 
 
 def test_time_change_does_not_recompile():
-    # flush work other tests left pending (it could fuse into, and rename, the kernels
-    # compared below), then record everything from the medium's construction on: its
-    # first simulation step belongs to the kernels that later frames must reuse
-    dr.eval()
+    # Mitsuba may build the medium (seeding, first simulation) on a loader thread, whose
+    # kernels the history of this thread need not show: so the reference set is what one
+    # time change on this thread runs (a simulation step, the Ω⁻¹ lattice, the render),
+    # and every later change, forwards or back into the cache, must reuse those kernels.
+    medium = sphere_medium(density=10.0, perturbation={"type": "noise", "frequency": 4.0},
+                           deformation={"type": "particle_deformation", "stiffness": 20.0,
+                                        "wind_strength": 3.0, "time": 0.25})
+    scene = ortho_scene(medium, res=16, spp=4, half_width=2.0)   # simulates to 0.25
+    params = mi.traverse(scene)
+    dr.eval(mi.render(scene, seed=1))
     dr.sync_thread()
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         dr.kernel_history()
-        medium = sphere_medium(density=10.0, perturbation={"type": "noise", "frequency": 4.0},
-                               deformation={"type": "particle_deformation", "stiffness": 20.0,
-                                            "wind_strength": 3.0, "time": 0.25})
-        scene = ortho_scene(medium, res=16, spp=4, half_width=2.0)   # simulates to 0.25
-        params = mi.traverse(scene)
+        params[_time_key(params)] = 0.5
+        params.update()
         dr.eval(mi.render(scene, seed=1))
         first = {k["hash"] for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT}
-        for t in (0.5, 0.2):                          # forward, then back into the cache
+        for t in (0.75, 0.2):                         # forward, then back into the cache
             params[_time_key(params)] = t
             params.update()
             dr.eval(mi.render(scene, seed=1))
