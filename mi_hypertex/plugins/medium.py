@@ -143,8 +143,6 @@ class FieldMedium(mi.Medium):
         if any(getattr(f, "deformation", None) is not None
                and not hasattr(f.deformation, "inverse_offset_range") for f in fields):
             return None     # the bounds are proved for the undeformed field only
-        if any(isinstance(f, TransformedField) for f in fields):
-            return None     # the bounds are proved in the untransformed frame only
         if any(getattr(f, "projection", None) == "skin" for f in fields):
             return None     # no per-cell bound for texel skins yet: the global majorant
         if dr.flag(dr.JitFlag.SymbolicScope):

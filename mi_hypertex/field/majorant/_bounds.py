@@ -62,6 +62,11 @@ W_def⁺(B) = W⁺(B + [δ⁻, δ⁺]), the undeformed field's bound on the shif
 Φ⁻ from the noise at the centre shifted by (δ⁻ + δ⁺)/2 and a radius grown by |δ⁺ − δ⁻|/2
 (Perlin: the enclosure on the box [lo + δ⁻, hi + δ⁺], which holds every Ω⁻¹(P), P ∈ B).
 
+Moved fields (``to_world``, :class:`...transform.TransformedField`): W_T(P) = W(T⁻¹P)
+with T a similarity, so W_T⁺(B) = W⁺(B'), B' ⊇ T⁻¹(B) the local axis-aligned box of the
+moved box (centre T⁻¹c, half-extents |A|·e for T⁻¹ = A·x + b), grown by the rounding of
+the float32 map (:class:`MovedBound`); the grid itself stays in world space.
+
 Blends (§2.3): W = Σmᵢ·Wᵢ/Σmᵢ with mᵢ ≥ 0 over the members whose ray hit (W_MISS = −1
 elsewhere) is a convex combination, so W ≤ maxᵢ W⁺ᵢ(B).
 
@@ -78,6 +83,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..transform import TransformedField
 from ...noise import PERLIN_LIPSCHITZ, WORLEY_LIPSCHITZ, box_interval
 from ...numerics import safe_div, safe_normalize
 from ._outside import mesh_cell_outside, sphere_box_outside
@@ -259,11 +265,47 @@ class NoiseSpread:
         return dr.minimum(2.0, self.amplitude * s)
 
 
+class MovedBound:
+    """The bound of a :class:`TransformedField` (module docstring): world boxes are
+    mapped to local boxes holding their preimages, then bounded by the inner field's
+    :class:`FieldBound` (W is unchanged by a similarity)."""
+
+    def __init__(self, field, noise):
+        self.inner = FieldBound(field.inner, noise)
+        self.outside_mode = self.inner.outside_mode
+        self.to_local = field.to_local       # opaque: a new to_world does not recompile
+
+    def local_box(self, lo, hi):
+        """An axis-aligned local box ⊇ T⁻¹([lo, hi]) (float32 rounding of T⁻¹ included)."""
+        m = self.to_local.matrix
+        c, e = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        cl = self.to_local @ mi.Point3f(c)
+        rows = [(dr.abs(m[i][0]), dr.abs(m[i][1]), dr.abs(m[i][2])) for i in range(3)]
+        el = mi.Vector3f(*[a * e.x + b * e.y + d * e.z for a, b, d in rows])
+        mag = mi.Vector3f(*[a * dr.abs(c.x) + b * dr.abs(c.y) + d * dr.abs(c.z)
+                            + dr.abs(m[i][3]) for i, (a, b, d) in enumerate(rows)])
+        pad = 1e-5 * el + 1e-6 * mag         # ≫ the few ulps a 3×3 map and a shift round
+        return cl - el - pad, cl + el + pad
+
+    def prepare(self, cell_lo, cell_hi, clusters):
+        self.inner.prepare(*self.local_box(cell_lo, cell_hi), clusters)
+
+    def w_upper(self, lo, hi, cell=None):
+        return self.inner.w_upper(*self.local_box(lo, hi), cell)
+
+
+def _bound(field, noise):
+    if isinstance(field, TransformedField):
+        return MovedBound(field, noise)
+    return FieldBound(field, noise)
+
+
 def bounds_for(field, noise_of) -> list:
-    """:class:`FieldBound` of every object whose W bounds ``field`` (a Field, or the
-    members of a blend); ``noise_of(member) -> SolidNoise | None``."""
+    """:class:`FieldBound` (:class:`MovedBound` for a moved field) of every object whose
+    W bounds ``field`` (a Field, or the members of a blend); ``noise_of(member) ->
+    SolidNoise | None``."""
     members = getattr(field, "members", None)
-    return [FieldBound(f, noise_of(f)) for f in (members if members is not None else [field])]
+    return [_bound(f, noise_of(f)) for f in (members if members is not None else [field])]
 
 
 def w_upper(bounds: list, lo, hi, cell=None):
@@ -287,6 +329,8 @@ def fingerprint(field, noise_of) -> tuple:
         deform = getattr(f, "deformation", None)
         if deform is not None:               # a new time moves the particles
             out += [float(getattr(deform, "time", 0.0)), *np.concatenate(deform.inverse_offset_range())]
+        if isinstance(f, TransformedField):  # a new to_world moves the bounds
+            out += [float(x) for x in np.ravel(f.matrix)]
     return tuple(out)
 
 
