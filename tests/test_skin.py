@@ -218,8 +218,9 @@ def test_medium_parameters_and_errors():
     w = np.array(medium.field.w(points([[0.1, 0.1, 0.1]])))
     assert np.allclose(w, 1 - 0.1 / 0.2, atol=1e-5)
     lo, hi = medium.bbox_arrays
-    # no perturbation: σ ≤ 1, the prisms (and the box) end at h = span
-    assert np.isclose(hi[2], 0.2, rtol=1e-5) and np.isclose(lo[2], 0.0, atol=1e-6)
+    # no perturbation: σ ≤ 1, the prisms (and the box) end at h = span; the box is the
+    # prism grid's, grown by 1e-4 of its extent (2): every located point lies in it
+    assert np.isclose(hi[2], 0.2, atol=2.1e-4) and np.isclose(lo[2], 0.0, atol=2.1e-4)
 
     for bad, match in [({"skeleton": "point 0 0 0"}, "not used by projection 'skin'"),
                        ({"span": -1.0}, "'span' must be a positive"),

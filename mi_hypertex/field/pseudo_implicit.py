@@ -158,11 +158,13 @@ class Field:
         W > 0 needs GP < σ·GR ≤ s·GR, i.e. P = G + t·(R − G) with t < s, G ∈ S, R ∈ H.
         For t ≤ 1 that is inside H's box; for t ∈ [1, s] P = tR − (t − 1)G lies in the
         Minkowski box t·box(H) − (t − 1)·box(S), largest at t = s.  For the skin:
-        h < s·span, and each prism up to that height lies in the hull of its corners.
+        h < s·span, and each prism up to that height lies in the hull of its corners;
+        the box of the skin's prism grid (that box grown by a rounding pad) holds every
+        point it locates, those a barycentric tolerance beside an open rim included.
         """
         s = self.sigma_max()
         if self.skin is not None:  # W > 0 needs h < σ·span: the prisms up to s·span
-            return self.skin.bbox(float(self.params["span"][0]) * s)
+            return tuple(np.array(x) for x in self.skin.box)
         h_min, h_max = self.boundary.bbox_min, self.boundary.bbox_max
         s_min, s_max = self.skeleton.bbox()
         lo = np.minimum(h_min, s * h_min - (s - 1.0) * s_max)

@@ -113,6 +113,7 @@ class Skin:
         lo, hi = self.bbox(h_top)
         pad = 1e-4 * max(float(np.max(hi - lo)), 1e-9)
         self.grid = PrismGrid(self.face_arrays, h_top, lo - pad, hi + pad, self.edge)
+        self.box = (lo - pad, hi + pad)     # no point outside it is ever located
         self.h_top = dr.opaque(mi.Float, h_top)                     # JIT variable
         return True
 

@@ -145,8 +145,6 @@ class FieldMedium(mi.Medium):
             return None     # the bounds are proved for the undeformed field only
         if any(isinstance(f, TransformedField) for f in fields):
             return None     # the bounds are proved in the untransformed frame only
-        if any(getattr(f, "projection", None) == "skin" for f in fields):
-            return None     # no per-cell bound for texel skins yet: the global majorant
         if dr.flag(dr.JitFlag.SymbolicScope):
             # inside an integrator's loop: the grid its top level refreshed
             if self._majorant is None:

@@ -80,7 +80,9 @@ import numpy as np
 
 from ...noise import PERLIN_LIPSCHITZ, WORLEY_LIPSCHITZ, box_interval
 from ...numerics import safe_div, safe_normalize
+from ..pseudo_implicit import W_MISS
 from ._outside import mesh_cell_outside, sphere_box_outside
+from ._skin import skin_cells
 
 #: Absolute margin added to W⁺ (W ∈ (−∞, 1]; covers float32 rounding of W's terms).
 W_MARGIN = 1e-4
@@ -94,33 +96,38 @@ class FieldBound:
 
     def __init__(self, field, noise):
         self.field = field
+        self.skin = getattr(field, "skin", None)     # texel skin: bounds of ``._skin``
         skel = field.skeleton
-        self.points_only = len(skel.points) == skel.count
-        self.sphere = _round_sphere(field.boundary.shape)         # (C, ρ) or None
-        one_point = skel.count == 1 and len(skel.points) == 1
-        self.sphere_point = self.sphere is not None and one_point  # GR = g(u) exactly
-        if self.sphere_point:
-            c, rho = self.sphere
-            g = skel.points[0]
-            e = float(np.linalg.norm(c - g))
-            t = (rho + e) * e / math.sqrt(max(rho * rho - e * e, 1e-30))
-            self.geometry = {"G": _point(g), "CG": _vector(c - g), "rho": _opaque(rho),
-                             "e": _opaque(e), "rho2_e2": _opaque(rho * rho - e * e),
-                             "T": _opaque(t), "K": _opaque(math.hypot(t, rho + e))}
-        self.gr_max = _opaque(_gr_max(field.boundary, skel, self.sphere) * (1.0 + 1e-5))
-        # the outside bound (``_outside``): exact for a sphere, clusters for a mesh; not
-        # needed where GR is already exact (sphere and one point)
-        if self.sphere_point:
-            self.outside_mode = None
-        elif self.sphere is not None:
-            self.outside_mode = "sphere"
-            self.centre, self.rho = _point(self.sphere[0]), _opaque(self.sphere[1])
-        elif field.boundary.mesh_arrays() is not None:
-            self.outside_mode = "mesh"
+        self.cells = None                  # per-cell data of ``prepare``
+        if self.skin is not None:
+            self.points_only = self.sphere_point = self.smooth = False
+            self.sphere = self.outside_mode = None
         else:
-            self.outside_mode = None
-        self.smooth = field.projection == "smooth" and skel.count > 1
-        self.cells = None                  # per-cell (outside, D⁻) of a mesh, see prepare
+            self.points_only = len(skel.points) == skel.count
+            self.sphere = _round_sphere(field.boundary.shape)         # (C, ρ) or None
+            one_point = skel.count == 1 and len(skel.points) == 1
+            self.sphere_point = self.sphere is not None and one_point  # GR = g(u) exactly
+            if self.sphere_point:
+                c, rho = self.sphere
+                g = skel.points[0]
+                e = float(np.linalg.norm(c - g))
+                t = (rho + e) * e / math.sqrt(max(rho * rho - e * e, 1e-30))
+                self.geometry = {"G": _point(g), "CG": _vector(c - g), "rho": _opaque(rho),
+                                 "e": _opaque(e), "rho2_e2": _opaque(rho * rho - e * e),
+                                 "T": _opaque(t), "K": _opaque(math.hypot(t, rho + e))}
+            self.gr_max = _opaque(_gr_max(field.boundary, skel, self.sphere) * (1.0 + 1e-5))
+            # the outside bound (``_outside``): exact for a sphere, clusters for a mesh; not
+            # needed where GR is already exact (sphere and one point)
+            if self.sphere_point:
+                self.outside_mode = None
+            elif self.sphere is not None:
+                self.outside_mode = "sphere"
+                self.centre, self.rho = _point(self.sphere[0]), _opaque(self.sphere[1])
+            elif field.boundary.mesh_arrays() is not None:
+                self.outside_mode = "mesh"
+            else:
+                self.outside_mode = None
+            self.smooth = field.projection == "smooth" and skel.count > 1
         # a deformation: Ω⁻¹(P) − P ∈ [δ⁻, δ⁺] (opaque: a new time does not recompile)
         deform = getattr(field, "deformation", None)
         self.shift = self.phi_shift = self.phi_box = None
@@ -150,10 +157,13 @@ class FieldBound:
         self.noise = noise
 
     def prepare(self, cell_lo, cell_hi, clusters):
-        """Per-cell work done once before the sub-box kernel (a mesh's outside test)."""
-        if self.outside_mode == "mesh":
-            if self.shift is not None:
-                cell_lo, cell_hi = cell_lo + self.shift[0], cell_hi + self.shift[1]
+        """Per-cell work done once before the sub-box kernel (a mesh's outside test, a
+        skin's prism test)."""
+        if self.shift is not None:
+            cell_lo, cell_hi = cell_lo + self.shift[0], cell_hi + self.shift[1]
+        if self.skin is not None:
+            self.cells = skin_cells(self.skin, cell_lo, cell_hi)
+        elif self.outside_mode == "mesh":
             c = 0.5 * (cell_lo + cell_hi)
             self.cells = mesh_cell_outside(self.field.boundary, c,
                                            0.5 * dr.norm(cell_hi - cell_lo), clusters)
@@ -167,8 +177,8 @@ class FieldBound:
         c = 0.5 * (lo + hi)
         h = 0.5 * dr.norm(hi - lo)
         mid, grow = self.phi_shift if self.phi_shift is not None else (0.0, 0.0)
-        gp_lo = self._gp_lower(c, lo, hi, h)
-        gr_hi = mi.Float(self.gr_max)
+        gp_lo = self._gp_lower(c, lo, hi, h) if self.skin is None else None
+        gr_hi = mi.Float(self.gr_max) if self.skin is None else None
         theta = None
         if self.sphere_point:
             geo = self.geometry
@@ -196,6 +206,11 @@ class FieldBound:
                 phi_lo = dr.maximum(phi_lo, phi - self.spread(geo["K"] * theta + grow)
                                     - PHI_MARGIN)
             sigma_hi = 1.0 + 0.5 * field.params["alpha"] * (1.0 - phi_lo)
+        if self.skin is not None:       # W = 1 − h/(σ·span) in a prism, W_MISS outside
+            meets = dr.gather(mi.Bool, self.cells[0], cell)
+            h_lo = dr.gather(mi.Float, self.cells[1], cell)
+            w = dr.select(meets, 1.0 - h_lo / (sigma_hi * field.params["span"]), W_MISS)
+            return dr.minimum(w + W_MARGIN, 1.0 + W_MARGIN)
         w = 1.0 - safe_div(gp_lo, sigma_hi * gr_hi)
         if self.outside_mode is not None:
             w = dr.minimum(w, self._w_outside(c, lo, hi, h, sigma_hi, cell))

@@ -96,7 +96,7 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET) -
     bounds = bounds_for(field, noise_of)
     box_lo = dr.opaque(mi.Point3f, [float(x) for x in lo])
     with dr.suspend_grad():
-        if any(b.outside_mode == "mesh" for b in bounds):
+        if any(b.outside_mode == "mesh" or b.skin is not None for b in bounds):
             j = dr.arange(mi.UInt32, cells)
             size = dr.opaque(mi.Vector3f, [float(x) for x in ext / np.array(n)])
             c_lo = box_lo + mi.Vector3f(mi.Float(j % n[0]), mi.Float((j // n[0]) % n[1]),
