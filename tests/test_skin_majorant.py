@@ -113,3 +113,11 @@ def test_skin_renders_the_same_with_and_without_the_grid():
     assert abs(a.mean() / b.mean() - 1) < 0.03
     grid = _medium(on).majorant_grid()
     assert np.mean(np.array(grid.values.array)) < 0.5 * float(_medium(on).density[0])
+
+
+def test_coarse_grid_on_a_fine_mesh_stays_valid():
+    # one cell overlapping more prism-grid cells than are visited: the trivial bound
+    medium = mi.load_dict(skin(sphere_mesh(), perturbation=PERLIN, alpha=0.5))
+    grid = grid_of(medium, 1)
+    assert np.isclose(float(grid.values.array[0]), 10.0, rtol=1e-3)
+    assert verify_majorant(medium, grid, n=256).valid

@@ -65,6 +65,10 @@ W_def⁺(B) = W⁺(B + [δ⁻, δ⁺]), the undeformed field's bound on the shif
 Blends (§2.3): W = Σmᵢ·Wᵢ/Σmᵢ with mᵢ ≥ 0 over the members whose ray hit (W_MISS = −1
 elsewhere) is a convex combination, so W ≤ maxᵢ W⁺ᵢ(B).
 
+Texel skins (``projection='skin'``, :mod:`._skin`): W = 1 − h/(σ·span) in a prism,
+W_MISS outside every prism, so W⁺ = 1 − h⁻/(σ⁺·span) with h⁻ from the prisms' height
+slabs that may meet the cell, and W_MISS on cells that provably meet no prism.
+
 Float32 rounding: W⁺ is raised by :data:`W_MARGIN` and Φ⁻ lowered by :data:`PHI_MARGIN`;
 they cover the rounding of GP, GR and σ and a float32 noise lattice of up to ~10³ cells
 of coordinate magnitude (the medium evaluates the same code at the same points).

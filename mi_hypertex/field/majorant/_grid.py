@@ -5,7 +5,7 @@ proved support of W > 0) is cut into cells, ``resolution`` along its longest axi
 cell into k³ sub-boxes (k from a fixed evaluation budget, so a coarse grid still bounds
 the noise finely); :func:`._bounds.w_upper` bounds W on every sub-box in one Dr.Jit
 kernel over all of them (after one kernel over the cells for a mesh boundary's outside
-test, :mod:`._outside`), a block max gives the cell's W⁺ and, every profile being
+test, :mod:`._outside`, or a texel skin's prism test, :mod:`._skin`), a block max gives the cell's W⁺ and, every profile being
 non-decreasing in W, μ̄ = density·profile(W⁺) ≥ σt on the whole cell (a separate, cheap
 step: :class:`WUpperGrid`).  Outside the box σt = 0 and so is the grid.
 

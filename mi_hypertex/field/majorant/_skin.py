@@ -23,7 +23,8 @@ s_min the lowest slab (over all candidates) whose grown box meets B; no such sla
 prism meets B.  An absolute :data:`H_SLACK`·h_top is taken off for the cubic's solve.
 
 The test runs once per grid cell (``prepare``), a loop over the PrismGrid cells the cell
-overlaps and their buckets' faces, in one Dr.Jit kernel over all cells.
+overlaps and their buckets' faces, in one Dr.Jit kernel over all cells (a cell overlapping
+more than :data:`MAX_CELLS` of them gets W⁺ = 1: valid, just loose).
 """
 
 from __future__ import annotations
@@ -37,6 +38,9 @@ from ...geometry.skin_grid import _hash
 SLABS = 8
 #: Growth of each slab's box, relative to its diagonal (barycentric tolerance, rounding).
 PAD = 1e-2
+#: Most prism-grid cells visited per box; a larger box (a very coarse majorant grid on
+#: a fine mesh) gets the trivial bound W⁺ = 1 instead of a long loop.
+MAX_CELLS = 512
 #: Slack on h⁻, relative to h_top (accuracy of the skin's cubic solve).
 H_SLACK = 1e-3
 
@@ -51,7 +55,9 @@ def skin_cells(skin, lo, hi):
                                              * grid.inv_cell))
     i0, i1 = to_cell(lo), to_cell(hi)
     n = dr.maximum(i1 - i0 + 1, 1)
-    count = dr.select(overlap, mi.UInt32(n.x * n.y * n.z), 0)
+    total = mi.Float(n.x) * mi.Float(n.y) * mi.Float(n.z)     # (no integer overflow)
+    many = overlap & (total > MAX_CELLS)     # too many to visit: assume h⁻ = 0 there
+    count = dr.select(overlap & ~many, mi.UInt32(n.x * n.y * n.z), 0)
     a, e1, e2, na, d1, d2 = skin.face_arrays
     h_top = skin.h_top
     dh = h_top * (1.0 / SLABS)
@@ -100,6 +106,6 @@ def skin_cells(skin, lo, hi):
 
     _, best = dr.while_loop((mi.UInt32(0), mi.Float(SLABS)), cond, body,
                             label="skin_majorant_cells")
-    meets = best < SLABS
-    h_lo = dr.maximum(best * dh - H_SLACK * h_top, 0.0)
+    meets = many | (best < SLABS)
+    h_lo = dr.select(many, 0.0, dr.maximum(best * dh - H_SLACK * h_top, 0.0))
     return meets, dr.select(meets, h_lo, 0.0)
