@@ -5,7 +5,7 @@ proved support of W > 0) is cut into cells, ``resolution`` along its longest axi
 cell into k³ sub-boxes (k from a fixed evaluation budget, so a coarse grid still bounds
 the noise finely); :func:`._bounds.w_upper` bounds W on every sub-box in one Dr.Jit
 kernel over all of them (after one kernel over the cells for a mesh boundary's outside
-test, :mod:`._outside`), a block max gives the cell's W⁺ and, every profile being
+test, :mod:`._outside`, or a texel skin's prism test, :mod:`._skin`), a block max gives the cell's W⁺ and, every profile being
 non-decreasing in W, μ̄ = density·profile(W⁺) ≥ σt on the whole cell (a separate, cheap
 step: :class:`WUpperGrid`).  Outside the box σt = 0 and so is the grid.
 
@@ -96,7 +96,7 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET) -
     bounds = bounds_for(field, noise_of)
     box_lo = dr.opaque(mi.Point3f, [float(x) for x in lo])
     with dr.suspend_grad():
-        if any(b.outside_mode == "mesh" for b in bounds):
+        if any(b.outside_mode == "mesh" or b.skin is not None for b in bounds):
             j = dr.arange(mi.UInt32, cells)
             size = dr.opaque(mi.Vector3f, [float(x) for x in ext / np.array(n)])
             c_lo = box_lo + mi.Vector3f(mi.Float(j % n[0]), mi.Float((j // n[0]) % n[1]),
