@@ -292,6 +292,7 @@ class MovedBound:
     def __init__(self, field, noise):
         self.inner = FieldBound(field.inner, noise)
         self.outside_mode = self.inner.outside_mode
+        self.skin = self.inner.skin          # a moved skin: its cells mapped like the rest
         self.to_local = field.to_local       # opaque: a new to_world does not recompile
 
     def local_box(self, lo, hi):
