@@ -101,3 +101,17 @@ def test_moved_images_with_and_without_the_grid_agree():
     grid = _medium(on).majorant_grid()
     assert grid is not None
     assert np.mean(np.array(grid.values.array)) < 0.5 * float(_medium(on).density[0])
+
+
+def test_moved_skin_grid_bounds_dense_samples():
+    # a texel skin moved by to_world: the skin's own cells mapped like the others
+    from test_skin_majorant import PERLIN, skin, torus_mesh
+    d = skin(torus_mesh(), perturbation=PERLIN, alpha=1.0)
+    axis = np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5])
+    d["to_world"] = (mi.ScalarTransform4f().translate([0.3, -0.2, 0.1])
+                     .rotate(axis.tolist(), 37).scale([0.8, 0.8, 0.8]))
+    medium = mi.load_dict(d)
+    medium.majorant_resolution = 16
+    report = verify_majorant(medium, medium.majorant_grid(), n=8)
+    assert report.max_ratio <= 1.0
+    assert report.tightness > 0.1
