@@ -96,12 +96,8 @@ def track_transmittance(medium, grid, o, d, maxt, sampler, active=True):
     alive = mi.Bool(True)
     count = mi.UInt32(0)
     while tracking:
-        tau = -dr.log(1.0 - sampler.next_1d(tracking))
-        t_new, mu, collided = _free_flight(grid, density, o, d, t, t_end, tau, tracking)
-        collided &= tracking
-        mei = dr.zeros(mi.MediumInteraction3f)
-        mei.p = dr.fma(d, t_new, o)
-        sigma_t = medium.get_scattering_coefficients(mei, collided)[2][0]
+        t_new, mu, collided, sigma_t = _tentative(medium, grid, density, o, d, t, t_end,
+                                                  sampler, tracking)
         real = collided & (sampler.next_1d(tracking) * mu < sigma_t)
         count += dr.select(collided, 1, 0)
         alive &= ~real
@@ -121,12 +117,8 @@ def ratio_transmittance(medium, grid, o, d, maxt, sampler, active=True):
     weight = mi.Float(1.0)
     count = mi.UInt32(0)
     while tracking:
-        tau = -dr.log(1.0 - sampler.next_1d(tracking))
-        t_new, mu, collided = _free_flight(grid, density, o, d, t, t_end, tau, tracking)
-        collided &= tracking
-        mei = dr.zeros(mi.MediumInteraction3f)
-        mei.p = dr.fma(d, t_new, o)
-        sigma_t = medium.get_scattering_coefficients(mei, collided)[2][0]
+        t_new, mu, collided, sigma_t = _tentative(medium, grid, density, o, d, t, t_end,
+                                                  sampler, tracking)
         ratio = dr.clip(1.0 - sigma_t * dr.rcp(dr.select(mu > 0, mu, 1.0)), 0.0, 1.0)
         weight = dr.select(collided, weight * ratio, weight)
         count += dr.select(collided, 1, 0)
@@ -151,3 +143,14 @@ def _segment(medium, o, d, maxt, active):
     t = dr.maximum(t_lo, 0.0)
     t_end = dr.minimum(t_hi, mi.Float(maxt))
     return o, d, t, t_end, mi.Float(medium.density), mi.Bool(active) & in_box & (t < t_end)
+
+
+def _tentative(medium, grid, density, o, d, t, t_end, sampler, tracking):
+    """The next tentative collision after t: (t, μ̄ there, collided, σt there)."""
+    tau = -dr.log(1.0 - sampler.next_1d(tracking))
+    t_new, mu, collided = _free_flight(grid, density, o, d, t, t_end, tau, tracking)
+    collided &= tracking
+    mei = dr.zeros(mi.MediumInteraction3f)
+    mei.p = dr.fma(d, t_new, o)
+    sigma_t = medium.get_scattering_coefficients(mei, collided)[2][0]
+    return t_new, mu, collided, sigma_t
