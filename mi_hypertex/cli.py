@@ -44,6 +44,12 @@ def _resolution(text: str) -> tuple[int, int]:
     return int(m[1]), int(m[2])
 
 
+def add_define(parser) -> None:
+    """The ``-D name=value`` option every sub-command that loads a scene takes."""
+    parser.add_argument("-D", dest="define", action="append", default=[], type=_define,
+                        metavar="name=value", help="set the scene's <default name=...> value")
+
+
 def _positive(text: str) -> int:
     try:
         value = int(text)
@@ -240,8 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--res", type=_resolution, metavar="WxH", help="film size; the scene "
                    "must declare the defaults resx and resy and use them as film size")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("-D", dest="define", action="append", default=[], type=_define,
-                   metavar="name=value", help="set the scene's <default name=...> value")
+    add_define(p)
     p.add_argument("--passes", type=_positive, default=1,
                    help="split the samples over K renders (less memory, progress bar)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

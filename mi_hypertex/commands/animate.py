@@ -24,7 +24,7 @@ def _fps(text):
 
 
 def add_parser(sub, common) -> None:
-    from ..cli import _define, _positive, _resolution
+    from ..cli import _positive, _resolution, add_define
     p = sub.add_parser(
         "animate", parents=[common], help="render frames of an animated scene",
         description="Render frames A..B-1 of SCENE.xml, its parameters driven by a "
@@ -39,8 +39,7 @@ def add_parser(sub, common) -> None:
     p.add_argument("--res", type=_resolution, metavar="WxH", help="film size; the scene "
                    "must declare the defaults resx and resy and use them as film size")
     p.add_argument("--spp", type=_positive, help="samples per pixel (default: the scene's)")
-    p.add_argument("-D", dest="define", action="append", default=[], type=_define,
-                   metavar="name=value", help="set the scene's <default name=...> value")
+    add_define(p)
     p.add_argument("--timeline", metavar="FILE", help="timeline (.json or .toml); "
                    "'none' renders without one")
     p.add_argument("--seed", type=int, default=0, help="base seed; frame i renders with "

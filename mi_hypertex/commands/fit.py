@@ -17,7 +17,7 @@ from pathlib import Path
 
 
 def add_parser(sub, common):
-    from ..cli import _define, _positive
+    from ..cli import _positive, add_define
     p = sub.add_parser("fit", parents=[common], help="fit parameters to target images",
                        description="Fit continuous scene parameters (alpha, noise "
                        "frequency/offset/amplitude, density, albedo, ...) to target "
@@ -43,8 +43,7 @@ def add_parser(sub, common):
                    "scene's when differentiable, else hypertexture_volpath/prbvolpath for "
                    "media, prb for surfaces)")
     p.add_argument("--seed", type=int, default=1, help="seed (fixed for lm/gn/bfgs)")
-    p.add_argument("-D", dest="define", action="append", default=[], type=_define,
-                   metavar="name=value", help="set the scene's <default name=...> value")
+    add_define(p)
     p.add_argument("-o", "--output", metavar="FITTED.xml",
                    help="write the scene with the fitted values")
     p.add_argument("--report", metavar="fit.json", help="write the report (and a plot "

@@ -21,7 +21,7 @@ from pathlib import Path
 
 
 def add_parser(sub, common) -> None:
-    from ..cli import _define, _positive
+    from ..cli import _positive, add_define
 
     def shared(p):
         p.add_argument("scene", metavar="SCENE.xml")
@@ -31,8 +31,7 @@ def add_parser(sub, common) -> None:
                        "deformation's own fps)")
         p.add_argument("--start", type=float, default=0.0,
                        help="time of the first frame in seconds (default 0)")
-        p.add_argument("-D", dest="define", action="append", default=[], type=_define,
-                       metavar="name=value", help="set the scene's <default name=...> value")
+        add_define(p)
 
     p = sub.add_parser("simulate", parents=[common], help="run a scene's particle "
                        "dynamics alone and save the positions (.npz)",
