@@ -138,11 +138,6 @@ class FieldMedium(mi.Medium):
         level, before an integrator's loops."""
         if not self.majorant_resolution:
             return None
-        fields = [self.field, *(m.field for m in getattr(self, "members", {}).values())]
-        # a deformation is bounded through its proved offset range (``_bounds``)
-        if any(getattr(f, "deformation", None) is not None
-               and not hasattr(f.deformation, "inverse_offset_range") for f in fields):
-            return None     # the bounds are proved for the undeformed field only
         if dr.flag(dr.JitFlag.SymbolicScope):
             # inside an integrator's loop: the grid its top level refreshed
             if self._majorant is None:
@@ -291,7 +286,6 @@ class HypertextureMedium(FieldMedium):
        - Ω⁻¹ (§3): a ``particle_deformation`` texture (mass-spring particles, wind,
          ``time``); W is evaluated on the original H at Ω⁻¹(P), and the bounds grow by
          the particles' largest displacement. Without it no deformation code is traced.
-
      * - emission
        - rgb, float or texture
        - none
@@ -312,7 +306,6 @@ class HypertextureMedium(FieldMedium):
        - float
        - 1.0
        - Factor on Le (≥ 0; only with an emission). JIT variable, differentiable.
-
      * - to_world
        - transform
        - none
@@ -420,32 +413,25 @@ class HypertextureMedium(FieldMedium):
     def traverse(self, cb):
         flags = mi.ParamFlags.Differentiable
         cb.put("alpha", self.field.params["alpha"], flags)
-        cb.put("density", self.density, flags)
         cb.put("smoothing", self.field.params["smoothing"], mi.ParamFlags.NonDifferentiable)
         if "span" in self.field.params:
             cb.put("span", self.field.params["span"], flags)
-        cb.put("exponent", self.exponent, flags)
-        for name in ("albedo", "albedo_skeleton", "albedo_boundary", "perturbation",
-                     "deformation"):
+        self._traverse_appearance(cb)     # density, exponent, albedo(s), emission
+        for name in ("perturbation", "deformation"):
             obj = getattr(self, name)
             if obj is not None:
                 cb.put(name, obj, flags)
-        self.emission_model.traverse(cb)
-
         if isinstance(self.field, TransformedField):
             cb.put("to_world", self.field.to_world, mi.ParamFlags.NonDifferentiable)
 
     def parameters_changed(self, keys=[]):
         # mi.traverse writes new values in place, as literals: make them opaque again so
         # the next render reuses the compiled kernel.
-        dr.make_opaque(self.field.params["alpha"], self.field.params["smoothing"],
-                       self.density, self.exponent)
+        dr.make_opaque(self.field.params["alpha"], self.field.params["smoothing"])
         alpha = float(self.field.params["alpha"][0])
         if not 0.0 <= alpha <= 1.0:
             raise ValueError(f"{NAME}: 'alpha' must stay in [0, 1], was set to {alpha}")
-        if float(self.density[0]) < 0:
-            raise ValueError(f"{NAME}: 'density' must stay >= 0")
-        self.emission_model.changed()
+        self._appearance_changed(NAME)    # density, exponent, emission
         if "span" in self.field.params:
             dr.make_opaque(self.field.params["span"])
         self.field.update()   # the skin's prisms follow span and alpha
