@@ -162,3 +162,11 @@ def test_plugin_errors(deformation, message):
                                                 **deformation}))
     with pytest.raises(Exception, match="must be a nested 'particle_deformation'"):
         mi.load_dict(sphere_medium(deformation={"type": "noise"}))
+
+
+def test_deformation_with_a_skin_is_a_clear_error():
+    from test_skin_majorant import skin, sphere_mesh
+    d = skin(sphere_mesh())
+    d["deformation"] = {"type": "particle_deformation"}
+    with pytest.raises(Exception, match="'deformation' needs a skeleton"):
+        mi.load_dict(d)
