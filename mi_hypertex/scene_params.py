@@ -5,8 +5,8 @@ scene (``alpha``, ``albedo``, ``perturbation.frequency``), not by its full trave
 (``container.interior_medium.albedo.value``).  :func:`resolve_key` maps one to the other:
 
 1. the exact key;
-2. else the unique key that equals the name once a trailing ``.value`` / ``.data`` is
-   dropped from the key (``albedo`` → ``m.albedo.value``, ``radiance`` →
+2. else the unique key that equals the name once its trailing ``.value`` / ``.data``
+   parts are dropped from the key (``albedo`` → ``m.albedo.value``, ``radiance`` →
    ``emitter.radiance.value``), compared as dot-aligned suffixes;
 3. else the unique key of which the name is a dot-aligned suffix
    (``interior_medium.alpha``, ``frequency``).
@@ -29,9 +29,14 @@ class ParameterNameError(ValueError):
 
 
 def _strip(key: str) -> str:
-    for t in _TRAILING:
-        if key.endswith(t):
-            return key[: -len(t)]
+    """``key`` without its trailing ``.value`` / ``.data`` parts (a homogeneous medium's
+    ``sigma_t.value.value`` is ``sigma_t``)."""
+    changed = True
+    while changed:
+        changed = False
+        for t in _TRAILING:
+            if key.endswith(t) and len(key) > len(t):
+                key, changed = key[: -len(t)], True
     return key
 
 

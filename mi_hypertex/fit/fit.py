@@ -5,41 +5,70 @@ from __future__ import annotations
 import mitsuba as mi
 import numpy as np
 
+from ..scene_params import short_name
 from .adam import run_adam
+from .gauss_newton import covariance, normal_equations, run_gauss_newton, tea
 from .losses import make_loss
-from .objective import Objective, choose_integrator, forward_mode_error, integrator_name, \
-    supports_forward
+from .objective import MultiObjective, Objective, choose_integrator, forward_mode_error, \
+    integrator_name, supports_forward
 from .params import FitError, check_target, read_target, resolve
 from .result import FitResult, Recorder
 
-__all__ = ["fit", "OPTIMIZERS"]
+__all__ = ["fit", "OPTIMIZERS", "NotDependingError"]
 
-#: Accepted optimiser names: Dr.Jit's Adam and optimistix's solvers through the bridge.
-OPTIMIZERS = ("adam", "lm", "gauss-newton", "bfgs")
-_ALIASES = {"levenberg-marquardt": "lm", "gn": "gauss-newton", "gauss_newton": "gauss-newton"}
+#: Accepted optimiser names: Dr.Jit's Adam; Levenberg–Marquardt and Gauss–Newton on
+#: unbiased normal equations (:mod:`.gauss_newton`); optimistix's BFGS and its
+#: fixed-seed LM / Gauss–Newton through the JAX bridge.
+OPTIMIZERS = ("adam", "lm", "gauss-newton", "bfgs", "optx-lm", "optx-gauss-newton")
+_ALIASES = {"levenberg-marquardt": "lm", "gn": "gauss-newton", "gauss_newton": "gauss-newton",
+            "optx-gn": "optx-gauss-newton"}
+_LEAST_SQUARES = ("lm", "gauss-newton", "optx-lm", "optx-gauss-newton")
 
 
-def fit(scene, targets, params, *, loss="l2", optimizer: str = "adam",
-        iterations: int = 100, spp: int = 4, integrator=None, max_depth: int = 6,
-        lr: float = 0.05, seed: int = 1, coarse_to_fine: int = 1, rtol: float = 1e-3,
-        atol: float = 1e-6, time_budget: float | None = None, progress: bool = False,
-        callback=None) -> FitResult:
+class NotDependingError(FitError):
+    """Unknowns the renders do not depend on (zero derivative measured by a probe)."""
+
+    def __init__(self, message, names):
+        super().__init__(message)
+        self.names = list(names)
+
+
+def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
+        iterations: int | None = None, spp: int = 4, max_spp: int | None = None,
+        integrator=None, max_depth: int = 6, lr: float = 0.05, seed: int = 1,
+        coarse_to_fine: int = 1, rtol: float = 1e-3, atol: float = 1e-6,
+        time_budget: float | None = None, progress: bool = False, callback=None,
+        error_bars: bool = True, check_dependence: bool = True) -> FitResult:
     """Fit ``params`` of ``scene`` so that its renders match ``targets``.
 
-    * ``scene``: an ``mi.Scene`` (changed in place: it ends at the fitted values);
+    * ``scene``: an ``mi.Scene`` (changed in place: it ends at the fitted values), or a
+      list of scenes fitted together (the same names resolved in each; ``targets`` is
+      then a list with one entry per scene, each in one of the forms below);
     * ``targets``: an image (H×W×3 array) or path (.exr, .png) for sensor 0, a list of
       them for sensors 0, 1, …, or a list of ``(sensor, image)`` pairs (an ``mi.Sensor``
       or its index).  Each must match its film size and be finite;
-    * ``params``: names of continuous ``mi.traverse`` keys (any unambiguous suffix,
-      ``name[i]`` for one component), a list or a comma-separated string;
+    * ``params``: names of continuous ``mi.traverse`` keys
+      (:func:`mi_hypertex.scene_params.resolve_key`: ``alpha``, ``albedo``,
+      ``perturbation.frequency``; ``name[i]`` for one component), a list or a
+      comma-separated string;
     * ``loss``: 'l2', 'l1', 'multiscale' or a :class:`~mi_hypertex.fit.losses.Loss`;
-    * ``optimizer``: 'adam' (Dr.Jit, re-seeded every step, step size ``lr`` in the
-      unconstrained coordinates), or optimistix's 'lm', 'gauss-newton' (need forward
-      mode) or 'bfgs' (reverse mode) on the loss at the fixed ``seed``;
-    * ``iterations``: Adam steps / the solver's ``max_steps``; ``time_budget`` (s) stops
-      Adam early; ``coarse_to_fine`` = K > 1 splits the iterations into K stages whose
-      multiscale loss starts at its coarsest level and ends at full resolution;
-    * ``integrator``: default :func:`~mi_hypertex.fit.objective.choose_integrator`.
+    * ``optimizer``: 'lm' (default) or 'gauss-newton' on unbiased normal equations from
+      two independent renders per iteration, steps accepted at common random numbers,
+      spp from ``spp`` up to ``max_spp`` (default 16·spp) as the fit reaches the noise
+      floor, stop at the noise floor of ``max_spp`` (:mod:`.gauss_newton`); 'adam'
+      (Dr.Jit, re-seeded every step, step size ``lr`` in the unconstrained
+      coordinates); optimistix's 'bfgs' (reverse mode) and fixed-seed 'optx-lm',
+      'optx-gauss-newton' on the loss at ``seed``;
+    * ``iterations``: the most iterations (default 30 for lm/gn, 100 for adam, 20 for
+      optimistix); ``time_budget`` (s) stops any optimiser after the iteration that
+      passes it; ``coarse_to_fine`` = K > 1 splits the iterations into K stages whose
+      multiscale loss starts at its coarsest level and ends at full resolution (see
+      also :func:`mi_hypertex.fit.strategies.fit_coarse_to_fine` for film resolution);
+    * ``error_bars``: each value's standard error in ``result.errors`` (free for lm/gn;
+      one extra pair of Jacobians at ``max_spp`` for the others, when forward mode
+      exists);
+    * ``check_dependence``: before the fit, one cheap reverse-mode probe; unknowns the
+      image does not depend on raise :class:`NotDependingError` naming them.
 
     Returns a :class:`~mi_hypertex.fit.result.FitResult`.
     """
@@ -47,62 +76,137 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "adam",
     if optimizer not in OPTIMIZERS:
         raise FitError(f"fit: unknown optimizer '{optimizer}'; use one of "
                        + ", ".join(OPTIMIZERS))
-    if not (isinstance(iterations, int) and iterations >= 1):
+    if iterations is None:
+        iterations = {"adam": 100, "lm": 30, "gauss-newton": 30}.get(optimizer, 20)
+    if not (isinstance(iterations, (int, np.integer)) and iterations >= 1):
         raise FitError(f"fit: 'iterations' must be a positive integer, got {iterations!r}")
-    if not (isinstance(spp, int) and spp >= 1):
+    iterations = int(iterations)
+    if not (isinstance(spp, (int, np.integer)) and spp >= 1):
         raise FitError(f"fit: 'spp' must be a positive integer, got {spp!r}")
+    max_spp = 16 * int(spp) if max_spp is None else int(max_spp)
+    if max_spp < spp:
+        raise FitError(f"fit: 'max_spp' ({max_spp}) must be >= 'spp' ({spp})")
+    if time_budget is not None and not (float(time_budget) > 0):
+        raise FitError(f"fit: 'time_budget' must be a positive number of seconds, got "
+                       f"{time_budget!r}")
     loss = make_loss(loss)
     stages = int(coarse_to_fine)
     if stages > 1 and loss.levels == 1:
         raise FitError("fit: coarse_to_fine needs a multiscale loss (loss='multiscale')")
-    pairs = _targets(scene, targets)
-    params_ = mi.traverse(scene)
-    unknowns = resolve(params_, params)
-    integrator = choose_integrator(scene, integrator, max_depth)
-    least_squares = optimizer in ("lm", "gauss-newton")
-    if least_squares and not supports_forward(integrator):
-        raise forward_mode_error(integrator)
+    least_squares = optimizer in _LEAST_SQUARES
     if least_squares and not loss.least_squares:
         raise FitError(f"fit: loss '{loss.name}' is not a sum of squares; '{optimizer}' "
                        "needs 'l2' or 'multiscale' (use adam or bfgs for 'l1')")
 
-    objective = Objective(scene, unknowns, pairs, integrator, spp, loss)
+    scenes = list(scene) if isinstance(scene, (list, tuple)) else [scene]
+    per_scene = list(targets) if len(scenes) > 1 else [targets]
+    if len(per_scene) != len(scenes):
+        raise FitError(f"fit: {len(scenes)} scenes but {len(per_scene)} target sets; give "
+                       "one (image, list or (sensor, image) pairs) per scene")
+    parts, integ = [], None
+    for sc, tg in zip(scenes, per_scene):
+        pairs = _targets(sc, tg)
+        keys = mi.traverse(sc)
+        unknowns = resolve(keys, params)
+        integ = choose_integrator(sc, integrator, max_depth)
+        if least_squares and not supports_forward(integ):
+            raise forward_mode_error(integ)
+        parts.append(Objective(sc, unknowns, pairs, integ, spp, loss))
+    objective = parts[0] if len(parts) == 1 else MultiObjective(parts)
+    unknowns = parts[0].unknowns
     bounds = [u.bound for u in unknowns]
     names = [u.label for u in unknowns]
-    u = np.array([b.to_u(x, n) for b, x, n in zip(bounds, objective.start, names)])
-    recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback)
-    messages, stage_log = [], []
+    keys0 = list(mi.traverse(scenes[0]).keys())
+    shorts = {u.label: (short_name(u.key, keys0) +
+                        ("" if u.index is None else f"[{u.index}]")) for u in unknowns}
+    theta0 = objective.start
+    if check_dependence:
+        _check_dependence(objective, theta0, names, shorts, seed)
+    u = np.array([b.to_u(x, n) for b, x, n in zip(bounds, theta0, names)])
+    recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts)
+    messages, stage_log, cov_u, gn_log, final_spp = [], [], None, [], spp
     try:
         per_stage = [iterations // stages + (k < iterations % stages) for k in range(stages)]
         for k, its in enumerate(per_stage):
             if its == 0:
                 continue
+            left = None if time_budget is None else max(time_budget - recorder.seconds, 1e-3)
             objective.loss = loss.stage(k, stages)
             if optimizer == "adam":
                 u = run_adam(objective, u, bounds, recorder, its, lr=lr, seed=seed + 7919 * k,
-                             time_budget=time_budget)
+                             time_budget=left)
                 messages.append(f"adam: {its} steps")
+            elif optimizer in ("lm", "gauss-newton"):
+                last = k == stages - 1
+                u, info = run_gauss_newton(
+                    objective, u, bounds, recorder, damped=optimizer == "lm",
+                    iterations=its, spp=spp, max_spp=max_spp if last else spp,
+                    seed=tea(seed, 1000 + k), time_budget=left, check_columns=None)
+                messages.append(f"{optimizer}: {info.message}")
+                cov_u, gn_log, final_spp = info.cov_u, gn_log + info.log, info.spp
             else:
                 from .bridge import run_optimistix
-                u, msg = run_optimistix(optimizer, objective, u, bounds, recorder, its,
+                name = optimizer.replace("optx-", "")
+                u, msg = run_optimistix(name, objective, u, bounds, recorder, its,
                                         seed=seed, rtol=rtol, atol=atol)
                 messages.append(msg)
             stage_log.append({"stage": k, "loss": objective.loss.name,
                               "iterations_so_far": recorder.iteration,
                               "seconds": recorder.seconds})
+            if time_budget is not None and recorder.seconds > time_budget:
+                messages.append(f"time budget {time_budget:g} s reached")
+                break
         objective.loss = loss
         theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
-        final = objective.value(theta, seed)
+        if error_bars and cov_u is None and supports_forward(integ) and loss.least_squares:
+            cov_u, final_spp = _error_bars(objective, u, bounds, seed, max_spp), max_spp
+        objective.spp = final_spp
+        final = objective.value(theta, tea(seed, 99991))
         recorder.record(final, theta)
     finally:
         recorder.close()
+    errors, cov_theta = {}, None
+    if cov_u is not None:
+        chain = np.array([float(b.dtheta_du(x)) for b, x in zip(bounds, u)])
+        cov_theta = cov_u * np.outer(chain, chain)
+        errors = {n: float(np.sqrt(max(cov_theta[i, i], 0.0))) for i, n in enumerate(names)}
     return FitResult(
-        optimizer=optimizer, integrator=integrator_name(integrator), loss_name=loss.name,
-        spp=spp, names=names, start=dict(zip(names, objective.start.tolist())),
+        optimizer=optimizer, integrator=integrator_name(integ), loss_name=loss.name,
+        spp=spp, names=names, start=dict(zip(names, theta0.tolist())),
         values=dict(zip(names, theta.tolist())), loss=float(final),
         iterations=recorder.iteration, evaluations=objective.evaluations,
         seconds=recorder.seconds, message="; ".join(messages), curve=recorder.curve,
-        stages=stage_log)
+        stages=stage_log, errors=errors,
+        covariance=None if cov_theta is None else cov_theta.tolist(), short_names=shorts,
+        log=gn_log, final_spp=final_spp)
+
+
+def _check_dependence(objective, theta, names, shorts, seed):
+    """Raise :class:`NotDependingError` naming the unknowns whose derivative a cheap
+    reverse-mode probe (random image direction, 1 spp) measures as exactly zero."""
+    g = objective.probe(theta, tea(seed, 424242), spp=1)
+    scale = np.maximum(np.abs(theta), 1.0)
+    mag = g * scale
+    dead = [i for i, x in enumerate(mag) if not x > 1e-7 * max(float(mag.max()), 1e-30)
+            or x == 0.0]
+    if dead:
+        listed = ", ".join(f"'{shorts.get(names[i], names[i])}' ({names[i]})" for i in dead)
+        raise NotDependingError(
+            f"fit: the rendered images do not depend on {listed}: a derivative probe "
+            "measured zero (not visible from the sensors, no derivative through this "
+            "integrator, or a non-differentiable setting such as profile='hard' for "
+            "alpha). Remove them from --params.", [names[i] for i in dead])
+
+
+def _error_bars(objective, u, bounds, seed, spp):
+    """The sandwich covariance in u at the result (two Jacobians at ``spp``)."""
+    theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
+    chain = np.array([float(b.dtheta_du(x)) for b, x in zip(bounds, u)])
+    objective.spp = spp
+    ra, Ja = objective.residual_jacobian(theta, tea(seed, 77001))
+    rb, Jb = objective.residual_jacobian(theta, tea(seed, 77002))
+    ne = normal_equations(ra, Ja * chain, rb, Jb * chain)
+    return covariance(ne)
 
 
 def _targets(scene, targets) -> list:

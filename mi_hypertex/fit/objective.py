@@ -262,6 +262,26 @@ class Objective:
         J = np.stack(cols, axis=1)
         return r, np.where(np.isfinite(J), J, 0.0)
 
+    # -- a cheap probe: which unknowns the image depends on ------------------------------
+    def probe(self, theta, seed: int, spp: int = 1) -> np.ndarray:
+        """|Jᵀz| per unknown for a random image-space direction z (one reverse-mode pass
+        per target at ``spp``): exactly 0 for an unknown the renders do not depend on
+        (or cannot differentiate), nonzero otherwise with probability 1."""
+        variables = self.set(theta, grad=True)
+        rng = np.random.default_rng(int(seed))
+        for sensor, target in self.targets:
+            h, w, _ = target.shape
+            channels = self._channels(sensor)
+            z = rng.normal(size=(h, w, 3))
+            self.integrator.render_backward(self.scene, self.params, _tensor(z, channels),
+                                            sensor, seed=int(seed), spp=int(spp))
+        g = np.array([float(dr.grad(v)[0]) for v in variables])
+        self._release(variables)
+        return np.where(np.isfinite(g), np.abs(g), np.inf)
+
+    def _channels(self, sensor) -> int:
+        return _film_channels(sensor)
+
     # -- helpers ---------------------------------------------------------------------
     def _release(self, variables):
         for v in variables:
@@ -273,6 +293,15 @@ class Objective:
             raise FitError(f"fit: loss '{self.loss.name}' is not a sum of squares; "
                            "least-squares optimisers (lm, gauss-newton) need 'l2' or "
                            "'multiscale' (use adam or bfgs for 'l1')")
+
+
+def _film_channels(sensor) -> int:
+    """Channels of the sensor's developed image (RGB, + alpha, + weights …)."""
+    film = sensor.film()
+    try:
+        return int(film.base_channels_count())
+    except Exception:
+        return 3
 
 
 def _host(value) -> list[float]:
@@ -302,3 +331,68 @@ def forward_mode_error(integrator) -> ForwardModeError:
         f"optimizer 'bfgs' (reverse mode only) or 'adam', or an integrator with "
         f"render_forward: '{FORWARD_INTEGRATOR}' for media (when installed), 'prb' / "
         "'prb_projective' for surfaces.")
+
+
+class MultiObjective:
+    """Several scenes' objectives fitted together: the same unknowns (resolved by name in
+    each scene), residuals stacked (each scene weighted 1/#scenes in the loss), losses
+    and gradients averaged.  The same interface as :class:`Objective`."""
+
+    def __init__(self, parts: list[Objective]):
+        first = parts[0]
+        for p in parts[1:]:
+            if len(p.unknowns) != len(first.unknowns):
+                raise FitError("fit: the scenes resolve to different numbers of unknowns")
+            for a, b in zip(first.unknowns, p.unknowns):
+                if abs(a.start - b.start) > 1e-6 * max(1.0, abs(a.start)):
+                    raise FitError(f"fit: '{a.name}' starts at {a.start:g} in the first "
+                                   f"scene but {b.start:g} in another; a fitted parameter "
+                                   "is shared, so its start values must agree")
+        self.parts = parts
+        self.unknowns = first.unknowns
+        self.integrator = first.integrator
+
+    n = property(lambda self: self.parts[0].n)
+    start = property(lambda self: self.parts[0].start)
+    evaluations = property(lambda self: sum(p.evaluations for p in self.parts))
+
+    @property
+    def spp(self):
+        return self.parts[0].spp
+
+    @spp.setter
+    def spp(self, value):
+        for p in self.parts:
+            p.spp = int(value)
+
+    @property
+    def loss(self):
+        return self.parts[0].loss
+
+    @loss.setter
+    def loss(self, value):
+        for p in self.parts:
+            p.loss = value
+
+    def _w(self):
+        return 1.0 / len(self.parts)
+
+    def value(self, theta, seed):
+        return sum(p.value(theta, seed) for p in self.parts) * self._w()
+
+    def loss_grad(self, theta, seed, seed_grad=None):
+        out = [p.loss_grad(theta, seed, seed_grad) for p in self.parts]
+        return sum(o[0] for o in out) * self._w(), sum(o[1] for o in out) * self._w()
+
+    def residual(self, theta, seed):
+        s = np.sqrt(self._w())
+        return np.concatenate([p.residual(theta, seed) * s for p in self.parts])
+
+    def residual_jacobian(self, theta, seed):
+        s = np.sqrt(self._w())
+        out = [p.residual_jacobian(theta, seed) for p in self.parts]
+        return (np.concatenate([o[0] * s for o in out]),
+                np.concatenate([o[1] * s for o in out], axis=0))
+
+    def probe(self, theta, seed, spp=1):
+        return sum(p.probe(theta, seed, spp) for p in self.parts)

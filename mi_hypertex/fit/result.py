@@ -33,6 +33,24 @@ class FitResult:
     message: str = ""
     curve: list[dict] = field(default_factory=list)
     stages: list[dict] = field(default_factory=list)
+    #: standard error of each fitted value (Gauss–Newton sandwich covariance of the
+    #: last step, from the measured render noise; None where not computed)
+    errors: dict = field(default_factory=dict)
+    covariance: list | None = None           # n×n, in θ, order of ``names``
+    short_names: dict = field(default_factory=dict)   # key -> the shortest unique name
+    starts: list[dict] = field(default_factory=list)  # --starts K: every start's outcome
+    log: list[dict] = field(default_factory=list)     # per-iteration events (GN/LM)
+    final_spp: int | None = None
+
+    def table(self) -> list[str]:
+        """One line per unknown: start -> fitted ± standard error."""
+        out = []
+        for n in self.names:
+            se = self.errors.get(n)
+            err = f" ± {se:.3g}" if se is not None and se == se else ""
+            out.append(f"{self.short_names.get(n, n)}: {self.start[n]:.6g} -> "
+                       f"{self.values[n]:.6g}{err}")
+        return out
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -76,8 +94,9 @@ class Recorder:
     """Collects the curve while an optimiser runs, and updates a tqdm bar."""
 
     def __init__(self, names, total: int, progress: bool = False, desc: str = "fit",
-                 callback=None):
+                 callback=None, short: dict | None = None):
         self.names = names
+        self.short = dict(short or {})          # label -> the name shown on the bar
         self.curve: list[dict] = []
         self.iteration = 0
         self.t0 = time.perf_counter()
@@ -95,13 +114,19 @@ class Recorder:
         if self.bar is not None:
             self.bar.update(k)
 
-    def record(self, loss: float, theta) -> None:
+    def record(self, loss: float, theta, spp: int | None = None) -> None:
         entry = {"iteration": self.iteration,
                  "seconds": time.perf_counter() - self.t0, "loss": float(loss),
                  "params": {n: float(t) for n, t in zip(self.names, theta)}}
+        if spp is not None:
+            entry["spp"] = int(spp)
         self.curve.append(entry)
         if self.bar is not None:
-            self.bar.set_postfix(loss=f"{loss:.4g}")
+            shown = {self.short.get(n, n): f"{float(t):.4g}"
+                     for n, t in zip(self.names, theta)}
+            if spp is not None:
+                shown["spp"] = int(spp)
+            self.bar.set_postfix(loss=f"{loss:.3g}", **shown)
         if self.callback is not None:
             self.callback(entry)
 

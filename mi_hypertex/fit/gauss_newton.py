@@ -1,0 +1,296 @@
+"""Gauss–Newton and Levenberg–Marquardt for Monte Carlo renders: normal equations from
+independent sample sets, steps accepted at common random numbers, an spp schedule, a
+stop at the noise floor, and the covariance of the result.
+
+**Why the usual normal equations are biased.**  A render at seed a gives the residual
+r_a = r̄ + ε_a and the Jacobian J_a = J̄ + E_a (forward-mode tangents of the same
+paths), with zero-mean noise ε, E.  Gauss–Newton wants A = J̄ᵀJ̄ and g = J̄ᵀr̄.  From one
+render, E[J_aᵀJ_a] = J̄ᵀJ̄ + Σ_i Cov(E_i) — the per-pixel variance of the Jacobian adds to
+the curvature, pixel by pixel, so the bias does not shrink with the image size: measured
+on the fuzzy ball at 4 spp the α column's norm is 2.6× its 16-spp value, the step
+2.6²× too short (why LM "converged" 12 % off before).  E[J_aᵀr_a] = J̄ᵀr̄ + Σ_i
+Cov(E_i, ε_i), biased too (a tangent and its primal share paths).
+
+**The estimator here.**  Two renders at independent seeds a, b:
+
+    A = ½ (J_aᵀJ_b + J_bᵀJ_a),      g = ½ (J_aᵀr_b + J_bᵀr_a).
+
+Independence gives E[J_aᵀJ_b] = E[J_a]ᵀE[J_b] = J̄ᵀJ̄ and E[J_aᵀr_b] = J̄ᵀr̄ exactly (each
+product pairs factors from different sample sets); symmetrising keeps that and halves the
+variance.  Likewise L̂ = r_aᵀr_b is unbiased for |r̄|², the loss of the *expected* image,
+where |r_a|² carries the render's variance.  The step −A⁻¹g is a ratio of unbiased
+estimates: its bias is second order in A's relative noise, which falls as 1/(pixels·spp),
+whereas the one-render step's bias is first order and does not fall with the pixel count
+(tests/test_fit_unbiased.py measures both on a slab with a closed form).  A is not
+positive definite in general: negative eigenvalues (noise) are floored before solving.
+
+**Step acceptance at common random numbers.**  A trial point is rendered at the *same*
+seeds a, b; ΔL = L̂(θ') − L̂(θ) then cancels most of the noise, and its standard error is
+measured from the pixel blocks' spread.  A step is rejected only when it made the loss
+significantly worse (ΔL > 2·SE); LM raises its damping then, Gauss–Newton halves the step.
+
+**Noise floor, spp schedule, stop.**  z² = gᵀ C⁻¹ g measures the step against its own
+render noise; C is estimated from the blocks of ½(J_aᵀr_b − J_bᵀr_a), whose two terms
+have the same mean in every block, so that the difference is noise alone.  When z² is within the χ²ₙ
+range of pure noise the iterate sits within its noise of the optimum at this spp: the spp
+is multiplied by ``spp_growth`` up to ``max_spp``; at ``max_spp`` the fit takes that last
+step and stops.  The result's covariance is the sandwich A⁻¹ Cov(g) A⁻¹ of that last
+step, Cov(g) from the centred spread of the blocks' contributions to g — at the optimum
+each block's mean contribution is zero up to the target's noise, so this covers the
+render noise of the fit and the target's own noise (both reach g through r), in the unconstrained coordinates u, mapped to θ by dθ/du.
+
+**Why not optimistix here.**  optimistix's least-squares solvers build their normal
+equations from one linearisation of the residual (JVP and its transpose), i.e. J_aᵀJ_a;
+they cannot take the cross product of two independent Jacobians, nor accept steps at
+common random numbers.  The n×n systems are tiny, so NumPy solves them; optimistix
+stays for ``bfgs`` and the fixed-seed ``optx-lm`` / ``optx-gauss-newton``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import FitError
+
+__all__ = ["NormalEquations", "normal_equations", "solve_step", "run_gauss_newton",
+           "covariance", "tea"]
+
+
+def tea(a: int, b: int) -> int:
+    """A hashed seed (Mitsuba's TEA): consecutive seeds give correlated samples."""
+    import mitsuba as mi
+    return int(mi.sample_tea_32(int(a) & 0xFFFFFFFF, int(b) & 0xFFFFFFFF)[0])
+
+
+@dataclass
+class NormalEquations:
+    """Unbiased normal equations of one Gauss–Newton step (see the module docstring)."""
+
+    A: np.ndarray            # n×n, ½(J_aᵀJ_b + J_bᵀJ_a)
+    g: np.ndarray            # n,   ½(J_aᵀr_b + J_bᵀr_a)
+    D: np.ndarray            # n,   diag of ½(J_aᵀJ_a + J_bᵀJ_b): LM's damping scale
+    cov_g: np.ndarray        # n×n, Cov(g): render and target noise (blocks' spread)
+    cov_render: np.ndarray   # n×n, the render noise's part of Cov(g) alone
+    loss: float              # r_aᵀr_b (unbiased loss of the expected image)
+    blocks: int
+    se_A: np.ndarray | None = None   # n, standard error of A's diagonal (blocks)
+
+    @property
+    def z2(self) -> float:
+        """gᵀCov_render(g)⁻¹g: the gradient against the render noise of this spp (χ²ₙ
+        where more samples could not tell the step from zero)."""
+        return float(self.g @ _pinv(self.cov_render) @ self.g)
+
+
+def _block_sums(x: np.ndarray, block: int) -> np.ndarray:
+    """Sums of consecutive groups of ``block`` rows of x (m×…): a residual's pixels and
+    channels grouped so that correlated entries share a block."""
+    m = x.shape[0]
+    nb = max(1, m // block)
+    head = x[: nb * block].reshape(nb, block, *x.shape[1:]).sum(axis=1)
+    if nb * block < m:
+        head[-1] += x[nb * block:].sum(axis=0)
+    return head
+
+
+def normal_equations(ra, Ja, rb, Jb, block: int = 3) -> NormalEquations:
+    """The estimator of the module docstring from two independent renders."""
+    ra, rb = np.asarray(ra, np.float64), np.asarray(rb, np.float64)
+    Ja, Jb = np.asarray(Ja, np.float64), np.asarray(Jb, np.float64)
+    A = 0.5 * (Ja.T @ Jb + Jb.T @ Ja)
+    per = 0.5 * (Ja * rb[:, None] + Jb * ra[:, None])          # m×n contributions to g
+    g = per.sum(axis=0)
+    G = _block_sums(per, block)
+    nb = G.shape[0]
+    Gc = G - g / nb
+    cov_g = Gc.T @ Gc * (nb / max(nb - 1, 1))
+    # J_aᵀr_b and J_bᵀr_a have the same mean block by block: their difference is pure
+    # render noise (the target's noise and the signal cancel in it)
+    H = _block_sums(0.5 * (Ja * rb[:, None] - Jb * ra[:, None]), block)
+    cov_render = H.T @ H
+    D = 0.5 * (np.sum(Ja * Ja, axis=0) + np.sum(Jb * Jb, axis=0))
+    # the noise of A's diagonal, from the blocks' spread of J_a,ij·J_b,ij
+    Ad = _block_sums(Ja * Jb, block)
+    se_A = np.sqrt(nb * Ad.var(axis=0, ddof=1)) if nb > 1 else np.zeros(A.shape[0])
+    return NormalEquations(A, g, D, cov_g, cov_render, float(ra @ rb), nb, se_A)
+
+
+def loss_change(ra0, rb0, ra1, rb1, block: int = 3):
+    """(ΔL, its standard error): L̂ = r_aᵀr_b at two points rendered at the same seeds."""
+    d = np.asarray(ra1) * np.asarray(rb1) - np.asarray(ra0) * np.asarray(rb0)
+    blocks = _block_sums(d, block)
+    nb = blocks.shape[0]
+    return float(d.sum()), float(np.sqrt(nb * blocks.var(ddof=1))) if nb > 1 else 0.0
+
+
+def _psd(A: np.ndarray, se=None) -> np.ndarray:
+    """A made positive definite: its eigenvalues floored at 1e-6 of the largest (noise
+    can make the symmetrised cross product indefinite); with ``se`` (the standard
+    errors of A's diagonal) A + 2·diag(se) is used first, so that a direction whose
+    curvature is not above its own noise is damped rather than inverted."""
+    A = 0.5 * (A + A.T)
+    if se is not None:
+        A = A + np.diag(2.0 * np.asarray(se))
+    w, V = np.linalg.eigh(A)
+    top = max(float(w.max()), 0.0)
+    floor = max(1e-6 * top, 1e-300)
+    return (V * np.maximum(w, floor)) @ V.T
+
+
+def _pinv(M):
+    return np.linalg.pinv(0.5 * (M + M.T), rcond=1e-10)
+
+
+def solve_step(ne: NormalEquations, lam: float = 0.0) -> np.ndarray:
+    """δ = −(A⁺ + λ·diag(D))⁻¹ g, A⁺ = A with its eigenvalues floored."""
+    M = _psd(ne.A, ne.se_A) + lam * np.diag(np.maximum(ne.D, 1e-300))
+    return -np.linalg.solve(M, ne.g)
+
+
+def covariance(ne: NormalEquations) -> np.ndarray:
+    """Covariance of the Gauss–Newton step's end point: A⁻¹ Cov(g) A⁻¹ (sandwich)."""
+    Ai = np.linalg.inv(_psd(ne.A, ne.se_A))
+    return Ai @ ne.cov_g @ Ai
+
+
+def noise_level(n: int) -> float:
+    """The z² below which a gradient is indistinguishable from noise: the χ²ₙ mean plus
+    two of its standard deviations."""
+    return n + 2.0 * math.sqrt(2.0 * n)
+
+
+@dataclass
+class GNInfo:
+    message: str
+    cov_u: np.ndarray | None
+    spp: int
+    iterations: int
+    rejected: int
+    log: list
+
+
+def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
+                     iterations: int = 30, spp: int = 4, max_spp: int = 64,
+                     spp_growth: int = 4, seed: int = 1, time_budget: float | None = None,
+                     max_step: float = 1.5, first_step: float = 0.5, block: int = 3,
+                     check_columns=None):
+    """Levenberg–Marquardt (``damped``) or Gauss–Newton on the unbiased normal equations;
+    returns (u, :class:`GNInfo`).  The steps are kept inside a trust radius in u that
+    starts at ``first_step`` (a log parameter changes by at most e^0.5 = 1.65×), doubles
+    after a step that delivered at least a quarter of its predicted decrease, up to
+    ``max_step``, and shrinks to a quarter of a rejected step; ``check_columns``:
+    called with the first Jacobians (u coordinates) before any step."""
+    u = np.asarray(u0, np.float64).copy()
+    n = len(u)
+    lam = 1e-2 if damped else 0.0
+    radius = float(first_step)
+    log, rejected = [], 0
+    cur_spp = int(spp)
+    max_spp = max(int(max_spp), cur_spp)
+    cov_u, message = None, ""
+    it = 0
+
+    def renders(theta, sa, sb):
+        objective.spp = cur_spp
+        ra, Ja = objective.residual_jacobian(theta, sa)
+        rb, Jb = objective.residual_jacobian(theta, sb)
+        return ra, Ja, rb, Jb
+
+    def residuals(theta, sa, sb):
+        objective.spp = cur_spp
+        return objective.residual(theta, sa), objective.residual(theta, sb)
+
+    for it in range(iterations):
+        theta = _theta(bounds, u)
+        chain = _chain(bounds, u)
+        sa, sb = tea(seed, 2 * it), tea(seed, 2 * it + 1)
+        ra, Ja, rb, Jb = renders(theta, sa, sb)
+        Ja, Jb = Ja * chain[None, :], Jb * chain[None, :]
+        if it == 0 and check_columns is not None:
+            check_columns(Ja, Jb)
+        ne = normal_equations(ra, Ja, rb, Jb, block)
+        recorder.step()
+        recorder.record(ne.loss, theta, spp=cur_spp)
+        z2 = ne.z2
+        entry = {"iteration": it, "spp": cur_spp, "loss": ne.loss, "z2": z2, "lambda": lam,
+                 "theta": theta.tolist()}
+        if z2 < noise_level(n):
+            if cur_spp < max_spp:
+                cur_spp = min(max_spp, cur_spp * spp_growth)
+                entry["event"] = f"step within its noise: spp -> {cur_spp}"
+            else:
+                # at the noise floor of the largest spp: the last (noise-sized) GN step
+                # is the estimate; its sandwich covariance is the error bar
+                u = _clip_u(u + _trust(solve_step(ne, 0.0), radius), bounds)
+                cov_u = covariance(ne)
+                entry["event"] = "converged: step within its noise at max spp"
+                log.append(entry)
+                message = (f"converged after {it + 1} iterations: the step is within its "
+                           f"own noise at {cur_spp} spp (z² = {z2:.3g} < "
+                           f"{noise_level(n):.3g})")
+                break
+        # trial steps at common random numbers, inside a trust radius in u
+        accepted = False
+        for _ in range(6):
+            delta = _trust(solve_step(ne, lam), radius)
+            u_try = _clip_u(u + delta, bounds)
+            ra1, rb1 = residuals(_theta(bounds, u_try), sa, sb)
+            dL, se = loss_change(ra, rb, ra1, rb1, block)
+            pred = float(-(ne.g @ delta + 0.5 * delta @ _psd(ne.A, ne.se_A) @ delta))
+            recorder.record(ne.loss + dL, _theta(bounds, u_try), spp=cur_spp)
+            # better at common random numbers, or both the change and the predicted
+            # change lie within the noise (the noise floor: no test can tell)
+            if dL <= 0.0 or (dL < se and pred < 2.0 * se):
+                accepted = True
+                if dL < 0.0 and -dL > 0.25 * pred:
+                    radius = min(2.0 * radius, max_step)
+                    lam = max(lam / 3.0, 1e-7) if damped else 0.0
+                u = u_try
+                entry.update(dL=dL, se=se, pred=pred, accepted=True)
+                break
+            rejected += 1
+            radius = max(0.25 * float(np.linalg.norm(delta)), 1e-4)
+            if damped:
+                lam = max(lam * 4.0, 1e-3)
+        if not accepted:
+            entry["event"] = "no step accepted"
+            if cur_spp < max_spp:
+                cur_spp = min(max_spp, cur_spp * spp_growth)
+        log.append(entry)
+        if time_budget is not None and recorder.seconds > time_budget:
+            message = f"stopped by the time budget after {it + 1} iterations"
+            cov_u = covariance(ne)
+            break
+    else:
+        message = f"stopped after {iterations} iterations (not converged)"
+        cov_u = covariance(ne) if iterations else None
+    return u, GNInfo(message, cov_u, cur_spp, it + 1, rejected, log)
+
+
+def _trust(delta, radius):
+    norm = float(np.linalg.norm(delta))
+    return delta if norm <= radius or norm == 0 else delta * (radius / norm)
+
+
+def _clip_u(u, bounds):
+    """u of a bounded parameter beyond ±30 is θ on its bound to float precision: keep
+    exp() finite (and the scene's value strictly inside its range)."""
+    return np.array([x if b.kind == "identity" else min(max(x, -30.0), 30.0)
+                     for b, x in zip(bounds, u)])
+
+
+def _theta(bounds, u):
+    return np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
+
+
+def _chain(bounds, u):
+    return np.array([float(b.dtheta_du(x)) for b, x in zip(bounds, u)])
+
+
+def check_finite(u, names):
+    bad = [n for n, x in zip(names, u) if not np.isfinite(x)]
+    if bad:
+        raise FitError(f"fit: non-finite values for {', '.join(bad)}")
