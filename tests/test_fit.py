@@ -51,6 +51,7 @@ def test_names_resolve_as_suffixes(scene):
 
 @pytest.mark.parametrize("names, match", [
     ("alfa", "unknown parameter 'alfa'"),
+    ("albedo.valu", "unknown parameter"),
     ("value", "ambiguous.*sensor|ambiguous"),
     ("interior_medium.skeleton", "unknown"),
     ("offset[3]", "out of range"),
@@ -60,6 +61,21 @@ def test_names_resolve_as_suffixes(scene):
 def test_bad_names_are_clear_errors(scene, names, match):
     with pytest.raises(FitError, match=match):
         resolve(mi.traverse(scene), names)
+
+
+def test_value_suffix_is_optional(scene):
+    (al,) = resolve(mi.traverse(scene), "albedo")
+    assert al.key == "container.interior_medium.albedo.value"
+    from mi_hypertex.scene_params import ParameterNameError, resolve_key, short_name
+    keys = ["a.albedo.value", "b.albedo", "c.sigma_t.value.value", "d.alpha"]
+    assert resolve_key(keys, "sigma_t") == "c.sigma_t.value.value"
+    assert resolve_key(keys, "d.alpha") == "d.alpha" and resolve_key(keys, "alpha") == "d.alpha"
+    with pytest.raises(ParameterNameError, match="a.albedo.value, b.albedo"):
+        resolve_key(keys, "albedo")
+    with pytest.raises(ParameterNameError, match="Did you mean"):
+        resolve_key(keys, "alpah")
+    assert short_name("c.sigma_t.value.value", keys) == "sigma_t"
+    assert short_name("a.albedo.value", keys) == "a.albedo"
 
 
 def test_ambiguous_name_lists_candidates():
@@ -329,7 +345,7 @@ def test_cli_fit_adam(tmp_path, capsys):
     write_exr(tmp_path / "t.exr", target)
     report = tmp_path / "fit.json"
     rc = main(["fit", str(src), "--target", str(tmp_path / "t.exr"), "--params", "alpha",
-               "--iterations", "6", "-q", "-o", str(tmp_path / "f.xml"),
+               "--optimizer", "adam", "--iterations", "6", "-q", "-o", str(tmp_path / "f.xml"),
                "--report", str(report)])
     assert rc == 0
     data = json.loads(report.read_text())

@@ -1,10 +1,13 @@
 """``mi-hypertex fit``: fit scene parameters to target images (see :mod:`mi_hypertex.fit`).
 
-    mi-hypertex fit SCENE.xml --target IMG.exr [--target ...] --params alpha,perturbation.frequency
-        [--optimizer adam|lm|gauss-newton|bfgs] [--iterations N] [--spp N] [--loss l2|l1|multiscale]
-        [-D name=value ...] -o FITTED.xml --report fit.json
+    mi-hypertex fit SCENE.xml [SCENE2.xml ...] --target IMG.exr [--target ...] --params alpha,density
+        [--optimizer lm|gauss-newton|adam|bfgs|optx-lm|optx-gauss-newton] [--iterations N]
+        [--spp N] [--max-spp N] [--time-budget SECONDS] [--starts K [--ray]]
+        [--film-levels K] [--loss l2|l1|multiscale] [-D name=value ...] -o FITTED.xml
+        --report fit.json
 
-Target k belongs to the scene's sensor k.  The report (JSON) holds the fitted values,
+Target k belongs to sensor k of the scenes taken in order (scene 1's sensors, then
+scene 2's …).  The report (JSON) holds the fitted values with their standard errors,
 the loss, iterations, wall time and the curve; a plot of the curve is written beside it
 (``fit.png``).  FITTED.xml is the scene with the fitted values written in
 (:mod:`mi_hypertex.fit.xml` states the rule).
@@ -22,18 +25,39 @@ def add_parser(sub, common):
                        description="Fit continuous scene parameters (alpha, noise "
                        "frequency/offset/amplitude, density, albedo, ...) to target "
                        "images, with Adam or optimistix (lm, gauss-newton, bfgs).")
-    p.add_argument("scene", metavar="SCENE.xml")
+    p.add_argument("scene", metavar="SCENE.xml", nargs="+",
+                   help="scene file(s); several are fitted together (shared parameters)")
     p.add_argument("--target", action="append", required=True, metavar="IMG.exr",
-                   help="target image (.exr or .png) for sensor 0, 1, ... in order")
+                   help="target image (.exr or .png) for each sensor, in order (scene "
+                   "1's sensors, then scene 2's, ...)")
     p.add_argument("--params", required=True, metavar="a,b,...",
-                   help="parameters to fit: unambiguous suffixes of mi.traverse keys "
-                   "(e.g. alpha,perturbation.frequency; name[i] for one component)")
-    p.add_argument("--optimizer", default="adam",
-                   choices=("adam", "lm", "gauss-newton", "bfgs"))
-    p.add_argument("--iterations", type=_positive, default=100,
-                   help="Adam steps / the solver's maximum steps (default 100)")
+                   help="parameters to fit: a mi.traverse key or a unique dot-aligned "
+                   "suffix, '.value' optional (alpha, albedo, perturbation.frequency; "
+                   "name[i] for one component)")
+    p.add_argument("--optimizer", default="lm",
+                   choices=("lm", "gauss-newton", "adam", "bfgs", "optx-lm",
+                            "optx-gauss-newton"),
+                   help="lm (default) / gauss-newton: unbiased normal equations from "
+                   "independent renders, spp schedule, error bars; adam; optimistix's "
+                   "bfgs and fixed-seed optx-lm / optx-gauss-newton")
+    p.add_argument("--iterations", type=_positive, default=None,
+                   help="most iterations (default 30 for lm/gn, 100 for adam, 20 for "
+                   "optimistix)")
     p.add_argument("--spp", type=_positive, default=4, help="samples per pixel per "
-                   "render (default 4)")
+                   "render at the start (default 4)")
+    p.add_argument("--max-spp", type=_positive, default=None, help="lm/gn raise the spp "
+                   "up to this as they reach the noise floor (default 16 x --spp)")
+    p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
+                   help="stop after the iteration that passes this wall time")
+    p.add_argument("--starts", type=_positive, default=1, metavar="K",
+                   help="K starting points (the given one and K-1 spread about it); "
+                   "the best is kept, all are reported")
+    p.add_argument("--spread", type=float, default=0.3, help="relative spread of the "
+                   "extra starts (default 0.3)")
+    p.add_argument("--ray", action="store_true", help="run the starts in parallel on Ray")
+    p.add_argument("--film-levels", type=_positive, default=1, metavar="K",
+                   help="coarse-to-fine over film resolution: K stages, each at twice "
+                   "the previous resolution, the last at the film's")
     p.add_argument("--loss", default="l2", choices=("l2", "l1", "multiscale"))
     p.add_argument("--lr", type=float, default=0.05, help="Adam step size in the "
                    "unconstrained coordinates (default 0.05)")
@@ -59,19 +83,40 @@ def run(args: argparse.Namespace) -> int:
     from ..fit.xml import write_fitted
     from ..scene import load_file
 
-    if args.output and Path(args.output).resolve() == Path(args.scene).resolve():
+    if args.output and any(Path(args.output).resolve() == Path(s).resolve()
+                           for s in args.scene):
         raise CLIError("-o must not overwrite the input scene")
+    from ..fit.strategies import fit_strategies
     defaults = dict(args.define)
-    scene = load_file(args.scene, defaults)
-    result = fit(scene, args.target, args.params, loss=args.loss,
-                 optimizer=args.optimizer, iterations=args.iterations, spp=args.spp,
-                 integrator=args.integrator, lr=args.lr, seed=args.seed,
-                 coarse_to_fine=args.coarse_to_fine, progress=not args.quiet)
+    scenes = [load_file(path, defaults) for path in args.scene]
+    if len(scenes) == 1:
+        scene, targets = scenes[0], args.target
+    else:
+        counts = [len(s.sensors()) for s in scenes]
+        if sum(counts) != len(args.target):
+            raise CLIError(f"{sum(counts)} sensors in the scenes but {len(args.target)} "
+                           "--target images; give one per sensor, in order")
+        scene, targets, at = scenes, [], 0
+        for c in counts:
+            targets.append(args.target[at:at + c])
+            at += c
+    result = fit_strategies(
+        scene, targets, args.params, starts=args.starts, spread=args.spread,
+        ray=args.ray, film_levels=args.film_levels,
+        reload=(lambda: [load_file(p, defaults) for p in args.scene]),
+        loss=args.loss, optimizer=args.optimizer, iterations=args.iterations,
+        spp=args.spp, max_spp=args.max_spp, time_budget=args.time_budget,
+        integrator=args.integrator, lr=args.lr, seed=args.seed,
+        coarse_to_fine=args.coarse_to_fine, progress=not args.quiet)
     print(f"mi-hypertex fit: {result.optimizer} with {result.integrator}, "
           f"{result.iterations} iterations in {result.seconds:.2f} s, loss "
           f"{result.loss:.4g} ({result.message})")
-    for name in result.names:
-        print(f"  {name}: {result.start[name]:.6g} -> {result.values[name]:.6g}")
+    for line in result.table():
+        print(f"  {line}")
+    for k, other in enumerate(result.starts):
+        print(f"  start {k}: loss {other['loss']:.4g} " + ", ".join(
+            f"{result.short_names.get(n, n)}={v:.4g}" for n, v in other["values"].items())
+            + (" (kept)" if other.get("kept") else ""))
     if args.report:
         report = Path(args.report)
         report.parent.mkdir(parents=True, exist_ok=True)
@@ -83,7 +128,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"  wrote {report} (no plot: matplotlib is not installed)")
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-        for line in write_fitted(args.scene, args.output, result.values, defaults):
+        if len(args.scene) > 1:
+            print("  note: -o writes the fitted values into the first scene file only")
+        for line in write_fitted(args.scene[0], args.output, result.values, defaults):
             print(f"  {line}")
         print(f"  wrote {args.output}")
     return 0
