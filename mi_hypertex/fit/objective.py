@@ -230,12 +230,29 @@ class Objective:
                                zip(imgs, self.targets)]) / np.sqrt(len(self.targets))
 
     def residual_jacobian(self, theta, seed: int):
-        """(r, J): r (m,) with L = Σ r², J = ∂r/∂θ (m × n), column j by one
-        ``render_forward`` per target with tangent e_j."""
+        """(r, J): r (m,) with L = Σ r², J = ∂r/∂θ (m × n) at one seed.
+
+        For Mitsuba's path-replay integrators (``RBIntegrator``: prb, our
+        hypertexture_volpath, …) the primal pass is traced and run once per target and
+        its result replayed for every column (:func:`_replay_columns`): 1 primal + n
+        forward replays instead of Mitsuba's ``render_forward`` (a primal and a replay
+        per column) plus a separate primal for r.  Other integrators with forward mode
+        use ``render_forward`` per column."""
         self._need_squares()
         if not supports_forward(self.integrator):
             raise forward_mode_error(self.integrator)
         T = len(self.targets)
+        if _replayable(self.integrator):
+            rs, cols = [], [[] for _ in range(self.n)]
+            for sensor, target in self.targets:
+                img, tangents = _replay_columns(self, theta, sensor, int(seed))
+                rs.append(self.loss.residual(img[..., :3] - target))
+                for j, d in enumerate(tangents):
+                    cols[j].append(self.loss.residual(d[..., :3]))
+            self.evaluations += 1
+            r = np.concatenate(rs) / np.sqrt(T)
+            J = np.stack([np.concatenate(c) / np.sqrt(T) for c in cols], axis=1)
+            return r, np.where(np.isfinite(J), J, 0.0)
         r = self.residual(theta, seed)
         cols = []
         for j in range(self.n):
@@ -293,6 +310,60 @@ class Objective:
             raise FitError(f"fit: loss '{self.loss.name}' is not a sum of squares; "
                            "least-squares optimisers (lm, gauss-newton) need 'l2' or "
                            "'multiscale' (use adam or bfgs for 'l1')")
+
+
+def _replayable(integrator) -> bool:
+    """Whether the integrator uses Mitsuba's path-replay ``render_forward`` unchanged
+    (so that its primal pass can be shared between Jacobian columns)."""
+    rb = getattr(mi.ad.integrators.common, "RBIntegrator", None)
+    return rb is not None and isinstance(integrator, rb) and \
+        type(integrator).render_forward is rb.render_forward and \
+        "PRBVolpath" not in type(integrator).__name__
+
+
+def _replay_columns(obj, theta, sensor, seed: int):
+    """(primal image, [tangent image per unknown]) of one sensor at one seed: Mitsuba's
+    ``RBIntegrator.render_forward`` split so that the primal pass runs once and its
+    radiance is replayed with each unknown's tangent (the sampler cloned at the same
+    state every time, so every column sees the primal's paths)."""
+    integ, scene = obj.integrator, obj.scene
+    film = sensor.film()
+    with dr.suspend_grad():
+        sampler, spp = integ.prepare(sensor, seed, obj.spp, integ.aov_names())
+        ray, weight, pos = integ.sample_rays(scene, sensor, sampler)
+        L, valid, aovs, state = integ.sample(
+            mode=dr.ADMode.Primal, scene=scene, sampler=sampler.clone(), ray=ray,
+            depth=mi.UInt32(0), δL=None, state_in=None, active=mi.Bool(True))
+        primal = _develop(film, pos, L * weight, valid, aovs, ray, spp)
+        dr.eval(state, sampler, ray, pos, weight)
+    out = []
+    for j in range(obj.n):
+        variables = obj.set(theta, grad=True)
+        dr.set_grad(variables[j], 1.0)
+        dr.enqueue(dr.ADMode.Forward, *variables)
+        dr.traverse(dr.ADMode.Forward, dr.ADFlag.ClearEdges)
+        with dr.suspend_grad():
+            δL, valid_2, δaovs, _ = integ.sample(
+                mode=dr.ADMode.Forward, scene=scene, sampler=sampler.clone(), ray=ray,
+                depth=mi.UInt32(0), δL=None, δaovs=None, state_in=state,
+                active=mi.Bool(True))
+            film.prepare(integ.aov_names())
+            out.append(_develop(film, pos, δL * weight, valid_2,
+                                [a * weight for a in δaovs], ray, spp))
+        obj._release(variables)
+    obj.set(theta)
+    return primal, out
+
+
+def _develop(film, pos, value, valid, aovs, ray, spp) -> np.ndarray:
+    block = film.create_block()
+    block.set_coalesce(block.coalesce() and spp >= 4)
+    mi.ad.integrators.common.ADIntegrator._splat_to_block(
+        block, film, pos, value=value, weight=1.0,
+        alpha=dr.select(valid, mi.Float(1), mi.Float(0)), aovs=aovs,
+        wavelengths=ray.wavelengths)
+    film.put_block(block)
+    return np.asarray(film.develop(), np.float64)
 
 
 def _film_channels(sensor) -> int:
