@@ -17,6 +17,7 @@
     <default name="profile" value="linear"/>
     <default name="majorant_grid" value="false"/>
     <default name="max_depth" value="4"/>
+    <default name="sky" value="0.3"/>
 
     <integrator type="hypertexture_volpath">
         <integer name="max_depth" value="$max_depth"/>
@@ -39,7 +40,7 @@
     </sensor>
 
     <emitter type="constant">
-        <rgb name="radiance" value="0.3, 0.32, 0.36"/>
+        <rgb name="radiance" value="$sky"/>
     </emitter>
     <emitter type="directional">
         <vector name="direction" value="-0.6, -0.7, -0.5"/>

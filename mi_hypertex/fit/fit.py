@@ -38,7 +38,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         integrator=None, max_depth: int = 6, lr: float = 0.05, seed: int = 1,
         coarse_to_fine: int = 1, rtol: float = 1e-3, atol: float = 1e-6,
         time_budget: float | None = None, progress: bool = False, callback=None,
-        error_bars: bool = True, check_dependence: bool = True) -> FitResult:
+        error_bars: bool = True, check_dependence: bool = True,
+        majorant_grid="auto") -> FitResult:
     """Fit ``params`` of ``scene`` so that its renders match ``targets``.
 
     * ``scene``: an ``mi.Scene`` (changed in place: it ends at the fitted values), or a
@@ -68,7 +69,12 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       one extra pair of Jacobians at ``max_spp`` for the others, when forward mode
       exists);
     * ``check_dependence``: before the fit, one cheap reverse-mode probe; unknowns the
-      image does not depend on raise :class:`NotDependingError` naming them.
+      image does not depend on raise :class:`NotDependingError` naming them;
+    * ``majorant_grid``: 'auto' switches ``hypertexture_volpath``'s majorant grid off
+      for the fit when an unknown changes the field's bounds (α, smoothing, span, pw,
+      noise or deformation parameters: each new value would rebuild the grid, measured
+      2.3 s a rebuild against 0.5 s saved per 16-spp render on the fuzzy ball, 48²),
+      and keeps it for density, exponent, albedo and emission; True/False force it.
 
     Returns a :class:`~mi_hypertex.fit.result.FitResult`.
     """
@@ -119,6 +125,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     keys0 = list(mi.traverse(scenes[0]).keys())
     shorts = {u.label: (short_name(u.key, keys0) +
                         ("" if u.index is None else f"[{u.index}]")) for u in unknowns}
+    grid_was = _grid_policy([p.integrator for p in parts], unknowns, majorant_grid)
     theta0 = objective.start
     if check_dependence:
         _check_dependence(objective, theta0, names, shorts, seed)
@@ -165,6 +172,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         recorder.record(final, theta)
     finally:
         recorder.close()
+        for integ_, was in grid_was:
+            integ_.use_majorant_grid = was
     errors, cov_theta = {}, None
     if cov_u is not None:
         chain = np.array([float(b.dtheta_du(x)) for b, x in zip(bounds, u)])
@@ -179,6 +188,36 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         stages=stage_log, errors=errors,
         covariance=None if cov_theta is None else cov_theta.tolist(), short_names=shorts,
         log=gn_log, final_spp=final_spp)
+
+
+#: Properties whose change leaves a field medium's majorant-grid geometry (W⁺) alone.
+_GRID_SAFE = ("density", "exponent", "albedo", "albedo_skeleton", "albedo_boundary",
+              "emission", "emission_skeleton", "emission_boundary", "emission_scale",
+              "temperature_skeleton", "temperature_boundary")
+
+
+def _changes_bounds(key: str) -> bool:
+    parts = [p for p in key.split(".") if p not in ("value", "data")]
+    if "perturbation" in parts or "deformation" in parts:
+        return True
+    return parts[-1] in ("alpha", "smoothing", "span", "pw")
+
+
+def _grid_policy(integrators, unknowns, mode):
+    """Set ``use_majorant_grid`` on the integrators for the fit (see :func:`fit`);
+    returns [(integrator, previous value)] to restore."""
+    out = []
+    for integ in integrators:
+        if not hasattr(integ, "use_majorant_grid") or any(integ is i for i, _ in out):
+            continue
+        was = integ.use_majorant_grid
+        if mode == "auto":
+            new = was and not any(_changes_bounds(u.key) for u in unknowns)
+        else:
+            new = bool(mode)
+        out.append((integ, was))
+        integ.use_majorant_grid = new
+    return out
 
 
 def _check_dependence(objective, theta, names, shorts, seed):

@@ -129,11 +129,11 @@ def loss_change(ra0, rb0, ra1, rb1, block: int = 3):
 def _psd(A: np.ndarray, se=None) -> np.ndarray:
     """A made positive definite: its eigenvalues floored at 1e-6 of the largest (noise
     can make the symmetrised cross product indefinite); with ``se`` (the standard
-    errors of A's diagonal) A + 2·diag(se) is used first, so that a direction whose
+    errors of A's diagonal) A + diag(se) is used first, so that a direction whose
     curvature is not above its own noise is damped rather than inverted."""
     A = 0.5 * (A + A.T)
     if se is not None:
-        A = A + np.diag(2.0 * np.asarray(se))
+        A = A + np.diag(np.asarray(se))
     w, V = np.linalg.eigh(A)
     top = max(float(w.max()), 0.0)
     floor = max(1e-6 * top, 1e-300)

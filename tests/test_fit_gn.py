@@ -1,0 +1,118 @@
+"""Fitting with the unbiased Gauss–Newton / Levenberg–Marquardt (issue 12): names users
+type, the "does not depend on" report before the fit, error bars, parameters at the edge
+of their range, a several-parameter recovery, several scenes, starts and film levels.
+
+Scenes are small (16×16) ortho views of a fuzzy noisy ball rendered by
+``hypertexture_volpath`` (forward mode).  Targets are rendered at high spp from known
+values; tolerances are several of the fit's own reported standard errors or the stated
+percentage, whichever the test is about.
+"""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from helpers import ortho_scene, sphere_medium
+from mi_hypertex.fit import FitError, fit
+from mi_hypertex.fit.fit import NotDependingError
+
+RES = 16
+
+
+def medium(alpha=0.6, density=6.0, albedo=0.7, profile="linear"):
+    return sphere_medium(profile=profile, density=density, albedo=albedo, alpha=alpha,
+                         perturbation={"type": "noise", "frequency": 1.5,
+                                       "fractal": "fbm", "octaves": 2, "seed": 5})
+
+
+def scene(res=RES, emitter=0.8, **kw):
+    return ortho_scene(medium(**kw), res=res, spp=4, integrator="hypertexture_volpath",
+                       max_depth=3, emitter=emitter)
+
+
+def target(spp=1024, **kw):
+    s = scene(**kw)
+    return np.array(s.integrator().render(s, seed=4242, spp=spp))[..., :3]
+
+
+@pytest.fixture(scope="module")
+def truth_image():
+    return target()
+
+
+def test_albedo_by_its_short_name(truth_image):
+    r = fit(scene(albedo=0.5), truth_image, "albedo", spp=4, max_spp=16, iterations=8)
+    key = "container.interior_medium.albedo.value"
+    assert r.names == [key] and r.short_names[key] == "albedo"
+    assert abs(r.values[key] - 0.7) < 0.03
+
+
+def test_not_depending_is_reported_by_name_before_the_fit(truth_image):
+    # profile='hard': σt = density where W > 0, so no derivative in α reaches the image;
+    # density does reach it
+    s = scene(profile="hard")
+    with pytest.raises(NotDependingError, match="alpha") as e:
+        fit(s, truth_image, "alpha,density", iterations=1)
+    assert len(e.value.names) == 1 and e.value.names[0].endswith("interior_medium.alpha")
+    assert "density" not in str(e.value).split("depend on")[1].split("Remove")[0]
+
+
+def test_integer_and_unknown_names_are_errors(truth_image):
+    with pytest.raises(FitError, match="seed.*not a continuous"):
+        fit(scene(), truth_image, "perturbation.seed")
+    with pytest.raises(FitError, match="unknown parameter 'albdo'.*albedo"):
+        fit(scene(), truth_image, "albdo")
+
+
+def test_error_bars_present_positive_and_cover(truth_image):
+    r = fit(scene(alpha=0.45), truth_image, "alpha", spp=4, max_spp=64)
+    key = "container.interior_medium.alpha"
+    se = r.errors[key]
+    assert np.isfinite(se) and se > 0
+    assert abs(r.values[key] - 0.6) < max(4 * se, 0.006), (r.values, se)
+    assert "±" in r.table()[0] and r.final_spp == 64
+    assert r.log[-1]["event"].startswith("converged")
+
+
+@pytest.mark.parametrize("start", [1.0, 0.999999])
+def test_start_on_the_edge_of_the_range_gives_finite_values(start):
+    # albedo starts on its upper bound, the truth is just inside it
+    img = target(spp=256, albedo=0.98)
+    for opt in ("lm", "gauss-newton"):
+        r = fit(scene(albedo=start), img, "albedo,alpha", optimizer=opt, spp=4,
+                max_spp=8, iterations=4)
+        vals = np.array(list(r.values.values()))
+        assert np.all(np.isfinite(vals)) and np.all((vals > 0) & (vals < 1)), r.values
+        assert all(np.isfinite(v) and v >= 0 for v in r.errors.values())
+
+
+def test_four_parameters_within_three_percent():
+    truth = dict(alpha=0.6, density=6.0, albedo=0.7, emitter=0.8)
+    img = target(spp=4096)
+    s = scene(alpha=0.52, density=5.2, albedo=0.61, emitter=0.7)
+    r = fit(s, img, "alpha,density,albedo,radiance", spp=16, max_spp=256)
+    got = dict(zip(truth, r.values.values()))
+    err = {k: abs(got[k] - v) / v for k, v in truth.items()}
+    assert max(err.values()) < 0.03, (got, err, r.errors, r.message)
+
+
+def test_two_scenes_share_their_parameters(truth_image):
+    # the same medium seen by two films (16² and 8²): one fit, the residuals stacked
+    small = target(res=8)
+    r = fit([scene(alpha=0.45), scene(res=8, alpha=0.45)], [truth_image, small], "alpha",
+            spp=4, max_spp=32)
+    a = list(r.values.values())[0]
+    assert abs(a - 0.6) < max(4 * list(r.errors.values())[0], 0.012), r.values
+
+
+def test_starts_and_film_levels(truth_image):
+    from mi_hypertex.fit.strategies import fit_strategies
+    r = fit_strategies(scene(alpha=0.45), truth_image, "alpha", starts=2, film_levels=2,
+                       spp=4, max_spp=16, iterations=6)
+    assert len(r.starts) == 2 and sum(s["kept"] for s in r.starts) == 1
+    kept = [s for s in r.starts if s["kept"]][0]
+    assert kept["loss"] == min(s["loss"] for s in r.starts)
+    assert [st["film"] for st in r.stages] == ["8x8", "16x16"]
+    assert abs(list(r.values.values())[0] - 0.6) < 0.03
