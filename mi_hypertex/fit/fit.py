@@ -169,7 +169,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
             cov_u, final_spp = _error_bars(objective, u, bounds, seed, max_spp), max_spp
         objective.spp = final_spp
         final = objective.value(theta, tea(seed, 99991))
-        recorder.record(final, theta)
+        recorder.record(final, theta, spp=final_spp, kind="final")
     finally:
         recorder.close()
         for integ_, was in grid_was:

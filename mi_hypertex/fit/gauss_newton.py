@@ -185,6 +185,10 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     called with the first Jacobians (u coordinates) before any step."""
     u = np.asarray(u0, np.float64).copy()
     n = len(u)
+    # the trust radius is measured in u scaled per unknown: 1 for log/logistic ones
+    # (relative changes), the start's magnitude for unbounded ones (offsets, amplitudes)
+    scales = np.array([max(abs(float(x)), 1.0) if b.kind == "identity" else 1.0
+                       for b, x in zip(bounds, u)])
     lam = 1e-2 if damped else 0.0
     radius = float(first_step)
     log, rejected = [], 0
@@ -224,7 +228,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             else:
                 # at the noise floor of the largest spp: the last (noise-sized) GN step
                 # is the estimate; its sandwich covariance is the error bar
-                u = _clip_u(u + _trust(solve_step(ne, 0.0), radius), bounds)
+                u = _clip_u(u + _trust(solve_step(ne, 0.0), radius, scales), bounds)
                 cov_u = covariance(ne)
                 entry["event"] = "converged: step within its noise at max spp"
                 log.append(entry)
@@ -235,12 +239,12 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         # trial steps at common random numbers, inside a trust radius in u
         accepted = False
         for _ in range(6):
-            delta = _trust(solve_step(ne, lam), radius)
+            delta = _trust(solve_step(ne, lam), radius, scales)
             u_try = _clip_u(u + delta, bounds)
             ra1, rb1 = residuals(_theta(bounds, u_try), sa, sb)
             dL, se = loss_change(ra, rb, ra1, rb1, block)
             pred = float(-(ne.g @ delta + 0.5 * delta @ _psd(ne.A, ne.se_A) @ delta))
-            recorder.record(ne.loss + dL, _theta(bounds, u_try), spp=cur_spp)
+            recorder.record(ne.loss + dL, _theta(bounds, u_try), spp=cur_spp, kind="trial")
             # better at common random numbers, or both the change and the predicted
             # change lie within the noise (the noise floor: no test can tell)
             if dL <= 0.0 or (dL < se and pred < 2.0 * se):
@@ -252,7 +256,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 entry.update(dL=dL, se=se, pred=pred, accepted=True)
                 break
             rejected += 1
-            radius = max(0.25 * float(np.linalg.norm(delta)), 1e-4)
+            radius = max(0.25 * float(np.linalg.norm(delta / scales)), 1e-4)
             if damped:
                 lam = max(lam * 4.0, 1e-3)
         if not accepted:
@@ -270,8 +274,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     return u, GNInfo(message, cov_u, cur_spp, it + 1, rejected, log)
 
 
-def _trust(delta, radius):
-    norm = float(np.linalg.norm(delta))
+def _trust(delta, radius, scales=None):
+    """δ shortened to ``radius`` in the metric |δ/scales|."""
+    norm = float(np.linalg.norm(delta if scales is None else delta / scales))
     return delta if norm <= radius or norm == 0 else delta * (radius / norm)
 
 

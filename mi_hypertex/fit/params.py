@@ -99,15 +99,23 @@ BOUNDS = {
     "exponent": Bound(0.0),
     "lacunarity": Bound(1.0, 16.0),
     "pw": Bound(0.0),
+    "span": Bound(0.0),
+    "emission_scale": Bound(0.0),
+    "temperature_skeleton": Bound(0.0),
+    "temperature_boundary": Bound(0.0),
+    "radiance": Bound(0.0),
+    "irradiance": Bound(0.0),
+    "intensity": Bound(0.0),
+    "sigma_t": Bound(0.0),
+    "scale": Bound(0.0),
 }
 
 
 def bound_for(key: str) -> Bound:
     """The reparameterisation of a traverse key, from its property name (``….value`` of a
     nested rgb/float texture takes its parent's name: ``albedo.value`` → albedo)."""
-    parts = key.split(".")
-    name = parts[-2] if parts[-1] == "value" and len(parts) > 1 else parts[-1]
-    return BOUNDS.get(name, Bound())
+    parts = [p for p in key.split(".") if p not in ("value", "data")] or key.split(".")
+    return BOUNDS.get(parts[-1], Bound())
 
 
 # -- names -------------------------------------------------------------------------------

@@ -114,10 +114,14 @@ class Recorder:
         if self.bar is not None:
             self.bar.update(k)
 
-    def record(self, loss: float, theta, spp: int | None = None) -> None:
+    def record(self, loss: float, theta, spp: int | None = None,
+               kind: str = "iterate") -> None:
+        """One curve entry; ``kind``: 'iterate' (a point the optimiser stands on),
+        'trial' (a tested step, maybe rejected) or 'final'."""
         entry = {"iteration": self.iteration,
                  "seconds": time.perf_counter() - self.t0, "loss": float(loss),
-                 "params": {n: float(t) for n, t in zip(self.names, theta)}}
+                 "params": {n: float(t) for n, t in zip(self.names, theta)},
+                 "kind": kind}
         if spp is not None:
             entry["spp"] = int(spp)
         self.curve.append(entry)
