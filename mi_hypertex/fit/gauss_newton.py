@@ -31,13 +31,18 @@ significantly worse (ΔL > 2·SE); LM raises its damping then, Gauss–Newton ha
 
 **Noise floor, spp schedule, stop.**  z² = gᵀ C⁻¹ g measures the step against its own
 render noise; C is estimated from the blocks of ½(J_aᵀr_b − J_bᵀr_a), whose two terms
-have the same mean in every block, so that the difference is noise alone.  When z² is within the χ²ₙ
-range of pure noise the iterate sits within its noise of the optimum at this spp: the spp
-is multiplied by ``spp_growth`` up to ``max_spp``; at ``max_spp`` the fit takes that last
-step and stops.  The result's covariance is the sandwich A⁻¹ Cov(g) A⁻¹ of that last
-step, Cov(g) from the centred spread of the blocks' contributions to g — at the optimum
-each block's mean contribution is zero up to the target's noise, so this covers the
-render noise of the fit and the target's own noise (both reach g through r), in the unconstrained coordinates u, mapped to θ by dθ/du.
+have the same mean in every block, so that the difference is noise alone.  When
+z² < 9n (the step is within about 3 of its standard errors) noise rather than the
+distance to the optimum limits the next iterate: the spp is multiplied by ``spp_growth``
+up to ``max_spp``.  When z² is within the χ²ₙ range of pure noise at ``max_spp`` the
+iterate sits within its noise of the optimum: the fit takes that last step and stops.
+The result's covariance is the sandwich A⁻¹ Cov(g) A⁻¹ of that last step, Cov(g) from
+the centred spread of the blocks' contributions to g — at the optimum each block's mean
+contribution is zero up to the target's noise, so this covers the render noise of the
+fit and the target's own noise (both reach g through r) — in the unconstrained
+coordinates u, mapped to θ by dθ/du.  Directions whose curvature is below the noise of
+A are damped by diag(SE of A's diagonal) (a small bias towards shorter steps, only
+where A cannot be measured), which also keeps their error bars finite.
 
 **Why not optimistix here.**  optimistix's least-squares solvers build their normal
 equations from one linearisation of the residual (JVP and its transpose), i.e. J_aᵀJ_a;
@@ -221,21 +226,22 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         z2 = ne.z2
         entry = {"iteration": it, "spp": cur_spp, "loss": ne.loss, "z2": z2, "lambda": lam,
                  "theta": theta.tolist()}
-        if z2 < noise_level(n):
-            if cur_spp < max_spp:
-                cur_spp = min(max_spp, cur_spp * spp_growth)
-                entry["event"] = f"step within its noise: spp -> {cur_spp}"
-            else:
-                # at the noise floor of the largest spp: the last (noise-sized) GN step
-                # is the estimate; its sandwich covariance is the error bar
-                u = _clip_u(u + _trust(solve_step(ne, 0.0), radius, scales), bounds)
-                cov_u = covariance(ne)
-                entry["event"] = "converged: step within its noise at max spp"
-                log.append(entry)
-                message = (f"converged after {it + 1} iterations: the step is within its "
-                           f"own noise at {cur_spp} spp (z² = {z2:.3g} < "
-                           f"{noise_level(n):.3g})")
-                break
+        if z2 < noise_level(n) and cur_spp >= max_spp:
+            # at the noise floor of the largest spp: the last (noise-sized) GN step
+            # is the estimate; its sandwich covariance is the error bar
+            u = _clip_u(u + _trust(solve_step(ne, 0.0), radius, scales), bounds)
+            cov_u = covariance(ne)
+            entry["event"] = "converged: step within its noise at max spp"
+            log.append(entry)
+            message = (f"converged after {it + 1} iterations: the step is within its "
+                       f"own noise at {cur_spp} spp (z² = {z2:.3g} < "
+                       f"{noise_level(n):.3g})")
+            break
+        if z2 < 9.0 * n and cur_spp < max_spp:
+            # the step is within ~3 of its standard errors: noise, not the distance to
+            # the optimum, limits the next iterate — more samples from here on
+            cur_spp = min(max_spp, cur_spp * spp_growth)
+            entry["event"] = f"step within 3 SE of its noise: spp -> {cur_spp}"
         # trial steps at common random numbers, inside a trust radius in u
         accepted = False
         for _ in range(6):
