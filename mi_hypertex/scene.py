@@ -4,7 +4,8 @@
 becomes a :class:`SceneError` whose message is one readable paragraph (no C++ source
 locations, and a Python plugin's traceback reduced to its last line, e.g.
 ``ValueError: hypertexture: 'alpha' must be in [0, 1]``), so the CLI can print it as is.
-The original exception stays reachable as ``__cause__``.
+The original exception stays reachable as ``__cause__``.  :func:`load_scene` adds what
+rendering needs: the film size through ``resx``/``resy`` and the first sensor.
 
 :func:`check_scene` warns (:class:`ClippedMediumWarning`) when a shape is smaller than
 the tight bounds of its interior medium: Mitsuba only tracks a medium inside the shape
@@ -25,7 +26,7 @@ from typing import Any, Mapping
 
 import mitsuba as mi
 
-__all__ = ["SceneError", "ClippedMediumWarning", "load_file", "load_dict",
+__all__ = ["SceneError", "ClippedMediumWarning", "load_file", "load_dict", "load_scene",
            "check_scene", "clean_message"]
 
 #: Keyword names of ``mi.load_file`` itself: they cannot be scene defaults.
@@ -106,6 +107,39 @@ def load_file(path: str | os.PathLike, defaults: Mapping[str, str] | None = None
     if check:
         check_scene(scene)
     return scene
+
+
+def load_scene(scene_path: str | os.PathLike, defaults: Mapping[str, str] | None = None,
+               res: tuple[int, int] | None = None):
+    """Load ``scene_path`` with its ``$name`` defaults filled, ``res`` = (W, H) setting
+    ``resx``/``resy`` (the CLI's ``--res``); returns (scene, first sensor, film size
+    (W, H)).  Raises :class:`SceneError` (also for a scene without a sensor, or whose
+    film does not follow ``resx``/``resy``)."""
+    defaults = dict(defaults or {})
+    if res is not None:
+        for name in ("resx", "resy"):
+            if name in defaults:
+                raise SceneError(f"give either --res or -D {name}=..., not both")
+        defaults["resx"], defaults["resy"] = str(res[0]), str(res[1])
+    try:
+        scene = load_file(scene_path, defaults)
+    except SceneError as e:
+        if res is not None and "unused parameters" in str(e) and \
+                re.search(r"\$res[xy]=", str(e)):
+            raise SceneError(
+                f"--res needs the scene to declare <default name=\"resx\" value=\"...\"/> "
+                f"and <default name=\"resy\" value=\"...\"/> and to use $resx/$resy as its "
+                f"film's width/height; '{scene_path}' does not") from e
+        raise
+    if not scene.sensors():
+        raise SceneError(f"scene '{scene_path}' has no sensor")
+    sensor = scene.sensors()[0]
+    size = tuple(int(v) for v in sensor.film().size())
+    if res is not None and size != tuple(res):
+        raise SceneError(f"--res {res[0]}x{res[1]}: the scene declares resx/resy but its "
+                         f"film is {size[0]}x{size[1]}; use $resx/$resy as the film's "
+                         "width/height")
+    return scene, sensor, size
 
 
 def _has_python_meshes(path: str) -> bool:

@@ -19,7 +19,8 @@ import pytest
 import mitsuba as mi
 
 import mi_hypertex
-from mi_hypertex.cli import main, to_srgb8
+from mi_hypertex.cli import main
+from mi_hypertex.images import to_srgb8
 from mi_hypertex.scene import ClippedMediumWarning, SceneError, check_scene, clean_message
 
 SCENE = """\

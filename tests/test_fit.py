@@ -105,7 +105,7 @@ def test_bound_table():
 
 # -- targets ----------------------------------------------------------------------------
 def test_bad_targets_are_clear_errors(scene, tmp_path):
-    from mi_hypertex.cli import write_exr
+    from mi_hypertex.images import write_exr
     good = np.full((RES, RES, 3), 0.5, np.float32)
     with pytest.raises(FitError, match="not found"):
         fit(scene, str(tmp_path / "missing.exr"), "alpha")
@@ -134,7 +134,7 @@ def test_bad_targets_are_clear_errors(scene, tmp_path):
 
 
 def test_exr_and_png_targets_round_trip(tmp_path):
-    from mi_hypertex.cli import write_exr, write_png
+    from mi_hypertex.images import write_exr, write_png
     img = np.random.default_rng(1).uniform(0, 1, (RES, RES + 2, 3)).astype(np.float32)
     write_exr(tmp_path / "a.exr", img)
     write_png(tmp_path / "a.png", img)
@@ -322,7 +322,8 @@ def test_write_fitted_xml(tmp_path):
 
 
 def test_cli_fit_adam(tmp_path, capsys):
-    from mi_hypertex.cli import main, write_exr
+    from mi_hypertex.cli import main
+    from mi_hypertex.images import write_exr
     src = tmp_path / "s.xml"
     src.write_text(SCENE_XML)
     target = np.array(mi.render(medium_scene(0.6, spp=64), seed=5))[..., :3]

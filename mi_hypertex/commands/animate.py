@@ -24,7 +24,7 @@ def _fps(text):
 
 
 def add_parser(sub, common) -> None:
-    from ..cli import _positive, _resolution, add_define
+    from ._args import add_define, positive, resolution
     p = sub.add_parser(
         "animate", parents=[common], help="render frames of an animated scene",
         description="Render frames A..B-1 of SCENE.xml, its parameters driven by a "
@@ -36,9 +36,9 @@ def add_parser(sub, common) -> None:
                    help="frames A to B-1, or A:B:STEP (default: the timeline's 'frames')")
     p.add_argument("--fps", type=_fps, help="frames per second of the video and of "
                    "automatic 'time' parameters (default: the timeline's, else 24)")
-    p.add_argument("--res", type=_resolution, metavar="WxH", help="film size; the scene "
+    p.add_argument("--res", type=resolution, metavar="WxH", help="film size; the scene "
                    "must declare the defaults resx and resy and use them as film size")
-    p.add_argument("--spp", type=_positive, help="samples per pixel (default: the scene's)")
+    p.add_argument("--spp", type=positive, help="samples per pixel (default: the scene's)")
     add_define(p)
     p.add_argument("--timeline", metavar="FILE", help="timeline (.json or .toml); "
                    "'none' renders without one")
@@ -46,7 +46,7 @@ def add_parser(sub, common) -> None:
                    "a seed hashed from it and i (default 0)")
     p.add_argument("--ray", metavar="auto|ADDRESS", help="render frames as Ray tasks: "
                    "'auto' (a running cluster, else a local one) or a cluster address")
-    p.add_argument("--workers", type=_positive, help="Ray: frames in flight at once "
+    p.add_argument("--workers", type=positive, help="Ray: frames in flight at once "
                    "(default: one per CPU)")
     p.add_argument("--retries", type=int, default=2, help="Ray: new attempts of a "
                    "failed frame (default 2)")
@@ -65,7 +65,7 @@ def run(args) -> int:
 
     from ..anim import FrameJob, Timeline, TimelineError, render_animation, side_file
     from ..anim.farm import FarmError
-    from ..cli import PROG, CLIError
+    from ._args import PROG, CLIError
 
     if args.list_params:
         return _list_params(args)
@@ -107,7 +107,7 @@ def run(args) -> int:
 def _list_params(args) -> int:
     import mitsuba as mi
 
-    from ..cli import load_scene
+    from ..scene import load_scene
     scene, _, _ = load_scene(args.scene, dict(args.define), args.res)
     params = mi.traverse(scene)
     for key in params.keys():

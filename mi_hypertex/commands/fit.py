@@ -17,7 +17,7 @@ from pathlib import Path
 
 
 def add_parser(sub, common):
-    from ..cli import _positive, add_define
+    from ._args import add_define, positive
     p = sub.add_parser("fit", parents=[common], help="fit parameters to target images",
                        description="Fit continuous scene parameters (alpha, noise "
                        "frequency/offset/amplitude, density, albedo, ...) to target "
@@ -30,14 +30,14 @@ def add_parser(sub, common):
                    "(e.g. alpha,perturbation.frequency; name[i] for one component)")
     p.add_argument("--optimizer", default="adam",
                    choices=("adam", "lm", "gauss-newton", "bfgs"))
-    p.add_argument("--iterations", type=_positive, default=100,
+    p.add_argument("--iterations", type=positive, default=100,
                    help="Adam steps / the solver's maximum steps (default 100)")
-    p.add_argument("--spp", type=_positive, default=4, help="samples per pixel per "
+    p.add_argument("--spp", type=positive, default=4, help="samples per pixel per "
                    "render (default 4)")
     p.add_argument("--loss", default="l2", choices=("l2", "l1", "multiscale"))
     p.add_argument("--lr", type=float, default=0.05, help="Adam step size in the "
                    "unconstrained coordinates (default 0.05)")
-    p.add_argument("--coarse-to-fine", type=_positive, default=1, metavar="K",
+    p.add_argument("--coarse-to-fine", type=positive, default=1, metavar="K",
                    help="K stages from the coarsest multiscale level to full resolution")
     p.add_argument("--integrator", help="integrator plugin to fit with (default: the "
                    "scene's when differentiable, else hypertexture_volpath/prbvolpath for "
@@ -54,7 +54,7 @@ def add_parser(sub, common):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..cli import CLIError
+    from ._args import CLIError
     from ..fit import fit
     from ..fit.xml import write_fitted
     from ..scene import load_file

@@ -21,11 +21,11 @@ from pathlib import Path
 
 
 def add_parser(sub, common) -> None:
-    from ..cli import _positive, add_define
+    from ._args import add_define, positive
 
     def shared(p):
         p.add_argument("scene", metavar="SCENE.xml")
-        p.add_argument("--frames", type=_positive, default=24,
+        p.add_argument("--frames", type=positive, default=24,
                        help="number of frames (default 24)")
         p.add_argument("--fps", type=float, help="frames per second (default: the "
                        "deformation's own fps)")
@@ -49,7 +49,7 @@ def add_parser(sub, common) -> None:
     shared(p)
     p.add_argument("-o", "--output", metavar="DIR",
                    help="output folder (default: out/<scene name>_preview)")
-    p.add_argument("--size", type=_positive, default=640, help="image width in pixels "
+    p.add_argument("--size", type=positive, default=640, help="image width in pixels "
                    "(default 640)")
     p.set_defaults(func=_cmd_preview)
 
@@ -70,7 +70,7 @@ def run_frames(scene_path, frames: int, fps=None, start: float = 0.0, defaults=N
     """(model, times, positions (frames, N, 3) float32) for the scene's deformation."""
     import numpy as np
 
-    from ..cli import CLIError
+    from ._args import CLIError
     from ..scene import load_file
 
     scene = load_file(scene_path, dict(defaults or {}))
@@ -98,7 +98,7 @@ def run_frames(scene_path, frames: int, fps=None, start: float = 0.0, defaults=N
 def _cmd_simulate(args) -> int:
     import numpy as np
 
-    from ..cli import CLIError
+    from ._args import CLIError
     out = Path(args.output or os.path.join("out", Path(args.scene).stem + "_particles.npz"))
     if out.suffix.lower() != ".npz":
         raise CLIError(f"output '{out}' must end in .npz")
