@@ -53,7 +53,7 @@ def render_task(job, frame: int, attempt: int, cpus: int, fail_once=frozenset())
             dr.set_thread_count(cpus)           # one worker per CPU it was given
     if frame in fail_once and attempt == 0:
         raise RuntimeError(f"injected failure of frame {frame} (attempt {attempt + 1})")
-    from .frames import FrameRenderer
+    from .renderer import FrameRenderer
     key = job.key()
     renderer = _RENDERERS.get(key)
     if renderer is None:

@@ -1,12 +1,7 @@
 """Rendering a frame range: one scene loaded once, a timeline applied per frame, EXR + PNG
-per frame, ``stats.json`` and a video.
-
-Per frame ``i`` the timeline's values are written through ``mi.traverse`` (opaque JIT
-variables), the scene is rendered with the seed :func:`frame_seed` ``(seed, i)`` and
-Dr.Jit's kernel history counts the kernels *compiled* during that frame (history
-entries of type JIT whose ``cache_hit`` is false; kernels found in Dr.Jit's in-memory or
-on-disk cache are not compilations).  Frames 2…N of a timeline over continuous
-parameters compile none.
+per frame, ``stats.json`` and a video.  Each frame is rendered by
+:class:`~mi_hypertex.anim.renderer.FrameRenderer` (here, or on Ray workers through
+:mod:`.farm`); see :mod:`.renderer` for the per-frame seed and kernel counts.
 
 Output folder::
 
@@ -25,121 +20,11 @@ import json
 import os
 import sys
 import time
-import warnings
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .timeline import Timeline
-
-PROG = "mi-hypertex animate"
-
-
-# ----------------------------------------------------------------------- the job
-@dataclass
-class FrameJob:
-    """Everything a process needs to render frames of one animation (picklable: Ray
-    workers receive it)."""
-
-    scene: str                                  # scene XML path
-    timeline: Timeline | None = None
-    spp: int | None = None                      # None: the scene's sampler
-    res: tuple[int, int] | None = None          # (W, H) through $resx/$resy
-    defaults: dict[str, str] = field(default_factory=dict)
-    seed: int = 0                               # base seed; frame i uses frame_seed
-    variant: str | None = None                  # None: the active/default variant
-
-    def key(self) -> str:
-        return json.dumps([os.path.abspath(self.scene), self.spp, self.res,
-                           sorted(self.defaults.items()), self.seed, self.variant,
-                           repr(self.timeline)])
-
-
-def frame_seed(seed: int, frame: int) -> int:
-    """Deterministic, decorrelated 32-bit seed of ``frame`` (a splitmix-style hash of
-    the base seed and the frame number): the same frame always gets the same samples,
-    wherever and in whatever order it is rendered."""
-    x = (int(seed) * 0x9E3779B97F4A7C15 + int(frame) + 0x632BE59BD9B4E019) % (1 << 64)
-    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) % (1 << 64)
-    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) % (1 << 64)
-    return int((x ^ (x >> 31)) & 0xFFFFFFFF)
-
-
-class KernelCounter:
-    """``with KernelCounter() as k: …`` → ``k.compiled`` (JIT kernels compiled, not
-    found in a cache), ``k.compile_seconds`` (their code generation), ``k.from_disk``
-    (loaded from the on-disk cache), ``k.launched``."""
-
-    def __enter__(self):
-        import drjit as dr
-        self._was = dr.flag(dr.JitFlag.KernelHistory)
-        dr.set_flag(dr.JitFlag.KernelHistory, True)
-        dr.kernel_history()                     # drop what came before
-        return self
-
-    def __exit__(self, *exc):
-        import drjit as dr
-        dr.sync_thread()
-        jit = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
-        dr.set_flag(dr.JitFlag.KernelHistory, self._was)
-        self.launched = len(jit)
-        fresh = [k for k in jit if not k.get("cache_hit", False)]
-        self.compiled = len(fresh)
-        # Dr.Jit's own code-generation + backend (LLVM/PTX) time of those, in seconds
-        self.compile_seconds = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0)
-                                   for k in fresh) / 1000.0
-        self.from_disk = sum(1 for k in jit if k.get("cache_hit") and k.get("cache_disk"))
-        return False
-
-
-class FrameRenderer:
-    """One loaded scene and its bound timeline; :meth:`render` makes one frame."""
-
-    def __init__(self, job: FrameJob):
-        import mitsuba as mi
-
-        import mi_hypertex
-
-        from ..cli import load_scene
-        if job.variant:
-            mi_hypertex.set_variant(job.variant)
-        self.job = job
-        self.scene, self.sensor, self.size = load_scene(job.scene, job.defaults, job.res)
-        self.params = mi.traverse(self.scene)
-        timeline = job.timeline if job.timeline is not None else Timeline()
-        self.timeline = timeline.bind(self.params)
-        self.spp = job.spp if job.spp is not None else int(self.sensor.sampler().sample_count())
-
-    def render(self, frame: int) -> tuple[np.ndarray, dict]:
-        """(H×W×3 float32 image, stats entry) of ``frame``."""
-        import drjit as dr
-        import mitsuba as mi
-
-        from ..cli import _as_rgb
-        from ..scene import ClippedMediumWarning, check_scene
-        seed = frame_seed(self.job.seed, frame)
-        t0 = time.perf_counter()
-        with KernelCounter() as kernels:
-            self.timeline.apply(frame)
-            with warnings.catch_warnings(record=True) as caught:
-                # a growing alpha can push a medium out of its container: say so
-                warnings.simplefilter("always", ClippedMediumWarning)
-                check_scene(self.scene)
-            img = mi.render(self.scene, sensor=self.sensor, spp=self.spp, seed=seed)
-            dr.eval(img)
-        image = _as_rgb(img)
-        seconds = time.perf_counter() - t0
-        if not np.all(np.isfinite(image)):
-            raise FloatingPointError(f"{PROG}: frame {frame} has non-finite pixels")
-        entry = {"frame": int(frame), "seconds": round(seconds, 6),
-                 "kernels_compiled": kernels.compiled,
-                 "compile_seconds": round(kernels.compile_seconds, 6),
-                 "kernels_from_disk_cache": kernels.from_disk,
-                 "kernels_launched": kernels.launched, "seed": seed}
-        if caught:
-            entry["warnings"] = [str(w.message) for w in caught]
-        return image, entry
+from .renderer import PROG, FrameJob, FrameRenderer
 
 
 # ----------------------------------------------------------------------- the range
@@ -161,8 +46,8 @@ def render_animation(job: FrameJob, out_dir, frames, *, fps: float = 24.0,
     ``ray``: ``None`` renders here; ``'auto'`` or a cluster address farms the frames out
     as Ray tasks (:mod:`mi_hypertex.anim.farm`; falls back to here, with a message,
     when Ray is not installed).  The scene is loaded and the timeline bound here first
-    in either case, so a bad scene or timeline fails before any frame starts.  Returns a summary (paths, rendered/skipped frames,
-    stats)."""
+    in either case, so a bad scene or timeline fails before any frame starts.  Returns a
+    summary (paths, rendered/skipped frames, stats)."""
     from tqdm import tqdm
 
     log = log or (lambda msg: print(msg, file=sys.stderr))
@@ -228,7 +113,7 @@ def _local_frames(renderer, todo):
 def _write_frame(out_dir, frame, image):
     """EXR and PNG through temporary names, so a frame interrupted half-way is not
     taken for done on resume (the EXR, renamed last, marks it complete)."""
-    from ..cli import write_exr, write_png
+    from ..images import write_exr, write_png
     exr, png = frame_paths(out_dir, frame)
     tmp_exr, tmp_png = exr.with_suffix(".tmp.exr"), png.with_suffix(".tmp.png")
     write_png(tmp_png, image)
