@@ -181,8 +181,8 @@ def test_without_ray_the_frames_render_here(tmp_path, timeline_file, capsys, mon
 
 
 def test_animate_error_in_a_real_process_has_no_traceback(tmp_path):
-    # `python -m mi_hypertex.cli`: the CLIError a sub-command raises is the one main()
-    # catches (not a second copy of the class in __main__)
+    # `python -m mi_hypertex.cli`: the error a sub-command raises is one main()
+    # catches (not a second copy of its class in __main__)
     import subprocess
     import sys
     bad = tmp_path / "bad.json"
@@ -192,5 +192,5 @@ def test_animate_error_in_a_real_process_has_no_traceback(tmp_path):
                         "0:1", "--timeline", str(bad), "--res", "8x8", "-o", str(tmp_path)],
                        capture_output=True, text=True, env=env, timeout=120)
     assert p.returncode == 2, p.stderr
-    assert p.stderr.strip().startswith("mi-hypertex: error: timeline: no scene parameter")
+    assert p.stderr.strip().startswith("mi-hypertex: error: timeline: unknown parameter 'nope'")
     assert "Traceback" not in p.stderr

@@ -39,7 +39,6 @@ File format (JSON, or the same structure in TOML), documented in the README::
 
 from __future__ import annotations
 
-import difflib
 import json
 import os
 from dataclasses import dataclass, field
@@ -258,22 +257,15 @@ class BoundTimeline:
 
 
 def resolve(keys, name: str) -> str:
-    """The traverse key that ``name`` names: itself, or the one key ending in
-    ``'.' + name``.  Ambiguity and unknown names raise :class:`TimelineError`."""
-    keys = list(keys)
-    if name in keys:
-        return name
-    found = [k for k in keys if k.endswith("." + name)]
-    if len(found) == 1:
-        return found[0]
-    if found:
-        raise TimelineError(f"timeline: parameter name '{name}' is ambiguous; it matches "
-                            + ", ".join(found) + " (give a longer suffix)")
-    tails = {".".join(k.split(".")[i:]): k for k in keys for i in range(1, len(k.split(".")))}
-    close = difflib.get_close_matches(name, list(tails), n=4, cutoff=0.6)
-    hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
-    raise TimelineError(f"timeline: no scene parameter is named '{name}'.{hint} "
-                        "(`mi-hypertex animate --list-params SCENE.xml` lists them)")
+    """The traverse key that ``name`` names
+    (:func:`mi_hypertex.scene_params.resolve_key`).  Ambiguity and unknown names raise
+    :class:`TimelineError`."""
+    from ..scene_params import ParamKeyError, resolve_key
+    try:
+        return resolve_key(keys, name)
+    except ParamKeyError as e:
+        raise TimelineError(f"timeline: {e} (`mi-hypertex animate --list-params "
+                            "SCENE.xml` lists them)") from None
 
 
 # ----------------------------------------------------------------------- values

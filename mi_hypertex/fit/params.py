@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..scene_params import ParamKeyError, resolve_key
+
 __all__ = ["FitError", "Bound", "Unknown", "resolve", "bound_for", "read_target"]
 
 
@@ -147,16 +149,10 @@ def resolve(params, names) -> list[Unknown]:
     for name in names:
         m = _INDEXED.match(name)
         base, index = (m[1], int(m[2])) if m else (name, None)
-        matches = [k for k in keys if k == base or k.endswith("." + base)]
-        if not matches:
-            near = [k for k in keys if base.split(".")[-1] in k.split(".")[-1]]
-            hint = ("; similar keys: " + ", ".join(near[:8])) if near else ""
-            raise FitError(f"fit: unknown parameter '{name}': no mi.traverse key ends "
-                           f"with it{hint} (all keys: mi.traverse(scene))")
-        if len(matches) > 1:
-            raise FitError(f"fit: parameter name '{name}' is ambiguous; it matches "
-                           + ", ".join(matches) + ". Give a longer suffix.")
-        key = matches[0]
+        try:
+            key = resolve_key(keys, base)
+        except ParamKeyError as e:
+            raise FitError(f"fit: {e} (all keys: mi.traverse(scene))") from None
         value = params[key]
         if not _is_float_array(value):
             raise FitError(f"fit: parameter '{key}' is a {type(value).__name__}, not a "
