@@ -171,9 +171,9 @@ def test_suffix_resolution():
     assert resolve(KEYS, "object_2.to_world") == "object_2.to_world"   # a full key
     with pytest.raises(TimelineError, match="ambiguous.*object_1.to_world.*object_2"):
         resolve(KEYS, "to_world")
-    with pytest.raises(TimelineError, match="no scene parameter.*'alhpa'.*alpha"):
+    with pytest.raises(TimelineError, match="unknown parameter 'alhpa'.*alpha"):
         resolve(KEYS, "alhpa")
-    with pytest.raises(TimelineError, match="no scene parameter"):
+    with pytest.raises(TimelineError, match="unknown parameter 'pha'"):
         resolve(KEYS, "pha")       # suffixes are whole dot-separated components
 
 

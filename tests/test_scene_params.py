@@ -1,10 +1,10 @@
-"""The one traverse-key resolver (mi_hypertex.scene_params.resolve_key): exact keys win,
-then the key without its trailing .value/.data, then the one dot-aligned suffix;
-unknown and ambiguous names list the candidates."""
+"""The one traverse-key resolver (mi_hypertex.scene_params.resolve_key) as timelines and
+fits see it: exact keys win, then a dot-aligned suffix with the trailing .value/.data
+optional; unknown and ambiguous names list the candidates."""
 
 import pytest
 
-from mi_hypertex.scene_params import ParamKeyError, resolve_key
+from mi_hypertex.scene_params import ParameterNameError, resolve_key
 
 KEYS = ["a.to_world", "b.to_world", "a.interior_medium.alpha",
         "b.bsdf.reflectance.value", "c.bsdf.reflectance.value", "c.grid.data",
@@ -28,11 +28,11 @@ def test_unique_suffix_and_mappings():
 
 
 def test_ambiguous_and_unknown_names_list_candidates():
-    with pytest.raises(ParamKeyError, match="ambiguous.*a.to_world.*b.to_world"):
+    with pytest.raises(ParameterNameError, match="ambiguous.*a.to_world.*b.to_world"):
         resolve_key(KEYS, "to_world")
-    with pytest.raises(ParamKeyError, match="ambiguous.*b.bsdf.*c.bsdf"):
+    with pytest.raises(ParameterNameError, match="ambiguous.*b.bsdf.*c.bsdf"):
         resolve_key(KEYS, "reflectance")
-    with pytest.raises(ParamKeyError, match="unknown parameter 'alhpa'.*'alpha'"):
+    with pytest.raises(ParameterNameError, match="unknown parameter 'alhpa'.*'alpha'"):
         resolve_key(KEYS, "alhpa")
-    with pytest.raises(ParamKeyError, match="unknown parameter 'pha'"):
+    with pytest.raises(ParameterNameError, match="unknown parameter 'pha'"):
         resolve_key(KEYS, "pha")          # suffixes are whole dot-separated components

@@ -260,10 +260,10 @@ def resolve(keys, name: str) -> str:
     """The traverse key that ``name`` names
     (:func:`mi_hypertex.scene_params.resolve_key`).  Ambiguity and unknown names raise
     :class:`TimelineError`."""
-    from ..scene_params import ParamKeyError, resolve_key
+    from ..scene_params import ParameterNameError, resolve_key
     try:
         return resolve_key(keys, name)
-    except ParamKeyError as e:
+    except ParameterNameError as e:
         raise TimelineError(f"timeline: {e} (`mi-hypertex animate --list-params "
                             "SCENE.xml` lists them)") from None
 

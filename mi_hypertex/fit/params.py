@@ -1,9 +1,10 @@
 """What a fit changes and what it compares against: parameter names, bounds, targets.
 
-* :func:`resolve` turns user names into ``mi.traverse`` keys: a name is any suffix of a
-  key that starts at a ``.`` boundary (``alpha``, ``perturbation.frequency``,
-  ``interior_medium.alpha``); ``name[i]`` picks component i of a vector parameter.
-  Unknown or ambiguous names are :class:`FitError` listing what exists.
+* :func:`resolve` turns user names into ``mi.traverse`` keys through
+  :func:`mi_hypertex.scene_params.resolve_key` (the key, else a dot-aligned suffix with
+  ``.value`` optional: ``alpha``, ``albedo`` → ``….albedo.value``,
+  ``perturbation.frequency``); ``name[i]`` picks component i of a vector parameter.
+  Unknown or ambiguous names are :class:`FitError` listing the candidates.
 * Every unknown is a scalar.  A plain name on a vector parameter (``frequency`` is a
   Vector3f) fits one scalar broadcast to every component, which needs the components to
   be equal at the start (else use ``frequency[0]`` …).
@@ -23,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scene_params import ParamKeyError, resolve_key
+from ..scene_params import ParameterNameError, resolve_key
 
 __all__ = ["FitError", "Bound", "Unknown", "resolve", "bound_for", "read_target"]
 
@@ -151,8 +152,8 @@ def resolve(params, names) -> list[Unknown]:
         base, index = (m[1], int(m[2])) if m else (name, None)
         try:
             key = resolve_key(keys, base)
-        except ParamKeyError as e:
-            raise FitError(f"fit: {e} (all keys: mi.traverse(scene))") from None
+        except ParameterNameError as e:
+            raise FitError(f"fit: {e}") from None
         value = params[key]
         if not _is_float_array(value):
             raise FitError(f"fit: parameter '{key}' is a {type(value).__name__}, not a "
