@@ -21,7 +21,7 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("_env", "numerics", "atomic", "validation", "scene_params", "images"),
     ("noise", "geometry", "tracking"),          # N, skeletons/skins/meshes, free paths
     ("field",),                                 # H, S, Φ, W, σ, bounds, majorants
-    ("deform", "surface", "bake"),              # Ω, extracted surfaces, baked volumes
+    ("deform", "surface", "bake", "export"),    # Ω, extracted surfaces, baked volumes
     ("plugins",),                               # Mitsuba plugins: no maths of their own
     ("__init__", "scene"),                      # the package's front door, scene loading
     ("anim", "fit"),                            # applications on loaded scenes
