@@ -1,7 +1,7 @@
 <?xml version="1.0" encoding="utf-8"?>
 <!-- Teapot disintegration (paper Fig. 1 right, Fig. 10 top): the closed Utah teapot
      (scenes/meshes/teapot.ply, built from Newell's patches by
-     `python -m mi_hypertex.geometry.teapot`) with a skeleton along its axis, spout and
+     `scripts/make_teapot_mesh.py`) with a skeleton along its axis, spout and
      handle (Fig. 1 left).  A solid noise evaluated at P perturbs W; with a hard profile
      the region between H and H grown by 1 + alpha breaks into disconnected blobs that
      get denser towards the skeleton.

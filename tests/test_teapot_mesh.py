@@ -1,5 +1,6 @@
 """The shipped closed Utah teapot (scenes/meshes/teapot.ply) and its skeleton
-(scenes/meshes/teapot_skeleton.obj), written by ``python -m mi_hypertex.geometry.teapot``.
+(scenes/meshes/teapot_skeleton.obj), written by ``scripts/make_teapot_mesh.py`` (an
+offline builder, not part of the package).
 
 Checks: a binary PLY of modest size; closed, edge- and vertex-manifold, consistently and
 outward oriented, one body of genus 1 (the handle's loop; the spout is a closed branch);
@@ -28,14 +29,23 @@ STEP = 0.01         # sampling step along skeleton segments
 
 # --------------------------------------------------------------------------- helpers
 
+def builder():
+    """The offline builder scripts/make_teapot_mesh.py, imported as a module."""
+    import importlib.util
+    path = os.path.join(ROOT, "scripts", "make_teapot_mesh.py")
+    spec = importlib.util.spec_from_file_location("make_teapot_mesh", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def winding_numbers(tris: np.ndarray, pts: np.ndarray, chunk: int = 1 << 20) -> np.ndarray:
     """Generalised winding number of the triangles ``(T, 3, 3)`` at ``pts (P, 3)``
     (the builder's Van Oosterom-Strackee solid angles, in float64 here): 1 inside a
     closed outward mesh, 0 outside."""
-    from mi_hypertex.geometry.teapot import _solid_angles
     out = np.zeros(len(pts))
-    _solid_angles(np.asarray(pts, dtype=np.float64), np.asarray(tris, dtype=np.float64),
-                  out, chunk)
+    builder()._solid_angles(np.asarray(pts, dtype=np.float64),
+                            np.asarray(tris, dtype=np.float64), out, chunk)
     return out
 
 
@@ -91,7 +101,7 @@ def skeleton_samples(verts, lines, points, step: float = STEP) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def mesh() -> trimesh.Trimesh:
-    assert os.path.isfile(PLY), f"missing {PLY}: run python -m mi_hypertex.geometry.teapot"
+    assert os.path.isfile(PLY), f"missing {PLY}: run scripts/make_teapot_mesh.py"
     m = trimesh.load(PLY, force="mesh", process=False)   # the file's own connectivity
     assert isinstance(m, trimesh.Trimesh)
     return m
@@ -99,7 +109,7 @@ def mesh() -> trimesh.Trimesh:
 
 @pytest.fixture(scope="module")
 def skeleton():
-    assert os.path.isfile(OBJ), f"missing {OBJ}: run python -m mi_hypertex.geometry.teapot"
+    assert os.path.isfile(OBJ), f"missing {OBJ}: run scripts/make_teapot_mesh.py"
     return parse_obj_skeleton(OBJ)
 
 
@@ -211,10 +221,6 @@ def test_skeleton_strictly_inside(mesh, skeleton):
     assert mesh.contains(verts).all()   # ray-parity cross-check (slow: vertices only)
 
 
-def test_shipped_skeleton_is_the_modules():
-    try:
-        from mi_hypertex.geometry.teapot import teapot_skeleton
-    except ImportError as e:   # package partly present
-        pytest.skip(f"mi_hypertex.geometry.teapot not importable: {e}")
+def test_shipped_skeleton_is_the_builders():
     with open(OBJ, encoding="utf-8") as f:
-        assert f.read() == teapot_skeleton()
+        assert f.read() == builder().teapot_skeleton()

@@ -32,7 +32,7 @@ maps to ``scale * (x, z, -y)`` with ``scale = 0.5``: the lid points +Y, the spou
 handle -X, the **base lies on y = 0** and the body's axis is the Y axis.  The bounding box
 is about ``[-1.5, 1.65] x [0, 1.575] x [-1, 1]`` (height 1.575).
 
-``python -m mi_hypertex.geometry.teapot --out scenes/meshes`` rewrites the shipped files
+``.venv/bin/python scripts/make_teapot_mesh.py --out scenes/meshes`` rewrites the shipped files
 (about 50k faces, under a minute on two cores; scipy, a dependency of scikit-image, gives
 the k-d tree).
 """
@@ -695,7 +695,7 @@ def teapot_skeleton_polylines(scale: float = DEFAULT_SCALE,
 def teapot_skeleton(scale: float = DEFAULT_SCALE, data: str | os.PathLike | None = None) -> str:
     """The skeleton (:func:`teapot_skeleton_polylines`) as OBJ text: ``v`` vertices, one
     ``l`` polyline per part (each consecutive pair a segment) and ``p`` for the knob."""
-    lines = ["# Skeleton inside the Utah teapot (mi_hypertex.geometry.teapot), Y up,",
+    lines = ["# Skeleton inside the Utah teapot (scripts/make_teapot_mesh.py), Y up,",
              "# same frame as teapot.ply: base on y = 0, body axis = Y axis, spout +X."]
     count = 0
     for name, pts in teapot_skeleton_polylines(scale, data).items():
@@ -710,7 +710,7 @@ def teapot_skeleton(scale: float = DEFAULT_SCALE, data: str | os.PathLike | None
 # --------------------------------------------------------------------------- CLI
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m mi_hypertex.geometry.teapot",
+    ap = argparse.ArgumentParser(prog="scripts/make_teapot_mesh.py",
                                  description="Write the closed Utah teapot (binary PLY) and "
                                              "its skeleton (OBJ).")
     ap.add_argument("--out", default=os.path.join("scenes", "meshes"),
