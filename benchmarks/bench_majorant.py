@@ -39,12 +39,14 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common  # noqa: E402
 
+sys.path.insert(0, os.path.join(common.ROOT, "tests"))
+
 import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
 
 import mi_hypertex  # noqa: E402,F401  (variant + plugins)
-from mi_hypertex.field.majorant import (build_majorant_grid, track_transmittance,  # noqa: E402
-                                        verify_majorant)
+from mi_hypertex.field.majorant import build_majorant_grid, verify_majorant  # noqa: E402
+from reference_tracking import track_transmittance  # noqa: E402  (tests' reference tracker)
 
 SECTION = "bench_majorant"
 SCENES = os.path.join(common.ROOT, "scenes")

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from helpers import linear_ball_depth, points, sphere_medium
-from mi_hypertex.field.majorant import (MajorantGrid, build_majorant_grid, ratio_transmittance,
-                                        track_transmittance, verify_majorant)
+from mi_hypertex.field.majorant import MajorantGrid, build_majorant_grid, verify_majorant
+from reference_tracking import ratio_transmittance, track_transmittance
 
 MESHES = os.path.join(os.path.dirname(__file__), "..", "scenes", "meshes")
 

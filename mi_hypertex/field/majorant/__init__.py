@@ -1,7 +1,8 @@
 """Majorant grids (issue 6 §3): coarse grids of proved per-cell upper bounds of σt for the
 field media, traversed with ``drjit.dda`` so delta/ratio tracking takes long steps
 through empty space.  The proofs are in :mod:`._bounds`, the grid and its traversal in
-:mod:`._grid`, the empirical check in :mod:`._verify`."""
+:mod:`._grid`, the empirical check in :mod:`._verify` (the reference trackers the tests
+compare the integrator's tracking against are in ``tests/reference_tracking.py``)."""
 
 from ._bounds import W_MARGIN as W_MARGIN
 from ._bounds import PHI_MARGIN as PHI_MARGIN
@@ -14,5 +15,3 @@ from ._grid import build_w_upper as build_w_upper
 from ._grid import WUpperGrid as WUpperGrid
 from ._verify import MajorantCheck as MajorantCheck
 from ._verify import verify_majorant as verify_majorant
-from ._verify import track_transmittance as track_transmittance
-from ._verify import ratio_transmittance as ratio_transmittance

@@ -141,7 +141,8 @@ class MajorantGrid:
         # σt(ray(t)) / mu_bar (delta tracking) or weight *= 1 − σt/mu_bar (ratio
         # tracking); then continue with mint = t.  Not collided: t = maxt.
 
-    See :func:`track_transmittance` and :func:`ratio_transmittance` for both loops.
+    ``tests/reference_tracking.py`` writes both loops out (the tests' reference trackers);
+    :mod:`mi_hypertex.tracking` is the integrator's.
     """
 
     def __init__(self, values, bbox_min, bbox_max, subdivision=1):
