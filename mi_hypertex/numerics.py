@@ -19,11 +19,6 @@ def safe_div(a, b, eps: float = EPS):
     return a / b_safe
 
 
-def safe_sqrt(x):
-    """sqrt(max(x, 0)) with a finite derivative at 0."""
-    return dr.safe_sqrt(x)
-
-
 def safe_norm(v, eps: float = EPS):
     """|v|, with a finite (zero) derivative at v = 0."""
     sq = dr.squared_norm(v)
@@ -37,11 +32,6 @@ def safe_normalize(v, fallback, eps: float = EPS):
     small = sq < eps * eps
     inv = dr.rsqrt(dr.select(small, 1.0, sq))
     return dr.select(small, fallback, v * inv)
-
-
-def safe_exp(x, limit: float = 80.0):
-    """exp(x) with x clamped to [-limit, limit] (float32 overflows near 88)."""
-    return dr.exp(dr.clip(x, -limit, limit))
 
 
 def finite_or(x, value=0.0):

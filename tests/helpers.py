@@ -81,3 +81,19 @@ def linear_ball_depth(b, rho, density):
     with np.errstate(divide="ignore", invalid="ignore"):
         log = np.where(b > 1e-12, np.log((h + rho) / np.maximum(b, 1e-300)), 0.0)
     return np.where(b < rho, density * (h - b * b / rho * log), 0.0)
+
+
+def brute_force_displacement(p: np.ndarray, positions: np.ndarray,
+                             displacements: np.ndarray, radius: float) -> np.ndarray:
+    """Ω⁻¹(p) − p of :mod:`mi_hypertex.deform.inverse` (the kernel-weighted mean
+    displacement of the particles within ``radius``) over *all* particles in numpy,
+    float64: the oracle of the grid query."""
+    from mi_hypertex.deform.inverse import R_FLOOR
+    p = np.asarray(p, np.float64)[:, None, :]
+    r = np.linalg.norm(p - np.asarray(positions, np.float64)[None], axis=-1)
+    rr = np.maximum(r, R_FLOOR * radius)
+    k = (np.maximum(radius - r, 0.0) / (radius * rr)) ** 2
+    sw = k.sum(axis=1)
+    mean = (k @ np.asarray(displacements, np.float64)) / np.where(sw > 0, sw, 1.0)[:, None]
+    t = np.clip(sw * radius * radius, 0.0, 1.0)
+    return mean * (t * t * (3 - 2 * t))[:, None]

@@ -58,9 +58,22 @@ def test_two_workers_give_the_local_frames_in_order(local_ray):
     assert all(sum(k[1:]) == 0 for k in by_worker.values()), by_worker
 
 
+def failing_once(frames):
+    """A Ray task body that fails the first attempt of ``frames``, else renders.  A
+    closure, so that Ray's cloudpickle sends it by value (workers cannot import tests)."""
+    from mi_hypertex.anim.farm import render_task
+
+    def task(job, frame, attempt, cpus):
+        if frame in frames and attempt == 0:
+            raise RuntimeError(f"injected failure of frame {frame} (attempt {attempt + 1})")
+        return render_task(job, frame, attempt, cpus)
+    return task
+
+
 def test_a_failing_frame_is_retried_and_reported(local_ray, tmp_path):
     messages = []
-    got = list(ray_frames(job(), [0, 1, 2], workers=2, log=messages.append, _fail_once={1}))
+    got = list(ray_frames(job(), [0, 1, 2], workers=2, log=messages.append,
+                          task=failing_once({1})))
     assert [f for f, _, _ in got] == [0, 1, 2]
     entry = got[1][2]
     assert entry["attempts"] == 2 and "injected failure of frame 1" in entry["errors"][0]
@@ -69,7 +82,7 @@ def test_a_failing_frame_is_retried_and_reported(local_ray, tmp_path):
     messages.clear()
     with pytest.raises(FarmError, match=r"frame\(s\) \[2\] failed after 1 attempts"):
         out = list(ray_frames(job(), [1, 2], workers=2, retries=0, log=messages.append,
-                              _fail_once={2}))
+                              task=failing_once({2})))
     # through render_animation: stats.json records the retry
     out = tmp_path / "out"
     render_animation(job(), out, (0, 2), ray="auto", progress=False, video=False,

@@ -6,9 +6,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import points
+from helpers import brute_force_displacement, points
 from mi_hypertex.deform import SCHEMES, ParticleDeformation, ParticleGrid, UnstableSchemeError
-from mi_hypertex.deform.inverse import brute_force_displacement
 from mi_hypertex.field.projection import Primitives
 from mi_hypertex.geometry.boundary import Boundary
 from mi_hypertex.geometry.skeleton import parse_skeleton

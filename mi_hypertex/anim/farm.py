@@ -40,9 +40,8 @@ def ray_available() -> bool:
     return True
 
 
-def render_task(job, frame: int, attempt: int, cpus: int, fail_once=frozenset()):
-    """Body of one Ray task: (frame, image, stats entry).  ``fail_once`` raises on the
-    first attempt of those frames (used by the tests of the retry path)."""
+def render_task(job, frame: int, attempt: int, cpus: int):
+    """Body of one Ray task: (frame, image, stats entry).  ``attempt`` counts from 0."""
     import mi_hypertex
     import mitsuba as mi
     if job.variant and mi.variant() != job.variant:
@@ -51,8 +50,6 @@ def render_task(job, frame: int, attempt: int, cpus: int, fail_once=frozenset())
         import drjit as dr
         if dr.thread_count() != cpus:
             dr.set_thread_count(cpus)           # one worker per CPU it was given
-    if frame in fail_once and attempt == 0:
-        raise RuntimeError(f"injected failure of frame {frame} (attempt {attempt + 1})")
     from .renderer import FrameRenderer
     key = job.key()
     renderer = _RENDERERS.get(key)
@@ -65,8 +62,10 @@ def render_task(job, frame: int, attempt: int, cpus: int, fail_once=frozenset())
 
 
 def ray_frames(job, frames, address: str = "auto", workers: int | None = None,
-               retries: int = 2, log=print, cpus_per_worker: int = 1, _fail_once=()):
-    """Yield ``(frame, image, entry)`` for ``frames``, in order, rendered by Ray."""
+               retries: int = 2, log=print, cpus_per_worker: int = 1, task=None):
+    """Yield ``(frame, image, entry)`` for ``frames``, in order, rendered by Ray.
+    ``task``: the task body, ``(job, frame, attempt, cpus) -> (frame, image, entry)``
+    (default :func:`render_task`; a wrapper of it, e.g. one that watches or fails)."""
     import mitsuba as mi
     import ray
 
@@ -77,8 +76,7 @@ def ray_frames(job, frames, address: str = "auto", workers: int | None = None,
     try:
         total = int(ray.cluster_resources().get("CPU", 1))
         workers = workers or max(1, total // cpus_per_worker)
-        task = ray.remote(num_cpus=cpus_per_worker, max_retries=0)(render_task)
-        fail_once = frozenset(int(f) for f in _fail_once)
+        remote = ray.remote(num_cpus=cpus_per_worker, max_retries=0)(task or render_task)
         log(f"{PROG}: Ray with {workers} worker(s) of {cpus_per_worker} CPU "
             f"({total} CPU in the cluster)")
         pending, queue = {}, list(frames)
@@ -89,7 +87,7 @@ def ray_frames(job, frames, address: str = "auto", workers: int | None = None,
         nxt = 0
 
         def submit(frame):
-            ref = task.remote(job, frame, attempts[frame], cpus_per_worker, fail_once)
+            ref = remote.remote(job, frame, attempts[frame], cpus_per_worker)
             pending[ref] = frame
 
         while queue and len(pending) < workers:

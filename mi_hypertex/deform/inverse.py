@@ -162,16 +162,3 @@ class ParticleGrid:
         begin = dr.gather(mi.UInt32, self.starts, mi.UInt32(base + x0), ok)
         end = dr.gather(mi.UInt32, self.starts, mi.UInt32(base + x1 + 1), ok)
         return dr.select(ok, begin, 0), dr.select(ok, end, 0)
-
-
-def brute_force_displacement(p: np.ndarray, positions: np.ndarray,
-                             displacements: np.ndarray, radius: float) -> np.ndarray:
-    """The same Ω⁻¹(p) − p over all particles in numpy (float64): the tests' oracle."""
-    p = np.asarray(p, np.float64)[:, None, :]
-    r = np.linalg.norm(p - np.asarray(positions, np.float64)[None], axis=-1)
-    rr = np.maximum(r, R_FLOOR * radius)
-    k = (np.maximum(radius - r, 0.0) / (radius * rr)) ** 2
-    sw = k.sum(axis=1)
-    mean = (k @ np.asarray(displacements, np.float64)) / np.where(sw > 0, sw, 1.0)[:, None]
-    t = np.clip(sw * radius * radius, 0.0, 1.0)
-    return mean * (t * t * (3 - 2 * t))[:, None]
