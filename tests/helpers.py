@@ -1,10 +1,17 @@
-"""Shared scene builders and statistics for the tests."""
+"""Shared scene builders, meshes, statistics and oracles for the tests: test modules
+import from here, never from each other."""
 
 from __future__ import annotations
+
+import os
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+import trimesh
+
+#: Our path tracer.
+VOLPATH = "hypertexture_volpath"
 
 
 def ortho_scene(medium: dict, *, res=32, spp=64, half_width=1.6, integrator="volpath",
@@ -97,3 +104,200 @@ def brute_force_displacement(p: np.ndarray, positions: np.ndarray,
     mean = (k @ np.asarray(displacements, np.float64)) / np.where(sw > 0, sw, 1.0)[:, None]
     t = np.clip(sw * radius * radius, 0.0, 1.0)
     return mean * (t * t * (3 - 2 * t))[:, None]
+
+
+# -------------------------------------- statistics over seeds and derivatives of renders
+def seeds(scene, n, spp=None):
+    """Renders of ``scene`` with seeds 0 … n−1, stacked (n, H, W, 3)."""
+    return np.stack([np.array(mi.render(scene, spp=spp or 0, seed=i))[..., :3]
+                     for i in range(n)])
+
+
+def block_z(a, b_mean, block=4, b=None):
+    """z-scores of block means of the renders ``a`` (n, H, W, 3) against a reference
+    (a closed form ``b_mean`` or other renders ``b``), standard errors from the seeds."""
+    def stats(x):
+        m = np.stack([block_means(i, block) for i in x])
+        return m.mean(0), m.std(0, ddof=1) / np.sqrt(len(x))
+    ma, sa = stats(a)
+    if b is not None:
+        mb, sb = stats(b)
+    else:
+        mb, sb = block_means(b_mean, block), 0.0
+    return (ma - mb) / np.sqrt(sa ** 2 + sb ** 2 + 1e-12)
+
+
+def check_z(z, max_z=7.0, mean_sq=2.5):
+    """Block z-scores with standard errors from n ≥ 6 seeds (t with ≥ 5 degrees of
+    freedom: E[z²] ≤ 5/3, |z| > 7 has probability < 0.5 % per block)."""
+    z = z[np.isfinite(z)]
+    assert np.max(np.abs(z)) < max_z, f"max |z| = {np.max(np.abs(z)):.2f}"
+    assert np.mean(z ** 2) < mean_sq, f"mean z² = {np.mean(z ** 2):.2f}"
+
+
+def grad_backward(scene, key, seed, spp):
+    """d mean(image)/d key by render_backward with a uniform adjoint image."""
+    params = mi.traverse(scene)
+    dr.enable_grad(params[key])
+    params.update()
+    film = scene.sensors()[0].film()
+    size = film.crop_size()
+    grad_in = dr.full(mi.TensorXf, 1.0 / (size[0] * size[1] * 3), (size[1], size[0], 3))
+    scene.integrator().render_backward(scene, params, grad_in, seed=seed, spp=spp)
+    g = float(np.array(dr.grad(params[key])).ravel()[0])
+    dr.disable_grad(params[key])
+    params.update()
+    return g
+
+
+def grad_forward(scene, key, seed, spp):
+    """d mean(image)/d key by render_forward (Mitsuba's own test pattern: the parameter
+    is value + θ and θ's unit tangent is pushed into it before rendering)."""
+    params = mi.traverse(scene)
+    value = type(params[key])(params[key])
+    theta = mi.Float(0.0)
+    dr.enable_grad(theta)
+    params[key] = value + theta
+    params.update()
+    dr.forward(theta, dr.ADFlag.ClearEdges)
+    g = scene.integrator().render_forward(scene, params, seed=seed, spp=spp)
+    params[key] = dr.detach(value)
+    params.update()
+    return float(np.mean(np.array(g)))
+
+
+# --------------------------------------------------------------- JIT kernels of a render
+def jit_kernels(scene, seed=0):
+    """(image, {hash: operation_count}) of the JIT kernels one render launches."""
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        img = render(scene, seed=seed)
+        history = dr.kernel_history()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    return img, {k["hash"]: k["operation_count"] for k in history
+                 if k["type"] == dr.KernelType.JIT}
+
+
+# ----------------------------------------------------- field media of the majorant tests
+MESHES = os.path.join(os.path.dirname(__file__), "..", "scenes", "meshes")
+
+
+def fur_ball(**kw):
+    d = sphere_medium(perturbation={"type": "noise", "basis": "worley", "fractal": "none",
+                                    "frequency": 14.0, "amplitude": 2.5, "seed": 3},
+                      alpha=0.9, phi_at="boundary", profile="linear", density=30.0)
+    d.update(kw)
+    return d
+
+
+def teapot(**kw):
+    d = {"type": "hypertexture",
+         "boundary": {"type": "ply", "filename": os.path.join(MESHES, "teapot.ply")},
+         "skeleton": os.path.join(MESHES, "teapot_skeleton.obj"),
+         "perturbation": {"type": "noise", "basis": "worley", "fractal": "squared_turbulence",
+                          "octaves": 1, "frequency": 5.0, "amplitude": 1.5, "seed": 5},
+         "alpha": 0.25, "density": 10.0}
+    d.update(kw)
+    return d
+
+
+def turbulent(**kw):
+    return sphere_medium(perturbation={"type": "noise", "fractal": "turbulence", "octaves": 3,
+                                       "frequency": 3.0}, alpha=1.0, density=8.0, **kw)
+
+
+def blend():
+    def member(x):
+        return {"type": "hypertexture", "skeleton": f"point {x} 0 0",
+                "boundary": {"type": "sphere", "center": [x, 0, 0], "radius": 0.8},
+                "perturbation": {"type": "noise", "frequency": 4.0}, "alpha": 0.5}
+    return {"type": "hypertexture_blend", "pw": 0.5, "density": 5.0,
+            "a": member(-0.5), "b": member(0.6)}
+
+
+def grid_of(medium, res):
+    """The majorant grid of a loaded ``medium`` at resolution ``res``."""
+    medium.majorant_resolution = res
+    return medium.majorant_grid()
+
+
+# --------------------- scenes for hypertexture_volpath with or without the majorant grid
+def grid_scene(medium, grid=True, res=16, spp=8):
+    """``ortho_scene`` (environment 0.5) with the integrator's ``majorant_grid``."""
+    scene = ortho_scene(medium, res=res, spp=spp, integrator=VOLPATH, emitter=0.5)
+    return mi.load_dict({"type": "scene", "sensor": scene.sensors()[0],
+                         "integrator": {"type": VOLPATH, "max_depth": 6,
+                                        "majorant_grid": grid},
+                         "env": scene.emitters()[0], "container": scene.shapes()[0]})
+
+
+def medium_of(scene):
+    """The interior medium of the scene's first shape."""
+    return scene.shapes()[0].interior_medium()
+
+
+# -------------------------------------------------------------------------------- meshes
+def make_mesh(v, f, name="h"):
+    """A mitsuba Mesh with vertices ``v`` (N, 3) and faces ``f`` (M, 3)."""
+    v, f = np.asarray(v, np.float32), np.asarray(f, np.uint32)
+    mesh = mi.Mesh(name, len(v), len(f))
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = v.ravel()
+    params["faces"] = f.ravel()
+    params.update()
+    return mesh
+
+
+def grid_plane(n=8, size=1.0):
+    """An open square [-size, size]² in z = 0, n×n quads split in two, normals +z."""
+    x = np.linspace(-size, size, n + 1)
+    xx, yy = np.meshgrid(x, x)
+    v = np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)], 1)
+    i = np.arange(n)[:, None] * (n + 1) + np.arange(n)[None, :]
+    i = i.ravel()
+    f = np.concatenate([np.stack([i, i + 1, i + n + 2], 1),
+                        np.stack([i, i + n + 2, i + n + 1], 1)])
+    return v, f
+
+
+def torus(major=1.0, minor=0.3):
+    """A trimesh torus around the z axis, 48 × 16 sections."""
+    return trimesh.creation.torus(major_radius=major, minor_radius=minor,
+                                  major_sections=48, minor_sections=16)
+
+
+# --------------------------------------------------------------------------- texel skins
+PERLIN = {"type": "noise", "basis": "perlin", "fractal": "turbulence", "octaves": 3,
+          "frequency": 4.0, "seed": 5}
+
+
+def skin_medium(mesh, span=0.15, **kw):
+    """A texel-skin hypertexture dict on ``mesh`` = (vertices, faces)."""
+    return {"type": "hypertexture", "boundary": make_mesh(*mesh), "projection": "skin",
+            "span": span, "profile": "linear", "density": 10.0, **kw}
+
+
+def sphere_mesh():
+    s = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    return s.vertices, s.faces
+
+
+def torus_mesh():
+    t = torus(1.0, 0.35)
+    return t.vertices, t.faces
+
+
+# ------------------------------------------------------------------------ fitted media
+def fit_medium(alpha=0.6, **kw):
+    """The absorbing noisy ball the fits recover ``alpha`` of."""
+    return sphere_medium(profile="linear", density=4.0, albedo=0.0, alpha=alpha,
+                         perturbation={"type": "noise", "frequency": 1.5, "fractal": "fbm",
+                                       "octaves": 2, "seed": 5}, **kw)
+
+
+def medium_scene(alpha=0.6, spp=4, res=16):
+    """:func:`fit_medium` in :func:`ortho_scene` rendered by prbvolpath (res × res)."""
+    return ortho_scene(fit_medium(alpha), res=res, spp=spp, integrator="prbvolpath",
+                       max_depth=4)

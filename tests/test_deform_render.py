@@ -6,7 +6,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import block_means, ortho_scene, points, renders, sphere_medium
+from helpers import (block_means, ortho_scene, points, renders, skin_medium, sphere_medium,
+                     sphere_mesh)
 
 GRAVITY_ONLY = {"type": "particle_deformation", "stiffness": 10.0, "friction": 2.0,
                 "gravity": [0.0, -2.0, 0.0], "spacing": 0.25, "cutoff": 0.8, "time": 0.5}
@@ -165,8 +166,7 @@ def test_plugin_errors(deformation, message):
 
 
 def test_deformation_with_a_skin_is_a_clear_error():
-    from test_skin_majorant import skin, sphere_mesh
-    d = skin(sphere_mesh())
+    d = skin_medium(sphere_mesh())
     d["deformation"] = {"type": "particle_deformation"}
     with pytest.raises(Exception, match="'deformation' needs a skeleton"):
         mi.load_dict(d)

@@ -13,8 +13,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import linear_ball_depth, ortho_scene, pixel_impact, sphere_medium
-from test_volpath import _grad_backward, _grad_forward, block_z, check_z, seeds
+from helpers import (block_z, check_z, grad_backward, grad_forward, jit_kernels,
+                     linear_ball_depth, ortho_scene, pixel_impact, seeds, sphere_medium)
 
 from mi_hypertex.field.emission import blackbody
 
@@ -119,8 +119,8 @@ def test_emission_scale_gradient_is_image_over_scale():
                                           emission_scale=scale), spp=8)
     key = "container.interior_medium.emission_scale"
     primal = float(np.mean(np.array(scene.integrator().render(scene, seed=3, spp=8))))
-    assert _grad_backward(scene, key, 3, 8) == pytest.approx(primal / scale, rel=1e-3)
-    assert _grad_forward(scene, key, 3, 8) == pytest.approx(primal / scale, rel=1e-3)
+    assert grad_backward(scene, key, 3, 8) == pytest.approx(primal / scale, rel=1e-3)
+    assert grad_forward(scene, key, 3, 8) == pytest.approx(primal / scale, rel=1e-3)
 
 
 def test_temperature_gradient_matches_blackbody_derivative():
@@ -132,7 +132,7 @@ def test_temperature_gradient_matches_blackbody_derivative():
     img = np.array(scene.integrator().render(scene, seed=1, spp=8))
     b0, b1 = _bb([temp - 5.0])[0], _bb([temp + 5.0])[0]
     ref = float(np.mean(img.mean((0, 1)) * (b1 - b0) / 10.0 / _bb([temp])[0]) )
-    got = sum(_grad_backward(scene, f"container.interior_medium.temperature_{end}", 1, 8)
+    got = sum(grad_backward(scene, f"container.interior_medium.temperature_{end}", 1, 8)
               for end in ("skeleton", "boundary"))
     assert got == pytest.approx(ref, rel=0.02)
 
@@ -186,7 +186,6 @@ def test_blackbody_spectral_variant_matches_rgb_variant():
 
 
 def test_emission_parameters_change_without_recompiling():
-    from test_medium import jit_kernels
     scene = _emissive_scene(sphere_medium(profile="linear", density=4.0, albedo=0.2,
                                           temperature_skeleton=3000.0,
                                           temperature_boundary=1200.0), res=8, spp=4)

@@ -14,23 +14,12 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import ortho_scene, sphere_medium
+from helpers import fit_medium, medium_scene, ortho_scene, sphere_medium
 from mi_hypertex.fit import FitError, ForwardModeError, fit, l1, l2, multiscale, resolve
 from mi_hypertex.fit.losses import Loss
 from mi_hypertex.fit.params import Bound, bound_for, read_target
 
-RES = 16
-
-
-def medium(alpha=0.6, **kw):
-    return sphere_medium(profile="linear", density=4.0, albedo=0.0, alpha=alpha,
-                         perturbation={"type": "noise", "frequency": 1.5, "fractal": "fbm",
-                                       "octaves": 2, "seed": 5}, **kw)
-
-
-def medium_scene(alpha=0.6, spp=4):
-    return ortho_scene(medium(alpha), res=RES, spp=spp, integrator="prbvolpath",
-                       max_depth=4)
+RES = 16                # the film of medium_scene
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +62,7 @@ def test_ambiguous_name_lists_candidates():
 
 
 def test_unequal_vector_components_need_an_index():
-    m = medium()
+    m = fit_medium()
     m["perturbation"]["frequency"] = [1.0, 2.0, 3.0]
     s = ortho_scene(m, res=RES, spp=1, integrator="prbvolpath")
     with pytest.raises(FitError, match=r"frequency\[0\]"):
@@ -162,7 +151,7 @@ def test_integrator_choice_and_forward_support(scene):
             raise NotImplementedError
     assert supports_forward(Custom(mi.Properties()))
     assert choose_integrator(scene) is scene.integrator()          # prbvolpath: kept
-    volpath_scene = ortho_scene(medium(), res=RES, spp=1, integrator="volpath")
+    volpath_scene = ortho_scene(fit_medium(), res=RES, spp=1, integrator="volpath")
     chosen = type(choose_integrator(volpath_scene)).__name__
     assert "PRBVolpath" in chosen or "olpath" in chosen            # AD, for media
     assert "PRB" in type(choose_integrator(volpath_scene, "prb")).__name__

@@ -109,7 +109,7 @@ def test_lm_recovers_alpha_on_a_surface_with_prb(surface_target):
 
 
 def test_bfgs_recovers_alpha_of_a_medium_with_prbvolpath():
-    from test_fit import medium_scene
+    from helpers import medium_scene
     truth = 0.6
     target = np.array(mi.render(medium_scene(truth, spp=1024), seed=99))[..., :3]
     # 16 spp: the fixed-seed loss of a 4-spp delta-tracking render is too rough for the

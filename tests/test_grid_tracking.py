@@ -7,9 +7,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import ortho_scene, sphere_medium
-from test_majorant import fur_ball, grid_of, turbulent
-from test_volpath import _grad_backward, block_z, check_z, seeds
+from helpers import (block_z, check_z, fur_ball, grad_backward, grid_of, grid_scene, medium_of,
+                     seeds, sphere_medium, turbulent)
 
 from mi_hypertex.field.majorant import MajorantGrid, verify_majorant
 from mi_hypertex.plugins.medium import CHECK_MAJORANT_ENV
@@ -28,39 +27,26 @@ def _fire(**kw):
                      emission_boundary={"type": "rgb", "value": [1.0, 0.1, 0.0]}, **kw)
 
 
-def _scene(medium, grid=True, res=16, spp=8):
-    """``ortho_scene`` (environment 0.5) with the integrator's ``majorant_grid``."""
-    scene = ortho_scene(medium, res=res, spp=spp, integrator=INTEGRATOR, emitter=0.5)
-    return mi.load_dict({"type": "scene", "sensor": scene.sensors()[0],
-                         "integrator": {"type": INTEGRATOR, "max_depth": 6,
-                                        "majorant_grid": grid},
-                         "env": scene.emitters()[0], "container": scene.shapes()[0]})
-
-
-def _medium(scene):
-    return scene.shapes()[0].interior_medium()
-
-
 @pytest.mark.parametrize("name, medium", [("fur_ball", fur_ball(majorant_resolution=16)),
                                           ("fire", _fire(majorant_resolution=16))])
 def test_grid_and_global_majorant_render_the_same_image(name, medium):
-    on, off = _scene(medium, True), _scene(medium, False)
+    on, off = grid_scene(medium, True), grid_scene(medium, False)
     a, b = seeds(on, 6), seeds(off, 6)
     assert np.all(np.isfinite(a))
     check_z(block_z(a, None, b=b))
     assert abs(a.mean() / b.mean() - 1) < 0.03, name
     # the grid was used: it is far below the global majorant on most cells
-    grid = _medium(on).majorant_grid()
-    assert np.mean(np.array(grid.values.array)) < 0.5 * float(_medium(on).density[0])
+    grid = medium_of(on).majorant_grid()
+    assert np.mean(np.array(grid.values.array)) < 0.5 * float(medium_of(on).density[0])
 
 
 def test_density_and_alpha_gradients_with_and_without_the_grid_agree():
     med = fur_ball(majorant_resolution=16, albedo=0.5)
     grads = {}
     for grid in (True, False):
-        scene = _scene(med, grid, res=8, spp=16)
+        scene = grid_scene(med, grid, res=8, spp=16)
         for key in ("density", "alpha"):
-            g = [_grad_backward(scene, f"container.interior_medium.{key}", s, 16)
+            g = [grad_backward(scene, f"container.interior_medium.{key}", s, 16)
                  for s in range(4)]
             grads[grid, key] = (np.mean(g), np.std(g, ddof=1) / 2)
     for key in ("density", "alpha"):
@@ -89,7 +75,7 @@ def test_grid_of_a_deformed_medium_is_a_majorant_and_follows_time(deformation):
 
 def test_deformed_medium_renders_the_same_with_and_without_the_grid():
     med = fur_ball(majorant_resolution=16, deformation=SPRING)
-    check_z(block_z(seeds(_scene(med, True), 6), None, b=seeds(_scene(med, False), 6)))
+    check_z(block_z(seeds(grid_scene(med, True), 6), None, b=seeds(grid_scene(med, False), 6)))
 
 
 def _halve(medium):
@@ -107,12 +93,12 @@ def test_low_grid_is_caught_by_sampling_and_biases_images():
     assert not verify_majorant(medium, _halve(medium), n=8).valid
     # an absorbing hard ball: the halved grid halves the optical depth it tracks
     ball = sphere_medium(profile="hard", density=2.0, albedo=0.0, majorant_resolution=16)
-    scene_on = _scene(ball, True)
-    low = _halve(_medium(scene_on))
-    assert not verify_majorant(_medium(scene_on), low, n=8).valid
+    scene_on = grid_scene(ball, True)
+    low = _halve(medium_of(scene_on))
+    assert not verify_majorant(medium_of(scene_on), low, n=8).valid
     biased = seeds(scene_on, 6)              # the render reuses the (low) cached grid
-    assert _medium(scene_on).majorant_grid() is low
-    ref = seeds(_scene(ball, False), 6)
+    assert medium_of(scene_on).majorant_grid() is low
+    ref = seeds(grid_scene(ball, False), 6)
     z = block_z(biased, None, b=ref)
     assert np.mean(z[np.isfinite(z)] ** 2) > 10
     assert biased.mean() > 1.03 * ref.mean()          # the ball looks thinner
@@ -146,5 +132,5 @@ def test_majorant_grid_parameter_is_checked():
 def test_zero_resolution_uses_the_global_majorant():
     medium = mi.load_dict(sphere_medium(majorant_resolution=0, density=2.0))
     assert medium.majorant_grid() is None
-    scene = _scene(sphere_medium(majorant_resolution=0, density=2.0, albedo=0.0), True)
+    scene = grid_scene(sphere_medium(majorant_resolution=0, density=2.0, albedo=0.0), True)
     assert np.all(np.isfinite(seeds(scene, 1)))

@@ -144,6 +144,19 @@ def test_modules_of_a_package_import_each_other_without_cycles(package):
     assert cycle is None, " -> ".join(cycle)
 
 
+def test_test_modules_import_helpers_not_each_other():
+    # shared fixtures live in tests/helpers.py (or conftest.py), not in a test module
+    tests = PKG.parent / "tests"
+    bad = []
+    for path in sorted(tests.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            bad += [f"tests/{path.name}:{node.lineno} imports {n}" for n in names
+                    if n.split(".")[0].startswith("test_")]
+    assert not bad, "\n".join(bad)
+
+
 def test_the_checker_sees_imports():
     # guard against a checker that finds nothing: known edges and a known cycle
     units = {(_unit(m), _unit(t)) for m, edges in EDGES.items() for t, _ in edges}

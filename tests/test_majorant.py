@@ -3,51 +3,15 @@ drjit.dda, and delta tracking through them."""
 
 from __future__ import annotations
 
-import os
-
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import linear_ball_depth, points, sphere_medium
+from helpers import (blend, fur_ball, grid_of, linear_ball_depth, points, sphere_medium, teapot,
+                     turbulent)
 from mi_hypertex.field.majorant import MajorantGrid, build_majorant_grid, verify_majorant
 from reference_tracking import ratio_transmittance, track_transmittance
-
-MESHES = os.path.join(os.path.dirname(__file__), "..", "scenes", "meshes")
-
-
-def fur_ball(**kw):
-    d = sphere_medium(perturbation={"type": "noise", "basis": "worley", "fractal": "none",
-                                    "frequency": 14.0, "amplitude": 2.5, "seed": 3},
-                      alpha=0.9, phi_at="boundary", profile="linear", density=30.0)
-    d.update(kw)
-    return d
-
-
-def teapot(**kw):
-    d = {"type": "hypertexture",
-         "boundary": {"type": "ply", "filename": os.path.join(MESHES, "teapot.ply")},
-         "skeleton": os.path.join(MESHES, "teapot_skeleton.obj"),
-         "perturbation": {"type": "noise", "basis": "worley", "fractal": "squared_turbulence",
-                          "octaves": 1, "frequency": 5.0, "amplitude": 1.5, "seed": 5},
-         "alpha": 0.25, "density": 10.0}
-    d.update(kw)
-    return d
-
-
-def turbulent(**kw):
-    return sphere_medium(perturbation={"type": "noise", "fractal": "turbulence", "octaves": 3,
-                                       "frequency": 3.0}, alpha=1.0, density=8.0, **kw)
-
-
-def blend():
-    def member(x):
-        return {"type": "hypertexture", "skeleton": f"point {x} 0 0",
-                "boundary": {"type": "sphere", "center": [x, 0, 0], "radius": 0.8},
-                "perturbation": {"type": "noise", "frequency": 4.0}, "alpha": 0.5}
-    return {"type": "hypertexture_blend", "pw": 0.5, "density": 5.0,
-            "a": member(-0.5), "b": member(0.6)}
 
 
 CASES = {
@@ -73,11 +37,6 @@ CASES = {
                                          density=3.0), 8),
     "blend": (blend(), 10),
 }
-
-
-def grid_of(medium, res):
-    medium.majorant_resolution = res
-    return medium.majorant_grid()
 
 
 @pytest.mark.parametrize("name", list(CASES))

@@ -9,12 +9,10 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from helpers import (PERLIN, blend, block_z, check_z, fur_ball, grid_of, grid_scene, medium_of,
+                     seeds, skin_medium, teapot, torus_mesh)
 from mi_hypertex.anim.keys import transform_matrix
 from mi_hypertex.field.majorant import MajorantGrid, verify_majorant
-
-from test_grid_tracking import _medium, _scene
-from test_majorant import blend, fur_ball, grid_of, teapot
-from test_volpath import block_z, check_z, seeds
 
 MOVE = {"scale": 0.7, "rotate": [1, 2, 0.5, 37], "translate": [0.3, -0.2, 0.1]}
 
@@ -93,20 +91,19 @@ def test_grid_follows_to_world_through_traverse():
 
 def test_moved_images_with_and_without_the_grid_agree():
     medium = moved(fur_ball(majorant_resolution=16))
-    on, off = _scene(medium, True), _scene(medium, False)
+    on, off = grid_scene(medium, True), grid_scene(medium, False)
     a, b = seeds(on, 6), seeds(off, 6)
     assert np.all(np.isfinite(a))
     check_z(block_z(a, None, b=b))
     assert abs(a.mean() / b.mean() - 1) < 0.03
-    grid = _medium(on).majorant_grid()
+    grid = medium_of(on).majorant_grid()
     assert grid is not None
-    assert np.mean(np.array(grid.values.array)) < 0.5 * float(_medium(on).density[0])
+    assert np.mean(np.array(grid.values.array)) < 0.5 * float(medium_of(on).density[0])
 
 
 def test_moved_skin_grid_bounds_dense_samples():
     # a texel skin moved by to_world: the skin's own cells mapped like the others
-    from test_skin_majorant import PERLIN, skin, torus_mesh
-    d = skin(torus_mesh(), perturbation=PERLIN, alpha=1.0)
+    d = skin_medium(torus_mesh(), perturbation=PERLIN, alpha=1.0)
     axis = np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5])
     d["to_world"] = (mi.ScalarTransform4f().translate([0.3, -0.2, 0.1])
                      .rotate(axis.tolist(), 37).scale([0.8, 0.8, 0.8]))

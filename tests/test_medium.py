@@ -6,8 +6,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import (block_means, linear_ball_depth, ortho_scene, pixel_impact, render,
-                     renders, sphere_medium)
+from helpers import (block_means, jit_kernels, linear_ball_depth, ortho_scene, pixel_impact,
+                     render, renders, sphere_medium)
 
 INTEGRATORS = ["volpath", "volpathmis", "prbvolpath"]
 RES, HW = 16, 1.6
@@ -106,19 +106,6 @@ def test_dl_dalpha_prbvolpath_matches_closed_form():
         dr.set_grad(params[key], 0.0)
     mean, se = np.mean(grads), np.std(grads, ddof=1) / 2
     assert abs(mean - exact) < 4 * se + 0.02 * abs(exact), (mean, se, exact)
-
-
-def jit_kernels(scene, seed=0):
-    """(image, {hash: operation_count}) of the JIT kernels one render launches."""
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        dr.kernel_history()
-        img = render(scene, seed=seed)
-        history = dr.kernel_history()
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
-    return img, {k["hash"]: k["operation_count"] for k in history
-                 if k["type"] == dr.KernelType.JIT}
 
 
 def test_parameters_change_without_recompiling():

@@ -8,36 +8,16 @@ import numpy as np
 import pytest
 import trimesh
 
-from helpers import block_means, ortho_scene, pixel_impact, points, render
+from helpers import (block_means, grid_plane, make_mesh, ortho_scene, pixel_impact, points,
+                     render, torus)
 
 from mi_hypertex.field.pseudo_implicit import W_MISS, Field
 from mi_hypertex.geometry.boundary import Boundary
 from mi_hypertex.geometry.skin import SkinFoldError
 
 
-def make_mesh(v, f, name="h"):
-    v, f = np.asarray(v, np.float32), np.asarray(f, np.uint32)
-    mesh = mi.Mesh(name, len(v), len(f))
-    params = mi.traverse(mesh)
-    params["vertex_positions"] = v.ravel()
-    params["faces"] = f.ravel()
-    params.update()
-    return mesh
-
-
 def skin_field(v, f, span, **kw):
     return Field(Boundary(make_mesh(v, f)), None, "skin", span=span, **kw)
-
-
-def grid_plane(n=8, size=1.0):
-    """An open square [-size, size]² in z = 0, n×n quads split in two, normals +z."""
-    x = np.linspace(-size, size, n + 1)
-    xx, yy = np.meshgrid(x, x)
-    v = np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)], 1)
-    i = np.arange(n)[:, None] * (n + 1) + np.arange(n)[None, :]
-    i = i.ravel()
-    f = np.concatenate([np.stack([i, i + 1, i + n + 2], 1), np.stack([i, i + n + 2, i + n + 1], 1)])
-    return v, f
 
 
 R, S = 1.0, 0.3
@@ -173,11 +153,6 @@ def test_open_plane_slab_render():
     e = np.exp(-density * span)
     z = (img.mean() - e) / np.sqrt(e * (1 - e) / (spp * res * res))
     assert abs(z) < 4.5, (img.mean(), e)
-
-
-def torus(major=1.0, minor=0.3):
-    return trimesh.creation.torus(major_radius=major, minor_radius=minor,
-                                  major_sections=48, minor_sections=16)
 
 
 def test_fold_check_fires_on_too_large_span():
@@ -343,7 +318,6 @@ def test_span_set_out_of_range_is_an_error():
     params["span"] = -0.1
     with pytest.raises(ValueError, match="'span' must be a positive"):
         params.update()
-
 
 
 def test_inconsistent_winding_is_reported():

@@ -5,43 +5,22 @@ W_MISS outside them, bounded per cell through the skin's prism grid and height s
 import mitsuba as mi
 import numpy as np
 import pytest
-import trimesh
 
-from test_grid_tracking import _medium, _scene
-from test_majorant import grid_of
-from test_skin import grid_plane, make_mesh, torus
-from test_volpath import block_z, check_z, seeds
-
+from helpers import (PERLIN, block_z, check_z, grid_of, grid_plane, grid_scene, medium_of, seeds,
+                     skin_medium, sphere_mesh, torus_mesh)
 from mi_hypertex.field.majorant import MajorantGrid, verify_majorant
 
-PERLIN = {"type": "noise", "basis": "perlin", "fractal": "turbulence", "octaves": 3,
-          "frequency": 4.0, "seed": 5}
 WORLEY = {"type": "noise", "basis": "worley", "fractal": "none", "frequency": 5.0,
           "amplitude": 1.5, "seed": 2}
 
 
-def skin(mesh, span=0.15, **kw):
-    return {"type": "hypertexture", "boundary": make_mesh(*mesh), "projection": "skin",
-            "span": span, "profile": "linear", "density": 10.0, **kw}
-
-
-def sphere_mesh():
-    s = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
-    return s.vertices, s.faces
-
-
-def torus_mesh():
-    t = torus(1.0, 0.35)
-    return t.vertices, t.faces
-
-
 CASES = {
-    "sphere": (skin(sphere_mesh(), alpha=0.0), 20),
-    "sphere_perlin": (skin(sphere_mesh(), perturbation=PERLIN, alpha=1.0), 16),
-    "sphere_worley_boundary": (skin(sphere_mesh(), perturbation=WORLEY, alpha=0.7,
+    "sphere": (skin_medium(sphere_mesh(), alpha=0.0), 20),
+    "sphere_perlin": (skin_medium(sphere_mesh(), perturbation=PERLIN, alpha=1.0), 16),
+    "sphere_worley_boundary": (skin_medium(sphere_mesh(), perturbation=WORLEY, alpha=0.7,
                                     phi_at="boundary", profile="hard"), 16),
-    "open_plane_perlin": (skin(grid_plane(), span=0.2, perturbation=PERLIN, alpha=0.8), 20),
-    "cotton_torus": (skin(torus_mesh(), span=0.2, perturbation={**PERLIN, "octaves": 4,
+    "open_plane_perlin": (skin_medium(grid_plane(), span=0.2, perturbation=PERLIN, alpha=0.8), 20),
+    "cotton_torus": (skin_medium(torus_mesh(), span=0.2, perturbation={**PERLIN, "octaves": 4,
                                                                 "frequency": 6.0},
                           alpha=1.0), 24),
 }
@@ -68,7 +47,7 @@ def test_dense_sampling_never_exceeds_the_skin_grid(name):
 
 def test_slab_heights_bound_w_below_one():
     # α = 0 on a plane: W = 1 − z/span, so a cell of the top half has W⁺ ≤ ~1/2 + a slab
-    d = skin(grid_plane(), span=0.4, alpha=0.0)
+    d = skin_medium(grid_plane(), span=0.4, alpha=0.0)
     medium = mi.load_dict(d)
     grid = grid_of(medium, 8)                               # (8, 8, 2) cells: z halves
     assert grid.resolution[2] == 2
@@ -88,7 +67,7 @@ def test_halved_skin_grid_is_caught():
 
 
 def test_skin_grid_is_rebuilt_for_a_new_span_and_alpha():
-    medium = mi.load_dict(skin(sphere_mesh(), span=0.1, perturbation=PERLIN, alpha=0.5,
+    medium = mi.load_dict(skin_medium(sphere_mesh(), span=0.1, perturbation=PERLIN, alpha=0.5,
                                majorant_resolution=16))
     params = mi.traverse(medium)
     g1 = medium.majorant_grid()
@@ -104,20 +83,20 @@ def test_skin_grid_is_rebuilt_for_a_new_span_and_alpha():
 
 
 def test_skin_renders_the_same_with_and_without_the_grid():
-    medium = skin(sphere_mesh(), span=0.3, perturbation=PERLIN, alpha=0.8, albedo=0.6,
+    medium = skin_medium(sphere_mesh(), span=0.3, perturbation=PERLIN, alpha=0.8, albedo=0.6,
                   majorant_resolution=16)
-    on, off = _scene(medium, True), _scene(medium, False)
+    on, off = grid_scene(medium, True), grid_scene(medium, False)
     a, b = seeds(on, 6), seeds(off, 6)
     assert np.all(np.isfinite(a))
     check_z(block_z(a, None, b=b))
     assert abs(a.mean() / b.mean() - 1) < 0.03
-    grid = _medium(on).majorant_grid()
-    assert np.mean(np.array(grid.values.array)) < 0.5 * float(_medium(on).density[0])
+    grid = medium_of(on).majorant_grid()
+    assert np.mean(np.array(grid.values.array)) < 0.5 * float(medium_of(on).density[0])
 
 
 def test_coarse_grid_on_a_fine_mesh_stays_valid():
     # one cell overlapping more prism-grid cells than are visited: the trivial bound
-    medium = mi.load_dict(skin(sphere_mesh(), perturbation=PERLIN, alpha=0.5))
+    medium = mi.load_dict(skin_medium(sphere_mesh(), perturbation=PERLIN, alpha=0.5))
     grid = grid_of(medium, 1)
     assert np.isclose(float(grid.values.array[0]), 10.0, rtol=1e-3)
     assert verify_majorant(medium, grid, n=256).valid

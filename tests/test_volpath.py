@@ -1,12 +1,12 @@
 """hypertexture_volpath: agreement with Mitsuba's volpath and prbvolpath, energy
 conservation, closed forms of absorption, and derivatives (reverse and forward mode)."""
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import block_means, linear_ball_depth, ortho_scene, pixel_impact, sphere_medium
+from helpers import (block_z, check_z, grad_backward, grad_forward,
+                     linear_ball_depth, ortho_scene, pixel_impact, seeds, sphere_medium)
 
 T = mi.ScalarTransform4f
 INTEGRATOR = "hypertexture_volpath"
@@ -45,33 +45,6 @@ def mixed_scene(integrator, res=16, spp=32, **medium):
     })
 
 
-def seeds(scene, n, spp=None):
-    return np.stack([np.array(mi.render(scene, spp=spp or 0, seed=i))[..., :3]
-                     for i in range(n)])
-
-
-def block_z(a, b_mean, block=4, b=None):
-    """z-scores of block means of the renders ``a`` (n, H, W, 3) against a reference
-    (a closed form ``b_mean`` or other renders ``b``), standard errors from the seeds."""
-    def stats(x):
-        m = np.stack([block_means(i, block) for i in x])
-        return m.mean(0), m.std(0, ddof=1) / np.sqrt(len(x))
-    ma, sa = stats(a)
-    if b is not None:
-        mb, sb = stats(b)
-    else:
-        mb, sb = block_means(b_mean, block), 0.0
-    return (ma - mb) / np.sqrt(sa ** 2 + sb ** 2 + 1e-12)
-
-
-def check_z(z, max_z=7.0, mean_sq=2.5):
-    """Block z-scores with standard errors from n ≥ 6 seeds (t with ≥ 5 degrees of
-    freedom: E[z²] ≤ 5/3, |z| > 7 has probability < 0.5 % per block)."""
-    z = z[np.isfinite(z)]
-    assert np.max(np.abs(z)) < max_z, f"max |z| = {np.max(np.abs(z)):.2f}"
-    assert np.mean(z ** 2) < mean_sq, f"mean z² = {np.mean(z ** 2):.2f}"
-
-
 def test_agrees_with_volpath_without_emission():
     ours = seeds(mixed_scene(INTEGRATOR), 6)
     ref = seeds(mixed_scene("volpath"), 6)
@@ -99,44 +72,13 @@ def test_absorbing_linear_ball_transmittance():
     check_z(block_z(seeds(scene, 8), np.repeat(ref[..., None], 3, -1)))
 
 
-def _grad_backward(scene, key, seed, spp):
-    """d mean(image)/d key by render_backward with a uniform adjoint image."""
-    params = mi.traverse(scene)
-    dr.enable_grad(params[key])
-    params.update()
-    film = scene.sensors()[0].film()
-    size = film.crop_size()
-    grad_in = dr.full(mi.TensorXf, 1.0 / (size[0] * size[1] * 3), (size[1], size[0], 3))
-    scene.integrator().render_backward(scene, params, grad_in, seed=seed, spp=spp)
-    g = float(np.array(dr.grad(params[key])).ravel()[0])
-    dr.disable_grad(params[key])
-    params.update()
-    return g
-
-
-def _grad_forward(scene, key, seed, spp):
-    """d mean(image)/d key by render_forward (Mitsuba's own test pattern: the parameter
-    is value + θ and θ's unit tangent is pushed into it before rendering)."""
-    params = mi.traverse(scene)
-    value = type(params[key])(params[key])
-    theta = mi.Float(0.0)
-    dr.enable_grad(theta)
-    params[key] = value + theta
-    params.update()
-    dr.forward(theta, dr.ADFlag.ClearEdges)
-    g = scene.integrator().render_forward(scene, params, seed=seed, spp=spp)
-    params[key] = dr.detach(value)
-    params.update()
-    return float(np.mean(np.array(g)))
-
-
 def test_forward_mode_equals_reverse_mode():
     """The same replayed paths give dL/dθ = ⟨1, J⟩ in both modes (to float rounding)."""
     scene = mixed_scene(INTEGRATOR, res=8, spp=16)
     for key in ("alpha", "density"):
         k = f"ball.interior_medium.{key}"
-        back = _grad_backward(scene, k, 0, 16)
-        fwd = _grad_forward(scene, k, 0, 16)
+        back = grad_backward(scene, k, 0, 16)
+        fwd = grad_forward(scene, k, 0, 16)
         assert back != 0.0
         assert fwd == pytest.approx(back, rel=2e-3, abs=1e-7)
 
@@ -147,8 +89,8 @@ def test_reverse_mode_agrees_with_prbvolpath():
     ours, ref = mixed_scene(INTEGRATOR, res=8), mixed_scene("prbvolpath", res=8)
     for key in ("alpha", "albedo.value"):
         k = f"ball.interior_medium.{key}"
-        a = [_grad_backward(ours, k, s, 32) for s in range(3)]
-        b = [_grad_backward(ref, k, s, 32) for s in range(3)]
+        a = [grad_backward(ours, k, s, 32) for s in range(3)]
+        b = [grad_backward(ref, k, s, 32) for s in range(3)]
         se = np.sqrt(np.var(a, ddof=1) / 3 + np.var(b, ddof=1) / 3) + 1e-9
         assert abs(np.mean(a) - np.mean(b)) < 4 * se + 0.02 * abs(np.mean(b)), key
 
@@ -183,7 +125,7 @@ def test_density_gradient_of_shadowed_plane_matches_closed_form():
     ref_grad = (0.5 * np.exp(-2 * tau) * (-2 * tau / rho)).mean()
     img = seeds(scene, 8)       # n ≥ 6 seeds (check_z's t statistics), as elsewhere
     check_z(block_z(img, np.repeat(ref_img[..., None], 3, -1)))
-    g = [_grad_backward(scene, "container.interior_medium.density", s, 64) for s in range(4)]
+    g = [grad_backward(scene, "container.interior_medium.density", s, 64) for s in range(4)]
     se = np.std(g, ddof=1) / 2
     assert abs(np.mean(g) - ref_grad) < 4 * se + 0.02 * abs(ref_grad), (np.mean(g), ref_grad)
 
