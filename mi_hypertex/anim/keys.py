@@ -4,6 +4,7 @@ the transform helpers (polar decomposition, quaternions, slerp).  See
 
 from __future__ import annotations
 
+import drjit as dr
 import numpy as np
 
 INTERPOLATIONS = ("linear", "smooth", "catmull_rom", "step")
@@ -73,7 +74,11 @@ def _interpolate_transform(frames, values, i, u, mode):
 # ----------------------------------------------------------------------- transforms
 def decompose(m: np.ndarray):
     """Affine 4×4 → (translation, unit quaternion (w, x, y, z), 3×3 symmetric stretch)
-    with M[:3, :3] = R·S (polar decomposition by SVD; a reflection stays in S)."""
+    with M[:3, :3] = R·S (polar decomposition by SVD; a reflection stays in S).
+
+    Not ``dr.transform_decompose``: its iterative polar decomposition puts a reflection
+    into R's sign and all of S (S = −P), so mirrored keys would interpolate differently;
+    the quaternion conversions and the slerp are Dr.Jit's."""
     a = np.asarray(m, float)[:3, :3]
     u, s, vt = np.linalg.svd(a)
     r = u @ vt
@@ -93,44 +98,32 @@ def compose(t, q, stretch) -> np.ndarray:
 
 
 def slerp(q0, q1, w):
-    q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
-    d = float(np.dot(q0, q1))
-    if d < 0:                          # the shorter arc
-        q1, d = -q1, -d
-    if d > 0.9995:
-        q = q0 + w * (q1 - q0)
-    else:
-        theta = np.arccos(np.clip(d, -1.0, 1.0))
-        q = (np.sin((1 - w) * theta) * q0 + np.sin(w * theta) * q1) / np.sin(theta)
+    """Spherical interpolation of unit quaternions (w, x, y, z) along the shorter arc
+    (``dr.slerp``), renormalised."""
+    q = _wxyz(dr.slerp(_quat(q0), _quat(q1), float(w)))
     return q / np.linalg.norm(q)
 
 
 def _matrix_to_quat(r):
-    """Rotation matrix → unit quaternion (w, x, y, z), Shepperd's method: divide by the
-    largest of 4w², 4x², 4y², 4z², so 180° turns (w = 0) keep their axis' signs."""
-    tr = np.trace(r)
-    k = int(np.argmax([tr, r[0, 0], r[1, 1], r[2, 2]]))
-    if k == 0:
-        s = 2.0 * np.sqrt(1.0 + tr)
-        q = [s / 4, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
-    elif k == 1:
-        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q = [(r[2, 1] - r[1, 2]) / s, s / 4, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
-    elif k == 2:
-        s = 2.0 * np.sqrt(1.0 - r[0, 0] + r[1, 1] - r[2, 2])
-        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, s / 4, (r[1, 2] + r[2, 1]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 - r[0, 0] - r[1, 1] + r[2, 2])
-        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4]
-    q = np.array(q)
+    """Rotation matrix → unit quaternion (w, x, y, z) (``dr.matrix_to_quat``, which
+    keeps 180° turns' axes: it divides by the largest of 4w², 4x², 4y², 4z²)."""
+    q = _wxyz(dr.matrix_to_quat(dr.scalar.Matrix3f64(np.asarray(r, float).tolist())))
     return q / np.linalg.norm(q)
 
 
 def _quat_to_matrix(q):
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    m = dr.quat_to_matrix(dr.scalar.Matrix3f64, _quat(q))
+    return np.array([[m[i][j] for j in range(3)] for i in range(3)])
+
+
+def _quat(q):
+    """(w, x, y, z) → Dr.Jit's scalar quaternion (imaginary parts first)."""
+    w, x, y, z = (float(c) for c in q)
+    return dr.scalar.Quaternion4f64(x, y, z, w)
+
+
+def _wxyz(q) -> np.ndarray:
+    return np.array([q[3], q[0], q[1], q[2]], dtype=np.float64)
 
 
 def transform_matrix(spec) -> np.ndarray:
