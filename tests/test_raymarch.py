@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from helpers import block_means, points, sphere_medium
-from mi_hypertex.plugins.raymarch import lipschitz_bound
+from mi_hypertex.field.lipschitz import lipschitz_bound
 
 DIFFUSE = {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.5}}
 
@@ -112,7 +112,7 @@ def test_lipschitz_bound_holds():
         boundary={"type": "sphere", "radius": 1.2, "center": [0.1, 0, 0]},
         skeleton="point 0.3 0.2 0", alpha=0.7, perturbation={"type": "noise",
                                                              "frequency": 3.0}))
-    bound = lipschitz_bound(medium)
+    bound = lipschitz_bound(medium.field, medium.perturbation.noise)
     lo, hi = medium.field.bbox()
     p = np.random.default_rng(0).uniform(lo, hi, (20000, 3))
     _, g = medium.field.grad(points(p))
@@ -132,9 +132,9 @@ def test_bad_parameters_name_the_parameter(kw, name):
 def test_missing_field_and_unsupported_safe():
     with pytest.raises(Exception, match="'field'"):
         mi.load_dict({"type": "hypertexture_raymarch"})
-    with pytest.raises(Exception, match="'safe' needs a 'sphere'"):
+    with pytest.raises(Exception, match="'safe' is not available.*'sphere' boundary"):
         marcher(sphere_medium(boundary={"type": "cube"}), safe=True)
-    with pytest.raises(Exception, match="'safe' needs a skeleton of exactly one point"):
+    with pytest.raises(Exception, match="'safe' is not available.*exactly one point"):
         marcher(sphere_medium(skeleton="segment -0.3 0 0 0.3 0 0"), safe=True)
-    with pytest.raises(Exception, match="'safe' needs the perturbation"):
+    with pytest.raises(Exception, match="'safe' is not available.*'noise' texture"):
         marcher(sphere_medium(perturbation={"type": "uniform", "value": 0.1}), safe=True)

@@ -20,6 +20,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..geometry.boundary import box_corners
 from .pseudo_implicit import FieldSample, spatial_gradient
 
 
@@ -65,8 +66,7 @@ class TransformedField:
     def bbox(self) -> tuple[np.ndarray, np.ndarray]:
         """The world box of the inner field's box (its 8 corners moved by T)."""
         lo, hi = self.inner.bbox()
-        corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                            for z in (lo[2], hi[2])])
+        corners = np.concatenate([box_corners(lo, hi), np.ones((8, 1))], axis=1)
         moved = corners @ self.matrix.T
         return moved[:, :3].min(axis=0), moved[:, :3].max(axis=0)
 

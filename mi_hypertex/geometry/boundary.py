@@ -158,6 +158,43 @@ def ray_box(o, d, lo, hi):
     return (maxt >= mint) & (maxt >= 0), mint, maxt
 
 
+def box_corners(lo, hi) -> np.ndarray:
+    """The 8 corners (8, 3) of the box [lo, hi] (numpy, float64)."""
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                     for z in (lo[2], hi[2])], dtype=np.float64)
+
+
+def round_sphere(shape):
+    """(centre, radius) of a Mitsuba ``sphere`` shape whose to_world is a similarity
+    (a round sphere, not an ellipsoid), else None."""
+    if shape.class_name() != "Sphere":
+        return None
+    m = np.array(mi.traverse(shape)["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+    a = m[:3, :3]
+    gram = a.T @ a
+    rho2 = float(gram[0, 0])
+    if not np.allclose(gram, rho2 * np.eye(3), rtol=1e-5, atol=1e-9 * rho2):
+        return None
+    return m[:3, 3].copy(), float(np.sqrt(rho2))
+
+
+def check_inside(boundary: Boundary, skeleton, owner: str = "hypertexture") -> None:
+    """Every skeleton primitive strictly inside H (paper §2.1: "S is put strictly inside
+    H"): points sampled on each primitive pass the parity test and sit at a positive
+    distance from H."""
+    pts, labels = skeleton.sample()
+    inside = boundary.contains(pts)
+    size = float(np.max(boundary.bbox_max - boundary.bbox_min))
+    near = boundary.min_distance_along_rays(pts) < 1e-5 * max(size, 1e-6)
+    bad = np.nonzero(~inside | near)[0]
+    if len(bad):
+        first = labels[bad[0]]
+        where = "on" if near[bad[0]] and inside[bad[0]] else "outside"
+        raise ValueError(f"{owner}: skeleton primitive {first} ({skeleton.source}) is not "
+                         f"strictly inside the boundary {boundary.describe()}: a point of it "
+                         f"at {np.round(pts[bad[0]], 4).tolist()} lies {where} H")
+
+
 def to_points(a: np.ndarray):
     """(N, 3) numpy → mi.Point3f."""
     a = np.asarray(a, dtype=np.float32)

@@ -13,7 +13,7 @@ from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint, verify_
 from ..field.profile import PROFILES, density_profile, ramp
 from ..field.pseudo_implicit import Field, check_alpha, check_smoothing, check_span
 from ..field.transform import TransformedField
-from ..geometry.boundary import Boundary, ray_box
+from ..geometry.boundary import Boundary, check_inside, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._emission import MediumEmission
 from ._props import choice, integer, number
@@ -386,7 +386,7 @@ class HypertextureMedium(FieldMedium):
                 raise ValueError(f"{NAME}: 'skeleton' is required: an OBJ path or inline "
                                  "primitives such as 'point 0 0 0'")
             skeleton = parse_skeleton(_resolve(spec))                # S
-            check_inside(self.boundary, skeleton)
+            check_inside(self.boundary, skeleton, NAME)
 
         smoothing = number(props, NAME, "smoothing", 0.1)
         check_smoothing(smoothing, NAME)
@@ -464,23 +464,6 @@ def _phi_function(texture):
         si.p = p
         return texture.eval_1(si)
     return phi
-
-
-def check_inside(boundary: Boundary, skeleton, owner: str = NAME) -> None:
-    """Every skeleton primitive strictly inside H (paper §2.1: "S is put strictly inside
-    H"): points sampled on each primitive pass the parity test and sit at a positive
-    distance from H."""
-    pts, labels = skeleton.sample()
-    inside = boundary.contains(pts)
-    size = float(np.max(boundary.bbox_max - boundary.bbox_min))
-    near = boundary.min_distance_along_rays(pts) < 1e-5 * max(size, 1e-6)
-    bad = np.nonzero(~inside | near)[0]
-    if len(bad):
-        first = labels[bad[0]]
-        where = "on" if near[bad[0]] and inside[bad[0]] else "outside"
-        raise ValueError(f"{owner}: skeleton primitive {first} ({skeleton.source}) is not "
-                         f"strictly inside the boundary {boundary.describe()}: a point of it "
-                         f"at {np.round(pts[bad[0]], 4).tolist()} lies {where} H")
 
 
 def _skin_props(props):

@@ -8,8 +8,10 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..field.lipschitz import NoLipschitzBound
+from ..field.lipschitz import lipschitz_bound as field_lipschitz_bound
 from ..geometry.boundary import ray_box
-from ..numerics import safe_normalize
+from ..numerics import opaque_point, safe_normalize
 from ._props import boolean, integer, positive
 
 NAME = "hypertexture_raymarch"
@@ -109,6 +111,7 @@ class HypertextureRaymarch(mi.SamplingIntegrator):
 
     # -- Mitsuba interface -----------------------------------------------------------
     def sample(self, scene, sampler, ray, medium=None, active=True):
+        mis_weight = mi.ad.integrators.common.mis_weight      # power heuristic, 0 if undefined
         ray = mi.Ray3f(ray)
         active = mi.Bool(active)
         box = self._box()
@@ -129,7 +132,7 @@ class HypertextureRaymarch(mi.SamplingIntegrator):
             ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
             em_pdf = dr.select(prev_delta, 0.0,
                                scene.pdf_emitter_direction(prev_si, ds, ~prev_delta))
-            mis = dr.select(prev_delta, 1.0, _mis_weight(prev_pdf, em_pdf))
+            mis = dr.select(prev_delta, 1.0, mis_weight(prev_pdf, em_pdf))
             seen = active if depth > 0 or not self.hide_emitters else mi.Bool(False)
             L += dr.select(seen & (emitter != None), beta * mis * emitter.eval(si, seen), 0.0)
 
@@ -150,7 +153,7 @@ class HypertextureRaymarch(mi.SamplingIntegrator):
             active_em &= ~blocked
             wo = si.to_local(ds.d)
             bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, wo, active_em)
-            mis_em = dr.select(ds.delta, 1.0, _mis_weight(ds.pdf, bsdf_pdf))
+            mis_em = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, bsdf_pdf))
             L += dr.select(active_em, beta * mis_em * bsdf_val * em_weight, 0.0)
 
             # -- continue the path by BSDF sampling ---------------------------------------
@@ -191,8 +194,8 @@ class HypertextureRaymarch(mi.SamplingIntegrator):
         changed through mi.traverse."""
         lo, hi = self.field.bbox()
         inv_l = 1.0 / lipschitz_bound(self.field_medium) if self.safe else 0.0
-        return (dr.opaque(mi.Point3f, [float(x) for x in lo]),
-                dr.opaque(mi.Point3f, [float(x) for x in hi]), dr.opaque(mi.Float, inv_l))
+        return (opaque_point(lo),
+                opaque_point(hi), dr.opaque(mi.Float, inv_l))
 
     def _intersect(self, scene, ray, active, box):
         """The nearer of the scene's own hit and the field's W = 0 crossing, as one
@@ -261,78 +264,14 @@ class HypertextureRaymarch(mi.SamplingIntegrator):
 
 
 def lipschitz_bound(medium) -> float:
-    r"""A proved upper bound L of |∇W| over the field's bounds, for a sphere boundary H
-    (centre C, radius ρ) and a single point skeleton G strictly inside, e = |C − G| < ρ.
-
-    With d = GP, g = GR(u) (u = GP/d; g ∈ [ρ − e, ρ + e]) and σ ≥ 1, W = 1 − d/(σ g):
-
-        |∇W| ≤ |∇d|/(σg) + d|∇g|/(σg²) + d|∇σ|/(σ²g)
-             ≤ 1/g_min + T/g_min² + (α/2)·L_Φ·K/g_min
-
-    - |∇d| = 1; g depends on u only, so d|∇g| = |∇_S g| ≤ T.  With s = u·(C − G),
-      g = s + √(s² + ρ² − e²), ∂g/∂s = g/√(…) and |∇_S s| ≤ e: T = (ρ + e)e/√(ρ² − e²).
-    - Φ at P: |∇σ| ≤ (α/2)L_Φ and d ≤ d_max (farthest box corner from G): K = d_max.
-    - Φ at R: R(u) = G + g(u)u, |∂R/∂u| ≤ √(T² + (ρ + e)²) and |∂u/∂P| = 1/d, so
-      d|∇σ| ≤ (α/2)L_Φ·√(T² + (ρ + e)²): K = √(T² + (ρ + e)²).
-
-    L_Φ is the noise's own :meth:`SolidNoise.lipschitz_bound` (the clamp to [−1, 1]
-    does not increase it).  Other boundaries, skeletons or perturbations raise.
-    """
-    field = medium.field
-    if getattr(field, "to_local", None) is not None:
-        raise ValueError(f"{NAME}: 'safe' is not available for a medium with 'to_world' "
-                         "(the bound below is proved in the field's own frame); use "
-                         "safe=false")
-    if getattr(field, "members", None) is not None:
-        raise ValueError(f"{NAME}: 'safe' is not available for a blend "
-                         "('hypertexture_blend'): a Lipschitz bound of W is proved only for "
-                         "one sphere around one point; use safe=false")
-    if getattr(field, "deformation", None) is not None:
-        raise ValueError(f"{NAME}: 'safe' is not available with a 'deformation' (no "
-                         "Lipschitz bound of Ω⁻¹ is proved); use safe=false")
-    shape = field.boundary.shape
-    if shape.class_name() != "Sphere":
-        raise ValueError(f"{NAME}: 'safe' needs a 'sphere' boundary (a Lipschitz bound of "
-                         f"W is proved only there), got {field.boundary.describe()}")
-    m = np.array(mi.traverse(shape)["to_world"].matrix, dtype=np.float64).reshape(4, 4)
-    a = m[:3, :3]
-    gram = a.T @ a
-    rho = float(np.sqrt(gram[0, 0]))
-    if not np.allclose(gram, rho * rho * np.eye(3), rtol=1e-5, atol=1e-9 * rho * rho):
-        raise ValueError(f"{NAME}: 'safe' needs a round sphere boundary, not an ellipsoid "
-                         "(its to_world must be a rotation, uniform scale and translation)")
-    skel = field.skeleton
-    if len(skel.points) != 1 or skel.count != 1:
-        raise ValueError(f"{NAME}: 'safe' needs a skeleton of exactly one point (a "
-                         f"Lipschitz bound of W is proved only there), got {skel!r}")
-    g_pt = np.asarray(skel.points[0], dtype=np.float64)
-    e = float(np.linalg.norm(m[:3, 3] - g_pt))
-    g_min, g_max = rho - e, rho + e
-    t_bound = g_max * e / np.sqrt(rho * rho - e * e)
-    bound = 1.0 / g_min + t_bound / g_min ** 2
-    if field.perturbation is not None:
-        noise = getattr(getattr(medium, "perturbation", None), "noise", None)
-        if noise is None:
-            raise ValueError(f"{NAME}: 'safe' needs the perturbation to be a 'noise' "
-                             "texture (its gradient bound is known), got "
-                             f"{type(medium.perturbation).__name__}")
-        alpha = float(field.params["alpha"][0])
-        if field.phi_at == "point":
-            lo, hi = field.bbox()
-            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                                for z in (lo[2], hi[2])])
-            k = float(np.max(np.linalg.norm(corners - g_pt, axis=1)))
-        else:
-            k = float(np.hypot(t_bound, g_max))
-        bound += 0.5 * alpha * float(noise.lipschitz_bound()) * k / g_min
-    return float(bound)
-
-
-def _mis_weight(pdf_a, pdf_b):
-    """Power heuristic, 0 where undefined."""
-    a2, b2 = dr.square(pdf_a), dr.square(pdf_b)
-    w = a2 / (a2 + b2)
-    return dr.select(dr.isfinite(w), w, 0.0)
+    """The proved Lipschitz bound of the medium's W
+    (:func:`mi_hypertex.field.lipschitz.lipschitz_bound`) for ``safe`` stepping; a field
+    it has no proof for is an error naming ``safe``."""
+    noise = getattr(getattr(medium, "perturbation", None), "noise", None)
+    try:
+        return field_lipschitz_bound(medium.field, noise)
+    except NoLipschitzBound as e:
+        raise ValueError(f"{NAME}: 'safe' is not available: {e}; use safe=false") from None
 
 
 def _nested_bsdf(props):

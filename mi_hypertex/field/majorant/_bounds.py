@@ -87,9 +87,11 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ...geometry.boundary import box_corners, round_sphere
+from ..lipschitz import sphere_constants
 from ..transform import TransformedField
 from ...noise import PERLIN_LIPSCHITZ, WORLEY_LIPSCHITZ, box_interval
-from ...numerics import safe_div, safe_normalize
+from ...numerics import opaque_point, opaque_vector, safe_div, safe_normalize
 from ..pseudo_implicit import W_MISS
 from ._outside import mesh_cell_outside, sphere_box_outside
 from ._skin import skin_cells
@@ -114,17 +116,16 @@ class FieldBound:
             self.sphere = self.outside_mode = None
         else:
             self.points_only = len(skel.points) == skel.count
-            self.sphere = _round_sphere(field.boundary.shape)         # (C, ρ) or None
+            self.sphere = round_sphere(field.boundary.shape)          # (C, ρ) or None
             one_point = skel.count == 1 and len(skel.points) == 1
             self.sphere_point = self.sphere is not None and one_point  # GR = g(u) exactly
             if self.sphere_point:
-                c, rho = self.sphere
-                g = skel.points[0]
-                e = float(np.linalg.norm(c - g))
-                t = (rho + e) * e / math.sqrt(max(rho * rho - e * e, 1e-30))
-                self.geometry = {"G": _point(g), "CG": _vector(c - g), "rho": _opaque(rho),
-                                 "e": _opaque(e), "rho2_e2": _opaque(rho * rho - e * e),
-                                 "T": _opaque(t), "K": _opaque(math.hypot(t, rho + e))}
+                sp = sphere_constants(*self.sphere, skel.points[0])
+                self.geometry = {"G": opaque_point(sp.g),
+                                 "CG": opaque_vector(sp.centre - sp.g),
+                                 "rho": _opaque(sp.rho), "e": _opaque(sp.e),
+                                 "rho2_e2": _opaque(sp.rho2_e2), "T": _opaque(sp.t),
+                                 "K": _opaque(sp.k)}
             self.gr_max = _opaque(_gr_max(field.boundary, skel, self.sphere) * (1.0 + 1e-5))
             # the outside bound (``_outside``): exact for a sphere, clusters for a mesh; not
             # needed where GR is already exact (sphere and one point)
@@ -132,7 +133,7 @@ class FieldBound:
                 self.outside_mode = None
             elif self.sphere is not None:
                 self.outside_mode = "sphere"
-                self.centre, self.rho = _point(self.sphere[0]), _opaque(self.sphere[1])
+                self.centre, self.rho = opaque_point(self.sphere[0]), _opaque(self.sphere[1])
             elif field.boundary.mesh_arrays() is not None:
                 self.outside_mode = "mesh"
             else:
@@ -144,11 +145,11 @@ class FieldBound:
         if deform is not None:
             d_lo, d_hi = deform.inverse_offset_range()
             if deform.moves_object:          # spring: W at Ω⁻¹(P), P in the box
-                self.shift = (_vector(d_lo), _vector(d_hi))
+                self.shift = (opaque_vector(d_lo), opaque_vector(d_hi))
             else:                            # burning: only Φ's argument moves
-                self.phi_shift = (_vector(0.5 * (d_lo + d_hi)),
+                self.phi_shift = (opaque_vector(0.5 * (d_lo + d_hi)),
                                   _opaque(0.5 * float(np.linalg.norm(d_hi - d_lo))))
-                self.phi_box = (_vector(d_lo), _vector(d_hi))
+                self.phi_box = (opaque_vector(d_lo), opaque_vector(d_hi))
 
         # how Φ is bounded (a Python choice: it decides which code is traced)
         if field.perturbation is None:
@@ -366,27 +367,6 @@ def _opaque(x: float):
     return dr.opaque(mi.Float, float(x))
 
 
-def _point(a):
-    return dr.opaque(mi.Point3f, [float(x) for x in a])
-
-
-def _vector(a):
-    return dr.opaque(mi.Vector3f, [float(x) for x in a])
-
-
-def _round_sphere(shape):
-    """(centre, radius) of a ``sphere`` shape whose to_world is a similarity, else None."""
-    if shape.class_name() != "Sphere":
-        return None
-    m = np.array(mi.traverse(shape)["to_world"].matrix, dtype=np.float64).reshape(4, 4)
-    a = m[:3, :3]
-    gram = a.T @ a
-    rho2 = float(gram[0, 0])
-    if not np.allclose(gram, rho2 * np.eye(3), rtol=1e-5, atol=1e-9 * rho2):
-        return None
-    return m[:3, 3].copy(), math.sqrt(rho2)
-
-
 def _gr_max(boundary, skeleton, sphere) -> float:
     """max |r − g| over r ∈ H, g ∈ S, reached at vertices (convexity)."""
     verts = skeleton.vertices()
@@ -397,9 +377,7 @@ def _gr_max(boundary, skeleton, sphere) -> float:
     if arrays is not None:
         h = arrays[0]
     else:
-        lo, hi = boundary.bbox_min, boundary.bbox_max
-        h = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                      for z in (lo[2], hi[2])])
+        h = box_corners(boundary.bbox_min, boundary.bbox_max)
     best = 0.0
     step = max(1, (1 << 20) // max(len(verts), 1))  # bounded memory for large meshes
     for start in range(0, len(h), step):
