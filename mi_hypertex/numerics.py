@@ -3,6 +3,10 @@
 Every helper keeps both its value and its derivative finite at the singular point
 (x = 0 for division and square roots), so that AD through W stays finite on the
 skeleton (GP = 0), on the boundary (GR = GP) and where R does not exist.
+
+:func:`opaque_point` and :func:`opaque_vector` upload three numbers (a box corner, a
+cell size, …) as an opaque width-1 JIT variable of the active variant, so that a new
+value reuses the compiled kernels.
 """
 
 from __future__ import annotations
@@ -37,3 +41,15 @@ def safe_normalize(v, fallback, eps: float = EPS):
 def finite_or(x, value=0.0):
     """Replace NaN and Inf entries of ``x`` by ``value``."""
     return dr.select(dr.isfinite(x), x, value)
+
+
+def opaque_point(a):
+    """Three numbers (any sequence or array) as an opaque ``mi.Point3f`` of width 1."""
+    import mitsuba as mi
+    return dr.opaque(mi.Point3f, [float(x) for x in a])
+
+
+def opaque_vector(a):
+    """Three numbers (any sequence or array) as an opaque ``mi.Vector3f`` of width 1."""
+    import mitsuba as mi
+    return dr.opaque(mi.Vector3f, [float(x) for x in a])

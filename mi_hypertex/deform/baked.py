@@ -28,6 +28,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..numerics import opaque_point
+
 #: Most lattice nodes (beyond, the pitch grows).
 MAX_NODES = 1 << 22
 
@@ -62,7 +64,7 @@ class BakedInverse:
             mi.Point3f(*(float(x) for x in lo_l))
         self.values = grid.displacement(node)
         dr.eval(self.values)
-        self.origin = dr.opaque(mi.Point3f, [float(x) for x in lo_l])
+        self.origin = opaque_point(lo_l)
         self.inv_pitch = dr.opaque(mi.Float, 1.0 / h)
         self.dims = dr.opaque(mi.Vector3i, [int(x) for x in dims])
         self.nodes, self.used_pitch = n, h

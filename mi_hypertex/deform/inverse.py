@@ -27,6 +27,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..numerics import opaque_point
+
 #: Floor of r in K(r), relative to the cutoff radius.
 R_FLOOR = 1e-4
 
@@ -82,7 +84,7 @@ class ParticleGrid:
             dims = np.floor(extent / cell).astype(np.int64) + 1
         cells = int(np.prod(dims))
 
-        self.origin = dr.opaque(mi.Point3f, [float(x) for x in lo])
+        self.origin = opaque_point(lo)
         self.inv_cell = dr.opaque(mi.Float, 1.0 / cell)
         self.dims = dr.opaque(mi.Vector3i, [int(x) for x in dims])
         index = self._linear(self._cell_of(positions))

@@ -22,7 +22,7 @@ import mitsuba as mi
 from ..geometry.boundary import to_points
 from ..geometry.closest import closest_on_segment, closest_on_triangle
 from ..geometry.skeleton import Skeleton
-from ..numerics import safe_div, safe_norm, safe_normalize
+from ..numerics import opaque_point, safe_div, safe_norm, safe_normalize
 
 PROJECTIONS = ("closest", "smooth", "skin")
 
@@ -68,7 +68,7 @@ class Primitives:
             a = arrays[kind]
             if n <= UNROLL:
                 self.unrolled[kind] = [
-                    tuple(dr.opaque(mi.Point3f, [float(x) for x in v]) for v in prim)
+                    tuple(opaque_point(v) for v in prim)
                     for prim in a]
             else:
                 self.verts[kind] = tuple(to_points(a[:, k]) for k in range(a.shape[1]))

@@ -24,6 +24,7 @@ from drjit.dda import dda
 import mitsuba as mi
 import numpy as np
 
+from ...numerics import opaque_point, opaque_vector
 from ..profile import density_profile
 from ._bounds import bounds_for, w_upper
 from ._outside import MAX_CLUSTERS
@@ -94,11 +95,11 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET) -
     k = int(max(1, min(MAX_SUBDIVISION, math.floor((budget / cells) ** (1 / 3) + 1e-9))))
     k3 = k ** 3
     bounds = bounds_for(field, noise_of)
-    box_lo = dr.opaque(mi.Point3f, [float(x) for x in lo])
+    box_lo = opaque_point(lo)
     with dr.suspend_grad():
         if any(b.outside_mode == "mesh" or b.skin is not None for b in bounds):
             j = dr.arange(mi.UInt32, cells)
-            size = dr.opaque(mi.Vector3f, [float(x) for x in ext / np.array(n)])
+            size = opaque_vector(ext / np.array(n))
             c_lo = box_lo + mi.Vector3f(mi.Float(j % n[0]), mi.Float((j // n[0]) % n[1]),
                                         mi.Float(j // (n[0] * n[1]))) * size
             clusters = int(np.clip((1 << 27) // cells, 64, MAX_CLUSTERS))
@@ -110,7 +111,7 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET) -
         ix, rest = cell % nx, cell // nx
         iy, iz = rest % ny, rest // ny
         sx, sy, sz = sub % k, (sub // k) % k, sub // (k * k)
-        h = dr.opaque(mi.Vector3f, [float(x) for x in ext / (np.array(n) * k)])
+        h = opaque_vector(ext / (np.array(n) * k))
         corner = mi.Vector3f(mi.Float(ix * k + sx), mi.Float(iy * k + sy),
                              mi.Float(iz * k + sz))
         lo_s = box_lo + corner * h
@@ -153,11 +154,11 @@ class MajorantGrid:
         self.bbox_arrays = (np.array(bbox_min, dtype=np.float64),
                             np.array(bbox_max, dtype=np.float64))
         lo, hi = self.bbox_arrays
-        self.bbox_min = dr.opaque(mi.Point3f, [float(x) for x in lo])   # world box
-        self.bbox_max = dr.opaque(mi.Point3f, [float(x) for x in hi])
+        self.bbox_min = opaque_point(lo)   # world box
+        self.bbox_max = opaque_point(hi)
         size = (hi - lo) / np.array(self.resolution)
-        self._cell = dr.opaque(mi.Vector3f, [float(x) for x in size])   # cell size
-        self._inv_cell = dr.opaque(mi.Vector3f, [float(x) for x in 1.0 / size])
+        self._cell = opaque_vector(size)   # cell size
+        self._inv_cell = opaque_vector(1.0 / size)
         self._res = dr.opaque(dr.uint32_array_t(mi.Vector3f), [nz, ny, nx])  # ZYX
         self._nx, self._ny = dr.opaque(mi.UInt32, nx), dr.opaque(mi.UInt32, ny)
         self._max = float(np.max(np.array(values.array)))     # global majorant
