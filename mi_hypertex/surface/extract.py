@@ -5,7 +5,8 @@ two cells (the box is a proved bound of W > 0, but the surface may touch it: at 
 unit sphere H *is* its box's inscribed sphere), split into blocks of ``B = 8`` cells.
 
 1. Coarse pass: W and ∇W at the block corners.  A block is *active* when its corners
-   change sign or it touches such a block (default), or, with ``band`` given, when min |W| over its corners is below ``band · L · (√3/2)·B·h``,
+   change sign or it touches such a block (default), or, with ``band`` given, when
+   min |W| over its corners is below ``band · L · (√3/2)·B·h``,
    L the largest |∇W| sampled at the corners of the block and of its 26 neighbours (a
    local estimate of W's Lipschitz constant).
    A zero inside a block needs min |W_corner| ≤ L_true · √3/2 · B·h, so with band ≥ 1
@@ -18,10 +19,12 @@ unit sphere H *is* its box's inscribed sphere), split into blocks of ``B = 8`` c
    can still be missed; raise ``band`` or ``resolution`` for those.
 3. Marching cubes (scikit-image, Lewiner) per slab of one block row; inactive blocks are
    filled with their (uniform) corner sign, so the slabs agree on shared nodes.
-4. Vertices merged exactly in grid-index space, then moved onto W = 0 by
+   Vertices are merged exactly in grid-index space.
+4. Vertices moved onto W = 0 by
    ``refine_steps`` Newton steps x ← x − W ∇W / |∇W|² (each clamped to one cell, the
    total too; no step where |∇W| is tiny), normals −∇W/|∇W| (W > 0 inside) with the
    marching-cubes normal where ∇W vanishes.
+5. Cleaned (trimesh: merged, degenerate faces dropped) and oriented by those normals.
 
 What resolution guarantees: features thicker than about 2h are captured topologically;
 after refinement vertices sit on W = 0 to float precision wherever Newton converges
@@ -87,9 +90,11 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
         info: if a dict, filled with statistics (blocks, evaluations, watertight, times).
 
     Raises ValueError when W does not change sign on the grid (no surface in bounds).
+    The five stages of the module notes are the functions ``_coarse_pass``,
+    ``_fine_pass``, ``_march``, ``_refine`` and ``_clean``.
     """
-    from skimage.measure import marching_cubes   # the `surface` extra
-    import trimesh
+    import skimage.measure  # noqa: F401  (the `surface` extra: fail before evaluating W)
+    import trimesh  # noqa: F401
 
     t0 = time.perf_counter()
     resolution = int(resolution)
@@ -102,7 +107,38 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
     nb = np.maximum(1, np.ceil(((hi - lo) / h + 4) / B).astype(int))      # blocks per axis
     origin = (lo + hi) / 2 - nb * B * h / 2                              # centred grid
 
-    # -- 1. coarse pass -----------------------------------------------------------------
+    active, sign, lip, n_coarse = _coarse_pass(field, origin, h, nb, band)
+    values, n_fine = _fine_pass(field, origin, h, nb, active, sign, lip)
+    if not values:
+        raise _no_surface(lo, hi, resolution)
+    t_eval = time.perf_counter() - t0
+    marched = _march(values, sign, nb)
+    if marched is None:
+        raise _no_surface(lo, hi, resolution)
+    v_idx, f_all, n_mc = marched
+    x, normals = _refine(field, origin + v_idx * h, h, refine_steps, n_mc)
+    v_out, f_out, n_out = _clean(x, f_all, normals)
+    if info is not None:
+        check = trimesh.Trimesh(vertices=v_out, faces=f_out, process=False)
+        info.update(blocks_active=len(values), blocks_total=int(np.prod(nb)),
+                    evaluations=n_coarse + n_fine, dense_equivalent=int(np.prod(nb * B + 1)),
+                    lipschitz_estimate=lip, cell=h, watertight=bool(check.is_watertight),
+                    winding_consistent=bool(check.is_winding_consistent),
+                    seconds_eval=t_eval, seconds=time.perf_counter() - t0)
+    return v_out.astype(np.float32), f_out.astype(np.int32), n_out.astype(np.float32)
+
+
+def _no_surface(lo, hi, resolution) -> ValueError:
+    return ValueError(f"{OWNER}: the field has no surface W = 0 inside its bounds "
+                      f"{lo.tolist()}..{hi.tolist()} (W does not change sign on a "
+                      f"{resolution}-cell grid): check 'alpha', the boundary and the "
+                      "skeleton")
+
+
+def _coarse_pass(field, origin, h, nb, band):
+    """Stage 1: W and ∇W at the block corners → (active blocks, uniform sign of each
+    block, the largest sampled |∇W|, evaluations)."""
+    from scipy.ndimage import maximum_filter
     ci = np.stack(np.meshgrid(*[np.arange(n + 1) for n in nb], indexing="ij"), -1)
     cpts = origin + ci.reshape(-1, 3) * (B * h)
     cw, cg = _eval_grad(field, cpts)
@@ -113,7 +149,6 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
                for i in (0, 1) for j in (0, 1) for k in (0, 1)]
     cmin, cmax = np.minimum.reduce(corners), np.maximum.reduce(corners)
     # local Lipschitz estimate: largest |∇W| at the corners of the block and its neighbours
-    from scipy.ndimage import maximum_filter
     lip_block = maximum_filter(np.maximum.reduce(
         [gn[i:i + nb[0], j:j + nb[1], k:k + nb[2]] for i in (0, 1) for j in (0, 1)
          for k in (0, 1)]), size=3, mode="nearest")
@@ -125,12 +160,16 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
     else:
         active |= np.minimum(np.abs(cmin), np.abs(cmax)) < margin
     active &= np.isfinite(cmin)
+    return active, sign, lip, len(cpts)
 
-    # -- 2. fine pass with closure ------------------------------------------------------
+
+def _fine_pass(field, origin, h, nb, active, sign, lip):
+    """Stage 2: W at the (B+1)³ nodes of every active block, with closure (``active``
+    is updated in place) → ({block index: node values}, evaluations)."""
     loc = np.stack(np.meshgrid(*[np.arange(B + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
     values: dict[tuple, np.ndarray] = {}
     todo = [tuple(b) for b in np.argwhere(active)]
-    n_eval = len(cpts)
+    n_eval = 0
     while todo:
         blocks = np.array(todo)
         pts = (origin + ((blocks[:, None, :] * B + loc[None]) * h)).reshape(-1, 3)
@@ -156,14 +195,13 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
                         new.add(nbk)
                         active[nbk] = True
         todo = sorted(new)
-    if not values:
-        raise ValueError(f"{OWNER}: the field has no surface W = 0 inside its bounds "
-                         f"{lo.tolist()}..{hi.tolist()} (W does not change sign on a "
-                         f"{resolution}-cell grid): check 'alpha', the boundary and the "
-                         "skeleton")
-    t_eval = time.perf_counter() - t0
+    return values, n_eval
 
-    # -- 3. marching cubes per slab -----------------------------------------------------
+
+def _march(values, sign, nb):
+    """Stage 3: marching cubes per slab of one block row, merged exactly in grid-index
+    space → (vertices in grid units, faces, marching-cubes normals), or None."""
+    from skimage.measure import marching_cubes   # the `surface` extra
     verts, faces, mcn = [], [], []
     n_verts = 0
     fill = np.float32(1.0)
@@ -188,10 +226,7 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
         mcn.append(n)
         n_verts += len(v)
     if not verts:
-        raise ValueError(f"{OWNER}: the field has no surface W = 0 inside its bounds "
-                         f"{lo.tolist()}..{hi.tolist()} (W does not change sign on a "
-                         f"{resolution}-cell grid): check 'alpha', the boundary and the "
-                         "skeleton")
+        return None
     v_idx = np.concatenate(verts)
     f_all = np.concatenate(faces).astype(np.int64)
     n_mc = np.concatenate(mcn).astype(np.float64)
@@ -203,9 +238,12 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
     f_all = inverse[f_all]
     f_all = f_all[(f_all[:, 0] != f_all[:, 1]) & (f_all[:, 1] != f_all[:, 2])
                   & (f_all[:, 0] != f_all[:, 2])]
-    x = origin + v_idx * h
+    return v_idx, f_all, n_mc
 
-    # -- 4. Newton refinement and exact normals -----------------------------------------
+
+def _refine(field, x, h, refine_steps, n_mc):
+    """Stage 4: Newton steps onto W = 0 (each, and the total, at most one cell) and the
+    normals −∇W/|∇W| (the marching-cubes normal where ∇W vanishes) → (x, normals)."""
     x0 = x.copy()
     for _ in range(int(refine_steps)):
         w, g = _eval_grad(field, x)
@@ -230,8 +268,13 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
     fb = ~ok & (nl > 0)
     normals[fb] = n_mc[fb] / nl[fb, None]
     normals[~ok & ~fb] = (0.0, 0.0, 1.0)
+    return x, normals
 
-    # -- 5. clean, orient -----------------------------------------------------------------
+
+def _clean(x, f_all, normals):
+    """Stage 5: merge, drop degenerate faces and unreferenced vertices (trimesh), carry
+    the normals over and orient the faces with them → (vertices, faces, normals)."""
+    import trimesh
     mesh = trimesh.Trimesh(vertices=x, faces=f_all, vertex_normals=normals, process=False)
     mesh.merge_vertices(merge_tex=True, merge_norm=True)
     mesh.update_faces(mesh.nondegenerate_faces())
@@ -245,14 +288,7 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
     agree = np.sum(fn * n_out[f_out].mean(axis=1), axis=1)
     if np.sum(agree < 0) > np.sum(agree > 0):
         f_out = f_out[:, ::-1].copy()
-    if info is not None:
-        check = trimesh.Trimesh(vertices=v_out, faces=f_out, process=False)
-        info.update(blocks_active=len(values), blocks_total=int(np.prod(nb)),
-                    evaluations=n_eval, dense_equivalent=int(np.prod(nb * B + 1)),
-                    lipschitz_estimate=lip, cell=h, watertight=bool(check.is_watertight),
-                    winding_consistent=bool(check.is_winding_consistent),
-                    seconds_eval=t_eval, seconds=time.perf_counter() - t0)
-    return v_out.astype(np.float32), f_out.astype(np.int32), n_out.astype(np.float32)
+    return v_out, f_out, n_out
 
 
 def _match(a: np.ndarray, b: np.ndarray) -> np.ndarray:
