@@ -157,7 +157,7 @@ def test_pw_set_negative_is_an_error():
     medium = mi.load_dict(_blend())
     params = mi.traverse(medium)
     params["pw"] = -0.5
-    with pytest.raises(Exception, match="'pw' must stay > 0"):
+    with pytest.raises(Exception, match="'pw' must be a positive finite number.*got -0.5"):
         params.update()
 
 

@@ -15,6 +15,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..validation import LIMIT, parse_vector, validate
 from .baked import BakedInverse, default_pitch
 from .dynamics import SCHEMES, advance, energy, substep_count
 from .forces import Forces
@@ -27,7 +28,11 @@ MODES = ("spring", "burning")
 #: sum over the particles of the 27 voxels around each sample (the paper's way).
 LOOKUPS = ("baked", "particles")
 
-#: Continuous parameters: name -> (default, size, lower bound, lower bound open).
+#: The kind of this model's rules in :mod:`mi_hypertex.validation`.
+KIND = "particle_deformation"
+
+#: Continuous parameters: name -> (default, size, lower bound, lower bound open); the
+#: ranges that are checked are the rules in :mod:`mi_hypertex.validation`.
 PARAMS = {
     "mass": (1.0, 1, 0.0, True),
     "stiffness": (50.0, 1, 0.0, True),
@@ -43,9 +48,6 @@ PARAMS = {
     "cutoff": (None, 1, 0.0, True),             # default: 2 × spacing
     "time": (0.0, 1, 0.0, False),
 }
-
-#: Largest magnitude any continuous parameter may take (float32 range with room).
-LIMIT = 1e15
 
 #: Most frames one time change may simulate (a typo like time = 1e9 fails fast).
 MAX_FRAMES = 1_000_000
@@ -78,23 +80,18 @@ class ParticleDeformation:
         unknown = set(values) - set(PARAMS)
         if unknown:
             raise ValueError(f"{owner}: unknown parameter(s) {', '.join(sorted(unknown))}")
-        self.mode = _choice(owner, "mode", mode, MODES)
-        self.scheme = _choice(owner, "scheme", scheme, SCHEMES)
-        self.modulation = _choice(owner, "modulation", modulation, MODULATIONS)
-        self.lookup = _choice(owner, "lookup", lookup, LOOKUPS)
-        if bake_pitch is not None and not (_real(bake_pitch) and 0 < bake_pitch < LIMIT):
-            raise ValueError(f"{owner}: 'bake_pitch' must be a positive length, got "
-                             f"{bake_pitch!r}")
-        self.bake_pitch = None if bake_pitch is None else float(bake_pitch)  # None: R/4
-        if spacing is not None and not (_real(spacing) and 0 < spacing < LIMIT):
-            raise ValueError(f"{owner}: 'spacing' must be a positive length, got {spacing!r}")
-        self.spacing = None if spacing is None else float(spacing)   # None: from H's box
-        if not (_real(fps) and 0 < fps <= 1e6):
-            raise ValueError(f"{owner}: 'fps' must be a frame rate in (0, 1e6], got {fps!r}")
-        self.fps = float(fps)
-        self.substeps = _int(owner, "substeps", substeps, 1, 1_000_000)
-        self.max_substeps = _int(owner, "max_substeps", max_substeps, 1, 10_000_000)
-        self.wind_seed = _int(owner, "wind_seed", wind_seed, 0, 2 ** 32 - 1)
+        def check(name, value):
+            return validate(KIND, name, value, owner)
+        self.mode = check("mode", mode)
+        self.scheme = check("scheme", scheme)
+        self.modulation = check("modulation", modulation)
+        self.lookup = check("lookup", lookup)
+        self.bake_pitch = None if bake_pitch is None else check("bake_pitch", bake_pitch)
+        self.spacing = None if spacing is None else check("spacing", spacing)  # None: H's box
+        self.fps = check("fps", fps)
+        self.substeps = check("substeps", substeps)
+        self.max_substeps = check("max_substeps", max_substeps)
+        self.wind_seed = check("wind_seed", wind_seed)
         self._given = dict(values)                  # resolved at bind (spacing-relative)
         self.params = {}
         for name, (default, size, _, _) in PARAMS.items():
@@ -154,16 +151,8 @@ class ParticleDeformation:
     # -- parameters -------------------------------------------------------------------
     def validate(self) -> None:
         """Check every continuous value (ValueError naming the parameter)."""
-        for name, (_, size, lo, lo_open) in PARAMS.items():
-            values = _floats(self.params[name], size)
-            if not all(math.isfinite(v) and abs(v) <= LIMIT for v in values):
-                raise ValueError(f"{self.owner}: '{name}' must be finite (|value| <= "
-                                 f"{LIMIT:g}), got {values if size > 1 else values[0]}")
-            if lo is not None and any(v < lo or (lo_open and v == lo) for v in values):
-                what = "> 0" if lo_open else ">= 0"
-                extra = " (a particle needs a mass)" if name == "mass" else ""
-                raise ValueError(f"{self.owner}: '{name}' must be {what}{extra}, got "
-                                 f"{values[0]:g}")
+        for name in PARAMS:
+            validate(KIND, name, self.params[name], self.owner)
 
     def refresh(self, lookup: bool = True) -> None:
         """After values changed: validate, make opaque, drop stale simulated frames and
@@ -189,10 +178,7 @@ class ParticleDeformation:
 
     def set_fps(self, fps: float) -> None:
         """A new frame rate (a new time step: the simulated frames are dropped)."""
-        if not (_real(fps) and 0 < fps <= 1e6):
-            raise ValueError(f"{self.owner}: 'fps' must be a frame rate in (0, 1e6], "
-                             f"got {fps!r}")
-        self.fps = float(fps)
+        self.fps = validate(KIND, "fps", fps, self.owner)
         if self.bound:
             self._key = None
             self.refresh()
@@ -350,35 +336,8 @@ class ParticleDeformation:
                 f"spacing={self.spacing}, fps={self.fps:g}, {shown}]")
 
 
-def _real(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _choice(owner, name, value, allowed):
-    if value not in allowed:
-        raise ValueError(f"{owner}: '{name}' must be one of {', '.join(allowed)}, "
-                         f"got {value!r}")
-    return value
-
-
-def _int(owner, name, value, lo, hi) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value \
-            or not lo <= value <= hi:
-        raise ValueError(f"{owner}: '{name}' must be an integer in [{lo}, {hi}], "
-                         f"got {value!r}")
-    return int(value)
-
-
-def _floats(value, size) -> list[float]:
-    if dr.is_jit_v(value) or dr.is_array_v(value):
-        a = np.array(dr.detach(value), dtype=np.float64).ravel()
-    else:
-        a = np.array(value, dtype=np.float64).ravel()
-    if a.size == 1 and size == 3:
-        a = np.repeat(a, 3)
-    if a.size != size:
-        raise ValueError(f"expected {size} value(s), got {a.size}")
-    return [float(x) for x in a]
+def _floats(value, size, name="value", owner=KIND) -> list[float]:
+    return parse_vector(value, size, name, owner)
 
 
 def _opaque(size, value):

@@ -29,6 +29,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..validation import validate
 from .pseudo_implicit import W_MISS, spatial_gradient
 
 #: GP below this length counts as "on the skeleton" in the weights.
@@ -42,13 +43,6 @@ class BlendSample:
     weights: list       # mi.Float per member, normalised (Σ = 1 where some member hit)
 
 
-def check_pw(pw, owner="hypertexture_blend"):
-    if isinstance(pw, bool) or not isinstance(pw, (int, float)) \
-            or not (pw > 0 and np.isfinite(pw)):
-        raise ValueError(f"{owner}: 'pw' must be a positive finite number (the blending "
-                         f"exponent: small = sharp union, large = smooth), got {pw!r}")
-
-
 class BlendField:
     """W of several objects blended with exponent ``pw`` (§2.3); the interface of
     :class:`~.pseudo_implicit.Field` that the consumers use: :meth:`eval`, :meth:`w`,
@@ -59,7 +53,7 @@ class BlendField:
         fields = list(fields)
         if len(fields) < 2:
             raise ValueError(f"{owner}: blending needs at least 2 objects, got {len(fields)}")
-        check_pw(pw, owner)
+        validate("hypertexture_blend", "pw", pw, owner)
         self.owner = owner
         self.members = fields
         self.perturbation = None          # the members hold theirs

@@ -17,6 +17,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..numerics import finite_or, safe_div
+from ..validation import validate
 from .projection import PROJECTIONS, Primitives, project_closest, project_skin, project_smooth
 
 PHI_AT = ("point", "boundary")
@@ -53,15 +54,11 @@ class Field:
     def __init__(self, boundary, skeleton, projection="closest", smoothing=0.1,
                  perturbation=None, alpha=0.0, phi_at="point", owner="hypertexture",
                  span=None):
-        if projection not in PROJECTIONS:
-            raise ValueError(f"{owner}: 'projection' must be one of {', '.join(PROJECTIONS)}"
-                             f", got '{projection}'")
-        if phi_at not in PHI_AT:
-            raise ValueError(f"{owner}: 'phi_at' must be one of {', '.join(PHI_AT)}, "
-                             f"got '{phi_at}'")
-        check_alpha(alpha, owner)
+        validate("hypertexture", "projection", projection, owner)
+        validate("hypertexture", "phi_at", phi_at, owner)
+        validate("hypertexture", "alpha", alpha, owner)
         if projection == "smooth":
-            check_smoothing(smoothing, owner)
+            validate("hypertexture", "smoothing", smoothing, owner)
         self.owner = owner
         self.boundary = boundary                      # geometry.boundary.Boundary
         self.projection = projection                  # 'closest' | 'smooth' | 'skin'
@@ -75,7 +72,7 @@ class Field:
 
         self.primitives = self.skin = None
         if projection == "skin":
-            check_span(span, owner)
+            validate("hypertexture", "span", span, owner)
             self.params["span"] = dr.opaque(mi.Float, span)
             self.skin = _make_skin(boundary, span, span * self.sigma_max(), owner)
         else:
@@ -90,7 +87,7 @@ class Field:
         (their height span·σ_max) and its fold check.  Nothing to do for a skeleton."""
         if self.skin is not None:
             span = float(self.params["span"][0])
-            check_span(span, self.owner)
+            validate("hypertexture", "span", span, self.owner)
             h_top = span * self.sigma_max()
             if self.skin.rebuild(h_top):   # only a new height can fold the skin
                 self.skin.check(span, h_top)
@@ -188,18 +185,6 @@ def spatial_gradient(field, p):
     return w, g
 
 
-def check_alpha(alpha, owner="hypertexture"):
-    if not (isinstance(alpha, (int, float)) and 0.0 <= alpha <= 1.0):
-        raise ValueError(f"{owner}: 'alpha' must be a number in [0, 1], got {alpha!r}")
-
-
-def check_span(span, owner="hypertexture"):
-    if isinstance(span, bool) or not isinstance(span, (int, float)) \
-            or not (span > 0 and np.isfinite(span)):
-        raise ValueError(f"{owner}: 'span' must be a positive finite length (the depth of "
-                         f"the texel skin of projection 'skin'), got {span!r}")
-
-
 def _make_skin(boundary, span, h_top, owner):
     from ..geometry.skin import Skin
     arrays = boundary.mesh_arrays()
@@ -209,9 +194,3 @@ def _make_skin(boundary, span, h_top, owner):
     skin = Skin(*arrays, h_top, owner)
     skin.check(span, h_top)
     return skin
-
-
-def check_smoothing(smoothing, owner="hypertexture"):
-    if not (isinstance(smoothing, (int, float)) and smoothing > 0 and np.isfinite(smoothing)):
-        raise ValueError(f"{owner}: 'smoothing' must be a positive finite length (the "
-                         f"kernel radius of projection 'smooth'), got {smoothing!r}")

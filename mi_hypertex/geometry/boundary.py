@@ -29,6 +29,8 @@ class Boundary:
         if not isinstance(shape, mi.Shape):
             raise BoundaryError(f"{owner}: 'boundary' must be a nested shape (obj, ply, sphere,"
                                 f" cube, …), got {type(shape).__name__}")
+        if shape.class_name() in CLOSED_ANALYTIC:
+            _check_sphere_radius(shape, owner)
         self.shape = shape                               # the user's shape, world space
         self.owner = owner                               # plugin name for messages
         self.scene = mi.load_dict({"type": "scene", "boundary": shape})  # private BVH
@@ -162,3 +164,18 @@ def to_points(a: np.ndarray):
     """(N, 3) numpy → mi.Point3f."""
     a = np.asarray(a, dtype=np.float32)
     return mi.Point3f(*(np.ascontiguousarray(a[:, k]) for k in range(3)))
+
+
+def _check_sphere_radius(shape, owner: str) -> None:
+    """A sphere given a radius <= 0 (Mitsuba folds the sign into its to_world, so a
+    radius of -1 would silently be a sphere of radius 1): an error, not a silent fix."""
+    params = mi.traverse(shape)
+    if "to_world" not in params:
+        return
+    m = np.array(params["to_world"].matrix, dtype=np.float64).reshape(-1, 4, 4)[0][:3, :3]
+    det = float(np.linalg.det(m))
+    if not (det > 0 and np.isfinite(det)):
+        radius = -abs(det) ** (1.0 / 3.0) if det < 0 else det
+        raise BoundaryError(f"{owner}: the boundary sphere's 'radius' must be a positive "
+                            f"finite length (its to_world must not mirror), got a radius "
+                            f"of {radius:g}")

@@ -17,7 +17,7 @@ import mitsuba as mi
 from ._fractal import FRACTALS, fractal_sum, lipschitz_factor
 from ._lattice import mix32, unit_interval
 from ._perlin import PERLIN_LIPSCHITZ, perlin
-from ._validate import as_floats, check_choice, check_int, check_range
+from ..validation import parse_vector, rule_for, validate
 from ._worley import WORLEY_FEATURES, WORLEY_LIPSCHITZ, worley
 
 #: Accepted values of ``basis``.
@@ -26,16 +26,17 @@ BASES = ("perlin", "worley")
 #: Most octaves a fractal may sum (beyond this float32 resolution is exhausted anyway).
 MAX_OCTAVES = 16
 
-#: Continuous parameters: name -> (size, lower bound, upper bound, lower bound excluded).
+#: Continuous parameters (their ranges are declared in :mod:`mi_hypertex.validation`):
 #: frequency > 0 and gain > 0 keep the maths well defined; the upper bounds keep the
 #: noise coordinates inside the range float32 resolves.
-PARAM_RANGES = {
-    "frequency": (3, 0.0, 1e4, True),
-    "offset": (3, -1e6, 1e6, False),
-    "amplitude": (1, -1e3, 1e3, False),
-    "lacunarity": (1, 1.0, 16.0, False),
-    "gain": (1, 0.0, 1.0, True),
-}
+CONTINUOUS = ("frequency", "offset", "amplitude", "lacunarity", "gain")
+#: name -> (size, lower bound, upper bound, lower bound excluded), read from the rules.
+PARAM_RANGES = {n: (rule_for("noise", n).size, rule_for("noise", n).lo, rule_for("noise", n).hi,
+                    rule_for("noise", n).lo_open) for n in CONTINUOUS}
+
+
+def as_floats(name, value, size):
+    return parse_vector(value, size, name, "noise")
 
 
 class NoiseParams(dict):
@@ -49,17 +50,17 @@ class NoiseParams(dict):
     """
 
     def __setitem__(self, name, value):
-        if name not in PARAM_RANGES:
-            known = ", ".join(f"'{k}'" for k in PARAM_RANGES)
+        if name not in CONTINUOUS:
+            known = ", ".join(f"'{k}'" for k in CONTINUOUS)
             raise KeyError(f"noise: unknown parameter {name!r}; the parameters are {known}")
-        size, lo, hi, lo_open = PARAM_RANGES[name]
-        floats = check_range(name, as_floats(name, value, size), lo, hi, lo_open)
+        size = rule_for("noise", name).size
+        checked = validate("noise", name, value)
         kind = mi.Vector3f if size == 3 else mi.Float
         if not isinstance(value, kind):
             if dr.is_jit_v(value):
                 value = kind(value)
             else:
-                value = dr.opaque(kind, tuple(floats) if size == 3 else floats[0])
+                value = dr.opaque(kind, checked)
         dr.make_opaque(value)
         super().__setitem__(name, value)
 
@@ -120,10 +121,10 @@ class SolidNoise:
         step = 1.0 / n.lipschitz_bound()       # safe ray-marching
     """
 
-    basis = _Discrete(lambda name, v: check_choice(name, v, BASES))
-    fractal = _Discrete(lambda name, v: check_choice(name, v, FRACTALS))
-    octaves = _Discrete(lambda name, v: check_int(name, v, 1, MAX_OCTAVES))
-    worley_feature = _Discrete(lambda name, v: check_choice(name, v, WORLEY_FEATURES))
+    basis = _Discrete(lambda name, v: validate("noise", name, v))
+    fractal = _Discrete(lambda name, v: validate("noise", name, v))
+    octaves = _Discrete(lambda name, v: validate("noise", name, v))
+    worley_feature = _Discrete(lambda name, v: validate("noise", name, v))
 
     def __init__(self, basis: str = "perlin", fractal: str = "fbm", octaves: int = 4,
                  lacunarity=2.0, gain=0.5, frequency=1.0, offset=0.0, amplitude=1.0,
@@ -219,12 +220,12 @@ class SolidNoise:
 
     @seed.setter
     def seed(self, value):
+        checked = validate("noise", "seed", value)
         if dr.is_jit_v(value):
-            check_range("seed", as_floats("seed", value, 1), 0, 2 ** 32 - 1)
             value = value if isinstance(value, mi.UInt32) else mi.UInt32(value)
             dr.make_opaque(value)
         else:
-            value = dr.opaque(mi.UInt32, check_int("seed", value, 0, 2 ** 32 - 1))
+            value = dr.opaque(mi.UInt32, checked)
         self._seed = value
 
     def refresh(self) -> None:

@@ -7,11 +7,10 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
-import numpy as np
 
 from ..field.emission import blackbody, prepare_blackbody, temperature_ramp
 from ..field.profile import ramp
-from ._props import number
+from ..validation import check_params, check_texture_values, read
 
 #: The exclusive ways of giving Le, each a tuple of parameters given together.
 MODES = {"constant": ("emission",),
@@ -36,10 +35,7 @@ class MediumEmission:
             raise ValueError(f"{owner}: 'emission_scale' given without an emission "
                              "('emission', 'emission_skeleton' + 'emission_boundary' or "
                              "'temperature_skeleton' + 'temperature_boundary')")
-        scale = number(props, owner, "emission_scale", 1.0)
-        if not (scale >= 0 and np.isfinite(scale)):
-            raise ValueError(f"{owner}: 'emission_scale' must be a finite number >= 0, "
-                             f"got {scale}")
+        scale = read(props, owner, "emission_scale", 1.0)
         self.owner = owner
         self.scale = dr.opaque(mi.Float, scale)                          # JIT variable
         self.textures = {}                                               # name -> Texture
@@ -47,11 +43,11 @@ class MediumEmission:
         if self.mode in ("constant", "ramp"):
             for key in MODES[self.mode]:
                 self.textures[key] = props.get_emissive_texture(key)
+                check_texture_values(owner, key, self.textures[key], owner)
         elif self.mode == "blackbody":
             prepare_blackbody()
             for key in MODES[self.mode]:
-                value = number(props, owner, key, 0.0)
-                _check_temperature(value, owner, key)
+                value = read(props, owner, key, 0.0)
                 self.temperatures[key] = dr.opaque(mi.Float, value)     # JIT variable
 
     @property
@@ -90,11 +86,8 @@ class MediumEmission:
         if self.mode is None:
             return
         dr.make_opaque(self.scale, *self.temperatures.values())
-        if not float(self.scale[0]) >= 0:
-            raise ValueError(f"{self.owner}: 'emission_scale' must stay >= 0, was set to "
-                             f"{float(self.scale[0])}")
-        for key, value in self.temperatures.items():
-            _check_temperature(float(value[0]), self.owner, key)
+        check_params(self.owner, {"emission_scale": self.scale, **self.temperatures,
+                                  **self.textures}, self.owner)
 
     def describe(self) -> str:
         if self.mode is None:
@@ -104,9 +97,3 @@ class MediumEmission:
                                              for k, v in self.temperatures.items())
                     + f", scale = {float(self.scale[0])}")
         return f"{self.mode}, scale = {float(self.scale[0])}"
-
-
-def _check_temperature(value: float, owner: str, key: str) -> None:
-    if not (value > 0 and np.isfinite(value)):
-        raise ValueError(f"{owner}: '{key}' must be a finite temperature > 0 (Kelvin), "
-                         f"got {value}")

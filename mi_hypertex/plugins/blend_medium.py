@@ -6,8 +6,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from ..field.blend import BlendField, check_pw
-from ._props import number
+from ..field.blend import BlendField
+from ..validation import check_params, read
 from .medium import FieldMedium, HypertextureMedium
 
 NAME = "hypertexture_blend"
@@ -85,6 +85,9 @@ class HypertextureBlendMedium(FieldMedium):
         </medium>
     """
 
+    #: Its parameters' rules in mi_hypertex.validation (used by check_traversed).
+    VALIDATION_KIND = "hypertexture_blend"
+
     def __init__(self, props: mi.Properties):
         mi.Medium.__init__(self, props)
         self.m_is_homogeneous = False
@@ -100,8 +103,7 @@ class HypertextureBlendMedium(FieldMedium):
         if len(self.members) < 2:
             raise ValueError(f"{NAME}: needs at least 2 nested 'hypertexture' media to "
                              f"blend, got {len(self.members)}")
-        pw = number(props, NAME, "pw", 0.5)
-        check_pw(pw, NAME)
+        pw = read(props, NAME, "pw", 0.5)
         self.field = BlendField([m.field for m in self.members.values()], pw, NAME)
         self._parse_appearance(props, NAME)
         self._update_bounds()
@@ -115,10 +117,8 @@ class HypertextureBlendMedium(FieldMedium):
 
     def parameters_changed(self, keys=[]):
         dr.make_opaque(self.field.params["pw"])
+        check_params(NAME, self.field.params, NAME)      # the load-time rule of pw
         self._appearance_changed(NAME)
-        pw = float(self.field.params["pw"][0])
-        if not pw > 0:
-            raise ValueError(f"{NAME}: 'pw' must stay > 0, was set to {pw}")
         self._update_bounds()           # a member's alpha may have moved its bounds
 
     def to_string(self):

@@ -179,6 +179,9 @@ class ParticleDeformationTexture(mi.Texture):
         </medium>
     """
 
+    #: Its parameters' rules in mi_hypertex.validation (used by check_traversed).
+    VALIDATION_KIND = "particle_deformation"
+
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         options = {k: props.get(k, d) if k in props else d for k, d in _OPTIONS.items()}
@@ -239,14 +242,8 @@ def attach(texture, field, owner: str) -> None:
 
 def _value(v):
     """A property as a float or a 3-tuple (vectors, points, or 'x, y, z' strings)."""
-    if isinstance(v, (bool, int, float)) or v is None:
-        return v
-    if isinstance(v, str):
-        try:
-            parts = [float(x) for x in v.replace(",", " ").split()]
-        except ValueError:
-            raise ValueError(f"{NAME}: expected a number or 'x, y, z', got {v!r}") from None
-        return parts[0] if len(parts) == 1 else tuple(parts)
+    if isinstance(v, (bool, int, float, str)) or v is None:
+        return v                       # strings 'x, y, z' are parsed by the rules
     try:
         return tuple(float(x) for x in v)
     except TypeError:

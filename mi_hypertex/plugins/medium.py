@@ -11,12 +11,12 @@ import numpy as np
 
 from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint, verify_majorant
 from ..field.profile import PROFILES, density_profile, ramp
-from ..field.pseudo_implicit import Field, check_alpha, check_smoothing, check_span
+from ..field.pseudo_implicit import Field
 from ..field.transform import TransformedField
 from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._emission import MediumEmission
-from ._props import choice, integer, number
+from ..validation import check_params, check_texture_values, read, validate
 from .deformation import attach as attach_deformation
 
 NAME = "hypertexture"
@@ -36,13 +36,9 @@ class FieldMedium(mi.Medium):
 
     def _parse_appearance(self, props, owner):
         self._parse_majorant(props, owner)
-        self.profile = choice(props, owner, "profile", "linear", PROFILES)
-        exponent = number(props, owner, "exponent", 2.0)
-        if not exponent > 0 or not np.isfinite(exponent):
-            raise ValueError(f"{owner}: 'exponent' must be a positive number, got {exponent}")
-        density = number(props, owner, "density", 1.0)
-        if not (density >= 0 and np.isfinite(density)):
-            raise ValueError(f"{owner}: 'density' must be a finite number >= 0, got {density}")
+        self.profile = read(props, owner, "profile", "linear")
+        exponent = read(props, owner, "exponent", 2.0)
+        density = read(props, owner, "density", 1.0)
         self.exponent = dr.opaque(mi.Float, exponent)                # JIT variable
         self.density = dr.opaque(mi.Float, density)                  # JIT variable
 
@@ -60,7 +56,15 @@ class FieldMedium(mi.Medium):
         else:
             self.albedo = props.get_texture("albedo", 0.75)
             self.albedo_skeleton = self.albedo_boundary = None
+        self._check_albedo(owner)
         self.emission_model = MediumEmission(props, owner)              # Le, or none
+
+    def _check_albedo(self, owner, context=""):
+        """Constant albedos (and bitmap texels) in [0, 1] and finite: no silent clamp."""
+        for name in ("albedo", "albedo_skeleton", "albedo_boundary"):
+            tex = getattr(self, name)
+            if tex is not None:
+                check_texture_values(owner, name, tex, owner, context)
 
     def _traverse_appearance(self, cb):
         flags = mi.ParamFlags.Differentiable
@@ -73,10 +77,11 @@ class FieldMedium(mi.Medium):
         self.emission_model.traverse(cb)
 
     def _appearance_changed(self, owner):
+        """After mi.traverse wrote new values in place: the load-time rules again."""
         dr.make_opaque(self.density, self.exponent)
+        check_params(owner, {"density": self.density, "exponent": self.exponent}, owner)
+        self._check_albedo(owner)
         self.emission_model.changed()
-        if float(self.density[0]) < 0:
-            raise ValueError(f"{owner}: 'density' must stay >= 0")
 
     # -- Mitsuba interface -----------------------------------------------------------
     def get_majorant(self, mei, active=True):
@@ -124,8 +129,8 @@ class FieldMedium(mi.Medium):
 
     # -- majorant grid (issue 6 §3) ----------------------------------------------------
     def _parse_majorant(self, props, owner):
-        self.majorant_resolution = integer(props, owner, "majorant_resolution",
-                                           MAJORANT_RESOLUTION, 0, MAX_RESOLUTION)
+        self.majorant_resolution = read(props, owner, "majorant_resolution",
+                                        MAJORANT_RESOLUTION)
         self._majorant = None               # (key, MajorantGrid), built lazily
         self._majorant_w = None             # (key, WUpperGrid): W⁺ per cell
 
@@ -362,12 +367,15 @@ class HypertextureMedium(FieldMedium):
          'skeleton': 'point 0 0 0', 'perturbation': {'type': 'noise'}, 'alpha': 0.6}
     """
 
+    #: Its parameters' rules in mi_hypertex.validation (used by check_traversed).
+    VALIDATION_KIND = "hypertexture"
+
     def __init__(self, props: mi.Properties):
         mi.Medium.__init__(self, props)
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
 
-        projection = choice(props, NAME, "projection", "closest", ("closest", "smooth", "skin"))
+        projection = read(props, NAME, "projection", "closest")
         shape = props.get("boundary", None)
         if shape is None:
             raise ValueError(f"{NAME}: 'boundary' is required: a nested closed shape "
@@ -385,18 +393,16 @@ class HypertextureMedium(FieldMedium):
             if spec is None:
                 raise ValueError(f"{NAME}: 'skeleton' is required: an OBJ path or inline "
                                  "primitives such as 'point 0 0 0'")
-            skeleton = parse_skeleton(_resolve(spec))                # S
+            skeleton = parse_skeleton(_resolve(validate(NAME, "skeleton", spec)))  # S
             check_inside(self.boundary, skeleton)
 
-        smoothing = number(props, NAME, "smoothing", 0.1)
-        check_smoothing(smoothing, NAME)
-        alpha = number(props, NAME, "alpha", 0.5)
-        check_alpha(alpha, NAME)
+        smoothing = read(props, NAME, "smoothing", 0.1)
+        alpha = read(props, NAME, "alpha", 0.5)
         self.perturbation = props.get("perturbation", None)        # Φ texture or None
         if self.perturbation is not None and not isinstance(self.perturbation, mi.Texture):
             raise ValueError(f"{NAME}: 'perturbation' must be a nested texture (e.g. "
                              f"type 'noise'), got {type(self.perturbation).__name__}")
-        phi_at = choice(props, NAME, "phi_at", "point", ("point", "boundary"))
+        phi_at = read(props, NAME, "phi_at", "point")
         self.field = Field(self.boundary, skeleton, projection, smoothing,
                            _phi_function(self.perturbation), alpha, phi_at, NAME, span)
         self.deformation = props.get("deformation", None)          # Ω⁻¹ texture (§3)
@@ -427,13 +433,10 @@ class HypertextureMedium(FieldMedium):
     def parameters_changed(self, keys=[]):
         # mi.traverse writes new values in place, as literals: make them opaque again so
         # the next render reuses the compiled kernel.
-        dr.make_opaque(self.field.params["alpha"], self.field.params["smoothing"])
-        alpha = float(self.field.params["alpha"][0])
-        if not 0.0 <= alpha <= 1.0:
-            raise ValueError(f"{NAME}: 'alpha' must stay in [0, 1], was set to {alpha}")
-        self._appearance_changed(NAME)    # density, exponent, emission
-        if "span" in self.field.params:
-            dr.make_opaque(self.field.params["span"])
+        dr.make_opaque(*self.field.params.values())
+        # the load-time rules of alpha, smoothing and span, then the appearance's
+        check_params(NAME, self.field.params, NAME)
+        self._appearance_changed(NAME)    # density, exponent, albedo, emission
         self.field.update()   # the skin's prisms follow span and alpha
         if isinstance(self.field, TransformedField):
             self.field.refresh()
@@ -491,9 +494,7 @@ def _skin_props(props):
     if "span" not in props:
         raise ValueError(f"{NAME}: projection 'skin' needs 'span', the depth of the skin "
                          "(a positive length)")
-    span = number(props, NAME, "span", 0.0)
-    check_span(span, NAME)
-    return None, span
+    return None, read(props, NAME, "span", 0.0)
 
 
 def _resolve(spec: str) -> str:

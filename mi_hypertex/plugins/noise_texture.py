@@ -6,7 +6,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..noise import SolidNoise
-from ..noise._validate import check_bool
+from ..validation import validate
 
 #: Continuous parameters exposed (differentiable) by ``traverse``.
 _PARAMS = ("frequency", "offset", "amplitude", "lacunarity", "gain")
@@ -105,6 +105,9 @@ class NoiseTexture(mi.Texture):
             'remap': True
     """
 
+    #: Its parameters' rules in mi_hypertex.validation (used by check_traversed).
+    VALIDATION_KIND = "noise"
+
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         # Read every property before validating, so that a typo is reported by Mitsuba
@@ -122,7 +125,7 @@ class NoiseTexture(mi.Texture):
             "worley_feature": props.get("worley_feature", "f1"),
         }
         remap = props.get("remap", False)
-        self.remap = check_bool("remap", remap)   # Φ ∈ [-1, 1] or (Φ + 1)/2 ∈ [0, 1]
+        self.remap = validate("noise", "remap", remap)   # Φ ∈ [-1, 1] or (Φ + 1)/2 ∈ [0, 1]
         self.noise = SolidNoise(**values)         # the field code; read by the medium
         self._mean = None                         # cached estimate of mean()
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..geometry.boundary import ray_box
 from ..numerics import safe_normalize
-from ._props import boolean, integer, positive
+from ..validation import read
 
 NAME = "hypertexture_raymarch"
 
@@ -98,12 +98,12 @@ class HypertextureRaymarch(mi.SamplingIntegrator):
         self.bsdf = _nested_bsdf(props)                  # BSDF of W = 0
         lo, hi = self.field.bbox()
         diagonal = float(np.linalg.norm(hi - lo))
-        self.step = positive(props, NAME, "step", diagonal / 256, "length")
-        self.tolerance = positive(props, NAME, "tolerance", diagonal / 2048, "length")
-        self.bisection = integer(props, NAME, "bisection", 12, 0, 64)
-        self.max_depth = integer(props, NAME, "max_depth", 3, 1, 16)
-        self.hide_emitters = boolean(props, NAME, "hide_emitters", False)
-        self.safe = boolean(props, NAME, "safe", False)
+        self.step = read(props, NAME, "step", diagonal / 256)
+        self.tolerance = read(props, NAME, "tolerance", diagonal / 2048)
+        self.bisection = read(props, NAME, "bisection", 12)
+        self.max_depth = read(props, NAME, "max_depth", 3)
+        self.hide_emitters = read(props, NAME, "hide_emitters", False)
+        self.safe = read(props, NAME, "safe", False)
         if self.safe:
             lipschitz_bound(medium)                      # fail now, not at render
 

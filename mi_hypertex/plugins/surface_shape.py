@@ -9,7 +9,7 @@ import numpy as np
 
 from ..surface.differentiable import attach_derivative, detached, has_grad, primal_snapshot
 from ..surface.extract import extract_surface
-from ._props import integer
+from ..validation import read
 
 NAME = "hypertexture_surface"
 
@@ -103,8 +103,8 @@ class HypertextureSurface(mi.Mesh):
             got = "nothing" if medium is None else type(medium).__name__
             raise ValueError(f"{NAME}: 'field' must be a nested or referenced "
                              f"'hypertexture' or 'hypertexture_blend' medium, got {got}")
-        self.resolution = integer(props, NAME, "resolution", 128, 8, 1024)
-        self.refine_steps = integer(props, NAME, "refine_steps", 4, 0, 32)
+        self.resolution = read(props, NAME, "resolution", 128)
+        self.refine_steps = read(props, NAME, "refine_steps", 4)
         self.field_medium = medium
         self.field = medium.field       # W (Field), as the ray-marcher exposes it
         v, f, n = self._extract()

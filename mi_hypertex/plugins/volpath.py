@@ -7,7 +7,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..tracking import channel_value, field_step
-from ._props import boolean, integer
+from ..validation import read
 
 NAME = "hypertexture_volpath"
 
@@ -85,9 +85,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
     """
 
     def __init__(self, props: mi.Properties):
-        integer(props, NAME, "max_depth", 6, -1, 2 ** 31 - 1)
-        integer(props, NAME, "rr_depth", 5, 1, 2 ** 31 - 1)
-        self.use_majorant_grid = boolean(props, NAME, "majorant_grid", True)
+        read(props, NAME, "max_depth", 6)
+        read(props, NAME, "rr_depth", 5)
+        self.use_majorant_grid = read(props, NAME, "majorant_grid", True)
         super().__init__(props)
         self._sensor_medium = None
 
