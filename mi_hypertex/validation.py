@@ -196,7 +196,7 @@ APPEARANCE = {r.name: r for r in (
     _c("profile", PROFILES),
     _r("exponent", 0.0, 1e6, True, "a positive finite number (the exponent of profile "
                                    "'power', at most 1e6)"),
-    _r("density", 0.0, LIMIT, False, "a finite number >= 0 (σt per unit length)"),
+    _r("density", 0.0, LIMIT, False, "a finite number >= 0 and <= 1e+15 (σt per unit length)"),
     _i("majorant_resolution", 0, 256),
     Rule("albedo", "texture", 0.0, 1.0, what="in [0, 1] (a single-scattering albedo)"),
     Rule("albedo_skeleton", "texture", 0.0, 1.0, what="in [0, 1] (a single-scattering albedo)"),

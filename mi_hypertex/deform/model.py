@@ -49,8 +49,14 @@ PARAMS = {
     "time": (0.0, 1, 0.0, False),
 }
 
-#: Most frames one time change may simulate (a typo like time = 1e9 fails fast).
-MAX_FRAMES = 1_000_000
+#: Most frames one time change may simulate (a typo like time = 1e4 fails fast, before
+#: minutes of stepping: each frame is at least one kernel launch).  Animations stepping
+#: frame by frame reuse the cache and never come near it.
+MAX_FRAMES = 20_000
+
+#: Most particle substeps (frames × substeps per frame × particles) one time change may
+#: simulate: a stiff explicit scheme or a tiny spacing is refused before it runs.
+MAX_PARTICLE_STEPS = 5e9
 
 #: Memory the cache of simulated frames may use before it keeps every other frame.
 CACHE_BYTES = 256 << 20
@@ -222,7 +228,15 @@ class ParticleDeformation:
         start = max(f for f in self.cache if f <= frame)
         if frame - start > MAX_FRAMES:
             raise ValueError(f"{self.owner}: 'time' {t:g} s needs {frame - start} more "
-                             f"frames at {self.fps:g} fps (at most {MAX_FRAMES} per change)")
+                             f"frames at {self.fps:g} fps (at most {MAX_FRAMES} per change: "
+                             "move the time forward in smaller changes or lower 'fps')")
+        work = float(frame - start) * self.frame_substeps * self.count
+        if work > MAX_PARTICLE_STEPS:
+            raise ValueError(f"{self.owner}: 'time' {t:g} s needs {frame - start} frames × "
+                             f"{self.frame_substeps} substeps × {self.count} particles = "
+                             f"{work:.3g} particle steps (at most {MAX_PARTICLE_STEPS:g} per "
+                             "change): lower 'time', 'fps', 'substeps' or 'stiffness', or "
+                             "raise 'spacing'")
         u, v = self.cache[start]
         for f in range(start, frame):
             u, v = self._advance(u, v, f * dt, dt, self.frame_substeps)

@@ -27,6 +27,20 @@ MAJORANT_RESOLUTION = 64
 #: cell), every new majorant grid is checked by ``verify_majorant`` and a violation raises.
 CHECK_MAJORANT_ENV = "MI_HYPERTEX_CHECK_MAJORANT"
 
+#: Bounded work (issue 15 §4).  Most optical depth density × (diagonal of the bounds):
+#: the expected tentative collisions of one ray through the medium against the global
+#: majorant (Mitsuba's volpath/prbvolpath), about 40 ms of tracking per ray on one CPU
+#: core at the limit.  A medium this thick is opaque within 1e-6 of its size: beyond
+#: what any film resolves, so the limit only refuses renders that would never finish.
+MAX_OPTICAL_DEPTH = 1e6
+#: Most growth of the bounds by a deformation, relative to H's size: beyond it the
+#: coordinates lose the float32 resolution tracking needs (a walk that cannot advance).
+MAX_BOUNDS_GROWTH = 1e3
+
+
+class WorkLimitError(ValueError):
+    """A parameter value whose render would not finish in bounded time."""
+
 
 class FieldMedium(mi.Medium):
     """What every medium over a field shares: the profile, density and albedo read from
@@ -122,10 +136,47 @@ class FieldMedium(mi.Medium):
 
     def _update_bounds(self):
         lo, hi = self.field.bbox()
+        self._check_work(lo, hi)
         self.bbox_arrays = (lo, hi)
         # opaque corners: a new alpha moves the box without recompiling
         self._aabb = (dr.opaque(mi.Point3f, [float(x) for x in lo]),
                       dr.opaque(mi.Point3f, [float(x) for x in hi]))
+
+    def _check_work(self, lo, hi):
+        """Refuse, before any render, a medium whose tracking cannot end in bounded time."""
+        owner = getattr(self, "VALIDATION_KIND", "hypertexture")
+        lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        diagonal = float(np.linalg.norm(hi - lo))
+        size = self._rest_size()
+        if size is not None and np.isfinite(diagonal) and diagonal > MAX_BOUNDS_GROWTH * size:
+            raise WorkLimitError(
+                f"{owner}: the deformation moves the object {diagonal:.3g} across, more than "
+                f"{MAX_BOUNDS_GROWTH:g} × its undeformed size {size:.3g} (the limit; "
+                "float32 tracking cannot resolve it): lower the deformation's "
+                "'wind_strength', 'force', 'gravity', 'burn_strength' or 'time', or raise "
+                "its 'stiffness', 'friction' or 'mass'")
+        if not np.isfinite(diagonal):
+            raise WorkLimitError(f"{owner}: the medium's bounds are not finite ({lo}, {hi})")
+        depth = float(self.density[0]) * diagonal
+        if depth > MAX_OPTICAL_DEPTH:
+            raise WorkLimitError(
+                f"{owner}: 'density' {float(self.density[0]):g} × the bounds' diagonal "
+                f"{diagonal:.3g} = optical depth {depth:.3g}, more than {MAX_OPTICAL_DEPTH:g} "
+                f"(the limit: tracking would take ~{depth:.2g} collisions per ray, and "
+                "the medium is opaque within 1e-6 of its size at the limit): use "
+                f"'density' <= {MAX_OPTICAL_DEPTH / diagonal:.3g}")
+
+    def _rest_size(self):
+        """H's size (the largest side of its box) when a deformation moves the medium."""
+        fields = [self.field] + [m.field for m in getattr(self, "members", {}).values()]
+        sizes = []
+        for f in fields:
+            inner = getattr(f, "inner", f)        # a TransformedField wraps the field
+            if getattr(inner, "deformation", None) is not None:
+                b = inner.boundary
+                scale = float(getattr(f, "scale", 1.0))
+                sizes.append(scale * float(np.max(b.bbox_max - b.bbox_min)))
+        return max(sizes) if sizes else None
 
     # -- majorant grid (issue 6 §3) ----------------------------------------------------
     def _parse_majorant(self, props, owner):

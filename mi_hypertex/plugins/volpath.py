@@ -11,6 +11,15 @@ from ..validation import read
 
 NAME = "hypertexture_volpath"
 
+#: Bounded work: most loop iterations (events: null collisions included) of one camera
+#: path or one shadow ray.  Media are refused above an optical depth of 1e6
+#: (plugins/medium.py), so a path that gets here is stuck (a walk that cannot advance);
+#: it is ended (its radiance so far kept) instead of hanging the render.
+MAX_EVENTS = 10_000_000
+#: Ratio tracking ends a shadow ray once its transmittance is below e^-50 (the fast
+#: path of an optically thick medium: what is left cannot add more than 2e-22 · Le).
+OPAQUE_TRANSMITTANCE = 1.9e-22
+
 
 class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
     r"""
@@ -122,8 +131,10 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         if dr.hint(mi.is_rgb, mode="scalar"):           # channel that drives free flights
             channel = mi.UInt32(dr.minimum(3 * sampler.next_1d(active), 2))
 
+        events = mi.UInt32(0)
         while dr.hint(active, label=f"{NAME} ({mode.name})"):
-            active &= dr.any(β != 0.0)
+            active &= dr.any(β != 0.0) & (events < MAX_EVENTS)
+            events += 1
 
             # ---------------------- Russian roulette ----------------------------------
             q = dr.minimum(dr.max(β) * dr.square(η), 0.99)
@@ -381,10 +392,12 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         needs_intersection = mi.Bool(True)
         transmittance = mi.Spectrum(1.0)
         tangent = mi.Spectrum(0.0)
+        events = mi.UInt32(0)
         while dr.hint(active, label=f"{NAME} shadow ray ({mode.name})"):
             remaining = max_dist - travelled
             ray.maxt = dr.detach(remaining)
-            active &= remaining > 0.0
+            active &= (remaining > 0.0) & (events < MAX_EVENTS)
+            events += 1
             needs_intersection &= active
             si_s[needs_intersection] = scene.ray_intersect(ray, needs_intersection)
             needs_intersection &= False
@@ -416,7 +429,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             ray[on_surf] = dr.detach(si_s.spawn_ray(mi.Vector3f(ray.d)))
             ray.maxt = dr.detach(remaining)
             needs_intersection |= on_surf
-            active &= (collided | on_surf) & dr.any(transmittance != 0.0)
+            active &= (collided | on_surf) & dr.any(transmittance > OPAQUE_TRANSMITTANCE)
             travelled[active] += dr.select(collided, mei_s.t, si_s.t)
             medium[on_surf & si_s.is_medium_transition()] = si_s.target_medium(ray.d)
         return dr.detach(transmittance), tangent
