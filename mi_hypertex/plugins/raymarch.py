@@ -32,48 +32,38 @@ class HypertextureRaymarch(mi.SamplingIntegrator):
     lights) are intersected too and the nearer hit is kept; shadow rays march the field,
     so the hypertexture casts shadows.
 
-    .. list-table::
-       :header-rows: 1
+    .. pluginparameters::
 
-     * - Parameter
-       - Type
-       - Default
-       - Meaning
      * - field
-       - nested or referenced medium
-       - (required)
-       - A ``hypertexture`` medium; only its field is used.
+       - |medium|
+       - A ``hypertexture`` medium; only its field is used. (required)
      * - (nested bsdf)
-       - bsdf
-       - diffuse 0.5
-       - BSDF of the implicit surface.
+       - |bsdf|
+       - BSDF of the implicit surface. (Default: diffuse 0.5)
      * - step
-       - float
-       - bbox diagonal / 256
+       - |float|
        - Regular march step (a length, > 0). Features thinner than it may be missed.
+         (Default: bbox diagonal / 256)
      * - safe
-       - boolean
-       - false
+       - |bool|
        - Step by |W|/L instead, L a proved Lipschitz bound of W (see
          :func:`lipschitz_bound`): no feature is skipped unless it lies within
          ``tolerance`` of a march point. Sphere boundary and one point skeleton only.
+         (Default: false)
      * - tolerance
-       - float
-       - bbox diagonal / 2048
+       - |float|
        - Smallest step of ``safe`` (> 0); bounds its step count by length/tolerance.
+         (Default: bbox diagonal / 2048)
      * - bisection
-       - integer
-       - 12
-       - Bisection steps refining a crossing, in [0, 64].
+       - |int|
+       - Bisection steps refining a crossing, in [0, 64]. (Default: 12)
      * - max_depth
-       - integer
-       - 3
+       - |int|
        - Longest path (1: emitters only, 2: direct lighting), in [1, 16]. Bounces are
-         unrolled in Python: ∇W is taken at top level after each march.
+         unrolled in Python: ∇W is taken at top level after each march. (Default: 3)
      * - hide_emitters
-       - boolean
-       - false
-       - Hide directly visible emitters.
+       - |bool|
+       - Hide directly visible emitters. (Default: false)
 
     Not supported: media, differentiation (use the mesh with ``prb`` for gradients),
     AOVs, a field that the camera starts inside of (its first surface is the first
