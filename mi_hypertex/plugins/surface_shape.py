@@ -24,32 +24,26 @@ class HypertextureSurface(mi.Mesh):
     once when the scene loads as a triangle mesh with the nested BSDF.  One field
     description, two consumers: the same medium can also be rendered as a volume.
 
-    .. list-table::
-       :header-rows: 1
+    .. pluginparameters::
 
-     * - Parameter
-       - Type
-       - Default
-       - Meaning
      * - field
-       - nested or referenced medium
-       - (required)
+       - |medium|
        - A ``hypertexture`` (or ``hypertexture_blend``) medium; only its field (boundary, skeleton, projection,
          perturbation, alpha, phi_at) is used, its density/albedo/phase are ignored.
+         (required)
      * - resolution
-       - integer
-       - 128
+       - |int|
        - Fine cells along the longest axis of the field's bounds, in [8, 1024].  Only a
          narrow band of 8³-cell blocks around W = 0 is evaluated (coarse-to-fine, see
-         :mod:`mi_hypertex.surface.extract`).
+         :mod:`mi_hypertex.surface.extract`). (Default: 128)
      * - refine_steps
-       - integer
-       - 4
+       - |int|
        - Newton steps moving every vertex onto W = 0 along the exact ∇W (AD), in [0, 32].
+         (Default: 4)
      * - (nested bsdf)
-       - bsdf
-       - diffuse
+       - |bsdf|
        - Any Mitsuba BSDF (``conductor`` for the metallic teapot, ``principled``, …).
+         (Default: diffuse)
 
     Vertex normals are −∇W/|∇W| at the refined vertices (the marching-cubes normal where
     ∇W vanishes).  The field is in world space: ``to_world`` is not supported.
