@@ -31,34 +31,26 @@ class HypertextureBlendMedium(FieldMedium):
     ``albedo_boundary``, a ramp along the blended W) and nested phase apply, with the
     meanings and defaults of ``hypertexture``.
 
-    .. list-table::
-       :header-rows: 1
+    .. pluginparameters::
 
-     * - Parameter
-       - Type
-       - Default
-       - Meaning
      * - (nested media)
        - ``hypertexture``
-       - (at least 2)
-       - The objects to blend.
+       - The objects to blend. (at least 2)
      * - pw
-       - float
-       - 0.5
+       - |float|
        - Blending exponent (> 0). pw → 0 tends to the unblended union (W → maxᵢ Wᵢ);
          larger pw blends more smoothly and shrinks the objects. JIT variable,
-         differentiable.
+         differentiable. (Default: 0.5)
+       - |exposed|, |differentiable|
      * - profile, exponent, density, albedo, albedo_skeleton, albedo_boundary, phase,
          majorant_resolution
-       -
        -
        - As in ``hypertexture``.
      * - emission, emission_skeleton, emission_boundary, temperature_skeleton,
          temperature_boundary, emission_scale
        -
-       - none
        - As in ``hypertexture`` (ramps along the blended W); rendered by
-         ``hypertexture_volpath`` only.
+         ``hypertexture_volpath`` only. (Default: none)
 
     The weights use σᵢGᵢRᵢ (the perturbed radius; the paper's GᵢRᵢ where σ = 1), so mᵢ
     increases with Wᵢ.  Bounds are the union of the members' bounds (W is a convex
