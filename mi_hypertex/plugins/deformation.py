@@ -43,120 +43,113 @@ class ParticleDeformationTexture(mi.Texture):
     name="deformation">``; the medium, ``hypertexture_surface`` and
     ``hypertexture_raymarch`` all see the deformed field.
 
-    .. list-table::
-       :header-rows: 1
+    .. pluginparameters::
 
-     * - Parameter
-       - Type
-       - Default
-       - Meaning
      * - mode
-       - string
-       - ``spring``
+       - |string|
        - ``spring``: springs to the rest positions, Ω moves the object and its bounds.
          ``burning`` (Fig. 12 right): no springs, particles pushed away from the
          skeleton by ``burn_strength``; only the point where Φ is evaluated is deformed.
+         (Default: ``spring``)
      * - scheme
-       - string
-       - ``exact``
+       - |string|
        - ``exact`` (closed-form step of each linear spring-damper, unconditionally
          stable), ``semi_implicit_euler`` or ``explicit_euler`` (the paper's; refused
          with springs and no friction, where it is unstable at every step size).
          Conditionally stable schemes take sub-steps from their stability limit.
+         (Default: ``exact``)
      * - mass
-       - float
-       - 1
-       - Particle mass m (> 0). JIT variable.
+       - |float|
+       - Particle mass m (> 0). JIT variable. (Default: 1)
+       - |exposed|
      * - stiffness
-       - float
-       - 50
+       - |float|
        - Spring stiffness k (> 0); when modulated, at H's particles farthest from the
-         skeleton and beyond (the fur). JIT variable.
+         skeleton and beyond (the fur). JIT variable. (Default: 50)
+       - |exposed|
      * - stiffness_axis
-       - float
-       - 100 × stiffness
+       - |float|
        - Stiffness on the skeleton (the rigid "deepest interior", > 0). JIT variable.
+         (Default: 100 × stiffness)
+       - |exposed|
      * - modulation
-       - string
-       - ``none``
+       - |string|
        - k along u = min(1, distance to the skeleton / largest such distance of a
          particle in H): ``none`` (k =
          stiffness), ``linear`` (k_axis + (k − k_axis)·u), ``exponential``
-         (k_axis·(k/k_axis)^u).
+         (k_axis·(k/k_axis)^u). (Default: ``none``)
      * - friction
-       - float
-       - 1
-       - Friction coefficient f (≥ 0), force −f·ẋ. JIT variable.
+       - |float|
+       - Friction coefficient f (≥ 0), force −f·ẋ. JIT variable. (Default: 1)
+       - |exposed|
      * - gravity
-       - vector
-       - 0, 0, 0
-       - Acceleration g. JIT variable.
+       - |vector|
+       - Acceleration g. JIT variable. (Default: 0, 0, 0)
+       - |exposed|
      * - force
-       - vector
-       - 0, 0, 0
-       - Constant external force F on every particle. JIT variable.
+       - |vector|
+       - Constant external force F on every particle. JIT variable. (Default: 0, 0, 0)
+       - |exposed|
      * - wind_strength
-       - float
-       - 0
-       - Wind force scale (≥ 0); 0 traces no wind code. JIT variable.
+       - |float|
+       - Wind force scale (≥ 0); 0 traces no wind code. JIT variable. (Default: 0)
+       - |exposed|
      * - wind_frequency
-       - float
-       - 0.5
+       - |float|
        - Spatial frequency of the wind noise (cells per unit length, > 0). JIT variable.
+         (Default: 0.5)
+       - |exposed|
      * - wind_rate
-       - float
-       - 0.5
+       - |float|
        - How fast the gusts change (noise cells per second, ≥ 0). JIT variable.
+         (Default: 0.5)
+       - |exposed|
      * - wind_direction
-       - vector
-       - 1, 0, 0
+       - |vector|
        - Mean wind, relative to the gusts: wind = strength·(direction + N(q)), N three
-         decorrelated Perlin fBm channels in [−1, 1]. JIT variable.
+         decorrelated Perlin fBm channels in [−1, 1]. JIT variable. (Default: 1, 0, 0)
+       - |exposed|
      * - wind_seed
-       - integer
-       - 0
-       - Seed of the wind noise (channels use seed, seed + 1, seed + 2).
+       - |int|
+       - Seed of the wind noise (channels use seed, seed + 1, seed + 2). (Default: 0)
      * - burn_strength
-       - float
-       - 1
+       - |float|
        - ``burning`` mode: outward force away from the skeleton (≥ 0). JIT variable.
+         (Default: 1)
+       - |exposed|
      * - spacing
-       - float
-       - longest side of H's box / 12
-       - Pitch of the particle grid inside H.
+       - |float|
+       - Pitch of the particle grid inside H. (Default: longest side of H's box / 12)
      * - cutoff
-       - float
-       - 2 × spacing
+       - |float|
        - Kernel radius R (> 0; ≥ √3·spacing keeps constant motions exact inside H).
-         JIT variable (a change rebuilds the grid).
+         JIT variable (a change rebuilds the grid). (Default: 2 × spacing)
+       - |exposed|
      * - lookup
-       - string
-       - ``baked``
+       - |string|
        - How samples evaluate Ω⁻¹: ``baked`` (the kernel sum sampled on a lattice after
          each time change, trilinear per sample: 8 gathers, continuous, exact for
          constant motions) or ``particles`` (the kernel sum over the particles of the 27
-         voxels around every sample, the paper's way; slower).
+         voxels around every sample, the paper's way; slower). (Default: ``baked``)
      * - bake_pitch
-       - float
-       - cutoff / 6
-       - Lattice pitch of ``baked``.
+       - |float|
+       - Lattice pitch of ``baked``. (Default: cutoff / 6)
      * - time
-       - float
-       - 0
+       - |float|
        - Simulated time in seconds (≥ 0). Traversed: setting it advances the simulation
          (simulated frames are cached; going back reuses the cache) without recompiling.
+         (Default: 0)
+       - |exposed|
      * - fps
-       - float
-       - 24
-       - Frames per second of the simulation: one frame step is 1/fps.
+       - |float|
+       - Frames per second of the simulation: one frame step is 1/fps. (Default: 24)
      * - substeps
-       - integer
-       - 1
-       - Least sub-steps per frame (forces are sampled once per sub-step).
+       - |int|
+       - Least sub-steps per frame (forces are sampled once per sub-step). (Default: 1)
      * - max_substeps
-       - integer
-       - 100000
+       - |int|
        - Most sub-steps per frame a stability limit may ask for; beyond, a clear error.
+         (Default: 100000)
 
     Evaluated as a texture it returns the displacement Ω⁻¹(p) − p (``eval_3``) or its
     length (``eval``, ``eval_1``), useful to look at the motion.  Bounds: the medium's
