@@ -250,131 +250,124 @@ class HypertextureMedium(FieldMedium):
     G is the projection of P on the skeleton S, R the point where the ray from G through P
     leaves the boundary H, Φ ∈ [−1, 1] the perturbation (e.g. the ``noise`` texture).
 
-    .. list-table::
-       :header-rows: 1
+    .. pluginparameters::
 
-     * - Parameter
-       - Type
-       - Default
-       - Meaning
      * - boundary
-       - nested shape
-       - (required)
+       - :paramtype:`shape`
        - H: a closed, orientable surface: any Mitsuba mesh (obj, ply, cube, …) or a
          ``sphere``, with its ``to_world``. Checked when the scene loads. With
-         ``projection="skin"``: any triangle mesh, open or closed.
+         ``projection="skin"``: any triangle mesh, open or closed. (required)
      * - skeleton
-       - string
-       - (required)
+       - |string|
        - S, in world space: an OBJ path (``v`` + ``p``/``l``/``f``) resolved like any scene
          file, or inline ``point x y z; segment x0 y0 z0 x1 y1 z1; triangle …``. Every
-         primitive must lie strictly inside H. Not with ``skin`` (an error).
+         primitive must lie strictly inside H. Not with ``skin`` (an error). (required)
      * - projection
-       - string
-       - ``closest``
+       - |string|
        - ``closest`` (§2.1, the closest point of S), ``smooth`` (§2.2, a kernel-weighted
          mean over the primitives, continuous across equidistant regions) or ``skin``
          (§2.2, Fig. 4–6: a texel skin of depth ``span`` over the mesh H, which is the
          projection primitive; W = 1 on H, 0 on its offset H′, W = −1 below H and
          outside the prisms, so a closed H is a hollow shell: see
-         :mod:`mi_hypertex.geometry.skin`).
+         :mod:`mi_hypertex.geometry.skin`). (Default: ``closest``)
      * - smoothing
-       - float
-       - 0.1
+       - |float|
        - Kernel radius of ``smooth`` (a length): primitive i weighs
          w((GᵢP − minⱼ GⱼP)/smoothing), w(x) = (1 − x²)³ on [0, 1). JIT variable.
+         (Default: 0.1)
+       - |exposed|
      * - span
-       - float
-       - (required by ``skin``)
+       - |float|
        - Depth of the skin (a length > 0): H′ = H offset by span along the unit,
          angle-weighted vertex normals, linearly interpolated across each triangle.
          A span that folds or self-overlaps the skin up to height (1 + α)·span is an
          error at load time naming the largest safe span. JIT variable,
          differentiable; a new value rebuilds the prism grid (no recompilation).
+         (required by ``skin``)
+       - |exposed|, |differentiable|
      * - perturbation
-       - nested texture
-       - none
+       - |texture|
        - Φ, evaluated at a point; our ``noise`` texture is called directly, any other
          texture through ``eval_1`` at a surface interaction at that point. Clamped to
-         [−1, 1]. Without it W is unperturbed and no noise code is traced.
+         [−1, 1]. Without it W is unperturbed and no noise code is traced. (Default: none)
      * - alpha
-       - float
-       - 0.5
-       - Perturbation depth α ∈ [0, 1]. JIT variable, differentiable.
+       - |float|
+       - Perturbation depth α ∈ [0, 1]. JIT variable, differentiable. (Default: 0.5)
+       - |exposed|, |differentiable|
      * - phi_at
-       - string
-       - ``point``
+       - |string|
        - ``point`` (Φ(P)) or ``boundary`` (Φ(R): structures projected towards the
-         skeleton, the hairs and picks of Fig. 2).
+         skeleton, the hairs and picks of Fig. 2). (Default: ``point``)
      * - profile
-       - string
-       - ``linear``
+       - |string|
        - W → σt/density: ``hard`` (1 where W > 0, a dense solid), ``linear``
          (clamp(W, 0, 1), fuzzy, 1 on S to 0 on H), ``power`` (clamp(W, 0, 1)^exponent).
+         (Default: ``linear``)
      * - exponent
-       - float
-       - 2.0
-       - Exponent of ``power`` (> 0). JIT variable.
+       - |float|
+       - Exponent of ``power`` (> 0). JIT variable. (Default: 2.0)
+       - |exposed|
      * - density
-       - float
-       - 1.0
+       - |float|
        - σt scale (per unit length, ≥ 0); also the majorant. JIT variable, differentiable.
+         (Default: 1.0)
+       - |exposed|, |differentiable|
      * - majorant_resolution
-       - integer
-       - 64
+       - |int|
        - Cells along the longest axis of :meth:`bbox` of the majorant grid
          (:meth:`majorant_grid`: proved per-cell upper bounds of σt for our own
          integrator's tracking), in [0, 256]; 0 = none (one global majorant).
          Sound under a ``deformation`` too (rebuilt when its ``time`` changes).
          Debug: environment variable MI_HYPERTEX_CHECK_MAJORANT=n checks each new
-         grid with n samples per cell.
+         grid with n samples per cell. (Default: 64)
      * - albedo
        - rgb, float or texture
-       - 0.75
-       - Single-scattering albedo, evaluated at the point. Differentiable.
+       - Single-scattering albedo, evaluated at the point. Differentiable. (Default: 0.75)
+       - |exposed|, |differentiable|
      * - albedo_skeleton, albedo_boundary
        - rgb, float or texture
-       - (instead of albedo)
        - A ramp along W: ``albedo_boundary`` at W ≤ 0, ``albedo_skeleton`` at W ≥ 1.
+         (instead of albedo)
      * - deformation
-       - nested texture
-       - none
+       - |texture|
        - Ω⁻¹ (§3): a ``particle_deformation`` texture (mass-spring particles, wind,
          ``time``); W is evaluated on the original H at Ω⁻¹(P), and the bounds grow by
          the particles' largest displacement. Without it no deformation code is traced.
+         (Default: none)
      * - emission
        - rgb, float or texture
-       - none
        - Emitted radiance Le (an emissive texture, like an area light's ``radiance``).
-         Differentiable.
+         Differentiable. (Default: none)
+       - |exposed|, |differentiable|
      * - emission_skeleton, emission_boundary
        - rgb, float or texture
-       - (instead of emission)
        - Le as a ramp along W: ``emission_boundary`` at W ≤ 0, ``emission_skeleton`` at
-         W ≥ 1 (the paper's fire colours, Fig. 12). Differentiable.
+         W ≥ 1 (the paper's fire colours, Fig. 12). Differentiable. (instead of emission)
+       - |exposed|, |differentiable|
      * - temperature_skeleton, temperature_boundary
-       - float
-       - (instead of emission)
+       - |float|
        - Le as a blackbody of temperature (Kelvin, > 0) ramped along W, normalised to
          luminance 1 at every temperature (see :mod:`mi_hypertex.field.emission`; RGB
          variants clip out-of-gamut components to 0). JIT variables, differentiable.
+         (instead of emission)
+       - |exposed|, |differentiable|
      * - emission_scale
-       - float
-       - 1.0
+       - |float|
        - Factor on Le (≥ 0; only with an emission). JIT variable, differentiable.
+         (Default: 1.0)
+       - |exposed|, |differentiable|
      * - to_world
-       - transform
-       - none
+       - |transform|
        - Moves the whole hypertexture (H, S and Φ) by a rotation, uniform scale and
          translation: W(to_world⁻¹·P). Traversed (``interior_medium.to_world``) and
          opaque, so keyframing it (``mi-hypertex animate``) does not recompile. Without
          it no transform is traced. A ``hypertexture_surface`` is extracted with the
          transform but not re-extracted when only ``to_world`` changes;
-         ``hypertexture_raymarch`` refuses ``safe`` stepping with it.
+         ``hypertexture_raymarch`` refuses ``safe`` stepping with it. (Default: none)
+       - |exposed|
      * - (nested phase)
        - phase
-       - isotropic
-       - Phase function.
+       - Phase function. (Default: isotropic)
 
     Bounds: :meth:`bbox` is H grown by σ_max = 1 + α about the skeleton (the proved
     support of W > 0; with ``skin``: H's vertices and their offsets by σ_max·span along
