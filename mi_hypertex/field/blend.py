@@ -30,7 +30,8 @@ import mitsuba as mi
 import numpy as np
 
 from ..validation import validate
-from .pseudo_implicit import W_MISS, spatial_gradient
+from .base import FieldBase
+from .pseudo_implicit import W_MISS
 
 #: GP below this length counts as "on the skeleton" in the weights.
 GP_MIN = 1e-12
@@ -43,7 +44,7 @@ class BlendSample:
     weights: list       # mi.Float per member, normalised (Σ = 1 where some member hit)
 
 
-class BlendField:
+class BlendField(FieldBase):
     """W of several objects blended with exponent ``pw`` (§2.3); the interface of
     :class:`~.pseudo_implicit.Field` that the consumers use: :meth:`eval`, :meth:`w`,
     :meth:`grad`, :meth:`bbox`, :attr:`params` (``pw``, an opaque JIT variable) and
@@ -88,13 +89,6 @@ class BlendField:
         if not dr.flag(dr.JitFlag.SymbolicScope):
             dr.eval(w)
         return BlendSample(w, samples, weights)
-
-    def w(self, p, active=True):
-        return self.eval(p, active).w
-
-    def grad(self, p):
-        """(W, ∇W) by reverse-mode AD, as :meth:`Field.grad`; top level only."""
-        return spatial_gradient(self, p)
 
     def bbox(self) -> tuple[np.ndarray, np.ndarray]:
         """Union of the members' bounds: W is a convex combination of the Wᵢ, so W > 0

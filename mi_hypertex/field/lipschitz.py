@@ -77,13 +77,13 @@ def lipschitz_bound(field, noise=None) -> float:
     L_Φ is the noise's own :meth:`SolidNoise.lipschitz_bound` (the clamp to [−1, 1]
     does not increase it).  Other fields raise :class:`NoLipschitzBound`.
     """
-    if getattr(field, "to_local", None) is not None:
+    if field.to_local is not None:
         raise NoLipschitzBound("no Lipschitz bound of W is proved for a medium with "
                                "'to_world' (the bound is proved in the field's own frame)")
-    if getattr(field, "members", None) is not None:
+    if field.members is not None:
         raise NoLipschitzBound("no Lipschitz bound of W is proved for a blend "
                                "('hypertexture_blend'), only for one sphere around one point")
-    if getattr(field, "deformation", None) is not None:
+    if field.deformation is not None:
         raise NoLipschitzBound("no Lipschitz bound of W is proved with a 'deformation' "
                                "(none of Ω⁻¹ is)")
     shape = field.boundary.shape

@@ -16,8 +16,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..numerics import finite_or, safe_div
+from ..numerics import safe_div
 from ..validation import validate
+from .base import FieldBase, spatial_gradient  # noqa: F401  (spatial_gradient: its old home)
 from .projection import PROJECTIONS, Primitives, project_closest, project_skin, project_smooth
 
 PHI_AT = ("point", "boundary")
@@ -37,7 +38,7 @@ class FieldSample:
     r: object       # mi.Point3f, R
 
 
-class Field:
+class Field(FieldBase):
     """W for one object: boundary H, skeleton S, projection scheme and perturbation Φ.
 
     Continuous parameters (``alpha``, ``smoothing``) are opaque Dr.Jit variables in
@@ -119,19 +120,6 @@ class Field:
             dr.eval(sample.w, sample.gp, sample.gr, sample.sigma, sample.r)
         return sample
 
-    def w(self, p, active=True):
-        """Just W (mi.Float)."""
-        return self.eval(p, active).w
-
-    def grad(self, p):
-        """(W, ∇W) at points ``p``: the spatial gradient by reverse-mode AD through the
-        field (closest points, the tangent-plane GR, the noise's own derivative), one
-        pass for all lanes since they are independent.  Finite everywhere: where the
-        derivative does not exist (on the skeleton, on a crease of H) a one-sided value
-        or zero is returned.  Top level only (it evaluates), not inside a symbolic loop.
-        """
-        return spatial_gradient(self, p)
-
     def sigma(self, p, r):
         """σ = 1 − α/2·(Φ − 1) with Φ at P or R; exactly 1 without a perturbation."""
         if self.perturbation is None:
@@ -169,20 +157,6 @@ class Field:
         if self.deformation is not None:   # §3: the box of Ω(support), proved
             lo, hi = self.deformation.deformed_bounds(lo, hi)
         return lo, hi
-
-
-def spatial_gradient(field, p):
-    """(W, ∇W) of any field with ``eval(p, spatial_grad=True)`` (a :class:`Field`, a
-    blend): reverse-mode AD in P, one pass for all lanes since they are independent;
-    non-finite derivatives become 0.  Evaluates, so top level only."""
-    p = mi.Point3f(dr.detach(p))
-    dr.enable_grad(p)
-    w = field.eval(p, spatial_grad=True).w
-    dr.backward_from(w)
-    g = finite_or(mi.Vector3f(dr.grad(p)))
-    w = dr.detach(w)
-    dr.eval(w, g)
-    return w, g
 
 
 def _make_skin(boundary, span, h_top, owner):

@@ -21,10 +21,11 @@ import mitsuba as mi
 import numpy as np
 
 from ..geometry.boundary import box_corners
-from .pseudo_implicit import FieldSample, spatial_gradient
+from .base import FieldBase
+from .pseudo_implicit import FieldSample
 
 
-class TransformedField:
+class TransformedField(FieldBase):
     """``field`` (anything with ``eval(p, active, spatial_grad)`` and ``bbox()``) moved
     by the 4×4 similarity ``to_world``; every other attribute is the inner field's."""
 
@@ -57,18 +58,18 @@ class TransformedField:
         return FieldSample(s.w, s.gp * self._scale, s.gr * self._scale, s.sigma,
                            self._to_world @ s.r)
 
-    def w(self, p, active=True):
-        return self.eval(p, active).w
-
-    def grad(self, p):
-        return spatial_gradient(self, p)
-
     def bbox(self) -> tuple[np.ndarray, np.ndarray]:
         """The world box of the inner field's box (its 8 corners moved by T)."""
         lo, hi = self.inner.bbox()
         corners = np.concatenate([box_corners(lo, hi), np.ones((8, 1))], axis=1)
         moved = corners @ self.matrix.T
         return moved[:, :3].min(axis=0), moved[:, :3].max(axis=0)
+
+    # the optional parts are the inner field's (declared on FieldBase, so they are
+    # forwarded explicitly; everything else through __getattr__)
+    deformation = property(lambda self: self.inner.deformation)
+    skin = property(lambda self: self.inner.skin)
+    members = property(lambda self: self.inner.members)
 
     def __getattr__(self, name):
         # skeleton, boundary, perturbation, params, phi_at, sigma_max, … (local space)

@@ -161,9 +161,9 @@ def ray_box(o, d, lo, hi):
 
 
 def box_corners(lo, hi) -> np.ndarray:
-    """The 8 corners (8, 3) of the box [lo, hi] (numpy, float64)."""
+    """The 8 corners (8, 3) of the box [lo, hi] (numpy, in the dtype of lo and hi)."""
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                     for z in (lo[2], hi[2])], dtype=np.float64)
+                     for z in (lo[2], hi[2])])
 
 
 def round_sphere(shape):

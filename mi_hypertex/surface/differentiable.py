@@ -25,10 +25,10 @@ def _param_dicts(field):
     pert = getattr(field.perturbation, "__self__", None)      # SolidNoise.eval bound
     if pert is not None and isinstance(getattr(pert, "params", None), dict):
         dicts.append(pert.params)
-    deformation = getattr(field, "deformation", None)         # Ω⁻¹: 'time', 'stiffness', …
+    deformation = field.deformation                           # Ω⁻¹: 'time', 'stiffness', …
     if deformation is not None:
         dicts.append(deformation.params)
-    for member in getattr(field, "members", ()):              # a BlendField's objects
+    for member in field.members or ():                        # a BlendField's objects
         dicts.extend(_param_dicts(member))
     return dicts
 

@@ -108,7 +108,7 @@ class FieldBound:
 
     def __init__(self, field, noise):
         self.field = field
-        self.skin = getattr(field, "skin", None)     # texel skin: bounds of ``._skin``
+        self.skin = field.skin                       # texel skin: bounds of ``._skin``
         skel = field.skeleton
         self.cells = None                  # per-cell data of ``prepare``
         if self.skin is not None:
@@ -140,7 +140,7 @@ class FieldBound:
                 self.outside_mode = None
             self.smooth = field.projection == "smooth" and skel.count > 1
         # a deformation: Ω⁻¹(P) − P ∈ [δ⁻, δ⁺] (opaque: a new time does not recompile)
-        deform = getattr(field, "deformation", None)
+        deform = field.deformation
         self.shift = self.phi_shift = self.phi_box = None
         if deform is not None:
             d_lo, d_hi = deform.inverse_offset_range()
@@ -325,7 +325,7 @@ def bounds_for(field, noise_of) -> list:
     """:class:`FieldBound` (:class:`MovedBound` for a moved field) of every object whose
     W bounds ``field`` (a Field, or the members of a blend); ``noise_of(member) ->
     SolidNoise | None``."""
-    members = getattr(field, "members", None)
+    members = field.members
     return [_bound(f, noise_of(f)) for f in (members if members is not None else [field])]
 
 
@@ -341,13 +341,13 @@ def fingerprint(field, noise_of) -> tuple:
     """Every continuous parameter W depends on, as Python floats: a changed value means
     a stale grid (whether it was changed through ``mi.traverse`` or directly)."""
     out = list(_values(field.params))
-    for f in getattr(field, "members", None) or [field]:
+    for f in field.members or [field]:
         if f is not field:
             out += _values(f.params)
         noise = noise_of(f)
         if noise is not None:
             out += _values(noise.params) + [int(noise.seed[0])]
-        deform = getattr(f, "deformation", None)
+        deform = f.deformation
         if deform is not None:               # a new time moves the particles
             out += [float(getattr(deform, "time", 0.0)), *np.concatenate(deform.inverse_offset_range())]
         if isinstance(f, TransformedField):  # a new to_world moves the bounds
