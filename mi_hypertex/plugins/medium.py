@@ -11,7 +11,7 @@ import numpy as np
 
 from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint, verify_majorant
 from ..field.profile import PROFILES, density_profile, ramp
-from ..field.pseudo_implicit import Field
+from ..field import build as build_field
 from ..field.transform import TransformedField
 from ..geometry.boundary import Boundary, check_inside, ray_box
 from ..geometry.skeleton import parse_skeleton
@@ -447,14 +447,15 @@ class HypertextureMedium(FieldMedium):
             raise ValueError(f"{NAME}: 'perturbation' must be a nested texture (e.g. "
                              f"type 'noise'), got {type(self.perturbation).__name__}")
         phi_at = read(props, NAME, "phi_at", "point")
-        self.field = Field(self.boundary, skeleton, projection, smoothing,
-                           _phi_function(self.perturbation), alpha, phi_at, NAME, span)
         self.deformation = props.get("deformation", None)          # Ω⁻¹ texture (§3)
-        if self.deformation is not None:
-            attach_deformation(self.deformation, self.field, NAME)
         to_world = props.get("to_world", None)     # H, S and Φ moved together (§4.1)
-        if to_world is not None:
-            self.field = TransformedField(self.field, np.array(to_world.matrix), NAME)
+        self.field = build_field(
+            self.boundary, skeleton, projection=projection, smoothing=smoothing,
+            perturbation=_phi_function(self.perturbation), alpha=alpha, phi_at=phi_at,
+            span=span, owner=NAME,
+            attach=None if self.deformation is None else
+            (lambda field: attach_deformation(self.deformation, field, NAME)),
+            to_world=None if to_world is None else np.array(to_world.matrix))
 
         self._parse_appearance(props, NAME)
         self._update_bounds()
