@@ -132,9 +132,9 @@ def test_bad_parameters_name_the_parameter(kw, name):
 def test_missing_field_and_unsupported_safe():
     with pytest.raises(Exception, match="'field'"):
         mi.load_dict({"type": "hypertexture_raymarch"})
-    with pytest.raises(Exception, match="'safe' is not available.*'sphere' boundary"):
+    with pytest.raises(Exception, match="'safe' needs a 'sphere'"):
         marcher(sphere_medium(boundary={"type": "cube"}), safe=True)
-    with pytest.raises(Exception, match="'safe' is not available.*exactly one point"):
+    with pytest.raises(Exception, match="'safe' needs a skeleton of exactly one point"):
         marcher(sphere_medium(skeleton="segment -0.3 0 0 0.3 0 0"), safe=True)
-    with pytest.raises(Exception, match="'safe' is not available.*'noise' texture"):
+    with pytest.raises(Exception, match="'safe' needs the perturbation"):
         marcher(sphere_medium(perturbation={"type": "uniform", "value": 0.1}), safe=True)

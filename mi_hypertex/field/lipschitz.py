@@ -61,7 +61,7 @@ class NoLipschitzBound(ValueError):
     """The field is not one :func:`lipschitz_bound` has a proof for."""
 
 
-def lipschitz_bound(field, noise=None) -> float:
+def lipschitz_bound(field, noise=None, what: str = "a Lipschitz bound of W") -> float:
     r"""A proved upper bound L of |∇W| over the field's bounds, for a sphere boundary H
     and a single point skeleton G strictly inside (constants in the module docstring).
     ``noise``: the :class:`~mi_hypertex.noise.SolidNoise` of the perturbation (None
@@ -75,36 +75,37 @@ def lipschitz_bound(field, noise=None) -> float:
     - Φ at R: |∂u/∂P| = 1/d, so d|∇σ| ≤ (α/2)L_Φ·K: K' = K.
 
     L_Φ is the noise's own :meth:`SolidNoise.lipschitz_bound` (the clamp to [−1, 1]
-    does not increase it).  Other fields raise :class:`NoLipschitzBound`.
+    does not increase it).  Other fields raise :class:`NoLipschitzBound`, whose message
+    starts with ``what`` (the caller's name for the feature that needs the bound).
     """
     if field.to_local is not None:
-        raise NoLipschitzBound("no Lipschitz bound of W is proved for a medium with "
-                               "'to_world' (the bound is proved in the field's own frame)")
+        raise NoLipschitzBound(f"{what} is not available for a medium with 'to_world' (the "
+                               "bound is proved in the field's own frame)")
     if field.members is not None:
-        raise NoLipschitzBound("no Lipschitz bound of W is proved for a blend "
-                               "('hypertexture_blend'), only for one sphere around one point")
+        raise NoLipschitzBound(f"{what} is not available for a blend ('hypertexture_blend'): "
+                               "a Lipschitz bound of W is proved only for one sphere around "
+                               "one point")
     if field.deformation is not None:
-        raise NoLipschitzBound("no Lipschitz bound of W is proved with a 'deformation' "
-                               "(none of Ω⁻¹ is)")
+        raise NoLipschitzBound(f"{what} is not available with a 'deformation' (no Lipschitz "
+                               "bound of Ω⁻¹ is proved)")
     shape = field.boundary.shape
     if shape.class_name() != "Sphere":
-        raise NoLipschitzBound("a Lipschitz bound of W is proved only for a 'sphere' "
-                               f"boundary, got {field.boundary.describe()}")
+        raise NoLipschitzBound(f"{what} needs a 'sphere' boundary (a Lipschitz bound of W is "
+                               f"proved only there), got {field.boundary.describe()}")
     sphere = round_sphere(shape)
     if sphere is None:
-        raise NoLipschitzBound("a Lipschitz bound of W needs a round sphere boundary, not "
-                               "an ellipsoid (its to_world must be a rotation, uniform "
-                               "scale and translation)")
+        raise NoLipschitzBound(f"{what} needs a round sphere boundary, not an ellipsoid (its "
+                               "to_world must be a rotation, uniform scale and translation)")
     skel = field.skeleton
     if len(skel.points) != 1 or skel.count != 1:
-        raise NoLipschitzBound("a Lipschitz bound of W is proved only for a skeleton of "
-                               f"exactly one point, got {skel!r}")
+        raise NoLipschitzBound(f"{what} needs a skeleton of exactly one point (a Lipschitz "
+                               f"bound of W is proved only there), got {skel!r}")
     sp = sphere_constants(*sphere, skel.points[0])
     bound = 1.0 / sp.g_min + sp.t / sp.g_min ** 2
     if field.perturbation is not None:
         if noise is None:
-            raise NoLipschitzBound("a Lipschitz bound of W needs the perturbation to be "
-                                   "a 'noise' texture (its gradient bound is known)")
+            raise NoLipschitzBound(f"{what} needs the perturbation to be a 'noise' texture "
+                                   "(its gradient bound is known)")
         alpha = float(field.params["alpha"][0])
         if field.phi_at == "point":
             lo, hi = field.bbox()

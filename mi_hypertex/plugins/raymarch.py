@@ -259,9 +259,9 @@ def lipschitz_bound(medium) -> float:
     it has no proof for is an error naming ``safe``."""
     noise = getattr(getattr(medium, "perturbation", None), "noise", None)
     try:
-        return field_lipschitz_bound(medium.field, noise)
+        return field_lipschitz_bound(medium.field, noise, what="'safe'")
     except NoLipschitzBound as e:
-        raise ValueError(f"{NAME}: 'safe' is not available: {e}; use safe=false") from None
+        raise ValueError(f"{NAME}: {e}; use safe=false") from None
 
 
 def _nested_bsdf(props):
