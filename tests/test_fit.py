@@ -347,3 +347,30 @@ def test_cli_fit_adam(tmp_path, capsys):
                  "alpha", "--optimizer", "lm", "-q"]) == 2
     err = capsys.readouterr().err
     assert "no forward-mode derivatives" in err and "bfgs" in err
+
+
+def test_write_fitted_changes_only_the_fitted_values(tmp_path):
+    # Every byte but the fitted values survives: odd spacing, single quotes, "/>"
+    # without a space, entities, CRLF line ends, comments before and inside the root.
+    from mi_hypertex import load_file
+    from mi_hypertex.fit.xml import write_fitted
+    text = SCENE_XML.replace('<float name="density" value="4"/>',
+                             "<float  name='density'   value='4'/><!-- &amp; kept -->")
+    text = text.replace("\n", "\r\n")
+    src = tmp_path / "s.xml"
+    src.write_bytes(text.encode())
+    keys = {u.name: u.label for u in resolve(mi.traverse(load_file(src)),
+                                             "alpha,density,offset[1]")}
+    out = tmp_path / "fitted.xml"
+    write_fitted(src, out, {keys["alpha"]: 0.55, keys["density"]: 2.5,
+                            keys["offset[1]"]: -0.5}, {"res": "12"})
+    expected = (text.replace('<default name="alpha" value="0.3"/>',
+                             '<default name="alpha" value="0.55"/>')
+                .replace('<default name="res" value="16"/>', '<default name="res" value="12"/>')
+                .replace("value='4'/>", "value='2.5'/>")
+                .replace('y="0" z="0"/>', 'y="-0.5" z="0"/>'))
+    assert expected != text
+    assert out.read_bytes() == expected.encode()
+    # nothing fitted, nothing changed
+    write_fitted(src, out, {})
+    assert out.read_bytes() == text.encode()

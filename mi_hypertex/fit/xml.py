@@ -14,6 +14,10 @@ match the object path (their ``name``/``id`` attributes and tags; ``interior_med
 ``defaults`` (the CLI's ``-D``) are written into their ``<default>`` elements as well, so
 the file reproduces the scene that was fitted.
 
+Only the attribute values that change are rewritten, in the source text itself: every
+other byte of the file (declaration, comments, layout, quoting, ``/>`` spacing,
+entities) stays as it was, so the diff of a fit shows exactly the fitted values.
+
 Limits: values set in an ``<include>``d file, through ``<ref>`` to an object defined
 elsewhere with the same property name twice, or computed by Python, are not found; a key
 matching two elements equally well is an error.  Comments and layout are kept.
@@ -22,7 +26,9 @@ matching two elements equally well is an error.  Comments and layout are kept.
 from __future__ import annotations
 
 import os
+import re
 import xml.etree.ElementTree as ET
+import xml.parsers.expat
 
 from .params import FitError
 
@@ -34,14 +40,15 @@ _AXES = ("x", "y", "z")
 
 def write_fitted(src, dst, values: dict, defaults: dict | None = None) -> list[str]:
     """Copy scene ``src`` to ``dst`` with ``values`` ({'key' or 'key[i]': θ}) written in.
-    Returns one line per value saying where it went."""
-    parser = ET.XMLParser(target=ET.TreeBuilder(insert_comments=True))
+    Returns one line per value saying where it went.  ``dst`` is written atomically."""
     try:
-        tree = ET.parse(os.fspath(src), parser)
+        with open(os.fspath(src), "rb") as f:
+            data = f.read()
+        root = ET.fromstring(data)
     except (OSError, ET.ParseError) as e:
         raise FitError(f"fit: cannot read scene '{src}' to write the fitted values: {e}") from e
-    root = tree.getroot()
     parents = {c: p for p in root.iter() for c in p}
+    original = {e: dict(e.attrib) for e in root.iter()}
     report = []
     for name, value in (defaults or {}).items():
         d = _default(root, name)
@@ -55,14 +62,59 @@ def write_fitted(src, dst, values: dict, defaults: dict | None = None) -> list[s
         elem = _find(root, parents, key)
         for index, value in comps.items():
             report.append(_write(root, elem, key, index, value))
-    # ElementTree drops what precedes the root (declaration, comments): keep it verbatim
-    with open(os.fspath(src), encoding="utf-8") as f:
-        text = f.read()
-    start = text.find("<" + root.tag)
-    prolog = text[:start] if start >= 0 else '<?xml version="1.0" encoding="utf-8"?>\n'
-    with open(os.fspath(dst), "w", encoding="utf-8") as f:
-        f.write(prolog + ET.tostring(root, encoding="unicode") + "\n")
+    from ..atomic import atomic_output
+    with atomic_output(os.fspath(dst)) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(_patched(data, root, original))
     return report
+
+
+def _patched(data: bytes, root, original: dict) -> bytes:
+    """``data`` with the attribute values that differ from ``original`` replaced in
+    place (nothing else touched).  Elements are matched to their start tags by document
+    order (ElementTree and expat see the same elements in the same order)."""
+    starts = []
+    parser = xml.parsers.expat.ParserCreate()
+    parser.StartElementHandler = lambda *a: starts.append(parser.CurrentByteIndex)
+    parser.Parse(data, True)
+    elems = list(root.iter())
+    assert len(elems) == len(starts)
+    edits = []                                # (start, end, new bytes)
+    for elem, start in zip(elems, starts):
+        for attr, value in elem.attrib.items():
+            if original[elem].get(attr) == value:
+                continue
+            tag_end = _tag_end(data, start)
+            m = re.compile(rb"\s" + re.escape(attr.encode()) + rb"\s*=\s*(\"[^\"]*\"|'[^']*')"
+                           ).search(data, start, tag_end)
+            if m is None:
+                raise FitError(f"fit: cannot locate attribute '{attr}' of <{elem.tag}> "
+                               "in the scene file to rewrite it")
+            edits.append((m.start(1) + 1, m.end(1) - 1, _escape(value).encode("utf-8")))
+    out = bytearray(data)
+    for a, b, new in sorted(edits, reverse=True):
+        out[a:b] = new
+    return bytes(out)
+
+
+def _tag_end(data: bytes, start: int) -> int:
+    """Index of the '>' closing the start tag at ``start`` (quotes respected)."""
+    quote = None
+    for i in range(start, len(data)):
+        c = data[i:i + 1]
+        if quote:
+            if c == quote:
+                quote = None
+        elif c in (b'"', b"'"):
+            quote = c
+        elif c == b">":
+            return i
+    return len(data)
+
+
+def _escape(value: str) -> str:
+    return (value.replace("&", "&amp;").replace("<", "&lt;").replace('"', "&quot;")
+            .replace("'", "&apos;"))
 
 
 def _split(label: str):
