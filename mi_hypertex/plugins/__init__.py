@@ -16,6 +16,7 @@ import mitsuba as mi
 #: Plugin modules, in registration order (a nested plugin before the ones that use it).
 PLUGIN_MODULES = (
     "noise_texture",
+    "noise_volume",
     "deformation",
     "medium",
     "blend_medium",

@@ -12,6 +12,7 @@ import numpy as np
 from ..field.emission import blackbody, prepare_blackbody, temperature_ramp
 from ..field.profile import ramp
 from ._props import number
+from ._spatial import texture_or_volume
 
 #: The exclusive ways of giving Le, each a tuple of parameters given together.
 MODES = {"constant": ("emission",),
@@ -46,7 +47,7 @@ class MediumEmission:
         self.temperatures = {}                                           # name -> Float
         if self.mode in ("constant", "ramp"):
             for key in MODES[self.mode]:
-                self.textures[key] = props.get_emissive_texture(key)
+                self.textures[key] = texture_or_volume(props, key, emissive=True)
         elif self.mode == "blackbody":
             prepare_blackbody()
             for key in MODES[self.mode]:

@@ -17,6 +17,7 @@ from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._emission import MediumEmission
 from ._props import choice, integer, number
+from ._spatial import texture_or_volume
 from .deformation import attach as attach_deformation
 
 NAME = "hypertexture"
@@ -55,10 +56,10 @@ class FieldMedium(mi.Medium):
                              "'albedo_boundary'")
         if ramp_keys:
             self.albedo = None
-            self.albedo_skeleton = props.get_texture("albedo_skeleton")
-            self.albedo_boundary = props.get_texture("albedo_boundary")
+            self.albedo_skeleton = texture_or_volume(props, "albedo_skeleton")
+            self.albedo_boundary = texture_or_volume(props, "albedo_boundary")
         else:
-            self.albedo = props.get_texture("albedo", 0.75)
+            self.albedo = texture_or_volume(props, "albedo", 0.75)
             self.albedo_skeleton = self.albedo_boundary = None
         self.emission_model = MediumEmission(props, owner)              # Le, or none
 

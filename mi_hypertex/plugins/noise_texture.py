@@ -107,23 +107,7 @@ class NoiseTexture(mi.Texture):
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)
-        # Read every property before validating, so that a typo is reported by Mitsuba
-        # ("unreferenced property") rather than hidden behind a range error.
-        values = {
-            "basis": props.get("basis", "perlin"),
-            "fractal": props.get("fractal", "fbm"),
-            "octaves": props.get("octaves", 4),
-            "lacunarity": props.get("lacunarity", 2.0),
-            "gain": props.get("gain", 0.5),
-            "frequency": props.get("frequency", 1.0),
-            "offset": props.get("offset", 0.0),
-            "amplitude": props.get("amplitude", 1.0),
-            "seed": props.get("seed", 0),
-            "worley_feature": props.get("worley_feature", "f1"),
-        }
-        remap = props.get("remap", False)
-        self.remap = check_bool("remap", remap)   # Φ ∈ [-1, 1] or (Φ + 1)/2 ∈ [0, 1]
-        self.noise = SolidNoise(**values)         # the field code; read by the medium
+        self.noise, self.remap = read_noise(props, remap=False)
         self._mean = None                         # cached estimate of mean()
 
     # ------------------------------------------------------------ evaluation
@@ -163,9 +147,7 @@ class NoiseTexture(mi.Texture):
     # ------------------------------------------------------------ parameters
 
     def traverse(self, callback):
-        for name in _PARAMS:
-            callback.put(name, self.noise.params[name], mi.ParamFlags.Differentiable)
-        callback.put("seed", self.noise.seed, mi.ParamFlags.NonDifferentiable)
+        traverse_noise(self.noise, callback)
 
     def parameters_changed(self, keys=[]):
         # mi.traverse wrote the new values in place: check them, make them opaque again.
@@ -175,6 +157,34 @@ class NoiseTexture(mi.Texture):
     def to_string(self):
         inner = repr(self.noise).replace("\n", "\n  ")
         return f"NoiseTexture[\n  remap = {self.remap},\n  noise = {inner}\n]"
+
+
+def read_noise(props: mi.Properties, remap: bool):
+    """The :class:`SolidNoise` and the ``remap`` flag of a ``noise``/``noise_volume``
+    plugin's properties (``remap`` is the default of that flag)."""
+    # Read every property before validating, so that a typo is reported by Mitsuba
+    # ("unreferenced property") rather than hidden behind a range error.
+    values = {
+        "basis": props.get("basis", "perlin"),
+        "fractal": props.get("fractal", "fbm"),
+        "octaves": props.get("octaves", 4),
+        "lacunarity": props.get("lacunarity", 2.0),
+        "gain": props.get("gain", 0.5),
+        "frequency": props.get("frequency", 1.0),
+        "offset": props.get("offset", 0.0),
+        "amplitude": props.get("amplitude", 1.0),
+        "seed": props.get("seed", 0),
+        "worley_feature": props.get("worley_feature", "f1"),
+    }
+    flag = check_bool("remap", props.get("remap", remap))   # Φ ∈ [-1, 1] or (Φ + 1)/2
+    return SolidNoise(**values), flag
+
+
+def traverse_noise(noise, callback) -> None:
+    """The traversed parameters of a noise plugin (shared by ``noise_volume``)."""
+    for name in _PARAMS:
+        callback.put(name, noise.params[name], mi.ParamFlags.Differentiable)
+    callback.put("seed", noise.seed, mi.ParamFlags.NonDifferentiable)
 
 
 def register() -> None:
