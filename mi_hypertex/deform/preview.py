@@ -12,7 +12,8 @@ def draw_frames(folder, model, times, positions, width: int = 640) -> list[str]:
     """One PNG per frame in ``folder``; returns their paths.  Axes are fixed over the
     whole sequence (the rest box grown by the largest displacement), the view follows
     Mitsuba's y-up convention."""
-    import matplotlib
+    from ..extras import require
+    matplotlib = require("matplotlib", "preview", "mi-hypertex preview")
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib import colors

@@ -46,7 +46,8 @@ class FitResult:
 
     def plot(self, path, truth: dict | None = None) -> None:
         """Loss and parameters against iteration and seconds (matplotlib, lazily)."""
-        import matplotlib
+        from ..extras import require
+        matplotlib = require("matplotlib", "fit", "the fit's plot")
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         it = np.array([c["iteration"] for c in self.curve])

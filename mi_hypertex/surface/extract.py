@@ -88,7 +88,9 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
 
     Raises ValueError when W does not change sign on the grid (no surface in bounds).
     """
-    from skimage.measure import marching_cubes   # the `surface` extra
+    from ..extras import require
+    marching_cubes = require("skimage.measure", "surface",
+                             "hypertexture_surface (marching cubes)").marching_cubes
     import trimesh
 
     t0 = time.perf_counter()
