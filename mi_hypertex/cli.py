@@ -25,8 +25,10 @@ def build_parser() -> argparse.ArgumentParser:
     from . import commands
 
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--variant", help=f"Mitsuba variant (default: ${VARIANT_ENV}, "
+    common.add_argument("-m", "--variant", help=f"Mitsuba variant (default: ${VARIANT_ENV}, "
                         "else cuda_ad_rgb with a GPU, else llvm_ad_rgb)")
+    common.add_argument("-t", "--threads", type=_threads, metavar="N",
+                        help="worker threads of Dr.Jit's LLVM backend (default: all cores)")
     common.add_argument("--debug", action="store_true", help="show tracebacks on errors")
 
     parser = argparse.ArgumentParser(prog=PROG, description="Hypertextures for Mitsuba 3.")
@@ -34,6 +36,16 @@ def build_parser() -> argparse.ArgumentParser:
     for name in commands.COMMANDS:
         importlib.import_module(f"{commands.__name__}.{name}").add_parser(sub, common)
     return parser
+
+
+def _threads(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive number of threads, got '{text}'")
+    return value
 
 
 def _error(message: str) -> int:
@@ -52,7 +64,15 @@ def main(argv: list[str] | None = None) -> int:
             os.environ[VARIANT_ENV] = args.variant
         from . import ensure_started
         ensure_started(args.variant)
-        return args.func(args)
+        if not getattr(args, "threads", None):
+            return args.func(args)
+        import drjit as dr
+        before = dr.thread_count()
+        dr.set_thread_count(args.threads)
+        try:
+            return args.func(args)
+        finally:                     # main() called in-process (tests, scripts)
+            dr.set_thread_count(before)
     except (SceneError, CLIError, ImportError, ValueError, TypeError, OSError,
             RuntimeError) as e:
         if args.debug:

@@ -85,12 +85,20 @@ def load_file(path: str | os.PathLike, defaults: Mapping[str, str] | None = None
     (e.g. ``parallel=False``, or more defaults).  A name the scene does not declare is
     an error (Mitsuba's behaviour).  Runs :func:`check_scene` unless ``check=False``.
 
+    ``path`` may also name a scene shipped with the package (``fur_ball`` or
+    ``fur_ball.xml``, see :mod:`mi_hypertex.resources`); a file that exists wins.
+
     Raises :class:`SceneError` for a missing file or any loading error.
     """
     path = os.fspath(path)
+    if os.path.isdir(path):
+        raise SceneError(f"scene file '{path}' is a directory, not a scene file")
     if not os.path.isfile(path):
-        what = "is a directory, not a scene file" if os.path.isdir(path) else "not found"
-        raise SceneError(f"scene file '{path}' {what}")
+        from .resources import find_scene           # a bundled scene, by name
+        try:
+            path = os.fspath(find_scene(path))
+        except FileNotFoundError as e:
+            raise SceneError(f"scene file {e}") from None
     kwargs = _defaults(defaults, kw)
     if "optimize" not in kwargs and _has_python_meshes(path):
         # Mitsuba's parser merges meshes that share a BSDF into one plain Mesh, which
@@ -110,36 +118,48 @@ def load_file(path: str | os.PathLike, defaults: Mapping[str, str] | None = None
 
 
 def load_scene(scene_path: str | os.PathLike, defaults: Mapping[str, str] | None = None,
-               res: tuple[int, int] | None = None):
-    """Load ``scene_path`` with its ``$name`` defaults filled, ``res`` = (W, H) setting
-    ``resx``/``resy`` (the CLI's ``--res``); returns (scene, first sensor, film size
-    (W, H)).  Raises :class:`SceneError` (also for a scene without a sensor, or whose
-    film does not follow ``resx``/``resy``)."""
+               res: tuple[int, int] | None = None, sensor: int = 0):
+    """Load ``scene_path`` with its ``$name`` defaults filled; returns (scene, sensor
+    number ``sensor``, its film size (W, H)).  ``res`` = (W, H) (the CLI's ``--res``)
+    sets the defaults ``resx``/``resy`` when the scene declares both, else the film's
+    ``size`` through ``mi.traverse`` (any scene).  Raises :class:`SceneError` (also for a
+    scene without that sensor)."""
     defaults = dict(defaults or {})
-    if res is not None:
+    by_defaults = res is not None and _declares(scene_path, ("resx", "resy"))
+    if by_defaults:
         for name in ("resx", "resy"):
             if name in defaults:
                 raise SceneError(f"give either --res or -D {name}=..., not both")
         defaults["resx"], defaults["resy"] = str(res[0]), str(res[1])
-    try:
-        scene = load_file(scene_path, defaults)
-    except SceneError as e:
-        if res is not None and "unused parameters" in str(e) and \
-                re.search(r"\$res[xy]=", str(e)):
-            raise SceneError(
-                f"--res needs the scene to declare <default name=\"resx\" value=\"...\"/> "
-                f"and <default name=\"resy\" value=\"...\"/> and to use $resx/$resy as its "
-                f"film's width/height; '{scene_path}' does not") from e
-        raise
-    if not scene.sensors():
+    scene = load_file(scene_path, defaults)
+    sensors = scene.sensors()
+    if not sensors:
         raise SceneError(f"scene '{scene_path}' has no sensor")
-    sensor = scene.sensors()[0]
-    size = tuple(int(v) for v in sensor.film().size())
+    if isinstance(sensor, bool) or not 0 <= int(sensor) < len(sensors):
+        raise SceneError(f"sensor {sensor}: scene '{scene_path}' has {len(sensors)} "
+                         f"sensor(s), numbered 0 to {len(sensors) - 1}")
+    chosen = sensors[int(sensor)]
+    if res is not None and tuple(int(v) for v in chosen.film().size()) != tuple(res):
+        params = mi.traverse(chosen)
+        params["film.size"] = mi.ScalarVector2u(int(res[0]), int(res[1]))
+        params.update()
+    size = tuple(int(v) for v in chosen.film().size())
     if res is not None and size != tuple(res):
-        raise SceneError(f"--res {res[0]}x{res[1]}: the scene declares resx/resy but its "
-                         f"film is {size[0]}x{size[1]}; use $resx/$resy as the film's "
-                         "width/height")
-    return scene, sensor, size
+        raise SceneError(f"--res {res[0]}x{res[1]}: the film of '{scene_path}' stayed "
+                         f"{size[0]}x{size[1]}")
+    return scene, chosen, size
+
+
+def _declares(path, names) -> bool:
+    """Whether the XML file declares every ``<default name=...>`` of ``names``."""
+    from .resources import find_scene
+    try:
+        with open(find_scene(path), encoding="utf-8", errors="replace") as f:
+            text = f.read()
+    except OSError:
+        return False
+    return all(re.search(r"<default\s[^>]*name\s*=\s*[\"']" + n + r"[\"']", text)
+               for n in names)
 
 
 def _has_python_meshes(path: str) -> bool:
@@ -191,8 +211,16 @@ def check_scene(scene: "mi.Scene") -> list[str]:
     """Warn about every shape whose bounding box does not contain the tight bounds
     (``medium.bbox()``) of its interior medium: that medium would be clipped.
 
+    Raises :class:`SceneError` where a spatially varying texture (e.g. ``noise``) was
+    given to Mitsuba's ``heterogeneous`` as a volume, which Mitsuba would silently
+    evaluate as a constant (see :mod:`mi_hypertex.plugins._spatial`).
+
     Returns the warning messages (empty when all is well).
     """
+    from .plugins._spatial import constant_volume_traps
+    traps = constant_volume_traps(scene)
+    if traps:
+        raise SceneError("; ".join(traps))
     messages = []
     for index, shape in enumerate(scene.shapes()):
         medium = shape.interior_medium()

@@ -128,7 +128,7 @@ want="$(cat pyproject.toml "$SELF" | sha256sum | cut -d' ' -f1)"
 installed() {
     [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ] &&
         "$VENV/bin/python" -c 'import importlib.metadata as m; m.version("mi-hypertex")
-import mitsuba, drjit, numpy, OpenEXR, imageio, tqdm, trimesh, pytest, skimage' >/dev/null 2>&1
+import mitsuba, drjit, numpy, imageio, tqdm, trimesh, pytest, skimage, OpenEXR, xuvdb, tinyvdb' >/dev/null 2>&1
 }
 if installed; then
     say "python packages up to date"

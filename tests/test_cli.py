@@ -52,14 +52,20 @@ def scene_xml(tmp_path):
     return path
 
 
-def read_exr(path) -> np.ndarray:
+def exr_channels(path) -> dict:
+    """Every channel of an EXR, read by OpenEXR (not by the writer, mi.Bitmap)."""
     import OpenEXR
     with OpenEXR.File(str(path), separate_channels=True) as f:
-        channels = f.channels()
-        assert set(channels) == {"R", "G", "B"}
-        for c in channels.values():
-            assert c.pixels.dtype == np.float32
-        return np.stack([channels[c].pixels for c in "RGB"], axis=-1)
+        channels = {name: np.asarray(c.pixels) for name, c in f.channels().items()}
+    for c in channels.values():
+        assert c.dtype == np.float32
+    return channels
+
+
+def read_exr(path) -> np.ndarray:
+    channels = exr_channels(path)
+    assert set(channels) == {"R", "G", "B"}
+    return np.stack([channels[c] for c in "RGB"], axis=-1)
 
 
 def read_png(path) -> np.ndarray:
@@ -132,17 +138,113 @@ def test_bad_arguments_exit_2(scene_xml, tmp_path, capsys, argv, needle):
     assert "Traceback" not in err
 
 
-def test_missing_file_and_missing_res_defaults(tmp_path, capsys):
+def test_missing_file_and_res_on_any_scene(tmp_path, capsys):
     code, _, err = run_cli(capsys, "render", tmp_path / "nope.xml", "-o", tmp_path / "x.exr")
     assert code == 2 and "mi-hypertex: error:" in err and "not found" in err
+    assert "bundled scenes" in err and "fur_ball" in err
     assert "Traceback" not in err
 
+    # --res on a scene without resx/resy: the film's size, through mi.traverse; the
+    # image is that of a film declared at that size (same seed: the same pixels)
     fixed = tmp_path / "fixed.xml"
     fixed.write_text(SCENE.replace("$resx", "16").replace("$resy", "16")
                      .replace('  <default name="resx" value="16"/>\n', "")
                      .replace('  <default name="resy" value="16"/>\n', ""))
-    code, _, err = run_cli(capsys, "render", fixed, "-o", tmp_path / "x.exr", "--res", "8x8")
-    assert code == 2 and "--res needs" in err and "resx" in err
+    code, _, err = run_cli(capsys, "render", fixed, "-o", tmp_path / "x.exr", "--res", "12x8",
+                           "-q")
+    assert code == 0, err
+    native = tmp_path / "native.xml"
+    native.write_text(fixed.read_text().replace('value="16"/>\n      <integer name="height" '
+                                                'value="16"', 'value="12"/>\n      <integer '
+                                                'name="height" value="8"'))
+    assert 'value="12"' in native.read_text()
+    assert run_cli(capsys, "render", native, "-o", tmp_path / "n.exr", "-q")[0] == 0
+    a, b = read_exr(tmp_path / "x.exr"), read_exr(tmp_path / "n.exr")
+    assert a.shape == (8, 12, 3) and np.allclose(a, b, atol=1e-6)
+
+
+AOV_SCENE = SCENE.replace('<integrator type="path"><integer name="max_depth" value="3"/></integrator>',
+                          '<integrator type="aov"><string name="aovs" value="dd.y:depth,nn:sh_normal"/>'
+                          '<integrator type="path" name="img"><boolean name="hide_emitters" value="true"/>'
+                          '</integrator></integrator>').replace(
+    '<film type="hdrfilm">', '<film type="hdrfilm"><string name="pixel_format" value="rgba"/>')
+
+
+def test_exr_keeps_alpha_and_aovs(tmp_path, capsys):
+    scene = tmp_path / "aov.xml"
+    scene.write_text(AOV_SCENE)
+    out = tmp_path / "aov.exr"
+    code, stdout, err = run_cli(capsys, "render", scene, "-o", out, "-q", "--spp", "8",
+                                "--passes", "2")
+    assert code == 0, err
+    ch = exr_channels(out)
+    assert {"R", "G", "B", "A", "dd.y.T", "nn.X", "nn.Y", "nn.Z"} <= set(ch), set(ch)
+    # alpha: 1 on the sphere, 0 on the background (emitters hidden)
+    assert ch["A"][8, 8] == pytest.approx(1.0) and ch["A"][0, 0] == pytest.approx(0.0)
+    # depth: the sphere's front is 3 units from the camera at z = 4; normals are unit
+    assert 2.9 < ch["dd.y.T"][8, 8] < 3.1 and ch["dd.y.T"][0, 0] == 0
+    n = np.stack([ch["nn.X"], ch["nn.Y"], ch["nn.Z"]], -1)[8, 8]
+    assert np.linalg.norm(n) == pytest.approx(1.0, abs=0.02) and n[2] > 0.9
+    assert read_png(out.with_suffix(".png")).shape == (16, 16, 3)
+
+
+def test_png_jpg_output_and_folders(scene_xml, tmp_path, capsys):
+    png = tmp_path / "only.png"
+    assert run_cli(capsys, "render", scene_xml, "-o", png, "-q", "--seed", "1")[0] == 0
+    assert read_png(png).shape == (16, 16, 3) and not png.with_suffix(".exr").exists()
+    exr = tmp_path / "ref.exr"
+    assert run_cli(capsys, "render", scene_xml, "-o", exr, "-q", "--seed", "1")[0] == 0
+    assert np.array_equal(read_png(png), to_srgb8(read_exr(exr)))    # tonemapped as the EXR
+    jpg = tmp_path / "only.jpg"
+    assert run_cli(capsys, "render", scene_xml, "-o", jpg, "-q")[0] == 0
+    assert read_png(jpg).shape == (16, 16, 3)
+    # several scenes: -o is a folder, one <stem>.exr each
+    other = tmp_path / "other.xml"
+    other.write_text(SCENE)
+    folder = tmp_path / "renders"
+    code, stdout, err = run_cli(capsys, "render", scene_xml, other, "-o", folder, "-q")
+    assert code == 0, err
+    assert {p.name for p in folder.iterdir()} == {"tiny.exr", "tiny.png", "other.exr",
+                                                   "other.png"}
+    code, _, err = run_cli(capsys, "render", scene_xml, other, "-o", tmp_path / "x.exr")
+    assert code == 2 and "must be a folder" in err
+    code, _, err = run_cli(capsys, "render", scene_xml, "-o", tmp_path / "x.tiff")
+    assert code == 2 and ".exr, .png or .jpg" in err
+
+
+def test_sensor_variant_and_threads_flags(tmp_path, capsys):
+    two = SCENE.replace("</scene>", """  <sensor type="perspective">
+    <float name="fov" value="40"/>
+    <transform name="to_world"><lookat origin="0, 0, 40" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="4"/></film>
+  </sensor>
+</scene>""")
+    scene = tmp_path / "two.xml"
+    scene.write_text(two)
+    a, b = tmp_path / "a.exr", tmp_path / "b.exr"
+    assert run_cli(capsys, "render", scene, "-o", a, "-q")[0] == 0
+    code, _, err = run_cli(capsys, "render", scene, "-o", b, "-q", "-s", "1",
+                           "-m", mi.variant(), "-t", "1")
+    assert code == 0, err
+    assert read_exr(a).shape == (16, 16, 3) and read_exr(b).shape == (4, 8, 3)
+    code, _, err = run_cli(capsys, "render", scene, "-o", b, "-s", "2")
+    assert code == 2 and "2 sensor(s)" in err
+    code, _, err = run_cli(capsys, "render", scene, "-o", b, "-m", "no_such_variant")
+    assert code == 2 and "no_such_variant" in err
+    code, _, err = run_cli(capsys, "render", scene, "-o", b, "-t", "0")
+    assert code == 2 and "threads" in err
+
+
+def test_bundled_scene_by_name_and_local_file_wins(tmp_path, capsys, monkeypatch):
+    from mi_hypertex.resources import find_scene, scenes_dir
+    monkeypatch.chdir(tmp_path)
+    assert find_scene("fur_ball") == scenes_dir() / "fur_ball.xml"
+    assert find_scene("fur_ball.xml") == scenes_dir() / "fur_ball.xml"
+    (tmp_path / "fur_ball.xml").write_text(SCENE)
+    assert find_scene("fur_ball.xml").resolve() == (tmp_path / "fur_ball.xml").resolve()
+    code, _, err = run_cli(capsys, "render", "fur_ball.xml", "-o", "local.exr", "-q")
+    assert code == 0, err                                 # the local tiny scene rendered
+    assert read_exr(tmp_path / "local.exr").shape == (16, 16, 3)
 
 
 def test_error_in_a_real_process_has_no_traceback(tmp_path):

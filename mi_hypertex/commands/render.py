@@ -1,4 +1,6 @@
-"""``mi-hypertex render``: a scene to EXR and a tonemapped PNG."""
+"""``mi-hypertex render``: scenes to EXR (every film channel) and a tonemapped PNG, or to
+a PNG/JPEG, with Mitsuba's own command-line habits (several scenes, ``-s`` sensor,
+``-o`` a file or a folder; ``-m`` and ``-t`` are common to every sub-command)."""
 
 from __future__ import annotations
 
@@ -9,16 +11,27 @@ from pathlib import Path
 
 from ._args import PROG, CLIError, add_define, positive, resolution
 
+#: Suffixes -o may end in (anything else names a folder).
+IMAGE_SUFFIXES = (".exr", ".png", ".jpg", ".jpeg")
+
 
 def add_parser(sub, common) -> None:
-    p = sub.add_parser("render", parents=[common], help="render a scene to EXR and PNG",
-                       description="Render SCENE.xml into OUT.exr and a tonemapped OUT.png.")
-    p.add_argument("scene", metavar="SCENE.xml")
-    p.add_argument("-o", "--output", metavar="OUT.exr",
-                   help="output EXR (default: out/<scene name>.exr)")
+    p = sub.add_parser(
+        "render", parents=[common], help="render scenes to EXR and PNG",
+        description="Render each SCENE (a file, or the name of a bundled scene such as "
+                    "fur_ball) into OUT.exr — every film channel: RGB, alpha, AOVs — and "
+                    "a tonemapped OUT.png beside it, or into OUT.png / OUT.jpg alone.")
+    p.add_argument("scene", metavar="SCENE", nargs="+",
+                   help="scene file(s); a bundled scene by name when no such file exists")
+    p.add_argument("-o", "--output", metavar="OUT",
+                   help="output file (.exr, .png, .jpg) or folder (default: out/; with "
+                        "several scenes a folder, one <scene name>.exr each)")
+    p.add_argument("-s", "--sensor", type=int, default=0, metavar="INDEX",
+                   help="render the scene's sensor number INDEX (default 0)")
     p.add_argument("--spp", type=positive, help="samples per pixel (default: the scene's)")
-    p.add_argument("--res", type=resolution, metavar="WxH", help="film size; the scene "
-                   "must declare the defaults resx and resy and use them as film size")
+    p.add_argument("--res", type=resolution, metavar="WxH",
+                   help="film size (the scene's resx/resy defaults if it declares them, "
+                        "else the film's size)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     add_define(p)
     p.add_argument("--passes", type=positive, default=1,
@@ -27,60 +40,87 @@ def add_parser(sub, common) -> None:
     p.set_defaults(func=run)
 
 
+def output_paths(scenes, output) -> list[Path]:
+    """Where each scene's image goes: ``output`` is a file for one scene (by its image
+    suffix), else a folder (created) holding ``<scene stem>.exr``."""
+    names = [Path(s).stem for s in scenes]
+    if output is not None and Path(output).suffix.lower() in IMAGE_SUFFIXES \
+            and not Path(output).is_dir():
+        if len(scenes) > 1:
+            raise CLIError(f"-o {output}: with {len(scenes)} scenes, -o must be a folder")
+        return [Path(output)]
+    if output is not None and Path(output).suffix and not Path(output).is_dir():
+        raise CLIError(f"output '{output}' must end in .exr, .png or .jpg (a .png is "
+                       "written beside an .exr), or name a folder")
+    folder = Path(output) if output is not None else Path("out")
+    if len(set(names)) != len(names):
+        raise CLIError(f"scenes {', '.join(map(str, scenes))} share a name: give each "
+                       "its own -o")
+    return [folder / f"{n}.exr" for n in names]
+
+
 def render(scene_path, output, spp: int | None = None, res: tuple[int, int] | None = None,
            seed: int = 0, defaults: dict[str, str] | None = None, passes: int = 1,
-           progress: bool = True) -> dict:
-    """Render ``scene_path`` into ``output`` (.exr) and a tonemapped .png beside it.
+           progress: bool = True, sensor: int = 0) -> dict:
+    """Render ``scene_path`` into ``output``: an ``.exr`` with every channel of the film
+    (RGB, alpha, the ``aov`` integrator's AOVs) and a tonemapped ``.png`` beside it, or a
+    ``.png``/``.jpg`` alone.  Files are written atomically (the EXR and its PNG together).
 
-    ``defaults`` fill the scene's ``$name`` defaults; ``res`` = (W, H) sets the
-    defaults ``resx``/``resy``, which the scene must declare and use as its film size.
-    ``spp`` (default: the scene's sampler) is split over ``passes`` renders, each with
-    its own seed, averaged with weights proportional to their sample counts.
-    Returns a summary dict (paths, size, spp, passes, seconds).
+    ``defaults`` fill the scene's ``$name`` defaults; ``res`` = (W, H) sets the film size
+    (:func:`mi_hypertex.scene.load_scene`); ``sensor`` picks the sensor.  ``spp``
+    (default: the scene's sampler) is split over ``passes`` renders, each with its own
+    seed, averaged with weights proportional to their sample counts.
+    Returns a summary dict (paths, size, spp, passes, channels, seconds).
     """
     import drjit as dr
     import mitsuba as mi
     import numpy as np
     from tqdm import tqdm
 
-    from ..images import as_rgb, write_exr, write_png
+    from ..images import Image, film_image, write_image, write_render
     from ..scene import load_scene
 
     output = Path(output)
-    if output.suffix.lower() != ".exr":
-        raise CLIError(f"output '{output}' must end in .exr (a .png is written beside it)")
+    if output.suffix.lower() not in IMAGE_SUFFIXES:
+        raise CLIError(f"output '{output}' must end in .exr, .png or .jpg")
     t0 = time.perf_counter()
-    scene, sensor, size = load_scene(scene_path, defaults, res)
-    total = spp if spp is not None else int(sensor.sampler().sample_count())
+    scene, chosen, size = load_scene(scene_path, defaults, res, sensor)
+    total = spp if spp is not None else int(chosen.sampler().sample_count())
     if passes > total:
         raise CLIError(f"--passes {passes} exceeds the sample count ({total} spp)")
     counts = [total // passes + (k < total % passes) for k in range(passes)]
 
-    acc = None
+    acc, channels = None, None
     with tqdm(total=total, unit="spp", desc=f"{PROG} render", disable=not progress,
               file=sys.stderr, dynamic_ncols=True) as bar:
         for k, n in enumerate(counts):
             pass_seed = (int(seed) + (k << 16)) & 0xFFFFFFFF
-            img = as_rgb(mi.render(scene, sensor=sensor, spp=n, seed=pass_seed))
+            mi.render(scene, sensor=chosen, spp=n, seed=pass_seed)
             dr.sync_thread()
-            acc = img.astype(np.float64) * n if acc is None else acc + img * n
+            img = film_image(chosen.film())
+            channels = img.channels
+            acc = img.pixels.astype(np.float64) * n if acc is None else acc + img.pixels * n
             bar.update(n)
-    image = (acc / total).astype(np.float32)
+    image = Image((acc / total).astype(np.float32), channels)
 
     output.parent.mkdir(parents=True, exist_ok=True)
-    png = output.with_suffix(".png")
-    write_exr(output, image)
-    write_png(png, image)
-    seconds = time.perf_counter() - t0
-    return {"exr": str(output), "png": str(png), "size": size, "spp": total,
-            "passes": passes, "seconds": seconds}
+    if output.suffix.lower() == ".exr":
+        exr, png = write_render(output, image)
+        files = {"exr": str(exr), "png": str(png)}
+    else:
+        files = {"image": str(write_image(output, image))}
+    return {**files, "size": size, "spp": total, "passes": passes,
+            "channels": channels, "seconds": time.perf_counter() - t0}
 
 
 def run(args) -> int:
-    out = args.output or os.path.join("out", Path(args.scene).stem + ".exr")
-    r = render(args.scene, out, spp=args.spp, res=args.res, seed=args.seed,
-               defaults=dict(args.define), passes=args.passes, progress=not args.quiet)
-    w, h = r["size"]
-    print(f"{PROG}: wrote {r['exr']} and {r['png']} ({w}x{h}, {r['spp']} spp, "
-          f"{r['passes']} pass{'es' if r['passes'] > 1 else ''}) in {r['seconds']:.2f} s")
+    for scene, out in zip(args.scene, output_paths(args.scene, args.output)):
+        r = render(scene, out, spp=args.spp, res=args.res, seed=args.seed,
+                   defaults=dict(args.define), passes=args.passes,
+                   progress=not args.quiet, sensor=args.sensor)
+        w, h = r["size"]
+        wrote = f"{r['exr']} and {r['png']}" if "exr" in r else r["image"]
+        print(f"{PROG}: wrote {wrote} ({w}x{h}, {r['spp']} spp, {len(r['channels'])} "
+              f"channels, {r['passes']} pass{'es' if r['passes'] > 1 else ''}) in "
+              f"{r['seconds']:.2f} s")
     return 0

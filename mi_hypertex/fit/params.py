@@ -11,7 +11,7 @@
 * Bounds are reparameterisations, never clipping: the optimisers work on u ∈ ℝ and the
   scene sees θ(u) — a logistic for (lo, hi) intervals (α, gain, albedo), exp for
   positive quantities (frequency, density, …), the identity otherwise.
-* :func:`read_target` reads an EXR (OpenEXR) or PNG/JPEG (imageio, sRGB decoded to
+* :func:`read_target` reads an EXR, PNG or JPEG (mi.Bitmap, sRGB decoded to
   linear) and checks its size and values.
 """
 
@@ -193,28 +193,25 @@ def _is_float_array(value) -> bool:
 # -- targets -----------------------------------------------------------------------------
 def read_target(path, size: tuple[int, int] | None = None) -> np.ndarray:
     """A target image as linear float32 H×W×3.  ``size`` = (W, H) of the sensor's film:
-    a different size is an error.  EXR via OpenEXR (first RGB / Y layer), 8/16-bit
-    PNG/JPEG via imageio (sRGB decoded).  NaN or infinite pixels are an error."""
+    a different size is an error.  EXR, PNG or JPEG through ``mi.Bitmap``
+    (:func:`mi_hypertex.images.read_image`: RGB, else Y; 8/16-bit sRGB decoded).  NaN
+    or infinite pixels are an error."""
+    from ..images import IMAGE_SUFFIXES, read_image
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FitError(f"fit: target image '{path}' not found")
     ext = os.path.splitext(path)[1].lower()
+    if ext not in IMAGE_SUFFIXES:
+        raise FitError(f"fit: target '{path}': unsupported format '{ext}' (use .exr, "
+                       ".png or .jpg)")
     try:
-        if ext == ".exr":
-            img = _read_exr(path)
-        elif ext in (".png", ".jpg", ".jpeg"):
-            import imageio.v3 as iio
-            raw = np.asarray(iio.imread(path))
-            scale = 65535.0 if raw.dtype == np.uint16 else 255.0
-            img = _srgb_to_linear(raw.astype(np.float64) / scale)
-        else:
-            raise FitError(f"fit: target '{path}': unsupported format '{ext}' (use .exr, "
-                           ".png or .jpg)")
-    except FitError:
-        raise
+        image = read_image(path)
     except Exception as e:
         raise FitError(f"fit: cannot read target image '{path}': {e}") from e
-    return check_target(img, size, path)
+    if not any(c in image.channels for c in ("R", "Y")):
+        raise FitError(f"fit: target '{path}' has no RGB or Y channels "
+                       f"(found {', '.join(image.channels)})")
+    return check_target(image.rgb(), size, path)
 
 
 def check_target(img, size: tuple[int, int] | None = None, what="target") -> np.ndarray:
@@ -236,20 +233,3 @@ def check_target(img, size: tuple[int, int] | None = None, what="target") -> np.
                        f"sensor's film is {size[0]}x{size[1]}; render the target at the "
                        "film size (or set the scene's resx/resy with -D)")
     return np.ascontiguousarray(img)
-
-
-def _read_exr(path: str) -> np.ndarray:
-    import OpenEXR
-    with OpenEXR.File(path) as f:
-        channels = f.channels()
-        for name in ("RGB", "RGBA", "Y"):
-            if name in channels:
-                return np.asarray(channels[name].pixels, np.float32)
-        if all(c in channels for c in "RGB"):
-            return np.stack([np.asarray(channels[c].pixels, np.float32) for c in "RGB"], -1)
-        raise FitError(f"fit: target '{path}' has no RGB or Y channels "
-                       f"(found {', '.join(channels)})")
-
-
-def _srgb_to_linear(x: np.ndarray) -> np.ndarray:
-    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
