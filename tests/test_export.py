@@ -190,3 +190,93 @@ def test_export_refuses_unknown_suffix(tmp_path):
     with pytest.raises(ExportError, match=r"\.vol or \.vdb"):
         export_volume(_sphere(), tmp_path / "x.nvdb")
     assert not list(tmp_path.iterdir())
+
+
+# -- mi-hypertex bake ----------------------------------------------------------------------
+BAKE_SCENE = """<scene version="3.0.0">
+  <default name="density" value="3"/>
+  <shape type="sphere" id="a_box">
+    <bsdf type="null"/>
+    <medium type="hypertexture" name="interior" id="fog">
+      <shape type="sphere" name="boundary"/>
+      <string name="skeleton" value="point 0 0 0"/>
+      <float name="density" value="$density"/>
+    </medium>
+  </shape>
+  SECOND
+</scene>
+"""
+SECOND = """<shape type="sphere" id="b_box">
+    <transform name="to_world"><translate x="4" y="0" z="0"/></transform>
+    <bsdf type="null"/>
+    <medium type="hypertexture" name="interior" id="mist">
+      <shape type="sphere" name="boundary">
+        <transform name="to_world"><translate x="4" y="0" z="0"/></transform>
+      </shape>
+      <string name="skeleton" value="point 4 0 0"/>
+    </medium>
+  </shape>"""
+
+
+def _cli(capsys, *argv):
+    from mi_hypertex.cli import main
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_cli_bake_vol_medium_choice_and_errors(tmp_path, capsys):
+    one = tmp_path / "one.xml"
+    one.write_text(BAKE_SCENE.replace("SECOND", ""))
+    code, out, err = _cli(capsys, "bake", one, "-o", tmp_path / "b.vol", "--res", "10")
+    assert code == 0, err
+    res, bbox, sigma = _read_vol(tmp_path / "b.vol")
+    assert res == (10, 10, 10) and np.allclose(bbox, [-1, -1, -1, 1, 1, 1], atol=1e-5)
+    centres = _centres(np.array([-1.0] * 3), 0.2, res)
+    assert np.allclose(sigma[..., 0], np.clip(1 - np.linalg.norm(centres, axis=-1), 0, 1),
+                       atol=2e-5)
+    assert (tmp_path / "b_medium.xml").exists() and "b.vol" in out
+
+    two = tmp_path / "two.xml"
+    two.write_text(BAKE_SCENE.replace("SECOND", SECOND))
+    code, _, err = _cli(capsys, "bake", two, "-o", tmp_path / "c.vol", "--res", "8")
+    assert code == 2 and "--medium" in err and "'fog'" in err and "'mist'" in err
+    code, _, err = _cli(capsys, "bake", two, "-o", tmp_path / "c.vol", "--res", "8",
+                        "--medium", "mist")
+    assert code == 0, err
+    _, bbox, _ = _read_vol(tmp_path / "c.vol")
+    assert np.allclose(bbox, [3, -1, -1, 5, 1, 1], atol=1e-5)
+    code, _, err = _cli(capsys, "bake", two, "-o", tmp_path / "c.vol", "--medium", "nope")
+    assert code == 2 and "'nope'" in err
+    code, _, err = _cli(capsys, "bake", one, "-o", tmp_path / "c.nvdb")
+    assert code == 2 and ".vol or .vdb" in err
+    code, _, err = _cli(capsys, "bake", one, "-o", tmp_path / "c.vol", "--time", "1")
+    assert code == 2 and "no 'time' parameter" in err
+    # -D reaches the scene: the fragment's scale is the new density
+    code, _, err = _cli(capsys, "bake", one, "-o", tmp_path / "d.vol", "--res", "10",
+                        "-D", "density=5")
+    assert code == 0, err
+    frag = ET.parse(tmp_path / "d_medium.xml").getroot()
+    assert float(frag.find("medium/float[@name='scale']").get("value")) == 5.0
+
+
+def test_cli_bake_time_moves_a_deformed_medium(tmp_path, capsys):
+    grids = []
+    for t in ("0", "0.7"):
+        out = tmp_path / f"t{t}.vol"
+        code, _, err = _cli(capsys, "bake", "ball_fluttering", "-o", out, "--res", "10",
+                            "--time", t)
+        assert code == 0, err
+        grids.append(_read_vol(out)[2])
+    assert grids[0].shape == grids[1].shape and np.abs(grids[0] - grids[1]).max() > 0.05
+
+
+def test_cli_bake_vdb(tmp_path, capsys, tinyvdb):
+    pytest.importorskip("xuvdb")
+    one = tmp_path / "one.xml"
+    one.write_text(BAKE_SCENE.replace("SECOND", ""))
+    code, _, err = _cli(capsys, "bake", one, "-o", tmp_path / "b.vdb", "--res", "8")
+    assert code == 0, err
+    with tinyvdb.open(str(tmp_path / "b.vdb")) as f:
+        f.read_grids()
+        assert {f.grid(i).name for i in range(f.grid_count)} == {"density", "color"}

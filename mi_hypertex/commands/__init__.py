@@ -16,4 +16,5 @@ COMMANDS: tuple[str, ...] = (
     "simulate",
     "animate",
     "fit",
+    "bake",
 )
