@@ -170,9 +170,9 @@ class Timeline:
         path = str(path)
         try:
             if path.lower().endswith(".toml"):
-                import tomllib
+                from ..extras import toml_loader
                 with open(path, "rb") as f:
-                    d = tomllib.load(f)
+                    d = toml_loader().load(f)
             else:
                 with open(path, encoding="utf-8") as f:
                     d = json.load(f)

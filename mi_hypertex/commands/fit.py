@@ -57,8 +57,13 @@ def run(args: argparse.Namespace) -> int:
     from ._args import CLIError
     from ..fit import fit
     from ..fit.xml import write_fitted
+    from ..resources import find_scene
     from ..scene import load_file
 
+    try:
+        args.scene = str(find_scene(args.scene))     # a bundled scene by name, too
+    except FileNotFoundError as e:
+        raise CLIError(f"scene file {e}") from None
     if args.output and Path(args.output).resolve() == Path(args.scene).resolve():
         raise CLIError("-o must not overwrite the input scene")
     defaults = dict(args.define)
