@@ -60,10 +60,10 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as e:  # argparse has printed its message (exit 2) or help (0)
         return int(e.code or 0)
     try:
-        if args.variant:
-            os.environ[VARIANT_ENV] = args.variant
         from . import ensure_started
         ensure_started(args.variant)
+        if args.variant:             # validated: child processes (Ray workers) follow it
+            os.environ[VARIANT_ENV] = args.variant
         if not getattr(args, "threads", None):
             return args.func(args)
         import drjit as dr

@@ -212,7 +212,9 @@ def test_png_jpg_output_and_folders(scene_xml, tmp_path, capsys):
     assert code == 2 and ".exr, .png or .jpg" in err
 
 
-def test_sensor_variant_and_threads_flags(tmp_path, capsys):
+def test_sensor_variant_and_threads_flags(tmp_path, capsys, monkeypatch):
+    from mi_hypertex._env import VARIANT_ENV
+    monkeypatch.setenv(VARIANT_ENV, mi.variant())           # -m sets it: restored after
     two = SCENE.replace("</scene>", """  <sensor type="perspective">
     <float name="fov" value="40"/>
     <transform name="to_world"><lookat origin="0, 0, 40" target="0, 0, 0" up="0, 1, 0"/></transform>

@@ -11,12 +11,12 @@ import numpy as np
 
 from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint, verify_majorant
 from ..field.profile import PROFILES, density_profile, ramp
-from ..field.pseudo_implicit import Field, check_alpha, check_smoothing, check_span
+from ..field.pseudo_implicit import Field
 from ..field.transform import TransformedField
 from ..geometry.boundary import Boundary, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._emission import MediumEmission
-from ._props import choice, integer, number
+from ..validation import check_params, check_texture_values, read, validate
 from ._spatial import texture_or_volume
 from .deformation import attach as attach_deformation
 
@@ -28,6 +28,20 @@ MAJORANT_RESOLUTION = 64
 #: cell), every new majorant grid is checked by ``verify_majorant`` and a violation raises.
 CHECK_MAJORANT_ENV = "MI_HYPERTEX_CHECK_MAJORANT"
 
+#: Bounded work (issue 15 §4).  Most optical depth density × (diagonal of the bounds):
+#: the expected tentative collisions of one ray through the medium against the global
+#: majorant (Mitsuba's volpath/prbvolpath), about 40 ms of tracking per ray on one CPU
+#: core at the limit.  A medium this thick is opaque within 1e-6 of its size: beyond
+#: what any film resolves, so the limit only refuses renders that would never finish.
+MAX_OPTICAL_DEPTH = 1e6
+#: Most growth of the bounds by a deformation, relative to H's size: beyond it the
+#: coordinates lose the float32 resolution tracking needs (a walk that cannot advance).
+MAX_BOUNDS_GROWTH = 1e3
+
+
+class WorkLimitError(ValueError):
+    """A parameter value whose render would not finish in bounded time."""
+
 
 class FieldMedium(mi.Medium):
     """What every medium over a field shares: the profile, density and albedo read from
@@ -37,13 +51,9 @@ class FieldMedium(mi.Medium):
 
     def _parse_appearance(self, props, owner):
         self._parse_majorant(props, owner)
-        self.profile = choice(props, owner, "profile", "linear", PROFILES)
-        exponent = number(props, owner, "exponent", 2.0)
-        if not exponent > 0 or not np.isfinite(exponent):
-            raise ValueError(f"{owner}: 'exponent' must be a positive number, got {exponent}")
-        density = number(props, owner, "density", 1.0)
-        if not (density >= 0 and np.isfinite(density)):
-            raise ValueError(f"{owner}: 'density' must be a finite number >= 0, got {density}")
+        self.profile = read(props, owner, "profile", "linear")
+        exponent = read(props, owner, "exponent", 2.0)
+        density = read(props, owner, "density", 1.0)
         self.exponent = dr.opaque(mi.Float, exponent)                # JIT variable
         self.density = dr.opaque(mi.Float, density)                  # JIT variable
 
@@ -61,7 +71,15 @@ class FieldMedium(mi.Medium):
         else:
             self.albedo = texture_or_volume(props, "albedo", 0.75)
             self.albedo_skeleton = self.albedo_boundary = None
+        self._check_albedo(owner)
         self.emission_model = MediumEmission(props, owner)              # Le, or none
+
+    def _check_albedo(self, owner, context=""):
+        """Constant albedos (and bitmap texels) in [0, 1] and finite: no silent clamp."""
+        for name in ("albedo", "albedo_skeleton", "albedo_boundary"):
+            tex = getattr(self, name)
+            if tex is not None:
+                check_texture_values(owner, name, tex, owner, context)
 
     def _traverse_appearance(self, cb):
         flags = mi.ParamFlags.Differentiable
@@ -74,10 +92,11 @@ class FieldMedium(mi.Medium):
         self.emission_model.traverse(cb)
 
     def _appearance_changed(self, owner):
+        """After mi.traverse wrote new values in place: the load-time rules again."""
         dr.make_opaque(self.density, self.exponent)
+        check_params(owner, {"density": self.density, "exponent": self.exponent}, owner)
+        self._check_albedo(owner)
         self.emission_model.changed()
-        if float(self.density[0]) < 0:
-            raise ValueError(f"{owner}: 'density' must stay >= 0")
 
     # -- Mitsuba interface -----------------------------------------------------------
     def get_majorant(self, mei, active=True):
@@ -118,15 +137,52 @@ class FieldMedium(mi.Medium):
 
     def _update_bounds(self):
         lo, hi = self.field.bbox()
+        self._check_work(lo, hi)
         self.bbox_arrays = (lo, hi)
         # opaque corners: a new alpha moves the box without recompiling
         self._aabb = (dr.opaque(mi.Point3f, [float(x) for x in lo]),
                       dr.opaque(mi.Point3f, [float(x) for x in hi]))
 
+    def _check_work(self, lo, hi):
+        """Refuse, before any render, a medium whose tracking cannot end in bounded time."""
+        owner = getattr(self, "VALIDATION_KIND", "hypertexture")
+        lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        diagonal = float(np.linalg.norm(hi - lo))
+        size = self._rest_size()
+        if size is not None and np.isfinite(diagonal) and diagonal > MAX_BOUNDS_GROWTH * size:
+            raise WorkLimitError(
+                f"{owner}: the deformation moves the object {diagonal:.3g} across, more than "
+                f"{MAX_BOUNDS_GROWTH:g} × its undeformed size {size:.3g} (the limit; "
+                "float32 tracking cannot resolve it): lower the deformation's "
+                "'wind_strength', 'force', 'gravity', 'burn_strength' or 'time', or raise "
+                "its 'stiffness', 'friction' or 'mass'")
+        if not np.isfinite(diagonal):
+            raise WorkLimitError(f"{owner}: the medium's bounds are not finite ({lo}, {hi})")
+        depth = float(self.density[0]) * diagonal
+        if depth > MAX_OPTICAL_DEPTH:
+            raise WorkLimitError(
+                f"{owner}: 'density' {float(self.density[0]):g} × the bounds' diagonal "
+                f"{diagonal:.3g} = optical depth {depth:.3g}, more than {MAX_OPTICAL_DEPTH:g} "
+                f"(the limit: tracking would take ~{depth:.2g} collisions per ray, and "
+                "the medium is opaque within 1e-6 of its size at the limit): use "
+                f"'density' <= {MAX_OPTICAL_DEPTH / diagonal:.3g}")
+
+    def _rest_size(self):
+        """H's size (the largest side of its box) when a deformation moves the medium."""
+        fields = [self.field] + [m.field for m in getattr(self, "members", {}).values()]
+        sizes = []
+        for f in fields:
+            inner = getattr(f, "inner", f)        # a TransformedField wraps the field
+            if getattr(inner, "deformation", None) is not None:
+                b = inner.boundary
+                scale = float(getattr(f, "scale", 1.0))
+                sizes.append(scale * float(np.max(b.bbox_max - b.bbox_min)))
+        return max(sizes) if sizes else None
+
     # -- majorant grid (issue 6 §3) ----------------------------------------------------
     def _parse_majorant(self, props, owner):
-        self.majorant_resolution = integer(props, owner, "majorant_resolution",
-                                           MAJORANT_RESOLUTION, 0, MAX_RESOLUTION)
+        self.majorant_resolution = read(props, owner, "majorant_resolution",
+                                        MAJORANT_RESOLUTION)
         self._majorant = None               # (key, MajorantGrid), built lazily
         self._majorant_w = None             # (key, WUpperGrid): W⁺ per cell
 
@@ -363,12 +419,15 @@ class HypertextureMedium(FieldMedium):
          'skeleton': 'point 0 0 0', 'perturbation': {'type': 'noise'}, 'alpha': 0.6}
     """
 
+    #: Its parameters' rules in mi_hypertex.validation (used by check_traversed).
+    VALIDATION_KIND = "hypertexture"
+
     def __init__(self, props: mi.Properties):
         mi.Medium.__init__(self, props)
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
 
-        projection = choice(props, NAME, "projection", "closest", ("closest", "smooth", "skin"))
+        projection = read(props, NAME, "projection", "closest")
         shape = props.get("boundary", None)
         if shape is None:
             raise ValueError(f"{NAME}: 'boundary' is required: a nested closed shape "
@@ -386,18 +445,16 @@ class HypertextureMedium(FieldMedium):
             if spec is None:
                 raise ValueError(f"{NAME}: 'skeleton' is required: an OBJ path or inline "
                                  "primitives such as 'point 0 0 0'")
-            skeleton = parse_skeleton(_resolve(spec))                # S
+            skeleton = parse_skeleton(_resolve(validate(NAME, "skeleton", spec)))  # S
             check_inside(self.boundary, skeleton)
 
-        smoothing = number(props, NAME, "smoothing", 0.1)
-        check_smoothing(smoothing, NAME)
-        alpha = number(props, NAME, "alpha", 0.5)
-        check_alpha(alpha, NAME)
+        smoothing = read(props, NAME, "smoothing", 0.1)
+        alpha = read(props, NAME, "alpha", 0.5)
         self.perturbation = props.get("perturbation", None)        # Φ texture or None
         if self.perturbation is not None and not isinstance(self.perturbation, mi.Texture):
             raise ValueError(f"{NAME}: 'perturbation' must be a nested texture (e.g. "
                              f"type 'noise'), got {type(self.perturbation).__name__}")
-        phi_at = choice(props, NAME, "phi_at", "point", ("point", "boundary"))
+        phi_at = read(props, NAME, "phi_at", "point")
         self.field = Field(self.boundary, skeleton, projection, smoothing,
                            _phi_function(self.perturbation), alpha, phi_at, NAME, span)
         self.deformation = props.get("deformation", None)          # Ω⁻¹ texture (§3)
@@ -428,13 +485,10 @@ class HypertextureMedium(FieldMedium):
     def parameters_changed(self, keys=[]):
         # mi.traverse writes new values in place, as literals: make them opaque again so
         # the next render reuses the compiled kernel.
-        dr.make_opaque(self.field.params["alpha"], self.field.params["smoothing"])
-        alpha = float(self.field.params["alpha"][0])
-        if not 0.0 <= alpha <= 1.0:
-            raise ValueError(f"{NAME}: 'alpha' must stay in [0, 1], was set to {alpha}")
-        self._appearance_changed(NAME)    # density, exponent, emission
-        if "span" in self.field.params:
-            dr.make_opaque(self.field.params["span"])
+        dr.make_opaque(*self.field.params.values())
+        # the load-time rules of alpha, smoothing and span, then the appearance's
+        check_params(NAME, self.field.params, NAME)
+        self._appearance_changed(NAME)    # density, exponent, albedo, emission
         self.field.update()   # the skin's prisms follow span and alpha
         if isinstance(self.field, TransformedField):
             self.field.refresh()
@@ -492,9 +546,7 @@ def _skin_props(props):
     if "span" not in props:
         raise ValueError(f"{NAME}: projection 'skin' needs 'span', the depth of the skin "
                          "(a positive length)")
-    span = number(props, NAME, "span", 0.0)
-    check_span(span, NAME)
-    return None, span
+    return None, read(props, NAME, "span", 0.0)
 
 
 def _resolve(spec: str) -> str:

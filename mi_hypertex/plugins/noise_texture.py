@@ -6,7 +6,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..noise import SolidNoise
-from ..noise._validate import check_bool
+from ..validation import validate
 
 #: Continuous parameters exposed (differentiable) by ``traverse``.
 _PARAMS = ("frequency", "offset", "amplitude", "lacunarity", "gain")
@@ -105,6 +105,9 @@ class NoiseTexture(mi.Texture):
             'remap': True
     """
 
+    #: Its parameters' rules in mi_hypertex.validation (used by check_traversed).
+    VALIDATION_KIND = "noise"
+
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         self.noise, self.remap = read_noise(props, remap=False)
@@ -176,7 +179,7 @@ def read_noise(props: mi.Properties, remap: bool):
         "seed": props.get("seed", 0),
         "worley_feature": props.get("worley_feature", "f1"),
     }
-    flag = check_bool("remap", props.get("remap", remap))   # Φ ∈ [-1, 1] or (Φ + 1)/2
+    flag = validate("noise", "remap", props.get("remap", remap))   # Φ ∈ [-1, 1] or (Φ+1)/2
     return SolidNoise(**values), flag
 
 

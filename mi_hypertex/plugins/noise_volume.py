@@ -71,6 +71,9 @@ class NoiseVolume(mi.Volume):
             'scale': 8
     """
 
+    #: Its parameters' rules in mi_hypertex.validation (those of ``noise``).
+    VALIDATION_KIND = "noise"
+
     def __init__(self, props: mi.Properties):
         to_world = props.get("to_world", mi.ScalarTransform4f())
         # Mitsuba's media clip a volume to its bbox(), which the base class makes the
