@@ -11,6 +11,7 @@ import mitsuba as mi
 from ..field.emission import blackbody, prepare_blackbody, temperature_ramp
 from ..field.profile import ramp
 from ..validation import check_params, check_texture_values, read
+from ._spatial import texture_or_volume
 
 #: The exclusive ways of giving Le, each a tuple of parameters given together.
 MODES = {"constant": ("emission",),
@@ -42,7 +43,7 @@ class MediumEmission:
         self.temperatures = {}                                           # name -> Float
         if self.mode in ("constant", "ramp"):
             for key in MODES[self.mode]:
-                self.textures[key] = props.get_emissive_texture(key)
+                self.textures[key] = texture_or_volume(props, key, emissive=True)
                 check_texture_values(owner, key, self.textures[key], owner)
         elif self.mode == "blackbody":
             prepare_blackbody()
