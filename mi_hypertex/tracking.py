@@ -53,11 +53,14 @@ def free_flight(medium, ray, mint, maxt, u, active, grid=True):
     return t, sigma_maj, collided, depth
 
 
-def field_step(medium, ray, si_t, u, active, grid=True):
+def field_step(medium, ray, si_t, u, active, grid=True, emission=False):
     """One delta-tracking step in a field medium up to the surface at ``si_t``:
-    (mei, weight, collided).  ``mei`` holds σt, σs, σn = σ̄ − σt and σ̄ at a tentative
+    (mei, weight, collided, Le).  ``mei`` holds σt, σs, σn = σ̄ − σt and σ̄ at a tentative
     collision (t = inf where there is none); ``weight`` is T̄/pdf (see the module
-    docstring): 1/σ̄ at a collision, 1 past the end, derivatives of σ̄ kept."""
+    docstring): 1/σ̄ at a collision, 1 past the end, derivatives of σ̄ kept.
+    ``emission`` (a Python bool): also Le at the collision, from the same field
+    evaluation (``medium.collision_coefficients``); else Le is None and no emission
+    code is traced."""
     hit, mint, maxt = medium.intersect_aabb(ray)
     mint = dr.maximum(mint, 0.0)
     maxt = dr.minimum(dr.minimum(maxt, ray.maxt), si_t)
@@ -73,7 +76,11 @@ def field_step(medium, ray, si_t, u, active, grid=True):
     mei.time = ray.time
     mei.wavelengths = ray.wavelengths
     mei.medium = dr.select(active, mi.MediumPtr(medium), dr.zeros(mi.MediumPtr))
-    sigma_s, _, sigma_t = medium.get_scattering_coefficients(mei, collided)
+    le = None
+    if emission:
+        sigma_s, _, sigma_t, le = medium.collision_coefficients(mei, collided)
+    else:
+        sigma_s, _, sigma_t = medium.get_scattering_coefficients(mei, collided)
     majorant = mi.UnpolarizedSpectrum(sigma_maj)
     mei.sigma_t = sigma_t
     mei.sigma_s = sigma_s
@@ -83,7 +90,7 @@ def field_step(medium, ray, si_t, u, active, grid=True):
     detached = dr.detach(sigma_maj)
     weight = dr.exp(-(depth - dr.detach(depth))) \
         * dr.select(collided, dr.rcp(dr.maximum(detached, 1e-30)), 1.0)
-    return mei, mi.Spectrum(dr.select(active, weight, 1.0)), collided
+    return mei, mi.Spectrum(dr.select(active, weight, 1.0)), collided, le
 
 
 def channel_value(spectrum, channel):

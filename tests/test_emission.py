@@ -209,10 +209,10 @@ def test_medium_without_emission_traces_no_emission_code():
 
     def fail(*args, **kwargs):
         raise AssertionError("emission() traced for a medium without emission")
-    medium.emission = fail
+    medium.emission = medium.collision_coefficients = fail
     assert np.max(np.array(mi.render(scene))) == 0.0
     emissive = _emissive_scene(_ball(emission=1.0), res=8, spp=4)
-    emissive.shapes()[0].interior_medium().emission = fail     # the probe does fire
+    emissive.shapes()[0].interior_medium().collision_coefficients = fail   # the probe fires
     with pytest.raises(Exception) as info:
         mi.render(emissive)
     chain, e = [], info.value

@@ -88,9 +88,12 @@ class FieldMedium(mi.Medium):
         return ray_box(ray.o, ray.d, *self._aabb)
 
     def get_scattering_coefficients(self, mei, active=True):
-        sample = self.field.eval(mei.p, active)
-        sigma_t = self.density * density_profile(self.profile, sample.w, self.exponent)
-        albedo = dr.clip(self._albedo(mei, sample.w, active), 0.0, 1.0)
+        return self._coefficients(mei, self.field.eval(mei.p, active).w, active)
+
+    def _coefficients(self, mei, w, active):
+        """(σs, σn, σt) at ``mei`` from W there."""
+        sigma_t = self.density * density_profile(self.profile, w, self.exponent)
+        albedo = dr.clip(self._albedo(mei, w, active), 0.0, 1.0)
         sigma_t = mi.UnpolarizedSpectrum(sigma_t)
         sigma_n = mi.UnpolarizedSpectrum(self.density) - sigma_t
         return albedo * sigma_t, sigma_n, sigma_t
@@ -109,6 +112,17 @@ class FieldMedium(mi.Medium):
             return mi.Spectrum(0.0)
         w = self.field.eval(mei.p, active).w if self.emission_model.needs_w else None
         return self.emission_model.eval(mei, w, active)
+
+    def collision_coefficients(self, mei, active=True):
+        """(σs, σn, σt, Le) at ``mei.p`` from ONE field evaluation: what a tentative
+        collision of the tracking needs in an emissive medium (Le = 0 without emission;
+        :meth:`get_scattering_coefficients` and :meth:`emission` would evaluate W twice)."""
+        w = self.field.eval(mei.p, active).w
+        sigma_s, sigma_n, sigma_t = self._coefficients(mei, w, active)
+        if not self.has_emission:
+            return sigma_s, sigma_n, sigma_t, mi.Spectrum(0.0)
+        le = self.emission_model.eval(mei, w if self.emission_model.needs_w else None, active)
+        return sigma_s, sigma_n, sigma_t, le
 
     def bbox(self) -> mi.ScalarBoundingBox3f:
         """Tight bounds of the region where σt can be > 0."""

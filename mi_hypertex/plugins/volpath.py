@@ -140,14 +140,16 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 needs_intersection &= ~in_medium
 
                 # ---------------------- free flight -----------------------------------
-                mei, w, _ = self._medium_step(medium, ray, si, sampler.next_1d(in_medium),
-                                              channel, in_medium)
+                emissive = len(self._emissive) > 0
+                mei, w, _, source = self._medium_step(
+                    medium, ray, si, sampler.next_1d(in_medium), channel, in_medium,
+                    emission=emissive)
                 collided = in_medium & mei.is_valid()
                 escaped = in_medium & ~collided
 
                 # ---------------------- medium emission σa·Le -------------------------
-                if dr.hint(len(self._emissive) > 0, mode="scalar"):
-                    emitted = β * w * self._emission(medium, mei, collided)
+                if dr.hint(emissive, mode="scalar"):
+                    emitted = β * w * source
                     L[collided] += dr.detach(emitted if primal else -emitted)
                     if dr.hint(not primal, mode="scalar"):
                         δL = self._propagate(mode, δL, emitted)
@@ -303,19 +305,27 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         self._emissive = [m for m in self._field if m.has_emission]
         self._homogeneous = any(m.is_homogeneous() for m in self._other)
 
-    def _medium_step(self, medium, ray, si, u, channel, active):
+    def _medium_step(self, medium, ray, si, u, channel, active, emission=False):
         """A delta-tracking step for every lane in a medium: (mei, T̄/pdf weight, lanes
-        in a homogeneous medium).  Each medium of the scene is called directly on its
-        own lanes (no virtual call through the MediumPtr, which would trace every
-        registered medium)."""
+        in a homogeneous medium, σa·Le at the collision or None).  Each medium of the
+        scene is called directly on its own lanes (no virtual call through the
+        MediumPtr, which would trace every registered medium).  ``emission`` (Python
+        bool): the emissive media return σa·Le from the same field evaluation as their
+        coefficients (one evaluation per tentative collision)."""
         mei = dr.zeros(mi.MediumInteraction3f)
         weight = mi.Spectrum(1.0)
         homogeneous = mi.Bool(False)
+        source = mi.Spectrum(0.0) if emission else None
         for m in self._field:
             lanes = active & (medium == mi.MediumPtr(m))
-            mei_m, weight_m, _ = field_step(m, ray, si.t, u, lanes, self.use_majorant_grid)
+            emits = emission and m.has_emission
+            mei_m, weight_m, collided_m, le = field_step(m, ray, si.t, u, lanes,
+                                                         self.use_majorant_grid, emits)
             mei[lanes] = mei_m
             weight[lanes] = weight_m
+            if emits:
+                sigma_a = dr.maximum(mei_m.sigma_t - mei_m.sigma_s, 0.0)
+                source[lanes & collided_m] = mi.Spectrum(sigma_a * le)
         for m in self._other:
             lanes = active & (medium == mi.MediumPtr(m))
             mei_o = m.sample_interaction(ray, u, channel, lanes)
@@ -326,7 +336,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             weight[lanes] = dr.select(pdf_c > 0.0, tr / dr.detach(pdf_c), 0.0)
             if m.is_homogeneous():
                 homogeneous |= lanes
-        return mei, weight, homogeneous
+        return mei, weight, homogeneous, source
 
     def _homogeneous_transmittance(self, medium, mei, si, distance, active):
         """exp(−σt·distance) over the rest of a shadow segment in homogeneous media."""
@@ -338,15 +348,6 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 lanes = active & (medium == mi.MediumPtr(m))
                 tr[lanes] = m.transmittance_eval_pdf(mei, si, lanes)[0]
         return tr
-
-    def _emission(self, medium, mei, collided):
-        """σa·Le at tentative collisions, per emissive field medium."""
-        source = mi.Spectrum(0.0)
-        sigma_a = dr.maximum(mei.sigma_t - mei.sigma_s, 0.0)
-        for m in self._emissive:
-            lanes = collided & (medium == mi.MediumPtr(m))
-            source[lanes] = mi.Spectrum(sigma_a * m.emission(mei, lanes))
-        return source
 
     def _emitter_sample(self, scene, sampler, mei, si, on_medium, on_surface, active):
         """An emitter sample from a medium or surface vertex (visibility not included):
@@ -392,7 +393,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             on_surf = active & ~in_medium
 
             # ratio tracking: ∏ σn/σ̄ (homogeneous media: their exact transmittance)
-            mei_s, w, homog = self._medium_step(medium, ray, si_s,
+            mei_s, w, homog, _ = self._medium_step(medium, ray, si_s,
                                                 sampler.next_1d(in_medium), channel, in_medium)
             collided = in_medium & mei_s.is_valid()
             multiplier = dr.select(collided, w * mei_s.sigma_n, w)
