@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from ..tracking import channel_value, field_step
 from ._props import boolean, integer
@@ -88,6 +89,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         integer(props, NAME, "max_depth", 6, -1, 2 ** 31 - 1)
         integer(props, NAME, "rr_depth", 5, 1, 2 ** 31 - 1)
         self.use_majorant_grid = boolean(props, NAME, "majorant_grid", True)
+        self.emission_sampling = boolean(props, NAME, "emission_sampling", True)
         super().__init__(props)
         self._sensor_medium = None
 
@@ -114,6 +116,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         prev_event = dr.zeros(mi.Interaction3f)         # last real scattering vertex
         prev_pdf = mi.Float(1.0)                        # its directional sampling pdf
         specular_chain = mi.Bool(True)
+        em_nee = mi.Bool(False)                         # last vertex sampled medium emission
         valid_ray = mi.Bool(False)
         medium = dr.zeros(mi.MediumPtr)
         if dr.hint(self._sensor_medium is not None, mode="scalar"):
@@ -150,6 +153,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 # ---------------------- medium emission σa·Le -------------------------
                 if dr.hint(emissive, mode="scalar"):
                     emitted = β * w * source
+                    if dr.hint(self._sphere is not None, mode="scalar"):   # MIS vs sampling
+                        emitted *= dr.select(em_nee, _mis_weight(
+                            prev_pdf, self._cone_pdf(prev_event.p, ray.d)), 1.0)
                     L[collided] += dr.detach(emitted if primal else -emitted)
                     if dr.hint(not primal, mode="scalar"):
                         δL = self._propagate(mode, δL, emitted)
@@ -231,6 +237,13 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                     if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
                         δL = self._propagate(mode, δL, dr.select(nee, contrib, 0.0))
 
+                # ---------------------- emission sampling (emissive media) ------------
+                if dr.hint(self._sphere is not None, mode="scalar"):
+                    L, δL = self._sample_emission(mode, scene, sampler, mei, si, bsdf, ctx,
+                                                  phase, phase_ctx, nee_medium, nee_surface,
+                                                  medium, channel, β, L, δL)
+                    em_nee[real] = nee_medium
+
                 # ---------------------- phase function sampling -----------------------
                 valid_ray |= real
                 with dr.suspend_grad():
@@ -263,6 +276,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 depth[non_null] += 1
                 prev_event[non_null] = si
                 prev_pdf[non_null] = bs.pdf
+                em_nee[non_null] = nee_surface
                 valid_ray |= non_null
                 specular_chain |= non_null & mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
                 specular_chain &= ~(on_surface & mi.has_flag(bs.sampled_type,
@@ -279,7 +293,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
     def to_string(self):
         return (f"HypertextureVolpath[\n  max_depth = {self.max_depth},\n"
                 f"  rr_depth = {self.rr_depth},\n  hide_emitters = {self.hide_emitters},\n"
-                f"  majorant_grid = {self.use_majorant_grid}\n]")
+                f"  majorant_grid = {self.use_majorant_grid},\n"
+                f"  emission_sampling = {self.emission_sampling}\n]")
 
     # -- our own ----------------------------------------------------------------------
     def _collect_media(self, scene):
@@ -303,6 +318,13 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             if callable(grid_of) and self.use_majorant_grid:
                 grid_of()
         self._emissive = [m for m in self._field if m.has_emission]
+        self._sphere = None          # bounding sphere of the emissive media, or none
+        if self._emissive and self.emission_sampling:
+            lo = np.min([m.bbox_arrays[0] for m in self._emissive], axis=0)
+            hi = np.max([m.bbox_arrays[1] for m in self._emissive], axis=0)
+            centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo)) * 1.0001
+            self._sphere = (dr.opaque(mi.Point3f, [float(x) for x in centre]),
+                            dr.opaque(mi.Float, max(radius, 1e-6)))
         self._homogeneous = any(m.is_homogeneous() for m in self._other)
 
     def _medium_step(self, medium, ray, si, u, channel, active, emission=False):
@@ -359,6 +381,150 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         ds = dr.detach(ds)
         em_val = dr.select(active & (ds.pdf != 0.0), em_val, 0.0)
         return em_val, ds
+
+    # -- emission sampling: a direction towards the emitters' bounds, tracked -------
+    def _cone(self, p):
+        """(axis, cos θmax, p inside, pdf) of the cone from ``p`` around the emissive
+        media's bounding sphere: uniform directions in it (all directions from inside)."""
+        centre, radius = self._sphere
+        d = centre - p
+        dist2 = dr.squared_norm(d)
+        inside = dist2 <= dr.square(radius)
+        sin2 = dr.minimum(dr.square(radius) / dr.maximum(dist2, 1e-30), 1.0)
+        cos_max = dr.safe_sqrt(1.0 - sin2)
+        solid = 2.0 * dr.pi * sin2 / (1.0 + cos_max)            # 2π(1 − cos θmax)
+        pdf = dr.select(inside, dr.inv_four_pi, dr.rcp(dr.maximum(solid, 1e-30)))
+        return d * dr.rsqrt(dr.maximum(dist2, 1e-30)), cos_max, inside, pdf
+
+    def _cone_pdf(self, p, wo):
+        """Solid-angle density of the emission-sampling direction ``wo`` from ``p`` (the
+        same function on both sides of the MIS)."""
+        axis, cos_max, inside, pdf = self._cone(dr.detach(p))
+        return dr.select(inside | (dr.dot(axis, dr.detach(wo)) >= cos_max), pdf, 0.0)
+
+    def _sample_emission(self, mode, scene, sampler, mei, si, bsdf, ctx, phase, phase_ctx,
+                         on_medium, on_surface, medium, channel, β, L, δL):
+        """Medium emission sampled from a scattering vertex: a direction ω uniform in the
+        cone of the emitters' bounding sphere, then ∫ T σa·Le along ω by ratio tracking
+        (:meth:`_emission_ray`), weighted by f(ω)/p(ω) and by the power heuristic against
+        the BSDF/phase direction whose free flight collects the same emission."""
+        primal = mode == dr.ADMode.Primal
+        active = on_medium | on_surface
+        ref = dr.zeros(mi.Interaction3f)
+        ref[on_medium] = dr.detach(mei)
+        ref[on_surface] = dr.detach(si)
+        replay_sampler = sampler if primal else sampler.clone()
+        with dr.suspend_grad():
+            axis, cos_max, inside, pdf = self._cone(ref.p)
+            u = sampler.next_2d(active)
+            local = dr.select(inside, mi.warp.square_to_uniform_sphere(u),
+                              mi.warp.square_to_uniform_cone(u, cos_max))
+            wo = dr.select(inside, local, mi.Frame3f(axis).to_world(local))
+        bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(wo), on_surface)
+        phase_val, phase_pdf = phase.eval_pdf(phase_ctx, mei, wo, on_medium)
+        f = dr.select(on_surface, bsdf_val, phase_val)
+        p_dir = dr.detach(dr.select(on_surface, bsdf_pdf, phase_pdf))
+        weight = f * _mis_weight(self._cone_pdf(ref.p, wo), p_dir) * dr.rcp(pdf)
+        active &= dr.any(dr.detach(weight) != 0.0) & dr.any(β != 0.0)
+        with dr.suspend_grad():
+            collected, _ = self._emission_ray(dr.ADMode.Primal, scene, sampler, ref, si,
+                                              on_surface, medium, channel, wo, active)
+        contrib = β * weight * collected
+        L[active] += dr.detach(contrib if primal else -contrib)
+        if dr.hint(not primal, mode="scalar"):
+            replay_sampler.next_2d(active)       # the direction, replayed as is
+            _, δ_em = self._emission_ray(mode, scene, replay_sampler, ref, si, on_surface,
+                                         medium, channel, wo, active,
+                                         adjoint=dr.detach(β * weight), total=collected,
+                                         δL=δL)
+            δL += δ_em
+            if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
+                δL = self._propagate(mode, δL, dr.select(active, contrib, 0.0))
+        return L, δL
+
+    @dr.syntax
+    def _emission_ray(self, mode, scene, sampler, ref, si, on_surface, medium, channel,
+                      wo, active, adjoint=None, total=None, δL=None):
+        """∫ T(t) σa·Le(t) dt along ``wo`` from ``ref`` to the far side of the emitters'
+        bounding sphere: ratio tracking through every medium (σa·Le/σ̄ collected at each
+        tentative collision in an emissive medium, times the transmittance so far) and
+        null surfaces, stopped by any other surface; Russian roulette once the
+        transmittance is below 0.1.  Returns (the estimate, detached; tangent).  In the
+        replay (``adjoint`` = β·f·w/p, ``total`` = the primal estimate), the derivatives of
+        the collected terms and of the transmittance factors (times what is collected
+        after them) are propagated."""
+        primal = mode == dr.ADMode.Primal
+        active = mi.Bool(active)
+        centre, radius = self._sphere
+        perp = (centre - ref.p) - dr.dot(centre - ref.p, wo) * wo
+        far = dr.dot(centre - ref.p, wo) + dr.safe_sqrt(dr.square(radius)
+                                                        - dr.squared_norm(perp))
+        medium = dr.select(active, medium, dr.zeros(mi.MediumPtr))
+        medium[on_surface & si.is_medium_transition()] = si.target_medium(wo)
+        ray = ref.spawn_ray(wo)
+        max_dist = mi.Float(far)
+        active &= max_dist > 0.0
+        travelled = mi.Float(0.0)
+        si_s = dr.zeros(mi.SurfaceInteraction3f)
+        needs_intersection = mi.Bool(True)
+        transmittance = mi.Spectrum(1.0)
+        collected = mi.Spectrum(0.0)
+        remaining_L = mi.Spectrum(0.0 if total is None else total)
+        tangent = mi.Spectrum(0.0)
+        while dr.hint(active, label=f"{NAME} emission ray ({mode.name})"):
+            remaining = max_dist - travelled
+            ray.maxt = dr.detach(remaining)
+            active &= remaining > 0.0
+            needs_intersection &= active
+            si_s[needs_intersection] = scene.ray_intersect(ray, needs_intersection)
+            needs_intersection &= False
+            in_medium = active & (medium != None)
+            on_surf = active & ~in_medium
+
+            mei_s, w, homog, source = self._medium_step(
+                medium, ray, si_s, sampler.next_1d(in_medium), channel, in_medium,
+                emission=True)
+            collided = in_medium & mei_s.is_valid()
+            # emission at the tentative collision: T·σa·Le/σ̄
+            term = dr.select(collided, w * source, 0.0)
+            collected += transmittance * dr.detach(term)
+            if dr.hint(not primal, mode="scalar"):
+                remaining_L -= transmittance * dr.detach(term)
+                if dr.hint(dr.grad_enabled(term), mode="scalar"):
+                    tangent = self._propagate(mode, tangent, adjoint * transmittance * term,
+                                              δL)
+            multiplier = dr.select(collided, w * mei_s.sigma_n, w)
+            if dr.hint(self._homogeneous, mode="scalar"):
+                multiplier[homog] = self._homogeneous_transmittance(
+                    medium, mei_s, si_s, dr.minimum(remaining, si_s.t), homog)
+                collided &= ~homog
+            escaped = in_medium & ~collided
+            on_surf |= escaped
+            on_surf &= si_s.is_valid() & (si_s.t < remaining)
+            bsdf = si_s.bsdf(ray)
+            multiplier[on_surf] *= bsdf.eval_null_transmission(si_s, on_surf)
+            if dr.hint(not primal and dr.grad_enabled(multiplier), mode="scalar"):
+                lanes = (on_surf | collided | escaped) & (multiplier > 0.0)
+                x = multiplier * dr.detach(dr.select(lanes, adjoint * remaining_L
+                                                     / multiplier, 0.0))
+                tangent = self._propagate(mode, tangent, x, δL)
+            transmittance *= dr.detach(multiplier)
+
+            # Russian roulette on a faint transmittance (unbiased: survivors are rescaled)
+            faint = active & (dr.max(transmittance) < 0.1)
+            q = dr.minimum(dr.max(transmittance) * 10.0, 1.0)
+            survive = sampler.next_1d(faint) < q
+            transmittance[faint] = dr.select(survive, transmittance / dr.maximum(q, 1e-30), 0.0)
+            remaining_L[faint] = dr.select(survive, remaining_L, 0.0)
+
+            ray.o[collided] = dr.detach(mei_s.p)
+            si_s.t[collided] = dr.detach(si_s.t - mei_s.t)
+            ray[on_surf] = dr.detach(si_s.spawn_ray(mi.Vector3f(ray.d)))
+            needs_intersection |= on_surf
+            active &= (collided | on_surf) & dr.any(transmittance != 0.0)
+            travelled[active] += dr.select(collided, mei_s.t, si_s.t)
+            medium[on_surf & si_s.is_medium_transition()] = si_s.target_medium(ray.d)
+        return dr.detach(collected), tangent
 
     @dr.syntax
     def _visibility(self, mode, scene, sampler, mei, si, ds, on_surface, medium,
