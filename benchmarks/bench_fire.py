@@ -75,6 +75,55 @@ def part_eval(args):
     return rows, ratio
 
 
+_DEFAULTS_WORKER = r"""
+import json, sys, time, warnings
+import drjit as dr, mitsuba as mi, numpy as np
+mi.set_variant('llvm_ad_rgb')
+import mi_hypertex
+path, integrator, res, spp = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+warnings.simplefilter('ignore')
+t0 = time.perf_counter()
+scene = mi_hypertex.load_file(path, {'resx': str(res), 'resy': str(res), 'spp': str(spp),
+                                     'integrator': integrator})
+img = mi.render(scene, seed=100); dr.eval(img); dr.sync_thread()
+first = time.perf_counter() - t0
+times, means = [], []
+for s in range(2):
+    t0 = time.perf_counter(); img = mi.render(scene, seed=s); dr.eval(img); dr.sync_thread()
+    times.append(time.perf_counter() - t0)
+    means.append(float(np.mean(np.array(img))))
+print(json.dumps({'first': first, 'render': min(times), 'mean': sum(means) / 2}))
+"""
+
+#: shipped scenes with a medium, rendered by Mitsuba's volpath and by ours
+MEDIUM_SCENES = ("fur_ball", "ball_fluttering", "pawn_waving", "cotton_torus", "skin_ground",
+                 "box_discontinuity", "teapot_disintegration", "fireball", "stick_burning",
+                 "campfire")
+
+
+def part_defaults(args):
+    """Per medium scene: first render (load + compile + render) and a warm render with
+    volpath and with hypertexture_volpath (fresh process each), and the image means."""
+    rows = []
+    for name in MEDIUM_SCENES:
+        path = os.path.join(ROOT, "scenes", f"{name}.xml")
+        out = {}
+        for integrator in ("volpath", "hypertexture_volpath"):
+            r = subprocess.run([sys.executable, "-c", _DEFAULTS_WORKER, path, integrator,
+                                str(args.defaults_res), str(args.defaults_spp)],
+                               env=dict(os.environ, PYTHONPATH=ROOT), capture_output=True,
+                               text=True, cwd=ROOT)
+            if r.returncode != 0:
+                raise RuntimeError(f"{name} with {integrator}: {r.stderr[-2000:]}")
+            out[integrator] = json.loads(r.stdout.strip().splitlines()[-1])
+        v, h = out["volpath"], out["hypertexture_volpath"]
+        rows.append([name, f"{v['first']:.1f}", f"{v['render']:.2f}", f"{h['first']:.1f}",
+                     f"{h['render']:.2f}", f"{v['render'] / h['render']:.1f}×",
+                     f"{v['mean']:.4f} / {h['mean']:.4f}"])
+        print(rows[-1], flush=True)
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", default="eval,floor,ball")
@@ -82,6 +131,8 @@ def main():
     ap.add_argument("--res", type=int, default=96)
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--defaults-res", type=int, default=64)
+    ap.add_argument("--defaults-spp", type=int, default=8)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
@@ -106,12 +157,24 @@ def main():
             markdown_table(["tree", "ms / spp (median)", "ms / spp (min)", "renders"], rows),
             "", f"Speed-up (median): **{ratio:.2f}×**.", ""])
         print(done["eval"])
+    if "defaults" in parts:
+        rows = part_defaults(args)
+        done["defaults"] = "\n".join([
+            "### Which integrator renders each shipped medium scene fastest", "", stamp, "",
+            f"{args.defaults_res}², {args.defaults_spp} spp, each cell a fresh process. "
+            "*first*: load + build (majorant grid) + compile + render, seconds; *render*: "
+            "the best of two warm renders, seconds; *mean*: the image mean of the warm "
+            "render (volpath / ours; volpath shows no medium emission, so the fire scenes "
+            "differ).", "",
+            markdown_table(["scene", "volpath first", "volpath render", "ours first",
+                            "ours render", "render speed-up", "mean"], rows), ""])
+        print(done["defaults"])
     if not args.no_write:
         with open(cache, "w") as f:
             json.dump(done, f, indent=1)
         body = ["## Fire: emission sampling and one evaluation per collision "
                 "(`bench_fire.py`)", ""]
-        body += [done[k] for k in ("floor", "ball", "eval") if k in done]
+        body += [done[k] for k in ("floor", "ball", "eval", "defaults") if k in done]
         write_section("bench_fire", "\n".join(body))
 
 

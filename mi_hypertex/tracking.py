@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from .numerics import safe_div
 
@@ -100,3 +101,91 @@ def channel_value(spectrum, channel):
         value = dr.select(channel == 1, spectrum[1], value)
         value = dr.select(channel == 2, spectrum[2], value)
     return value
+
+
+class EmissionPoints:
+    r"""Points of the emissive field media drawn in proportion to a bound of σa·Le: the
+    point strategy of ``hypertexture_volpath``'s emission sampling.
+
+    Per medium k and majorant-grid cell c (one cell over the medium's bounds where it has
+    no grid), the bound is b = μ̄_c · E_k with μ̄_c ≥ σt the cell's majorant and
+    E_k ≥ (1 − albedo)·Le its medium's bound of the emitted radiance
+    (:meth:`FieldMedium.emission_bound`), so b ≥ σa·Le on the cell.  A cell is drawn with
+    probability ∝ b·V_c (``mi.DiscreteDistribution``), then a point uniformly in it:
+    the volume density is p(x) = Σ_k b_k(x) / Σ b·V, > 0 wherever σa·Le can be.  Built
+    at top level (it reads the grids); :meth:`sample` and :meth:`pdf` work inside loops.
+    A plain class (not traversed into loop state)."""
+
+    def __init__(self, media, grid=True):
+        parts = []
+        for m in media:
+            grid_of = getattr(m, "majorant_grid", None) if grid else None
+            g = grid_of() if callable(grid_of) else None
+            if g is not None:
+                values, res = mi.Float(g.values.array), g.resolution
+                lo, hi = g.bbox_arrays
+            else:
+                values, res = mi.Float(float(m.density[0])), (1, 1, 1)
+                lo, hi = m.bbox_arrays
+            lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+            size = np.maximum(hi - lo, 1e-12) / np.array(res)
+            bound = float(m.emission_bound())
+            parts.append((m, values * bound, res, lo, size, float(np.prod(size)), values))
+        self.media = [p[0] for p in parts]
+        weights = dr.concat([p[1] * p[5] for p in parts]) if len(parts) > 1 \
+            else parts[0][1] * parts[0][5]
+        dr.eval(weights)
+        self.total = float(dr.sum(weights)[0]) if len(parts) else 0.0
+        self.distribution = mi.DiscreteDistribution(weights) if self.total > 0 else None
+        self._cells = []                    # per medium: (first index, count, res, lo, size)
+        first = 0
+        self._mu = []                       # per medium: μ̄ per cell
+        for m, values, res, lo, size, _, mu in parts:
+            n = res[0] * res[1] * res[2]
+            self._cells.append((m, values, first, n, res,
+                                dr.opaque(mi.Point3f, [float(x) for x in lo]),
+                                dr.opaque(mi.Vector3f, [float(x) for x in size]),
+                                dr.opaque(mi.Float, 1.0 / self.total if self.total > 0 else 0)))
+            self._mu.append(mu)
+            first += n
+
+    def sample(self, u1, u2, u3, active):
+        """(point, medium index k as UInt32, volume pdf) from 1-D samples ``u1`` (the
+        cell), ``u3`` and a 2-D sample ``u2`` (the point in it).  (Reusing u1 for the
+        point is not precise enough: the float32 CDF of a 64³ grid is coarse.)"""
+        index = self.distribution.sample(u1, active)
+        p = dr.zeros(mi.Point3f)
+        which = dr.zeros(mi.UInt32)
+        for k, (m, values, first, n, res, lo, size, _) in enumerate(self._cells):
+            lanes = active & (index >= first) & (index < first + n)
+            j = index - first
+            ix, rest = j % res[0], j // res[0]
+            iy, iz = rest % res[1], rest // res[1]
+            cell = mi.Vector3f(mi.Float(ix), mi.Float(iy), mi.Float(iz))
+            p[lanes] = lo + (cell + dr.minimum(mi.Vector3f(u2.x, u2.y, u3), 0.99999)) * size
+            which[lanes] = k
+        return p, which, self.pdf(p, active)
+
+    def pdf(self, p, active=True):
+        """Volume density of :meth:`sample` at world points ``p`` (detached)."""
+        return self._lookup(p, active, density=True)
+
+    def majorant(self, p, active=True):
+        """μ̄ of the emissive media at ``p`` (detached; summed where bounds overlap): the
+        collision density of the tracking strategies, for the MIS weights."""
+        return self._lookup(p, active, density=False)
+
+    def _lookup(self, p, active, density):
+        p = dr.detach(mi.Point3f(p))
+        out = mi.Float(0.0)
+        for (m, values, first, n, res, lo, size, inv_total), mu in zip(self._cells, self._mu):
+            rel = (p - lo) / size
+            inside = mi.Bool(active) & dr.all(rel >= 0.0) & dr.all(rel < mi.Vector3f(res))
+            idx = mi.Vector3u(dr.clip(mi.Vector3i(dr.floor(rel)), 0, mi.Vector3i(res) - 1))
+            flat = (idx.z * res[1] + idx.y) * res[0] + idx.x
+            if density:
+                out += dr.select(inside, dr.gather(mi.Float, values, flat, inside) * inv_total,
+                                 0.0)
+            else:
+                out += dr.select(inside, dr.gather(mi.Float, mu, flat, inside), 0.0)
+        return out

@@ -16,7 +16,9 @@
     <default name="phi_at" value="point"/>
     <default name="smoothing" value="0.4"/>
 
-    <integrator type="volpath">
+    <default name="integrator" value="volpath"/>
+
+    <integrator type="$integrator">
         <integer name="max_depth" value="8"/>
     </integrator>
 

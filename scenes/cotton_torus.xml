@@ -21,7 +21,9 @@
     <default name="amplitude" value="1.0"/>
     <default name="phi_at" value="point"/>
 
-    <integrator type="volpath">
+    <default name="integrator" value="volpath"/>
+
+    <integrator type="$integrator">
         <integer name="max_depth" value="$max_depth"/>
     </integrator>
 

@@ -24,7 +24,9 @@
     <default name="amplitude" value="-1.2"/>
     <default name="profile" value="power"/>
 
-    <integrator type="hypertexture_volpath">
+    <default name="integrator" value="hypertexture_volpath"/>
+
+    <integrator type="$integrator">
         <integer name="max_depth" value="4"/>
     </integrator>
 

@@ -18,7 +18,9 @@
     <default name="frequency" value="10"/>
     <default name="max_depth" value="6"/>
 
-    <integrator type="volpath">
+    <default name="integrator" value="volpath"/>
+
+    <integrator type="$integrator">
         <integer name="max_depth" value="$max_depth"/>
     </integrator>
 

@@ -17,7 +17,9 @@
     <default name="frequency" value="5"/>
     <default name="profile" value="hard"/>
 
-    <integrator type="volpath">
+    <default name="integrator" value="volpath"/>
+
+    <integrator type="$integrator">
         <integer name="max_depth" value="6"/>
     </integrator>
 

@@ -76,6 +76,21 @@ class MediumEmission:
         le = dr.maximum(mi.Spectrum(le), 0.0) * self.scale
         return mi.Spectrum(dr.select(active & dr.isfinite(le), le, 0.0))
 
+    def upper_bound(self) -> float:
+        """A bound of every channel of Le over the medium (top level: reads values):
+        the textures' ``max()`` (a ramp is a convex combination of its two ends); the
+        blackbody ramp's largest channel over 257 temperatures spanning its two ends,
+        padded by 10 % (Le(T) is smooth in T).  0 without emission."""
+        if self.mode is None:
+            return 0.0
+        scale = float(self.scale[0])
+        if self.mode in ("constant", "ramp"):
+            return scale * max(float(t.max()) for t in self.textures.values())
+        ends = [float(v[0]) for v in self.temperatures.values()]
+        temps = np.linspace(min(ends), max(ends), 257).astype(np.float32)
+        le = np.array(blackbody(mi.Float(temps), mi.Spectrum(550.0)))
+        return scale * 1.1 * float(np.max(le))
+
     def traverse(self, cb):
         if self.mode is None:
             return

@@ -113,6 +113,12 @@ class FieldMedium(mi.Medium):
         w = self.field.eval(mei.p, active).w if self.emission_model.needs_w else None
         return self.emission_model.eval(mei, w, active)
 
+    def emission_bound(self) -> float:
+        """E ≥ (1 − albedo)·Le in every channel, everywhere (0 without emission): times
+        the majorant grid's μ̄ ≥ σt it bounds σa·Le per cell (emission sampling).  Top
+        level only."""
+        return self.emission_model.upper_bound()
+
     def collision_coefficients(self, mei, active=True):
         """(σs, σn, σt, Le) at ``mei.p`` from ONE field evaluation: what a tentative
         collision of the tracking needs in an emissive medium (Le = 0 without emission;

@@ -7,7 +7,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..tracking import channel_value, field_step
+from ..tracking import EmissionPoints, channel_value, field_step
 from ._props import boolean, integer
 
 NAME = "hypertexture_volpath"
@@ -90,6 +90,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         integer(props, NAME, "rr_depth", 5, 1, 2 ** 31 - 1)
         self.use_majorant_grid = boolean(props, NAME, "majorant_grid", True)
         self.emission_sampling = boolean(props, NAME, "emission_sampling", True)
+        self.emission_points = boolean(props, NAME, "emission_points", True)
         super().__init__(props)
         self._sensor_medium = None
 
@@ -154,8 +155,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 if dr.hint(emissive, mode="scalar"):
                     emitted = β * w * source
                     if dr.hint(self._sphere is not None, mode="scalar"):   # MIS vs sampling
-                        emitted *= dr.select(em_nee, _mis_weight(
-                            prev_pdf, self._cone_pdf(prev_event.p, ray.d)), 1.0)
+                        emitted *= dr.select(em_nee, self._collected_weight(
+                            prev_pdf, prev_event.p, ray.d, mei.p), 1.0)
                     L[collided] += dr.detach(emitted if primal else -emitted)
                     if dr.hint(not primal, mode="scalar"):
                         δL = self._propagate(mode, δL, emitted)
@@ -325,6 +326,10 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo)) * 1.0001
             self._sphere = (dr.opaque(mi.Point3f, [float(x) for x in centre]),
                             dr.opaque(mi.Float, max(radius, 1e-6)))
+        self._points = None          # the point strategy (bounds of σa·Le per cell)
+        if self._sphere is not None and self.emission_points:
+            points = EmissionPoints(self._emissive, self.use_majorant_grid)
+            self._points = points if points.distribution is not None else None
         self._homogeneous = any(m.is_homogeneous() for m in self._other)
 
     def _medium_step(self, medium, ray, si, u, channel, active, emission=False):
@@ -402,6 +407,32 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         axis, cos_max, inside, pdf = self._cone(dr.detach(p))
         return dr.select(inside | (dr.dot(axis, dr.detach(wo)) >= cos_max), pdf, 0.0)
 
+    def _collected_weight(self, prev_pdf, prev_p, d, x):
+        """MIS weight of emission collected at ``x`` by the free flight from a vertex at
+        ``prev_p`` that sampled direction ``d`` with density ``prev_pdf`` and also
+        sampled emission (the other sides: :meth:`_sample_emission`)."""
+        return self._mis(0, prev_p, d, x, prev_pdf)
+
+    def _mis(self, strategy, y, wo, x, p_dir):
+        """Power-heuristic weight of ``strategy`` (0: the BSDF/phase free flight, 1: the
+        cone direction tracked, 2: the point) for emission at ``x`` reached from ``y``
+        along ``wo``, every density in volume measure at x: p₀ = p_dir(ω)·μ̄(x)/t²,
+        p₁ = p_cone(ω)·μ̄(x)/t² (tentative collisions have density μ̄ along a ray; the
+        transmittance is left out, the same on both tracked sides), p₂ = the point
+        density.  The same function on every side, so the weights sum to 1 at each x."""
+        y, wo, p_dir = dr.detach(y), dr.detach(wo), dr.detach(p_dir)
+        pdfs = [p_dir, self._cone_pdf(y, wo)]
+        if dr.hint(self._points is None, mode="scalar"):
+            own = pdfs[strategy]
+            return _safe_ratio(dr.square(own), dr.square(pdfs[0]) + dr.square(pdfs[1]))
+        x = dr.detach(x)
+        scale = self._points.majorant(x) * dr.rcp(dr.maximum(dr.squared_norm(x - y), 1e-12))
+        pdfs = [pdfs[0] * scale, pdfs[1] * scale, self._points.pdf(x)]
+        top = dr.maximum(dr.maximum(pdfs[0], pdfs[1]), pdfs[2])
+        pdfs = [_safe_ratio(q, top) for q in pdfs]          # no overflow in the squares
+        return _safe_ratio(dr.square(pdfs[strategy]),
+                           dr.square(pdfs[0]) + dr.square(pdfs[1]) + dr.square(pdfs[2]))
+
     def _sample_emission(self, mode, scene, sampler, mei, si, bsdf, ctx, phase, phase_ctx,
                          on_medium, on_surface, medium, channel, β, L, δL):
         """Medium emission sampled from a scattering vertex: a direction ω uniform in the
@@ -424,11 +455,12 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         phase_val, phase_pdf = phase.eval_pdf(phase_ctx, mei, wo, on_medium)
         f = dr.select(on_surface, bsdf_val, phase_val)
         p_dir = dr.detach(dr.select(on_surface, bsdf_pdf, phase_pdf))
-        weight = f * _mis_weight(self._cone_pdf(ref.p, wo), p_dir) * dr.rcp(pdf)
+        weight = f * dr.rcp(pdf) * dr.select(self._cone_pdf(ref.p, wo) > 0.0, 1.0, 0.0)
         active &= dr.any(dr.detach(weight) != 0.0) & dr.any(β != 0.0)
         with dr.suspend_grad():
             collected, _ = self._emission_ray(dr.ADMode.Primal, scene, sampler, ref, si,
-                                              on_surface, medium, channel, wo, active)
+                                              on_surface, medium, channel, wo, active,
+                                              p_dir=p_dir)
         contrib = β * weight * collected
         L[active] += dr.detach(contrib if primal else -contrib)
         if dr.hint(not primal, mode="scalar"):
@@ -436,15 +468,77 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             _, δ_em = self._emission_ray(mode, scene, replay_sampler, ref, si, on_surface,
                                          medium, channel, wo, active,
                                          adjoint=dr.detach(β * weight), total=collected,
-                                         δL=δL)
+                                         δL=δL, p_dir=p_dir)
             δL += δ_em
             if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
                 δL = self._propagate(mode, δL, dr.select(active, contrib, 0.0))
+        if dr.hint(self._points is not None, mode="scalar"):
+            L, δL = self._sample_point(mode, scene, sampler, mei, si, bsdf, ctx, phase,
+                                       phase_ctx, on_medium, on_surface, medium, channel,
+                                       β, L, δL)
+        return L, δL
+
+    def _sample_point(self, mode, scene, sampler, mei, si, bsdf, ctx, phase, phase_ctx,
+                      on_medium, on_surface, medium, channel, β, L, δL):
+        """The point strategy: x drawn ∝ the per-cell bound of σa·Le
+        (:class:`~mi_hypertex.tracking.EmissionPoints`), the shadow ray's transmittance
+        T(y, x) by ratio tracking (:meth:`_visibility`), contribution
+        β·f·T·σa·Le(x)·w/(t²·p(x))."""
+        primal = mode == dr.ADMode.Primal
+        active = on_medium | on_surface
+        ref = dr.zeros(mi.Interaction3f)
+        ref[on_medium] = dr.detach(mei)
+        ref[on_surface] = dr.detach(si)
+        replay_sampler = sampler if primal else sampler.clone()
+        with dr.suspend_grad():
+            x, which, pdf_x = self._points.sample(sampler.next_1d(active),
+                                                  sampler.next_2d(active),
+                                                  sampler.next_1d(active), active)
+            ds = dr.zeros(mi.DirectionSample3f)
+            ds.p = x
+            ds.dist = dr.norm(x - ref.p)
+            ds.d = (x - ref.p) * dr.rcp(dr.maximum(ds.dist, 1e-12))
+            active &= (pdf_x > 0.0) & (ds.dist > 1e-6)
+            ds.pdf = dr.select(active, 1.0, 0.0)
+        wo = ds.d
+        bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(wo), on_surface)
+        phase_val, phase_pdf = phase.eval_pdf(phase_ctx, mei, wo, on_medium)
+        f = dr.select(on_surface, bsdf_val, phase_val)
+        p_dir = dr.select(on_surface, bsdf_pdf, phase_pdf)
+        active &= dr.any(dr.detach(f) != 0.0) & dr.any(β != 0.0)
+        # σa·Le at x, from the medium whose cell was drawn
+        mei_x = dr.zeros(mi.MediumInteraction3f)
+        mei_x.p, mei_x.wi, mei_x.time = x, -wo, ref.time
+        mei_x.wavelengths = ref.wavelengths
+        mei_x.sh_frame = mi.Frame3f(mei_x.wi)
+        source = mi.Spectrum(0.0)
+        for k, m in enumerate(self._points.media):
+            lanes = active & (which == k)
+            sigma_s, _, sigma_t, le = m.collision_coefficients(mei_x, lanes)
+            source[lanes] = mi.Spectrum(dr.maximum(sigma_t - sigma_s, 0.0) * le)
+        with dr.suspend_grad():
+            tr, _ = self._visibility(dr.ADMode.Primal, scene, sampler, mei, si, ds,
+                                     on_surface, medium, channel, active)
+        weight = self._mis(2, ref.p, wo, x, p_dir) \
+            * dr.rcp(dr.maximum(dr.square(ds.dist) * pdf_x, 1e-30))
+        contrib = β * f * source * weight * tr
+        contrib = dr.select(active, contrib, 0.0)
+        L[active] += dr.detach(contrib if primal else -contrib)
+        if dr.hint(not primal, mode="scalar"):
+            replay_sampler.next_1d(active)      # the point, replayed as is
+            replay_sampler.next_2d(active)
+            replay_sampler.next_1d(active)
+            _, δ_tr = self._visibility(mode, scene, replay_sampler, mei, si, ds, on_surface,
+                                       medium, channel, active, adjoint=dr.detach(contrib),
+                                       δL=δL)
+            δL += δ_tr
+            if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
+                δL = self._propagate(mode, δL, contrib)
         return L, δL
 
     @dr.syntax
     def _emission_ray(self, mode, scene, sampler, ref, si, on_surface, medium, channel,
-                      wo, active, adjoint=None, total=None, δL=None):
+                      wo, active, adjoint=None, total=None, δL=None, p_dir=None):
         """∫ T(t) σa·Le(t) dt along ``wo`` from ``ref`` to the far side of the emitters'
         bounding sphere: ratio tracking through every medium (σa·Le/σ̄ collected at each
         tentative collision in an emissive medium, times the transmittance so far) and
@@ -485,8 +579,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 medium, ray, si_s, sampler.next_1d(in_medium), channel, in_medium,
                 emission=True)
             collided = in_medium & mei_s.is_valid()
-            # emission at the tentative collision: T·σa·Le/σ̄
-            term = dr.select(collided, w * source, 0.0)
+            # emission at the tentative collision: T·σa·Le/σ̄, MIS-weighted at the point
+            mis = self._mis(1, ref.p, wo, mei_s.p, p_dir)
+            term = dr.select(collided, w * source * mis, 0.0)
             collected += transmittance * dr.detach(term)
             if dr.hint(not primal, mode="scalar"):
                 remaining_L -= transmittance * dr.detach(term)
