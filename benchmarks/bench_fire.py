@@ -124,6 +124,160 @@ def part_defaults(args):
     return rows
 
 
+T = None  # mi.ScalarTransform4f once a variant is set
+
+
+def _camera(res, spp, origin, target, fov=40):
+    import mitsuba as mi
+    return {"type": "perspective", "fov": fov,
+            "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target,
+                                                       up=[0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": res, "height": res,
+                     "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+            "sampler": {"type": "independent", "sample_count": spp}}
+
+
+def fire_beside_floor(mode, res, spp):
+    """A thin, scattering flame (linear profile, fBm at P, blackbody ramp) beside a diffuse
+    sphere on a diffuse floor, at night; ``mode``: 'off' (no emission sampling), 'cone'
+    (the cone strategy only), 'all' (cone + points)."""
+    import mitsuba as mi
+    tf = mi.ScalarTransform4f
+    flame = {"type": "hypertexture", "boundary": {"type": "sphere", "radius": 0.45,
+                                                  "center": [-0.6, 0.6, 0]},
+             "skeleton": "segment -0.6 0.4 0 -0.6 0.8 0", "profile": "linear",
+             "density": 6.0, "albedo": 0.2, "alpha": 0.8,
+             "perturbation": {"type": "noise", "fractal": "fbm", "octaves": 3,
+                              "frequency": 4.0, "amplitude": 2.0},
+             "temperature_skeleton": 1900.0, "temperature_boundary": 900.0,
+             "emission_scale": 3.0}
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "hypertexture_volpath", "max_depth": 4,
+                       "emission_sampling": mode != "off", "emission_points": mode == "all"},
+        "sensor": _camera(res, spp, [0.3, 1.6, 3.6], [0, 0.35, 0]),
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": 0.002}},
+        "fire": {"type": "cube", "to_world": tf().translate([-0.6, 0.6, 0]).scale(0.85),
+                 "bsdf": {"type": "null"}, "interior": flame},
+        "ball": {"type": "sphere", "radius": 0.35, "center": [0.55, 0.35, 0.1],
+                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb",
+                                                             "value": [0.7, 0.7, 0.7]}}},
+        "floor": {"type": "rectangle", "to_world": tf().rotate([1, 0, 0], -90).scale(4),
+                  "bsdf": {"type": "diffuse", "reflectance": 0.5}},
+    })
+
+
+def thick_ball(kind, res, spp):
+    """An optically thick (σt = 2000), black (albedo 0), uniformly emitting (Le = 4) ball
+    of radius 0.3 above a floor: as a hypertexture with emission sampling ('medium'), or
+    as a sphere area light of the same radiance rendered by Mitsuba's path ('area')."""
+    import mitsuba as mi
+    tf = mi.ScalarTransform4f
+    scene = {"type": "scene", "sensor": _camera(res, spp, [0, 1.2, 3.0], [0, 0.3, 0]),
+             "floor": {"type": "rectangle", "to_world": tf().rotate([1, 0, 0], -90).scale(3),
+                       "bsdf": {"type": "diffuse", "reflectance": 0.5}}}
+    if kind == "area":
+        scene["integrator"] = {"type": "path", "max_depth": 4}
+        scene["ball"] = {"type": "sphere", "radius": 0.3, "center": [0, 0.6, 0],
+                         "emitter": {"type": "area", "radiance": 4.0}}
+    else:
+        scene["integrator"] = {"type": "hypertexture_volpath", "max_depth": 4}
+        scene["ball"] = {"type": "sphere", "radius": 0.32, "center": [0, 0.6, 0],
+                         "bsdf": {"type": "null"},
+                         "interior": {"type": "hypertexture", "profile": "hard",
+                                      "boundary": {"type": "sphere", "radius": 0.3,
+                                                   "center": [0, 0.6, 0]},
+                                      "skeleton": "point 0 0.6 0", "density": 2000.0,
+                                      "albedo": 0.0, "emission": 4.0,
+                                      "majorant_resolution": 16}}
+    return mi.load_dict(scene)
+
+
+def _efficiency_runs(make, modes, res, spp_list, ref, mask, seeds=2):
+    """{mode: [(spp, seconds, image RMSE, masked MSE)]} (warm renders, mean over seeds)."""
+    from common import warm_and_time
+    out = {}
+    for mode in modes:
+        rows = []
+        for spp in spp_list:
+            scene = make(mode, res, spp)
+            images, seconds, _ = warm_and_time(scene, spp, seeds=tuple(range(seeds)))
+            err = [np.sqrt(np.mean((im - ref) ** 2)) for im in images]
+            mse = [np.mean((im - ref)[mask] ** 2) for im in images]
+            rows.append((spp, float(np.median(seconds)), float(np.mean(err)),
+                         float(np.mean(mse))))
+            print(mode, rows[-1], flush=True)
+        out[mode] = rows
+    return out
+
+
+def part_floor(args):
+    from common import render
+    res = 48 if args.quick else 64
+    ref_spp = 256 if args.quick else 1024
+    ref = render(fire_beside_floor("all", res, ref_spp), ref_spp, seed=999)
+    mask = np.zeros(ref.shape[:2], bool)
+    mask[int(0.72 * res):, :] = True                      # the lit floor, below the fire
+    runs = _efficiency_runs(fire_beside_floor, ("off", "cone", "all"), res,
+                            (4, 16) if args.quick else (4, 16, 64), ref, mask)
+    return runs, res, ref_spp
+
+
+def part_ball(args):
+    from common import render
+    res = 48 if args.quick else 64
+    ref_spp = 1024 if args.quick else 4096
+    ref = render(thick_ball("area", res, ref_spp), ref_spp, seed=999)
+    mask = np.zeros(ref.shape[:2], bool)
+    mask[int(0.75 * res):, :] = True
+    runs = _efficiency_runs(thick_ball, ("area", "medium"), res,
+                            (4, 16) if args.quick else (4, 16, 64), ref, mask)
+    return runs, res, ref_spp
+
+
+def _equal_time_ratio(runs, a, b):
+    """MSE ratio of ``b`` over ``a`` at equal time, from each one's largest run:
+    MSE ∝ 1/time for an unbiased estimator."""
+    sa, ta, _, ma = runs[a][-1]
+    sb, tb, _, mb = runs[b][-1]
+    return (mb * tb) / (ma * ta)
+
+
+def _run_table(runs):
+    rows = []
+    for mode, rs in runs.items():
+        for spp, t, err, mse in rs:
+            rows.append([mode, spp, f"{t:.2f}", f"{err:.4g}", f"{mse:.3g}",
+                         f"{1.0 / (mse * t):.3g}"])
+    return markdown_table(["estimator", "spp", "seconds", "image RMSE", "floor MSE",
+                           "1 / (MSE·s)"], rows)
+
+
+def _plot(floor, ball, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    for ax, (runs, title) in zip(axes, ((floor, "fire beside a floor and a sphere"),
+                                        (ball, "thick emitting ball vs area light"))):
+        if runs is None:
+            continue
+        for mode, rs in runs.items():
+            ax.loglog([r[1] for r in rs], [r[2] for r in rs], "o-", label=mode)
+        ax.set_xlabel("render time (s)")
+        ax.set_ylabel("image RMSE")
+        ax.set_title(title, fontsize=10)
+        ax.legend()
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+
+
+def markdown_table(*a, **k):
+    from common import markdown_table as table
+    return table(*a, **k)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", default="eval,floor,ball")
@@ -157,6 +311,36 @@ def main():
             markdown_table(["tree", "ms / spp (median)", "ms / spp (min)", "renders"], rows),
             "", f"Speed-up (median): **{ratio:.2f}×**.", ""])
         print(done["eval"])
+    floor = ball = None
+    if "floor" in parts:
+        floor, res, ref_spp = part_floor(args)
+        ratio = _equal_time_ratio(floor, "all", "off")
+        ratio_cone = _equal_time_ratio(floor, "cone", "off")
+        done["floor"] = "\n".join([
+            "### Emission sampling: a fire lighting a floor and a sphere", "", stamp, "",
+            f"`fire_beside_floor` in `bench_fire.py`: a thin scattering flame (blackbody "
+            f"ramp) beside a diffuse sphere on a diffuse floor, {res}², hypertexture_volpath "
+            f"max_depth 4; reference {ref_spp} spp with sampling. *off*: emission found "
+            "only by the paths' own free flights; *cone*: + the cone-direction strategy; "
+            "*all*: + the point strategy (the default), three-way MIS. Floor MSE on the "
+            "bottom rows (lit floor only).", "", _run_table(floor), "",
+            f"Equal-time floor MSE, off / all: **{ratio:.1f}×** (off / cone: "
+            f"{ratio_cone:.1f}×). Plot: `benchmarks/fire.png` (left).", ""])
+        print(done["floor"])
+    if "ball" in parts:
+        ball, res, ref_spp = part_ball(args)
+        ratio = _equal_time_ratio(ball, "area", "medium")
+        done["ball"] = "\n".join([
+            "### Thick emitting ball vs the same ball as an area light", "", stamp, "",
+            f"`thick_ball`: σt = 2000, albedo 0, Le = 4, radius 0.3, above a diffuse floor, "
+            f"{res}². *medium*: hypertexture_volpath with emission sampling; *area*: a "
+            f"sphere area light of radiance 4 rendered by Mitsuba's `path`; reference: "
+            f"`path` at {ref_spp} spp (both converge to it).", "", _run_table(ball), "",
+            f"Equal-time floor MSE, medium / area light: **{ratio:.1f}×** (1 would be the "
+            "area light's efficiency). Plot: `benchmarks/fire.png` (right).", ""])
+        print(done["ball"])
+    if floor is not None or ball is not None:
+        _plot(floor, ball, os.path.join(HERE, "fire.png"))
     if "defaults" in parts:
         rows = part_defaults(args)
         done["defaults"] = "\n".join([

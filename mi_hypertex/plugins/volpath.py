@@ -50,6 +50,16 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
        - Track field media through their majorant grids (per-cell proved bounds of
          σt, the medium's ``majorant_resolution``; long steps through empty space);
          false: one global majorant ``density`` (for comparisons and benchmarks).
+     * - emission_sampling
+       - boolean
+       - true
+       - Sample the emission of emissive media from every vertex that does next-event
+         estimation (fire lights surfaces and other media); false: emission is found
+         only by the paths' free flights.
+     * - emission_points
+       - boolean
+       - true
+       - With emission_sampling: add the point strategy to the cone strategy.
 
     Estimators.
 
@@ -62,7 +72,14 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
     - *Medium emission*: the source term σa·Le (σa = σt − σs) is collected at *every*
       tentative collision, real or null, with weight β·σa·Le/σ̄: the collision estimator
       of ∫ T̄(t) σa Le dt, unbiased for any majorant (as pbrt-v4).  An optically thick
-      emitter shows Le.  There is no light sampling of emissive media.
+      emitter shows Le.  One field evaluation per tentative collision gives the
+      coefficients and Le together (``collision_coefficients``).
+    - *Emission sampling* (``emission_sampling``) at every next-event vertex: a
+      direction uniform in the cone of a sphere around the emitters' majorant cells with
+      μ̄ > 0, ∫ T σa·Le along it by ratio tracking (:meth:`_emission_ray`); and a point
+      drawn ∝ per-cell bounds μ̄·E of σa·Le (:class:`~mi_hypertex.tracking.EmissionPoints`)
+      with a ratio-tracked shadow ray.  Three-way power heuristic in volume measure at the
+      emission point against the free flight's own collection (:meth:`_mis`).
     - *Next-event estimation* at surfaces (smooth BSDFs) and at real medium collisions,
       with ratio tracking (∏ σn/σ̄) through every medium and null surface, combined
       with BSDF/phase sampling by the power heuristic, as ``volpath`` does.
@@ -321,9 +338,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         self._emissive = [m for m in self._field if m.has_emission]
         self._sphere = None          # bounding sphere of the emissive media, or none
         if self._emissive and self.emission_sampling:
-            lo = np.min([m.bbox_arrays[0] for m in self._emissive], axis=0)
-            hi = np.max([m.bbox_arrays[1] for m in self._emissive], axis=0)
-            centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo)) * 1.0001
+            centre, radius = _emitter_sphere(self._emissive, self.use_majorant_grid)
             self._sphere = (dr.opaque(mi.Point3f, [float(x) for x in centre]),
                             dr.opaque(mi.Float, max(radius, 1e-6)))
         self._points = None          # the point strategy (bounds of σa·Le per cell)
@@ -691,6 +706,40 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             dr.backward_from((δ if adjoint_weight is None else adjoint_weight) * x)
             return δ
         return δ + dr.forward_to(x)
+
+
+def _emitter_sphere(media, grid=True):
+    """A sphere holding every point where an emissive medium of ``media`` can have
+    σt > 0: around the cells of their majorant grids with μ̄ > 0 (their bounds where a
+    medium has no grid), padded by half a cell diagonal and float rounding."""
+    lo_all, hi_all, cells_all = [], [], []     # boxes; (cell centres, half diagonal)
+    for m in media:
+        grid_of = getattr(m, "majorant_grid", None) if grid else None
+        g = grid_of() if callable(grid_of) else None
+        if g is None:
+            lo_all.append(np.asarray(m.bbox_arrays[0]))
+            hi_all.append(np.asarray(m.bbox_arrays[1]))
+            continue
+        nx, ny, nz = g.resolution
+        values = np.array(g.values.array).reshape(nz, ny, nx)
+        iz, iy, ix = np.nonzero(values > 0)
+        if len(ix) == 0:
+            continue
+        lo, hi = (np.asarray(a, dtype=np.float64) for a in g.bbox_arrays)
+        size = (hi - lo) / np.array([nx, ny, nz])
+        cells = np.stack([ix, iy, iz], axis=1)
+        lo_all.append(lo + cells.min(axis=0) * size)
+        hi_all.append(lo + (cells.max(axis=0) + 1) * size)
+        cells_all.append((lo + (cells + 0.5) * size, 0.5 * float(np.linalg.norm(size))))
+    if not lo_all:                              # nothing can emit: a tiny sphere
+        return np.zeros(3), 1e-6
+    lo, hi = np.min(lo_all, axis=0), np.max(hi_all, axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo))      # the box's sphere ...
+    if len(cells_all) == len(lo_all):                  # ... or the cells' own, tighter
+        radius = max(float(np.max(np.linalg.norm(c - centre, axis=1))) + half
+                     for c, half in cells_all)
+    return centre, radius * 1.0001 + 1e-6
 
 
 def _is_field_medium(medium) -> bool:
