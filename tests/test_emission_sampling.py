@@ -8,9 +8,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import ortho_scene, pixel_impact, sphere_medium
-from test_medium import largest_kernel
-from test_volpath import _grad_backward, _grad_forward, block_z, check_z, seeds
+from helpers import (block_z, check_z, grad_backward, grad_forward, jit_kernels,
+                     ortho_scene, pixel_impact, seeds, sphere_medium)
 
 T = mi.ScalarTransform4f
 INTEGRATOR = "hypertexture_volpath"
@@ -171,8 +170,8 @@ def test_lit_floor_gradients_match_finite_differences(key, medium):
         return float(np.mean(np.array(scene.integrator().render(scene, seed=5, spp=8))))
     fd = (mean_at(value + h) - mean_at(value - h)) / (2 * h)
     mean_at(value)
-    back = _grad_backward(scene, k, 5, 8)
-    fwd = _grad_forward(scene, k, 5, 8)
+    back = grad_backward(scene, k, 5, 8)
+    fwd = grad_forward(scene, k, 5, 8)
     assert fd != 0.0
     assert back == pytest.approx(fd, rel=2e-2)
     assert fwd == pytest.approx(back, rel=2e-3)
@@ -189,6 +188,12 @@ def test_no_nan_at_extremes_with_emission_sampling(medium):
     assert np.all(np.isfinite(img)) and np.all(img >= 0)
     if medium.get("emission", 1) == 0.0 or medium.get("density", 1) == 0.0:
         assert img.max() == 0.0
+
+
+def largest_kernel(scene):
+    """Operation count of the largest JIT kernel of a render (after a warm-up)."""
+    jit_kernels(scene)
+    return max(jit_kernels(scene, seed=1)[1].values())
 
 
 def test_scene_without_emission_traces_no_emission_sampling():
