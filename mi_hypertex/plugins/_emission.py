@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import drjit as dr
+import numpy as np
 import mitsuba as mi
 
 from ..field.emission import blackbody, prepare_blackbody, temperature_ramp
