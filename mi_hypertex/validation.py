@@ -273,6 +273,8 @@ RULES: dict[str, dict[str, Rule]] = {
         _i("max_depth", -1, 2 ** 31 - 1),
         _i("rr_depth", 1, 2 ** 31 - 1),
         Rule("majorant_grid", "bool"),
+        Rule("emission_sampling", "bool"),
+        Rule("emission_points", "bool"),
         Rule("hide_emitters", "bool"),
     )},
     "hypertexture_raymarch": {r.name: r for r in (

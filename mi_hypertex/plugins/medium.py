@@ -17,6 +17,7 @@ from ..geometry.boundary import Boundary, check_inside, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._emission import MediumEmission
 from ..validation import check_params, check_texture_values, read, validate
+from ._spatial import texture_or_volume
 from .deformation import attach as attach_deformation
 
 NAME = "hypertexture"
@@ -65,10 +66,10 @@ class FieldMedium(mi.Medium):
                              "'albedo_boundary'")
         if ramp_keys:
             self.albedo = None
-            self.albedo_skeleton = props.get_texture("albedo_skeleton")
-            self.albedo_boundary = props.get_texture("albedo_boundary")
+            self.albedo_skeleton = texture_or_volume(props, "albedo_skeleton")
+            self.albedo_boundary = texture_or_volume(props, "albedo_boundary")
         else:
-            self.albedo = props.get_texture("albedo", 0.75)
+            self.albedo = texture_or_volume(props, "albedo", 0.75)
             self.albedo_skeleton = self.albedo_boundary = None
         self._check_albedo(owner)
         self.emission_model = MediumEmission(props, owner)              # Le, or none
@@ -107,9 +108,12 @@ class FieldMedium(mi.Medium):
         return ray_box(ray.o, ray.d, *self._aabb)
 
     def get_scattering_coefficients(self, mei, active=True):
-        sample = self.field.eval(mei.p, active)
-        sigma_t = self.density * density_profile(self.profile, sample.w, self.exponent)
-        albedo = dr.clip(self._albedo(mei, sample.w, active), 0.0, 1.0)
+        return self._coefficients(mei, self.field.eval(mei.p, active).w, active)
+
+    def _coefficients(self, mei, w, active):
+        """(σs, σn, σt) at ``mei`` from W there."""
+        sigma_t = self.density * density_profile(self.profile, w, self.exponent)
+        albedo = dr.clip(self._albedo(mei, w, active), 0.0, 1.0)
         sigma_t = mi.UnpolarizedSpectrum(sigma_t)
         sigma_n = mi.UnpolarizedSpectrum(self.density) - sigma_t
         return albedo * sigma_t, sigma_n, sigma_t
@@ -128,6 +132,23 @@ class FieldMedium(mi.Medium):
             return mi.Spectrum(0.0)
         w = self.field.eval(mei.p, active).w if self.emission_model.needs_w else None
         return self.emission_model.eval(mei, w, active)
+
+    def emission_bound(self) -> float:
+        """E ≥ (1 − albedo)·Le in every channel, everywhere (0 without emission): times
+        the majorant grid's μ̄ ≥ σt it bounds σa·Le per cell (emission sampling).  Top
+        level only."""
+        return self.emission_model.upper_bound()
+
+    def collision_coefficients(self, mei, active=True):
+        """(σs, σn, σt, Le) at ``mei.p`` from ONE field evaluation: what a tentative
+        collision of the tracking needs in an emissive medium (Le = 0 without emission;
+        :meth:`get_scattering_coefficients` and :meth:`emission` would evaluate W twice)."""
+        w = self.field.eval(mei.p, active).w
+        sigma_s, sigma_n, sigma_t = self._coefficients(mei, w, active)
+        if not self.has_emission:
+            return sigma_s, sigma_n, sigma_t, mi.Spectrum(0.0)
+        le = self.emission_model.eval(mei, w if self.emission_model.needs_w else None, active)
+        return sigma_s, sigma_n, sigma_t, le
 
     def bbox(self) -> mi.ScalarBoundingBox3f:
         """Tight bounds of the region where σt can be > 0."""

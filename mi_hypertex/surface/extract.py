@@ -93,7 +93,9 @@ def extract_surface(field, resolution: int = 128, refine_steps: int = 4, band: f
     The five stages of the module notes are the functions ``_coarse_pass``,
     ``_fine_pass``, ``_march``, ``_refine`` and ``_clean``.
     """
-    import skimage.measure  # noqa: F401  (the `surface` extra: fail before evaluating W)
+    from ..extras import require
+    # the `surface` extra: fail before evaluating W, naming the extra
+    require("skimage.measure", "surface", "hypertexture_surface (marching cubes)")
     import trimesh  # noqa: F401
 
     t0 = time.perf_counter()
