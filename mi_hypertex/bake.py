@@ -22,6 +22,7 @@ import numpy as np
 
 from .field.emission import temperature_ramp
 from .field.profile import density_profile
+from .numerics import opaque_point, opaque_vector
 
 __all__ = ["BakedVolume", "bake_volume", "bake_medium", "voxel_centres"]
 
@@ -215,10 +216,10 @@ def _sample(medium, lo, extent, res, chunk, emits, blackbody) -> dict:
     if blackbody:
         out["temperature"] = np.empty(total, np.float32)
     # Opaque box, sizes and offsets: every chunk and resolution reuse one kernel.
-    lo_ = dr.opaque(mi.Point3f, [float(v) for v in lo])
-    ext = dr.opaque(mi.Vector3f, [float(v) for v in extent])
+    lo_ = opaque_point(lo)
+    ext = opaque_vector(extent)
     ox, oxy = dr.opaque(mi.UInt32, nx), dr.opaque(mi.UInt32, nx * ny)
-    inv = dr.opaque(mi.Vector3f, [1.0 / nx, 1.0 / ny, 1.0 / nz])
+    inv = opaque_vector([1.0 / nx, 1.0 / ny, 1.0 / nz])
     for start in range(0, total, chunk):
         count = min(chunk, total - start)
         idx = dr.arange(mi.UInt32, count) + dr.opaque(mi.UInt32, start)

@@ -15,6 +15,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..numerics import opaque_vector
 from ..validation import LIMIT, parse_vector, validate
 from .baked import BakedInverse, default_pitch
 from .dynamics import SCHEMES, advance, energy, substep_count
@@ -356,5 +357,5 @@ def _floats(value, size, name="value", owner=KIND) -> list[float]:
 
 def _opaque(size, value):
     if size == 3:
-        return dr.opaque(mi.Vector3f, [float(x) for x in _floats(value, 3)])
+        return opaque_vector(_floats(value, 3))
     return dr.opaque(mi.Float, float(_floats(value, 1)[0]))
