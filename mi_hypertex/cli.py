@@ -19,17 +19,25 @@ from .scene import SceneError, clean_message
 __all__ = ["PROG", "CLIError", "build_parser", "main"]
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``mi-hypertex render: error: …``, exit 2) instead of
+    the usage block; ``-h`` still shows the usage."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} -h)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     import importlib
 
     from . import commands
 
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     common.add_argument("--variant", help=f"Mitsuba variant (default: ${VARIANT_ENV}, "
                         "else cuda_ad_rgb with a GPU, else llvm_ad_rgb)")
     common.add_argument("--debug", action="store_true", help="show tracebacks on errors")
 
-    parser = argparse.ArgumentParser(prog=PROG, description="Hypertextures for Mitsuba 3.")
+    parser = _Parser(prog=PROG, description="Hypertextures for Mitsuba 3.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in commands.COMMANDS:
         importlib.import_module(f"{commands.__name__}.{name}").add_parser(sub, common)
@@ -57,8 +65,12 @@ def main(argv: list[str] | None = None) -> int:
             RuntimeError) as e:
         if args.debug:
             raise
+        from .atomic import OutputPathError
+        from .guard import NonFinitePixelsError
+        from .validation import ParameterError
         message = clean_message(e)
-        ours = isinstance(e, (SceneError, CLIError)) or "mi_hypertex" in message
+        ours = isinstance(e, (SceneError, CLIError, NonFinitePixelsError, ParameterError,
+                              OutputPathError)) or "mi_hypertex" in message
         return _error(message + ("" if ours else " (--debug shows where)"))
     except KeyboardInterrupt:
         return _error("interrupted")

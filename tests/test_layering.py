@@ -18,7 +18,7 @@ PKG = Path(__file__).resolve().parents[1] / "mi_hypertex"
 #: "__init__" is the package itself (variant selection, plugin registration).
 FLOORS: tuple[tuple[str, ...], ...] = (
     # helpers without the paper's maths or Mitsuba plugins
-    ("_env", "numerics", "atomic", "validation", "scene_params", "images"),
+    ("_env", "numerics", "atomic", "validation", "guard", "scene_params", "images"),
     ("noise", "geometry", "tracking"),          # N, skeletons/skins/meshes, free paths
     ("field",),                                 # H, S, Φ, W, σ, bounds, majorants
     ("deform", "surface", "bake", "export"),    # Ω, extracted surfaces, baked volumes

@@ -5,26 +5,35 @@ per frame, ``stats.json`` and a video.  Each frame is rendered by
 
 Output folder::
 
-    DIR/frame_0000.exr, frame_0000.png, …   one pair per frame (written atomically)
+    DIR/frame_0000.exr, frame_0000.png, …   one pair per frame
+    DIR/frame_0000.json, …                  its settings and stats entry (the marker)
     DIR/stats.json                          {"frames": [{"frame", "seconds",
                                              "kernels_compiled", …}, …], …}
     DIR/<scene>.mp4                         (or <scene>.gif without ffmpeg)
 
-A frame whose EXR and PNG both exist is skipped (resumable), its earlier stats entry
-kept.
+Resume trusts only what it checks: a frame is skipped when its JSON records the same
+settings (:func:`frame_settings`: the scene file's hash, the ``-D`` defaults, the
+requested resolution and spp, the timeline's hash, the seed, the variant) and its EXR
+and PNG read back at the recorded size; any other frame (other settings, a missing,
+empty or unreadable file) is rendered again.  The three files of a frame are written
+under temporary names and renamed together, the JSON last; ``stats.json`` is rebuilt
+from the frames' JSON files on every run, so an entry lost in a crash comes back.
+Before the first frame renders, every value the timeline sets at every frame to
+render is checked by :mod:`mi_hypertex.validation` (an error names the track and the
+frame); a frame with a non-finite pixel stops the run (nothing written for it).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from .renderer import PROG, FrameJob, FrameRenderer
+from .renderer import PROG, FrameJob, FrameRenderer, frame_seed
 
 
 # ----------------------------------------------------------------------- the range
@@ -33,8 +42,61 @@ def frame_paths(out_dir, frame: int) -> tuple[Path, Path]:
     return base.with_suffix(".exr"), base.with_suffix(".png")
 
 
-def is_done(out_dir, frame: int) -> bool:
-    return all(p.is_file() for p in frame_paths(out_dir, frame))
+def settings_path(out_dir, frame: int) -> Path:
+    return Path(out_dir) / f"frame_{frame:04d}.json"
+
+
+def frame_settings(job: FrameJob, frame: int) -> dict:
+    """What makes frame ``frame`` of ``job`` the image it is (recorded beside it)."""
+    import mitsuba as mi
+    try:
+        scene_hash = hashlib.sha256(Path(job.scene).read_bytes()).hexdigest()
+    except OSError:
+        scene_hash = None
+    timeline = repr(job.timeline) if job.timeline is not None else ""
+    return {"scene_sha256": scene_hash,
+            "defaults": sorted([str(k), str(v)] for k, v in job.defaults.items()),
+            "res": list(job.res) if job.res else None, "spp": job.spp,
+            "timeline_sha256": hashlib.sha256(timeline.encode()).hexdigest(),
+            "seed": int(job.seed), "frame_seed": frame_seed(job.seed, frame),
+            "variant": job.variant or str(mi.variant())}
+
+
+def trusted_entry(out_dir, frame: int, settings: dict | None) -> dict | None:
+    """The recorded stats entry of a finished frame whose settings equal ``settings``
+    and whose EXR and PNG read back at the recorded size; None otherwise."""
+    try:
+        with open(settings_path(out_dir, frame), encoding="utf-8") as f:
+            record = json.load(f)
+        if settings is not None and record.get("settings") != settings:
+            return None
+        entry = record["entry"]
+        w, h = entry["size"]
+        exr, png = frame_paths(out_dir, frame)
+        return entry if _image_size(exr) == (w, h) and _image_size(png) == (w, h) else None
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError):
+        return None
+
+
+def is_done(out_dir, frame: int, settings: dict | None = None) -> bool:
+    return trusted_entry(out_dir, frame, settings) is not None
+
+
+def _image_size(path) -> tuple[int, int] | None:
+    """(width, height) of a readable image file, else None (empty, truncated, absent)."""
+    path = Path(path)
+    if not path.is_file() or path.stat().st_size == 0:
+        return None
+    try:
+        if path.suffix.lower() == ".exr":
+            import mitsuba as mi
+            bmp = mi.Bitmap(str(path))
+            return tuple(int(x) for x in bmp.size())
+        import imageio.v3 as iio
+        shape = iio.imread(path).shape
+        return int(shape[1]), int(shape[0])
+    except Exception:       # noqa: BLE001 - any reader failure means "not done"
+        return None
 
 
 def render_animation(job: FrameJob, out_dir, frames, *, fps: float = 24.0,
@@ -54,20 +116,32 @@ def render_animation(job: FrameJob, out_dir, frames, *, fps: float = 24.0,
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     frames = range(*frames) if isinstance(frames, tuple) else frames
-    todo = [f for f in frames if not is_done(out_dir, f)]
-    skipped = [f for f in frames if f not in set(todo)]
+    settings = {f: frame_settings(job, f) for f in frames}
+    entries = {}                     # stats.json is rebuilt from the frames on disk
+    for f in frames:
+        entry = trusted_entry(out_dir, f, settings[f])
+        if entry is not None:
+            entries[f] = entry
+    todo = [f for f in frames if f not in entries]
+    skipped = [f for f in frames if f in entries]
     stats_path = out_dir / "stats.json"
-    stats = _read_stats(stats_path)
-    stats.update({"scene": str(job.scene), "spp": job.spp, "fps": fps,
-                  "seed": job.seed, "frames_range": [frames.start, frames.stop, frames.step]})
-    entries = {e["frame"]: e for e in stats.get("frames", []) if "frame" in e}
+    stats = {"scene": str(job.scene), "spp": job.spp, "fps": fps,
+             "seed": job.seed, "frames_range": [frames.start, frames.stop, frames.step]}
     if skipped:
-        log(f"{PROG}: {len(skipped)} frame(s) already in {out_dir}, skipped "
-            f"({_ranges(skipped)})")
+        log(f"{PROG}: {len(skipped)} frame(s) already in {out_dir} with the same "
+            f"settings, skipped ({_ranges(skipped)})")
+    stale = [f for f in todo if settings_path(out_dir, f).exists()
+             or any(p.exists() for p in frame_paths(out_dir, f))]
+    if stale:
+        log(f"{PROG}: {len(stale)} frame(s) in {out_dir} with other settings or "
+            f"unreadable files, rendered again ({_ranges(stale)})")
 
     # load the scene and bind the timeline here first, so that a bad scene or timeline
-    # is one clear error before any progress bar or Ray worker starts
+    # is one clear error before any progress bar or Ray worker starts; every value the
+    # timeline sets is validated before frame 1 renders
     renderer = FrameRenderer(job) if todo else None
+    if renderer is not None:
+        renderer.check_timeline(todo)
     source = _local_frames(renderer, todo)
     if ray is not None and todo:
         from . import farm
@@ -87,7 +161,7 @@ def render_animation(job: FrameJob, out_dir, frames, *, fps: float = 24.0,
                 if message.split(" (")[0] not in warned:     # once per shape
                     warned.add(message.split(" (")[0])
                     bar.write(f"{PROG}: frame {frame}: {message}", file=sys.stderr)
-            _write_frame(out_dir, frame, image)
+            _write_frame(out_dir, frame, image, settings[frame], entry)
             entries[frame] = entry
             stats["frames"] = [entries[f] for f in sorted(entries)]
             _write_json(stats_path, stats)          # after every frame: resumable
@@ -110,16 +184,19 @@ def _local_frames(renderer, todo):
 
 
 # ----------------------------------------------------------------------- files
-def _write_frame(out_dir, frame, image):
-    """EXR and PNG through temporary names, so a frame interrupted half-way is not
-    taken for done on resume (the EXR, renamed last, marks it complete)."""
+def _write_frame(out_dir, frame, image, settings, entry):
+    """EXR, PNG and the settings JSON through temporary names, renamed together (the
+    JSON, renamed last, marks the frame complete: see the module docstring)."""
+    from ..atomic import atomic_outputs
     from ..images import write_exr, write_png
     exr, png = frame_paths(out_dir, frame)
-    tmp_exr, tmp_png = exr.with_suffix(".tmp.exr"), png.with_suffix(".tmp.png")
-    write_png(tmp_png, image)
-    write_exr(tmp_exr, image)
-    os.replace(tmp_png, png)
-    os.replace(tmp_exr, exr)
+    entry = dict(entry)
+    entry.setdefault("size", [int(image.shape[1]), int(image.shape[0])])
+    with atomic_outputs(png, exr, settings_path(out_dir, frame)) as (t_png, t_exr, t_json):
+        write_png(t_png, image)
+        write_exr(t_exr, image)
+        t_json.write_text(json.dumps({"settings": settings, "entry": entry}, indent=1),
+                          encoding="utf-8")
 
 
 def write_video(out_dir, name: str, frames, fps: float, log) -> str | None:
@@ -152,20 +229,9 @@ def write_video(out_dir, name: str, frames, fps: float, log) -> str | None:
     return str(path)
 
 
-def _read_stats(path) -> dict:
-    try:
-        with open(path, encoding="utf-8") as f:
-            d = json.load(f)
-        return d if isinstance(d, dict) and isinstance(d.get("frames", []), list) else {}
-    except (OSError, ValueError):
-        return {}
-
-
 def _write_json(path, d):
-    tmp = Path(str(path) + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(d, f, indent=1)
-    os.replace(tmp, path)
+    from ..atomic import write_text
+    write_text(path, json.dumps(d, indent=1))
 
 
 def _ranges(frames) -> str:

@@ -101,17 +101,22 @@ class FrameRenderer:
         self.timeline = timeline.bind(self.params)
         self.spp = job.spp if job.spp is not None else int(self.sensor.sampler().sample_count())
 
+    def check_timeline(self, frames) -> None:
+        """Validate the timeline's values at ``frames`` before any frame renders."""
+        self.timeline.check(frames)
+
     def render(self, frame: int) -> tuple[np.ndarray, dict]:
         """(H×W×3 float32 image, stats entry) of ``frame``."""
         import drjit as dr
         import mitsuba as mi
 
+        from ..guard import check_pixels
         from ..images import as_rgb
         from ..scene import ClippedMediumWarning, check_scene
         seed = frame_seed(self.job.seed, frame)
         t0 = time.perf_counter()
         with KernelCounter() as kernels:
-            self.timeline.apply(frame)
+            values = self.timeline.apply(frame)
             with warnings.catch_warnings(record=True) as caught:
                 # a growing alpha can push a medium out of its container: say so
                 warnings.simplefilter("always", ClippedMediumWarning)
@@ -120,9 +125,9 @@ class FrameRenderer:
             dr.eval(img)
         image = as_rgb(img)
         seconds = time.perf_counter() - t0
-        if not np.all(np.isfinite(image)):
-            raise FloatingPointError(f"{PROG}: frame {frame} has non-finite pixels")
+        check_pixels(image, f"of frame {frame}" + _describe(values), PROG)
         entry = {"frame": int(frame), "seconds": round(seconds, 6),
+                 "size": [int(image.shape[1]), int(image.shape[0])],
                  "kernels_compiled": kernels.compiled,
                  "compile_seconds": round(kernels.compile_seconds, 6),
                  "kernels_from_disk_cache": kernels.from_disk,
@@ -130,3 +135,15 @@ class FrameRenderer:
         if caught:
             entry["warnings"] = [str(w.message) for w in caught]
         return image, entry
+
+
+def _describe(values: dict) -> str:
+    """' (key = value, …)': the parameter set the timeline gave a frame."""
+    if not values:
+        return ""
+    def show(v):
+        a = np.asarray(v, dtype=np.float64).ravel()
+        return f"{a[0]:g}" if a.size == 1 else "[" + ", ".join(f"{x:g}" for x in a[:4]) + \
+            (", …" if a.size > 4 else "") + "]"
+    shown = ", ".join(f"{k} = {show(v)}" for k, v in list(values.items())[:6])
+    return f" ({shown}{', …' if len(values) > 6 else ''})"

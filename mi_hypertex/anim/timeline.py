@@ -246,6 +246,19 @@ class BoundTimeline:
             out[key] = np.array(float(frame) / self.timeline.fps)
         return out
 
+    def check(self, frames) -> None:
+        """Validate every value this timeline sets at each of ``frames`` by the rule of
+        the parameter it sets (:func:`mi_hypertex.validation.check_traversed`), before
+        any is written: a bad value is an error naming the track and the frame."""
+        from ..validation import check_traversed
+        names = {key: name for name, key in self.keys.items()}
+        for frame in frames:
+            for key, value in self.values(frame).items():
+                track = names.get(key)
+                what = f"track '{track}'" if track else f"the clock '{key}'"
+                check_traversed(self.params, key, value,
+                                f"(timeline {what}, frame {frame:g})")
+
     def apply(self, frame: float) -> dict[str, np.ndarray]:
         """Write the values at ``frame`` into the scene (one ``params.update()``)."""
         values = self.values(frame)

@@ -34,14 +34,19 @@ def resolution(text: str) -> tuple[int, int]:
     return int(m[1]), int(m[2])
 
 
+#: Largest count an option takes (sample counts, passes, frames: a 32-bit lane index).
+MAX_COUNT = 2 ** 31 - 1
+
+
 def positive(text: str) -> int:
-    """A positive integer."""
+    """A positive integer (at most :data:`MAX_COUNT`)."""
     try:
         value = int(text)
     except ValueError:
         value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got '{text}'")
+    if value < 1 or value > MAX_COUNT:
+        raise argparse.ArgumentTypeError(f"expected a positive integer <= {MAX_COUNT}, "
+                                         f"got '{text}'")
     return value
 
 

@@ -59,8 +59,15 @@ def run(args: argparse.Namespace) -> int:
     from ..fit.xml import write_fitted
     from ..scene import load_file
 
+    from ..atomic import check_output_path
     if args.output and Path(args.output).resolve() == Path(args.scene).resolve():
         raise CLIError("-o must not overwrite the input scene")
+    # every output path checked before the fit, not after it (issue 15 §7)
+    outputs = [args.output] if args.output else []
+    if args.report:
+        outputs += [args.report, Path(args.report).with_suffix(".png")]
+    for path in outputs:
+        check_output_path(path, make_parents=True)
     defaults = dict(args.define)
     scene = load_file(args.scene, defaults)
     result = fit(scene, args.target, args.params, loss=args.loss,

@@ -21,59 +21,61 @@ def add_parser(sub, common) -> None:
                    "must declare the defaults resx and resy and use them as film size")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     add_define(p)
-    p.add_argument("--passes", type=positive, default=1,
-                   help="split the samples over K renders (less memory, progress bar)")
+    p.add_argument("--passes", type=positive, default=None,
+                   help="split the samples over K renders (default: passes of at most "
+                        "2^20 samples, so Ctrl-C stops the render within one pass)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def render(scene_path, output, spp: int | None = None, res: tuple[int, int] | None = None,
-           seed: int = 0, defaults: dict[str, str] | None = None, passes: int = 1,
-           progress: bool = True) -> dict:
+           seed: int = 0, defaults: dict[str, str] | None = None,
+           passes: int | None = None, progress: bool = True) -> dict:
     """Render ``scene_path`` into ``output`` (.exr) and a tonemapped .png beside it.
 
     ``defaults`` fill the scene's ``$name`` defaults; ``res`` = (W, H) sets the
     defaults ``resx``/``resy``, which the scene must declare and use as its film size.
-    ``spp`` (default: the scene's sampler) is split over ``passes`` renders, each with
-    its own seed, averaged with weights proportional to their sample counts.
-    Returns a summary dict (paths, size, spp, passes, seconds).
+    ``spp`` (default: the scene's sampler) is split over ``passes`` renders (default:
+    passes of at most 2^20 samples, :func:`mi_hypertex.guard.render_passes`), each with
+    its own seed, averaged with weights proportional to their sample counts.  The
+    output paths are checked before the scene loads; an image with a non-finite pixel
+    is an error (:class:`~mi_hypertex.guard.NonFinitePixelsError`) and nothing is
+    written; EXR and PNG are written atomically, together (the old pair survives a
+    failed write).  Returns a summary dict (paths, size, spp, passes, seconds).
     """
-    import drjit as dr
-    import mitsuba as mi
-    import numpy as np
     from tqdm import tqdm
 
-    from ..images import as_rgb, write_exr, write_png
+    from ..atomic import atomic_outputs, check_output_path
+    from ..guard import check_pixels, pass_counts, render_passes
+    from ..images import write_exr, write_png
     from ..scene import load_scene
 
     output = Path(output)
     if output.suffix.lower() != ".exr":
         raise CLIError(f"output '{output}' must end in .exr (a .png is written beside it)")
+    png = output.with_suffix(".png")
+    for path in (output, png):               # a bad -o fails now, not after the render
+        check_output_path(path, make_parents=True)
     t0 = time.perf_counter()
     scene, sensor, size = load_scene(scene_path, defaults, res)
     total = spp if spp is not None else int(sensor.sampler().sample_count())
-    if passes > total:
+    if passes is not None and passes > total:
         raise CLIError(f"--passes {passes} exceeds the sample count ({total} spp)")
-    counts = [total // passes + (k < total % passes) for k in range(passes)]
+    counts = pass_counts(total, size[0] * size[1], passes)
 
-    acc = None
     with tqdm(total=total, unit="spp", desc=f"{PROG} render", disable=not progress,
               file=sys.stderr, dynamic_ncols=True) as bar:
-        for k, n in enumerate(counts):
-            pass_seed = (int(seed) + (k << 16)) & 0xFFFFFFFF
-            img = as_rgb(mi.render(scene, sensor=sensor, spp=n, seed=pass_seed))
-            dr.sync_thread()
-            acc = img.astype(np.float64) * n if acc is None else acc + img * n
-            bar.update(n)
-    image = (acc / total).astype(np.float32)
+        image = render_passes(scene, sensor, total, seed, len(counts), on_pass=bar.update)
+    what = ", ".join(f"{k}={v}" for k, v in (defaults or {}).items())
+    check_pixels(image, f"of {scene_path}" + (f" with {what}" if what else "") +
+                 f" (seed {seed})", PROG + " render")
 
-    output.parent.mkdir(parents=True, exist_ok=True)
-    png = output.with_suffix(".png")
-    write_exr(output, image)
-    write_png(png, image)
+    with atomic_outputs(png, output) as (tmp_png, tmp_exr):
+        write_exr(tmp_exr, image)
+        write_png(tmp_png, image)
     seconds = time.perf_counter() - t0
     return {"exr": str(output), "png": str(png), "size": size, "spp": total,
-            "passes": passes, "seconds": seconds}
+            "passes": len(counts), "seconds": seconds}
 
 
 def run(args) -> int:

@@ -102,15 +102,17 @@ def _cmd_simulate(args) -> int:
     out = Path(args.output or os.path.join("out", Path(args.scene).stem + "_particles.npz"))
     if out.suffix.lower() != ".npz":
         raise CLIError(f"output '{out}' must end in .npz")
+    from ..atomic import atomic_output, check_output_path
+    check_output_path(out, make_parents=True)
     t0 = time.perf_counter()
     model, times, positions = run_frames(args.scene, args.frames, args.fps, args.start,
                                          dict(args.define))
     seconds = time.perf_counter() - t0
-    out.parent.mkdir(parents=True, exist_ok=True)
     extra = {"faces": model.faces} if model.faces is not None else {}
-    np.savez_compressed(out, rest=model.rest.astype(np.float32), positions=positions,
-                        stiffness=model.stiffness_array(), times=times, fps=model.fps,
-                        grid_count=model.grid_count, **extra)
+    with atomic_output(out) as tmp:
+        np.savez_compressed(tmp, rest=model.rest.astype(np.float32), positions=positions,
+                            stiffness=model.stiffness_array(), times=times, fps=model.fps,
+                            grid_count=model.grid_count, **extra)
     print(f"mi-hypertex: wrote {out} ({model.count} particles, {len(times)} frames at "
           f"{model.fps:g} fps, {model.frame_substeps} sub-step(s) per frame, scheme "
           f"{model.scheme}) in {seconds:.2f} s")

@@ -33,6 +33,7 @@ def draw_frames(folder, model, times, positions, width: int = 640) -> list[str]:
     panels = 2 if mesh else 1
     dpi = 100
     size = (width / dpi, width / dpi / panels * 1.05)
+    from ..atomic import atomic_output
     paths = []
     fig = plt.figure(figsize=size, dpi=dpi)
     fig.subplots_adjust(left=0, right=1, bottom=0, top=0.94, wspace=0)
@@ -51,7 +52,8 @@ def draw_frames(folder, model, times, positions, width: int = 640) -> list[str]:
                                                  edgecolor=(0.3, 0.25, 0.2), linewidth=0.1))
             _frame(ax, centre, half, "deformed mesh Ω(H)")
         path = folder / f"frame_{f:04d}.png"
-        fig.savefig(path, dpi=dpi)
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp, dpi=dpi)
         paths.append(str(path))
     plt.close(fig)
     return paths

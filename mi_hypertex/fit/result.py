@@ -40,8 +40,8 @@ class FitResult:
     def to_json(self, path=None, indent: int = 1) -> str:
         text = json.dumps(self.to_dict(), indent=indent, default=float)
         if path is not None:
-            with open(path, "w") as f:
-                f.write(text + "\n")
+            from ..atomic import write_text
+            write_text(path, text + "\n")
         return text
 
     def plot(self, path, truth: dict | None = None) -> None:
@@ -68,8 +68,12 @@ class FitResult:
         ax[1, 0].legend(fontsize=8)
         fig.suptitle(f"{self.optimizer} · {self.integrator} · {self.spp} spp")
         fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        from ..atomic import atomic_output
+        try:
+            with atomic_output(path) as tmp:
+                fig.savefig(tmp, dpi=110)
+        finally:
+            plt.close(fig)
 
 
 class Recorder:

@@ -60,8 +60,8 @@ def write_fitted(src, dst, values: dict, defaults: dict | None = None) -> list[s
         text = f.read()
     start = text.find("<" + root.tag)
     prolog = text[:start] if start >= 0 else '<?xml version="1.0" encoding="utf-8"?>\n'
-    with open(os.fspath(dst), "w", encoding="utf-8") as f:
-        f.write(prolog + ET.tostring(root, encoding="unicode") + "\n")
+    from ..atomic import write_text
+    write_text(dst, prolog + ET.tostring(root, encoding="unicode") + "\n")
     return report
 
 
