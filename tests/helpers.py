@@ -2,9 +2,21 @@
 
 from __future__ import annotations
 
+import itertools
+import os
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+
+_FRESH = itertools.count()
+
+
+def fresh_rng() -> np.random.Generator:
+    """A generator of values no earlier run used (seeded by the run's fresh seed, see
+    conftest.py, and a per-call counter: reproducible with MI_HYPERTEX_FRESH_SEED)."""
+    seed = int(os.environ.get("MI_HYPERTEX_FRESH_SEED", "0"))
+    return np.random.default_rng([seed, next(_FRESH)])
 
 
 def ortho_scene(medium: dict, *, res=32, spp=64, half_width=1.6, integrator="volpath",
@@ -48,6 +60,82 @@ def render(scene, spp=None, seed=0, params=None):
 def renders(scene, n: int, spp=None):
     """n independent renders (different seeds), shape (n, H, W, 3)."""
     return np.stack([render(scene, spp, seed=i) for i in range(n)])
+
+
+#: Seed offset between the two sides of a two-sample test: side k renders with seeds
+#: k·SIDE + i, so the samples compared are independent (the z-tests assume it).
+SIDE = 1 << 20
+
+
+def seeds(scene, n: int, spp=None, side: int = 0) -> np.ndarray:
+    """n renders (n, H, W, 3) with the seeds side·SIDE + 0 … n − 1: give the two sides of
+    a comparison different ``side`` values, so their noise is independent."""
+    return np.stack([np.array(mi.render(scene, spp=spp or 0, seed=side * SIDE + i))[..., :3]
+                     for i in range(n)])
+
+
+def block_z(a, b_mean=None, block=4, b=None) -> np.ndarray:
+    """z-scores of block means of the renders ``a`` (n, H, W, 3) against a reference (a
+    closed form ``b_mean`` or independent renders ``b``), standard errors from the
+    seeds.  Blocks with no information (zero spread on both sides and equal means, e.g.
+    empty background) are NaN, not 0: they would dilute the mean z²; a difference with
+    zero spread is ±inf (a deterministic disagreement fails)."""
+    def stats(x):
+        m = np.stack([block_means(i, block) for i in x])
+        return m.mean(0), m.std(0, ddof=1) / np.sqrt(len(x))
+    ma, sa = stats(a)
+    if b is not None:
+        mb, sb = stats(b)
+    else:
+        mb, sb = block_means(np.asarray(b_mean, dtype=np.float64), block), 0.0
+    se = np.sqrt(sa ** 2 + sb ** 2) + np.zeros_like(ma)
+    diff = ma - mb
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(se > 0, diff / np.where(se > 0, se, 1.0),
+                     np.where(np.abs(diff) <= 1e-7 * (np.abs(mb) + 1e-30), np.nan,
+                              np.sign(diff) * np.inf))
+    return z
+
+
+def check_z(z, max_z=7.0, mean_sq=None, min_blocks=8, dof=5):
+    """Block z-scores with standard errors from n = dof + 1 ≥ 6 seeds per side (t with
+    ≥ dof degrees of freedom; |t₅| > 7 has probability < 0.1 % per block).  Uninformative
+    blocks (NaN) are left out and at least ``min_blocks`` must remain (a power guard: a
+    comparison of empty images proves nothing).  The mean z² must stay below
+    E[t²] + 4·sd of its mean over the blocks (E[t²] = ν/(ν−2), E[t⁴] = 3ν²/((ν−2)(ν−4));
+    the 3 channels of a block count as one, they share their paths) unless ``mean_sq``
+    is given."""
+    z = np.asarray(z, dtype=np.float64).ravel()
+    z = z[~np.isnan(z)]
+    assert z.size >= min_blocks, f"only {z.size} informative blocks (need {min_blocks})"
+    assert np.max(np.abs(z)) < max_z, f"max |z| = {np.max(np.abs(z)):.2f}"
+    if mean_sq is None:
+        nu = float(dof)
+        assert nu > 4, "check_z needs dof > 4 (at least 6 seeds per side)"
+        e2 = nu / (nu - 2)
+        var = 3 * nu * nu / ((nu - 2) * (nu - 4)) - e2 * e2
+        mean_sq = e2 + 4 * np.sqrt(var / max(1.0, z.size / 3))
+    assert np.mean(z ** 2) < mean_sq, f"mean z² = {np.mean(z ** 2):.2f} (limit {mean_sq:.2f})"
+
+
+def assert_mean_agrees(a, expected=None, b=None, z=4.0, rel=0.02, power=0.3):
+    """Mean of the estimates ``a`` against ``expected`` (exact) or independent
+    estimates ``b``: |Δ| < z·se + rel·|scale|, with the power guard se ≤ power·|scale|
+    (the test must be able to see an error of 1/power times its noise, e.g. a wrong
+    sign or a factor of 2).  Returns (Δ, se)."""
+    a = np.asarray(a, dtype=np.float64)
+    ma, va = a.mean(), a.var(ddof=1) / a.size
+    if b is not None:
+        b = np.asarray(b, dtype=np.float64)
+        mb, vb = b.mean(), b.var(ddof=1) / b.size
+        scale = max(abs(ma), abs(mb))
+    else:
+        mb, vb, scale = float(expected), 0.0, abs(float(expected))
+    se = float(np.sqrt(va + vb))
+    assert se <= power * scale, (f"power guard: se {se:.3g} is not small against the "
+                                 f"expected value {scale:.3g}; take more samples")
+    assert abs(ma - mb) < z * se + rel * scale, (ma, mb, se)
+    return ma - mb, se
 
 
 def z_score(a: np.ndarray, b_mean: float, a_std_err: float) -> float:

@@ -14,6 +14,7 @@ import drjit as dr
 import mitsuba as mi
 
 import mi_hypertex  # noqa: F401
+from helpers import fresh_rng
 from mi_hypertex.anim import FrameJob, FrameRenderer, KernelCounter, Timeline, frame_seed
 from mi_hypertex.cli import main
 
@@ -30,7 +31,7 @@ def fresh(timeline: dict) -> dict:
     """The timeline with end values never used before: a value baked into a kernel as a
     literal would then show up as a compilation instead of hiding in Dr.Jit's disk cache."""
     t = json.loads(json.dumps(timeline))
-    jitter = float(np.random.default_rng().uniform(0, 0.05))
+    jitter = float(fresh_rng().uniform(0, 0.05))
     t["tracks"]["alpha"]["keys"][-1][1] -= jitter
     t["tracks"]["perturbation.offset"][-1][1][2] = jitter
     return t
@@ -124,7 +125,7 @@ def test_kernel_counter_sees_a_compilation():
     # a new kernel, the same computation on an opaque value is not
     x = dr.arange(mi.Float, 64)
     with KernelCounter() as k:
-        dr.eval(x * float(np.random.default_rng().uniform(1, 2)) + 0.123456)
+        dr.eval(x * float(fresh_rng().uniform(1, 2)) + 0.123456)
     assert k.compiled >= 1
     a = dr.opaque(mi.Float, 1.5)
     dr.eval(x * a + 0.654321)
@@ -158,7 +159,7 @@ def test_camera_transform_track_does_not_recompile(tmp_path):
     scene = mi_hypertex.load_file(str(xml), {"resx": "8", "resy": "8", "spp": "1"})
     start = np.array(mi.traverse(scene)["camera.to_world"].matrix)[..., 0]
     end = start.copy()
-    end[:3, 3] += [0.8, 0.0, -0.2 - np.random.default_rng().uniform(0, 0.1)]   # fresh values
+    end[:3, 3] += [0.8, 0.0, -0.2 - fresh_rng().uniform(0, 0.1)]   # fresh values
     job = FrameJob(scene=str(xml), spp=1, res=(8, 8),
                    timeline=Timeline().add("camera.to_world", [(0, start), (4, end)]))
     r = FrameRenderer(job)

@@ -14,7 +14,7 @@ import mi_hypertex  # noqa: F401
 from mi_hypertex.anim import KernelCounter, Timeline
 from mi_hypertex.anim.keys import transform_matrix
 
-from helpers import ortho_scene
+from helpers import fresh_rng, ortho_scene
 
 MOVE = {"scale": 0.8, "rotate": [1, 2, 0.5, 40], "translate": [0.3, -0.2, 0.1]}
 
@@ -72,7 +72,7 @@ def test_keyframed_motion_moves_the_medium_without_recompiling():
     scene = ortho_scene(med_dict, res=16, spp=8)
     params = mi.traverse(scene)
     key = "container.interior_medium.to_world"
-    jitter = float(np.random.default_rng().uniform(0, 0.05))   # values never seen before
+    jitter = float(fresh_rng().uniform(0, 0.05))   # values never seen before
     left = transform_matrix({"translate": [-0.5, 0, 0]})
     right = transform_matrix({"translate": [0.5, jitter, 0], "rotate": [0, 0, 1, 30]})
     bound = Timeline(interpolation="linear").add("interior_medium.to_world",

@@ -6,7 +6,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import block_means, ortho_scene, points, renders, sphere_medium
+from helpers import block_z, check_z, ortho_scene, points, seeds, sphere_medium
 
 GRAVITY_ONLY = {"type": "particle_deformation", "stiffness": 10.0, "friction": 2.0,
                 "gravity": [0.0, -2.0, 0.0], "spacing": 0.25, "cutoff": 0.8, "time": 0.5}
@@ -111,19 +111,16 @@ def test_render_differs_only_where_particles_moved():
                    "stiffness": 0.5, "stiffness_axis": 1e4, "friction": 3.0,
                    "gravity": [0.0, -1.5, 0.0], "spacing": 0.2, "time": 2.0}
     images = {}
-    for name, extra in (("rest", {}), ("moved", {"deformation": deformation})):
+    for side, (name, extra) in enumerate((("rest", {}), ("moved", {"deformation": deformation}))):
         scene = ortho_scene(sphere_medium(**common, **extra), res=32, spp=16,
                             half_width=3.2)
-        images[name] = renders(scene, 4)[..., 0]
+        images[name] = seeds(scene, 6, side=side)      # independent samples per side
     x = (np.arange(32) + 0.5) / 32 * 6.4 - 3.2
-    blocks = {k: block_means(np.moveaxis(v, 0, -1), 4) for k, v in images.items()}
-    mean = {k: b.mean(-1) for k, b in blocks.items()}
-    err = np.sqrt(sum(b.var(-1, ddof=1) / b.shape[-1] for b in blocks.values())) + 1e-4
-    z = (mean["moved"] - mean["rest"]) / err
+    z = block_z(images["moved"], None, b=images["rest"])[..., 0]
     bx = x.reshape(8, 4).mean(1)
     static, moving = bx < -0.5, bx > 1.2
-    assert np.abs(z[:, static]).max() < 5.0
-    assert np.abs(z[:, moving]).max() > 8.0
+    check_z(z[:, static], min_blocks=4)          # the box's rigid end: 4 blocks
+    assert np.nanmax(np.abs(z[:, moving])) > 8.0
 
 
 def test_surface_and_raymarcher_see_the_deformation():

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from helpers import linear_ball_depth, ortho_scene, pixel_impact, sphere_medium
-from test_volpath import _grad_backward, _grad_forward, block_z, check_z, seeds
+from helpers import block_z, check_z, seeds
+from test_volpath import _grad_backward, _grad_forward
 
 from mi_hypertex.field.emission import blackbody
 

@@ -7,9 +7,10 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import ortho_scene, sphere_medium
+from helpers import (SIDE, assert_mean_agrees, block_z, check_z, ortho_scene, seeds,
+                     sphere_medium)
 from test_majorant import fur_ball, grid_of, turbulent
-from test_volpath import _grad_backward, block_z, check_z, seeds
+from test_volpath import _grad_backward
 
 from mi_hypertex.field.majorant import MajorantGrid, verify_majorant
 from mi_hypertex.plugins.medium import CHECK_MAJORANT_ENV
@@ -45,7 +46,7 @@ def _medium(scene):
                                           ("fire", _fire(majorant_resolution=16))])
 def test_grid_and_global_majorant_render_the_same_image(name, medium):
     on, off = _scene(medium, True), _scene(medium, False)
-    a, b = seeds(on, 6), seeds(off, 6)
+    a, b = seeds(on, 6), seeds(off, 6, side=1)          # independent samples
     assert np.all(np.isfinite(a))
     check_z(block_z(a, None, b=b))
     assert abs(a.mean() / b.mean() - 1) < 0.03, name
@@ -57,16 +58,13 @@ def test_grid_and_global_majorant_render_the_same_image(name, medium):
 def test_density_and_alpha_gradients_with_and_without_the_grid_agree():
     med = fur_ball(majorant_resolution=16, albedo=0.5)
     grads = {}
-    for grid in (True, False):
+    for side, grid in enumerate((True, False)):        # independent seeds per side
         scene = _scene(med, grid, res=8, spp=16)
         for key in ("density", "alpha"):
-            g = [_grad_backward(scene, f"container.interior_medium.{key}", s, 16)
-                 for s in range(4)]
-            grads[grid, key] = (np.mean(g), np.std(g, ddof=1) / 2)
+            grads[grid, key] = [_grad_backward(scene, f"container.interior_medium.{key}",
+                                               side * SIDE + s, 16) for s in range(4)]
     for key in ("density", "alpha"):
-        (ma, sa), (mb, sb) = grads[True, key], grads[False, key]
-        assert ma != 0.0
-        assert abs(ma - mb) < 4 * np.hypot(sa, sb) + 0.03 * abs(mb), (key, ma, mb)
+        assert_mean_agrees(grads[True, key], b=grads[False, key], rel=0.03)
 
 
 @pytest.mark.parametrize("deformation", [SPRING, BURNING], ids=["spring", "burning"])
@@ -89,7 +87,8 @@ def test_grid_of_a_deformed_medium_is_a_majorant_and_follows_time(deformation):
 
 def test_deformed_medium_renders_the_same_with_and_without_the_grid():
     med = fur_ball(majorant_resolution=16, deformation=SPRING)
-    check_z(block_z(seeds(_scene(med, True), 6), None, b=seeds(_scene(med, False), 6)))
+    check_z(block_z(seeds(_scene(med, True), 6), None,
+                    b=seeds(_scene(med, False), 6, side=1)))
 
 
 def _halve(medium):
@@ -112,7 +111,7 @@ def test_low_grid_is_caught_by_sampling_and_biases_images():
     assert not verify_majorant(_medium(scene_on), low, n=8).valid
     biased = seeds(scene_on, 6)              # the render reuses the (low) cached grid
     assert _medium(scene_on).majorant_grid() is low
-    ref = seeds(_scene(ball, False), 6)
+    ref = seeds(_scene(ball, False), 6, side=1)
     z = block_z(biased, None, b=ref)
     assert np.mean(z[np.isfinite(z)] ** 2) > 10
     assert biased.mean() > 1.03 * ref.mean()          # the ball looks thinner

@@ -14,7 +14,7 @@ from mi_hypertex.field.majorant import MajorantGrid, verify_majorant
 
 from test_grid_tracking import _medium, _scene
 from test_majorant import blend, fur_ball, grid_of, teapot
-from test_volpath import block_z, check_z, seeds
+from helpers import block_z, check_z, seeds
 
 MOVE = {"scale": 0.7, "rotate": [1, 2, 0.5, 37], "translate": [0.3, -0.2, 0.1]}
 
@@ -94,7 +94,7 @@ def test_grid_follows_to_world_through_traverse():
 def test_moved_images_with_and_without_the_grid_agree():
     medium = moved(fur_ball(majorant_resolution=16))
     on, off = _scene(medium, True), _scene(medium, False)
-    a, b = seeds(on, 6), seeds(off, 6)
+    a, b = seeds(on, 6), seeds(off, 6, side=1)          # independent samples
     assert np.all(np.isfinite(a))
     check_z(block_z(a, None, b=b))
     assert abs(a.mean() / b.mean() - 1) < 0.03

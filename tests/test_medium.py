@@ -6,8 +6,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import (block_means, linear_ball_depth, ortho_scene, pixel_impact, render,
-                     renders, sphere_medium)
+from helpers import (assert_mean_agrees, block_means, block_z, check_z, linear_ball_depth,
+                     ortho_scene, pixel_impact, render, seeds, sphere_medium)
 
 INTEGRATORS = ["volpath", "volpathmis", "prbvolpath"]
 RES, HW = 16, 1.6
@@ -54,13 +54,10 @@ def test_white_furnace(integrator):
     # medium scatters.  Tolerances from the spread over independent renders.
     medium = sphere_medium(profile="linear", density=8.0, albedo=1.0, alpha=0.6,
                            perturbation={"type": "noise", "frequency": 3.0})
-    imgs = renders(ortho_scene(medium, res=RES, spp=32, integrator=integrator,
-                               half_width=HW, max_depth=-1), 4)
+    imgs = seeds(ortho_scene(medium, res=RES, spp=32, integrator=integrator,
+                             half_width=HW, max_depth=-1), 10)
     assert np.all(np.isfinite(imgs))
-    blocks = np.stack([block_means(x.mean(-1), 4) for x in imgs])
-    se = blocks.std(0, ddof=1) / np.sqrt(len(blocks)) + 1e-3
-    z = (blocks.mean(0) - 1.0) / se
-    assert np.max(np.abs(z)) < 5.0, z
+    check_z(block_z(imgs, np.ones(imgs.shape[1:])), dof=9)
     assert abs(imgs.mean() - 1.0) < 0.02
 
 
@@ -71,13 +68,8 @@ def test_matches_homogeneous_medium_at_alpha_zero():
                                      perturbation={"type": "noise"}), **kw)
     ref = ortho_scene({"type": "homogeneous", "sigma_t": 2.0, "albedo": 0.7},
                       container={"type": "sphere"}, **kw)
-    a, b = renders(ours, 6), renders(ref, 6)
-    ma, mb = block_means(a.mean(-1).mean(0), 4), block_means(b.mean(-1).mean(0), 4)
-    # standard errors from the spread of the block means over independent renders
-    sa = np.stack([block_means(x.mean(-1), 4) for x in a]).std(0, ddof=1) / np.sqrt(len(a))
-    sb = np.stack([block_means(x.mean(-1), 4) for x in b]).std(0, ddof=1) / np.sqrt(len(b))
-    z = (ma - mb) / np.sqrt(sa ** 2 + sb ** 2 + 1e-8)
-    assert np.max(np.abs(z)) < 5.0, z
+    a, b = seeds(ours, 6), seeds(ref, 6, side=1)        # independent samples
+    check_z(block_z(a, None, b=b))
     assert abs(a.mean() - b.mean()) < 0.01
 
 
@@ -104,8 +96,7 @@ def test_dl_dalpha_prbvolpath_matches_closed_form():
         dr.backward(dr.mean(img, axis=None))
         grads.append(float(dr.grad(params[key])[0]))
         dr.set_grad(params[key], 0.0)
-    mean, se = np.mean(grads), np.std(grads, ddof=1) / 2
-    assert abs(mean - exact) < 4 * se + 0.02 * abs(exact), (mean, se, exact)
+    assert_mean_agrees(grads, exact)
 
 
 def jit_kernels(scene, seed=0):

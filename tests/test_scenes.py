@@ -1,5 +1,6 @@
 """Every shipped scene loads through the XML workflow (defaults, -D overrides, the
-clipping check) and renders a finite image."""
+clipping check) and renders a finite image that shows its hypertexture (see
+:func:`test_scene_renders` for the oracles)."""
 
 import glob
 import os
@@ -15,8 +16,40 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENES = sorted(glob.glob(os.path.join(ROOT, "scenes", "*.xml")))
 
 
+def _primary_rays(scene, w, h):
+    sensor = scene.sensors()[0]
+    x, y = np.meshgrid((np.arange(w) + 0.5) / w, (np.arange(h) + 0.5) / h)
+    pos = mi.Point2f(x.ravel().astype(np.float32), y.ravel().astype(np.float32))
+    rays, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5))
+    return rays
+
+
+def _sees_ours(scene, w, h) -> float:
+    """Fraction of pixels whose primary ray reaches one of our media's bounds or hits
+    one of our surfaces."""
+    rays = _primary_rays(scene, w, h)
+    seen = np.zeros(w * h, bool)
+    for shape in scene.shapes():
+        m = shape.interior_medium()
+        if m is not None and hasattr(m, "field"):
+            hit, mint, maxt = m.intersect_aabb(rays)
+            seen |= np.array(hit) & (np.array(maxt) > np.maximum(np.array(mint), 0.0))
+    si = scene.ray_intersect(rays)
+    ours = [s for s in scene.shapes() if hasattr(s, "field")]
+    if ours:
+        hit_shape = si.shape
+        for s in ours:
+            seen |= np.array(si.is_valid() & (hit_shape == mi.ShapePtr(s)))
+    return float(seen.mean())
+
+
 @pytest.mark.parametrize("path", SCENES, ids=[os.path.basename(p) for p in SCENES])
 def test_scene_renders(path):
+    """Oracles: the image is finite and positive; the camera sees the hypertexture; and
+    where the scene has hypertexture media, setting their density to 0 (vacuum) changes
+    the image by more than 3 × the noise (the largest block difference between two
+    independent renders of
+    the vacuum scene), so the medium is really in the picture."""
     with warnings.catch_warnings():
         warnings.simplefilter("error", mi_hypertex.scene.ClippedMediumWarning)
         scene = mi_hypertex.load_file(path, {"resx": "16", "resy": "12", "spp": "2"})
@@ -25,9 +58,32 @@ def test_scene_renders(path):
     ours = any(hasattr(m, "field") for m in media) or any(
         hasattr(s, "field") for s in scene.shapes())
     assert ours, "a gallery scene shows a hypertexture (medium or surface)"
-    img = np.array(mi.render(scene))
+    img = np.array(mi.render(scene, seed=0))
     assert img.shape[:2] == (12, 16)
     assert np.all(np.isfinite(img)) and img.max() > 0
+    assert _sees_ours(scene, 16, 12) > 0.05, "the camera does not see the hypertexture"
+
+    params = mi.traverse(scene)
+    keys = [k for k in params.keys() if k.endswith("interior_medium.density")]
+    if not keys:
+        return                                      # surfaces only: seen above
+    def mean_of(seed0):
+        return np.mean([np.array(mi.render(scene, seed=seed0 + i))[..., :3]
+                        for i in range(2)], axis=0)
+    on = mean_of(100)
+    saved = {k: float(params[k][0]) for k in keys}
+    for k in keys:
+        params[k] = 0.0
+    params.update()
+    off_a, off_b = mean_of(200), mean_of(300)       # independent seeds
+    for k, v in saved.items():
+        params[k] = v
+    params.update()
+    def blocks(x):
+        return x[:12, :16].reshape(3, 4, 4, 4, 3).mean(axis=(1, 3))
+    noise = np.abs(blocks(off_a) - blocks(off_b)).max()
+    effect = np.abs(blocks(on) - blocks(off_a)).max()
+    assert effect > 3 * noise + 1e-6, (effect, noise)
 
 
 def test_default_scene_is_the_fur_ball():

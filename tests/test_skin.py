@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from helpers import block_means, ortho_scene, pixel_impact, points, render
+from helpers import block_means, fresh_rng, ortho_scene, pixel_impact, points, render
 
 from mi_hypertex.field.pseudo_implicit import W_MISS, Field
 from mi_hypertex.geometry.boundary import Boundary
@@ -303,7 +303,7 @@ def test_new_span_does_not_recompile():
     compiled = []
     # fresh values each run, so that Dr.Jit's on-disk kernel cache cannot hide a
     # recompilation caused by a value baked into a kernel
-    fresh = np.random.default_rng().uniform(0.2, 0.45, 2)
+    fresh = fresh_rng().uniform(0.2, 0.45, 2)
     for span in (0.3, 0.35, *fresh):
         dr.set_flag(dr.JitFlag.KernelHistory, True)
         dr.kernel_history()

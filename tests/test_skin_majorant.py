@@ -10,7 +10,7 @@ import trimesh
 from test_grid_tracking import _medium, _scene
 from test_majorant import grid_of
 from test_skin import grid_plane, make_mesh, torus
-from test_volpath import block_z, check_z, seeds
+from helpers import block_z, check_z, seeds
 
 from mi_hypertex.field.majorant import MajorantGrid, verify_majorant
 
@@ -107,7 +107,7 @@ def test_skin_renders_the_same_with_and_without_the_grid():
     medium = skin(sphere_mesh(), span=0.3, perturbation=PERLIN, alpha=0.8, albedo=0.6,
                   majorant_resolution=16)
     on, off = _scene(medium, True), _scene(medium, False)
-    a, b = seeds(on, 6), seeds(off, 6)
+    a, b = seeds(on, 6), seeds(off, 6, side=1)          # independent samples
     assert np.all(np.isfinite(a))
     check_z(block_z(a, None, b=b))
     assert abs(a.mean() / b.mean() - 1) < 0.03

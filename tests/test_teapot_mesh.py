@@ -6,8 +6,9 @@ Checks: a binary PLY of modest size; closed, edge- and vertex-manifold, consiste
 outward oriented, one body of genus 1 (the handle's loop; the spout is a closed branch);
 the documented frame (Y up, base on y = 0, body axis = Y axis); Mitsuba loads it; every
 skeleton vertex and points every 0.01 along its segments lie strictly inside,
-farther than ``MARGIN`` from the surface.  Inside tests use the mesh's exact winding
-number (numpy), plus ``trimesh``'s ``contains`` where its ray backend (rtree) is present.
+farther than ``MARGIN`` from the surface.  Inside tests use two methods independent of
+the builder's code: the mesh's exact winding number (written here, float64) and ray
+parity through Mitsuba's own ray tracer (crossings counted along three directions).
 """
 
 from __future__ import annotations
@@ -39,14 +40,52 @@ def builder():
     return module
 
 
-def winding_numbers(tris: np.ndarray, pts: np.ndarray, chunk: int = 1 << 20) -> np.ndarray:
-    """Generalised winding number of the triangles ``(T, 3, 3)`` at ``pts (P, 3)``
-    (the builder's Van Oosterom-Strackee solid angles, in float64 here): 1 inside a
-    closed outward mesh, 0 outside."""
+def winding_numbers(tris: np.ndarray, pts: np.ndarray, chunk: int = 1 << 19) -> np.ndarray:
+    """Generalised winding number Σ Ω_t(p) / 4π of the triangles ``(T, 3, 3)`` at
+    ``pts (P, 3)``, in float64, written here (not the builder's): 1 inside a closed
+    outward mesh, 0 outside.  Ω_t by Van Oosterom & Strackee (1983):
+    tan(Ω/2) = a·(b × c) / (|a||b||c| + (a·b)|c| + (a·c)|b| + (b·c)|a|)."""
+    tris = np.asarray(tris, dtype=np.float64)
+    pts = np.asarray(pts, dtype=np.float64)
     out = np.zeros(len(pts))
-    builder()._solid_angles(np.asarray(pts, dtype=np.float64),
-                            np.asarray(tris, dtype=np.float64), out, chunk)
+    step = max(1, chunk // max(1, len(tris)))
+    for s in range(0, len(pts), step):
+        rel = tris[None, :, :, :] - pts[s:s + step, None, None, :]      # (p, T, 3, 3)
+        a, b, c = rel[..., 0, :], rel[..., 1, :], rel[..., 2, :]
+        la, lb, lc = (np.linalg.norm(v, axis=-1) for v in (a, b, c))
+        det = np.einsum("ptk,ptk->pt", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("ptk,ptk->pt", a, b) * lc
+               + np.einsum("ptk,ptk->pt", a, c) * lb + np.einsum("ptk,ptk->pt", b, c) * la)
+        out[s:s + step] = np.arctan2(det, den).sum(axis=1) / (2.0 * np.pi)
     return out
+
+
+def ray_parity_inside(pts: np.ndarray) -> np.ndarray:
+    """Inside by ray parity in Mitsuba's ray tracer (Embree), independent of the winding
+    numbers: crossings of the PLY counted along three fixed directions; inside where
+    the count is odd along all three."""
+    import mitsuba as mi
+
+    import mi_hypertex  # noqa: F401  (selects a variant)
+    scene = mi.load_dict({"type": "scene", "m": {"type": "ply", "filename": PLY}})
+    pts = np.asarray(pts, dtype=np.float32)
+    votes = []
+    for d in ((0.2673, 0.8018, 0.5345), (-0.6, 0.1, 0.7937), (0.3, -0.9, 0.3162)):
+        d = np.array(d, np.float32) / np.linalg.norm(d)
+        o = mi.Point3f(*(np.ascontiguousarray(pts[:, k]) for k in range(3)))
+        dirs = mi.Vector3f(*(np.full(len(pts), d[k], np.float32) for k in range(3)))
+        count = np.zeros(len(pts), np.int64)
+        active = np.ones(len(pts), bool)
+        for _ in range(64):
+            si = scene.ray_intersect(mi.Ray3f(o, dirs))
+            hit = np.array(si.is_valid()) & active
+            if not hit.any():
+                break
+            count += hit
+            active = hit
+            o = si.spawn_ray(dirs).o
+        votes.append(count % 2 == 1)
+    return np.logical_and.reduce(votes)
 
 
 def surface_distances(mesh: trimesh.Trimesh, pts: np.ndarray, radius: float) -> np.ndarray:
@@ -164,6 +203,7 @@ def test_inside_outside_by_winding(mesh):
                     [-1.15, 0.8, 0.0]])   # between handle and body (the handle's hole)
     w = winding_numbers(mesh.triangles, pts)
     assert np.allclose(w, [1.0, 0.0, 0.0, 0.0], atol=1e-6), w
+    assert ray_parity_inside(pts).tolist() == [True, False, False, False]
 
 
 def test_frame_y_up_base_on_zero(mesh):
@@ -214,11 +254,8 @@ def test_skeleton_strictly_inside(mesh, skeleton):
     pts = skeleton_samples(verts, lines, points)
     d = surface_distances(mesh, pts, radius=2 * MARGIN)
     assert d.min() > MARGIN, (d.min(), pts[np.argmin(d)])
-    try:
-        import rtree  # noqa: F401  (trimesh's ray queries need it)
-    except ImportError:
-        return
-    assert mesh.contains(verts).all()   # ray-parity cross-check (slow: vertices only)
+    inside = ray_parity_inside(pts)          # the second, independent inside test
+    assert inside.all(), pts[~inside][:5]
 
 
 def test_shipped_skeleton_is_the_builders():

@@ -6,7 +6,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import block_means, linear_ball_depth, ortho_scene, pixel_impact, sphere_medium
+from helpers import (SIDE, assert_mean_agrees, block_z, check_z, linear_ball_depth,
+                     ortho_scene, pixel_impact, seeds, sphere_medium)
 
 T = mi.ScalarTransform4f
 INTEGRATOR = "hypertexture_volpath"
@@ -45,36 +46,9 @@ def mixed_scene(integrator, res=16, spp=32, **medium):
     })
 
 
-def seeds(scene, n, spp=None):
-    return np.stack([np.array(mi.render(scene, spp=spp or 0, seed=i))[..., :3]
-                     for i in range(n)])
-
-
-def block_z(a, b_mean, block=4, b=None):
-    """z-scores of block means of the renders ``a`` (n, H, W, 3) against a reference
-    (a closed form ``b_mean`` or other renders ``b``), standard errors from the seeds."""
-    def stats(x):
-        m = np.stack([block_means(i, block) for i in x])
-        return m.mean(0), m.std(0, ddof=1) / np.sqrt(len(x))
-    ma, sa = stats(a)
-    if b is not None:
-        mb, sb = stats(b)
-    else:
-        mb, sb = block_means(b_mean, block), 0.0
-    return (ma - mb) / np.sqrt(sa ** 2 + sb ** 2 + 1e-12)
-
-
-def check_z(z, max_z=7.0, mean_sq=2.5):
-    """Block z-scores with standard errors from n ≥ 6 seeds (t with ≥ 5 degrees of
-    freedom: E[z²] ≤ 5/3, |z| > 7 has probability < 0.5 % per block)."""
-    z = z[np.isfinite(z)]
-    assert np.max(np.abs(z)) < max_z, f"max |z| = {np.max(np.abs(z)):.2f}"
-    assert np.mean(z ** 2) < mean_sq, f"mean z² = {np.mean(z ** 2):.2f}"
-
-
 def test_agrees_with_volpath_without_emission():
     ours = seeds(mixed_scene(INTEGRATOR), 6)
-    ref = seeds(mixed_scene("volpath"), 6)
+    ref = seeds(mixed_scene("volpath"), 6, side=1)
     assert np.all(np.isfinite(ours))
     check_z(block_z(ours, None, b=ref))
     assert abs(ours.mean() / ref.mean() - 1) < 0.03
@@ -147,10 +121,9 @@ def test_reverse_mode_agrees_with_prbvolpath():
     ours, ref = mixed_scene(INTEGRATOR, res=8), mixed_scene("prbvolpath", res=8)
     for key in ("alpha", "albedo.value"):
         k = f"ball.interior_medium.{key}"
-        a = [_grad_backward(ours, k, s, 32) for s in range(3)]
-        b = [_grad_backward(ref, k, s, 32) for s in range(3)]
-        se = np.sqrt(np.var(a, ddof=1) / 3 + np.var(b, ddof=1) / 3) + 1e-9
-        assert abs(np.mean(a) - np.mean(b)) < 4 * se + 0.02 * abs(np.mean(b)), key
+        a = [_grad_backward(ours, k, s, 32) for s in range(4)]
+        b = [_grad_backward(ref, k, SIDE + s, 32) for s in range(4)]     # independent
+        assert_mean_agrees(a, b=b)
 
 
 def _shadowed_plane(profile, density, res=16, spp=64):
@@ -184,8 +157,7 @@ def test_density_gradient_of_shadowed_plane_matches_closed_form():
     img = seeds(scene, 8)       # n ≥ 6 seeds (check_z's t statistics), as elsewhere
     check_z(block_z(img, np.repeat(ref_img[..., None], 3, -1)))
     g = [_grad_backward(scene, "container.interior_medium.density", s, 64) for s in range(4)]
-    se = np.std(g, ddof=1) / 2
-    assert abs(np.mean(g) - ref_grad) < 4 * se + 0.02 * abs(ref_grad), (np.mean(g), ref_grad)
+    assert_mean_agrees(g, ref_grad)
 
 
 def test_no_nan_at_extreme_parameters():
@@ -222,4 +194,4 @@ def _camera_in_fog(integrator, hide):
 @pytest.mark.parametrize("hide", [False, True])
 def test_sensor_medium_and_hide_emitters_agree_with_volpath(hide):
     check_z(block_z(seeds(_camera_in_fog(INTEGRATOR, hide), 6), None,
-                    b=seeds(_camera_in_fog("volpath", hide), 6)))
+                    b=seeds(_camera_in_fog("volpath", hide), 6, side=1)))

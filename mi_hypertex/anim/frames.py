@@ -93,7 +93,7 @@ def _image_size(path) -> tuple[int, int] | None:
             bmp = mi.Bitmap(str(path))
             return tuple(int(x) for x in bmp.size())
         import imageio.v3 as iio
-        shape = iio.imread(path).shape
+        shape = iio.imread(path, plugin="pillow").shape
         return int(shape[1]), int(shape[0])
     except Exception:       # noqa: BLE001 - any reader failure means "not done"
         return None
