@@ -48,8 +48,7 @@ def test_scene_renders(path):
     """Oracles: the image is finite and positive; the camera sees the hypertexture; and
     where the scene has hypertexture media, setting their density to 0 (vacuum) changes
     the image by more than 3 × the noise (the largest block difference between two
-    independent renders of
-    the vacuum scene), so the medium is really in the picture."""
+    independent renders of the vacuum scene), so the medium is really in the picture."""
     with warnings.catch_warnings():
         warnings.simplefilter("error", mi_hypertex.scene.ClippedMediumWarning)
         scene = mi_hypertex.load_file(path, {"resx": "16", "resy": "12", "spp": "2"})
