@@ -5,12 +5,12 @@ the command line reports it as one line and exits 2) when an image holds NaN or 
 how many values, where the first ones are (x, y), and which parameter set made them
 (``context``: e.g. "frame 2 (exponent = -1)").  No command writes such an image.
 
-``render_passes(scene, sensor, spp, seed)`` renders ``spp`` samples per pixel in passes
-of at most :data:`PASS_SAMPLES` samples (pixels × spp) each, averaged by sample count,
-so Python runs between passes and Ctrl-C (KeyboardInterrupt) stops a render within one
-pass, not after minutes inside one kernel.  The split depends only on the film size and
-``spp`` (never on timings), so a render is reproducible; one pass renders with ``seed``
-itself, as ``mi.render`` would.
+``pass_counts(spp, pixels)`` splits ``spp`` samples per pixel into passes of at most
+:data:`PASS_SAMPLES` samples (pixels × spp) each (``mi-hypertex render`` averages them
+by sample count), so Python runs between passes and Ctrl-C (KeyboardInterrupt) stops a
+render within one pass, not after minutes inside one kernel.  The split depends only on
+the film size and ``spp`` (never on timings), so a render is reproducible; one pass
+renders with the seed itself, as ``mi.render`` would.
 
 This module imports nothing from the package (any layer may use it).
 """
@@ -19,8 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["NonFinitePixelsError", "check_pixels", "render_passes", "pass_counts",
-           "PASS_SAMPLES"]
+__all__ = ["NonFinitePixelsError", "check_pixels", "pass_counts", "PASS_SAMPLES"]
 
 #: Most samples (pixels × spp) one pass renders: about a second or two of volumetric
 #: path tracing on a laptop CPU core pair, far less on a GPU.
@@ -64,31 +63,3 @@ def pass_counts(spp: int, pixels: int, passes: int | None = None,
         passes = -(-spp // per_pass)
     passes = max(1, min(int(passes), spp))
     return [spp // passes + (k < spp % passes) for k in range(passes)]
-
-
-def render_passes(scene, sensor=None, spp: int | None = None, seed: int = 0,
-                  passes: int | None = None, on_pass=None) -> np.ndarray:
-    """``spp`` samples per pixel of ``scene`` as an H×W×3 float32 array, in passes (see
-    the module docstring); ``on_pass(n)`` is called after each pass of n spp."""
-    import drjit as dr
-    import mitsuba as mi
-    sensor = sensor if sensor is not None else scene.sensors()[0]
-    if spp is None:
-        spp = int(sensor.sampler().sample_count())
-    w, h = sensor.film().crop_size()
-    counts = pass_counts(spp, int(w) * int(h), passes)
-    acc = None
-    for k, n in enumerate(counts):
-        pass_seed = (int(seed) + (k << 16)) & 0xFFFFFFFF
-        img = np.asarray(mi.render(scene, sensor=sensor, spp=n, seed=pass_seed),
-                         dtype=np.float32)
-        dr.sync_thread()
-        if img.ndim == 2:
-            img = img[..., None]
-        if img.shape[-1] == 1:
-            img = np.repeat(img, 3, axis=-1)
-        img = img[..., :3].astype(np.float64)
-        acc = img * n if acc is None else acc + img * n
-        if on_pass is not None:
-            on_pass(n)
-    return (acc / spp).astype(np.float32)

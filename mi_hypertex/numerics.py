@@ -3,6 +3,10 @@
 Every helper keeps both its value and its derivative finite at the singular point
 (x = 0 for division and square roots), so that AD through W stays finite on the
 skeleton (GP = 0), on the boundary (GR = GP) and where R does not exist.
+
+:func:`opaque_point` and :func:`opaque_vector` upload three numbers (a box corner, a
+cell size, …) as an opaque width-1 JIT variable of the active variant, so that a new
+value reuses the compiled kernels.
 """
 
 from __future__ import annotations
@@ -17,11 +21,6 @@ def safe_div(a, b, eps: float = EPS):
     """a / b with |b| kept away from zero (its sign preserved)."""
     b_safe = dr.select(dr.abs(b) < eps, dr.select(b < 0, -eps, eps), b)
     return a / b_safe
-
-
-def safe_sqrt(x):
-    """sqrt(max(x, 0)) with a finite derivative at 0."""
-    return dr.safe_sqrt(x)
 
 
 def safe_norm(v, eps: float = EPS):
@@ -39,11 +38,18 @@ def safe_normalize(v, fallback, eps: float = EPS):
     return dr.select(small, fallback, v * inv)
 
 
-def safe_exp(x, limit: float = 80.0):
-    """exp(x) with x clamped to [-limit, limit] (float32 overflows near 88)."""
-    return dr.exp(dr.clip(x, -limit, limit))
-
-
 def finite_or(x, value=0.0):
     """Replace NaN and Inf entries of ``x`` by ``value``."""
     return dr.select(dr.isfinite(x), x, value)
+
+
+def opaque_point(a):
+    """Three numbers (any sequence or array) as an opaque ``mi.Point3f`` of width 1."""
+    import mitsuba as mi
+    return dr.opaque(mi.Point3f, [float(x) for x in a])
+
+
+def opaque_vector(a):
+    """Three numbers (any sequence or array) as an opaque ``mi.Vector3f`` of width 1."""
+    import mitsuba as mi
+    return dr.opaque(mi.Vector3f, [float(x) for x in a])

@@ -147,12 +147,15 @@ def test_failed_write_keeps_the_old_pair(tmp_path, capsys, tiny, monkeypatch):
     """A full disk while writing the PNG: the good EXR and PNG stay as they were."""
     exr, png, old_exr, old_png = _pair(tmp_path, capsys, tiny)
     import mi_hypertex.images as images
+    write = images._write
 
-    def full(path, rgb):
-        with open(path, "wb") as f:
-            f.write(b"\x89PNG half")
-        raise OSError(28, "No space left on device")
-    monkeypatch.setattr(images, "write_png", full)
+    def full(path, image):
+        if str(path).endswith(".png"):
+            with open(path, "wb") as f:
+                f.write(b"\x89PNG half")
+            raise OSError(28, "No space left on device")
+        write(path, image)
+    monkeypatch.setattr(images, "_write", full)
     code, _, err = run_cli(capsys, "render", tiny, "-o", exr, "-q", "-D", "radiance=2")
     assert code == 2 and "No space left" in err
     assert exr.read_bytes() == old_exr and png.read_bytes() == old_png

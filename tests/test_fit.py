@@ -14,23 +14,12 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import ortho_scene, sphere_medium
+from helpers import fit_medium, medium_scene, ortho_scene, sphere_medium
 from mi_hypertex.fit import FitError, ForwardModeError, fit, l1, l2, multiscale, resolve
 from mi_hypertex.fit.losses import Loss
 from mi_hypertex.fit.params import Bound, bound_for, read_target
 
-RES = 16
-
-
-def medium(alpha=0.6, **kw):
-    return sphere_medium(profile="linear", density=4.0, albedo=0.0, alpha=alpha,
-                         perturbation={"type": "noise", "frequency": 1.5, "fractal": "fbm",
-                                       "octaves": 2, "seed": 5}, **kw)
-
-
-def medium_scene(alpha=0.6, spp=4):
-    return ortho_scene(medium(alpha), res=RES, spp=spp, integrator="prbvolpath",
-                       max_depth=4)
+RES = 16                # the film of medium_scene
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +62,7 @@ def test_ambiguous_name_lists_candidates():
 
 
 def test_unequal_vector_components_need_an_index():
-    m = medium()
+    m = fit_medium()
     m["perturbation"]["frequency"] = [1.0, 2.0, 3.0]
     s = ortho_scene(m, res=RES, spp=1, integrator="prbvolpath")
     with pytest.raises(FitError, match=r"frequency\[0\]"):
@@ -162,7 +151,7 @@ def test_integrator_choice_and_forward_support(scene):
             raise NotImplementedError
     assert supports_forward(Custom(mi.Properties()))
     assert choose_integrator(scene) is scene.integrator()          # prbvolpath: kept
-    volpath_scene = ortho_scene(medium(), res=RES, spp=1, integrator="volpath")
+    volpath_scene = ortho_scene(fit_medium(), res=RES, spp=1, integrator="volpath")
     chosen = type(choose_integrator(volpath_scene)).__name__
     assert "PRBVolpath" in chosen or "olpath" in chosen            # AD, for media
     assert "PRB" in type(choose_integrator(volpath_scene, "prb")).__name__
@@ -348,3 +337,30 @@ def test_cli_fit_adam(tmp_path, capsys):
                  "alpha", "--optimizer", "lm", "-q"]) == 2
     err = capsys.readouterr().err
     assert "no forward-mode derivatives" in err and "bfgs" in err
+
+
+def test_write_fitted_changes_only_the_fitted_values(tmp_path):
+    # Every byte but the fitted values survives: odd spacing, single quotes, "/>"
+    # without a space, entities, CRLF line ends, comments before and inside the root.
+    from mi_hypertex import load_file
+    from mi_hypertex.fit.xml import write_fitted
+    text = SCENE_XML.replace('<float name="density" value="4"/>',
+                             "<float  name='density'   value='4'/><!-- &amp; kept -->")
+    text = text.replace("\n", "\r\n")
+    src = tmp_path / "s.xml"
+    src.write_bytes(text.encode())
+    keys = {u.name: u.label for u in resolve(mi.traverse(load_file(src)),
+                                             "alpha,density,offset[1]")}
+    out = tmp_path / "fitted.xml"
+    write_fitted(src, out, {keys["alpha"]: 0.55, keys["density"]: 2.5,
+                            keys["offset[1]"]: -0.5}, {"res": "12"})
+    expected = (text.replace('<default name="alpha" value="0.3"/>',
+                             '<default name="alpha" value="0.55"/>')
+                .replace('<default name="res" value="16"/>', '<default name="res" value="12"/>')
+                .replace("value='4'/>", "value='2.5'/>")
+                .replace('y="0" z="0"/>', 'y="-0.5" z="0"/>'))
+    assert expected != text
+    assert out.read_bytes() == expected.encode()
+    # nothing fitted, nothing changed
+    write_fitted(src, out, {})
+    assert out.read_bytes() == text.encode()

@@ -18,7 +18,8 @@ PKG = Path(__file__).resolve().parents[1] / "mi_hypertex"
 #: "__init__" is the package itself (variant selection, plugin registration).
 FLOORS: tuple[tuple[str, ...], ...] = (
     # helpers without the paper's maths or Mitsuba plugins
-    ("_env", "numerics", "atomic", "validation", "guard", "scene_params", "images"),
+    ("_env", "numerics", "atomic", "validation", "guard", "scene_params", "images",
+     "extras", "resources"),
     ("noise", "geometry", "tracking"),          # N, skeletons/skins/meshes, free paths
     ("field",),                                 # H, S, Φ, W, σ, bounds, majorants
     ("deform", "surface", "bake", "export"),    # Ω, extracted surfaces, baked volumes
@@ -142,6 +143,19 @@ def test_modules_of_a_package_import_each_other_without_cycles(package):
     graph = {m: {t for t, _ in EDGES[m] if t in inside and t != m} for m in inside}
     cycle = _cycle(graph)
     assert cycle is None, " -> ".join(cycle)
+
+
+def test_test_modules_import_helpers_not_each_other():
+    # shared fixtures live in tests/helpers.py (or conftest.py), not in a test module
+    tests = PKG.parent / "tests"
+    bad = []
+    for path in sorted(tests.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            bad += [f"tests/{path.name}:{node.lineno} imports {n}" for n in names
+                    if n.split(".")[0].startswith("test_")]
+    assert not bad, "\n".join(bad)
 
 
 def test_the_checker_sees_imports():

@@ -6,8 +6,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import (assert_mean_agrees, block_means, block_z, check_z, linear_ball_depth,
-                     ortho_scene, pixel_impact, render, seeds, sphere_medium)
+from helpers import (assert_mean_agrees, block_means, block_z, check_z, jit_kernels,
+                     linear_ball_depth, ortho_scene, pixel_impact, render, seeds, sphere_medium)
 
 INTEGRATORS = ["volpath", "volpathmis", "prbvolpath"]
 RES, HW = 16, 1.6
@@ -97,19 +97,6 @@ def test_dl_dalpha_prbvolpath_matches_closed_form():
         grads.append(float(dr.grad(params[key])[0]))
         dr.set_grad(params[key], 0.0)
     assert_mean_agrees(grads, exact)
-
-
-def jit_kernels(scene, seed=0):
-    """(image, {hash: operation_count}) of the JIT kernels one render launches."""
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        dr.kernel_history()
-        img = render(scene, seed=seed)
-        history = dr.kernel_history()
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
-    return img, {k["hash"]: k["operation_count"] for k in history
-                 if k["type"] == dr.KernelType.JIT}
 
 
 def test_parameters_change_without_recompiling():

@@ -1,13 +1,12 @@
 """hypertexture_volpath: agreement with Mitsuba's volpath and prbvolpath, energy
 conservation, closed forms of absorption, and derivatives (reverse and forward mode)."""
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import (SIDE, assert_mean_agrees, block_z, check_z, linear_ball_depth,
-                     ortho_scene, pixel_impact, seeds, sphere_medium)
+from helpers import (SIDE, assert_mean_agrees, block_z, check_z, grad_backward, grad_forward,
+                     linear_ball_depth, ortho_scene, pixel_impact, seeds, sphere_medium)
 
 T = mi.ScalarTransform4f
 INTEGRATOR = "hypertexture_volpath"
@@ -48,7 +47,7 @@ def mixed_scene(integrator, res=16, spp=32, **medium):
 
 def test_agrees_with_volpath_without_emission():
     ours = seeds(mixed_scene(INTEGRATOR), 6)
-    ref = seeds(mixed_scene("volpath"), 6, side=1)
+    ref = seeds(mixed_scene("volpath"), 6, side=1)         # independent samples
     assert np.all(np.isfinite(ours))
     check_z(block_z(ours, None, b=ref))
     assert abs(ours.mean() / ref.mean() - 1) < 0.03
@@ -73,44 +72,13 @@ def test_absorbing_linear_ball_transmittance():
     check_z(block_z(seeds(scene, 8), np.repeat(ref[..., None], 3, -1)))
 
 
-def _grad_backward(scene, key, seed, spp):
-    """d mean(image)/d key by render_backward with a uniform adjoint image."""
-    params = mi.traverse(scene)
-    dr.enable_grad(params[key])
-    params.update()
-    film = scene.sensors()[0].film()
-    size = film.crop_size()
-    grad_in = dr.full(mi.TensorXf, 1.0 / (size[0] * size[1] * 3), (size[1], size[0], 3))
-    scene.integrator().render_backward(scene, params, grad_in, seed=seed, spp=spp)
-    g = float(np.array(dr.grad(params[key])).ravel()[0])
-    dr.disable_grad(params[key])
-    params.update()
-    return g
-
-
-def _grad_forward(scene, key, seed, spp):
-    """d mean(image)/d key by render_forward (Mitsuba's own test pattern: the parameter
-    is value + θ and θ's unit tangent is pushed into it before rendering)."""
-    params = mi.traverse(scene)
-    value = type(params[key])(params[key])
-    theta = mi.Float(0.0)
-    dr.enable_grad(theta)
-    params[key] = value + theta
-    params.update()
-    dr.forward(theta, dr.ADFlag.ClearEdges)
-    g = scene.integrator().render_forward(scene, params, seed=seed, spp=spp)
-    params[key] = dr.detach(value)
-    params.update()
-    return float(np.mean(np.array(g)))
-
-
 def test_forward_mode_equals_reverse_mode():
     """The same replayed paths give dL/dθ = ⟨1, J⟩ in both modes (to float rounding)."""
     scene = mixed_scene(INTEGRATOR, res=8, spp=16)
     for key in ("alpha", "density"):
         k = f"ball.interior_medium.{key}"
-        back = _grad_backward(scene, k, 0, 16)
-        fwd = _grad_forward(scene, k, 0, 16)
+        back = grad_backward(scene, k, 0, 16)
+        fwd = grad_forward(scene, k, 0, 16)
         assert back != 0.0
         assert fwd == pytest.approx(back, rel=2e-3, abs=1e-7)
 
@@ -121,8 +89,8 @@ def test_reverse_mode_agrees_with_prbvolpath():
     ours, ref = mixed_scene(INTEGRATOR, res=8), mixed_scene("prbvolpath", res=8)
     for key in ("alpha", "albedo.value"):
         k = f"ball.interior_medium.{key}"
-        a = [_grad_backward(ours, k, s, 32) for s in range(4)]
-        b = [_grad_backward(ref, k, SIDE + s, 32) for s in range(4)]     # independent
+        a = [grad_backward(ours, k, s, 32) for s in range(4)]
+        b = [grad_backward(ref, k, SIDE + s, 32) for s in range(4)]      # independent
         assert_mean_agrees(a, b=b)
 
 
@@ -156,7 +124,7 @@ def test_density_gradient_of_shadowed_plane_matches_closed_form():
     ref_grad = (0.5 * np.exp(-2 * tau) * (-2 * tau / rho)).mean()
     img = seeds(scene, 8)       # n ≥ 6 seeds (check_z's t statistics), as elsewhere
     check_z(block_z(img, np.repeat(ref_img[..., None], 3, -1)))
-    g = [_grad_backward(scene, "container.interior_medium.density", s, 64) for s in range(4)]
+    g = [grad_backward(scene, "container.interior_medium.density", s, 64) for s in range(4)]
     assert_mean_agrees(g, ref_grad)
 
 

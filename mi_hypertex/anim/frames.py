@@ -89,9 +89,9 @@ def _image_size(path) -> tuple[int, int] | None:
         return None
     try:
         if path.suffix.lower() == ".exr":
-            import mitsuba as mi
-            bmp = mi.Bitmap(str(path))
-            return tuple(int(x) for x in bmp.size())
+            from ..images import read_image
+            h, w = read_image(path).pixels.shape[:2]
+            return int(w), int(h)
         import imageio.v3 as iio
         shape = iio.imread(path, plugin="pillow").shape
         return int(shape[1]), int(shape[0])

@@ -11,12 +11,13 @@ import numpy as np
 
 from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint, verify_majorant
 from ..field.profile import PROFILES, density_profile, ramp
-from ..field.pseudo_implicit import Field
+from ..field import build as build_field
 from ..field.transform import TransformedField
-from ..geometry.boundary import Boundary, ray_box
+from ..geometry.boundary import Boundary, check_inside, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._emission import MediumEmission
 from ..validation import check_params, check_texture_values, read, validate
+from ._spatial import texture_or_volume
 from .deformation import attach as attach_deformation
 
 NAME = "hypertexture"
@@ -65,10 +66,10 @@ class FieldMedium(mi.Medium):
                              "'albedo_boundary'")
         if ramp_keys:
             self.albedo = None
-            self.albedo_skeleton = props.get_texture("albedo_skeleton")
-            self.albedo_boundary = props.get_texture("albedo_boundary")
+            self.albedo_skeleton = texture_or_volume(props, "albedo_skeleton")
+            self.albedo_boundary = texture_or_volume(props, "albedo_boundary")
         else:
-            self.albedo = props.get_texture("albedo", 0.75)
+            self.albedo = texture_or_volume(props, "albedo", 0.75)
             self.albedo_skeleton = self.albedo_boundary = None
         self._check_albedo(owner)
         self.emission_model = MediumEmission(props, owner)              # Le, or none
@@ -107,9 +108,12 @@ class FieldMedium(mi.Medium):
         return ray_box(ray.o, ray.d, *self._aabb)
 
     def get_scattering_coefficients(self, mei, active=True):
-        sample = self.field.eval(mei.p, active)
-        sigma_t = self.density * density_profile(self.profile, sample.w, self.exponent)
-        albedo = dr.clip(self._albedo(mei, sample.w, active), 0.0, 1.0)
+        return self._coefficients(mei, self.field.eval(mei.p, active).w, active)
+
+    def _coefficients(self, mei, w, active):
+        """(σs, σn, σt) at ``mei`` from W there."""
+        sigma_t = self.density * density_profile(self.profile, w, self.exponent)
+        albedo = dr.clip(self._albedo(mei, w, active), 0.0, 1.0)
         sigma_t = mi.UnpolarizedSpectrum(sigma_t)
         sigma_n = mi.UnpolarizedSpectrum(self.density) - sigma_t
         return albedo * sigma_t, sigma_n, sigma_t
@@ -128,6 +132,23 @@ class FieldMedium(mi.Medium):
             return mi.Spectrum(0.0)
         w = self.field.eval(mei.p, active).w if self.emission_model.needs_w else None
         return self.emission_model.eval(mei, w, active)
+
+    def emission_bound(self) -> float:
+        """E ≥ (1 − albedo)·Le in every channel, everywhere (0 without emission): times
+        the majorant grid's μ̄ ≥ σt it bounds σa·Le per cell (emission sampling).  Top
+        level only."""
+        return self.emission_model.upper_bound()
+
+    def collision_coefficients(self, mei, active=True):
+        """(σs, σn, σt, Le) at ``mei.p`` from ONE field evaluation: what a tentative
+        collision of the tracking needs in an emissive medium (Le = 0 without emission;
+        :meth:`get_scattering_coefficients` and :meth:`emission` would evaluate W twice)."""
+        w = self.field.eval(mei.p, active).w
+        sigma_s, sigma_n, sigma_t = self._coefficients(mei, w, active)
+        if not self.has_emission:
+            return sigma_s, sigma_n, sigma_t, mi.Spectrum(0.0)
+        le = self.emission_model.eval(mei, w if self.emission_model.needs_w else None, active)
+        return sigma_s, sigma_n, sigma_t, le
 
     def bbox(self) -> mi.ScalarBoundingBox3f:
         """Tight bounds of the region where σt can be > 0."""
@@ -250,131 +271,124 @@ class HypertextureMedium(FieldMedium):
     G is the projection of P on the skeleton S, R the point where the ray from G through P
     leaves the boundary H, Φ ∈ [−1, 1] the perturbation (e.g. the ``noise`` texture).
 
-    .. list-table::
-       :header-rows: 1
+    .. pluginparameters::
 
-     * - Parameter
-       - Type
-       - Default
-       - Meaning
      * - boundary
-       - nested shape
-       - (required)
+       - :paramtype:`shape`
        - H: a closed, orientable surface: any Mitsuba mesh (obj, ply, cube, …) or a
          ``sphere``, with its ``to_world``. Checked when the scene loads. With
-         ``projection="skin"``: any triangle mesh, open or closed.
+         ``projection="skin"``: any triangle mesh, open or closed. (required)
      * - skeleton
-       - string
-       - (required)
+       - |string|
        - S, in world space: an OBJ path (``v`` + ``p``/``l``/``f``) resolved like any scene
          file, or inline ``point x y z; segment x0 y0 z0 x1 y1 z1; triangle …``. Every
-         primitive must lie strictly inside H. Not with ``skin`` (an error).
+         primitive must lie strictly inside H. Not with ``skin`` (an error). (required)
      * - projection
-       - string
-       - ``closest``
+       - |string|
        - ``closest`` (§2.1, the closest point of S), ``smooth`` (§2.2, a kernel-weighted
          mean over the primitives, continuous across equidistant regions) or ``skin``
          (§2.2, Fig. 4–6: a texel skin of depth ``span`` over the mesh H, which is the
          projection primitive; W = 1 on H, 0 on its offset H′, W = −1 below H and
          outside the prisms, so a closed H is a hollow shell: see
-         :mod:`mi_hypertex.geometry.skin`).
+         :mod:`mi_hypertex.geometry.skin`). (Default: ``closest``)
      * - smoothing
-       - float
-       - 0.1
+       - |float|
        - Kernel radius of ``smooth`` (a length): primitive i weighs
          w((GᵢP − minⱼ GⱼP)/smoothing), w(x) = (1 − x²)³ on [0, 1). JIT variable.
+         (Default: 0.1)
+       - |exposed|
      * - span
-       - float
-       - (required by ``skin``)
+       - |float|
        - Depth of the skin (a length > 0): H′ = H offset by span along the unit,
          angle-weighted vertex normals, linearly interpolated across each triangle.
          A span that folds or self-overlaps the skin up to height (1 + α)·span is an
          error at load time naming the largest safe span. JIT variable,
          differentiable; a new value rebuilds the prism grid (no recompilation).
+         (required by ``skin``)
+       - |exposed|, |differentiable|
      * - perturbation
-       - nested texture
-       - none
+       - |texture|
        - Φ, evaluated at a point; our ``noise`` texture is called directly, any other
          texture through ``eval_1`` at a surface interaction at that point. Clamped to
-         [−1, 1]. Without it W is unperturbed and no noise code is traced.
+         [−1, 1]. Without it W is unperturbed and no noise code is traced. (Default: none)
      * - alpha
-       - float
-       - 0.5
-       - Perturbation depth α ∈ [0, 1]. JIT variable, differentiable.
+       - |float|
+       - Perturbation depth α ∈ [0, 1]. JIT variable, differentiable. (Default: 0.5)
+       - |exposed|, |differentiable|
      * - phi_at
-       - string
-       - ``point``
+       - |string|
        - ``point`` (Φ(P)) or ``boundary`` (Φ(R): structures projected towards the
-         skeleton, the hairs and picks of Fig. 2).
+         skeleton, the hairs and picks of Fig. 2). (Default: ``point``)
      * - profile
-       - string
-       - ``linear``
+       - |string|
        - W → σt/density: ``hard`` (1 where W > 0, a dense solid), ``linear``
          (clamp(W, 0, 1), fuzzy, 1 on S to 0 on H), ``power`` (clamp(W, 0, 1)^exponent).
+         (Default: ``linear``)
      * - exponent
-       - float
-       - 2.0
-       - Exponent of ``power`` (> 0). JIT variable.
+       - |float|
+       - Exponent of ``power`` (> 0). JIT variable. (Default: 2.0)
+       - |exposed|
      * - density
-       - float
-       - 1.0
+       - |float|
        - σt scale (per unit length, ≥ 0); also the majorant. JIT variable, differentiable.
+         (Default: 1.0)
+       - |exposed|, |differentiable|
      * - majorant_resolution
-       - integer
-       - 64
+       - |int|
        - Cells along the longest axis of :meth:`bbox` of the majorant grid
          (:meth:`majorant_grid`: proved per-cell upper bounds of σt for our own
          integrator's tracking), in [0, 256]; 0 = none (one global majorant).
          Sound under a ``deformation`` too (rebuilt when its ``time`` changes).
          Debug: environment variable MI_HYPERTEX_CHECK_MAJORANT=n checks each new
-         grid with n samples per cell.
+         grid with n samples per cell. (Default: 64)
      * - albedo
        - rgb, float or texture
-       - 0.75
-       - Single-scattering albedo, evaluated at the point. Differentiable.
+       - Single-scattering albedo, evaluated at the point. Differentiable. (Default: 0.75)
+       - |exposed|, |differentiable|
      * - albedo_skeleton, albedo_boundary
        - rgb, float or texture
-       - (instead of albedo)
        - A ramp along W: ``albedo_boundary`` at W ≤ 0, ``albedo_skeleton`` at W ≥ 1.
+         (instead of albedo)
      * - deformation
-       - nested texture
-       - none
+       - |texture|
        - Ω⁻¹ (§3): a ``particle_deformation`` texture (mass-spring particles, wind,
          ``time``); W is evaluated on the original H at Ω⁻¹(P), and the bounds grow by
          the particles' largest displacement. Without it no deformation code is traced.
+         (Default: none)
      * - emission
        - rgb, float or texture
-       - none
        - Emitted radiance Le (an emissive texture, like an area light's ``radiance``).
-         Differentiable.
+         Differentiable. (Default: none)
+       - |exposed|, |differentiable|
      * - emission_skeleton, emission_boundary
        - rgb, float or texture
-       - (instead of emission)
        - Le as a ramp along W: ``emission_boundary`` at W ≤ 0, ``emission_skeleton`` at
-         W ≥ 1 (the paper's fire colours, Fig. 12). Differentiable.
+         W ≥ 1 (the paper's fire colours, Fig. 12). Differentiable. (instead of emission)
+       - |exposed|, |differentiable|
      * - temperature_skeleton, temperature_boundary
-       - float
-       - (instead of emission)
+       - |float|
        - Le as a blackbody of temperature (Kelvin, > 0) ramped along W, normalised to
          luminance 1 at every temperature (see :mod:`mi_hypertex.field.emission`; RGB
          variants clip out-of-gamut components to 0). JIT variables, differentiable.
+         (instead of emission)
+       - |exposed|, |differentiable|
      * - emission_scale
-       - float
-       - 1.0
+       - |float|
        - Factor on Le (≥ 0; only with an emission). JIT variable, differentiable.
+         (Default: 1.0)
+       - |exposed|, |differentiable|
      * - to_world
-       - transform
-       - none
+       - |transform|
        - Moves the whole hypertexture (H, S and Φ) by a rotation, uniform scale and
          translation: W(to_world⁻¹·P). Traversed (``interior_medium.to_world``) and
          opaque, so keyframing it (``mi-hypertex animate``) does not recompile. Without
          it no transform is traced. A ``hypertexture_surface`` is extracted with the
          transform but not re-extracted when only ``to_world`` changes;
-         ``hypertexture_raymarch`` refuses ``safe`` stepping with it.
+         ``hypertexture_raymarch`` refuses ``safe`` stepping with it. (Default: none)
+       - |exposed|
      * - (nested phase)
        - phase
-       - isotropic
-       - Phase function.
+       - Phase function. (Default: isotropic)
 
     Bounds: :meth:`bbox` is H grown by σ_max = 1 + α about the skeleton (the proved
     support of W > 0; with ``skin``: H's vertices and their offsets by σ_max·span along
@@ -445,7 +459,7 @@ class HypertextureMedium(FieldMedium):
                 raise ValueError(f"{NAME}: 'skeleton' is required: an OBJ path or inline "
                                  "primitives such as 'point 0 0 0'")
             skeleton = parse_skeleton(_resolve(validate(NAME, "skeleton", spec)))  # S
-            check_inside(self.boundary, skeleton)
+            check_inside(self.boundary, skeleton, NAME)
 
         smoothing = read(props, NAME, "smoothing", 0.1)
         alpha = read(props, NAME, "alpha", 0.5)
@@ -454,14 +468,15 @@ class HypertextureMedium(FieldMedium):
             raise ValueError(f"{NAME}: 'perturbation' must be a nested texture (e.g. "
                              f"type 'noise'), got {type(self.perturbation).__name__}")
         phi_at = read(props, NAME, "phi_at", "point")
-        self.field = Field(self.boundary, skeleton, projection, smoothing,
-                           _phi_function(self.perturbation), alpha, phi_at, NAME, span)
         self.deformation = props.get("deformation", None)          # Ω⁻¹ texture (§3)
-        if self.deformation is not None:
-            attach_deformation(self.deformation, self.field, NAME)
         to_world = props.get("to_world", None)     # H, S and Φ moved together (§4.1)
-        if to_world is not None:
-            self.field = TransformedField(self.field, np.array(to_world.matrix), NAME)
+        self.field = build_field(
+            self.boundary, skeleton, projection=projection, smoothing=smoothing,
+            perturbation=_phi_function(self.perturbation), alpha=alpha, phi_at=phi_at,
+            span=span, owner=NAME,
+            attach=None if self.deformation is None else
+            (lambda field: attach_deformation(self.deformation, field, NAME)),
+            to_world=None if to_world is None else np.array(to_world.matrix))
 
         self._parse_appearance(props, NAME)
         self._update_bounds()
@@ -518,23 +533,6 @@ def _phi_function(texture):
         si.p = p
         return texture.eval_1(si)
     return phi
-
-
-def check_inside(boundary: Boundary, skeleton, owner: str = NAME) -> None:
-    """Every skeleton primitive strictly inside H (paper §2.1: "S is put strictly inside
-    H"): points sampled on each primitive pass the parity test and sit at a positive
-    distance from H."""
-    pts, labels = skeleton.sample()
-    inside = boundary.contains(pts)
-    size = float(np.max(boundary.bbox_max - boundary.bbox_min))
-    near = boundary.min_distance_along_rays(pts) < 1e-5 * max(size, 1e-6)
-    bad = np.nonzero(~inside | near)[0]
-    if len(bad):
-        first = labels[bad[0]]
-        where = "on" if near[bad[0]] and inside[bad[0]] else "outside"
-        raise ValueError(f"{owner}: skeleton primitive {first} ({skeleton.source}) is not "
-                         f"strictly inside the boundary {boundary.describe()}: a point of it "
-                         f"at {np.round(pts[bad[0]], 4).tolist()} lies {where} H")
 
 
 def _skin_props(props):
