@@ -88,11 +88,11 @@ def check_scenes(results):
         z = block_z(cuda, None, block=4, b=llvm)
         z = z[~np.isnan(z)]
         max_z = float(np.max(np.abs(z))) if z.size else float("nan")
-        ratio = float(cuda.mean() / max(llvm.mean(), 1e-12))
+        ratio = float(cuda.mean() / max(llvm.mean(), 1e-12))   # device / llvm
         ok = finite and z.size > 0 and max_z < 8 and abs(ratio - 1) < 0.05
         results.append((f"scene {name}", ok,
-                        f"finite={finite} max|z|={max_z:.2f} mean cuda/llvm={ratio:.4f} "
-                        f"render cuda {tc['per_render'] * 1e3:.0f} ms (first "
+                        f"finite={finite} max|z|={max_z:.2f} mean device/llvm={ratio:.4f} "
+                        f"render {ARGS.device_variant} {tc['per_render'] * 1e3:.0f} ms (first "
                         f"{tc['first']:.1f} s) llvm {tl['per_render'] * 1e3:.0f} ms"))
 
 
@@ -116,13 +116,13 @@ def check_fit_and_frame(results):
     scene = os.path.join(ROOT, "scenes", "fit_closeup.xml")
     target = os.path.join(ARGS.out, "target.exr")
     steps = [
-        ("render a fit target on cuda_ad_rgb",
+        (f"render a fit target on {ARGS.device_variant}",
          exe + ["render", scene, "-o", target, "--res", "32x32", "--spp", "64", "-q"]),
-        ("fit alpha on cuda_ad_rgb (Adam, 30 steps)",
+        (f"fit alpha on {ARGS.device_variant} (Adam, 30 steps)",
          exe + ["fit", scene, "--target", target, "--params", "alpha", "--iterations",
                 "30", "-D", "alpha=0.3", "-D", "resx=32", "-D", "resy=32", "-q",
                 "--report", os.path.join(ARGS.out, "fit.json")]),
-        ("an animation frame on cuda_ad_rgb",
+        (f"an animation frame on {ARGS.device_variant}",
          exe + ["animate", os.path.join(ROOT, "scenes", "fur_ball.xml"), "--frames", "0:2",
                 "--res", "32x32", "--spp", "4", "-o", os.path.join(ARGS.out, "anim"), "-q",
                 "--no-video"]),

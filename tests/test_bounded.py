@@ -3,7 +3,6 @@ refused before the work starts, with the limit named; thick media end shadow ray
 
 import math
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
