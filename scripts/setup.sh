@@ -97,6 +97,15 @@ if [ -z "${DRJIT_LIBLLVM_PATH:-}" ] && [ "$(system_llvm_major)" -lt "$MIN_LLVM" 
     [ -n "$pkg" ] || die "no libllvm package of version >= $MIN_LLVM in apt's sources"
     need+=("$pkg")
 fi
+# The real OpenVDB library (Debian's python3-openvdb, for the system's python3): the
+# tests read the exported .vdb files with it, from /usr/bin/python3 (optional: skipped
+# where the package does not exist).
+if [ -z "${MI_HYPERTEX_NO_OPENVDB:-}" ] && [ -x /usr/bin/python3 ] &&
+        command -v apt-get >/dev/null 2>&1 && { [ "$(id -u)" -eq 0 ] || [ ${#SUDO[@]} -gt 0 ]; } &&
+        ! /usr/bin/python3 -c 'import pyopenvdb' >/dev/null 2>&1; then
+    apt_update
+    if apt-cache show python3-openvdb >/dev/null 2>&1; then need+=(python3-openvdb); fi
+fi
 if [ ${#need[@]} -gt 0 ]; then
     apt_install "${need[@]}"
 fi

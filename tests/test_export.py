@@ -186,6 +186,60 @@ def test_vdb_grids_transform_and_sparse_values(tmp_path, tinyvdb):
         assert np.allclose(flame, 2.0, rtol=0.05)
 
 
+SYSTEM_PYTHON = "/usr/bin/python3"
+
+
+def _libopenvdb_available() -> bool:
+    import subprocess
+    try:
+        return subprocess.run([SYSTEM_PYTHON, "-c", "import pyopenvdb"], capture_output=True,
+                              timeout=60).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+@pytest.mark.skipif(not _libopenvdb_available(),
+                    reason="Debian's python3-openvdb (the OpenVDB library) is not installed")
+def test_vdb_read_by_the_openvdb_library(tmp_path):
+    # The OpenVDB library itself (Debian's python3-openvdb, run by the system's Python):
+    # grid names, classes, value types, transform, active voxels and values.
+    import json
+    import subprocess
+    pytest.importorskip("xuvdb")
+    baked = bake_volume(_sphere(emission={"type": "rgb", "value": [2.0, 1.0, 0.5]}), 16)
+    path = export_volume(baked, tmp_path / "ball.vdb")[0]
+    h = 2 * RHO / 16
+    code = (
+        "import json, sys, pyopenvdb as vdb\n"
+        "grids, meta = vdb.readAll(sys.argv[1])\n"
+        "out = {}\n"
+        "for g in grids:\n"
+        "    acc = g.getConstAccessor()\n"
+        "    on = [list(ijk) for ijk in ((8, 8, 8), (8, 8, 15), (0, 0, 0))]\n"
+        "    out[g.name] = dict(cls=str(g.gridClass), type=g.valueTypeName,\n"
+        "        active=g.activeVoxelCount(), origin=list(g.transform.indexToWorld((0, 0, 0))),\n"
+        "        voxel=list(g.transform.voxelSize()),\n"
+        "        values=[[acc.getValue(tuple(c)), acc.isValueOn(tuple(c))] for c in on])\n"
+        "print(json.dumps(out))\n")
+    r = subprocess.run([SYSTEM_PYTHON, "-c", code, str(path)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    grids = json.loads(r.stdout)
+    assert set(grids) == {"density", "color", "emission", "flame"}
+    inside = int((np.clip(_closed_w(_centres(C - RHO, h, (16, 16, 16))), 0, 1) > 0).sum())
+    for name, g in grids.items():
+        assert g["cls"] == "fog volume" or "FOG" in g["cls"].upper()
+        assert g["type"] == ("vec3s" if name in ("color", "emission") else "float")
+        assert np.allclose(g["origin"], C - RHO + h / 2) and np.allclose(g["voxel"], h)
+        assert abs(g["active"] - inside) <= 8               # sparse: σt > 0 only
+        assert g["values"][2][1] is False                   # a corner voxel: inactive
+    centre = C - RHO + h / 2 + 8 * h                        # index (8, 8, 8)
+    value, on = grids["density"]["values"][0]
+    assert on and value == pytest.approx(DENSITY * max(0.0, _closed_w(centre)), abs=1e-4)
+    assert np.allclose(grids["color"]["values"][0][0], [0.8, 0.5, 0.2], atol=1e-6)
+    assert np.allclose(grids["emission"]["values"][0][0], [2.0, 1.0, 0.5], atol=1e-6)
+
+
 def test_export_refuses_unknown_suffix(tmp_path):
     with pytest.raises(ExportError, match=r"\.vol or \.vdb"):
         export_volume(_sphere(), tmp_path / "x.nvdb")
