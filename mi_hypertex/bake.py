@@ -140,9 +140,9 @@ def bake_medium(medium, resolution, chunk: int = CHUNK) -> dict:
 
     Returns:
         ``{'type': 'heterogeneous', 'sigma_t': gridvolume, 'albedo': gridvolume,
-        'scale': density, 'phase': <the medium's phase function>}`` (plus ``radiance``
-        where the medium emits), ready for ``mi.load_dict`` or to be nested as a shape's
-        ``interior``; the grids are those of :func:`bake_volume` (σt/density ∈ [0, 1],
+        'scale': density, 'phase': <the medium's phase function>}``, ready for
+        ``mi.load_dict`` or to be nested as a shape's ``interior`` (without emission:
+        Mitsuba 3.9's ``heterogeneous`` has none); the grids are those of :func:`bake_volume` (σt/density ∈ [0, 1],
         sampled at the voxel centres of the box, see :func:`voxel_centres`), their
         ``to_world`` maps the unit cube onto the box.
 
@@ -167,10 +167,10 @@ def heterogeneous_dict(baked: BakedVolume) -> dict:
                 "grid": mi.VolumeGrid(np.ascontiguousarray(
                     values.reshape(*baked.shape, channels), np.float32))}
 
+    # Mitsuba 3.9's heterogeneous has no emission ("radiance" is an unreferenced
+    # property there): the emission grid is not part of the dictionary.
     d = {"type": "heterogeneous", "sigma_t": grid(baked.sigma_t, 1),
          "albedo": grid(baked.albedo, 3), "scale": baked.density}
-    if baked.emission is not None:
-        d["radiance"] = grid(baked.emission, 3)
     if baked.phase is not None:
         d["phase"] = baked.phase
     return d

@@ -5,6 +5,8 @@ tools.
   them, ``<stem>_medium.xml``: a scene fragment with the ``heterogeneous`` medium that
   reads them (``to_world``, ``scale`` and the phase function filled in) inside the
   ``cube`` that holds it.  ``<include filename="<stem>_medium.xml"/>`` it in a scene.
+  The emission grid (``<stem>_radiance.vol``) is written but not read by the fragment:
+  Mitsuba 3.9's ``heterogeneous`` has no emission.
 * :func:`write_vdb` — one OpenVDB file (through the ``xuvdb`` package, the ``vdb``
   extra) with the grids Blender's and Houdini's volume import look for:
 
@@ -97,7 +99,11 @@ def write_vol(baked: BakedVolume, path, medium_id: str = "baked") -> list[Path]:
                 f.seek(_VOL_BBOX_OFFSET)
                 f.write(np.concatenate([baked.lo, baked.hi]).astype("<f4").tobytes())
         with open(temps[-1], "w", encoding="utf-8") as f:
-            f.write(_fragment(baked, {n: paths[n].name for n in grids}, medium_id))
+            # Mitsuba 3.9's heterogeneous has no emission input: the radiance grid is
+            # written for other tools and named in a comment, not read by the medium.
+            f.write(_fragment(baked, {n: paths[n].name for n in grids if n != "radiance"},
+                              medium_id, paths["radiance"].name if "radiance" in grids
+                              else None))
     return dests
 
 
@@ -152,7 +158,14 @@ def _phase_xml(phase) -> str:
                       "XML form here (isotropic and hg have); set it in the fragment by hand")
 
 
-def _fragment(baked: BakedVolume, files: dict, medium_id: str) -> str:
+def _radiance_note(radiance) -> str:
+    if radiance is None:
+        return ""
+    return (f"\n     The emitted radiance Le (RGB) is in {radiance}; Mitsuba 3.9's heterogeneous "
+            "medium\n     has no emission input, so it is not read here.")
+
+
+def _fragment(baked: BakedVolume, files: dict, medium_id: str, radiance=None) -> str:
     size, lo = baked.hi - baked.lo, baked.lo
     xform = (f'<transform name="to_world">\n'
              f'                <scale value="{_fmt(size)}"/>\n'
@@ -173,7 +186,7 @@ def _fragment(baked: BakedVolume, files: dict, medium_id: str) -> str:
      {nx}x{ny}x{nz} voxels over [{_fmt(lo)}] .. [{_fmt(baked.hi)}].
      Use it with <include filename="{os.path.basename(files['sigma_t'])[:-4]}_medium.xml"/> in a scene
      (the .vol files are looked up beside that scene), or copy the medium and the
-     cube that holds it.  sigma_t holds sigma_t/density in [0, 1]; scale is the density. -->
+     cube that holds it.  sigma_t holds sigma_t/density in [0, 1]; scale is the density.{_radiance_note(radiance)} -->
 <scene version="3.0.0">
     <medium type="heterogeneous" id={quoteattr(medium_id)}>
 {volumes}

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from helpers import renders, block_means
-from mi_hypertex.bake import bake_volume
+from mi_hypertex.bake import bake_volume, heterogeneous_dict
 from mi_hypertex.export import ExportError, export_volume, vol_paths
 
 C, RHO, DENSITY = np.array([0.3, -0.2, 0.1]), 0.8, 3.0
@@ -134,6 +134,22 @@ def test_written_vol_renders_like_the_procedural_medium(tmp_path):
     z = (ga.mean() - gb.mean()) / np.sqrt((va.mean() + vb.mean()) / (8 * va.size))
     assert abs(z) < 4.5, z
     assert mb.min() < 0.8 * mb.max()                       # the medium is visible
+
+
+def test_emissive_medium_vol_fragment_loads(tmp_path):
+    # Mitsuba 3.9's heterogeneous has no emission: the radiance grid is written (Le at
+    # the voxel centres) but kept out of the fragment, which must load.
+    baked = bake_volume(_sphere(emission={"type": "rgb", "value": [2.0, 1.0, 0.5]}), 8)
+    files = export_volume(baked, tmp_path / "hot.vol")
+    paths = vol_paths(tmp_path / "hot.vol")
+    assert paths["radiance"] in files
+    _, _, le = _read_vol(paths["radiance"])
+    assert np.allclose(le, [2.0, 1.0, 0.5], atol=1e-6)
+    text = paths["xml"].read_text()
+    assert "hot_radiance.vol" in text and 'name="radiance"' not in text
+    scene = mi.load_file(str(paths["xml"]))
+    assert scene.shapes()[0].interior_medium().class_name() == "HeterogeneousMedium"
+    assert "radiance" not in mi.load_dict(heterogeneous_dict(baked)).__repr__().lower()
 
 
 @pytest.fixture(scope="module")
