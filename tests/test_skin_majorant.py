@@ -86,7 +86,7 @@ def test_skin_renders_the_same_with_and_without_the_grid():
     medium = skin_medium(sphere_mesh(), span=0.3, perturbation=PERLIN, alpha=0.8, albedo=0.6,
                   majorant_resolution=16)
     on, off = grid_scene(medium, True), grid_scene(medium, False)
-    a, b = seeds(on, 6), seeds(off, 6)
+    a, b = seeds(on, 6), seeds(off, 6, side=1)          # independent samples
     assert np.all(np.isfinite(a))
     check_z(block_z(a, None, b=b))
     assert abs(a.mean() / b.mean() - 1) < 0.03

@@ -5,7 +5,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import (block_z, check_z, grad_backward, grad_forward,
+from helpers import (SIDE, assert_mean_agrees, block_z, check_z, grad_backward, grad_forward,
                      linear_ball_depth, ortho_scene, pixel_impact, seeds, sphere_medium)
 
 T = mi.ScalarTransform4f
@@ -47,7 +47,7 @@ def mixed_scene(integrator, res=16, spp=32, **medium):
 
 def test_agrees_with_volpath_without_emission():
     ours = seeds(mixed_scene(INTEGRATOR), 6)
-    ref = seeds(mixed_scene("volpath"), 6)
+    ref = seeds(mixed_scene("volpath"), 6, side=1)         # independent samples
     assert np.all(np.isfinite(ours))
     check_z(block_z(ours, None, b=ref))
     assert abs(ours.mean() / ref.mean() - 1) < 0.03
@@ -89,10 +89,9 @@ def test_reverse_mode_agrees_with_prbvolpath():
     ours, ref = mixed_scene(INTEGRATOR, res=8), mixed_scene("prbvolpath", res=8)
     for key in ("alpha", "albedo.value"):
         k = f"ball.interior_medium.{key}"
-        a = [grad_backward(ours, k, s, 32) for s in range(3)]
-        b = [grad_backward(ref, k, s, 32) for s in range(3)]
-        se = np.sqrt(np.var(a, ddof=1) / 3 + np.var(b, ddof=1) / 3) + 1e-9
-        assert abs(np.mean(a) - np.mean(b)) < 4 * se + 0.02 * abs(np.mean(b)), key
+        a = [grad_backward(ours, k, s, 32) for s in range(4)]
+        b = [grad_backward(ref, k, SIDE + s, 32) for s in range(4)]      # independent
+        assert_mean_agrees(a, b=b)
 
 
 def _shadowed_plane(profile, density, res=16, spp=64):
@@ -126,8 +125,7 @@ def test_density_gradient_of_shadowed_plane_matches_closed_form():
     img = seeds(scene, 8)       # n ≥ 6 seeds (check_z's t statistics), as elsewhere
     check_z(block_z(img, np.repeat(ref_img[..., None], 3, -1)))
     g = [grad_backward(scene, "container.interior_medium.density", s, 64) for s in range(4)]
-    se = np.std(g, ddof=1) / 2
-    assert abs(np.mean(g) - ref_grad) < 4 * se + 0.02 * abs(ref_grad), (np.mean(g), ref_grad)
+    assert_mean_agrees(g, ref_grad)
 
 
 def test_no_nan_at_extreme_parameters():
@@ -164,4 +162,4 @@ def _camera_in_fog(integrator, hide):
 @pytest.mark.parametrize("hide", [False, True])
 def test_sensor_medium_and_hide_emitters_agree_with_volpath(hide):
     check_z(block_z(seeds(_camera_in_fog(INTEGRATOR, hide), 6), None,
-                    b=seeds(_camera_in_fog("volpath", hide), 6)))
+                    b=seeds(_camera_in_fog("volpath", hide), 6, side=1)))
