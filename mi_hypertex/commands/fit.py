@@ -60,12 +60,19 @@ def run(args: argparse.Namespace) -> int:
     from ..resources import find_scene
     from ..scene import load_file
 
+    from ..atomic import check_output_path
     try:
         args.scene = str(find_scene(args.scene))     # a bundled scene by name, too
     except FileNotFoundError as e:
         raise CLIError(f"scene file {e}") from None
     if args.output and Path(args.output).resolve() == Path(args.scene).resolve():
         raise CLIError("-o must not overwrite the input scene")
+    # every output path checked before the fit, not after it (issue 15 §7)
+    outputs = [args.output] if args.output else []
+    if args.report:
+        outputs += [args.report, Path(args.report).with_suffix(".png")]
+    for path in outputs:
+        check_output_path(path, make_parents=True)
     defaults = dict(args.define)
     scene = load_file(args.scene, defaults)
     result = fit(scene, args.target, args.params, loss=args.loss,

@@ -34,8 +34,9 @@ def add_parser(sub, common) -> None:
                         "else the film's size)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     add_define(p)
-    p.add_argument("--passes", type=positive, default=1,
-                   help="split the samples over K renders (less memory, progress bar)")
+    p.add_argument("--passes", type=positive, default=None,
+                   help="split the samples over K renders (default: passes of at most "
+                        "2^20 samples, so Ctrl-C stops the render within one pass)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -60,35 +61,46 @@ def output_paths(scenes, output) -> list[Path]:
 
 
 def render(scene_path, output, spp: int | None = None, res: tuple[int, int] | None = None,
-           seed: int = 0, defaults: dict[str, str] | None = None, passes: int = 1,
-           progress: bool = True, sensor: int = 0) -> dict:
+           seed: int = 0, defaults: dict[str, str] | None = None,
+           passes: int | None = None, progress: bool = True, sensor: int = 0) -> dict:
     """Render ``scene_path`` into ``output``: an ``.exr`` with every channel of the film
     (RGB, alpha, the ``aov`` integrator's AOVs) and a tonemapped ``.png`` beside it, or a
     ``.png``/``.jpg`` alone.  Files are written atomically (the EXR and its PNG together).
 
     ``defaults`` fill the scene's ``$name`` defaults; ``res`` = (W, H) sets the film size
     (:func:`mi_hypertex.scene.load_scene`); ``sensor`` picks the sensor.  ``spp``
-    (default: the scene's sampler) is split over ``passes`` renders, each with its own
-    seed, averaged with weights proportional to their sample counts.
-    Returns a summary dict (paths, size, spp, passes, channels, seconds).
+    (default: the scene's sampler) is split over ``passes`` renders (default: passes of
+    at most 2^20 samples, :func:`mi_hypertex.guard.pass_counts`, so Ctrl-C stops the
+    render within one pass), each with its own seed, averaged with weights proportional
+    to their sample counts.  The output paths are checked before the scene loads; an
+    image with a non-finite pixel is an error
+    (:class:`~mi_hypertex.guard.NonFinitePixelsError`: count, place, parameter set) and
+    nothing is written.  Returns a summary dict (paths, size, spp, passes, channels,
+    seconds).
     """
     import drjit as dr
     import mitsuba as mi
     import numpy as np
     from tqdm import tqdm
 
+    from ..atomic import check_output_path
+    from ..guard import check_pixels, pass_counts
     from ..images import Image, film_image, write_image, write_render
     from ..scene import load_scene
 
     output = Path(output)
     if output.suffix.lower() not in IMAGE_SUFFIXES:
         raise CLIError(f"output '{output}' must end in .exr, .png or .jpg")
+    targets = [output] + ([output.with_suffix(".png")] if output.suffix.lower() == ".exr"
+                          else [])
+    for path in targets:                     # a bad -o fails now, not after the render
+        check_output_path(path, make_parents=True)
     t0 = time.perf_counter()
     scene, chosen, size = load_scene(scene_path, defaults, res, sensor)
     total = spp if spp is not None else int(chosen.sampler().sample_count())
-    if passes > total:
+    if passes is not None and passes > total:
         raise CLIError(f"--passes {passes} exceeds the sample count ({total} spp)")
-    counts = [total // passes + (k < total % passes) for k in range(passes)]
+    counts = pass_counts(total, size[0] * size[1], passes)
 
     acc, channels = None, None
     with tqdm(total=total, unit="spp", desc=f"{PROG} render", disable=not progress,
@@ -102,14 +114,16 @@ def render(scene_path, output, spp: int | None = None, res: tuple[int, int] | No
             acc = img.pixels.astype(np.float64) * n if acc is None else acc + img.pixels * n
             bar.update(n)
     image = Image((acc / total).astype(np.float32), channels)
+    what = ", ".join(f"{k}={v}" for k, v in (defaults or {}).items())
+    check_pixels(image.pixels, f"of {scene_path}" + (f" with {what}" if what else "") +
+                 f" (seed {seed})", PROG + " render")
 
-    output.parent.mkdir(parents=True, exist_ok=True)
     if output.suffix.lower() == ".exr":
         exr, png = write_render(output, image)
         files = {"exr": str(exr), "png": str(png)}
     else:
         files = {"image": str(write_image(output, image))}
-    return {**files, "size": size, "spp": total, "passes": passes,
+    return {**files, "size": size, "spp": total, "passes": len(counts),
             "channels": channels, "seconds": time.perf_counter() - t0}
 
 
