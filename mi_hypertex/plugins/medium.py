@@ -192,10 +192,9 @@ class FieldMedium(mi.Medium):
         fields = [self.field] + [m.field for m in getattr(self, "members", {}).values()]
         sizes = []
         for f in fields:
-            inner = getattr(f, "inner", f)        # a TransformedField wraps the field
-            if getattr(inner, "deformation", None) is not None:
-                b = inner.boundary
-                scale = float(getattr(f, "scale", 1.0))
+            if f.deformation is not None:         # (a TransformedField's is its inner's)
+                b = f.boundary
+                scale = f.scale if isinstance(f, TransformedField) else 1.0
                 sizes.append(scale * float(np.max(b.bbox_max - b.bbox_min)))
         return max(sizes) if sizes else None
 
