@@ -33,42 +33,33 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
     mode (``render_backward``, ``dr.backward`` of ``mi.render``) and forward mode
     (``render_forward``: Jacobian columns for fitting; ``prbvolpath`` has none).
 
-    .. list-table::
-       :header-rows: 1
+    .. pluginparameters::
 
-     * - Parameter
-       - Type
-       - Default
-       - Meaning
      * - max_depth
-       - integer
-       - 6
+       - |int|
        - Longest path (−1: unbounded; 1: emitters and medium emission seen directly,
-         2: plus single scattering, …).
+         2: plus single scattering, …). (Default: 6)
      * - rr_depth
-       - integer
-       - 5
-       - Depth from which Russian roulette may end paths (≥ 1).
+       - |int|
+       - Depth from which Russian roulette may end paths (≥ 1). (Default: 5)
      * - hide_emitters
-       - boolean
-       - false
-       - Hide directly visible emitters (medium emission stays visible).
+       - |bool|
+       - Hide directly visible emitters (medium emission stays visible). (Default: false)
      * - majorant_grid
-       - boolean
-       - true
+       - |bool|
        - Track field media through their majorant grids (per-cell proved bounds of
          σt, the medium's ``majorant_resolution``; long steps through empty space);
          false: one global majorant ``density`` (for comparisons and benchmarks).
+         (Default: true)
      * - emission_sampling
-       - boolean
-       - true
+       - |bool|
        - Sample the emission of emissive media from every vertex that does next-event
          estimation (fire lights surfaces and other media); false: emission is found
-         only by the paths' free flights.
+         only by the paths' free flights. (Default: true)
      * - emission_points
-       - boolean
-       - true
+       - |bool|
        - With emission_sampling: add the point strategy to the cone strategy.
+         (Default: true)
 
     Estimators.
 
