@@ -4,7 +4,8 @@
 becomes a :class:`SceneError` whose message is one readable paragraph (no C++ source
 locations, and a Python plugin's traceback reduced to its last line, e.g.
 ``ValueError: hypertexture: 'alpha' must be in [0, 1]``), so the CLI can print it as is.
-The original exception stays reachable as ``__cause__``.
+The original exception stays reachable as ``__cause__``.  :func:`load_scene` adds what
+rendering needs: the film size through ``resx``/``resy`` and the first sensor.
 
 :func:`check_scene` warns (:class:`ClippedMediumWarning`) when a shape is smaller than
 the tight bounds of its interior medium: Mitsuba only tracks a medium inside the shape
@@ -25,7 +26,7 @@ from typing import Any, Mapping
 
 import mitsuba as mi
 
-__all__ = ["SceneError", "ClippedMediumWarning", "load_file", "load_dict",
+__all__ = ["SceneError", "ClippedMediumWarning", "load_file", "load_dict", "load_scene",
            "check_scene", "clean_message"]
 
 #: Keyword names of ``mi.load_file`` itself: they cannot be scene defaults.
@@ -84,12 +85,20 @@ def load_file(path: str | os.PathLike, defaults: Mapping[str, str] | None = None
     (e.g. ``parallel=False``, or more defaults).  A name the scene does not declare is
     an error (Mitsuba's behaviour).  Runs :func:`check_scene` unless ``check=False``.
 
+    ``path`` may also name a scene shipped with the package (``fur_ball`` or
+    ``fur_ball.xml``, see :mod:`mi_hypertex.resources`); a file that exists wins.
+
     Raises :class:`SceneError` for a missing file or any loading error.
     """
     path = os.fspath(path)
+    if os.path.isdir(path):
+        raise SceneError(f"scene file '{path}' is a directory, not a scene file")
     if not os.path.isfile(path):
-        what = "is a directory, not a scene file" if os.path.isdir(path) else "not found"
-        raise SceneError(f"scene file '{path}' {what}")
+        from .resources import find_scene           # a bundled scene, by name
+        try:
+            path = os.fspath(find_scene(path))
+        except FileNotFoundError as e:
+            raise SceneError(f"scene file {e}") from None
     kwargs = _defaults(defaults, kw)
     if "optimize" not in kwargs and _has_python_meshes(path):
         # Mitsuba's parser merges meshes that share a BSDF into one plain Mesh, which
@@ -106,6 +115,51 @@ def load_file(path: str | os.PathLike, defaults: Mapping[str, str] | None = None
     if check:
         check_scene(scene)
     return scene
+
+
+def load_scene(scene_path: str | os.PathLike, defaults: Mapping[str, str] | None = None,
+               res: tuple[int, int] | None = None, sensor: int = 0):
+    """Load ``scene_path`` with its ``$name`` defaults filled; returns (scene, sensor
+    number ``sensor``, its film size (W, H)).  ``res`` = (W, H) (the CLI's ``--res``)
+    sets the defaults ``resx``/``resy`` when the scene declares both, else the film's
+    ``size`` through ``mi.traverse`` (any scene).  Raises :class:`SceneError` (also for a
+    scene without that sensor)."""
+    defaults = dict(defaults or {})
+    by_defaults = res is not None and _declares(scene_path, ("resx", "resy"))
+    if by_defaults:
+        for name in ("resx", "resy"):
+            if name in defaults:
+                raise SceneError(f"give either --res or -D {name}=..., not both")
+        defaults["resx"], defaults["resy"] = str(res[0]), str(res[1])
+    scene = load_file(scene_path, defaults)
+    sensors = scene.sensors()
+    if not sensors:
+        raise SceneError(f"scene '{scene_path}' has no sensor")
+    if isinstance(sensor, bool) or not 0 <= int(sensor) < len(sensors):
+        raise SceneError(f"sensor {sensor}: scene '{scene_path}' has {len(sensors)} "
+                         f"sensor(s), numbered 0 to {len(sensors) - 1}")
+    chosen = sensors[int(sensor)]
+    if res is not None and tuple(int(v) for v in chosen.film().size()) != tuple(res):
+        params = mi.traverse(chosen)
+        params["film.size"] = mi.ScalarVector2u(int(res[0]), int(res[1]))
+        params.update()
+    size = tuple(int(v) for v in chosen.film().size())
+    if res is not None and size != tuple(res):
+        raise SceneError(f"--res {res[0]}x{res[1]}: the film of '{scene_path}' stayed "
+                         f"{size[0]}x{size[1]}")
+    return scene, chosen, size
+
+
+def _declares(path, names) -> bool:
+    """Whether the XML file declares every ``<default name=...>`` of ``names``."""
+    from .resources import find_scene
+    try:
+        with open(find_scene(path), encoding="utf-8", errors="replace") as f:
+            text = f.read()
+    except OSError:
+        return False
+    return all(re.search(r"<default\s[^>]*name\s*=\s*[\"']" + n + r"[\"']", text)
+               for n in names)
 
 
 def _has_python_meshes(path: str) -> bool:
@@ -157,8 +211,16 @@ def check_scene(scene: "mi.Scene") -> list[str]:
     """Warn about every shape whose bounding box does not contain the tight bounds
     (``medium.bbox()``) of its interior medium: that medium would be clipped.
 
+    Raises :class:`SceneError` where a spatially varying texture (e.g. ``noise``) was
+    given to Mitsuba's ``heterogeneous`` as a volume, which Mitsuba would silently
+    evaluate as a constant (see :mod:`mi_hypertex.plugins._spatial`).
+
     Returns the warning messages (empty when all is well).
     """
+    from .plugins._spatial import constant_volume_traps
+    traps = constant_volume_traps(scene)
+    if traps:
+        raise SceneError("; ".join(traps))
     messages = []
     for index, shape in enumerate(scene.shapes()):
         medium = shape.interior_medium()

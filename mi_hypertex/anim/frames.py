@@ -1,145 +1,39 @@
 """Rendering a frame range: one scene loaded once, a timeline applied per frame, EXR + PNG
-per frame, ``stats.json`` and a video.
-
-Per frame ``i`` the timeline's values are written through ``mi.traverse`` (opaque JIT
-variables), the scene is rendered with the seed :func:`frame_seed` ``(seed, i)`` and
-Dr.Jit's kernel history counts the kernels *compiled* during that frame (history
-entries of type JIT whose ``cache_hit`` is false; kernels found in Dr.Jit's in-memory or
-on-disk cache are not compilations).  Frames 2…N of a timeline over continuous
-parameters compile none.
+per frame, ``stats.json`` and a video.  Each frame is rendered by
+:class:`~mi_hypertex.anim.renderer.FrameRenderer` (here, or on Ray workers through
+:mod:`.farm`); see :mod:`.renderer` for the per-frame seed and kernel counts.
 
 Output folder::
 
-    DIR/frame_0000.exr, frame_0000.png, …   one pair per frame (written atomically)
+    DIR/frame_0000.exr, frame_0000.png, …   one pair per frame
+    DIR/frame_0000.json, …                  its settings and stats entry (the marker)
     DIR/stats.json                          {"frames": [{"frame", "seconds",
                                              "kernels_compiled", …}, …], …}
     DIR/<scene>.mp4                         (or <scene>.gif without ffmpeg)
 
-A frame whose EXR and PNG both exist is skipped (resumable), its earlier stats entry
-kept.
+Resume trusts only what it checks: a frame is skipped when its JSON records the same
+settings (:func:`frame_settings`: the scene file's hash, the ``-D`` defaults, the
+requested resolution and spp, the timeline's hash, the seed, the variant) and its EXR
+and PNG read back at the recorded size; any other frame (other settings, a missing,
+empty or unreadable file) is rendered again.  The three files of a frame are written
+under temporary names and renamed together, the JSON last; ``stats.json`` is rebuilt
+from the frames' JSON files on every run, so an entry lost in a crash comes back.
+Before the first frame renders, every value the timeline sets at every frame to
+render is checked by :mod:`mi_hypertex.validation` (an error names the track and the
+frame); a frame with a non-finite pixel stops the run (nothing written for it).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
-import os
 import sys
 import time
-import warnings
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .timeline import Timeline
-
-PROG = "mi-hypertex animate"
-
-
-# ----------------------------------------------------------------------- the job
-@dataclass
-class FrameJob:
-    """Everything a process needs to render frames of one animation (picklable: Ray
-    workers receive it)."""
-
-    scene: str                                  # scene XML path
-    timeline: Timeline | None = None
-    spp: int | None = None                      # None: the scene's sampler
-    res: tuple[int, int] | None = None          # (W, H) through $resx/$resy
-    defaults: dict[str, str] = field(default_factory=dict)
-    seed: int = 0                               # base seed; frame i uses frame_seed
-    variant: str | None = None                  # None: the active/default variant
-
-    def key(self) -> str:
-        return json.dumps([os.path.abspath(self.scene), self.spp, self.res,
-                           sorted(self.defaults.items()), self.seed, self.variant,
-                           repr(self.timeline)])
-
-
-def frame_seed(seed: int, frame: int) -> int:
-    """Deterministic, decorrelated 32-bit seed of ``frame`` (a splitmix-style hash of
-    the base seed and the frame number): the same frame always gets the same samples,
-    wherever and in whatever order it is rendered."""
-    x = (int(seed) * 0x9E3779B97F4A7C15 + int(frame) + 0x632BE59BD9B4E019) % (1 << 64)
-    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) % (1 << 64)
-    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) % (1 << 64)
-    return int((x ^ (x >> 31)) & 0xFFFFFFFF)
-
-
-class KernelCounter:
-    """``with KernelCounter() as k: …`` → ``k.compiled`` (JIT kernels compiled, not
-    found in a cache), ``k.compile_seconds`` (their code generation), ``k.from_disk``
-    (loaded from the on-disk cache), ``k.launched``."""
-
-    def __enter__(self):
-        import drjit as dr
-        self._was = dr.flag(dr.JitFlag.KernelHistory)
-        dr.set_flag(dr.JitFlag.KernelHistory, True)
-        dr.kernel_history()                     # drop what came before
-        return self
-
-    def __exit__(self, *exc):
-        import drjit as dr
-        dr.sync_thread()
-        jit = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
-        dr.set_flag(dr.JitFlag.KernelHistory, self._was)
-        self.launched = len(jit)
-        fresh = [k for k in jit if not k.get("cache_hit", False)]
-        self.compiled = len(fresh)
-        # Dr.Jit's own code-generation + backend (LLVM/PTX) time of those, in seconds
-        self.compile_seconds = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0)
-                                   for k in fresh) / 1000.0
-        self.from_disk = sum(1 for k in jit if k.get("cache_hit") and k.get("cache_disk"))
-        return False
-
-
-class FrameRenderer:
-    """One loaded scene and its bound timeline; :meth:`render` makes one frame."""
-
-    def __init__(self, job: FrameJob):
-        import mitsuba as mi
-
-        import mi_hypertex
-
-        from ..cli import load_scene
-        if job.variant:
-            mi_hypertex.set_variant(job.variant)
-        self.job = job
-        self.scene, self.sensor, self.size = load_scene(job.scene, job.defaults, job.res)
-        self.params = mi.traverse(self.scene)
-        timeline = job.timeline if job.timeline is not None else Timeline()
-        self.timeline = timeline.bind(self.params)
-        self.spp = job.spp if job.spp is not None else int(self.sensor.sampler().sample_count())
-
-    def render(self, frame: int) -> tuple[np.ndarray, dict]:
-        """(H×W×3 float32 image, stats entry) of ``frame``."""
-        import drjit as dr
-        import mitsuba as mi
-
-        from ..cli import _as_rgb
-        from ..scene import ClippedMediumWarning, check_scene
-        seed = frame_seed(self.job.seed, frame)
-        t0 = time.perf_counter()
-        with KernelCounter() as kernels:
-            self.timeline.apply(frame)
-            with warnings.catch_warnings(record=True) as caught:
-                # a growing alpha can push a medium out of its container: say so
-                warnings.simplefilter("always", ClippedMediumWarning)
-                check_scene(self.scene)
-            img = mi.render(self.scene, sensor=self.sensor, spp=self.spp, seed=seed)
-            dr.eval(img)
-        image = _as_rgb(img)
-        seconds = time.perf_counter() - t0
-        if not np.all(np.isfinite(image)):
-            raise FloatingPointError(f"{PROG}: frame {frame} has non-finite pixels")
-        entry = {"frame": int(frame), "seconds": round(seconds, 6),
-                 "kernels_compiled": kernels.compiled,
-                 "compile_seconds": round(kernels.compile_seconds, 6),
-                 "kernels_from_disk_cache": kernels.from_disk,
-                 "kernels_launched": kernels.launched, "seed": seed}
-        if caught:
-            entry["warnings"] = [str(w.message) for w in caught]
-        return image, entry
+from .renderer import PROG, FrameJob, FrameRenderer, frame_seed
 
 
 # ----------------------------------------------------------------------- the range
@@ -148,8 +42,61 @@ def frame_paths(out_dir, frame: int) -> tuple[Path, Path]:
     return base.with_suffix(".exr"), base.with_suffix(".png")
 
 
-def is_done(out_dir, frame: int) -> bool:
-    return all(p.is_file() for p in frame_paths(out_dir, frame))
+def settings_path(out_dir, frame: int) -> Path:
+    return Path(out_dir) / f"frame_{frame:04d}.json"
+
+
+def frame_settings(job: FrameJob, frame: int) -> dict:
+    """What makes frame ``frame`` of ``job`` the image it is (recorded beside it)."""
+    import mitsuba as mi
+    try:
+        scene_hash = hashlib.sha256(Path(job.scene).read_bytes()).hexdigest()
+    except OSError:
+        scene_hash = None
+    timeline = repr(job.timeline) if job.timeline is not None else ""
+    return {"scene_sha256": scene_hash,
+            "defaults": sorted([str(k), str(v)] for k, v in job.defaults.items()),
+            "res": list(job.res) if job.res else None, "spp": job.spp,
+            "timeline_sha256": hashlib.sha256(timeline.encode()).hexdigest(),
+            "seed": int(job.seed), "frame_seed": frame_seed(job.seed, frame),
+            "variant": job.variant or str(mi.variant())}
+
+
+def trusted_entry(out_dir, frame: int, settings: dict | None) -> dict | None:
+    """The recorded stats entry of a finished frame whose settings equal ``settings``
+    and whose EXR and PNG read back at the recorded size; None otherwise."""
+    try:
+        with open(settings_path(out_dir, frame), encoding="utf-8") as f:
+            record = json.load(f)
+        if settings is not None and record.get("settings") != settings:
+            return None
+        entry = record["entry"]
+        w, h = entry["size"]
+        exr, png = frame_paths(out_dir, frame)
+        return entry if _image_size(exr) == (w, h) and _image_size(png) == (w, h) else None
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError):
+        return None
+
+
+def is_done(out_dir, frame: int, settings: dict | None = None) -> bool:
+    return trusted_entry(out_dir, frame, settings) is not None
+
+
+def _image_size(path) -> tuple[int, int] | None:
+    """(width, height) of a readable image file, else None (empty, truncated, absent)."""
+    path = Path(path)
+    if not path.is_file() or path.stat().st_size == 0:
+        return None
+    try:
+        if path.suffix.lower() == ".exr":
+            from ..images import read_image
+            h, w = read_image(path).pixels.shape[:2]
+            return int(w), int(h)
+        import imageio.v3 as iio
+        shape = iio.imread(path, plugin="pillow").shape
+        return int(shape[1]), int(shape[0])
+    except Exception:       # noqa: BLE001 - any reader failure means "not done"
+        return None
 
 
 def render_animation(job: FrameJob, out_dir, frames, *, fps: float = 24.0,
@@ -161,28 +108,40 @@ def render_animation(job: FrameJob, out_dir, frames, *, fps: float = 24.0,
     ``ray``: ``None`` renders here; ``'auto'`` or a cluster address farms the frames out
     as Ray tasks (:mod:`mi_hypertex.anim.farm`; falls back to here, with a message,
     when Ray is not installed).  The scene is loaded and the timeline bound here first
-    in either case, so a bad scene or timeline fails before any frame starts.  Returns a summary (paths, rendered/skipped frames,
-    stats)."""
+    in either case, so a bad scene or timeline fails before any frame starts.  Returns a
+    summary (paths, rendered/skipped frames, stats)."""
     from tqdm import tqdm
 
     log = log or (lambda msg: print(msg, file=sys.stderr))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     frames = range(*frames) if isinstance(frames, tuple) else frames
-    todo = [f for f in frames if not is_done(out_dir, f)]
-    skipped = [f for f in frames if f not in set(todo)]
+    settings = {f: frame_settings(job, f) for f in frames}
+    entries = {}                     # stats.json is rebuilt from the frames on disk
+    for f in frames:
+        entry = trusted_entry(out_dir, f, settings[f])
+        if entry is not None:
+            entries[f] = entry
+    todo = [f for f in frames if f not in entries]
+    skipped = [f for f in frames if f in entries]
     stats_path = out_dir / "stats.json"
-    stats = _read_stats(stats_path)
-    stats.update({"scene": str(job.scene), "spp": job.spp, "fps": fps,
-                  "seed": job.seed, "frames_range": [frames.start, frames.stop, frames.step]})
-    entries = {e["frame"]: e for e in stats.get("frames", []) if "frame" in e}
+    stats = {"scene": str(job.scene), "spp": job.spp, "fps": fps,
+             "seed": job.seed, "frames_range": [frames.start, frames.stop, frames.step]}
     if skipped:
-        log(f"{PROG}: {len(skipped)} frame(s) already in {out_dir}, skipped "
-            f"({_ranges(skipped)})")
+        log(f"{PROG}: {len(skipped)} frame(s) already in {out_dir} with the same "
+            f"settings, skipped ({_ranges(skipped)})")
+    stale = [f for f in todo if settings_path(out_dir, f).exists()
+             or any(p.exists() for p in frame_paths(out_dir, f))]
+    if stale:
+        log(f"{PROG}: {len(stale)} frame(s) in {out_dir} with other settings or "
+            f"unreadable files, rendered again ({_ranges(stale)})")
 
     # load the scene and bind the timeline here first, so that a bad scene or timeline
-    # is one clear error before any progress bar or Ray worker starts
+    # is one clear error before any progress bar or Ray worker starts; every value the
+    # timeline sets is validated before frame 1 renders
     renderer = FrameRenderer(job) if todo else None
+    if renderer is not None:
+        renderer.check_timeline(todo)
     source = _local_frames(renderer, todo)
     if ray is not None and todo:
         from . import farm
@@ -202,7 +161,7 @@ def render_animation(job: FrameJob, out_dir, frames, *, fps: float = 24.0,
                 if message.split(" (")[0] not in warned:     # once per shape
                     warned.add(message.split(" (")[0])
                     bar.write(f"{PROG}: frame {frame}: {message}", file=sys.stderr)
-            _write_frame(out_dir, frame, image)
+            _write_frame(out_dir, frame, image, settings[frame], entry)
             entries[frame] = entry
             stats["frames"] = [entries[f] for f in sorted(entries)]
             _write_json(stats_path, stats)          # after every frame: resumable
@@ -225,16 +184,19 @@ def _local_frames(renderer, todo):
 
 
 # ----------------------------------------------------------------------- files
-def _write_frame(out_dir, frame, image):
-    """EXR and PNG through temporary names, so a frame interrupted half-way is not
-    taken for done on resume (the EXR, renamed last, marks it complete)."""
-    from ..cli import write_exr, write_png
+def _write_frame(out_dir, frame, image, settings, entry):
+    """EXR, PNG and the settings JSON through temporary names, renamed together (the
+    JSON, renamed last, marks the frame complete: see the module docstring)."""
+    from ..atomic import atomic_outputs
+    from ..images import write_exr, write_png
     exr, png = frame_paths(out_dir, frame)
-    tmp_exr, tmp_png = exr.with_suffix(".tmp.exr"), png.with_suffix(".tmp.png")
-    write_png(tmp_png, image)
-    write_exr(tmp_exr, image)
-    os.replace(tmp_png, png)
-    os.replace(tmp_exr, exr)
+    entry = dict(entry)
+    entry.setdefault("size", [int(image.shape[1]), int(image.shape[0])])
+    with atomic_outputs(png, exr, settings_path(out_dir, frame)) as (t_png, t_exr, t_json):
+        write_png(t_png, image)
+        write_exr(t_exr, image)
+        t_json.write_text(json.dumps({"settings": settings, "entry": entry}, indent=1),
+                          encoding="utf-8")
 
 
 def write_video(out_dir, name: str, frames, fps: float, log) -> str | None:
@@ -267,20 +229,9 @@ def write_video(out_dir, name: str, frames, fps: float, log) -> str | None:
     return str(path)
 
 
-def _read_stats(path) -> dict:
-    try:
-        with open(path, encoding="utf-8") as f:
-            d = json.load(f)
-        return d if isinstance(d, dict) and isinstance(d.get("frames", []), list) else {}
-    except (OSError, ValueError):
-        return {}
-
-
 def _write_json(path, d):
-    tmp = Path(str(path) + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(d, f, indent=1)
-    os.replace(tmp, path)
+    from ..atomic import write_text
+    write_text(path, json.dumps(d, indent=1))
 
 
 def _ranges(frames) -> str:

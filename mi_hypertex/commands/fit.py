@@ -20,7 +20,7 @@ from pathlib import Path
 
 
 def add_parser(sub, common):
-    from ..cli import _positive, add_define
+    from ._args import add_define, positive
     p = sub.add_parser("fit", parents=[common], help="fit parameters to target images",
                        description="Fit continuous scene parameters (alpha, noise "
                        "frequency/offset/amplitude, density, albedo, ...) to target "
@@ -40,28 +40,28 @@ def add_parser(sub, common):
                    help="lm (default) / gauss-newton: unbiased normal equations from "
                    "independent renders, spp schedule, error bars; adam; optimistix's "
                    "bfgs and fixed-seed optx-lm / optx-gauss-newton")
-    p.add_argument("--iterations", type=_positive, default=None,
+    p.add_argument("--iterations", type=positive, default=None,
                    help="most iterations (default 30 for lm/gn, 100 for adam, 20 for "
                    "optimistix)")
-    p.add_argument("--spp", type=_positive, default=4, help="samples per pixel per "
+    p.add_argument("--spp", type=positive, default=4, help="samples per pixel per "
                    "render at the start (default 4)")
-    p.add_argument("--max-spp", type=_positive, default=None, help="lm/gn raise the spp "
+    p.add_argument("--max-spp", type=positive, default=None, help="lm/gn raise the spp "
                    "up to this as they reach the noise floor (default 16 x --spp)")
     p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
                    help="stop after the iteration that passes this wall time")
-    p.add_argument("--starts", type=_positive, default=1, metavar="K",
+    p.add_argument("--starts", type=positive, default=1, metavar="K",
                    help="K starting points (the given one and K-1 spread about it); "
                    "the best is kept, all are reported")
     p.add_argument("--spread", type=float, default=0.3, help="relative spread of the "
                    "extra starts (default 0.3)")
     p.add_argument("--ray", action="store_true", help="run the starts in parallel on Ray")
-    p.add_argument("--film-levels", type=_positive, default=1, metavar="K",
+    p.add_argument("--film-levels", type=positive, default=1, metavar="K",
                    help="coarse-to-fine over film resolution: K stages, each at twice "
                    "the previous resolution, the last at the film's")
     p.add_argument("--loss", default="l2", choices=("l2", "l1", "multiscale"))
     p.add_argument("--lr", type=float, default=0.05, help="Adam step size in the "
                    "unconstrained coordinates (default 0.05)")
-    p.add_argument("--coarse-to-fine", type=_positive, default=1, metavar="K",
+    p.add_argument("--coarse-to-fine", type=positive, default=1, metavar="K",
                    help="K stages from the coarsest multiscale level to full resolution")
     p.add_argument("--integrator", help="integrator plugin to fit with (default: the "
                    "scene's when differentiable, else hypertexture_volpath/prbvolpath for "
@@ -78,15 +78,27 @@ def add_parser(sub, common):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..cli import CLIError
+    from ._args import CLIError
     from ..fit import fit
     from ..fit.xml import write_fitted
+    from ..resources import find_scene
     from ..scene import load_file
 
+    from ..atomic import check_output_path
+    from ..fit.strategies import fit_strategies
+    try:
+        args.scene = [str(find_scene(s)) for s in args.scene]   # bundled scenes by name
+    except FileNotFoundError as e:
+        raise CLIError(f"scene file {e}") from None
     if args.output and any(Path(args.output).resolve() == Path(s).resolve()
                            for s in args.scene):
         raise CLIError("-o must not overwrite the input scene")
-    from ..fit.strategies import fit_strategies
+    # every output path checked before the fit, not after it (issue 15 §7)
+    outputs = [args.output] if args.output else []
+    if args.report:
+        outputs += [args.report, Path(args.report).with_suffix(".png")]
+    for path in outputs:
+        check_output_path(path, make_parents=True)
     defaults = dict(args.define)
     scenes = [load_file(path, defaults) for path in args.scene]
     if len(scenes) == 1:

@@ -21,11 +21,11 @@ from pathlib import Path
 
 
 def add_parser(sub, common) -> None:
-    from ..cli import _positive, add_define
+    from ._args import add_define, positive
 
     def shared(p):
         p.add_argument("scene", metavar="SCENE.xml")
-        p.add_argument("--frames", type=_positive, default=24,
+        p.add_argument("--frames", type=positive, default=24,
                        help="number of frames (default 24)")
         p.add_argument("--fps", type=float, help="frames per second (default: the "
                        "deformation's own fps)")
@@ -49,7 +49,7 @@ def add_parser(sub, common) -> None:
     shared(p)
     p.add_argument("-o", "--output", metavar="DIR",
                    help="output folder (default: out/<scene name>_preview)")
-    p.add_argument("--size", type=_positive, default=640, help="image width in pixels "
+    p.add_argument("--size", type=positive, default=640, help="image width in pixels "
                    "(default 640)")
     p.set_defaults(func=_cmd_preview)
 
@@ -70,7 +70,7 @@ def run_frames(scene_path, frames: int, fps=None, start: float = 0.0, defaults=N
     """(model, times, positions (frames, N, 3) float32) for the scene's deformation."""
     import numpy as np
 
-    from ..cli import CLIError
+    from ._args import CLIError
     from ..scene import load_file
 
     scene = load_file(scene_path, dict(defaults or {}))
@@ -98,19 +98,21 @@ def run_frames(scene_path, frames: int, fps=None, start: float = 0.0, defaults=N
 def _cmd_simulate(args) -> int:
     import numpy as np
 
-    from ..cli import CLIError
+    from ._args import CLIError
     out = Path(args.output or os.path.join("out", Path(args.scene).stem + "_particles.npz"))
     if out.suffix.lower() != ".npz":
         raise CLIError(f"output '{out}' must end in .npz")
+    from ..atomic import atomic_output, check_output_path
+    check_output_path(out, make_parents=True)
     t0 = time.perf_counter()
     model, times, positions = run_frames(args.scene, args.frames, args.fps, args.start,
                                          dict(args.define))
     seconds = time.perf_counter() - t0
-    out.parent.mkdir(parents=True, exist_ok=True)
     extra = {"faces": model.faces} if model.faces is not None else {}
-    np.savez_compressed(out, rest=model.rest.astype(np.float32), positions=positions,
-                        stiffness=model.stiffness_array(), times=times, fps=model.fps,
-                        grid_count=model.grid_count, **extra)
+    with atomic_output(out) as tmp:
+        np.savez_compressed(tmp, rest=model.rest.astype(np.float32), positions=positions,
+                            stiffness=model.stiffness_array(), times=times, fps=model.fps,
+                            grid_count=model.grid_count, **extra)
     print(f"mi-hypertex: wrote {out} ({model.count} particles, {len(times)} frames at "
           f"{model.fps:g} fps, {model.frame_substeps} sub-step(s) per frame, scheme "
           f"{model.scheme}) in {seconds:.2f} s")

@@ -27,6 +27,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..numerics import opaque_point
+
 #: Floor of r in K(r), relative to the cutoff radius.
 R_FLOOR = 1e-4
 
@@ -82,7 +84,7 @@ class ParticleGrid:
             dims = np.floor(extent / cell).astype(np.int64) + 1
         cells = int(np.prod(dims))
 
-        self.origin = dr.opaque(mi.Point3f, [float(x) for x in lo])
+        self.origin = opaque_point(lo)
         self.inv_cell = dr.opaque(mi.Float, 1.0 / cell)
         self.dims = dr.opaque(mi.Vector3i, [int(x) for x in dims])
         index = self._linear(self._cell_of(positions))
@@ -162,16 +164,3 @@ class ParticleGrid:
         begin = dr.gather(mi.UInt32, self.starts, mi.UInt32(base + x0), ok)
         end = dr.gather(mi.UInt32, self.starts, mi.UInt32(base + x1 + 1), ok)
         return dr.select(ok, begin, 0), dr.select(ok, end, 0)
-
-
-def brute_force_displacement(p: np.ndarray, positions: np.ndarray,
-                             displacements: np.ndarray, radius: float) -> np.ndarray:
-    """The same Ω⁻¹(p) − p over all particles in numpy (float64): the tests' oracle."""
-    p = np.asarray(p, np.float64)[:, None, :]
-    r = np.linalg.norm(p - np.asarray(positions, np.float64)[None], axis=-1)
-    rr = np.maximum(r, R_FLOOR * radius)
-    k = (np.maximum(radius - r, 0.0) / (radius * rr)) ** 2
-    sw = k.sum(axis=1)
-    mean = (k @ np.asarray(displacements, np.float64)) / np.where(sw > 0, sw, 1.0)[:, None]
-    t = np.clip(sw * radius * radius, 0.0, 1.0)
-    return mean * (t * t * (3 - 2 * t))[:, None]

@@ -29,7 +29,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .pseudo_implicit import W_MISS, spatial_gradient
+from ..validation import validate
+from .base import FieldBase
+from .pseudo_implicit import W_MISS
 
 #: GP below this length counts as "on the skeleton" in the weights.
 GP_MIN = 1e-12
@@ -42,14 +44,7 @@ class BlendSample:
     weights: list       # mi.Float per member, normalised (Σ = 1 where some member hit)
 
 
-def check_pw(pw, owner="hypertexture_blend"):
-    if isinstance(pw, bool) or not isinstance(pw, (int, float)) \
-            or not (pw > 0 and np.isfinite(pw)):
-        raise ValueError(f"{owner}: 'pw' must be a positive finite number (the blending "
-                         f"exponent: small = sharp union, large = smooth), got {pw!r}")
-
-
-class BlendField:
+class BlendField(FieldBase):
     """W of several objects blended with exponent ``pw`` (§2.3); the interface of
     :class:`~.pseudo_implicit.Field` that the consumers use: :meth:`eval`, :meth:`w`,
     :meth:`grad`, :meth:`bbox`, :attr:`params` (``pw``, an opaque JIT variable) and
@@ -59,7 +54,7 @@ class BlendField:
         fields = list(fields)
         if len(fields) < 2:
             raise ValueError(f"{owner}: blending needs at least 2 objects, got {len(fields)}")
-        check_pw(pw, owner)
+        validate("hypertexture_blend", "pw", pw, owner)
         self.owner = owner
         self.members = fields
         self.perturbation = None          # the members hold theirs
@@ -94,13 +89,6 @@ class BlendField:
         if not dr.flag(dr.JitFlag.SymbolicScope):
             dr.eval(w)
         return BlendSample(w, samples, weights)
-
-    def w(self, p, active=True):
-        return self.eval(p, active).w
-
-    def grad(self, p):
-        """(W, ∇W) by reverse-mode AD, as :meth:`Field.grad`; top level only."""
-        return spatial_gradient(self, p)
 
     def bbox(self) -> tuple[np.ndarray, np.ndarray]:
         """Union of the members' bounds: W is a convex combination of the Wᵢ, so W > 0

@@ -6,8 +6,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from ..field.blend import BlendField, check_pw
-from ._props import number
+from ..field.blend import BlendField
+from ..validation import check_params, read
 from .medium import FieldMedium, HypertextureMedium
 
 NAME = "hypertexture_blend"
@@ -31,34 +31,26 @@ class HypertextureBlendMedium(FieldMedium):
     ``albedo_boundary``, a ramp along the blended W) and nested phase apply, with the
     meanings and defaults of ``hypertexture``.
 
-    .. list-table::
-       :header-rows: 1
+    .. pluginparameters::
 
-     * - Parameter
-       - Type
-       - Default
-       - Meaning
      * - (nested media)
        - ``hypertexture``
-       - (at least 2)
-       - The objects to blend.
+       - The objects to blend. (at least 2)
      * - pw
-       - float
-       - 0.5
+       - |float|
        - Blending exponent (> 0). pw → 0 tends to the unblended union (W → maxᵢ Wᵢ);
          larger pw blends more smoothly and shrinks the objects. JIT variable,
-         differentiable.
+         differentiable. (Default: 0.5)
+       - |exposed|, |differentiable|
      * - profile, exponent, density, albedo, albedo_skeleton, albedo_boundary, phase,
          majorant_resolution
-       -
        -
        - As in ``hypertexture``.
      * - emission, emission_skeleton, emission_boundary, temperature_skeleton,
          temperature_boundary, emission_scale
        -
-       - none
        - As in ``hypertexture`` (ramps along the blended W); rendered by
-         ``hypertexture_volpath`` only.
+         ``hypertexture_volpath`` only. (Default: none)
 
     The weights use σᵢGᵢRᵢ (the perturbed radius; the paper's GᵢRᵢ where σ = 1), so mᵢ
     increases with Wᵢ.  Bounds are the union of the members' bounds (W is a convex
@@ -85,6 +77,9 @@ class HypertextureBlendMedium(FieldMedium):
         </medium>
     """
 
+    #: Its parameters' rules in mi_hypertex.validation (used by check_traversed).
+    VALIDATION_KIND = "hypertexture_blend"
+
     def __init__(self, props: mi.Properties):
         mi.Medium.__init__(self, props)
         self.m_is_homogeneous = False
@@ -100,8 +95,7 @@ class HypertextureBlendMedium(FieldMedium):
         if len(self.members) < 2:
             raise ValueError(f"{NAME}: needs at least 2 nested 'hypertexture' media to "
                              f"blend, got {len(self.members)}")
-        pw = number(props, NAME, "pw", 0.5)
-        check_pw(pw, NAME)
+        pw = read(props, NAME, "pw", 0.5)
         self.field = BlendField([m.field for m in self.members.values()], pw, NAME)
         self._parse_appearance(props, NAME)
         self._update_bounds()
@@ -115,10 +109,8 @@ class HypertextureBlendMedium(FieldMedium):
 
     def parameters_changed(self, keys=[]):
         dr.make_opaque(self.field.params["pw"])
+        check_params(NAME, self.field.params, NAME)      # the load-time rule of pw
         self._appearance_changed(NAME)
-        pw = float(self.field.params["pw"][0])
-        if not pw > 0:
-            raise ValueError(f"{NAME}: 'pw' must stay > 0, was set to {pw}")
         self._update_bounds()           # a member's alpha may have moved its bounds
 
     def to_string(self):

@@ -11,12 +11,13 @@ import numpy as np
 
 from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint, verify_majorant
 from ..field.profile import PROFILES, density_profile, ramp
-from ..field.pseudo_implicit import Field, check_alpha, check_smoothing, check_span
+from ..field import build as build_field
 from ..field.transform import TransformedField
-from ..geometry.boundary import Boundary, ray_box
+from ..geometry.boundary import Boundary, check_inside, ray_box
 from ..geometry.skeleton import parse_skeleton
 from ._emission import MediumEmission
-from ._props import choice, integer, number
+from ..validation import check_params, check_texture_values, read, validate
+from ._spatial import texture_or_volume
 from .deformation import attach as attach_deformation
 
 NAME = "hypertexture"
@@ -27,6 +28,20 @@ MAJORANT_RESOLUTION = 64
 #: cell), every new majorant grid is checked by ``verify_majorant`` and a violation raises.
 CHECK_MAJORANT_ENV = "MI_HYPERTEX_CHECK_MAJORANT"
 
+#: Bounded work (issue 15 §4).  Most optical depth density × (diagonal of the bounds):
+#: the expected tentative collisions of one ray through the medium against the global
+#: majorant (Mitsuba's volpath/prbvolpath), about 40 ms of tracking per ray on one CPU
+#: core at the limit.  A medium this thick is opaque within 1e-6 of its size: beyond
+#: what any film resolves, so the limit only refuses renders that would never finish.
+MAX_OPTICAL_DEPTH = 1e6
+#: Most growth of the bounds by a deformation, relative to H's size: beyond it the
+#: coordinates lose the float32 resolution tracking needs (a walk that cannot advance).
+MAX_BOUNDS_GROWTH = 1e3
+
+
+class WorkLimitError(ValueError):
+    """A parameter value whose render would not finish in bounded time."""
+
 
 class FieldMedium(mi.Medium):
     """What every medium over a field shares: the profile, density and albedo read from
@@ -36,13 +51,9 @@ class FieldMedium(mi.Medium):
 
     def _parse_appearance(self, props, owner):
         self._parse_majorant(props, owner)
-        self.profile = choice(props, owner, "profile", "linear", PROFILES)
-        exponent = number(props, owner, "exponent", 2.0)
-        if not exponent > 0 or not np.isfinite(exponent):
-            raise ValueError(f"{owner}: 'exponent' must be a positive number, got {exponent}")
-        density = number(props, owner, "density", 1.0)
-        if not (density >= 0 and np.isfinite(density)):
-            raise ValueError(f"{owner}: 'density' must be a finite number >= 0, got {density}")
+        self.profile = read(props, owner, "profile", "linear")
+        exponent = read(props, owner, "exponent", 2.0)
+        density = read(props, owner, "density", 1.0)
         self.exponent = dr.opaque(mi.Float, exponent)                # JIT variable
         self.density = dr.opaque(mi.Float, density)                  # JIT variable
 
@@ -55,12 +66,20 @@ class FieldMedium(mi.Medium):
                              "'albedo_boundary'")
         if ramp_keys:
             self.albedo = None
-            self.albedo_skeleton = props.get_texture("albedo_skeleton")
-            self.albedo_boundary = props.get_texture("albedo_boundary")
+            self.albedo_skeleton = texture_or_volume(props, "albedo_skeleton")
+            self.albedo_boundary = texture_or_volume(props, "albedo_boundary")
         else:
-            self.albedo = props.get_texture("albedo", 0.75)
+            self.albedo = texture_or_volume(props, "albedo", 0.75)
             self.albedo_skeleton = self.albedo_boundary = None
+        self._check_albedo(owner)
         self.emission_model = MediumEmission(props, owner)              # Le, or none
+
+    def _check_albedo(self, owner, context=""):
+        """Constant albedos (and bitmap texels) in [0, 1] and finite: no silent clamp."""
+        for name in ("albedo", "albedo_skeleton", "albedo_boundary"):
+            tex = getattr(self, name)
+            if tex is not None:
+                check_texture_values(owner, name, tex, owner, context)
 
     def _traverse_appearance(self, cb):
         flags = mi.ParamFlags.Differentiable
@@ -73,10 +92,11 @@ class FieldMedium(mi.Medium):
         self.emission_model.traverse(cb)
 
     def _appearance_changed(self, owner):
+        """After mi.traverse wrote new values in place: the load-time rules again."""
         dr.make_opaque(self.density, self.exponent)
+        check_params(owner, {"density": self.density, "exponent": self.exponent}, owner)
+        self._check_albedo(owner)
         self.emission_model.changed()
-        if float(self.density[0]) < 0:
-            raise ValueError(f"{owner}: 'density' must stay >= 0")
 
     # -- Mitsuba interface -----------------------------------------------------------
     def get_majorant(self, mei, active=True):
@@ -88,9 +108,12 @@ class FieldMedium(mi.Medium):
         return ray_box(ray.o, ray.d, *self._aabb)
 
     def get_scattering_coefficients(self, mei, active=True):
-        sample = self.field.eval(mei.p, active)
-        sigma_t = self.density * density_profile(self.profile, sample.w, self.exponent)
-        albedo = dr.clip(self._albedo(mei, sample.w, active), 0.0, 1.0)
+        return self._coefficients(mei, self.field.eval(mei.p, active).w, active)
+
+    def _coefficients(self, mei, w, active):
+        """(σs, σn, σt) at ``mei`` from W there."""
+        sigma_t = self.density * density_profile(self.profile, w, self.exponent)
+        albedo = dr.clip(self._albedo(mei, w, active), 0.0, 1.0)
         sigma_t = mi.UnpolarizedSpectrum(sigma_t)
         sigma_n = mi.UnpolarizedSpectrum(self.density) - sigma_t
         return albedo * sigma_t, sigma_n, sigma_t
@@ -110,6 +133,23 @@ class FieldMedium(mi.Medium):
         w = self.field.eval(mei.p, active).w if self.emission_model.needs_w else None
         return self.emission_model.eval(mei, w, active)
 
+    def emission_bound(self) -> float:
+        """E ≥ (1 − albedo)·Le in every channel, everywhere (0 without emission): times
+        the majorant grid's μ̄ ≥ σt it bounds σa·Le per cell (emission sampling).  Top
+        level only."""
+        return self.emission_model.upper_bound()
+
+    def collision_coefficients(self, mei, active=True):
+        """(σs, σn, σt, Le) at ``mei.p`` from ONE field evaluation: what a tentative
+        collision of the tracking needs in an emissive medium (Le = 0 without emission;
+        :meth:`get_scattering_coefficients` and :meth:`emission` would evaluate W twice)."""
+        w = self.field.eval(mei.p, active).w
+        sigma_s, sigma_n, sigma_t = self._coefficients(mei, w, active)
+        if not self.has_emission:
+            return sigma_s, sigma_n, sigma_t, mi.Spectrum(0.0)
+        le = self.emission_model.eval(mei, w if self.emission_model.needs_w else None, active)
+        return sigma_s, sigma_n, sigma_t, le
+
     def bbox(self) -> mi.ScalarBoundingBox3f:
         """Tight bounds of the region where σt can be > 0."""
         lo, hi = self.bbox_arrays
@@ -117,15 +157,51 @@ class FieldMedium(mi.Medium):
 
     def _update_bounds(self):
         lo, hi = self.field.bbox()
+        self._check_work(lo, hi)
         self.bbox_arrays = (lo, hi)
         # opaque corners: a new alpha moves the box without recompiling
         self._aabb = (dr.opaque(mi.Point3f, [float(x) for x in lo]),
                       dr.opaque(mi.Point3f, [float(x) for x in hi]))
 
+    def _check_work(self, lo, hi):
+        """Refuse, before any render, a medium whose tracking cannot end in bounded time."""
+        owner = getattr(self, "VALIDATION_KIND", "hypertexture")
+        lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        diagonal = float(np.linalg.norm(hi - lo))
+        size = self._rest_size()
+        if size is not None and np.isfinite(diagonal) and diagonal > MAX_BOUNDS_GROWTH * size:
+            raise WorkLimitError(
+                f"{owner}: the deformation moves the object {diagonal:.3g} across, more than "
+                f"{MAX_BOUNDS_GROWTH:g} × its undeformed size {size:.3g} (the limit; "
+                "float32 tracking cannot resolve it): lower the deformation's "
+                "'wind_strength', 'force', 'gravity', 'burn_strength' or 'time', or raise "
+                "its 'stiffness', 'friction' or 'mass'")
+        if not np.isfinite(diagonal):
+            raise WorkLimitError(f"{owner}: the medium's bounds are not finite ({lo}, {hi})")
+        depth = float(self.density[0]) * diagonal
+        if depth > MAX_OPTICAL_DEPTH:
+            raise WorkLimitError(
+                f"{owner}: 'density' {float(self.density[0]):g} × the bounds' diagonal "
+                f"{diagonal:.3g} = optical depth {depth:.3g}, more than {MAX_OPTICAL_DEPTH:g} "
+                f"(the limit: tracking would take ~{depth:.2g} collisions per ray, and "
+                "the medium is opaque within 1e-6 of its size at the limit): use "
+                f"'density' <= {MAX_OPTICAL_DEPTH / diagonal:.3g}")
+
+    def _rest_size(self):
+        """H's size (the largest side of its box) when a deformation moves the medium."""
+        fields = [self.field] + [m.field for m in getattr(self, "members", {}).values()]
+        sizes = []
+        for f in fields:
+            if f.deformation is not None:         # (a TransformedField's is its inner's)
+                b = f.boundary
+                scale = f.scale if isinstance(f, TransformedField) else 1.0
+                sizes.append(scale * float(np.max(b.bbox_max - b.bbox_min)))
+        return max(sizes) if sizes else None
+
     # -- majorant grid (issue 6 §3) ----------------------------------------------------
     def _parse_majorant(self, props, owner):
-        self.majorant_resolution = integer(props, owner, "majorant_resolution",
-                                           MAJORANT_RESOLUTION, 0, MAX_RESOLUTION)
+        self.majorant_resolution = read(props, owner, "majorant_resolution",
+                                        MAJORANT_RESOLUTION)
         self._majorant = None               # (key, MajorantGrid), built lazily
         self._majorant_w = None             # (key, WUpperGrid): W⁺ per cell
 
@@ -194,131 +270,124 @@ class HypertextureMedium(FieldMedium):
     G is the projection of P on the skeleton S, R the point where the ray from G through P
     leaves the boundary H, Φ ∈ [−1, 1] the perturbation (e.g. the ``noise`` texture).
 
-    .. list-table::
-       :header-rows: 1
+    .. pluginparameters::
 
-     * - Parameter
-       - Type
-       - Default
-       - Meaning
      * - boundary
-       - nested shape
-       - (required)
+       - :paramtype:`shape`
        - H: a closed, orientable surface: any Mitsuba mesh (obj, ply, cube, …) or a
          ``sphere``, with its ``to_world``. Checked when the scene loads. With
-         ``projection="skin"``: any triangle mesh, open or closed.
+         ``projection="skin"``: any triangle mesh, open or closed. (required)
      * - skeleton
-       - string
-       - (required)
+       - |string|
        - S, in world space: an OBJ path (``v`` + ``p``/``l``/``f``) resolved like any scene
          file, or inline ``point x y z; segment x0 y0 z0 x1 y1 z1; triangle …``. Every
-         primitive must lie strictly inside H. Not with ``skin`` (an error).
+         primitive must lie strictly inside H. Not with ``skin`` (an error). (required)
      * - projection
-       - string
-       - ``closest``
+       - |string|
        - ``closest`` (§2.1, the closest point of S), ``smooth`` (§2.2, a kernel-weighted
          mean over the primitives, continuous across equidistant regions) or ``skin``
          (§2.2, Fig. 4–6: a texel skin of depth ``span`` over the mesh H, which is the
          projection primitive; W = 1 on H, 0 on its offset H′, W = −1 below H and
          outside the prisms, so a closed H is a hollow shell: see
-         :mod:`mi_hypertex.geometry.skin`).
+         :mod:`mi_hypertex.geometry.skin`). (Default: ``closest``)
      * - smoothing
-       - float
-       - 0.1
+       - |float|
        - Kernel radius of ``smooth`` (a length): primitive i weighs
          w((GᵢP − minⱼ GⱼP)/smoothing), w(x) = (1 − x²)³ on [0, 1). JIT variable.
+         (Default: 0.1)
+       - |exposed|
      * - span
-       - float
-       - (required by ``skin``)
+       - |float|
        - Depth of the skin (a length > 0): H′ = H offset by span along the unit,
          angle-weighted vertex normals, linearly interpolated across each triangle.
          A span that folds or self-overlaps the skin up to height (1 + α)·span is an
          error at load time naming the largest safe span. JIT variable,
          differentiable; a new value rebuilds the prism grid (no recompilation).
+         (required by ``skin``)
+       - |exposed|, |differentiable|
      * - perturbation
-       - nested texture
-       - none
+       - |texture|
        - Φ, evaluated at a point; our ``noise`` texture is called directly, any other
          texture through ``eval_1`` at a surface interaction at that point. Clamped to
-         [−1, 1]. Without it W is unperturbed and no noise code is traced.
+         [−1, 1]. Without it W is unperturbed and no noise code is traced. (Default: none)
      * - alpha
-       - float
-       - 0.5
-       - Perturbation depth α ∈ [0, 1]. JIT variable, differentiable.
+       - |float|
+       - Perturbation depth α ∈ [0, 1]. JIT variable, differentiable. (Default: 0.5)
+       - |exposed|, |differentiable|
      * - phi_at
-       - string
-       - ``point``
+       - |string|
        - ``point`` (Φ(P)) or ``boundary`` (Φ(R): structures projected towards the
-         skeleton, the hairs and picks of Fig. 2).
+         skeleton, the hairs and picks of Fig. 2). (Default: ``point``)
      * - profile
-       - string
-       - ``linear``
+       - |string|
        - W → σt/density: ``hard`` (1 where W > 0, a dense solid), ``linear``
          (clamp(W, 0, 1), fuzzy, 1 on S to 0 on H), ``power`` (clamp(W, 0, 1)^exponent).
+         (Default: ``linear``)
      * - exponent
-       - float
-       - 2.0
-       - Exponent of ``power`` (> 0). JIT variable.
+       - |float|
+       - Exponent of ``power`` (> 0). JIT variable. (Default: 2.0)
+       - |exposed|
      * - density
-       - float
-       - 1.0
+       - |float|
        - σt scale (per unit length, ≥ 0); also the majorant. JIT variable, differentiable.
+         (Default: 1.0)
+       - |exposed|, |differentiable|
      * - majorant_resolution
-       - integer
-       - 64
+       - |int|
        - Cells along the longest axis of :meth:`bbox` of the majorant grid
          (:meth:`majorant_grid`: proved per-cell upper bounds of σt for our own
          integrator's tracking), in [0, 256]; 0 = none (one global majorant).
          Sound under a ``deformation`` too (rebuilt when its ``time`` changes).
          Debug: environment variable MI_HYPERTEX_CHECK_MAJORANT=n checks each new
-         grid with n samples per cell.
+         grid with n samples per cell. (Default: 64)
      * - albedo
        - rgb, float or texture
-       - 0.75
-       - Single-scattering albedo, evaluated at the point. Differentiable.
+       - Single-scattering albedo, evaluated at the point. Differentiable. (Default: 0.75)
+       - |exposed|, |differentiable|
      * - albedo_skeleton, albedo_boundary
        - rgb, float or texture
-       - (instead of albedo)
        - A ramp along W: ``albedo_boundary`` at W ≤ 0, ``albedo_skeleton`` at W ≥ 1.
+         (instead of albedo)
      * - deformation
-       - nested texture
-       - none
+       - |texture|
        - Ω⁻¹ (§3): a ``particle_deformation`` texture (mass-spring particles, wind,
          ``time``); W is evaluated on the original H at Ω⁻¹(P), and the bounds grow by
          the particles' largest displacement. Without it no deformation code is traced.
+         (Default: none)
      * - emission
        - rgb, float or texture
-       - none
        - Emitted radiance Le (an emissive texture, like an area light's ``radiance``).
-         Differentiable.
+         Differentiable. (Default: none)
+       - |exposed|, |differentiable|
      * - emission_skeleton, emission_boundary
        - rgb, float or texture
-       - (instead of emission)
        - Le as a ramp along W: ``emission_boundary`` at W ≤ 0, ``emission_skeleton`` at
-         W ≥ 1 (the paper's fire colours, Fig. 12). Differentiable.
+         W ≥ 1 (the paper's fire colours, Fig. 12). Differentiable. (instead of emission)
+       - |exposed|, |differentiable|
      * - temperature_skeleton, temperature_boundary
-       - float
-       - (instead of emission)
+       - |float|
        - Le as a blackbody of temperature (Kelvin, > 0) ramped along W, normalised to
          luminance 1 at every temperature (see :mod:`mi_hypertex.field.emission`; RGB
          variants clip out-of-gamut components to 0). JIT variables, differentiable.
+         (instead of emission)
+       - |exposed|, |differentiable|
      * - emission_scale
-       - float
-       - 1.0
+       - |float|
        - Factor on Le (≥ 0; only with an emission). JIT variable, differentiable.
+         (Default: 1.0)
+       - |exposed|, |differentiable|
      * - to_world
-       - transform
-       - none
+       - |transform|
        - Moves the whole hypertexture (H, S and Φ) by a rotation, uniform scale and
          translation: W(to_world⁻¹·P). Traversed (``interior_medium.to_world``) and
          opaque, so keyframing it (``mi-hypertex animate``) does not recompile. Without
          it no transform is traced. A ``hypertexture_surface`` is extracted with the
          transform but not re-extracted when only ``to_world`` changes;
-         ``hypertexture_raymarch`` refuses ``safe`` stepping with it.
+         ``hypertexture_raymarch`` refuses ``safe`` stepping with it. (Default: none)
+       - |exposed|
      * - (nested phase)
        - phase
-       - isotropic
-       - Phase function.
+       - Phase function. (Default: isotropic)
 
     Bounds: :meth:`bbox` is H grown by σ_max = 1 + α about the skeleton (the proved
     support of W > 0; with ``skin``: H's vertices and their offsets by σ_max·span along
@@ -362,12 +431,15 @@ class HypertextureMedium(FieldMedium):
          'skeleton': 'point 0 0 0', 'perturbation': {'type': 'noise'}, 'alpha': 0.6}
     """
 
+    #: Its parameters' rules in mi_hypertex.validation (used by check_traversed).
+    VALIDATION_KIND = "hypertexture"
+
     def __init__(self, props: mi.Properties):
         mi.Medium.__init__(self, props)
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
 
-        projection = choice(props, NAME, "projection", "closest", ("closest", "smooth", "skin"))
+        projection = read(props, NAME, "projection", "closest")
         shape = props.get("boundary", None)
         if shape is None:
             raise ValueError(f"{NAME}: 'boundary' is required: a nested closed shape "
@@ -385,26 +457,25 @@ class HypertextureMedium(FieldMedium):
             if spec is None:
                 raise ValueError(f"{NAME}: 'skeleton' is required: an OBJ path or inline "
                                  "primitives such as 'point 0 0 0'")
-            skeleton = parse_skeleton(_resolve(spec))                # S
-            check_inside(self.boundary, skeleton)
+            skeleton = parse_skeleton(_resolve(validate(NAME, "skeleton", spec)))  # S
+            check_inside(self.boundary, skeleton, NAME)
 
-        smoothing = number(props, NAME, "smoothing", 0.1)
-        check_smoothing(smoothing, NAME)
-        alpha = number(props, NAME, "alpha", 0.5)
-        check_alpha(alpha, NAME)
+        smoothing = read(props, NAME, "smoothing", 0.1)
+        alpha = read(props, NAME, "alpha", 0.5)
         self.perturbation = props.get("perturbation", None)        # Φ texture or None
         if self.perturbation is not None and not isinstance(self.perturbation, mi.Texture):
             raise ValueError(f"{NAME}: 'perturbation' must be a nested texture (e.g. "
                              f"type 'noise'), got {type(self.perturbation).__name__}")
-        phi_at = choice(props, NAME, "phi_at", "point", ("point", "boundary"))
-        self.field = Field(self.boundary, skeleton, projection, smoothing,
-                           _phi_function(self.perturbation), alpha, phi_at, NAME, span)
+        phi_at = read(props, NAME, "phi_at", "point")
         self.deformation = props.get("deformation", None)          # Ω⁻¹ texture (§3)
-        if self.deformation is not None:
-            attach_deformation(self.deformation, self.field, NAME)
         to_world = props.get("to_world", None)     # H, S and Φ moved together (§4.1)
-        if to_world is not None:
-            self.field = TransformedField(self.field, np.array(to_world.matrix), NAME)
+        self.field = build_field(
+            self.boundary, skeleton, projection=projection, smoothing=smoothing,
+            perturbation=_phi_function(self.perturbation), alpha=alpha, phi_at=phi_at,
+            span=span, owner=NAME,
+            attach=None if self.deformation is None else
+            (lambda field: attach_deformation(self.deformation, field, NAME)),
+            to_world=None if to_world is None else np.array(to_world.matrix))
 
         self._parse_appearance(props, NAME)
         self._update_bounds()
@@ -427,13 +498,10 @@ class HypertextureMedium(FieldMedium):
     def parameters_changed(self, keys=[]):
         # mi.traverse writes new values in place, as literals: make them opaque again so
         # the next render reuses the compiled kernel.
-        dr.make_opaque(self.field.params["alpha"], self.field.params["smoothing"])
-        alpha = float(self.field.params["alpha"][0])
-        if not 0.0 <= alpha <= 1.0:
-            raise ValueError(f"{NAME}: 'alpha' must stay in [0, 1], was set to {alpha}")
-        self._appearance_changed(NAME)    # density, exponent, emission
-        if "span" in self.field.params:
-            dr.make_opaque(self.field.params["span"])
+        dr.make_opaque(*self.field.params.values())
+        # the load-time rules of alpha, smoothing and span, then the appearance's
+        check_params(NAME, self.field.params, NAME)
+        self._appearance_changed(NAME)    # density, exponent, albedo, emission
         self.field.update()   # the skin's prisms follow span and alpha
         if isinstance(self.field, TransformedField):
             self.field.refresh()
@@ -466,23 +534,6 @@ def _phi_function(texture):
     return phi
 
 
-def check_inside(boundary: Boundary, skeleton, owner: str = NAME) -> None:
-    """Every skeleton primitive strictly inside H (paper §2.1: "S is put strictly inside
-    H"): points sampled on each primitive pass the parity test and sit at a positive
-    distance from H."""
-    pts, labels = skeleton.sample()
-    inside = boundary.contains(pts)
-    size = float(np.max(boundary.bbox_max - boundary.bbox_min))
-    near = boundary.min_distance_along_rays(pts) < 1e-5 * max(size, 1e-6)
-    bad = np.nonzero(~inside | near)[0]
-    if len(bad):
-        first = labels[bad[0]]
-        where = "on" if near[bad[0]] and inside[bad[0]] else "outside"
-        raise ValueError(f"{owner}: skeleton primitive {first} ({skeleton.source}) is not "
-                         f"strictly inside the boundary {boundary.describe()}: a point of it "
-                         f"at {np.round(pts[bad[0]], 4).tolist()} lies {where} H")
-
-
 def _skin_props(props):
     """(skeleton, span) of projection 'skin': no skeleton (H is the primitive), a span."""
     if "skeleton" in props:
@@ -491,9 +542,7 @@ def _skin_props(props):
     if "span" not in props:
         raise ValueError(f"{NAME}: projection 'skin' needs 'span', the depth of the skin "
                          "(a positive length)")
-    span = number(props, NAME, "span", 0.0)
-    check_span(span, NAME)
-    return None, span
+    return None, read(props, NAME, "span", 0.0)
 
 
 def _resolve(spec: str) -> str:
