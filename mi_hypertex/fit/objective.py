@@ -24,6 +24,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..validation import check_traversed
 from .losses import Loss
 from .params import FitError, Unknown
 
@@ -173,6 +174,12 @@ class Objective:
                     comps[i] = v
                     base[i] = float(v[0])
             old = self.params[key]
+            if not grad:      # the one validation path (same values, with or without AD)
+                try:
+                    check_traversed(self.params, key, np.array(base) if len(base) > 1
+                                    else float(base[0]), context="fit")
+                except ValueError as e:
+                    raise FitError(f"fit: {e}") from None
             self.params[key] = comps[0] if len(comps) == 1 and isinstance(old, mi.Float) \
                 else type(old)(*comps)
         try:
