@@ -250,6 +250,7 @@ class Objective:
             raise forward_mode_error(self.integrator)
         T = len(self.targets)
         if _replayable(self.integrator):
+            self.set(theta)                  # the primal pass renders the scene at θ
             rs, cols = [], [[] for _ in range(self.n)]
             for sensor, target in self.targets:
                 img, tangents = _replay_columns(self, theta, sensor, int(seed))
