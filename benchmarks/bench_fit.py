@@ -68,10 +68,18 @@ def load(spec, res, values, spp=4):
                                  {k: str(v) for k, v in d.items()})
 
 
+_TARGETS = {}
+
+
 def target_of(spec, res, unknowns, cfg):
-    scene = load(spec, res, {u[0]: u[2] for u in unknowns})
-    return np.array(scene.integrator().render(scene, seed=12345,
-                                              spp=cfg["target_spp"]))[..., :3]
+    """The target (cached: the unknowns' truths are the scene's defaults, so one image
+    per scene and film)."""
+    key = (spec["path"], res, tuple((u[0], u[2]) for u in unknowns))
+    if key not in _TARGETS:
+        scene = load(spec, res, {u[0]: u[2] for u in unknowns})
+        _TARGETS[key] = np.array(scene.integrator().render(
+            scene, seed=12345, spp=cfg["target_spp"]))[..., :3]
+    return _TARGETS[key]
 
 
 def worst(values, truths):
