@@ -135,20 +135,24 @@ def test_starts_and_film_levels(truth_image):
 
 def test_cli_lm_reports_error_bars(tmp_path, capsys):
     import json
+    import os
 
+    from mi_hypertex import load_file
     from mi_hypertex.cli import main
     from mi_hypertex.images import write_image
-    from test_fit import SCENE_XML, medium_scene
-    src = tmp_path / "s.xml"
-    src.write_text(SCENE_XML)
-    img = np.array(mi.render(medium_scene(0.6, spp=64), seed=5))[..., :3]
+    src = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                       "scenes", "fuzzy_ball.xml")
+    small = {"resx": "12", "resy": "12"}
+    truth = load_file(src, small)
+    img = np.array(truth.integrator().render(truth, seed=5, spp=128))[..., :3]
     write_image(tmp_path / "t.exr", img)
-    rc = main(["fit", str(src), "--target", str(tmp_path / "t.exr"), "--params", "alpha",
-               "--integrator", "hypertexture_volpath", "--max-spp", "8", "--iterations",
-               "3", "--time-budget", "600", "-q", "--report", str(tmp_path / "f.json")])
+    rc = main(["fit", src, "--target", str(tmp_path / "t.exr"), "--params", "alpha",
+               "-D", "resx=12", "-D", "resy=12", "-D", "alpha=0.45", "--max-spp", "8",
+               "--iterations", "3", "--time-budget", "600", "-q",
+               "--report", str(tmp_path / "f.json")])
     assert rc == 0
     out = capsys.readouterr().out
-    assert "alpha: 0.3 ->" in out and "±" in out
+    assert "alpha: 0.45 ->" in out and "±" in out
     data = json.loads((tmp_path / "f.json").read_text())
     assert data["optimizer"] == "lm" and all(v > 0 for v in data["errors"].values())
     assert data["log"] and "spp" in data["log"][0]
