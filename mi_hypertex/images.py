@@ -41,7 +41,8 @@ class Image:
             a = a[..., None]
         if a.ndim != 3:
             raise ValueError(f"an image must be H×W×C, got shape {a.shape}")
-        self.pixels = np.ascontiguousarray(a)
+        # mi.Bitmap takes writable C-contiguous arrays only (Ray hands read-only ones)
+        self.pixels = np.require(a, requirements=["C", "W"])
         if channels is None:
             channels = {1: ["Y"], 3: list("RGB"), 4: list("RGBA")}.get(
                 a.shape[-1], [f"C{i}" for i in range(a.shape[-1])])

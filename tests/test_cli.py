@@ -373,3 +373,12 @@ def test_old_llvm_is_refused_without_abort():
     assert p.returncode not in (0, -6, 134), (p.returncode, p.stderr)
     assert not re.search(r"^LLVM ERROR", p.stderr, re.M)   # what the abort prints
     assert "LLVMError" in p.stderr and "libllvm19" in p.stderr
+
+
+def test_images_accept_read_only_arrays(tmp_path):
+    # Ray hands frames back as read-only arrays; mi.Bitmap needs writable ones
+    from mi_hypertex.images import Image, read_image, write_render
+    a = np.linspace(0, 1, 4 * 5 * 3, dtype=np.float32).reshape(4, 5, 3)
+    a.setflags(write=False)
+    exr, png = write_render(tmp_path / "ro.exr", Image(a))
+    assert np.array_equal(read_image(exr).pixels, a) and png.exists()
