@@ -92,7 +92,7 @@ def test_grid_follows_to_world_through_traverse():
 def test_moved_images_with_and_without_the_grid_agree():
     medium = moved(fur_ball(majorant_resolution=16))
     on, off = grid_scene(medium, True), grid_scene(medium, False)
-    a, b = seeds(on, 6), seeds(off, 6)
+    a, b = seeds(on, 6), seeds(off, 6, side=1)          # independent samples
     assert np.all(np.isfinite(a))
     check_z(block_z(a, None, b=b))
     assert abs(a.mean() / b.mean() - 1) < 0.03
