@@ -195,3 +195,21 @@ def test_animate_error_in_a_real_process_has_no_traceback(tmp_path):
     assert p.returncode == 2, p.stderr
     assert p.stderr.strip().startswith("mi-hypertex: error: timeline: unknown parameter 'nope'")
     assert "Traceback" not in p.stderr
+
+
+def test_animation_frames_keep_every_film_channel(tmp_path, capsys):
+    # an rgba film and the aov integrator: each frame's EXR holds alpha and the AOVs
+    # (read by OpenEXR, not by mi.Bitmap that wrote them); the PNG stays RGB
+    from test_cli import AOV_SCENE, exr_channels
+    scene = tmp_path / "aov.xml"
+    scene.write_text(AOV_SCENE)
+    out = tmp_path / "out"
+    code, _, err = animate(capsys, scene, "--frames", "0:2", "-o", out, "--no-video")
+    assert code == 0, err
+    ch = exr_channels(out / "frame_0001.exr")
+    assert {"R", "G", "B", "A", "dd.y.T", "nn.X"} <= set(ch), set(ch)
+    assert ch["A"][8, 8] == pytest.approx(1.0) and ch["A"][0, 0] == pytest.approx(0.0)
+    import imageio.v3 as iio
+    assert iio.imread(out / "frame_0001.png").shape == (16, 16, 3)
+    stats = json.loads((out / "stats.json").read_text())
+    assert "A" in stats["frames"][0]["channels"]

@@ -188,13 +188,17 @@ def _write_frame(out_dir, frame, image, settings, entry):
     """EXR, PNG and the settings JSON through temporary names, renamed together (the
     JSON, renamed last, marks the frame complete: see the module docstring)."""
     from ..atomic import atomic_outputs
-    from ..images import write_exr, write_png
+    from ..images import Image, write_exr, write_image, write_png
     exr, png = frame_paths(out_dir, frame)
     entry = dict(entry)
     entry.setdefault("size", [int(image.shape[1]), int(image.shape[0])])
     with atomic_outputs(png, exr, settings_path(out_dir, frame)) as (t_png, t_exr, t_json):
         write_png(t_png, image)
-        write_exr(t_exr, image)
+        channels = entry.get("channels")
+        if channels and len(channels) == image.shape[-1]:     # alpha, AOVs: all kept
+            write_image(t_exr, Image(image, channels))
+        else:
+            write_exr(t_exr, image)
         t_json.write_text(json.dumps({"settings": settings, "entry": entry}, indent=1),
                           encoding="utf-8")
 

@@ -106,12 +106,14 @@ class FrameRenderer:
         self.timeline.check(frames)
 
     def render(self, frame: int) -> tuple[np.ndarray, dict]:
-        """(H×W×3 float32 image, stats entry) of ``frame``."""
+        """(H×W×C float32 image, stats entry) of ``frame``: C = 3 (R, G, B), or every
+        channel of the film (alpha, the ``aov`` integrator's AOVs; their names in the
+        entry's ``channels``)."""
         import drjit as dr
         import mitsuba as mi
 
         from ..guard import check_pixels
-        from ..images import as_rgb
+        from ..images import as_rgb, film_image
         from ..scene import ClippedMediumWarning, check_scene
         seed = frame_seed(self.job.seed, frame)
         t0 = time.perf_counter()
@@ -123,7 +125,9 @@ class FrameRenderer:
                 check_scene(self.scene)
             img = mi.render(self.scene, sensor=self.sensor, spp=self.spp, seed=seed)
             dr.eval(img)
-        image = as_rgb(img)
+        # every channel of the film (alpha, AOVs) when it starts with R, G, B, else RGB
+        full = film_image(self.sensor.film())
+        image = full.pixels if full.channels[:3] == list("RGB") else as_rgb(img)
         seconds = time.perf_counter() - t0
         check_pixels(image, f"of frame {frame}" + _describe(values), PROG)
         entry = {"frame": int(frame), "seconds": round(seconds, 6),
@@ -132,6 +136,8 @@ class FrameRenderer:
                  "compile_seconds": round(kernels.compile_seconds, 6),
                  "kernels_from_disk_cache": kernels.from_disk,
                  "kernels_launched": kernels.launched, "seed": seed}
+        if image.shape[-1] > 3:
+            entry["channels"] = full.channels
         if caught:
             entry["warnings"] = [str(w.message) for w in caught]
         return image, entry
