@@ -24,6 +24,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..validation import check_traversed
 from .losses import Loss
 from .params import FitError, Unknown
 
@@ -173,6 +174,12 @@ class Objective:
                     comps[i] = v
                     base[i] = float(v[0])
             old = self.params[key]
+            if not grad:      # the one validation path (same values, with or without AD)
+                try:
+                    check_traversed(self.params, key, np.array(base) if len(base) > 1
+                                    else float(base[0]), context="fit")
+                except ValueError as e:
+                    raise FitError(f"fit: {e}") from None
             self.params[key] = comps[0] if len(comps) == 1 and isinstance(old, mi.Float) \
                 else type(old)(*comps)
         try:
@@ -230,12 +237,30 @@ class Objective:
                                zip(imgs, self.targets)]) / np.sqrt(len(self.targets))
 
     def residual_jacobian(self, theta, seed: int):
-        """(r, J): r (m,) with L = Σ r², J = ∂r/∂θ (m × n), column j by one
-        ``render_forward`` per target with tangent e_j."""
+        """(r, J): r (m,) with L = Σ r², J = ∂r/∂θ (m × n) at one seed.
+
+        For Mitsuba's path-replay integrators (``RBIntegrator``: prb, our
+        hypertexture_volpath, …) the primal pass is traced and run once per target and
+        its result replayed for every column (:func:`_replay_columns`): 1 primal + n
+        forward replays instead of Mitsuba's ``render_forward`` (a primal and a replay
+        per column) plus a separate primal for r.  Other integrators with forward mode
+        use ``render_forward`` per column."""
         self._need_squares()
         if not supports_forward(self.integrator):
             raise forward_mode_error(self.integrator)
         T = len(self.targets)
+        if _replayable(self.integrator):
+            self.set(theta)                  # the primal pass renders the scene at θ
+            rs, cols = [], [[] for _ in range(self.n)]
+            for sensor, target in self.targets:
+                img, tangents = _replay_columns(self, theta, sensor, int(seed))
+                rs.append(self.loss.residual(img[..., :3] - target))
+                for j, d in enumerate(tangents):
+                    cols[j].append(self.loss.residual(d[..., :3]))
+            self.evaluations += 1
+            r = np.concatenate(rs) / np.sqrt(T)
+            J = np.stack([np.concatenate(c) / np.sqrt(T) for c in cols], axis=1)
+            return r, np.where(np.isfinite(J), J, 0.0)
         r = self.residual(theta, seed)
         cols = []
         for j in range(self.n):
@@ -262,6 +287,26 @@ class Objective:
         J = np.stack(cols, axis=1)
         return r, np.where(np.isfinite(J), J, 0.0)
 
+    # -- a cheap probe: which unknowns the image depends on ------------------------------
+    def probe(self, theta, seed: int, spp: int = 1) -> np.ndarray:
+        """|Jᵀz| per unknown for a random image-space direction z (one reverse-mode pass
+        per target at ``spp``): exactly 0 for an unknown the renders do not depend on
+        (or cannot differentiate), nonzero otherwise with probability 1."""
+        variables = self.set(theta, grad=True)
+        rng = np.random.default_rng(int(seed))
+        for sensor, target in self.targets:
+            h, w, _ = target.shape
+            channels = self._channels(sensor)
+            z = rng.normal(size=(h, w, 3))
+            self.integrator.render_backward(self.scene, self.params, _tensor(z, channels),
+                                            sensor, seed=int(seed), spp=int(spp))
+        g = np.array([float(dr.grad(v)[0]) for v in variables])
+        self._release(variables)
+        return np.where(np.isfinite(g), np.abs(g), np.inf)
+
+    def _channels(self, sensor) -> int:
+        return _film_channels(sensor)
+
     # -- helpers ---------------------------------------------------------------------
     def _release(self, variables):
         for v in variables:
@@ -273,6 +318,69 @@ class Objective:
             raise FitError(f"fit: loss '{self.loss.name}' is not a sum of squares; "
                            "least-squares optimisers (lm, gauss-newton) need 'l2' or "
                            "'multiscale' (use adam or bfgs for 'l1')")
+
+
+def _replayable(integrator) -> bool:
+    """Whether the integrator uses Mitsuba's path-replay ``render_forward`` unchanged
+    (so that its primal pass can be shared between Jacobian columns)."""
+    rb = getattr(mi.ad.integrators.common, "RBIntegrator", None)
+    return rb is not None and isinstance(integrator, rb) and \
+        type(integrator).render_forward is rb.render_forward and \
+        "PRBVolpath" not in type(integrator).__name__
+
+
+def _replay_columns(obj, theta, sensor, seed: int):
+    """(primal image, [tangent image per unknown]) of one sensor at one seed: Mitsuba's
+    ``RBIntegrator.render_forward`` split so that the primal pass runs once and its
+    radiance is replayed with each unknown's tangent (the sampler cloned at the same
+    state every time, so every column sees the primal's paths)."""
+    integ, scene = obj.integrator, obj.scene
+    film = sensor.film()
+    with dr.suspend_grad():
+        sampler, spp = integ.prepare(sensor, seed, obj.spp, integ.aov_names())
+        ray, weight, pos = integ.sample_rays(scene, sensor, sampler)
+        L, valid, aovs, state = integ.sample(
+            mode=dr.ADMode.Primal, scene=scene, sampler=sampler.clone(), ray=ray,
+            depth=mi.UInt32(0), δL=None, state_in=None, active=mi.Bool(True))
+        primal = _develop(film, pos, L * weight, valid, aovs, ray, spp)
+        dr.eval(state, sampler, ray, pos, weight)
+    out = []
+    for j in range(obj.n):
+        variables = obj.set(theta, grad=True)
+        dr.set_grad(variables[j], 1.0)
+        dr.enqueue(dr.ADMode.Forward, *variables)
+        dr.traverse(dr.ADMode.Forward, dr.ADFlag.ClearEdges)
+        with dr.suspend_grad():
+            δL, valid_2, δaovs, _ = integ.sample(
+                mode=dr.ADMode.Forward, scene=scene, sampler=sampler.clone(), ray=ray,
+                depth=mi.UInt32(0), δL=None, δaovs=None, state_in=state,
+                active=mi.Bool(True))
+            film.prepare(integ.aov_names())
+            out.append(_develop(film, pos, δL * weight, valid_2,
+                                [a * weight for a in δaovs], ray, spp))
+        obj._release(variables)
+    obj.set(theta)
+    return primal, out
+
+
+def _develop(film, pos, value, valid, aovs, ray, spp) -> np.ndarray:
+    block = film.create_block()
+    block.set_coalesce(block.coalesce() and spp >= 4)
+    mi.ad.integrators.common.ADIntegrator._splat_to_block(
+        block, film, pos, value=value, weight=1.0,
+        alpha=dr.select(valid, mi.Float(1), mi.Float(0)), aovs=aovs,
+        wavelengths=ray.wavelengths)
+    film.put_block(block)
+    return np.asarray(film.develop(), np.float64)
+
+
+def _film_channels(sensor) -> int:
+    """Channels of the sensor's developed image (RGB, + alpha, + weights …)."""
+    film = sensor.film()
+    try:
+        return int(film.base_channels_count())
+    except Exception:
+        return 3
 
 
 def _host(value) -> list[float]:
@@ -302,3 +410,68 @@ def forward_mode_error(integrator) -> ForwardModeError:
         f"optimizer 'bfgs' (reverse mode only) or 'adam', or an integrator with "
         f"render_forward: '{FORWARD_INTEGRATOR}' for media (when installed), 'prb' / "
         "'prb_projective' for surfaces.")
+
+
+class MultiObjective:
+    """Several scenes' objectives fitted together: the same unknowns (resolved by name in
+    each scene), residuals stacked (each scene weighted 1/#scenes in the loss), losses
+    and gradients averaged.  The same interface as :class:`Objective`."""
+
+    def __init__(self, parts: list[Objective]):
+        first = parts[0]
+        for p in parts[1:]:
+            if len(p.unknowns) != len(first.unknowns):
+                raise FitError("fit: the scenes resolve to different numbers of unknowns")
+            for a, b in zip(first.unknowns, p.unknowns):
+                if abs(a.start - b.start) > 1e-6 * max(1.0, abs(a.start)):
+                    raise FitError(f"fit: '{a.name}' starts at {a.start:g} in the first "
+                                   f"scene but {b.start:g} in another; a fitted parameter "
+                                   "is shared, so its start values must agree")
+        self.parts = parts
+        self.unknowns = first.unknowns
+        self.integrator = first.integrator
+
+    n = property(lambda self: self.parts[0].n)
+    start = property(lambda self: self.parts[0].start)
+    evaluations = property(lambda self: sum(p.evaluations for p in self.parts))
+
+    @property
+    def spp(self):
+        return self.parts[0].spp
+
+    @spp.setter
+    def spp(self, value):
+        for p in self.parts:
+            p.spp = int(value)
+
+    @property
+    def loss(self):
+        return self.parts[0].loss
+
+    @loss.setter
+    def loss(self, value):
+        for p in self.parts:
+            p.loss = value
+
+    def _w(self):
+        return 1.0 / len(self.parts)
+
+    def value(self, theta, seed):
+        return sum(p.value(theta, seed) for p in self.parts) * self._w()
+
+    def loss_grad(self, theta, seed, seed_grad=None):
+        out = [p.loss_grad(theta, seed, seed_grad) for p in self.parts]
+        return sum(o[0] for o in out) * self._w(), sum(o[1] for o in out) * self._w()
+
+    def residual(self, theta, seed):
+        s = np.sqrt(self._w())
+        return np.concatenate([p.residual(theta, seed) * s for p in self.parts])
+
+    def residual_jacobian(self, theta, seed):
+        s = np.sqrt(self._w())
+        out = [p.residual_jacobian(theta, seed) for p in self.parts]
+        return (np.concatenate([o[0] * s for o in out]),
+                np.concatenate([o[1] * s for o in out], axis=0))
+
+    def probe(self, theta, seed, spp=1):
+        return sum(p.probe(theta, seed, spp) for p in self.parts)
