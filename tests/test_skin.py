@@ -352,3 +352,56 @@ def test_inconsistent_winding_is_reported():
     f[5] = f[5, ::-1]                     # one face flipped: normals disagree around it
     with pytest.raises(SkinFoldError, match="wound inconsistently"):
         skin_field(v, f, 0.1)
+
+
+CUBE = trimesh.creation.box(extents=(2.0, 2.0, 2.0))
+
+
+@pytest.mark.parametrize("span", [13.1, 30.0, 100.0])
+def test_large_span_cube_top_face_is_exact(span):
+    # Issue 15: on the cube's top face every vertex normal has z = 1/√3, so a point d
+    # above the face is at h = √3·d: W = 1 − √3·d/span exactly.  At span 30 the old
+    # solve (regula falsi start of [0, h_top] on the cubic's local maximum near h = 0)
+    # gave W = −347.8 at this point and wrong W at 21 % of points 0–0.5 above the face.
+    field = skin_field(CUBE.vertices, CUBE.faces, span)
+    rng = np.random.default_rng(15)
+    xy = rng.uniform(-0.95, 0.95, (20000, 2))
+    d = rng.uniform(0.0, 0.5, len(xy))
+    pts = np.concatenate([[[-0.18342, 0.40577, 1.50227]],
+                          np.column_stack([xy, 1.0 + d])])
+    d = pts[:, 2] - 1.0
+    w = np.array(field.w(points(pts)))
+    assert np.max(np.abs(w - (1.0 - np.sqrt(3.0) * d / span))) < 1e-4
+
+
+def prism_points(skin, rng, n):
+    """Points X(u, v, h) = A(u, v) + h·N(u, v) of random prisms of ``skin`` (u, v a
+    margin inside the triangle, h ∈ [0, h_top)), with their heights: the forward map,
+    whose inverse the skin's solve must be."""
+    a, e1, e2, na, d1, d2 = skin._face_np
+    f = rng.integers(0, len(a), n)
+    r1, r2 = rng.uniform(0.0, 1.0, (2, n))
+    u, v = np.sqrt(r1) * (1 - r2) * 0.96 + 0.01, np.sqrt(r1) * r2 * 0.96 + 0.01
+    h = rng.uniform(0.0, 0.999, n) * float(skin.h_top[0])
+    x = (a[f] + u[:, None] * e1[f] + v[:, None] * e2[f]
+         + h[:, None] * (na[f] + u[:, None] * d1[f] + v[:, None] * d2[f]))
+    return x, h
+
+
+@pytest.mark.parametrize("mesh,span", [("cube", 16.6), ("cube", 100.0),
+                                       ("ico1", 10.0), ("torus", 0.35)])
+def test_solve_inverts_the_prism_map(mesh, span):
+    # Every point of a prism is found at its own height (the fold check passed, so the
+    # prism holding it is unique): no miss, no wrong W, W within [−1, 1].  The old solve
+    # missed 14 % and got 1 % wrong on the cube at span 100, 0.2 % wrong on ico1 at 10.
+    v, f = {"cube": (CUBE.vertices, CUBE.faces),
+            "ico1": (trimesh.creation.icosphere(1).vertices,
+                     trimesh.creation.icosphere(1).faces),
+            "torus": (torus().vertices, torus().faces)}[mesh]
+    field = skin_field(v, f, span)
+    x, h = prism_points(field.skin, np.random.default_rng(17), 20000)
+    w = np.array(field.w(points(x)))
+    assert np.max(np.abs(w - (1.0 - h / span))) < 1e-3
+    box = np.random.default_rng(18).uniform(-1, 1, (20000, 3)) * (np.abs(x).max(axis=0))
+    w = np.array(field.w(points(box)))
+    assert np.all((w >= -1.0) & (w <= 1.0))

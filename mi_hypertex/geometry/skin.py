@@ -14,8 +14,16 @@ normals are per vertex), so the prisms tile the skin without cracks.
 For a point P the local solve finds (u, v, h) with X(u, v, h) = P: P lies in the plane of
 the offset triangle T(h) iff f(h) = det(e₁ + h·d₁, e₂ + h·d₂, P − a − h·nₐ) = 0, a cubic in
 h (eᵢ the edges, dᵢ the normal differences); it is solved by a bracketed Newton–bisection
-on [0, h_top] (branch-free, fixed iteration count), then (u, v) are P's barycentric
-coordinates in T(h).  G = A(u, v) and R = G + span·N(u, v), so GP = h·|N| and GR = span·|N|:
+(branch-free, fixed iteration count) on the heights the prism can give P: along the face
+normal h = k₀·(P − a)/k₀·N(u, v), and k₀·N is a barycentric mean of the kᵢ = k₀·nᵢ, so h
+lies between k₀·(P − a)/k_max and k₀·(P − a)/k_min (:func:`_bracket`), a bracket as narrow
+as the normals vary over the face.  Then (u, v) are P's barycentric coordinates in T(h).
+A root is accepted only as a *verified* preimage: P within :data:`RESIDUAL` of T(h)'s
+plane, and h ∈ [0, h_top]; so an accepted W is right (to that residual) and lies in
+[1 − σ_max/σ, 1] ⊂ [−1, 1] whatever the solve did, and an unconverged solve is a miss
+(W_MISS), never a wrong value (issue 15: on a cube at span 30 the regula falsi start of
+[0, h_top] sat on the cubic's local maximum near h = 0, and the final Newton step from
+there gave W = −347.8).  G = A(u, v) and R = G + span·N(u, v), so GP = h·|N| and GR = span·|N|:
 W = 1 − h/(σ·span) whatever the length of N.
 
 Containment: X is, for fixed (u, v), linear in h and, for fixed h, affine in (u, v), so
@@ -28,7 +36,10 @@ Jacobian det(∂X/∂u, ∂X/∂v, ∂X/∂h) = N(u, v)·(e₁(h) × e₂(h)) st
 in (u, v) it does iff nᵢ·(e₁(h) × e₂(h)) > 0 for the three vertex normals, a quadratic in
 h each, whose first positive root is where the offset triangle flips (:func:`fold_heights`).
 Distant parts of the skin colliding (a torus' hole) are found by querying the prisms at
-points of each prism's axis (:meth:`Skin.overlaps`).
+points of each prism's axis (:meth:`Skin.overlaps`).  That check is sampled, but soundness
+does not rest on it: where two prisms overlap a point takes the one it lies deepest in,
+W is still a verified value of that prism, and the majorant grid bounds h over *every*
+candidate prism of a cell (:mod:`...field.majorant._skin`).
 """
 
 from __future__ import annotations
@@ -49,6 +60,11 @@ BARY_TOL = 1e-4
 #: Newton–bisection iterations of the cubic; the start is the regula falsi point of
 #: [0, h_top], from which Newton converges quadratically on a fold-free prism.
 ITERATIONS = 6
+
+#: A root is accepted only if P lies within this fraction of √|e1(h) × e2(h)| (about
+#: an edge of the offset triangle T(h)) of T(h)'s plane: an unconverged solve is a miss,
+#: never a wrong height.
+RESIDUAL = 1e-3
 
 
 class SkinFoldError(ValueError):
@@ -130,15 +146,16 @@ class Skin:
     def locate(self, p, active=True) -> SkinLocation:
         """The prism holding each point and its (u, v, h).  The candidate search runs
         without AD; one Newton step from the found h then carries the exact derivative
-        in ``p`` (that of the implicit function f(h; P) = 0)."""
+        in ``p`` (that of the implicit function f(h; P) = 0) without changing its value
+        (h = h₀ − (f − detach(f))/f′), so h stays the verified root in [0, h_top]."""
         with dr.suspend_grad():
             face, score, h0 = self._scan(dr.detach(p), active)
         found = mi.Bool(active) & (score >= -BARY_TOL)
         a, e1, e2, na, d1, d2 = (dr.gather(type(x), x, face, found) for x in self.face_arrays)
-        coeffs = _cubic(p - a, e1, e2, na, d1, d2)
+        (coeffs, _) = _cubic(p - a, e1, e2, na, d1, d2)
         f, df = _poly(coeffs, h0)
-        h = dr.maximum(h0 - safe_div(f, df), 0.0)
-        u, v = _barycentric(p - a, e1, e2, na, d1, d2, h)
+        h = h0 - safe_div(f - dr.detach(f), dr.detach(df))
+        u, v = _barycentric(p - a, e1, e2, na, d1, d2, h)[:2]
         g = mi.Point3f(a + e1 * u + e2 * v)
         n = mi.Vector3f(na + d1 * u + d2 * v)
         return SkinLocation(found, face, u, v, h, g, n)
@@ -149,7 +166,7 @@ class Skin:
         ``exclude`` (face ids) count instead the prisms other than it holding p well
         inside (the overlap check)."""
         start, end = self.grid.cell_range(p, active)
-        lo, hi = mi.Float(0.0), self.h_top
+        h_top = self.h_top
         faces, entries = self.face_arrays, self.grid.entries
 
         def cond(i, *state):
@@ -159,11 +176,16 @@ class Skin:
             f = dr.gather(mi.UInt32, entries, i)
             a, e1, e2, na, d1, d2 = (dr.gather(type(x), x, f) for x in faces)
             q = p - a
-            h, ok = _root(_cubic(q, e1, e2, na, d1, d2), lo, hi)
-            u, v = _barycentric(q, e1, e2, na, d1, d2, h)
+            coeffs, k0 = _cubic(q, e1, e2, na, d1, d2)
+            b_lo, b_hi = _bracket(k0, q, na, d1, d2, h_top)
+            h, ok, res = _root(coeffs, b_lo, b_hi)
+            u, v, n2 = _barycentric(q, e1, e2, na, d1, d2, h)
+            # accepted only as a verified preimage: P within RESIDUAL·√|n(h)| of the
+            # plane of T(h) (|f|/|n| is that distance), so X(u, v, h) = P to that
+            ok &= res * res <= (RESIDUAL * RESIDUAL) * n2 * dr.sqrt(n2)
             s = dr.select(ok, dr.minimum(dr.minimum(u, v), 1.0 - u - v), -dr.inf)
             if exclude is not None:
-                deep = (s > 1e-3) & (h > 1e-3 * hi) & (h < (1.0 - 1e-3) * hi)
+                deep = (s > 1e-3) & (h > 1e-3 * h_top) & (h < (1.0 - 1e-3) * h_top)
                 hits += dr.select(deep & (f != exclude), mi.UInt32(1), mi.UInt32(0))
             better = s > score
             return (i + 1, dr.select(better, f, best), dr.select(better, s, score),
@@ -311,12 +333,13 @@ def vertex_normals(v, f):
 
 # -- the local solve (Dr.Jit, branch-free) -------------------------------------------
 def _cubic(q, e1, e2, na, d1, d2):
-    """Coefficients of f(h) = det(e1 + h·d1, e2 + h·d2, q − h·na), q = P − a."""
+    """Coefficients of f(h) = det(e1 + h·d1, e2 + h·d2, q − h·na), q = P − a, and
+    k0 = e1 × e2 (twice the area times the face's unit normal)."""
     k0 = dr.cross(e1, e2)
     k1 = dr.cross(d1, e2) + dr.cross(e1, d2)
     k2 = dr.cross(d1, d2)
     return (dr.dot(k0, q), dr.dot(k1, q) - dr.dot(k0, na),
-            dr.dot(k2, q) - dr.dot(k1, na), -dr.dot(k2, na))
+            dr.dot(k2, q) - dr.dot(k1, na), -dr.dot(k2, na)), k0
 
 
 def _poly(c, h):
@@ -327,12 +350,36 @@ def _poly(c, h):
     return f, df
 
 
+def _bracket(k0, q, na, d1, d2, h_top):
+    """Heights [lo, hi] ⊂ [0, h_top] that hold h of every point of the prism at q = P − a.
+
+    Along the face normal k0 = e1 × e2: k0·(X(u, v, h) − a) = h·k0·N(u, v), and
+    k0·N(u, v) is the barycentric mean of kᵢ = k0·nᵢ (the fold quadratics' constant
+    terms, > 0 on a skin that passed :meth:`Skin.check`), so h = k0·q / k0·N lies in
+    [k0·q/k_max, k0·q/k_min].  The k's are widened for the barycentric tolerance and
+    rounding.  Unlike [0, h_top] this bracket stays as narrow as the normals vary over
+    the face (a point on a plane of equal normals gets it exactly), so the fixed number
+    of Newton steps converges whatever the span (issue 15: at span 30 on a cube the
+    regula falsi start of [0, h_top] sat on the cubic's local maximum)."""
+    d = dr.dot(k0, q)
+    ka = dr.dot(k0, na)
+    kb, kc = ka + dr.dot(k0, d1), ka + dr.dot(k0, d2)
+    k_min = dr.minimum(dr.minimum(ka, kb), kc)
+    k_max = dr.maximum(dr.maximum(ka, kb), kc)
+    slack = 4.0 * BARY_TOL * (k_max - k_min) + 1e-5 * dr.abs(k_max)
+    k_min, k_max = k_min - slack, k_max + slack
+    pad = 1e-6 * h_top
+    lo = dr.clip(safe_div(d, k_max) - pad, 0.0, h_top)
+    hi = dr.select(k_min > 0, dr.clip(safe_div(d, k_min) + pad, 0.0, h_top), h_top)
+    return lo, dr.maximum(lo, hi)
+
+
 def _root(c, lo, hi):
     """The root of the cubic in [lo, hi] where f goes from ≥ 0 (P above the triangle)
-    to ≤ 0 (below its offset): (h, ok).  Newton steps that leave the bracket are
+    to ≤ 0 (below its offset): (h, ok, |f(h)|).  Newton steps that leave the bracket are
     replaced by bisection, so it always converges; no division can blow up.  Near the
     root f's sign is rounding noise, which can send a step out of the bracket: the
-    iterate with the smallest |f| is returned."""
+    iterate with the smallest |f| is returned (the caller checks that residual)."""
     f_lo, _ = _poly(c, lo)
     f_hi, _ = _poly(c, hi)
     ok = (f_lo >= 0) & (f_hi <= 0)
@@ -349,15 +396,17 @@ def _root(c, lo, hi):
         a, b = dr.select(above, h, a), dr.select(above, b, h)
         step = h - safe_div(f, df)
         h = dr.select((step >= a) & (step <= b), step, 0.5 * (a + b))
-    return best, ok
+    return best, ok, best_f
 
 
 def _barycentric(q, e1, e2, na, d1, d2, h):
-    """(u, v) of the point q (relative to a) in the offset triangle T(h)."""
+    """(u, v, |n|²) of the point q (relative to a) in the offset triangle T(h), n its
+    normal e1(h) × e2(h)."""
     e1h, e2h, qh = dr.fma(d1, h, e1), dr.fma(d2, h, e2), q - na * h
     n = dr.cross(e1h, e2h)
-    inv = safe_div(1.0, dr.squared_norm(n))
-    return dr.dot(dr.cross(qh, e2h), n) * inv, dr.dot(dr.cross(e1h, qh), n) * inv
+    n2 = dr.squared_norm(n)
+    inv = safe_div(1.0, n2)
+    return dr.dot(dr.cross(qh, e2h), n) * inv, dr.dot(dr.cross(e1h, qh), n) * inv, n2
 
 
 def _vec(a):
