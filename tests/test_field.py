@@ -197,3 +197,30 @@ def test_spatial_gradient_against_finite_differences(unroll, monkeypatch, rng):
     rel = np.linalg.norm(g - fd, axis=1) / np.maximum(np.linalg.norm(fd, axis=1), 1e-2)
     assert np.all(np.isfinite(g))
     assert np.median(rel) < 2e-3 and np.quantile(rel, 0.9) < 0.05
+
+
+def test_sphere_boundary_exit_in_closed_form_matches_the_ray_cast():
+    # A sphere boundary is intersected in closed form (issue 17 §0: a ray cast through
+    # the private scene per sample); it must agree with Mitsuba's own intersection,
+    # misses included, for origins inside and outside, moved and scaled spheres.
+    from mi_hypertex.geometry.boundary import Boundary, to_points
+    rng = np.random.default_rng(21)
+    for shape in ({"type": "sphere"},
+                  {"type": "sphere", "center": [0.3, -0.2, 0.5], "radius": 1.7},
+                  {"type": "sphere", "to_world": mi.ScalarTransform4f().translate([1, 2, 3])
+                   @ mi.ScalarTransform4f().rotate([0, 1, 0], 40).scale(0.6)}):
+        b = Boundary(mi.load_dict(shape))
+        assert b.sphere is not None
+        c, r = 0.5 * (b.bbox_min + b.bbox_max), 0.5 * (b.bbox_max - b.bbox_min)[0]
+        o = c + rng.uniform(-1.4, 1.4, (20000, 3)) * r
+        d = rng.normal(size=o.shape)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        origin, direction = to_points(o), mi.Vector3f(to_points(d))
+        closed = np.array(b.exit_distance(origin, direction))
+        sphere, b.sphere = b.sphere, None                    # Mitsuba's ray cast
+        cast = np.array(b.exit_distance(origin, direction))
+        b.sphere = sphere
+        assert np.array_equal(np.isfinite(closed), np.isfinite(cast))
+        hit = np.isfinite(cast)
+        assert 0.3 < hit.mean() < 1.0
+        assert np.max(np.abs(closed[hit] - cast[hit])) < 1e-4 * r

@@ -6,7 +6,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import (block_means, linear_ball_depth, ortho_scene, pixel_impact, render,
+from helpers import (block_means, linear_ball_depth, ortho_scene, pixel_impact, points, render,
                      renders, sphere_medium)
 
 INTEGRATORS = ["volpath", "volpathmis", "prbvolpath"]
@@ -195,3 +195,48 @@ def test_extreme_parameters_stay_finite(kw):
     img = render(ortho_scene(sphere_medium(**kw), res=8, spp=8, half_width=2.1,
                              integrator="prbvolpath"))
     assert np.all(np.isfinite(img)) and np.all(img >= 0)
+
+
+NOISY = dict(perturbation={"type": "noise", "frequency": 3.0}, alpha=0.5, density=20.0)
+
+
+@pytest.mark.parametrize("profile", ["hard", "linear"])
+def test_phi_skip_leaves_the_render_unchanged(profile, monkeypatch):
+    # σt reads W only where it can be > 0 (and the hard profile only its sign): the
+    # field skips Φ elsewhere (issue 17 §0).  Same seed, Φ forced everywhere: the same
+    # image (the same random numbers meet the same σt).
+    from mi_hypertex.field.pseudo_implicit import Field
+    scene = ortho_scene(sphere_medium(profile=profile, albedo=0.6, **NOISY), res=12, spp=8,
+                        half_width=HW, max_depth=8)
+    fast = render(scene, seed=5)
+    plain = Field.eval
+    monkeypatch.setattr(Field, "eval", lambda self, p, active=True, spatial_grad=False,
+                        need="value": plain(self, p, active, spatial_grad))
+    full = render(scene, seed=5)
+    assert np.all(np.isfinite(fast)) and fast.std() > 0.01
+    assert np.allclose(fast, full, rtol=1e-5, atol=1e-6)
+
+
+def test_phi_skip_keeps_what_each_need_promises():
+    # Inside a symbolic loop (where the skip applies): 'positive' is exact wherever W > 0
+    # and ≤ 0 elsewhere; 'sign' has the sign of W.  Points fill all three zones.
+    scene = ortho_scene(sphere_medium(profile="hard", **NOISY), res=4, spp=1)
+    field = scene.shapes()[0].interior_medium().field
+    rng = np.random.default_rng(11)
+    d = rng.normal(size=(20000, 3))
+    pts = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0, 1.8, (len(d), 1))
+
+    def in_loop(need):
+        def body(i, w):
+            return i + 1, field.eval(points(pts), need=need).w
+        _, w = dr.while_loop((mi.UInt32(0), mi.Float(dr.zeros(mi.Float, len(pts)))),
+                             lambda i, w: i < 1, body)
+        return np.array(w)
+
+    exact, positive, sign = in_loop("value"), in_loop("positive"), in_loop("sign")
+    r = np.linalg.norm(pts, axis=1)
+    assert min(np.mean(r < 1), np.mean((r >= 1) & (r < 1.5)), np.mean(r >= 1.5)) > 0.1
+    assert np.allclose(positive[exact > 0], exact[exact > 0], atol=1e-6)
+    assert np.all(positive[exact <= 0] <= 0)
+    assert np.array_equal(sign > 0, exact > 0)
+    assert not np.allclose(positive, exact)          # Φ was skipped somewhere

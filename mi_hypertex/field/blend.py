@@ -65,7 +65,9 @@ class BlendField:
         self.perturbation = None          # the members hold theirs
         self.params = {"pw": dr.opaque(mi.Float, pw)}
 
-    def eval(self, p, active=True, spatial_grad=False) -> BlendSample:
+    def eval(self, p, active=True, spatial_grad=False, need="value") -> BlendSample:
+        # (``need`` is accepted for the medium's sake and ignored: the blend weighs the
+        # members' values, so each is evaluated exactly)
         samples = [f.eval(p, active, spatial_grad) for f in self.members]
         inv_pw = 1.0 / self.params["pw"]
         exps, hits = [], []

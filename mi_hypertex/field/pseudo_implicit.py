@@ -21,6 +21,9 @@ from .projection import PROJECTIONS, Primitives, project_closest, project_skin, 
 
 PHI_AT = ("point", "boundary")
 
+#: What of W a caller of :meth:`Field.eval` reads (see there).
+NEEDS = ("value", "positive", "sign")
+
 #: W on lanes where the ray from G missed H (G outside H, or a leaking mesh): outside.
 W_MISS = -1.0
 
@@ -95,12 +98,24 @@ class Field:
             if self.skin.rebuild(h_top):   # only a new height can fold the skin
                 self.skin.check(span, h_top)
 
-    def eval(self, p, active=True, spatial_grad=False) -> FieldSample:
+    def eval(self, p, active=True, spatial_grad=False, need="value") -> FieldSample:
         """W at points ``p`` (mi.Point3f), all lanes at once.
 
         With ``spatial_grad`` GR is measured so that AD through W in P is exact (see
         :meth:`Boundary.exit_distance_differentiable`); renders leave it off (derivatives
-        in the parameters do not need it)."""
+        in the parameters do not need it).
+
+        ``need`` says what of W the caller reads (:data:`NEEDS`), so that Φ, the costly
+        part, is skipped where it cannot matter.  σ ∈ [1, σ_max], so GP ≥ σ_max·GR gives
+        W ≤ 0 and GP < GR gives W > 0 for every Φ:
+
+        * ``value``: W exact everywhere (the default);
+        * ``positive``: W exact where it can be > 0; elsewhere some value ≤ 0 (what a
+          profile reads: every profile is 0 at W ≤ 0);
+        * ``sign``: only the sign of W exact (the hard profile with a plain albedo).
+
+        Inside a symbolic loop the skip is a ``dr.if_stmt``, which the LLVM backend
+        branches per SIMD packet; at top level Φ is evaluated everywhere."""
         exit_distance = (self.boundary.exit_distance_differentiable if spatial_grad
                          else self.boundary.exit_distance)
         if self.deformation is not None and self.deformation.moves_object:
@@ -112,8 +127,16 @@ class Field:
                                   self.params["smoothing"], active, exit_distance)
         else:  # with one primitive the smooth mean *is* the closest projection
             proj = project_closest(self.primitives, self.boundary, p, active, exit_distance)
-        sigma = self.sigma(p, proj.r)
         hit = dr.isfinite(proj.gr)
+        if need not in NEEDS:
+            raise ValueError(f"Field.eval: 'need' must be one of {NEEDS}, got {need!r}")
+        needed = None
+        if need != "value" and self._phi_skippable(p, proj.r):
+            s_max = 1.0 + self.params["alpha"]
+            needed = mi.Bool(active) & hit & (proj.gp < s_max * proj.gr)
+            if need == "sign":
+                needed &= proj.gp >= proj.gr
+        sigma = self.sigma(p, proj.r, needed)
         w = 1.0 - safe_div(proj.gp, sigma * dr.select(hit, proj.gr, 1.0))
         sample = FieldSample(dr.select(hit, w, W_MISS), proj.gp, proj.gr, sigma, proj.r)
         if not dr.flag(dr.JitFlag.SymbolicScope):
@@ -135,15 +158,40 @@ class Field:
         """
         return spatial_gradient(self, p)
 
-    def sigma(self, p, r):
-        """σ = 1 − α/2·(Φ − 1) with Φ at P or R; exactly 1 without a perturbation."""
+    def _phi_skippable(self, p, r) -> bool:
+        """Whether Φ may be evaluated under a ``dr.if_stmt``: inside a symbolic loop,
+        with our own solid noise (its parameters known) and nothing that Φ reads
+        attached to the AD graph (Dr.Jit 1.5 aborts — "unhandled node kind call_input"
+        — differentiating such a branch inside a medium's virtual call in prbvolpath)."""
+        if self.perturbation is None or not dr.flag(dr.JitFlag.SymbolicScope):
+            return False
+        noise = getattr(self.perturbation, "__self__", None)
+        params = getattr(noise, "params", None)
+        if not isinstance(params, dict):
+            return False
+        if self.deformation is not None and not self.deformation.moves_object:
+            return False                     # burning: Ω⁻¹ (particles) is inside Φ
+        return not dr.grad_enabled(p, r, self.params["alpha"], *params.values())
+
+    def sigma(self, p, r, needed=None):
+        """σ = 1 − α/2·(Φ − 1) with Φ at P or R; exactly 1 without a perturbation.
+        With a mask ``needed`` (inside a symbolic loop) Φ is evaluated on those lanes
+        only, and σ is 1 on the others."""
         if self.perturbation is None:
             return mi.Float(1.0)
         q = r if self.phi_at == "boundary" else p
-        if self.deformation is not None and not self.deformation.moves_object:
-            q = self.deformation.inverse(q)             # burning: only Φ is deformed
-        phi = dr.clip(self.perturbation(q), -1.0, 1.0)
-        return 1.0 - 0.5 * self.params["alpha"] * (phi - 1.0)
+
+        def with_phi(q, alpha):
+            if self.deformation is not None and not self.deformation.moves_object:
+                q = self.deformation.inverse(q)             # burning: only Φ is deformed
+            phi = dr.clip(self.perturbation(q), -1.0, 1.0)
+            return 1.0 - 0.5 * alpha * (phi - 1.0)
+
+        if needed is None:
+            return with_phi(q, self.params["alpha"])
+        return dr.if_stmt(args=(mi.Point3f(q), self.params["alpha"]), cond=needed,
+                          true_fn=with_phi, false_fn=lambda q, alpha: mi.Float(1.0),
+                          label="hypertexture_phi")
 
     # -- bounds ---------------------------------------------------------------------
     def sigma_max(self) -> float:

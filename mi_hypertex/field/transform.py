@@ -51,8 +51,8 @@ class TransformedField:
         """Re-read the traversed :attr:`to_world` (after ``params.update()``)."""
         self.set_transform(np.array(self.to_world.matrix, dtype=np.float64))
 
-    def eval(self, p, active=True, spatial_grad=False) -> FieldSample:
-        s = self.inner.eval(self.to_local @ mi.Point3f(p), active, spatial_grad)
+    def eval(self, p, active=True, spatial_grad=False, need="value") -> FieldSample:
+        s = self.inner.eval(self.to_local @ mi.Point3f(p), active, spatial_grad, need)
         return FieldSample(s.w, s.gp * self._scale, s.gr * self._scale, s.sigma,
                            self._to_world @ s.r)
 

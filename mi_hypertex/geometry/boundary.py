@@ -35,6 +35,14 @@ class Boundary:
         bb = shape.bbox()
         self.bbox_min = np.array(bb.min, dtype=np.float64)  # H's bounds (numpy)
         self.bbox_max = np.array(bb.max, dtype=np.float64)
+        # A sphere (Mitsuba's is always round: its box is a cube) is intersected in closed
+        # form, which costs a fraction of a ray cast through the private scene
+        self.sphere = None                                   # (centre, radius), opaque
+        extent = self.bbox_max - self.bbox_min
+        if shape.class_name() == "Sphere" and np.ptp(extent) <= 1e-6 * extent.max():
+            centre = 0.5 * (self.bbox_min + self.bbox_max)
+            self.sphere = (dr.opaque(mi.Point3f, [float(x) for x in centre]),
+                           dr.opaque(mi.Float, 0.5 * float(extent.mean())))
 
     # -- ray queries (Dr.Jit, all lanes at once) -------------------------------------
     def exit_distance(self, origin, direction, active=True):
@@ -42,6 +50,8 @@ class Boundary:
         ``inf`` on lanes where the ray misses.  The pending kernel holds a raw pointer
         to the private scene: keep this Boundary alive until the result is evaluated
         (:meth:`Field.eval` evaluates at top level for its callers)."""
+        if self.sphere is not None:
+            return sphere_exit(origin, direction, *self.sphere)
         ray = mi.Ray3f(origin, direction)
         pi = self.scene.ray_intersect_preliminary(ray, coherent=False, active=active)
         return dr.select(pi.is_valid(), pi.t, dr.inf)
@@ -142,6 +152,21 @@ class Boundary:
             o = o + direction * mi.Float(np.where(hit, t + eps, 0.0))
             active = hit
         return count
+
+
+def sphere_exit(o, d, centre, radius):
+    """First t > 0 with |o + t·d − centre| = radius (unit d), inf if none: the roots of
+    t² + 2bt + c, b = d·(o − centre), c = |o − centre|² − radius², taken in the stable
+    form q = −(b + sign(b)·√(b² − c)), roots q and c/q (no cancellation)."""
+    oc = o - centre
+    b = dr.dot(d, oc)
+    c = dr.squared_norm(oc) - radius * radius
+    disc = b * b - c
+    q = -(b + dr.copysign(dr.safe_sqrt(disc), b))
+    t0, t1 = q, c * dr.rcp(dr.select(q == 0, 1.0, q))
+    near, far = dr.minimum(t0, t1), dr.maximum(t0, t1)
+    t = dr.select(near > 0, near, dr.select(far > 0, far, dr.inf))
+    return dr.select((disc >= 0) & (q != 0), t, dr.inf)
 
 
 def ray_box(o, d, lo, hi):

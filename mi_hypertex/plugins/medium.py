@@ -88,7 +88,10 @@ class FieldMedium(mi.Medium):
         return ray_box(ray.o, ray.d, *self._aabb)
 
     def get_scattering_coefficients(self, mei, active=True):
-        sample = self.field.eval(mei.p, active)
+        # σt reads W only where it can be > 0 (every profile is 0 at W ≤ 0), the hard
+        # profile with a plain albedo only its sign: the field skips Φ elsewhere
+        need = "sign" if self.profile == "hard" and self.albedo is not None else "positive"
+        sample = self.field.eval(mei.p, active, need=need)
         sigma_t = self.density * density_profile(self.profile, sample.w, self.exponent)
         albedo = dr.clip(self._albedo(mei, sample.w, active), 0.0, 1.0)
         sigma_t = mi.UnpolarizedSpectrum(sigma_t)
