@@ -59,7 +59,7 @@ BARY_TOL = 1e-4
 
 #: Newton–bisection iterations of the cubic; the start is the regula falsi point of
 #: [0, h_top], from which Newton converges quadratically on a fold-free prism.
-ITERATIONS = 6
+ITERATIONS = 3
 
 #: A root is accepted only if P lies within this fraction of √|e1(h) × e2(h)| (about
 #: an edge of the offset triangle T(h)) of T(h)'s plane: an unconverged solve is a miss,
@@ -113,6 +113,7 @@ class Skin:
         arrays = [_vec(x) for x in self._face_np]
         arrays[0] = mi.Point3f(arrays[0])
         self.face_arrays = tuple(arrays)                            # Dr.Jit, width M
+        self.packed = mi.Float(pack_faces(*self._face_np))          # 24 floats a face
         self.grid = None
         self.h_top = None
         self.rebuild(h_top)
@@ -151,11 +152,11 @@ class Skin:
         with dr.suspend_grad():
             face, score, h0 = self._scan(dr.detach(p), active)
         found = mi.Bool(active) & (score >= -BARY_TOL)
-        a, e1, e2, na, d1, d2 = (dr.gather(type(x), x, face, found) for x in self.face_arrays)
-        (coeffs, _) = _cubic(p - a, e1, e2, na, d1, d2)
-        f, df = _poly(coeffs, h0)
+        a, k0, _, _, e1, e2, na, d1, d2 = _face(self.packed, face, found)
+        q = p - a
+        f, df = _poly(_cubic(q, k0, e1, e2, na, d1, d2), h0)
         h = h0 - safe_div(f - dr.detach(f), dr.detach(df))
-        u, v = _barycentric(p - a, e1, e2, na, d1, d2, h)[:2]
+        u, v = _barycentric(q, e1, e2, na, d1, d2, h)[:2]
         g = mi.Point3f(a + e1 * u + e2 * v)
         n = mi.Vector3f(na + d1 * u + d2 * v)
         return SkinLocation(found, face, u, v, h, g, n)
@@ -167,22 +168,27 @@ class Skin:
         inside (the overlap check)."""
         start, end = self.grid.cell_range(p, active)
         h_top = self.h_top
-        faces, entries = self.face_arrays, self.grid.entries
+        packed, entries = self.packed, self.grid.entries
+        pad = 1e-6 * h_top
 
         def cond(i, *state):
             return i < end
 
         def body(i, best, score, best_h, hits):
             f = dr.gather(mi.UInt32, entries, i)
-            a, e1, e2, na, d1, d2 = (dr.gather(type(x), x, f) for x in faces)
+            # first packet: a, k0 = e1 × e2 and the k-range (1 of 3 cache lines); a
+            # point below the face's plane or above its highest offset needs no more
+            a, k0, k_lo, k_hi = _packet0(packed, f)
             q = p - a
-            coeffs, k0 = _cubic(q, e1, e2, na, d1, d2)
-            b_lo, b_hi = _bracket(k0, q, na, d1, d2, h_top)
-            h, ok, res = _root(coeffs, b_lo, b_hi)
+            d = dr.dot(k0, q)
+            plausible = (d >= 0) & (d <= k_hi * (h_top + pad))
+            e1, e2, na, d1, d2 = _packets12(packed, f, plausible)
+            b_lo, b_hi = _bracket(d, k_lo, k_hi, h_top)
+            h, ok, res = _root(_cubic(q, k0, e1, e2, na, d1, d2), b_lo, b_hi)
             u, v, n2 = _barycentric(q, e1, e2, na, d1, d2, h)
             # accepted only as a verified preimage: P within RESIDUAL·√|n(h)| of the
             # plane of T(h) (|f|/|n| is that distance), so X(u, v, h) = P to that
-            ok &= res * res <= (RESIDUAL * RESIDUAL) * n2 * dr.sqrt(n2)
+            ok &= plausible & (res * res <= (RESIDUAL * RESIDUAL) * n2 * dr.sqrt(n2))
             s = dr.select(ok, dr.minimum(dr.minimum(u, v), 1.0 - u - v), -dr.inf)
             if exclude is not None:
                 deep = (s > 1e-3) & (h > 1e-3 * h_top) & (h < (1.0 - 1e-3) * h_top)
@@ -332,14 +338,59 @@ def vertex_normals(v, f):
 
 
 # -- the local solve (Dr.Jit, branch-free) -------------------------------------------
-def _cubic(q, e1, e2, na, d1, d2):
-    """Coefficients of f(h) = det(e1 + h·d1, e2 + h·d2, q − h·na), q = P − a, and
+def _cubic(q, k0, e1, e2, na, d1, d2):
+    """Coefficients of f(h) = det(e1 + h·d1, e2 + h·d2, q − h·na), q = P − a, given
     k0 = e1 × e2 (twice the area times the face's unit normal)."""
-    k0 = dr.cross(e1, e2)
     k1 = dr.cross(d1, e2) + dr.cross(e1, d2)
     k2 = dr.cross(d1, d2)
     return (dr.dot(k0, q), dr.dot(k1, q) - dr.dot(k0, na),
-            dr.dot(k2, q) - dr.dot(k1, na), -dr.dot(k2, na)), k0
+            dr.dot(k2, q) - dr.dot(k1, na), -dr.dot(k2, na))
+
+
+#: Floats per face in :attr:`Skin.packed`: three packets of 8 (one cache line or less
+#: each), gathered as whole packets.
+PACKED = 24
+
+
+def pack_faces(a, e1, e2, na, d1, d2):
+    """The faces as one flat float32 array, 24 floats a face in three packets
+    [a, k0, k_lo, k_hi], [e1, e2, na.xy], [na.z, d1, d2, 0]: k0 = e1 × e2 and [k_lo,
+    k_hi] the range of k0·N(u, v) over the face (:func:`_bracket`), computed in float64
+    and widened for the barycentric tolerance and rounding."""
+    k0 = np.cross(e1, e2)
+    ka = np.einsum("ij,ij->i", k0, na)
+    kb, kc = ka + np.einsum("ij,ij->i", k0, d1), ka + np.einsum("ij,ij->i", k0, d2)
+    k_min = np.minimum(np.minimum(ka, kb), kc)
+    k_max = np.maximum(np.maximum(ka, kb), kc)
+    slack = 4.0 * BARY_TOL * (k_max - k_min) + 1e-5 * np.abs(k_max)
+    out = np.zeros((len(a), PACKED))
+    out[:, 0:3], out[:, 3:6], out[:, 6], out[:, 7] = a, k0, k_min - slack, k_max + slack
+    out[:, 8:11], out[:, 11:14], out[:, 14:17] = e1, e2, na
+    out[:, 17:20], out[:, 20:23] = d1, d2
+    return np.ascontiguousarray(out.astype(np.float32).ravel())
+
+
+def _packet(packed, f, k, active=True):
+    return dr.gather(mi.ArrayXf, packed, f * 3 + k, active, shape=(8, dr.width(f)))
+
+
+def _packet0(packed, f, active=True):
+    """(a, k0, k_lo, k_hi) of faces ``f``."""
+    x = _packet(packed, f, 0, active)
+    return mi.Point3f(x[0], x[1], x[2]), mi.Vector3f(x[3], x[4], x[5]), x[6], x[7]
+
+
+def _packets12(packed, f, active=True):
+    """(e1, e2, na, d1, d2) of faces ``f``."""
+    y, z = _packet(packed, f, 1, active), _packet(packed, f, 2, active)
+    return (mi.Vector3f(y[0], y[1], y[2]), mi.Vector3f(y[3], y[4], y[5]),
+            mi.Vector3f(y[6], y[7], z[0]), mi.Vector3f(z[1], z[2], z[3]),
+            mi.Vector3f(z[4], z[5], z[6]))
+
+
+def _face(packed, f, active=True):
+    """(a, k0, k_lo, k_hi, e1, e2, na, d1, d2) of faces ``f``."""
+    return (*_packet0(packed, f, active), *_packets12(packed, f, active))
 
 
 def _poly(c, h):
@@ -350,27 +401,22 @@ def _poly(c, h):
     return f, df
 
 
-def _bracket(k0, q, na, d1, d2, h_top):
-    """Heights [lo, hi] ⊂ [0, h_top] that hold h of every point of the prism at q = P − a.
+def _bracket(d, k_lo, k_hi, h_top):
+    """Heights [lo, hi] ⊂ [0, h_top] that hold h of every point of the prism at
+    d = k0·(P − a).
 
     Along the face normal k0 = e1 × e2: k0·(X(u, v, h) − a) = h·k0·N(u, v), and
     k0·N(u, v) is the barycentric mean of kᵢ = k0·nᵢ (the fold quadratics' constant
-    terms, > 0 on a skin that passed :meth:`Skin.check`), so h = k0·q / k0·N lies in
-    [k0·q/k_max, k0·q/k_min].  The k's are widened for the barycentric tolerance and
-    rounding.  Unlike [0, h_top] this bracket stays as narrow as the normals vary over
-    the face (a point on a plane of equal normals gets it exactly), so the fixed number
-    of Newton steps converges whatever the span (issue 15: at span 30 on a cube the
-    regula falsi start of [0, h_top] sat on the cubic's local maximum)."""
-    d = dr.dot(k0, q)
-    ka = dr.dot(k0, na)
-    kb, kc = ka + dr.dot(k0, d1), ka + dr.dot(k0, d2)
-    k_min = dr.minimum(dr.minimum(ka, kb), kc)
-    k_max = dr.maximum(dr.maximum(ka, kb), kc)
-    slack = 4.0 * BARY_TOL * (k_max - k_min) + 1e-5 * dr.abs(k_max)
-    k_min, k_max = k_min - slack, k_max + slack
+    terms, > 0 on a skin that passed :meth:`Skin.check`), so h = d / k0·N lies in
+    [d/k_max, d/k_min]; [k_lo, k_hi] is [k_min, k_max] widened for the barycentric
+    tolerance and rounding (:func:`pack_faces`).  Unlike [0, h_top] this bracket stays
+    as narrow as the normals vary over the face (a point on a plane of equal normals
+    gets it exactly), so the fixed number of Newton steps converges whatever the span
+    (issue 15: at span 30 on a cube the regula falsi start of [0, h_top] sat on the
+    cubic's local maximum)."""
     pad = 1e-6 * h_top
-    lo = dr.clip(safe_div(d, k_max) - pad, 0.0, h_top)
-    hi = dr.select(k_min > 0, dr.clip(safe_div(d, k_min) + pad, 0.0, h_top), h_top)
+    lo = dr.clip(safe_div(d, k_hi) - pad, 0.0, h_top)
+    hi = dr.select(k_lo > 0, dr.clip(safe_div(d, k_lo) + pad, 0.0, h_top), h_top)
     return lo, dr.maximum(lo, hi)
 
 

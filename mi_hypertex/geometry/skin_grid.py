@@ -25,8 +25,18 @@ import numpy as np
 #: Upper bound on the face references the grid may hold (cells grow past it).
 MAX_ENTRIES = 1 << 24
 
-#: First cell size tried, in mean edge lengths of H.
-CELL_FACTOR = 1.0
+#: First cell size tried, in mean edge lengths of H.  Smaller cells mean fewer
+#: candidate prisms per query (the loop runs as long as the packet's longest bucket)
+#: and more entries: 0.4 halved the render time of the cotton torus against 1.0
+#: (issue 17 §1); the cell grows while the entries exceed the budget below.
+CELL_FACTOR = 0.4
+
+#: Candidate entries (before the hull cull) allowed per face before the cell grows.
+ENTRIES_PER_FACE = 1024
+
+#: Entries per hash bucket, on average: a larger table has fewer collisions (each adds
+#: another cell's prisms as candidates) for 8 bytes a bucket.
+TABLE_LOAD = 2
 
 #: Spatial-hash multipliers (large primes).
 _PRIMES = (73856093, 19349663, 83492791)
@@ -86,7 +96,7 @@ class PrismGrid:
         n = mi.Vector3i(dr.floor((bmax - origin) / cell_j + 1e-4)) - i0 + 1
         count = mi.UInt32(n.x * n.y * n.z)
         # (a float sum first: a 32-bit integer sum could wrap for far too small cells)
-        if float(dr.sum(mi.Float(count))[0]) > MAX_ENTRIES:
+        if float(dr.sum(mi.Float(count))[0]) > min(MAX_ENTRIES, ENTRIES_PER_FACE * nf):
             return None
         total = int(dr.sum(count)[0])
         offset = dr.prefix_sum(count)                       # exclusive
@@ -117,7 +127,7 @@ class PrismGrid:
         # ... and keep a face once per cell: only its lowest slab that covers the cell
         keep = covers(owner, True) & ~covers(owner - 1, owner % slabs > 0)
         # counting sort into the buckets of a table ~ as large as the entries
-        size = 1 << max(int(np.ceil(np.log2(max(total, 1) / 4 + 1))), 10)
+        size = 1 << max(int(np.ceil(np.log2(max(total, 1) / TABLE_LOAD + 1))), 10)
         bucket = _hash(ijk, dr.opaque(mi.UInt32, size - 1))
         bucket_count = dr.zeros(mi.UInt32, size)
         slot = dr.scatter_inc(bucket_count, bucket, keep)
