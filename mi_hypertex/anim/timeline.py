@@ -39,7 +39,6 @@ File format (JSON, or the same structure in TOML), documented in the README::
 
 from __future__ import annotations
 
-import difflib
 import json
 import os
 from dataclasses import dataclass, field
@@ -171,9 +170,9 @@ class Timeline:
         path = str(path)
         try:
             if path.lower().endswith(".toml"):
-                import tomllib
+                from ..extras import toml_loader
                 with open(path, "rb") as f:
-                    d = tomllib.load(f)
+                    d = toml_loader().load(f)
             else:
                 with open(path, encoding="utf-8") as f:
                     d = json.load(f)
@@ -247,6 +246,19 @@ class BoundTimeline:
             out[key] = np.array(float(frame) / self.timeline.fps)
         return out
 
+    def check(self, frames) -> None:
+        """Validate every value this timeline sets at each of ``frames`` by the rule of
+        the parameter it sets (:func:`mi_hypertex.validation.check_traversed`), before
+        any is written: a bad value is an error naming the track and the frame."""
+        from ..validation import check_traversed
+        names = {key: name for name, key in self.keys.items()}
+        for frame in frames:
+            for key, value in self.values(frame).items():
+                track = names.get(key)
+                what = f"track '{track}'" if track else f"the clock '{key}'"
+                check_traversed(self.params, key, value,
+                                f"(timeline {what}, frame {frame:g})")
+
     def apply(self, frame: float) -> dict[str, np.ndarray]:
         """Write the values at ``frame`` into the scene (one ``params.update()``)."""
         values = self.values(frame)
@@ -258,22 +270,15 @@ class BoundTimeline:
 
 
 def resolve(keys, name: str) -> str:
-    """The traverse key that ``name`` names: itself, or the one key ending in
-    ``'.' + name``.  Ambiguity and unknown names raise :class:`TimelineError`."""
-    keys = list(keys)
-    if name in keys:
-        return name
-    found = [k for k in keys if k.endswith("." + name)]
-    if len(found) == 1:
-        return found[0]
-    if found:
-        raise TimelineError(f"timeline: parameter name '{name}' is ambiguous; it matches "
-                            + ", ".join(found) + " (give a longer suffix)")
-    tails = {".".join(k.split(".")[i:]): k for k in keys for i in range(1, len(k.split(".")))}
-    close = difflib.get_close_matches(name, list(tails), n=4, cutoff=0.6)
-    hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
-    raise TimelineError(f"timeline: no scene parameter is named '{name}'.{hint} "
-                        "(`mi-hypertex animate --list-params SCENE.xml` lists them)")
+    """The traverse key that ``name`` names
+    (:func:`mi_hypertex.scene_params.resolve_key`).  Ambiguity and unknown names raise
+    :class:`TimelineError`."""
+    from ..scene_params import ParameterNameError, resolve_key
+    try:
+        return resolve_key(keys, name)
+    except ParameterNameError as e:
+        raise TimelineError(f"timeline: {e} (`mi-hypertex animate --list-params "
+                            "SCENE.xml` lists them)") from None
 
 
 # ----------------------------------------------------------------------- values

@@ -16,7 +16,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..numerics import finite_or, safe_div
+from ..numerics import safe_div
+from ..validation import validate
+from .base import FieldBase, spatial_gradient  # noqa: F401  (spatial_gradient: its old home)
 from .projection import PROJECTIONS, Primitives, project_closest, project_skin, project_smooth
 
 PHI_AT = ("point", "boundary")
@@ -39,7 +41,7 @@ class FieldSample:
     r: object       # mi.Point3f, R
 
 
-class Field:
+class Field(FieldBase):
     """W for one object: boundary H, skeleton S, projection scheme and perturbation Φ.
 
     Continuous parameters (``alpha``, ``smoothing``) are opaque Dr.Jit variables in
@@ -56,15 +58,11 @@ class Field:
     def __init__(self, boundary, skeleton, projection="closest", smoothing=0.1,
                  perturbation=None, alpha=0.0, phi_at="point", owner="hypertexture",
                  span=None):
-        if projection not in PROJECTIONS:
-            raise ValueError(f"{owner}: 'projection' must be one of {', '.join(PROJECTIONS)}"
-                             f", got '{projection}'")
-        if phi_at not in PHI_AT:
-            raise ValueError(f"{owner}: 'phi_at' must be one of {', '.join(PHI_AT)}, "
-                             f"got '{phi_at}'")
-        check_alpha(alpha, owner)
+        validate("hypertexture", "projection", projection, owner)
+        validate("hypertexture", "phi_at", phi_at, owner)
+        validate("hypertexture", "alpha", alpha, owner)
         if projection == "smooth":
-            check_smoothing(smoothing, owner)
+            validate("hypertexture", "smoothing", smoothing, owner)
         self.owner = owner
         self.boundary = boundary                      # geometry.boundary.Boundary
         self.projection = projection                  # 'closest' | 'smooth' | 'skin'
@@ -78,7 +76,7 @@ class Field:
 
         self.primitives = self.skin = None
         if projection == "skin":
-            check_span(span, owner)
+            validate("hypertexture", "span", span, owner)
             self.params["span"] = dr.opaque(mi.Float, span)
             self.skin = _make_skin(boundary, span, span * self.sigma_max(), owner)
         else:
@@ -93,7 +91,7 @@ class Field:
         (their height span·σ_max) and its fold check.  Nothing to do for a skeleton."""
         if self.skin is not None:
             span = float(self.params["span"][0])
-            check_span(span, self.owner)
+            validate("hypertexture", "span", span, self.owner)
             h_top = span * self.sigma_max()
             if self.skin.rebuild(h_top):   # only a new height can fold the skin
                 self.skin.check(span, h_top)
@@ -144,19 +142,6 @@ class Field:
             # now, so a caller that drops this Field before reading W cannot crash.
             dr.eval(sample.w, sample.gp, sample.gr, sample.sigma, sample.r)
         return sample
-
-    def w(self, p, active=True):
-        """Just W (mi.Float)."""
-        return self.eval(p, active).w
-
-    def grad(self, p):
-        """(W, ∇W) at points ``p``: the spatial gradient by reverse-mode AD through the
-        field (closest points, the tangent-plane GR, the noise's own derivative), one
-        pass for all lanes since they are independent.  Finite everywhere: where the
-        derivative does not exist (on the skeleton, on a crease of H) a one-sided value
-        or zero is returned.  Top level only (it evaluates), not inside a symbolic loop.
-        """
-        return spatial_gradient(self, p)
 
     def _phi_skippable(self, p, r) -> bool:
         """Whether Φ may be evaluated under a ``dr.if_stmt``: inside a symbolic loop,
@@ -222,32 +207,6 @@ class Field:
         return lo, hi
 
 
-def spatial_gradient(field, p):
-    """(W, ∇W) of any field with ``eval(p, spatial_grad=True)`` (a :class:`Field`, a
-    blend): reverse-mode AD in P, one pass for all lanes since they are independent;
-    non-finite derivatives become 0.  Evaluates, so top level only."""
-    p = mi.Point3f(dr.detach(p))
-    dr.enable_grad(p)
-    w = field.eval(p, spatial_grad=True).w
-    dr.backward_from(w)
-    g = finite_or(mi.Vector3f(dr.grad(p)))
-    w = dr.detach(w)
-    dr.eval(w, g)
-    return w, g
-
-
-def check_alpha(alpha, owner="hypertexture"):
-    if not (isinstance(alpha, (int, float)) and 0.0 <= alpha <= 1.0):
-        raise ValueError(f"{owner}: 'alpha' must be a number in [0, 1], got {alpha!r}")
-
-
-def check_span(span, owner="hypertexture"):
-    if isinstance(span, bool) or not isinstance(span, (int, float)) \
-            or not (span > 0 and np.isfinite(span)):
-        raise ValueError(f"{owner}: 'span' must be a positive finite length (the depth of "
-                         f"the texel skin of projection 'skin'), got {span!r}")
-
-
 def _make_skin(boundary, span, h_top, owner):
     from ..geometry.skin import Skin
     arrays = boundary.mesh_arrays()
@@ -257,9 +216,3 @@ def _make_skin(boundary, span, h_top, owner):
     skin = Skin(*arrays, h_top, owner)
     skin.check(span, h_top)
     return skin
-
-
-def check_smoothing(smoothing, owner="hypertexture"):
-    if not (isinstance(smoothing, (int, float)) and smoothing > 0 and np.isfinite(smoothing)):
-        raise ValueError(f"{owner}: 'smoothing' must be a positive finite length (the "
-                         f"kernel radius of projection 'smooth'), got {smoothing!r}")

@@ -6,12 +6,13 @@
 from __future__ import annotations
 
 import drjit as dr
-import mitsuba as mi
 import numpy as np
+import mitsuba as mi
 
 from ..field.emission import blackbody, prepare_blackbody, temperature_ramp
 from ..field.profile import ramp
-from ._props import number
+from ..validation import check_params, check_texture_values, read
+from ._spatial import texture_or_volume
 
 #: The exclusive ways of giving Le, each a tuple of parameters given together.
 MODES = {"constant": ("emission",),
@@ -36,22 +37,19 @@ class MediumEmission:
             raise ValueError(f"{owner}: 'emission_scale' given without an emission "
                              "('emission', 'emission_skeleton' + 'emission_boundary' or "
                              "'temperature_skeleton' + 'temperature_boundary')")
-        scale = number(props, owner, "emission_scale", 1.0)
-        if not (scale >= 0 and np.isfinite(scale)):
-            raise ValueError(f"{owner}: 'emission_scale' must be a finite number >= 0, "
-                             f"got {scale}")
+        scale = read(props, owner, "emission_scale", 1.0)
         self.owner = owner
         self.scale = dr.opaque(mi.Float, scale)                          # JIT variable
         self.textures = {}                                               # name -> Texture
         self.temperatures = {}                                           # name -> Float
         if self.mode in ("constant", "ramp"):
             for key in MODES[self.mode]:
-                self.textures[key] = props.get_emissive_texture(key)
+                self.textures[key] = texture_or_volume(props, key, emissive=True)
+                check_texture_values(owner, key, self.textures[key], owner)
         elif self.mode == "blackbody":
             prepare_blackbody()
             for key in MODES[self.mode]:
-                value = number(props, owner, key, 0.0)
-                _check_temperature(value, owner, key)
+                value = read(props, owner, key, 0.0)
                 self.temperatures[key] = dr.opaque(mi.Float, value)     # JIT variable
 
     @property
@@ -76,6 +74,21 @@ class MediumEmission:
         le = dr.maximum(mi.Spectrum(le), 0.0) * self.scale
         return mi.Spectrum(dr.select(active & dr.isfinite(le), le, 0.0))
 
+    def upper_bound(self) -> float:
+        """A bound of every channel of Le over the medium (top level: reads values):
+        the textures' ``max()`` (a ramp is a convex combination of its two ends); the
+        blackbody ramp's largest channel over 257 temperatures spanning its two ends,
+        padded by 10 % (Le(T) is smooth in T).  0 without emission."""
+        if self.mode is None:
+            return 0.0
+        scale = float(self.scale[0])
+        if self.mode in ("constant", "ramp"):
+            return scale * max(float(t.max()) for t in self.textures.values())
+        ends = [float(v[0]) for v in self.temperatures.values()]
+        temps = np.linspace(min(ends), max(ends), 257).astype(np.float32)
+        le = np.array(blackbody(mi.Float(temps), mi.Spectrum(550.0)))
+        return scale * 1.1 * float(np.max(le))
+
     def traverse(self, cb):
         if self.mode is None:
             return
@@ -90,11 +103,8 @@ class MediumEmission:
         if self.mode is None:
             return
         dr.make_opaque(self.scale, *self.temperatures.values())
-        if not float(self.scale[0]) >= 0:
-            raise ValueError(f"{self.owner}: 'emission_scale' must stay >= 0, was set to "
-                             f"{float(self.scale[0])}")
-        for key, value in self.temperatures.items():
-            _check_temperature(float(value[0]), self.owner, key)
+        check_params(self.owner, {"emission_scale": self.scale, **self.temperatures,
+                                  **self.textures}, self.owner)
 
     def describe(self) -> str:
         if self.mode is None:
@@ -104,9 +114,3 @@ class MediumEmission:
                                              for k, v in self.temperatures.items())
                     + f", scale = {float(self.scale[0])}")
         return f"{self.mode}, scale = {float(self.scale[0])}"
-
-
-def _check_temperature(value: float, owner: str, key: str) -> None:
-    if not (value > 0 and np.isfinite(value)):
-        raise ValueError(f"{owner}: '{key}' must be a finite temperature > 0 (Kelvin), "
-                         f"got {value}")
