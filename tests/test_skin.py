@@ -200,7 +200,10 @@ def test_medium_parameters_and_errors():
     for bad, match in [({"skeleton": "point 0 0 0"}, "not used by projection 'skin'"),
                        ({"span": -1.0}, "'span' must be a positive"),
                        ({"span": float("inf")}, "'span' must be a positive"),
-                       ({"boundary": {"type": "sphere"}}, "needs a triangle mesh")]:
+                       ({"boundary": {"type": "sphere"}, "span": 1e-9}, "needs more than"),
+                       ({"boundary": {"type": "sdfgrid", "grid": mi.TensorXf(
+                           np.linspace(-1, 1, 64, dtype=np.float32).reshape(4, 4, 4, 1))}},
+                        "needs a triangle mesh")]:
         with pytest.raises(Exception, match=match):
             mi.load_dict({**base, **bad})
     no_span = dict(base)
@@ -379,3 +382,68 @@ def test_solve_inverts_the_prism_map(mesh, span):
     box = np.random.default_rng(18).uniform(-1, 1, (20000, 3)) * (np.abs(x).max(axis=0))
     w = np.array(field.w(points(box)))
     assert np.all((w >= -1.0) & (w <= 1.0))
+
+
+@pytest.mark.parametrize("shape", [
+    {"type": "sphere"},
+    {"type": "sphere", "center": [0.4, -0.3, 0.2], "radius": 0.8},
+])
+def test_skin_over_an_analytic_sphere_is_the_shell(shape):
+    # Issue 17 §2: a sphere boundary is tessellated at load within SKIN_TESSELLATION·span
+    # of the true sphere; W then matches the shell's closed form 1 − (|P − c| − r)/s
+    # within what that error allows (as in test_sphere_skin_is_the_shell).
+    from mi_hypertex.field.pseudo_implicit import SKIN_TESSELLATION
+    field = Field(Boundary(mi.load_dict(shape)), None, "skin", span=S, alpha=0.0)
+    skin = field.skin
+    c = np.array(shape.get("center", [0.0, 0.0, 0.0]))
+    r = shape.get("radius", 1.0)
+    v, f = skin.vertices, skin.faces
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True)
+    rho = np.abs(np.einsum("ij,ij->i", fn, v[f[:, 0]] - c)).min()
+    assert r - rho <= SKIN_TESSELLATION * S * (1 + 1e-6)          # the stated tolerance
+    radial = (v - c) / np.linalg.norm(v - c, axis=1, keepdims=True)
+    theta = float(np.arccos(np.clip(np.einsum("ij,ij->i", skin.normals, radial).min(), -1, 1)))
+    rng = np.random.default_rng(23)
+    d = rng.normal(size=(40000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    rad = rng.uniform(0.5, 1.6, len(d)) * r
+    w = np.array(field.w(points(c + d * rad[:, None])))
+    tol = (r - rho) * (r + S) / (rho * S) + theta ** 2 + 1e-4
+    shell = (rad >= r) & (rad <= rho * (1 + S / r) - 1e-4)
+    assert shell.mean() > 0.1
+    assert np.all(np.abs(w[shell] - (1 - (rad[shell] - r) / S)) <= tol), tol
+    assert tol < 0.01
+    outside = (rad < rho - 1e-4) | (rad > (r + S) * (1 + theta ** 2) + 1e-4)
+    assert np.all(w[outside] == W_MISS)
+
+
+@pytest.mark.parametrize("kind", ["cylinder", "disk", "rectangle"])
+def test_skin_over_flat_and_ruled_analytic_shapes(kind):
+    # Their tessellations: vertices on the true surface, the rim's sagitta within the
+    # tolerance, normals as Mitsuba's (outward, +z): a point a height d above a disk or
+    # rectangle (or outside the cylinder's side) has W = 1 − d/s.
+    from mi_hypertex.geometry.tessellate import tessellate
+    to_world = mi.ScalarTransform4f().translate([0.2, 0.1, -0.3]) @ \
+        mi.ScalarTransform4f().scale([1.5, 1.5, 2.0])
+    shape = mi.load_dict({"type": kind, "to_world": to_world})
+    v, f, err = tessellate(shape, 1e-3 * S)
+    assert err <= 1e-3 * S
+    local = (v - [0.2, 0.1, -0.3]) / [1.5, 1.5, 2.0]
+    if kind == "cylinder":
+        assert np.allclose(np.hypot(local[:, 0], local[:, 1]), 1.0)
+    else:
+        assert np.allclose(local[:, 2], 0.0)
+    field = Field(Boundary(shape), None, "skin", span=S, alpha=0.0)
+    rng = np.random.default_rng(29)
+    d = rng.uniform(0.0, 0.9 * S, 5000)
+    if kind == "cylinder":
+        phi, z = rng.uniform(0, 2 * np.pi, len(d)), rng.uniform(0.1, 0.9, len(d))
+        p = np.stack([(1.5 + d) * np.cos(phi), (1.5 + d) * np.sin(phi), 2 * z], 1)
+        tol = 1e-3 + (1.5 + S) * (1 - np.cos(np.pi / 16)) / S      # chord vs arc
+    else:
+        a = rng.uniform(-0.6, 0.6, (len(d), 2)) * 1.5
+        p = np.concatenate([a, d[:, None]], 1)
+        tol = 1e-4
+    w = np.array(field.w(points(p + [0.2, 0.1, -0.3])))
+    assert np.max(np.abs(w - (1 - d / S))) < tol

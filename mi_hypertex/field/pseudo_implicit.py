@@ -207,12 +207,22 @@ class Field(FieldBase):
         return lo, hi
 
 
+#: A skin over an analytic boundary (sphere, cylinder, disk, rectangle) is built on a
+#: tessellation within this fraction of the span of the true surface (issue 17 §2).
+SKIN_TESSELLATION = 1e-3
+
+
 def _make_skin(boundary, span, h_top, owner):
     from ..geometry.skin import Skin
+    from ..geometry.tessellate import ANALYTIC, tessellate
     arrays = boundary.mesh_arrays()
     if arrays is None:
-        raise ValueError(f"{owner}: projection 'skin' needs a triangle mesh as 'boundary' "
-                         f"with vertex buffers (obj, ply, cube, …), got {boundary.describe()}")
+        mesh = tessellate(boundary.shape, SKIN_TESSELLATION * span, owner)
+        if mesh is None:
+            raise ValueError(f"{owner}: projection 'skin' needs a triangle mesh (obj, ply, "
+                             f"cube, …) or one of {', '.join(a.lower() for a in ANALYTIC)} "
+                             f"as 'boundary', got {boundary.describe()}")
+        arrays = mesh[:2]
     skin = Skin(*arrays, h_top, owner)
     skin.check(span, h_top)
     return skin

@@ -288,7 +288,9 @@ class HypertextureMedium(FieldMedium):
        - :paramtype:`shape`
        - H: a closed, orientable surface: any Mitsuba mesh (obj, ply, cube, …) or a
          ``sphere``, with its ``to_world``. Checked when the scene loads. With
-         ``projection="skin"``: any triangle mesh, open or closed. (required)
+         ``projection="skin"``: any triangle mesh, open or closed, or a ``sphere``,
+         ``cylinder``, ``disk`` or ``rectangle``, tessellated at load within 10⁻³·span
+         of the true surface. (required)
      * - skeleton
        - |string|
        - S, in world space: an OBJ path (``v`` + ``p``/``l``/``f``) resolved like any scene
