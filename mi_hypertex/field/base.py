@@ -31,8 +31,11 @@ class FieldBase:
     members = None          # the blended fields, or None
     to_local = None         # world → local similarity of a moved field, or None
 
-    def eval(self, p, active=True, spatial_grad=False):
-        """A sample at points ``p`` whose ``.w`` is W (mi.Float), traced code."""
+    def eval(self, p, active=True, spatial_grad=False, need="value"):
+        """A sample at points ``p`` whose ``.w`` is W (mi.Float), traced code.  ``need``
+        (``value``, ``positive``, ``sign``): how much of W the caller reads, so that a
+        field may skip work where it cannot change that (see :meth:`.Field.eval`); a
+        field may always return the exact value."""
         raise NotImplementedError
 
     def bbox(self):

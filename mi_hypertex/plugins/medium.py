@@ -108,7 +108,15 @@ class FieldMedium(mi.Medium):
         return ray_box(ray.o, ray.d, *self._aabb)
 
     def get_scattering_coefficients(self, mei, active=True):
-        return self._coefficients(mei, self.field.eval(mei.p, active).w, active)
+        # σt reads W only where it can be > 0 (every profile is 0 at W ≤ 0), the hard
+        # profile with a plain albedo only its sign: the field skips Φ elsewhere
+        return self._coefficients(mei, self.field.eval(mei.p, active, need=self._need).w,
+                                  active)
+
+    @property
+    def _need(self):
+        """What of W the scattering coefficients read (:meth:`.Field.eval`'s ``need``)."""
+        return "sign" if self.profile == "hard" and self.albedo is not None else "positive"
 
     def _coefficients(self, mei, w, active):
         """(σs, σn, σt) at ``mei`` from W there."""
@@ -142,8 +150,11 @@ class FieldMedium(mi.Medium):
     def collision_coefficients(self, mei, active=True):
         """(σs, σn, σt, Le) at ``mei.p`` from ONE field evaluation: what a tentative
         collision of the tracking needs in an emissive medium (Le = 0 without emission;
-        :meth:`get_scattering_coefficients` and :meth:`emission` would evaluate W twice)."""
-        w = self.field.eval(mei.p, active).w
+        :meth:`get_scattering_coefficients` and :meth:`emission` would evaluate W twice).
+        Le's ramps read W through clamp(W, 0, 1) and are weighted by σa = 0 where W ≤ 0:
+        W exact where it can be > 0 is enough for them too."""
+        ramps = self.has_emission and self.emission_model.needs_w
+        w = self.field.eval(mei.p, active, need="positive" if ramps else self._need).w
         sigma_s, sigma_n, sigma_t = self._coefficients(mei, w, active)
         if not self.has_emission:
             return sigma_s, sigma_n, sigma_t, mi.Spectrum(0.0)
@@ -276,7 +287,9 @@ class HypertextureMedium(FieldMedium):
        - :paramtype:`shape`
        - H: a closed, orientable surface: any Mitsuba mesh (obj, ply, cube, …) or a
          ``sphere``, with its ``to_world``. Checked when the scene loads. With
-         ``projection="skin"``: any triangle mesh, open or closed. (required)
+         ``projection="skin"``: any triangle mesh, open or closed, or a ``sphere``,
+         ``cylinder``, ``disk`` or ``rectangle``, tessellated at load within 10⁻³·span
+         of the true surface. (required)
      * - skeleton
        - |string|
        - S, in world space: an OBJ path (``v`` + ``p``/``l``/``f``) resolved like any scene
