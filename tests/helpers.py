@@ -359,3 +359,78 @@ def medium_scene(alpha=0.6, spp=4, res=16):
     """:func:`fit_medium` in :func:`ortho_scene` rendered by prbvolpath (res × res)."""
     return ortho_scene(fit_medium(alpha), res=res, spp=spp, integrator="prbvolpath",
                        max_depth=4)
+
+
+# ---------------------------------------------------------------- CLI and fit scenes
+#: A tiny scene for the CLI tests (spp, resolution and density as defaults).
+CLI_SCENE = """\
+<scene version="3.0.0">
+  <default name="spp" value="4"/>
+  <default name="resx" value="16"/>
+  <default name="resy" value="16"/>
+  <default name="radiance" value="1"/>
+  <integrator type="path"><integer name="max_depth" value="3"/></integrator>
+  <sensor type="perspective">
+    <float name="fov" value="40"/>
+    <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <film type="hdrfilm">
+      <integer name="width" value="$resx"/>
+      <integer name="height" value="$resy"/>
+    </film>
+    <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
+  </sensor>
+  <shape type="sphere" id="ball"><bsdf type="diffuse"/></shape>
+  <emitter type="constant"><rgb name="radiance" value="$radiance"/></emitter>
+</scene>
+"""
+
+
+AOV_SCENE = CLI_SCENE.replace('<integrator type="path"><integer name="max_depth" value="3"/></integrator>',
+                          '<integrator type="aov"><string name="aovs" value="dd.y:depth,nn:sh_normal"/>'
+                          '<integrator type="path" name="img"><boolean name="hide_emitters" value="true"/>'
+                          '</integrator></integrator>').replace(
+    '<film type="hdrfilm">', '<film type="hdrfilm"><string name="pixel_format" value="rgba"/>')
+
+
+def exr_channels(path) -> dict:
+    """Every channel of an EXR, read by OpenEXR (not by the writer, mi.Bitmap)."""
+    import OpenEXR
+    with OpenEXR.File(str(path), separate_channels=True) as f:
+        channels = {name: np.asarray(c.pixels) for name, c in f.channels().items()}
+    for c in channels.values():
+        assert c.dtype == np.float32
+    return channels
+
+
+#: The fit tests' scene file (alpha as a default, a comment that FITTED.xml keeps).
+FIT_SCENE_XML = """<?xml version="1.0"?>
+<!-- a comment that must survive -->
+<scene version="3.0.0">
+  <default name="alpha" value="0.3"/>
+  <default name="res" value="16"/>
+  <integrator type="prbvolpath"><integer name="max_depth" value="4"/></integrator>
+  <sensor type="orthographic">
+    <transform name="to_world"><lookat origin="0, 0, 5" target="0, 0, 0" up="0, 1, 0"/>
+      <scale x="1.6" y="1.6"/></transform>
+    <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/>
+      <rfilter type="box"/></film>
+    <sampler type="independent"><integer name="sample_count" value="4"/></sampler>
+  </sensor>
+  <emitter type="constant"/>
+  <shape type="cube">
+    <transform name="to_world"><scale value="1.6"/></transform>
+    <bsdf type="null"/>
+    <medium type="hypertexture" name="interior">
+      <shape type="sphere" name="boundary"/>
+      <string name="skeleton" value="point 0 0 0"/>
+      <texture type="noise" name="perturbation">
+        <float name="frequency" value="1.5"/>
+        <vector name="offset" x="0" y="0" z="0"/>
+      </texture>
+      <float name="alpha" value="$alpha"/>
+      <float name="density" value="4"/>
+      <float name="albedo" value="0"/>
+    </medium>
+  </shape>
+</scene>
+"""

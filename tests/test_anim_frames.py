@@ -200,7 +200,7 @@ def test_animate_error_in_a_real_process_has_no_traceback(tmp_path):
 def test_animation_frames_keep_every_film_channel(tmp_path, capsys):
     # an rgba film and the aov integrator: each frame's EXR holds alpha and the AOVs
     # (read by OpenEXR, not by mi.Bitmap that wrote them); the PNG stays RGB
-    from test_cli import AOV_SCENE, exr_channels
+    from helpers import AOV_SCENE, exr_channels
     scene = tmp_path / "aov.xml"
     scene.write_text(AOV_SCENE)
     out = tmp_path / "out"

@@ -16,6 +16,8 @@ import warnings
 import numpy as np
 import pytest
 
+from helpers import AOV_SCENE, CLI_SCENE as SCENE, exr_channels
+
 import mitsuba as mi
 
 import mi_hypertex
@@ -23,26 +25,6 @@ from mi_hypertex.cli import main
 from mi_hypertex.images import to_srgb8
 from mi_hypertex.scene import ClippedMediumWarning, SceneError, check_scene, clean_message
 
-SCENE = """\
-<scene version="3.0.0">
-  <default name="spp" value="4"/>
-  <default name="resx" value="16"/>
-  <default name="resy" value="16"/>
-  <default name="radiance" value="1"/>
-  <integrator type="path"><integer name="max_depth" value="3"/></integrator>
-  <sensor type="perspective">
-    <float name="fov" value="40"/>
-    <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
-    <film type="hdrfilm">
-      <integer name="width" value="$resx"/>
-      <integer name="height" value="$resy"/>
-    </film>
-    <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
-  </sensor>
-  <shape type="sphere" id="ball"><bsdf type="diffuse"/></shape>
-  <emitter type="constant"><rgb name="radiance" value="$radiance"/></emitter>
-</scene>
-"""
 
 
 @pytest.fixture
@@ -52,14 +34,6 @@ def scene_xml(tmp_path):
     return path
 
 
-def exr_channels(path) -> dict:
-    """Every channel of an EXR, read by OpenEXR (not by the writer, mi.Bitmap)."""
-    import OpenEXR
-    with OpenEXR.File(str(path), separate_channels=True) as f:
-        channels = {name: np.asarray(c.pixels) for name, c in f.channels().items()}
-    for c in channels.values():
-        assert c.dtype == np.float32
-    return channels
 
 
 def read_exr(path) -> np.ndarray:
@@ -163,11 +137,6 @@ def test_missing_file_and_res_on_any_scene(tmp_path, capsys):
     assert a.shape == (8, 12, 3) and np.allclose(a, b, atol=1e-6)
 
 
-AOV_SCENE = SCENE.replace('<integrator type="path"><integer name="max_depth" value="3"/></integrator>',
-                          '<integrator type="aov"><string name="aovs" value="dd.y:depth,nn:sh_normal"/>'
-                          '<integrator type="path" name="img"><boolean name="hide_emitters" value="true"/>'
-                          '</integrator></integrator>').replace(
-    '<film type="hdrfilm">', '<film type="hdrfilm"><string name="pixel_format" value="rgba"/>')
 
 
 def test_exr_keeps_alpha_and_aovs(tmp_path, capsys):

@@ -14,7 +14,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import fit_medium, medium_scene, ortho_scene, sphere_medium
+from helpers import FIT_SCENE_XML as SCENE_XML, fit_medium, medium_scene, ortho_scene, sphere_medium
 from mi_hypertex.fit import FitError, ForwardModeError, fit, l1, l2, multiscale, resolve
 from mi_hypertex.fit.losses import Loss
 from mi_hypertex.fit.params import Bound, bound_for, read_target
@@ -269,37 +269,6 @@ def test_adam_recovers_alpha_from_50_percent_off():
 
 
 # -- FITTED.xml and the CLI ---------------------------------------------------------------
-SCENE_XML = """<?xml version="1.0"?>
-<!-- a comment that must survive -->
-<scene version="3.0.0">
-  <default name="alpha" value="0.3"/>
-  <default name="res" value="16"/>
-  <integrator type="prbvolpath"><integer name="max_depth" value="4"/></integrator>
-  <sensor type="orthographic">
-    <transform name="to_world"><lookat origin="0, 0, 5" target="0, 0, 0" up="0, 1, 0"/>
-      <scale x="1.6" y="1.6"/></transform>
-    <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/>
-      <rfilter type="box"/></film>
-    <sampler type="independent"><integer name="sample_count" value="4"/></sampler>
-  </sensor>
-  <emitter type="constant"/>
-  <shape type="cube">
-    <transform name="to_world"><scale value="1.6"/></transform>
-    <bsdf type="null"/>
-    <medium type="hypertexture" name="interior">
-      <shape type="sphere" name="boundary"/>
-      <string name="skeleton" value="point 0 0 0"/>
-      <texture type="noise" name="perturbation">
-        <float name="frequency" value="1.5"/>
-        <vector name="offset" x="0" y="0" z="0"/>
-      </texture>
-      <float name="alpha" value="$alpha"/>
-      <float name="density" value="4"/>
-      <float name="albedo" value="0"/>
-    </medium>
-  </shape>
-</scene>
-"""
 
 
 def test_write_fitted_xml(tmp_path):

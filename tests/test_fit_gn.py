@@ -138,7 +138,7 @@ def test_cli_lm_reports_error_bars(tmp_path, capsys):
 
     from mi_hypertex.cli import main
     from mi_hypertex.images import write_image
-    from test_fit import SCENE_XML, medium_scene
+    from helpers import FIT_SCENE_XML as SCENE_XML, medium_scene
     src = tmp_path / "s.xml"
     src.write_text(SCENE_XML)
     img = np.array(mi.render(medium_scene(0.6, spp=64), seed=5))[..., :3]
