@@ -111,14 +111,18 @@ class EmissionPoints:
     no grid), the bound is b = μ̄_c · E_k with μ̄_c ≥ σt the cell's majorant and
     E_k ≥ (1 − albedo)·Le its medium's bound of the emitted radiance
     (:meth:`FieldMedium.emission_bound`), so b ≥ σa·Le on the cell.  A cell is drawn with
-    probability ∝ b·V_c (``mi.DiscreteDistribution``), then a point uniformly in it:
+    probability ∝ b·V_c (``mi.DiscreteDistribution``; the E_k taken relative to the
+    largest, so a single emitter's cells are drawn ∝ μ̄_c·V_c whatever its emission
+    parameters), then a point uniformly in it:
     the volume density is p(x) = Σ_k b_k(x) / Σ b·V, > 0 wherever σa·Le can be.  Built
     at top level (it reads the grids); :meth:`sample` and :meth:`pdf` work inside loops.
     A plain class (not traversed into loop state)."""
 
     def __init__(self, media, grid=True):
         parts = []
-        for m in media:
+        bounds = [float(m.emission_bound()) for m in media]
+        top = max(bounds + [1e-30])
+        for m, bound in zip(media, bounds):
             grid_of = getattr(m, "majorant_grid", None) if grid else None
             g = grid_of() if callable(grid_of) else None
             if g is not None:
@@ -129,8 +133,10 @@ class EmissionPoints:
                 lo, hi = m.bbox_arrays
             lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
             size = np.maximum(hi - lo, 1e-12) / np.array(res)
-            bound = float(m.emission_bound())
-            parts.append((m, values * bound, res, lo, size, float(np.prod(size)), values))
+            # relative to the largest: one emitter's sampling does not depend on its
+            # emission parameters (finite differences in them see the same paths)
+            parts.append((m, values * (bound / top), res, lo, size, float(np.prod(size)),
+                          values))
         self.media = [p[0] for p in parts]
         weights = dr.concat([p[1] * p[5] for p in parts]) if len(parts) > 1 \
             else parts[0][1] * parts[0][5]

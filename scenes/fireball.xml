@@ -7,7 +7,9 @@
      towards their tips; the medium emits a blackbody whose temperature ramps along W from
      the hot core (t_core, yellow-white at the skeleton) to the cool rim (t_rim, deep red at
      W = 0), normalised to luminance 1 and scaled by emission_scale; little scattering.
-     Only hypertexture_volpath renders medium emission.
+     The turbulence is stretched vertically (a lower frequency along y), so the tongues
+     rise; the ball hovers over the ground, which it lights (hypertexture_volpath's
+     emission sampling; only hypertexture_volpath renders medium emission).
      mi-hypertex render scenes/fireball.xml -o out/fireball.exr -->
 <scene version="3.0.0">
     <default name="spp" value="64"/>
@@ -15,10 +17,11 @@
     <default name="resy" value="256"/>
     <default name="alpha" value="1.0"/>
     <default name="density" value="6"/>
-    <default name="t_core" value="3400"/>
-    <default name="t_rim" value="1000"/>
+    <default name="t_core" value="2200"/>
+    <default name="t_rim" value="900"/>
     <default name="brightness" value="0.9"/>
     <default name="frequency" value="2.5"/>
+    <default name="frequency_y" value="1.2"/>
     <default name="phi_at" value="point"/>
     <default name="fractal" value="turbulence"/>
     <default name="amplitude" value="-1.2"/>
@@ -31,9 +34,9 @@
     </integrator>
 
     <sensor type="perspective">
-        <float name="fov" value="27"/>
+        <float name="fov" value="34"/>
         <transform name="to_world">
-            <lookat origin="0, 0.4, 6.0" target="0, 0, 0" up="0, 1, 0"/>
+            <lookat origin="0, 0.6, 7.0" target="0, -0.3, 0" up="0, 1, 0"/>
         </transform>
         <sampler type="independent">
             <integer name="sample_count" value="$spp"/>
@@ -49,6 +52,17 @@
         <rgb name="radiance" value="0.01, 0.012, 0.02"/>
     </emitter>
 
+    <shape type="rectangle" id="ground">
+        <transform name="to_world">
+            <rotate x="1" angle="-90"/>
+            <scale value="10"/>
+            <translate y="-2.1"/>
+        </transform>
+        <bsdf type="diffuse">
+            <rgb name="reflectance" value="0.35, 0.3, 0.25"/>
+        </bsdf>
+    </shape>
+
     <!-- The container must enclose H grown by 1 + alpha about the skeleton. -->
     <shape type="sphere" id="fireball">
         <float name="radius" value="2.05"/>
@@ -60,7 +74,7 @@
                 <string name="basis" value="perlin"/>
                 <string name="fractal" value="$fractal"/>
                 <integer name="octaves" value="5"/>
-                <float name="frequency" value="$frequency"/>
+                <vector name="frequency" x="$frequency" y="$frequency_y" z="$frequency"/>
                 <float name="amplitude" value="$amplitude"/>
                 <integer name="seed" value="7"/>
             </texture>

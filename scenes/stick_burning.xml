@@ -1,12 +1,15 @@
 <?xml version="1.0" encoding="utf-8"?>
-<!-- Burning stick (paper Fig. 12 right): the capsule of scenes/meshes/stick.ply (made by
-     scripts/make_deform_meshes.py), widened into the envelope H of the fire, with a
-     segment skeleton on the stick's axis and a squared turbulence perturbation (of
-     cellular noise, negated: σ = 1 + α·t², tongues where the turbulence t is strong).
+<!-- Burning stick (paper Fig. 12 right): a wooden stick (scenes/meshes/stick.ply, made by
+     scripts/make_deform_meshes.py) standing in the ground, wrapped in a flame whose
+     envelope H narrows to a point above it (scenes/meshes/flame.ply, made by
+     scripts/make_fire_meshes.py), with a segment skeleton on the stick's axis and a
+     squared turbulence perturbation (of cellular noise, negated: σ = 1 + α·t², tongues
+     where the turbulence t is strong), stretched vertically.
      The deformation runs in 'burning' mode: no springs, the particles are pushed away
      from the axis and lifted (gravity up, as buoyancy), and only the perturbation is
-     deformed, not the object.  The fire colours: the medium emits a ramp along W from
-     yellow at the skeleton to red at H (σa·Le, rendered by hypertexture_volpath; Mitsuba's
+     deformed, not the object.  The fire colours: a blackbody whose temperature ramps
+     along W from t_core at the skeleton to t_tip at H (σa·Le, rendered by
+     hypertexture_volpath, which also lights the stick and the ground with it; Mitsuba's
      own integrators ignore medium emission), with little scattering.
      mi-hypertex render scenes/stick_burning.xml -o out/stick_burning.exr -D time=1 -->
 <scene version="3.0.0">
@@ -32,9 +35,11 @@
     <default name="flame_octaves" value="2"/>
     <default name="flame_fractal" value="squared_turbulence"/>
     <default name="profile" value="power"/>
-    <default name="envelope" value="2.5"/>
+    <default name="envelope" value="1.6"/>
     <default name="integrator" value="hypertexture_volpath"/>
     <default name="brightness" value="2.0"/>
+    <default name="t_core" value="1900"/>
+    <default name="t_tip" value="850"/>
 
     <integrator type="$integrator">
         <integer name="max_depth" value="4"/>
@@ -43,7 +48,7 @@
     <sensor type="perspective">
         <float name="fov" value="27"/>
         <transform name="to_world">
-            <lookat origin="0, 0.1, 6.0" target="0, 0.1, 0" up="0, 1, 0"/>
+            <lookat origin="0, 0.9, 7.0" target="0, 0.6, 0" up="0, 1, 0"/>
         </transform>
         <sampler type="independent">
             <integer name="sample_count" value="$spp"/>
@@ -56,28 +61,43 @@
     </sensor>
 
     <emitter type="constant">
-        <rgb name="radiance" value="0.02, 0.02, 0.03"/>
+        <rgb name="radiance" value="0.006, 0.008, 0.016"/>
     </emitter>
-    <emitter type="directional">
-        <vector name="direction" value="-0.4, -0.5, -0.8"/>
-        <rgb name="irradiance" value="0.3, 0.28, 0.25"/>
-    </emitter>
+
+    <shape type="rectangle" id="ground">
+        <transform name="to_world">
+            <rotate x="1" angle="-90"/>
+            <scale value="6"/>
+            <translate y="-0.6"/>
+        </transform>
+        <bsdf type="diffuse">
+            <rgb name="reflectance" value="0.3, 0.26, 0.2"/>
+        </bsdf>
+    </shape>
+    <shape type="ply" id="stick">
+        <string name="filename" value="meshes/stick.ply"/>
+        <bsdf type="diffuse">
+            <rgb name="reflectance" value="0.12, 0.07, 0.04"/>
+        </bsdf>
+    </shape>
 
     <!-- The container encloses H grown by 1 + alpha about the skeleton. -->
     <shape type="cube">
         <transform name="to_world">
-            <scale x="2.0" y="3.2" z="2.0"/>
+            <scale x="1.6" y="3.5" z="1.6"/>
+            <translate y="0.8"/>
         </transform>
         <bsdf type="null"/>
         <medium type="hypertexture" name="interior">
-            <!-- H: the stick's capsule widened into the envelope of the fire -->
+            <!-- H: a flame envelope around the stick, narrowing to a point above it -->
             <shape type="ply" name="boundary">
-                <string name="filename" value="meshes/stick.ply"/>
+                <string name="filename" value="meshes/flame.ply"/>
                 <transform name="to_world">
-                    <scale x="$envelope" y="1.1" z="$envelope"/>
+                    <scale x="$envelope" y="1.9" z="$envelope"/>
+                    <translate y="-0.75"/>
                 </transform>
             </shape>
-            <string name="skeleton" value="segment 0 -0.75 0 0 0.75 0"/>
+            <string name="skeleton" value="segment 0 -0.5 0 0 0.75 0"/>
             <texture type="noise" name="perturbation">
                 <string name="basis" value="$flame_basis"/>
                 <string name="fractal" value="$flame_fractal"/>
@@ -92,8 +112,8 @@
             <float name="exponent" value="1.5"/>
             <float name="density" value="$density"/>
             <float name="albedo" value="0.1"/>
-            <rgb name="emission_skeleton" value="3.0, 1.9, 0.45"/>
-            <rgb name="emission_boundary" value="0.9, 0.12, 0.01"/>
+            <float name="temperature_skeleton" value="$t_core"/>
+            <float name="temperature_boundary" value="$t_tip"/>
             <float name="emission_scale" value="$brightness"/>
             <texture type="particle_deformation" name="deformation">
                 <string name="mode" value="burning"/>

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from ..field.emission import blackbody, prepare_blackbody, temperature_ramp
 from ..field.profile import ramp

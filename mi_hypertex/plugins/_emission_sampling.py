@@ -1,0 +1,310 @@
+"""Emission sampling of ``hypertexture_volpath`` (issue 16): fire as a light source for
+surfaces and other media.  Methods of the integrator (they use its ``_medium_step``,
+``_visibility``, ``_homogeneous_transmittance`` and ``_propagate``).
+
+Two strategies at every vertex y that does next-event estimation, combined with the
+emission the BSDF/phase free flight from y collects itself:
+
+- *cone*: ω uniform in the cone of a sphere around the emissive media's majorant cells
+  with μ̄ > 0 (:func:`emitter_sphere`), then ∫ T σa·Le along ω by ratio tracking
+  (:meth:`EmissionSampling._emission_ray`);
+- *points*: x drawn ∝ per-cell bounds of σa·Le
+  (:class:`~mi_hypertex.tracking.EmissionPoints`), a ratio-tracked shadow ray to it.
+
+MIS (:meth:`EmissionSampling._mis`): power heuristic in volume measure at the emission
+point x, p = p_dir(ω)·μ̄(x)/t² and p_cone(ω)·μ̄(x)/t² for the two tracked strategies
+(tentative collisions have density μ̄ along a ray; the transmittance is left out, the same
+on both sides) and the point density for the third.  Every side evaluates the same
+function of (y, ω, x), so the weights sum to one at every x and the estimate is unbiased
+for any choice of the densities.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+NAME = "hypertexture_volpath"
+#: Most loop iterations of one emission ray (bounded work, as the integrator's loops).
+MAX_EVENTS = 10_000_000
+
+
+class EmissionSampling:
+    """The emission-sampling methods of :class:`HypertextureVolpath`, bound into its
+    class body (a nanobind-derived class cannot take a second base)."""
+
+    def _cone(self, p):
+        """(axis, cos θmax, p inside, pdf) of the cone from ``p`` around the emissive
+        media's bounding sphere: uniform directions in it (all directions from inside)."""
+        centre, radius = self._sphere
+        d = centre - p
+        dist2 = dr.squared_norm(d)
+        inside = dist2 <= dr.square(radius)
+        sin2 = dr.minimum(dr.square(radius) / dr.maximum(dist2, 1e-30), 1.0)
+        cos_max = dr.safe_sqrt(1.0 - sin2)
+        solid = 2.0 * dr.pi * sin2 / (1.0 + cos_max)            # 2π(1 − cos θmax)
+        pdf = dr.select(inside, dr.inv_four_pi, dr.rcp(dr.maximum(solid, 1e-30)))
+        return d * dr.rsqrt(dr.maximum(dist2, 1e-30)), cos_max, inside, pdf
+
+    def _cone_pdf(self, p, wo):
+        """Solid-angle density of the emission-sampling direction ``wo`` from ``p`` (the
+        same function on both sides of the MIS)."""
+        axis, cos_max, inside, pdf = self._cone(dr.detach(p))
+        return dr.select(inside | (dr.dot(axis, dr.detach(wo)) >= cos_max), pdf, 0.0)
+
+    def _collected_weight(self, prev_pdf, prev_p, d, x):
+        """MIS weight of emission collected at ``x`` by the free flight from a vertex at
+        ``prev_p`` that sampled direction ``d`` with density ``prev_pdf`` and also
+        sampled emission (the other sides: :meth:`_sample_emission`)."""
+        return self._mis(0, prev_p, d, x, prev_pdf)
+
+    def _mis(self, strategy, y, wo, x, p_dir):
+        """Power-heuristic weight of ``strategy`` (0: the BSDF/phase free flight, 1: the
+        cone direction tracked, 2: the point) for emission at ``x`` reached from ``y``
+        along ``wo``, every density in volume measure at x: p₀ = p_dir(ω)·μ̄(x)/t²,
+        p₁ = p_cone(ω)·μ̄(x)/t² (tentative collisions have density μ̄ along a ray; the
+        transmittance is left out, the same on both tracked sides), p₂ = the point
+        density.  The same function on every side, so the weights sum to 1 at each x."""
+        y, wo, p_dir = dr.detach(y), dr.detach(wo), dr.detach(p_dir)
+        pdfs = [p_dir, self._cone_pdf(y, wo)]
+        if dr.hint(self._points is None, mode="scalar"):
+            own = pdfs[strategy]
+            return _safe_ratio(dr.square(own), dr.square(pdfs[0]) + dr.square(pdfs[1]))
+        x = dr.detach(x)
+        scale = self._points.majorant(x) * dr.rcp(dr.maximum(dr.squared_norm(x - y), 1e-12))
+        pdfs = [pdfs[0] * scale, pdfs[1] * scale, self._points.pdf(x)]
+        top = dr.maximum(dr.maximum(pdfs[0], pdfs[1]), pdfs[2])
+        pdfs = [_safe_ratio(q, top) for q in pdfs]          # no overflow in the squares
+        return _safe_ratio(dr.square(pdfs[strategy]),
+                           dr.square(pdfs[0]) + dr.square(pdfs[1]) + dr.square(pdfs[2]))
+
+    def _sample_emission(self, mode, scene, sampler, mei, si, bsdf, ctx, phase, phase_ctx,
+                         on_medium, on_surface, medium, channel, β, L, δL):
+        """Medium emission sampled from a scattering vertex: a direction ω uniform in the
+        cone of the emitters' bounding sphere, then ∫ T σa·Le along ω by ratio tracking
+        (:meth:`_emission_ray`), weighted by f(ω)/p(ω) and by the power heuristic against
+        the BSDF/phase direction whose free flight collects the same emission."""
+        primal = mode == dr.ADMode.Primal
+        active = on_medium | on_surface
+        ref = dr.zeros(mi.Interaction3f)
+        ref[on_medium] = dr.detach(mei)
+        ref[on_surface] = dr.detach(si)
+        replay_sampler = sampler if primal else sampler.clone()
+        with dr.suspend_grad():
+            axis, cos_max, inside, pdf = self._cone(ref.p)
+            u = sampler.next_2d(active)
+            local = dr.select(inside, mi.warp.square_to_uniform_sphere(u),
+                              mi.warp.square_to_uniform_cone(u, cos_max))
+            wo = dr.select(inside, local, mi.Frame3f(axis).to_world(local))
+        bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(wo), on_surface)
+        phase_val, phase_pdf = phase.eval_pdf(phase_ctx, mei, wo, on_medium)
+        f = dr.select(on_surface, bsdf_val, phase_val)
+        p_dir = dr.detach(dr.select(on_surface, bsdf_pdf, phase_pdf))
+        weight = f * dr.rcp(pdf) * dr.select(self._cone_pdf(ref.p, wo) > 0.0, 1.0, 0.0)
+        active &= dr.any(dr.detach(weight) != 0.0) & dr.any(β != 0.0)
+        with dr.suspend_grad():
+            collected, _ = self._emission_ray(dr.ADMode.Primal, scene, sampler, ref, si,
+                                              on_surface, medium, channel, wo, active,
+                                              p_dir=p_dir)
+        contrib = β * weight * collected
+        L[active] += dr.detach(contrib if primal else -contrib)
+        if dr.hint(not primal, mode="scalar"):
+            replay_sampler.next_2d(active)       # the direction, replayed as is
+            _, δ_em = self._emission_ray(mode, scene, replay_sampler, ref, si, on_surface,
+                                         medium, channel, wo, active,
+                                         adjoint=dr.detach(β * weight), total=collected,
+                                         δL=δL, p_dir=p_dir)
+            δL += δ_em
+            if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
+                δL = self._propagate(mode, δL, dr.select(active, contrib, 0.0))
+        if dr.hint(self._points is not None, mode="scalar"):
+            L, δL = self._sample_point(mode, scene, sampler, mei, si, bsdf, ctx, phase,
+                                       phase_ctx, on_medium, on_surface, medium, channel,
+                                       β, L, δL)
+        return L, δL
+
+    def _sample_point(self, mode, scene, sampler, mei, si, bsdf, ctx, phase, phase_ctx,
+                      on_medium, on_surface, medium, channel, β, L, δL):
+        """The point strategy: x drawn ∝ the per-cell bound of σa·Le
+        (:class:`~mi_hypertex.tracking.EmissionPoints`), the shadow ray's transmittance
+        T(y, x) by ratio tracking (:meth:`_visibility`), contribution
+        β·f·T·σa·Le(x)·w/(t²·p(x))."""
+        primal = mode == dr.ADMode.Primal
+        active = on_medium | on_surface
+        ref = dr.zeros(mi.Interaction3f)
+        ref[on_medium] = dr.detach(mei)
+        ref[on_surface] = dr.detach(si)
+        replay_sampler = sampler if primal else sampler.clone()
+        with dr.suspend_grad():
+            x, which, pdf_x = self._points.sample(sampler.next_1d(active),
+                                                  sampler.next_2d(active),
+                                                  sampler.next_1d(active), active)
+            ds = dr.zeros(mi.DirectionSample3f)
+            ds.p = x
+            ds.dist = dr.norm(x - ref.p)
+            ds.d = (x - ref.p) * dr.rcp(dr.maximum(ds.dist, 1e-12))
+            active &= (pdf_x > 0.0) & (ds.dist > 1e-6)
+            ds.pdf = dr.select(active, 1.0, 0.0)
+        wo = ds.d
+        bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(wo), on_surface)
+        phase_val, phase_pdf = phase.eval_pdf(phase_ctx, mei, wo, on_medium)
+        f = dr.select(on_surface, bsdf_val, phase_val)
+        p_dir = dr.select(on_surface, bsdf_pdf, phase_pdf)
+        active &= dr.any(dr.detach(f) != 0.0) & dr.any(β != 0.0)
+        # σa·Le at x, from the medium whose cell was drawn
+        mei_x = dr.zeros(mi.MediumInteraction3f)
+        mei_x.p, mei_x.wi, mei_x.time = x, -wo, ref.time
+        mei_x.wavelengths = ref.wavelengths
+        mei_x.sh_frame = mi.Frame3f(mei_x.wi)
+        source = mi.Spectrum(0.0)
+        for k, m in enumerate(self._points.media):
+            lanes = active & (which == k)
+            sigma_s, _, sigma_t, le = m.collision_coefficients(mei_x, lanes)
+            source[lanes] = mi.Spectrum(dr.maximum(sigma_t - sigma_s, 0.0) * le)
+        with dr.suspend_grad():
+            tr, _ = self._visibility(dr.ADMode.Primal, scene, sampler, mei, si, ds,
+                                     on_surface, medium, channel, active)
+        weight = self._mis(2, ref.p, wo, x, p_dir) \
+            * dr.rcp(dr.maximum(dr.square(ds.dist) * pdf_x, 1e-30))
+        contrib = β * f * source * weight * tr
+        contrib = dr.select(active, contrib, 0.0)
+        L[active] += dr.detach(contrib if primal else -contrib)
+        if dr.hint(not primal, mode="scalar"):
+            replay_sampler.next_1d(active)      # the point, replayed as is
+            replay_sampler.next_2d(active)
+            replay_sampler.next_1d(active)
+            _, δ_tr = self._visibility(mode, scene, replay_sampler, mei, si, ds, on_surface,
+                                       medium, channel, active, adjoint=dr.detach(contrib),
+                                       δL=δL)
+            δL += δ_tr
+            if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
+                δL = self._propagate(mode, δL, contrib)
+        return L, δL
+
+    @dr.syntax
+    def _emission_ray(self, mode, scene, sampler, ref, si, on_surface, medium, channel,
+                      wo, active, adjoint=None, total=None, δL=None, p_dir=None):
+        """∫ T(t) σa·Le(t) dt along ``wo`` from ``ref`` to the far side of the emitters'
+        bounding sphere: ratio tracking through every medium (σa·Le/σ̄ collected at each
+        tentative collision in an emissive medium, times the transmittance so far) and
+        null surfaces, stopped by any other surface; Russian roulette once the
+        transmittance is below 0.1.  Returns (the estimate, detached; tangent).  In the
+        replay (``adjoint`` = β·f·w/p, ``total`` = the primal estimate), the derivatives of
+        the collected terms and of the transmittance factors (times what is collected
+        after them) are propagated."""
+        primal = mode == dr.ADMode.Primal
+        active = mi.Bool(active)
+        centre, radius = self._sphere
+        perp = (centre - ref.p) - dr.dot(centre - ref.p, wo) * wo
+        far = dr.dot(centre - ref.p, wo) + dr.safe_sqrt(dr.square(radius)
+                                                        - dr.squared_norm(perp))
+        medium = dr.select(active, medium, dr.zeros(mi.MediumPtr))
+        medium[on_surface & si.is_medium_transition()] = si.target_medium(wo)
+        ray = ref.spawn_ray(wo)
+        max_dist = mi.Float(far)
+        active &= max_dist > 0.0
+        travelled = mi.Float(0.0)
+        si_s = dr.zeros(mi.SurfaceInteraction3f)
+        needs_intersection = mi.Bool(True)
+        transmittance = mi.Spectrum(1.0)
+        collected = mi.Spectrum(0.0)
+        remaining_L = mi.Spectrum(0.0 if total is None else total)
+        tangent = mi.Spectrum(0.0)
+        events = mi.UInt32(0)
+        while dr.hint(active, label=f"{NAME} emission ray ({mode.name})"):
+            remaining = max_dist - travelled
+            ray.maxt = dr.detach(remaining)
+            active &= (remaining > 0.0) & (events < MAX_EVENTS)
+            events += 1
+            needs_intersection &= active
+            si_s[needs_intersection] = scene.ray_intersect(ray, needs_intersection)
+            needs_intersection &= False
+            in_medium = active & (medium != None)
+            on_surf = active & ~in_medium
+
+            mei_s, w, homog, source = self._medium_step(
+                medium, ray, si_s, sampler.next_1d(in_medium), channel, in_medium,
+                emission=True)
+            collided = in_medium & mei_s.is_valid()
+            # emission at the tentative collision: T·σa·Le/σ̄, MIS-weighted at the point
+            mis = self._mis(1, ref.p, wo, mei_s.p, p_dir)
+            term = dr.select(collided, w * source * mis, 0.0)
+            collected += transmittance * dr.detach(term)
+            if dr.hint(not primal, mode="scalar"):
+                remaining_L -= transmittance * dr.detach(term)
+                if dr.hint(dr.grad_enabled(term), mode="scalar"):
+                    tangent = self._propagate(mode, tangent, adjoint * transmittance * term,
+                                              δL)
+            multiplier = dr.select(collided, w * mei_s.sigma_n, w)
+            if dr.hint(self._homogeneous, mode="scalar"):
+                multiplier[homog] = self._homogeneous_transmittance(
+                    medium, mei_s, si_s, dr.minimum(remaining, si_s.t), homog)
+                collided &= ~homog
+            escaped = in_medium & ~collided
+            on_surf |= escaped
+            on_surf &= si_s.is_valid() & (si_s.t < remaining)
+            bsdf = si_s.bsdf(ray)
+            multiplier[on_surf] *= bsdf.eval_null_transmission(si_s, on_surf)
+            if dr.hint(not primal and dr.grad_enabled(multiplier), mode="scalar"):
+                lanes = (on_surf | collided | escaped) & (multiplier > 0.0)
+                x = multiplier * dr.detach(dr.select(lanes, adjoint * remaining_L
+                                                     / multiplier, 0.0))
+                tangent = self._propagate(mode, tangent, x, δL)
+            transmittance *= dr.detach(multiplier)
+
+            # Russian roulette on a faint transmittance (unbiased: survivors are rescaled)
+            faint = active & (dr.max(transmittance) < 0.1)
+            q = dr.minimum(dr.max(transmittance) * 10.0, 1.0)
+            survive = sampler.next_1d(faint) < q
+            transmittance[faint] = dr.select(survive, transmittance / dr.maximum(q, 1e-30), 0.0)
+            remaining_L[faint] = dr.select(survive, remaining_L, 0.0)
+
+            ray.o[collided] = dr.detach(mei_s.p)
+            si_s.t[collided] = dr.detach(si_s.t - mei_s.t)
+            ray[on_surf] = dr.detach(si_s.spawn_ray(mi.Vector3f(ray.d)))
+            needs_intersection |= on_surf
+            active &= (collided | on_surf) & dr.any(transmittance != 0.0)
+            travelled[active] += dr.select(collided, mei_s.t, si_s.t)
+            medium[on_surf & si_s.is_medium_transition()] = si_s.target_medium(ray.d)
+        return dr.detach(collected), tangent
+
+
+def emitter_sphere(media, grid=True):
+    """A sphere holding every point where an emissive medium of ``media`` can have
+    σt > 0: around the cells of their majorant grids with μ̄ > 0 (their bounds where a
+    medium has no grid), padded by half a cell diagonal and float rounding."""
+    lo_all, hi_all, cells_all = [], [], []     # boxes; (cell centres, half diagonal)
+    for m in media:
+        grid_of = getattr(m, "majorant_grid", None) if grid else None
+        g = grid_of() if callable(grid_of) else None
+        if g is None:
+            lo_all.append(np.asarray(m.bbox_arrays[0]))
+            hi_all.append(np.asarray(m.bbox_arrays[1]))
+            continue
+        nx, ny, nz = g.resolution
+        values = np.array(g.values.array).reshape(nz, ny, nx)
+        iz, iy, ix = np.nonzero(values > 0)
+        if len(ix) == 0:
+            continue
+        lo, hi = (np.asarray(a, dtype=np.float64) for a in g.bbox_arrays)
+        size = (hi - lo) / np.array([nx, ny, nz])
+        cells = np.stack([ix, iy, iz], axis=1)
+        lo_all.append(lo + cells.min(axis=0) * size)
+        hi_all.append(lo + (cells.max(axis=0) + 1) * size)
+        cells_all.append((lo + (cells + 0.5) * size, 0.5 * float(np.linalg.norm(size))))
+    if not lo_all:                              # nothing can emit: a tiny sphere
+        return np.zeros(3), 1e-6
+    lo, hi = np.min(lo_all, axis=0), np.max(hi_all, axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo))      # the box's sphere ...
+    if len(cells_all) == len(lo_all):                  # ... or the cells' own, tighter
+        radius = max(float(np.max(np.linalg.norm(c - centre, axis=1))) + half
+                     for c, half in cells_all)
+    return centre, radius * 1.0001 + 1e-6
+
+
+
+
+def _safe_ratio(a, b):
+    return dr.select(b > 0.0, a / dr.select(b > 0.0, b, 1.0), 0.0)
