@@ -2,10 +2,10 @@
 
 Parts (``--parts``, default all):
 
-- ``eval``: time per spp of ``scenes/fireball.xml`` (hypertexture_volpath) with one field
-  evaluation per tentative collision (this tree) against two (``--before``, a git
-  revision exported with ``git archive``), the two trees rendered alternately in fresh
-  processes of the same run;
+- ``eval``: time per spp of ``scenes/fireball.xml`` as it was at ``--before`` (a git
+  revision exported with ``git archive``; hypertexture_volpath, emission sampling off)
+  with one field evaluation per tentative collision (this tree) against two (that
+  revision), the two trees rendered alternately in fresh processes of the same run;
 - ``floor``: a fire beside a diffuse floor and sphere: image RMSE against render time
   with and without emission sampling (``emission_sampling``), and the equal-time MSE
   ratio on the lit floor; plot ``benchmarks/fire.png``;
@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -39,11 +40,18 @@ mi.set_variant('llvm_ad_rgb')
 import mi_hypertex
 res, spp, runs = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 scene = mi.load_file(sys.argv[4], resx=res, resy=res, spp=spp)
+if hasattr(scene.integrator(), 'emission_sampling'):   # the same estimator in both trees
+    scene.integrator().emission_sampling = False
 img = mi.render(scene, seed=100); dr.eval(img); dr.sync_thread()      # compile
 out = []
 for s in range(runs):
+    dr.set_flag(dr.JitFlag.KernelHistory, True); dr.kernel_history()
     t0 = time.perf_counter(); img = mi.render(scene, seed=s); dr.eval(img); dr.sync_thread()
-    out.append((time.perf_counter() - t0) / spp)
+    wall = time.perf_counter() - t0
+    kern = sum(k.get('execution_time', 0.0) for k in dr.kernel_history()
+               if k.get('type') == dr.KernelType.JIT) / 1000.0
+    dr.set_flag(dr.JitFlag.KernelHistory, False)
+    out.append((kern / spp, wall / spp))
 print(json.dumps(out))
 """
 
@@ -59,7 +67,7 @@ def part_eval(args):
     subprocess.run(["tar", "-x", "-C", before], input=archive, check=True)
     trees[f"before ({args.before}, W twice)"] = before
     trees["after (one evaluation)"] = ROOT
-    scene = os.path.join(ROOT, "scenes", "fireball.xml")
+    scene = os.path.join(before, "scenes", "fireball.xml")     # the same scene for both
     times = {k: [] for k in trees}
     for _ in range(args.rounds):                       # alternate: same machine load
         for name, tree in trees.items():
@@ -68,10 +76,13 @@ def part_eval(args):
                                 "3", scene], env=env, capture_output=True, text=True,
                                check=True, cwd=tree)
             times[name] += json.loads(r.stdout.strip().splitlines()[-1])
-    rows = [[name, f"{1e3 * np.median(t):.1f}", f"{1e3 * np.min(t):.1f}", len(t)]
+    rows = [[name, f"{1e3 * np.median([k for k, _ in t]):.1f}",
+             f"{1e3 * np.min([k for k, _ in t]):.1f}",
+             f"{1e3 * np.median([w for _, w in t]):.1f}", len(t)]
             for name, t in times.items()]
     keys = list(times)
-    ratio = np.median(times[keys[0]]) / np.median(times[keys[1]])
+    ratio = np.median([k for k, _ in times[keys[0]]]) / \
+        np.median([k for k, _ in times[keys[1]]])
     return rows, ratio
 
 
@@ -84,7 +95,7 @@ path, integrator, res, spp = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys
 warnings.simplefilter('ignore')
 t0 = time.perf_counter()
 scene = mi_hypertex.load_file(path, {'resx': str(res), 'resy': str(res), 'spp': str(spp),
-                                     'integrator': integrator})
+                                     'integrator': integrator}, parallel=False)
 img = mi.render(scene, seed=100); dr.eval(img); dr.sync_thread()
 first = time.perf_counter() - t0
 times, means = [], []
@@ -117,8 +128,16 @@ def part_defaults(args):
                 raise RuntimeError(f"{name} with {integrator}: {r.stderr[-2000:]}")
             out[integrator] = json.loads(r.stdout.strip().splitlines()[-1])
         v, h = out["volpath"], out["hypertexture_volpath"]
+        # the scene's own resolution and spp: a full render ≈ setup + warm render × scale
+        text = open(path).read()
+        dflt = {k: int(re.search(rf'<default name="{k}" value="(\d+)"', text).group(1))
+                for k in ("resx", "resy", "spp")}
+        scale = dflt["resx"] * dflt["resy"] * dflt["spp"] / (args.defaults_res ** 2
+                                                            * args.defaults_spp)
+        full = [o["first"] - o["render"] + o["render"] * scale for o in (v, h)]
         rows.append([name, f"{v['first']:.1f}", f"{v['render']:.2f}", f"{h['first']:.1f}",
                      f"{h['render']:.2f}", f"{v['render'] / h['render']:.1f}×",
+                     f"{full[0]:.0f} / {full[1]:.0f}",
                      f"{v['mean']:.4f} / {h['mean']:.4f}"])
         print(rows[-1], flush=True)
     return rows
@@ -194,18 +213,28 @@ def thick_ball(kind, res, spp):
 
 
 def _efficiency_runs(make, modes, res, spp_list, ref, mask, seeds=2):
-    """{mode: [(spp, seconds, image RMSE, masked MSE)]} (warm renders, mean over seeds)."""
-    from common import warm_and_time
+    """{mode: [(spp, kernel seconds, image RMSE, masked MSE, wall seconds)]} (warm
+    renders, mean over seeds).  The time used for comparisons is the render kernels'
+    execution time (Dr.Jit's kernel history): the per-render Python tracing of the
+    integrator (seconds on the loaded shared machine, independent of spp) is left out."""
+    from common import KernelLog, render
     out = {}
     for mode in modes:
         rows = []
         for spp in spp_list:
             scene = make(mode, res, spp)
-            images, seconds, _ = warm_and_time(scene, spp, seeds=tuple(range(seeds)))
-            err = [np.sqrt(np.mean((im - ref) ** 2)) for im in images]
-            mse = [np.mean((im - ref)[mask] ** 2) for im in images]
-            rows.append((spp, float(np.median(seconds)), float(np.mean(err)),
-                         float(np.mean(mse))))
+            render(scene, spp, seed=10_000)                      # compile
+            err, mse, wall, kern = [], [], [], []
+            for s in range(seeds):
+                t0 = time.perf_counter()
+                with KernelLog() as log:
+                    im = render(scene, spp, seed=s)
+                wall.append(time.perf_counter() - t0)
+                kern.append(log.execution_s)
+                err.append(np.sqrt(np.mean((im - ref) ** 2)))
+                mse.append(np.mean((im - ref)[mask] ** 2))
+            rows.append((spp, float(np.median(kern)), float(np.mean(err)),
+                         float(np.mean(mse)), float(np.median(wall))))
             print(mode, rows[-1], flush=True)
         out[mode] = rows
     return out
@@ -219,7 +248,7 @@ def part_floor(args):
     mask = np.zeros(ref.shape[:2], bool)
     mask[int(0.72 * res):, :] = True                      # the lit floor, below the fire
     runs = _efficiency_runs(fire_beside_floor, ("off", "cone", "all"), res,
-                            (4, 16) if args.quick else (4, 16, 64), ref, mask)
+                            (8, 32) if args.quick else (8, 32, 128), ref, mask)
     return runs, res, ref_spp
 
 
@@ -231,26 +260,26 @@ def part_ball(args):
     mask = np.zeros(ref.shape[:2], bool)
     mask[int(0.75 * res):, :] = True
     runs = _efficiency_runs(thick_ball, ("area", "medium"), res,
-                            (4, 16) if args.quick else (4, 16, 64), ref, mask)
+                            (8, 32) if args.quick else (8, 32, 128), ref, mask)
     return runs, res, ref_spp
 
 
 def _equal_time_ratio(runs, a, b):
     """MSE ratio of ``b`` over ``a`` at equal time, from each one's largest run:
     MSE ∝ 1/time for an unbiased estimator."""
-    sa, ta, _, ma = runs[a][-1]
-    sb, tb, _, mb = runs[b][-1]
+    sa, ta, _, ma, _ = runs[a][-1]
+    sb, tb, _, mb, _ = runs[b][-1]
     return (mb * tb) / (ma * ta)
 
 
 def _run_table(runs):
     rows = []
     for mode, rs in runs.items():
-        for spp, t, err, mse in rs:
-            rows.append([mode, spp, f"{t:.2f}", f"{err:.4g}", f"{mse:.3g}",
+        for spp, t, err, mse, wall in rs:
+            rows.append([mode, spp, f"{t:.3f}", f"{wall:.2f}", f"{err:.4g}", f"{mse:.3g}",
                          f"{1.0 / (mse * t):.3g}"])
-    return markdown_table(["estimator", "spp", "seconds", "image RMSE", "floor MSE",
-                           "1 / (MSE·s)"], rows)
+    return markdown_table(["estimator", "spp", "kernel s", "wall s", "image RMSE",
+                           "floor MSE", "1 / (MSE·kernel s)"], rows)
 
 
 def _plot(floor, ball, path):
@@ -264,7 +293,7 @@ def _plot(floor, ball, path):
             continue
         for mode, rs in runs.items():
             ax.loglog([r[1] for r in rs], [r[2] for r in rs], "o-", label=mode)
-        ax.set_xlabel("render time (s)")
+        ax.set_xlabel("render kernels' time (s)")
         ax.set_ylabel("image RMSE")
         ax.set_title(title, fontsize=10)
         ax.legend()
@@ -308,8 +337,10 @@ def main():
             f"`scenes/fireball.xml`, {args.res}², {args.spp} spp, hypertexture_volpath; "
             f"the two trees rendered alternately in fresh processes ({args.rounds} rounds "
             "× 3 renders each).", "",
-            markdown_table(["tree", "ms / spp (median)", "ms / spp (min)", "renders"], rows),
-            "", f"Speed-up (median): **{ratio:.2f}×**.", ""])
+            markdown_table(["tree", "kernel ms / spp (median)", "kernel ms / spp (min)",
+                            "wall ms / spp (median)", "renders"], rows),
+            "", f"Speed-up of the render kernels (median): **{ratio:.2f}×** (wall time "
+            "also holds the per-render Python tracing of the integrator).", ""])
         print(done["eval"])
     floor = ball = None
     if "floor" in parts:
@@ -349,9 +380,12 @@ def main():
             "*first*: load + build (majorant grid) + compile + render, seconds; *render*: "
             "the best of two warm renders, seconds; *mean*: the image mean of the warm "
             "render (volpath / ours; volpath shows no medium emission, so the fire scenes "
-            "differ).", "",
+            "differ); *est. full render*: setup + the warm render scaled to the scene's "
+            "own resx·resy·spp.", "",
             markdown_table(["scene", "volpath first", "volpath render", "ours first",
-                            "ours render", "render speed-up", "mean"], rows), ""])
+                            "ours render", "render speed-up",
+                            "est. full render at the scene's defaults, s (volpath / ours)",
+                            "mean"], rows), ""])
         print(done["defaults"])
     if not args.no_write:
         with open(cache, "w") as f:

@@ -21,7 +21,7 @@
     <default name="spacing" value="0.15"/>
     <default name="alpha" value="0.8"/>
     <default name="density" value="30"/>
-    <default name="integrator" value="volpath"/>
+    <default name="integrator" value="hypertexture_volpath"/>
 
     <integrator type="$integrator">
         <integer name="max_depth" value="6"/>

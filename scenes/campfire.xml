@@ -6,7 +6,7 @@
      its axis, so W falls from 1 on the axis to 0 on H and the flame tapers upwards;
      Perlin turbulence at P with a negative amplitude, its frequency three times lower
      along y (turbulence stretched along the flame), tears the rim into tongues out to
-     (1 + alpha)·H; power profile.  Colour: a blackbody whose temperature ramps along W
+     (1 + alpha)·H; linear profile.  Colour: a blackbody whose temperature ramps along W
      from t_core (~1900 K, yellow-white, near the axis) to t_tip (~800 K, deep red, at
      W = 0: the rim and the tips), luminance-normalised and scaled by brightness.
      Smoke: a second, non-emitting hypertexture above the flame (fBm, grey, scattering
@@ -15,12 +15,12 @@
      down in noise space, so the pattern rises; alpha and brightness flicker).
      mi-hypertex render scenes/campfire.xml -o out/campfire.exr -->
 <scene version="3.0.0">
-    <default name="spp" value="32"/>
-    <default name="resx" value="224"/>
-    <default name="resy" value="288"/>
+    <default name="spp" value="16"/>
+    <default name="resx" value="160"/>
+    <default name="resy" value="208"/>
     <default name="integrator" value="hypertexture_volpath"/>
-    <default name="max_depth" value="4"/>
-    <default name="alpha" value="1.0"/>
+    <default name="max_depth" value="3"/>
+    <default name="alpha" value="0.75"/>
     <default name="density" value="12"/>
     <default name="t_core" value="1900"/>
     <default name="t_tip" value="800"/>
@@ -30,10 +30,11 @@
     <default name="flame_amplitude" value="2.5"/>
     <default name="phi_at" value="point"/>
     <default name="flame_fractal" value="fbm"/>
-    <default name="flame_octaves" value="3"/>
+    <default name="flame_octaves" value="2"/>
     <default name="pw" value="0.3"/>
     <default name="profile" value="linear"/>
-    <default name="smoke_density" value="1.2"/>
+    <default name="smoke_density" value="4"/>
+    <default name="smoke_exponent" value="2.5"/>
 
     <integrator type="$integrator">
         <integer name="max_depth" value="$max_depth"/>
@@ -42,7 +43,7 @@
     <sensor type="perspective">
         <float name="fov" value="40"/>
         <transform name="to_world">
-            <lookat origin="0, 2.1, 4.8" target="0, 1.6, 0" up="0, 1, 0"/>
+            <lookat origin="0, 2.1, 5.2" target="0, 1.8, 0" up="0, 1, 0"/>
         </transform>
         <sampler type="independent">
             <integer name="sample_count" value="$spp"/>
@@ -84,8 +85,8 @@
     <!-- The flame's container encloses H grown by 1 + alpha about the skeleton. -->
     <shape type="cube" id="flame">
         <transform name="to_world">
-            <scale x="0.8" y="1.59" z="0.8"/>
-            <translate y="1.03"/>
+            <scale x="0.75" y="1.36" z="0.75"/>
+            <translate y="0.94"/>
         </transform>
         <bsdf type="null"/>
         <medium type="hypertexture_blend" name="interior">
@@ -183,16 +184,18 @@
     <!-- Smoke above the flame: scatters and absorbs, emits nothing. -->
     <shape type="cube" id="smoke">
         <transform name="to_world">
-            <scale x="0.62" y="0.67" z="0.62"/>
-            <translate y="3.3"/>
+            <scale x="0.7" y="1.01" z="0.7"/>
+            <translate y="3.32"/>
         </transform>
         <bsdf type="null"/>
         <medium type="hypertexture" name="interior">
-            <shape type="sphere" name="boundary">
-                <point name="center" x="0" y="3.3" z="0"/>
-                <float name="radius" value="0.45"/>
+            <shape type="ply" name="boundary">
+                <string name="filename" value="meshes/smoke.ply"/>
+                <transform name="to_world">
+                    <translate y="3.3"/>
+                </transform>
             </shape>
-            <string name="skeleton" value="segment 0 3.1 0 0 3.5 0"/>
+            <string name="skeleton" value="segment 0 2.6 0 0 3.6 0"/>
             <texture type="noise" name="perturbation">
                 <string name="basis" value="perlin"/>
                 <string name="fractal" value="fbm"/>
@@ -200,8 +203,9 @@
                 <vector name="frequency" x="2.5" y="1.2" z="2.5"/>
                 <integer name="seed" value="9"/>
             </texture>
-            <float name="alpha" value="0.3"/>
-            <string name="profile" value="linear"/>
+            <float name="alpha" value="0.15"/>
+            <string name="profile" value="power"/>
+            <float name="exponent" value="$smoke_exponent"/>
             <float name="density" value="$smoke_density"/>
             <rgb name="albedo" value="0.55, 0.55, 0.57"/>
         </medium>

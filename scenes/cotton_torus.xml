@@ -21,7 +21,7 @@
     <default name="amplitude" value="1.0"/>
     <default name="phi_at" value="point"/>
 
-    <default name="integrator" value="volpath"/>
+    <default name="integrator" value="hypertexture_volpath"/>
 
     <integrator type="$integrator">
         <integer name="max_depth" value="$max_depth"/>

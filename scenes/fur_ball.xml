@@ -10,7 +10,7 @@
     <default name="alpha" value="0.9"/>
     <default name="density" value="30"/>
     <default name="hair_frequency" value="14"/>
-    <default name="integrator" value="volpath"/>
+    <default name="integrator" value="hypertexture_volpath"/>
 
     <integrator type="$integrator">
         <integer name="max_depth" value="6"/>

@@ -22,7 +22,7 @@
     <default name="spacing" value="0.12"/>
     <default name="alpha" value="0.45"/>
     <default name="density" value="30"/>
-    <default name="integrator" value="volpath"/>
+    <default name="integrator" value="hypertexture_volpath"/>
 
     <integrator type="$integrator">
         <integer name="max_depth" value="6"/>

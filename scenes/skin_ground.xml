@@ -18,7 +18,7 @@
     <default name="frequency" value="10"/>
     <default name="max_depth" value="6"/>
 
-    <default name="integrator" value="volpath"/>
+    <default name="integrator" value="hypertexture_volpath"/>
 
     <integrator type="$integrator">
         <integer name="max_depth" value="$max_depth"/>

@@ -17,7 +17,7 @@
     <default name="frequency" value="5"/>
     <default name="profile" value="hard"/>
 
-    <default name="integrator" value="volpath"/>
+    <default name="integrator" value="hypertexture_volpath"/>
 
     <integrator type="$integrator">
         <integer name="max_depth" value="6"/>

@@ -1,6 +1,7 @@
 """Build the meshes of the campfire scene: scenes/meshes/flame.ply (the envelope H of a
 flame: a solid of revolution with a rounded base that tapers to a point), logs.ply (three
-crossed logs) and stones.ply (a ring of flattened stones).
+crossed logs), stones.ply (a ring of flattened stones) and smoke.ply (an ellipsoid, the
+smoke's envelope).
 
     python scripts/make_fire_meshes.py
 """
@@ -54,11 +55,19 @@ def stones(count=11, ring=0.78) -> trimesh.Trimesh:
     return trimesh.util.concatenate(parts)
 
 
+def smoke() -> trimesh.Trimesh:
+    """An ellipsoid (0.55, 0.8, 0.55) centred at the origin: the smoke's envelope."""
+    s = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    s.apply_scale([0.55, 0.8, 0.55])
+    return s
+
+
 def main():
     os.makedirs(MESHES, exist_ok=True)
-    for name, mesh in (("flame", flame()), ("logs", logs()), ("stones", stones())):
+    for name, mesh in (("flame", flame()), ("logs", logs()), ("stones", stones()),
+                       ("smoke", smoke())):
         mesh.merge_vertices()
-        if name == "flame":
+        if name in ("flame", "smoke"):
             assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
         mesh.export(os.path.join(MESHES, f"{name}.ply"))
         lo, hi = mesh.bounds

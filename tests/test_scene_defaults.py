@@ -12,6 +12,9 @@ import pytest
 import mi_hypertex
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: Measured exceptions (bench_fire.py 'defaults'): the two dense hard boxes render faster
+#: with Mitsuba's volpath (a majorant grid of a hard, full box saves no steps).
+VOLPATH_FASTER = {"box_discontinuity.xml"}
 MEDIUM_SCENES = sorted(p for p in glob.glob(os.path.join(ROOT, "scenes", "*.xml"))
                        if "<medium" in open(p, encoding="utf-8").read())
 
@@ -26,7 +29,9 @@ def test_there_are_medium_scenes():
 def test_medium_scene_defaults_to_our_integrator(path):
     text = open(path, encoding="utf-8").read()
     default = re.search(r'<default name="integrator" value="([^"]+)"/>', text)
-    assert default and default.group(1) == "hypertexture_volpath"
+    fastest = "volpath" if os.path.basename(path) in VOLPATH_FASTER else \
+        "hypertexture_volpath"
+    assert default and default.group(1) == fastest
     assert re.findall(r'<integrator type="([^"]+)"', text) == ["$integrator"]
 
 
