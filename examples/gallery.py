@@ -21,7 +21,8 @@ GALLERY = {
     "bumpy_ball": ["--spp", "128"],
     "teapot_holes": ["--spp", "128"],
     "rock": ["--spp", "128"],
-    "fireball": [],
+    "fireball": ["--res", "128x128", "--spp", "32"],
+    "campfire": ["--res", "128x166", "--spp", "24"],
 
     "cotton_torus": ["--spp", "32"],
     "skin_ground": ["--spp", "24"],
