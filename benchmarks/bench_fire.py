@@ -188,7 +188,9 @@ def fire_beside_floor(mode, res, spp):
 
 def thick_ball(kind, res, spp):
     """An optically thick (σt = 2000), black (albedo 0), uniformly emitting (Le = 4) ball
-    of radius 0.3 above a floor (alpha 0: no perturbation, so the bounds are H itself): as a hypertexture with emission sampling ('medium'), or
+    of radius 0.3 above a floor (alpha 0: no perturbation, so the bounds are H itself;
+    a fine majorant grid, 128: the cone of emission sampling is the sphere around its
+    cells with μ̄ > 0, one cell larger than the ball, and its missed directions are noise): as a hypertexture with emission sampling ('medium'), or
     as a sphere area light of the same radiance rendered by Mitsuba's path ('area')."""
     import mitsuba as mi
     tf = mi.ScalarTransform4f
@@ -208,7 +210,7 @@ def thick_ball(kind, res, spp):
                                                    "center": [0, 0.6, 0]},
                                       "skeleton": "point 0 0.6 0", "density": 2000.0,
                                       "albedo": 0.0, "emission": 4.0, "alpha": 0.0,
-                                      "majorant_resolution": 32}}
+                                      "majorant_resolution": 128}}
     return mi.load_dict(scene)
 
 
