@@ -1,6 +1,7 @@
 """Fire benchmarks (issue 16), written into the "Fire" section of RESULTS.md.
 
-Parts (``--parts``, default all):
+Parts (``--parts``, default all; ``plot`` redraws fire.png from the cached runs of
+``fire_parts.json``):
 
 - ``eval``: time per spp of ``scenes/fireball.xml`` as it was at ``--before`` (a git
   revision exported with ``git archive``; hypertexture_volpath, emission sampling off)
@@ -293,12 +294,16 @@ def _plot(floor, ball, path):
                                         (ball, "thick emitting ball vs area light"))):
         if runs is None:
             continue
-        for mode, rs in runs.items():
-            ax.loglog([r[1] for r in rs], [r[2] for r in rs], "o-", label=mode)
+        for k, (mode, rs) in enumerate(runs.items()):
+            colour = f"C{k}"
+            ax.loglog([r[1] for r in rs], [np.sqrt(r[3]) for r in rs], "o-", color=colour,
+                      label=f"{mode}: floor")
+            ax.loglog([r[1] for r in rs], [r[2] for r in rs], "s--", color=colour,
+                      alpha=0.5, label=f"{mode}: image")
         ax.set_xlabel("render kernels' time (s)")
-        ax.set_ylabel("image RMSE")
+        ax.set_ylabel("RMSE (floor rows; whole image dashed)")
         ax.set_title(title, fontsize=10)
-        ax.legend()
+        ax.legend(fontsize=7)
         ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -372,8 +377,12 @@ def main():
             f"Equal-time floor MSE, medium / area light: **{ratio:.1f}×** (1 would be the "
             "area light's efficiency). Plot: `benchmarks/fire.png` (right).", ""])
         print(done["ball"])
-    if floor is not None or ball is not None:
-        _plot(floor, ball, os.path.join(HERE, "fire.png"))
+    if floor is not None:
+        done["floor_runs"] = floor
+    if ball is not None:
+        done["ball_runs"] = ball
+    if floor is not None or ball is not None or "plot" in parts:
+        _plot(done.get("floor_runs"), done.get("ball_runs"), os.path.join(HERE, "fire.png"))
     if "defaults" in parts:
         rows = part_defaults(args)
         done["defaults"] = "\n".join([
