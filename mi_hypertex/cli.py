@@ -19,21 +19,41 @@ from .scene import SceneError, clean_message
 __all__ = ["PROG", "CLIError", "build_parser", "main"]
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``mi-hypertex render: error: …``, exit 2) instead of
+    the usage block; ``-h`` still shows the usage."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} -h)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     import importlib
 
     from . import commands
 
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--variant", help=f"Mitsuba variant (default: ${VARIANT_ENV}, "
+    common = _Parser(add_help=False)
+    common.add_argument("-m", "--variant", help=f"Mitsuba variant (default: ${VARIANT_ENV}, "
                         "else cuda_ad_rgb with a GPU, else llvm_ad_rgb)")
+    common.add_argument("-t", "--threads", type=_threads, metavar="N",
+                        help="worker threads of Dr.Jit's LLVM backend (default: all cores)")
     common.add_argument("--debug", action="store_true", help="show tracebacks on errors")
 
-    parser = argparse.ArgumentParser(prog=PROG, description="Hypertextures for Mitsuba 3.")
+    parser = _Parser(prog=PROG, description="Hypertextures for Mitsuba 3.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in commands.COMMANDS:
         importlib.import_module(f"{commands.__name__}.{name}").add_parser(sub, common)
     return parser
+
+
+def _threads(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive number of threads, got '{text}'")
+    return value
 
 
 def _error(message: str) -> int:
@@ -48,17 +68,29 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as e:  # argparse has printed its message (exit 2) or help (0)
         return int(e.code or 0)
     try:
-        if args.variant:
-            os.environ[VARIANT_ENV] = args.variant
         from . import ensure_started
         ensure_started(args.variant)
-        return args.func(args)
+        if args.variant:             # validated: child processes (Ray workers) follow it
+            os.environ[VARIANT_ENV] = args.variant
+        if not getattr(args, "threads", None):
+            return args.func(args)
+        import drjit as dr
+        before = dr.thread_count()
+        dr.set_thread_count(args.threads)
+        try:
+            return args.func(args)
+        finally:                     # main() called in-process (tests, scripts)
+            dr.set_thread_count(before)
     except (SceneError, CLIError, ImportError, ValueError, TypeError, OSError,
             RuntimeError) as e:
         if args.debug:
             raise
+        from .atomic import OutputPathError
+        from .guard import NonFinitePixelsError
+        from .validation import ParameterError
         message = clean_message(e)
-        ours = isinstance(e, (SceneError, CLIError)) or "mi_hypertex" in message
+        ours = isinstance(e, (SceneError, CLIError, NonFinitePixelsError, ParameterError,
+                              OutputPathError)) or "mi_hypertex" in message
         return _error(message + ("" if ours else " (--debug shows where)"))
     except KeyboardInterrupt:
         return _error("interrupted")

@@ -40,6 +40,7 @@ def test_names_resolve_as_suffixes(scene):
 
 @pytest.mark.parametrize("names, match", [
     ("alfa", "unknown parameter 'alfa'"),
+    ("albedo.valu", "unknown parameter"),
     ("value", "ambiguous.*sensor|ambiguous"),
     ("interior_medium.skeleton", "unknown"),
     ("offset[3]", "out of range"),
@@ -49,6 +50,21 @@ def test_names_resolve_as_suffixes(scene):
 def test_bad_names_are_clear_errors(scene, names, match):
     with pytest.raises(FitError, match=match):
         resolve(mi.traverse(scene), names)
+
+
+def test_value_suffix_is_optional(scene):
+    (al,) = resolve(mi.traverse(scene), "albedo")
+    assert al.key == "container.interior_medium.albedo.value"
+    from mi_hypertex.scene_params import ParameterNameError, resolve_key, short_name
+    keys = ["a.albedo.value", "b.albedo", "c.sigma_t.value.value", "d.alpha"]
+    assert resolve_key(keys, "sigma_t") == "c.sigma_t.value.value"
+    assert resolve_key(keys, "d.alpha") == "d.alpha" and resolve_key(keys, "alpha") == "d.alpha"
+    with pytest.raises(ParameterNameError, match="a.albedo.value, b.albedo"):
+        resolve_key(keys, "albedo")
+    with pytest.raises(ParameterNameError, match="Did you mean"):
+        resolve_key(keys, "alpah")
+    assert short_name("c.sigma_t.value.value", keys) == "sigma_t"
+    assert short_name("a.albedo.value", keys) == "a.albedo"
 
 
 def test_ambiguous_name_lists_candidates():
@@ -319,7 +335,7 @@ def test_cli_fit_adam(tmp_path, capsys):
     write_exr(tmp_path / "t.exr", target)
     report = tmp_path / "fit.json"
     rc = main(["fit", str(src), "--target", str(tmp_path / "t.exr"), "--params", "alpha",
-               "--iterations", "6", "-q", "-o", str(tmp_path / "f.xml"),
+               "--optimizer", "adam", "--iterations", "6", "-q", "-o", str(tmp_path / "f.xml"),
                "--report", str(report)])
     assert rc == 0
     data = json.loads(report.read_text())
@@ -337,3 +353,30 @@ def test_cli_fit_adam(tmp_path, capsys):
                  "alpha", "--optimizer", "lm", "-q"]) == 2
     err = capsys.readouterr().err
     assert "no forward-mode derivatives" in err and "bfgs" in err
+
+
+def test_write_fitted_changes_only_the_fitted_values(tmp_path):
+    # Every byte but the fitted values survives: odd spacing, single quotes, "/>"
+    # without a space, entities, CRLF line ends, comments before and inside the root.
+    from mi_hypertex import load_file
+    from mi_hypertex.fit.xml import write_fitted
+    text = SCENE_XML.replace('<float name="density" value="4"/>',
+                             "<float  name='density'   value='4'/><!-- &amp; kept -->")
+    text = text.replace("\n", "\r\n")
+    src = tmp_path / "s.xml"
+    src.write_bytes(text.encode())
+    keys = {u.name: u.label for u in resolve(mi.traverse(load_file(src)),
+                                             "alpha,density,offset[1]")}
+    out = tmp_path / "fitted.xml"
+    write_fitted(src, out, {keys["alpha"]: 0.55, keys["density"]: 2.5,
+                            keys["offset[1]"]: -0.5}, {"res": "12"})
+    expected = (text.replace('<default name="alpha" value="0.3"/>',
+                             '<default name="alpha" value="0.55"/>')
+                .replace('<default name="res" value="16"/>', '<default name="res" value="12"/>')
+                .replace("value='4'/>", "value='2.5'/>")
+                .replace('y="0" z="0"/>', 'y="-0.5" z="0"/>'))
+    assert expected != text
+    assert out.read_bytes() == expected.encode()
+    # nothing fitted, nothing changed
+    write_fitted(src, out, {})
+    assert out.read_bytes() == text.encode()

@@ -30,7 +30,8 @@ import mitsuba as mi
 import numpy as np
 
 from ..validation import validate
-from .pseudo_implicit import W_MISS, spatial_gradient
+from .base import FieldBase
+from .pseudo_implicit import W_MISS
 
 #: GP below this length counts as "on the skeleton" in the weights.
 GP_MIN = 1e-12
@@ -43,7 +44,7 @@ class BlendSample:
     weights: list       # mi.Float per member, normalised (Σ = 1 where some member hit)
 
 
-class BlendField:
+class BlendField(FieldBase):
     """W of several objects blended with exponent ``pw`` (§2.3); the interface of
     :class:`~.pseudo_implicit.Field` that the consumers use: :meth:`eval`, :meth:`w`,
     :meth:`grad`, :meth:`bbox`, :attr:`params` (``pw``, an opaque JIT variable) and
@@ -59,7 +60,9 @@ class BlendField:
         self.perturbation = None          # the members hold theirs
         self.params = {"pw": dr.opaque(mi.Float, pw)}
 
-    def eval(self, p, active=True, spatial_grad=False) -> BlendSample:
+    def eval(self, p, active=True, spatial_grad=False, need="value") -> BlendSample:
+        # (``need`` is accepted for the medium's sake and ignored: the blend weighs the
+        # members' values, so each is evaluated exactly)
         samples = [f.eval(p, active, spatial_grad) for f in self.members]
         inv_pw = 1.0 / self.params["pw"]
         exps, hits = [], []
@@ -88,13 +91,6 @@ class BlendField:
         if not dr.flag(dr.JitFlag.SymbolicScope):
             dr.eval(w)
         return BlendSample(w, samples, weights)
-
-    def w(self, p, active=True):
-        return self.eval(p, active).w
-
-    def grad(self, p):
-        """(W, ∇W) by reverse-mode AD, as :meth:`Field.grad`; top level only."""
-        return spatial_gradient(self, p)
 
     def bbox(self) -> tuple[np.ndarray, np.ndarray]:
         """Union of the members' bounds: W is a convex combination of the Wᵢ, so W > 0

@@ -16,11 +16,15 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..numerics import finite_or, safe_div
+from ..numerics import safe_div
 from ..validation import validate
+from .base import FieldBase, spatial_gradient  # noqa: F401  (spatial_gradient: its old home)
 from .projection import PROJECTIONS, Primitives, project_closest, project_skin, project_smooth
 
 PHI_AT = ("point", "boundary")
+
+#: What of W a caller of :meth:`Field.eval` reads (see there).
+NEEDS = ("value", "positive", "sign")
 
 #: W on lanes where the ray from G missed H (G outside H, or a leaking mesh): outside.
 W_MISS = -1.0
@@ -37,7 +41,7 @@ class FieldSample:
     r: object       # mi.Point3f, R
 
 
-class Field:
+class Field(FieldBase):
     """W for one object: boundary H, skeleton S, projection scheme and perturbation Φ.
 
     Continuous parameters (``alpha``, ``smoothing``) are opaque Dr.Jit variables in
@@ -92,12 +96,24 @@ class Field:
             if self.skin.rebuild(h_top):   # only a new height can fold the skin
                 self.skin.check(span, h_top)
 
-    def eval(self, p, active=True, spatial_grad=False) -> FieldSample:
+    def eval(self, p, active=True, spatial_grad=False, need="value") -> FieldSample:
         """W at points ``p`` (mi.Point3f), all lanes at once.
 
         With ``spatial_grad`` GR is measured so that AD through W in P is exact (see
         :meth:`Boundary.exit_distance_differentiable`); renders leave it off (derivatives
-        in the parameters do not need it)."""
+        in the parameters do not need it).
+
+        ``need`` says what of W the caller reads (:data:`NEEDS`), so that Φ, the costly
+        part, is skipped where it cannot matter.  σ ∈ [1, σ_max], so GP ≥ σ_max·GR gives
+        W ≤ 0 and GP < GR gives W > 0 for every Φ:
+
+        * ``value``: W exact everywhere (the default);
+        * ``positive``: W exact where it can be > 0; elsewhere some value ≤ 0 (what a
+          profile reads: every profile is 0 at W ≤ 0);
+        * ``sign``: only the sign of W exact (the hard profile with a plain albedo).
+
+        Inside a symbolic loop the skip is a ``dr.if_stmt``, which the LLVM backend
+        branches per SIMD packet; at top level Φ is evaluated everywhere."""
         exit_distance = (self.boundary.exit_distance_differentiable if spatial_grad
                          else self.boundary.exit_distance)
         if self.deformation is not None and self.deformation.moves_object:
@@ -109,8 +125,16 @@ class Field:
                                   self.params["smoothing"], active, exit_distance)
         else:  # with one primitive the smooth mean *is* the closest projection
             proj = project_closest(self.primitives, self.boundary, p, active, exit_distance)
-        sigma = self.sigma(p, proj.r)
         hit = dr.isfinite(proj.gr)
+        if need not in NEEDS:
+            raise ValueError(f"Field.eval: 'need' must be one of {NEEDS}, got {need!r}")
+        needed = None
+        if need != "value" and self._phi_skippable(p, proj.r):
+            s_max = 1.0 + self.params["alpha"]
+            needed = mi.Bool(active) & hit & (proj.gp < s_max * proj.gr)
+            if need == "sign":
+                needed &= proj.gp >= proj.gr
+        sigma = self.sigma(p, proj.r, needed)
         w = 1.0 - safe_div(proj.gp, sigma * dr.select(hit, proj.gr, 1.0))
         sample = FieldSample(dr.select(hit, w, W_MISS), proj.gp, proj.gr, sigma, proj.r)
         if not dr.flag(dr.JitFlag.SymbolicScope):
@@ -119,28 +143,40 @@ class Field:
             dr.eval(sample.w, sample.gp, sample.gr, sample.sigma, sample.r)
         return sample
 
-    def w(self, p, active=True):
-        """Just W (mi.Float)."""
-        return self.eval(p, active).w
+    def _phi_skippable(self, p, r) -> bool:
+        """Whether Φ may be evaluated under a ``dr.if_stmt``: inside a symbolic loop,
+        with our own solid noise (its parameters known) and nothing that Φ reads
+        attached to the AD graph (Dr.Jit 1.5 aborts — "unhandled node kind call_input"
+        — differentiating such a branch inside a medium's virtual call in prbvolpath)."""
+        if self.perturbation is None or not dr.flag(dr.JitFlag.SymbolicScope):
+            return False
+        noise = getattr(self.perturbation, "__self__", None)
+        params = getattr(noise, "params", None)
+        if not isinstance(params, dict):
+            return False
+        if self.deformation is not None and not self.deformation.moves_object:
+            return False                     # burning: Ω⁻¹ (particles) is inside Φ
+        return not dr.grad_enabled(p, r, self.params["alpha"], *params.values())
 
-    def grad(self, p):
-        """(W, ∇W) at points ``p``: the spatial gradient by reverse-mode AD through the
-        field (closest points, the tangent-plane GR, the noise's own derivative), one
-        pass for all lanes since they are independent.  Finite everywhere: where the
-        derivative does not exist (on the skeleton, on a crease of H) a one-sided value
-        or zero is returned.  Top level only (it evaluates), not inside a symbolic loop.
-        """
-        return spatial_gradient(self, p)
-
-    def sigma(self, p, r):
-        """σ = 1 − α/2·(Φ − 1) with Φ at P or R; exactly 1 without a perturbation."""
+    def sigma(self, p, r, needed=None):
+        """σ = 1 − α/2·(Φ − 1) with Φ at P or R; exactly 1 without a perturbation.
+        With a mask ``needed`` (inside a symbolic loop) Φ is evaluated on those lanes
+        only, and σ is 1 on the others."""
         if self.perturbation is None:
             return mi.Float(1.0)
         q = r if self.phi_at == "boundary" else p
-        if self.deformation is not None and not self.deformation.moves_object:
-            q = self.deformation.inverse(q)             # burning: only Φ is deformed
-        phi = dr.clip(self.perturbation(q), -1.0, 1.0)
-        return 1.0 - 0.5 * self.params["alpha"] * (phi - 1.0)
+
+        def with_phi(q, alpha):
+            if self.deformation is not None and not self.deformation.moves_object:
+                q = self.deformation.inverse(q)             # burning: only Φ is deformed
+            phi = dr.clip(self.perturbation(q), -1.0, 1.0)
+            return 1.0 - 0.5 * alpha * (phi - 1.0)
+
+        if needed is None:
+            return with_phi(q, self.params["alpha"])
+        return dr.if_stmt(args=(mi.Point3f(q), self.params["alpha"]), cond=needed,
+                          true_fn=with_phi, false_fn=lambda q, alpha: mi.Float(1.0),
+                          label="hypertexture_phi")
 
     # -- bounds ---------------------------------------------------------------------
     def sigma_max(self) -> float:
@@ -171,26 +207,22 @@ class Field:
         return lo, hi
 
 
-def spatial_gradient(field, p):
-    """(W, ∇W) of any field with ``eval(p, spatial_grad=True)`` (a :class:`Field`, a
-    blend): reverse-mode AD in P, one pass for all lanes since they are independent;
-    non-finite derivatives become 0.  Evaluates, so top level only."""
-    p = mi.Point3f(dr.detach(p))
-    dr.enable_grad(p)
-    w = field.eval(p, spatial_grad=True).w
-    dr.backward_from(w)
-    g = finite_or(mi.Vector3f(dr.grad(p)))
-    w = dr.detach(w)
-    dr.eval(w, g)
-    return w, g
+#: A skin over an analytic boundary (sphere, cylinder, disk, rectangle) is built on a
+#: tessellation within this fraction of the span of the true surface (issue 17 §2).
+SKIN_TESSELLATION = 1e-3
 
 
 def _make_skin(boundary, span, h_top, owner):
     from ..geometry.skin import Skin
+    from ..geometry.tessellate import ANALYTIC, tessellate
     arrays = boundary.mesh_arrays()
     if arrays is None:
-        raise ValueError(f"{owner}: projection 'skin' needs a triangle mesh as 'boundary' "
-                         f"with vertex buffers (obj, ply, cube, …), got {boundary.describe()}")
+        mesh = tessellate(boundary.shape, SKIN_TESSELLATION * span, owner)
+        if mesh is None:
+            raise ValueError(f"{owner}: projection 'skin' needs a triangle mesh (obj, ply, "
+                             f"cube, …) or one of {', '.join(a.lower() for a in ANALYTIC)} "
+                             f"as 'boundary', got {boundary.describe()}")
+        arrays = mesh[:2]
     skin = Skin(*arrays, h_top, owner)
     skin.check(span, h_top)
     return skin

@@ -37,6 +37,14 @@ class Boundary:
         bb = shape.bbox()
         self.bbox_min = np.array(bb.min, dtype=np.float64)  # H's bounds (numpy)
         self.bbox_max = np.array(bb.max, dtype=np.float64)
+        # A sphere (Mitsuba's is always round: its box is a cube) is intersected in closed
+        # form, which costs a fraction of a ray cast through the private scene
+        self.sphere = None                                   # (centre, radius), opaque
+        extent = self.bbox_max - self.bbox_min
+        if shape.class_name() == "Sphere" and np.ptp(extent) <= 1e-6 * extent.max():
+            centre = 0.5 * (self.bbox_min + self.bbox_max)
+            self.sphere = (dr.opaque(mi.Point3f, [float(x) for x in centre]),
+                           dr.opaque(mi.Float, 0.5 * float(extent.mean())))
 
     # -- ray queries (Dr.Jit, all lanes at once) -------------------------------------
     def exit_distance(self, origin, direction, active=True):
@@ -44,6 +52,8 @@ class Boundary:
         ``inf`` on lanes where the ray misses.  The pending kernel holds a raw pointer
         to the private scene: keep this Boundary alive until the result is evaluated
         (:meth:`Field.eval` evaluates at top level for its callers)."""
+        if self.sphere is not None:
+            return sphere_exit(origin, direction, *self.sphere)
         ray = mi.Ray3f(origin, direction)
         pi = self.scene.ray_intersect_preliminary(ray, coherent=False, active=active)
         return dr.select(pi.is_valid(), pi.t, dr.inf)
@@ -146,6 +156,21 @@ class Boundary:
         return count
 
 
+def sphere_exit(o, d, centre, radius):
+    """First t > 0 with |o + t·d − centre| = radius (unit d), inf if none: the roots of
+    t² + 2bt + c, b = d·(o − centre), c = |o − centre|² − radius², taken in the stable
+    form q = −(b + sign(b)·√(b² − c)), roots q and c/q (no cancellation)."""
+    oc = o - centre
+    b = dr.dot(d, oc)
+    c = dr.squared_norm(oc) - radius * radius
+    disc = b * b - c
+    q = -(b + dr.copysign(dr.safe_sqrt(disc), b))
+    t0, t1 = q, c * dr.rcp(dr.select(q == 0, 1.0, q))
+    near, far = dr.minimum(t0, t1), dr.maximum(t0, t1)
+    t = dr.select(near > 0, near, dr.select(far > 0, far, dr.inf))
+    return dr.select((disc >= 0) & (q != 0), t, dr.inf)
+
+
 def ray_box(o, d, lo, hi):
     """Slab test of rays (o, d) against the box [lo, hi]: (hit, mint, maxt).
 
@@ -158,6 +183,43 @@ def ray_box(o, d, lo, hi):
     mint = dr.max(dr.minimum(t0, t1))
     maxt = dr.min(dr.maximum(t0, t1))
     return (maxt >= mint) & (maxt >= 0), mint, maxt
+
+
+def box_corners(lo, hi) -> np.ndarray:
+    """The 8 corners (8, 3) of the box [lo, hi] (numpy, in the dtype of lo and hi)."""
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                     for z in (lo[2], hi[2])])
+
+
+def round_sphere(shape):
+    """(centre, radius) of a Mitsuba ``sphere`` shape whose to_world is a similarity
+    (a round sphere, not an ellipsoid), else None."""
+    if shape.class_name() != "Sphere":
+        return None
+    m = np.array(mi.traverse(shape)["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+    a = m[:3, :3]
+    gram = a.T @ a
+    rho2 = float(gram[0, 0])
+    if not np.allclose(gram, rho2 * np.eye(3), rtol=1e-5, atol=1e-9 * rho2):
+        return None
+    return m[:3, 3].copy(), float(np.sqrt(rho2))
+
+
+def check_inside(boundary: Boundary, skeleton, owner: str = "hypertexture") -> None:
+    """Every skeleton primitive strictly inside H (paper §2.1: "S is put strictly inside
+    H"): points sampled on each primitive pass the parity test and sit at a positive
+    distance from H."""
+    pts, labels = skeleton.sample()
+    inside = boundary.contains(pts)
+    size = float(np.max(boundary.bbox_max - boundary.bbox_min))
+    near = boundary.min_distance_along_rays(pts) < 1e-5 * max(size, 1e-6)
+    bad = np.nonzero(~inside | near)[0]
+    if len(bad):
+        first = labels[bad[0]]
+        where = "on" if near[bad[0]] and inside[bad[0]] else "outside"
+        raise ValueError(f"{owner}: skeleton primitive {first} ({skeleton.source}) is not "
+                         f"strictly inside the boundary {boundary.describe()}: a point of it "
+                         f"at {np.round(pts[bad[0]], 4).tolist()} lies {where} H")
 
 
 def to_points(a: np.ndarray):
