@@ -19,7 +19,9 @@
     <default name="max_depth" value="4"/>
     <default name="sky" value="0.3"/>
 
-    <integrator type="hypertexture_volpath">
+    <default name="integrator" value="hypertexture_volpath"/>
+
+    <integrator type="$integrator">
         <integer name="max_depth" value="$max_depth"/>
         <boolean name="majorant_grid" value="$majorant_grid"/>
     </integrator>

@@ -15,8 +15,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: Measured exceptions (bench_fire.py 'defaults'): the two dense hard boxes render faster
 #: with Mitsuba's volpath (a majorant grid of a hard, full box saves no steps).
 VOLPATH_FASTER = {"box_discontinuity.xml"}
+#: Scenes with a participating medium (a shape's interior; surfaces nest theirs as a field)
 MEDIUM_SCENES = sorted(p for p in glob.glob(os.path.join(ROOT, "scenes", "*.xml"))
-                       if "<medium" in open(p, encoding="utf-8").read())
+                       if 'name="interior"' in open(p, encoding="utf-8").read())
 
 
 def test_there_are_medium_scenes():
@@ -41,4 +42,4 @@ def test_integrator_define_overrides_the_default():
     ours = mi_hypertex.load_file(path, small)
     theirs = mi_hypertex.load_file(path, {**small, "integrator": "volpath"})
     assert type(ours.integrator()).__name__ == "HypertextureVolpath"
-    assert "VolumetricPath" in str(theirs.integrator())
+    assert "Volumetric" in str(theirs.integrator())      # Mitsuba's volpath (C++)
