@@ -118,8 +118,9 @@ TEXTURES = {"albedo": (0.0, 1.0), "emission": (0.0, 5.0), "emission_skeleton": (
             "emission_boundary": (0.0, 5.0)}
 
 
-def draw(rng, params) -> dict:
-    """Random valid values for every continuous parameter of the scene (key → value)."""
+def draw(rng, params, max_density: float = 300.0) -> dict:
+    """Random valid values for every continuous parameter of the scene (key → value);
+    densities log-uniform in [1e-3, ``max_density``]."""
     out = {}
     for key in params.keys():
         parts = key.split(".")
@@ -129,6 +130,8 @@ def draw(rng, params) -> dict:
             n = dr.width(params[key]) if not dr.is_array_v(params[key]) else \
                 len(np.array(params[key]).ravel())
             out[key] = [float(rng.uniform(lo, hi)) for _ in range(max(1, n))]
+        elif leaf == "density" and "interior_medium" in key:
+            out[key] = _loguniform(rng, 1e-3, max_density)
         elif leaf in SAMPLERS and "interior_medium" in key:
             out[key] = SAMPLERS[leaf](rng)
     return out
@@ -186,7 +189,8 @@ def _w_in_range(medium, rng, skin: bool, n: int = 256) -> bool:
 
 
 def run(seed: int, structures: int, sets_per_structure: int, res: int = 4,
-        spp: int = 2, grids=(0, 8, 16), w_every: int = 1) -> Counts:
+        spp: int = 2, grids=(0, 8, 16), w_every: int = 1,
+        max_density: float = 300.0) -> Counts:
     """Fuzz ``structures`` random structures × ``sets_per_structure`` parameter sets
     (blends track with the global majorant: their W⁺ grid costs seconds per set); W is
     checked at random points on every ``w_every``-th set."""
@@ -206,7 +210,7 @@ def run(seed: int, structures: int, sets_per_structure: int, res: int = 4,
         skin = medium_dict.get("projection") == "skin"
         params = mi.traverse(scene)
         for k in range(sets_per_structure):
-            values = draw(rng, params)
+            values = draw(rng, params, max_density)
             counts.sets += 1
             try:
                 for key, value in values.items():
