@@ -200,7 +200,10 @@ def test_medium_parameters_and_errors():
     for bad, match in [({"skeleton": "point 0 0 0"}, "not used by projection 'skin'"),
                        ({"span": -1.0}, "'span' must be a positive"),
                        ({"span": float("inf")}, "'span' must be a positive"),
-                       ({"boundary": {"type": "sphere"}}, "needs a triangle mesh")]:
+                       ({"boundary": {"type": "sphere"}, "span": 1e-9}, "needs more than"),
+                       ({"boundary": {"type": "sdfgrid", "grid": mi.TensorXf(
+                           np.linspace(-1, 1, 64, dtype=np.float32).reshape(4, 4, 4, 1))}},
+                        "needs a triangle mesh")]:
         with pytest.raises(Exception, match=match):
             mi.load_dict({**base, **bad})
     no_span = dict(base)
@@ -326,3 +329,121 @@ def test_inconsistent_winding_is_reported():
     f[5] = f[5, ::-1]                     # one face flipped: normals disagree around it
     with pytest.raises(SkinFoldError, match="wound inconsistently"):
         skin_field(v, f, 0.1)
+
+
+CUBE = trimesh.creation.box(extents=(2.0, 2.0, 2.0))
+
+
+@pytest.mark.parametrize("span", [13.1, 30.0, 100.0])
+def test_large_span_cube_top_face_is_exact(span):
+    # Issue 15: on the cube's top face every vertex normal has z = 1/√3, so a point d
+    # above the face is at h = √3·d: W = 1 − √3·d/span exactly.  At span 30 the old
+    # solve (regula falsi start of [0, h_top] on the cubic's local maximum near h = 0)
+    # gave W = −347.8 at this point and wrong W at 21 % of points 0–0.5 above the face.
+    field = skin_field(CUBE.vertices, CUBE.faces, span)
+    rng = np.random.default_rng(15)
+    xy = rng.uniform(-0.95, 0.95, (20000, 2))
+    d = rng.uniform(0.0, 0.5, len(xy))
+    pts = np.concatenate([[[-0.18342, 0.40577, 1.50227]],
+                          np.column_stack([xy, 1.0 + d])])
+    d = pts[:, 2] - 1.0
+    w = np.array(field.w(points(pts)))
+    assert np.max(np.abs(w - (1.0 - np.sqrt(3.0) * d / span))) < 1e-4
+
+
+def prism_points(skin, rng, n):
+    """Points X(u, v, h) = A(u, v) + h·N(u, v) of random prisms of ``skin`` (u, v a
+    margin inside the triangle, h ∈ [0, h_top)), with their heights: the forward map,
+    whose inverse the skin's solve must be."""
+    a, e1, e2, na, d1, d2 = skin._face_np
+    f = rng.integers(0, len(a), n)
+    r1, r2 = rng.uniform(0.0, 1.0, (2, n))
+    u, v = np.sqrt(r1) * (1 - r2) * 0.96 + 0.01, np.sqrt(r1) * r2 * 0.96 + 0.01
+    h = rng.uniform(0.0, 0.999, n) * float(skin.h_top[0])
+    x = (a[f] + u[:, None] * e1[f] + v[:, None] * e2[f]
+         + h[:, None] * (na[f] + u[:, None] * d1[f] + v[:, None] * d2[f]))
+    return x, h
+
+
+@pytest.mark.parametrize("mesh,span", [("cube", 16.6), ("cube", 100.0),
+                                       ("ico1", 10.0), ("torus", 0.35)])
+def test_solve_inverts_the_prism_map(mesh, span):
+    # Every point of a prism is found at its own height (the fold check passed, so the
+    # prism holding it is unique): no miss, no wrong W, W within [−1, 1].  The old solve
+    # missed 14 % and got 1 % wrong on the cube at span 100, 0.2 % wrong on ico1 at 10.
+    v, f = {"cube": (CUBE.vertices, CUBE.faces),
+            "ico1": (trimesh.creation.icosphere(1).vertices,
+                     trimesh.creation.icosphere(1).faces),
+            "torus": (torus().vertices, torus().faces)}[mesh]
+    field = skin_field(v, f, span)
+    x, h = prism_points(field.skin, np.random.default_rng(17), 20000)
+    w = np.array(field.w(points(x)))
+    assert np.max(np.abs(w - (1.0 - h / span))) < 1e-3
+    box = np.random.default_rng(18).uniform(-1, 1, (20000, 3)) * (np.abs(x).max(axis=0))
+    w = np.array(field.w(points(box)))
+    assert np.all((w >= -1.0) & (w <= 1.0))
+
+
+@pytest.mark.parametrize("shape", [
+    {"type": "sphere"},
+    {"type": "sphere", "center": [0.4, -0.3, 0.2], "radius": 0.8},
+])
+def test_skin_over_an_analytic_sphere_is_the_shell(shape):
+    # Issue 17 §2: a sphere boundary is tessellated at load within SKIN_TESSELLATION·span
+    # of the true sphere; W then matches the shell's closed form 1 − (|P − c| − r)/s
+    # within what that error allows (as in test_sphere_skin_is_the_shell).
+    from mi_hypertex.field.pseudo_implicit import SKIN_TESSELLATION
+    field = Field(Boundary(mi.load_dict(shape)), None, "skin", span=S, alpha=0.0)
+    skin = field.skin
+    c = np.array(shape.get("center", [0.0, 0.0, 0.0]))
+    r = shape.get("radius", 1.0)
+    v, f = skin.vertices, skin.faces
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True)
+    rho = np.abs(np.einsum("ij,ij->i", fn, v[f[:, 0]] - c)).min()
+    assert r - rho <= SKIN_TESSELLATION * S * (1 + 1e-6)          # the stated tolerance
+    radial = (v - c) / np.linalg.norm(v - c, axis=1, keepdims=True)
+    theta = float(np.arccos(np.clip(np.einsum("ij,ij->i", skin.normals, radial).min(), -1, 1)))
+    rng = np.random.default_rng(23)
+    d = rng.normal(size=(40000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    rad = rng.uniform(0.5, 1.6, len(d)) * r
+    w = np.array(field.w(points(c + d * rad[:, None])))
+    tol = (r - rho) * (r + S) / (rho * S) + theta ** 2 + 1e-4
+    shell = (rad >= r) & (rad <= rho * (1 + S / r) - 1e-4)
+    assert shell.mean() > 0.1
+    assert np.all(np.abs(w[shell] - (1 - (rad[shell] - r) / S)) <= tol), tol
+    assert tol < 0.01
+    outside = (rad < rho - 1e-4) | (rad > (r + S) * (1 + theta ** 2) + 1e-4)
+    assert np.all(w[outside] == W_MISS)
+
+
+@pytest.mark.parametrize("kind", ["cylinder", "disk", "rectangle"])
+def test_skin_over_flat_and_ruled_analytic_shapes(kind):
+    # Their tessellations: vertices on the true surface, the rim's sagitta within the
+    # tolerance, normals as Mitsuba's (outward, +z): a point a height d above a disk or
+    # rectangle (or outside the cylinder's side) has W = 1 − d/s.
+    from mi_hypertex.geometry.tessellate import tessellate
+    to_world = mi.ScalarTransform4f().translate([0.2, 0.1, -0.3]) @ \
+        mi.ScalarTransform4f().scale([1.5, 1.5, 2.0])
+    shape = mi.load_dict({"type": kind, "to_world": to_world})
+    v, f, err = tessellate(shape, 1e-3 * S)
+    assert err <= 1e-3 * S
+    local = (v - [0.2, 0.1, -0.3]) / [1.5, 1.5, 2.0]
+    if kind == "cylinder":
+        assert np.allclose(np.hypot(local[:, 0], local[:, 1]), 1.0)
+    else:
+        assert np.allclose(local[:, 2], 0.0)
+    field = Field(Boundary(shape), None, "skin", span=S, alpha=0.0)
+    rng = np.random.default_rng(29)
+    d = rng.uniform(0.0, 0.9 * S, 5000)
+    if kind == "cylinder":
+        phi, z = rng.uniform(0, 2 * np.pi, len(d)), rng.uniform(0.1, 0.9, len(d))
+        p = np.stack([(1.5 + d) * np.cos(phi), (1.5 + d) * np.sin(phi), 2 * z], 1)
+        tol = 1e-3 + (1.5 + S) * (1 - np.cos(np.pi / 16)) / S      # chord vs arc
+    else:
+        a = rng.uniform(-0.6, 0.6, (len(d), 2)) * 1.5
+        p = np.concatenate([a, d[:, None]], 1)
+        tol = 1e-4
+    w = np.array(field.w(points(p + [0.2, 0.1, -0.3])))
+    assert np.max(np.abs(w - (1 - d / S))) < tol
