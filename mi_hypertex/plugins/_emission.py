@@ -8,6 +8,7 @@ from __future__ import annotations
 import drjit as dr
 import numpy as np
 import mitsuba as mi
+import numpy as np
 
 from ..field.emission import blackbody, prepare_blackbody, temperature_ramp
 from ..field.profile import ramp
