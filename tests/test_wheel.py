@@ -96,7 +96,7 @@ def test_wheel_renders_and_fits_from_another_directory(wheel_env):
           "--spp", "4", "-q"], cwd, env)
     out = _run([cli, "fit", "fur_ball", "--target", "target.exr", "--params", "alpha",
                 "--iterations", "2", "--spp", "2", *small, "-o", "fitted.xml", "-q",
-                "--integrator", "prbvolpath"], cwd, env)
+                "--optimizer", "adam", "--integrator", "prbvolpath"], cwd, env)
     assert "alpha" in out and (cwd / "fitted.xml").exists()
     fitted = (cwd / "fitted.xml").read_text()
     assert '<default name="alpha" value="0.9"/>' not in fitted
