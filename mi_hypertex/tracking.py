@@ -129,14 +129,14 @@ class EmissionPoints:
                 values, res = mi.Float(g.values.array), g.resolution
                 lo, hi = g.bbox_arrays
             else:
-                values, res = mi.Float(float(m.density[0])), (1, 1, 1)
+                values, res = mi.Float(dr.detach(m.density)), (1, 1, 1)   # opaque
                 lo, hi = m.bbox_arrays
             lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
             size = np.maximum(hi - lo, 1e-12) / np.array(res)
             # relative to the largest: one emitter's sampling does not depend on its
             # emission parameters (finite differences in them see the same paths)
-            parts.append((m, values * (bound / top), res, lo, size, float(np.prod(size)),
-                          values))
+            parts.append((m, values * dr.opaque(mi.Float, bound / top), res, lo, size,
+                          float(np.prod(size)), values))
         self.media = [p[0] for p in parts]
         weights = dr.concat([p[1] * p[5] for p in parts]) if len(parts) > 1 \
             else parts[0][1] * parts[0][5]

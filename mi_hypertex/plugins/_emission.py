@@ -86,8 +86,10 @@ class MediumEmission:
         if self.mode in ("constant", "ramp"):
             return scale * max(float(t.max()) for t in self.textures.values())
         ends = [float(v[0]) for v in self.temperatures.values()]
-        temps = np.linspace(min(ends), max(ends), 257).astype(np.float32)
-        le = np.array(blackbody(mi.Float(temps), mi.Spectrum(550.0)))
+        # opaque ends, no NumPy buffer: a new temperature reuses the compiled kernel
+        lo, hi = dr.opaque(mi.Float, min(ends)), dr.opaque(mi.Float, max(ends))
+        temps = lo + (hi - lo) * (dr.arange(mi.Float, 257) / 256.0)
+        le = np.array(blackbody(temps, mi.Spectrum(550.0)))
         return scale * 1.1 * float(np.max(le))
 
     def traverse(self, cb):
