@@ -102,3 +102,19 @@ def test_surfaces_sharing_a_bsdf_are_not_merged(tmp_path):
                     + surface.format(x=0) + surface.format(x=3) + "</scene>")
     shapes = mi_hypertex.load_file(str(path)).shapes()
     assert len(shapes) == 2 and all(hasattr(s, "field") for s in shapes)
+
+
+def test_several_mesh_boundaries_load_in_parallel_with_plain_mitsuba():
+    """Plain ``mi.load_file`` builds plugins on loader threads at once: the campfire's
+    five mesh boundaries each check their skeleton by ray casts at load.  Run
+    concurrently, those checks reported a tongue's skeleton outside its boundary in 3 of
+    3 fresh processes; serialized, the scene loads.  A fresh process, since the first
+    load of a process is the one that raced."""
+    import subprocess
+    import sys
+    code = ("import mitsuba as mi; mi.set_variant('llvm_ad_rgb'); import mi_hypertex; "
+            f"mi.load_file({os.path.join(ROOT, 'scenes', 'campfire.xml')!r}, "
+            "resx='8', resy='8', spp='1'); print('loaded')")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0 and "loaded" in p.stdout, p.stderr[-2000:]

@@ -8,6 +8,9 @@ OptiX.
 
 from __future__ import annotations
 
+import functools
+import threading
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -16,6 +19,21 @@ from ..numerics import safe_div
 
 #: Analytic Mitsuba shapes that enclose a volume.
 CLOSED_ANALYTIC = ("Sphere",)
+
+
+#: Mitsuba builds plugins on several loader threads at once; the load-time ray queries
+#: (private scene construction, parity and distance tests) give wrong answers when two
+#: threads run them concurrently (a campfire's tongues were reported outside their
+#: boundaries under mi.load_file's parallel loading), so they run one at a time.
+_LOAD_LOCK = threading.RLock()
+
+
+def _serialized(method):
+    @functools.wraps(method)
+    def wrapper(*args, **kwargs):
+        with _LOAD_LOCK:
+            return method(*args, **kwargs)
+    return wrapper
 
 
 class BoundaryError(ValueError):
@@ -33,7 +51,8 @@ class Boundary:
             _check_sphere_radius(shape, owner)
         self.shape = shape                               # the user's shape, world space
         self.owner = owner                               # plugin name for messages
-        self.scene = mi.load_dict({"type": "scene", "boundary": shape})  # private BVH
+        with _LOAD_LOCK:
+            self.scene = mi.load_dict({"type": "scene", "boundary": shape})  # private BVH
         bb = shape.bbox()
         self.bbox_min = np.array(bb.min, dtype=np.float64)  # H's bounds (numpy)
         self.bbox_max = np.array(bb.max, dtype=np.float64)
@@ -88,6 +107,7 @@ class Boundary:
         f = np.array(params["faces"], dtype=np.int64).reshape(-1, 3)
         return v, f
 
+    @_serialized
     def check_closed(self) -> None:
         """Raise unless H is closed and orientable (watertight, consistently wound)."""
         arrays = self.mesh_arrays()
@@ -112,6 +132,7 @@ class Boundary:
                 f"surface, but {' and '.join(problems)}; close the holes (e.g. trimesh's "
                 "fill_holes) or use projection 'skin' for open meshes")
 
+    @_serialized
     def contains(self, points: np.ndarray) -> np.ndarray:
         """Inside test by ray parity along three skew directions, majority vote."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -122,6 +143,7 @@ class Boundary:
             votes += self._crossings(pts, d / np.linalg.norm(d)) % 2
         return votes >= 2
 
+    @_serialized
     def min_distance_along_rays(self, points: np.ndarray, count: int = 26) -> np.ndarray:
         """The shortest distance to H along ``count`` fixed directions: an upper bound of
         the distance from each point to H, small (≈ 0) exactly for points on H."""
@@ -205,6 +227,7 @@ def round_sphere(shape):
     return m[:3, 3].copy(), float(np.sqrt(rho2))
 
 
+@_serialized
 def check_inside(boundary: Boundary, skeleton, owner: str = "hypertexture") -> None:
     """Every skeleton primitive strictly inside H (paper §2.1: "S is put strictly inside
     H"): points sampled on each primitive pass the parity test and sit at a positive
