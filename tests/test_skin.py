@@ -281,7 +281,7 @@ def test_new_span_does_not_recompile():
     compiled = []
     # fresh values each run, so that Dr.Jit's on-disk kernel cache cannot hide a
     # recompilation caused by a value baked into a kernel
-    fresh = fresh_rng().uniform(0.2, 0.45, 4)
+    fresh = fresh_rng().uniform(0.2, 0.45, 6)
     for span in (0.3, 0.35, *fresh):
         dr.set_flag(dr.JitFlag.KernelHistory, True)
         dr.kernel_history()
@@ -293,10 +293,11 @@ def test_new_span_does_not_recompile():
         compiled.append(sum(1 for k in history if k.get("type") == dr.KernelType.JIT
                             and not k.get("cache_hit", False)))
         assert np.all(np.isfinite(img))
-    # A value baked into a kernel compiles on every change. Dr.Jit occasionally compiles
-    # one kernel a second time (an input buffer's alignment differs), once: allow that
-    # one, not a compilation on most changes.
-    assert sum(1 for c in compiled[2:] if c) <= 1, compiled
+    # A value baked into a kernel compiles on every change. A kernel that reads a
+    # NumPy-backed array is compiled once more when that buffer's alignment differs
+    # (`align 1` vs `align 64` in the IR: seen as [0, 1, 0, 1] on the base commit), a
+    # second variant that is then cached: allow two such changes of six, not most.
+    assert sum(1 for c in compiled[2:] if c) <= 2, compiled
 
 
 def test_phi_at_boundary_is_constant_along_the_normal_lines():
