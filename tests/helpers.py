@@ -362,7 +362,7 @@ def medium_scene(alpha=0.6, spp=4, res=16):
 
 
 # ---------------------------------------------------------------- CLI and fit scenes
-#: A tiny scene for the CLI tests (spp, resolution and density as defaults).
+#: A tiny scene for the CLI tests (spp, resolution and the sky's radiance as defaults).
 CLI_SCENE = """\
 <scene version="3.0.0">
   <default name="spp" value="4"/>

@@ -15,32 +15,13 @@ import time
 import numpy as np
 import pytest
 
+from helpers import CLI_SCENE as TINY
+
 import mi_hypertex  # noqa: F401
 from mi_hypertex.cli import main
 from mi_hypertex.guard import NonFinitePixelsError, check_pixels, pass_counts
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-TINY = """\
-<scene version="3.0.0">
-  <default name="spp" value="4"/>
-  <default name="resx" value="16"/>
-  <default name="resy" value="16"/>
-  <default name="radiance" value="1"/>
-  <integrator type="path"><integer name="max_depth" value="3"/></integrator>
-  <sensor type="perspective">
-    <float name="fov" value="40"/>
-    <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
-    <film type="hdrfilm">
-      <integer name="width" value="$resx"/>
-      <integer name="height" value="$resy"/>
-    </film>
-    <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
-  </sensor>
-  <shape type="sphere" id="ball"><bsdf type="diffuse"/></shape>
-  <emitter type="constant"><rgb name="radiance" value="$radiance"/></emitter>
-</scene>
-"""
 
 POWER = """\
 <scene version="3.0.0">
