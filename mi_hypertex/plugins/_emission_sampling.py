@@ -87,9 +87,7 @@ class EmissionSampling:
         the BSDF/phase direction whose free flight collects the same emission."""
         primal = mode == dr.ADMode.Primal
         active = on_medium | on_surface
-        ref = dr.zeros(mi.Interaction3f)
-        ref[on_medium] = dr.detach(mei)
-        ref[on_surface] = dr.detach(si)
+        ref = _vertex(mei, si, on_medium, on_surface)
         replay_sampler = sampler if primal else sampler.clone()
         with dr.suspend_grad():
             axis, cos_max, inside, pdf = self._cone(ref.p)
@@ -132,9 +130,7 @@ class EmissionSampling:
         β·f·T·σa·Le(x)·w/(t²·p(x))."""
         primal = mode == dr.ADMode.Primal
         active = on_medium | on_surface
-        ref = dr.zeros(mi.Interaction3f)
-        ref[on_medium] = dr.detach(mei)
-        ref[on_surface] = dr.detach(si)
+        ref = _vertex(mei, si, on_medium, on_surface)
         replay_sampler = sampler if primal else sampler.clone()
         with dr.suspend_grad():
             x, which, pdf_x = self._points.sample(sampler.next_1d(active),
@@ -304,7 +300,14 @@ def emitter_sphere(media, grid=True):
     return centre, radius * 1.0001 + 1e-6
 
 
-
-
 def _safe_ratio(a, b):
     return dr.select(b > 0.0, a / dr.select(b > 0.0, b, 1.0), 0.0)
+
+
+def _vertex(mei, si, on_medium, on_surface):
+    """The scattering vertex the emission strategies start from (detached): the medium
+    interaction on medium lanes, the surface interaction on surface lanes."""
+    ref = dr.zeros(mi.Interaction3f)
+    ref[on_medium] = dr.detach(mei)
+    ref[on_surface] = dr.detach(si)
+    return ref
