@@ -207,6 +207,8 @@ def write_video(out_dir, name: str, frames, fps: float, log) -> str | None:
     """Assemble the frames' PNGs into ``name.mp4`` (imageio-ffmpeg, H.264) or, without
     ffmpeg, ``name.gif``.  Missing PNGs (a failed frame) leave the video out."""
     import imageio.v3 as iio
+
+    from ..atomic import atomic_output
     pngs = [frame_paths(out_dir, f)[1] for f in frames]
     missing = [p.name for p in pngs if not p.is_file()]
     if missing:
@@ -224,12 +226,14 @@ def write_video(out_dir, name: str, frames, fps: float, log) -> str | None:
         h, w = images.shape[1:3]
         # H.264 in yuv420p needs even sizes: pad by repeating the last row/column
         images = np.pad(images, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-        iio.imwrite(path, images, plugin="FFMPEG", fps=float(fps), codec="libx264",
-                    macro_block_size=1, quality=8)
+        with atomic_output(path) as tmp:
+            iio.imwrite(tmp, images, plugin="FFMPEG", fps=float(fps), codec="libx264",
+                        macro_block_size=1, quality=8)
     else:
         path = Path(out_dir) / f"{name}.gif"
         log(f"{PROG}: ffmpeg not found (pip install imageio-ffmpeg): writing a GIF")
-        iio.imwrite(path, images, plugin="pillow", duration=1000.0 / float(fps), loop=0)
+        with atomic_output(path) as tmp:
+            iio.imwrite(tmp, images, plugin="pillow", duration=1000.0 / float(fps), loop=0)
     return str(path)
 
 
