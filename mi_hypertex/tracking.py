@@ -195,3 +195,142 @@ class EmissionPoints:
             else:
                 out += dr.select(inside, dr.gather(mi.Float, mu, flat, inside), 0.0)
         return out
+
+
+#: Most tentative collisions one inner tracking loop (:func:`track_real`,
+#: :func:`track_transmittance`) visits before it gives up (media are refused above an
+#: optical depth of 1e6: a loop that gets here is stuck and ends as a miss / opaque).
+MAX_INNER = 10_000_000
+
+
+def _grid(medium, grid):
+    grid_of = getattr(medium, "majorant_grid", None) if grid else None
+    return grid_of() if callable(grid_of) else None
+
+
+def _coefficients_at(medium, ray, t, active):
+    """(σs, σt, mei) of a field medium at ray(t) (primal)."""
+    mei = dr.zeros(mi.MediumInteraction3f)
+    mei.t = t
+    mei.p = ray(t)
+    mei.wi = -ray.d
+    mei.sh_frame = mi.Frame3f(mei.wi)
+    mei.time = ray.time
+    mei.wavelengths = ray.wavelengths
+    mei.medium = dr.select(active, mi.MediumPtr(medium), dr.zeros(mi.MediumPtr))
+    sigma_s, _, sigma_t = medium.get_scattering_coefficients(mei, active)
+    return sigma_s, sigma_t, mei
+
+
+def _segment(medium, ray, si_t, active):
+    hit, mint, maxt = medium.intersect_aabb(ray)
+    mint = dr.maximum(mint, 0.0)
+    maxt = dr.minimum(dr.minimum(maxt, ray.maxt), si_t)
+    return mint, maxt, mi.Bool(active) & hit & (maxt > mint)
+
+
+def _exp1(sampler, active):
+    return -dr.log(dr.maximum(1.0 - sampler.next_1d(active), 1e-30))
+
+
+def _walk(medium, g, ray, mint, maxt, sampler, active, collide, user):
+    """Every tentative collision of [mint, maxt] in one walk: through the majorant grid
+    ``g`` (:meth:`MajorantGrid.track`), else against the global majorant.  ``user`` is
+    the loop state ``collide`` reads and returns; its first entry the sampler."""
+    if g is not None:
+        user, t, stopped = g.track(ray.o, ray.d, mint, maxt, _exp1(sampler, active),
+                                   collide, user, active)
+        return user, t, stopped
+    sigma_maj = dr.detach(mi.Float(medium.get_majorant(
+        dr.zeros(mi.MediumInteraction3f), active)[0]))
+    inv = dr.rcp(dr.select(sigma_maj > 0, sigma_maj, 1.0))
+
+    def cond(user, t, stopped, count, lanes):
+        return lanes
+
+    def body(user, t, stopped, count, lanes):
+        t = t + _exp1(user[0], lanes) * inv
+        hit = lanes & (sigma_maj > 0) & (t <= maxt)
+        user, _, stop = collide(user, t, sigma_maj, hit)
+        stopped |= hit & stop
+        count += 1
+        return user, t, stopped, count, hit & ~stop & (count < MAX_INNER)
+
+    user, t, stopped, _, _ = dr.while_loop(
+        (user, mi.Float(mint), mi.Bool(False), mi.UInt32(0), mi.Bool(active)), cond, body,
+        label="hypertexture_global_tracking")
+    return user, t, stopped
+
+
+def track_real(medium, ray, si_t, sampler, active, grid=True):
+    """Delta tracking through a field medium up to the surface at ``si_t``, every null
+    collision taken inside one walk (primal renders of non-emissive media only):
+    (mei, weight, collided) as :func:`field_step` returns them for a collision that is
+    real with probability 1 — ``combined_extinction`` = σt, σn = 0, weight 1/σt — or no
+    collision (weight 1).
+
+    Same estimator as one :func:`field_step` per tentative collision with the integrator
+    deciding real or null: σt is grey (field media have no spectral extinction), so a
+    null collision's weight σn/(σ̄·(1 − σt/σ̄)) is exactly 1 and a real one's σs/(σ̄·σt/σ̄)
+    = σs/σt.  What it saves per null collision: the integrator's other work, and a new
+    DDA walk of the majorant grid from the collision (one walk carries on through all of
+    them).  Not for derivatives (path replay needs the per-collision weights) nor for
+    emissive media (σa·Le is collected at every tentative collision)."""
+    mint, maxt, active = _segment(medium, ray, si_t, active)
+
+    def collide(user, t, mu, hit):
+        sampler, sigma_s, sigma_t, p = user
+        s_s, s_t, mei = _coefficients_at(medium, ray, t, hit)
+        real = hit & (sampler.next_1d(hit) * mu < s_t[0])
+        sigma_s[real] = s_s
+        sigma_t[real] = s_t
+        p[real] = mei.p
+        return (sampler, sigma_s, sigma_t, p), _exp1(sampler, hit & ~real), real
+
+    # (the sampler is loop state: it draws inside the walk; distinct objects: collide
+    # assigns into them in place)
+    user = (sampler, mi.UnpolarizedSpectrum(0.0), mi.UnpolarizedSpectrum(0.0),
+            dr.zeros(mi.Point3f))
+    (_, sigma_s, sigma_t, p), t, real = _walk(medium, _grid(medium, grid), ray, mint, maxt,
+                                           sampler, active, collide, user)
+    real &= active
+    mei = dr.zeros(mi.MediumInteraction3f)
+    mei.t = dr.select(real, t, dr.inf)
+    mei.mint = mint
+    mei.p = p
+    mei.wi = -ray.d
+    mei.sh_frame = mi.Frame3f(mei.wi)
+    mei.time = ray.time
+    mei.wavelengths = ray.wavelengths
+    mei.medium = dr.select(active, mi.MediumPtr(medium), dr.zeros(mi.MediumPtr))
+    mei.sigma_t = sigma_t
+    mei.sigma_s = sigma_s
+    mei.sigma_n = mi.UnpolarizedSpectrum(0.0)
+    mei.combined_extinction = sigma_t
+    weight = dr.select(real, dr.rcp(dr.maximum(sigma_t[0], 1e-30)), 1.0)
+    return mei, mi.Spectrum(weight), real
+
+
+def track_transmittance(medium, ray, si_t, sampler, active, grid=True):
+    """Ratio tracking through a field medium up to the surface at ``si_t`` in one walk:
+    T = ∏ (1 − σt/σ̄) over the tentative collisions (primal, non-emissive; the same
+    estimator as one :func:`field_step` per collision multiplied by σn/σ̄), ended once
+    T ≤ :data:`OPAQUE` (a hard profile's first collision inside gives T = 0)."""
+    mint, maxt, active = _segment(medium, ray, si_t, active)
+
+    def collide(user, t, mu, hit):
+        sampler, tr = user
+        _, s_t, _ = _coefficients_at(medium, ray, t, hit)
+        ratio = dr.maximum(1.0 - s_t[0] * dr.rcp(dr.maximum(mu, 1e-30)), 0.0)
+        tr[hit] *= ratio
+        stop = tr <= OPAQUE
+        return (sampler, tr), _exp1(sampler, hit & ~stop), stop
+
+    (_, tr), _, _ = _walk(medium, _grid(medium, grid), ray, mint, maxt, sampler, active,
+                          collide, (sampler, mi.Float(1.0)))
+    return mi.Spectrum(tr)
+
+
+#: Transmittance below which ratio tracking stops (e^-50: what is left cannot add more
+#: than 2e-22 · Le), as the integrator's shadow rays do.
+OPAQUE = 1.9e-22

@@ -6,7 +6,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from ..tracking import EmissionPoints, channel_value, field_step
+from ..tracking import (EmissionPoints, channel_value, field_step, track_real,
+                        track_transmittance)
 from ..validation import read
 from ._emission_sampling import EmissionSampling, emitter_sphere
 
@@ -116,6 +117,19 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         self.emission_points = read(props, NAME, "emission_points", True)
         super().__init__(props)
         self._sensor_medium = None
+        self._plain = False          # inside render(): a primal image, no path replay
+
+    def render(self, *args, **kwargs):
+        # A plain render takes each non-emissive field medium's null collisions inside one
+        # tracking loop (tracking.track_real / track_transmittance: the same estimator,
+        # other random numbers); path replay (render_forward/backward, the fit's
+        # replayed columns) keeps one event per tentative collision, which its primal
+        # pass must reproduce.
+        self._plain = True
+        try:
+            return super().render(*args, **kwargs)
+        finally:
+            self._plain = False
 
     # -- Mitsuba interface -----------------------------------------------------------
     def sample_rays(self, scene, sensor, sampler):
@@ -172,7 +186,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 emissive = len(self._emissive) > 0
                 mei, w, _, source = self._medium_step(
                     medium, ray, si, sampler.next_1d(in_medium), channel, in_medium,
-                    emission=emissive)
+                    emission=emissive, inner="real" if primal and self._plain else None,
+                    sampler=sampler)
                 collided = in_medium & mei.is_valid()
                 escaped = in_medium & ~collided
 
@@ -355,13 +370,19 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             self._points = points if points.distribution is not None else None
         self._homogeneous = any(m.is_homogeneous() for m in self._other)
 
-    def _medium_step(self, medium, ray, si, u, channel, active, emission=False):
+    def _medium_step(self, medium, ray, si, u, channel, active, emission=False, inner=None,
+                     sampler=None):
         """A delta-tracking step for every lane in a medium: (mei, T̄/pdf weight, lanes
         in a homogeneous medium, σa·Le at the collision or None).  Each medium of the
         scene is called directly on its own lanes (no virtual call through the
         MediumPtr, which would trace every registered medium).  ``emission`` (Python
         bool): the emissive media return σa·Le from the same field evaluation as their
-        coefficients (one evaluation per tentative collision)."""
+        coefficients (one evaluation per tentative collision).  ``inner`` (plain
+        renders): non-emissive field media track all their null collisions in one loop
+        drawing from ``sampler`` — ``'real'`` up to a real collision
+        (:func:`~mi_hypertex.tracking.track_real`), ``'transmittance'`` through the
+        whole segment, returned as the weight of a lane that did not collide
+        (:func:`~mi_hypertex.tracking.track_transmittance`)."""
         mei = dr.zeros(mi.MediumInteraction3f)
         weight = mi.Spectrum(1.0)
         homogeneous = mi.Bool(False)
@@ -369,6 +390,15 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         for m in self._field:
             lanes = active & (medium == mi.MediumPtr(m))
             emits = emission and m.has_emission
+            if inner is not None and not m.has_emission:
+                if inner == "real":
+                    mei[lanes], weight[lanes], _ = track_real(
+                        m, ray, si.t, sampler, lanes, self.use_majorant_grid)
+                else:                          # no collision left: t = inf
+                    mei.t[lanes] = dr.inf
+                    weight[lanes] = track_transmittance(m, ray, si.t, sampler, lanes,
+                                                        self.use_majorant_grid)
+                continue
             mei_m, weight_m, collided_m, le = field_step(m, ray, si.t, u, lanes,
                                                          self.use_majorant_grid, emits)
             mei[lanes] = mei_m
@@ -445,8 +475,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             on_surf = active & ~in_medium
 
             # ratio tracking: ∏ σn/σ̄ (homogeneous media: their exact transmittance)
-            mei_s, w, homog, _ = self._medium_step(medium, ray, si_s,
-                                                sampler.next_1d(in_medium), channel, in_medium)
+            mei_s, w, homog, _ = self._medium_step(
+                medium, ray, si_s, sampler.next_1d(in_medium), channel, in_medium,
+                inner="transmittance" if primal and self._plain else None, sampler=sampler)
             collided = in_medium & mei_s.is_valid()
             multiplier = dr.select(collided, w * mei_s.sigma_n, w)
             if dr.hint(self._homogeneous, mode="scalar"):

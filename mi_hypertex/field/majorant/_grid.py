@@ -196,6 +196,62 @@ class MajorantGrid:
         """∫_mint^maxt μ̄(o + s·d)·|d| ds (mi.Float), e.g. for ratio-tracking weights."""
         return self._walk(o, d, mint, maxt, None, active, stop=False)[0]
 
+    def track(self, o, d, mint, maxt, tau, collide, state, active=True):
+        """One DDA walk from ``mint`` to ``maxt`` visiting every tentative collision:
+        where the optical depth ∫μ̄ since the last collision (or ``mint``) reaches ``tau``,
+        ``collide(state, t, μ̄, lanes) -> (state, τ', stop)`` is called, and the walk goes
+        on from t towards the next depth τ' unless ``stop``.  No restart per collision
+        (:meth:`sample_distance` walks again from ``mint`` each time, which costs about
+        as much as a field evaluation).  Returns (state, t of the stop, stopped); t =
+        ``maxt`` where the walk did not stop.  Gradients suspended; inside symbolic loops
+        too."""
+        with dr.suspend_grad():
+            o, d = mi.Vector3f(dr.detach(o)), mi.Vector3f(dr.detach(d))
+            mint, maxt = mi.Float(dr.detach(mint)), mi.Float(dr.detach(maxt))
+            active = mi.Bool(active) & (maxt > mint)
+            dd = dr.squared_norm(d)
+            norm_d = dr.sqrt(dd)
+            inv_dd = dr.rcp(dr.select(dd > 0, dd, 1.0))
+            start = dr.fma(d, mint, o)
+            lo, cell = mi.Vector3f(self.bbox_min), self._cell
+            values, nx, ny = self.values.array, self._nx, self._ny
+
+            def visit(outer, index, p_in, p_out, act):
+                user, tau, t_stop, stopped = outer
+                flat = (index[0] * ny + index[1]) * nx + index[2]        # index is ZYX
+                mu = dr.gather(mi.Float, values, flat, act)
+                base = mi.Vector3f(mi.Float(index[2]), mi.Float(index[1]), mi.Float(index[0]))
+                t_in = mint + dr.dot(dr.fma(base + p_in, cell, lo) - start, d) * inv_dd
+                t_out = mint + dr.dot(dr.fma(base + p_out, cell, lo) - start, d) * inv_dd
+                rate = mu * norm_d                                  # depth per unit of t
+                inv_rate = dr.rcp(dr.select(rate > 0, rate, 1.0))
+
+                def cond(user, tau, t0, t_stop, stopped, lanes):
+                    return lanes
+
+                def body(user, tau, t0, t_stop, stopped, lanes):
+                    depth = rate * dr.maximum(t_out - t0, 0.0)
+                    hit = lanes & (mu > 0) & (tau < depth)
+                    tau = dr.select(lanes & ~hit, tau - depth, tau)
+                    t = dr.minimum(dr.maximum(dr.fma(tau, inv_rate, t0), t0), t_out)
+                    user, tau_next, stop = collide(user, t, mu, hit)
+                    stop = hit & stop
+                    stopped |= stop
+                    t_stop = dr.select(stop, t, t_stop)
+                    tau = dr.select(hit & ~stop, tau_next, tau)
+                    t0 = dr.select(hit, t, t0)
+                    return user, tau, t0, t_stop, stopped, hit & ~stop
+
+                user, tau, _, t_stop, stopped, _ = dr.while_loop(
+                    (user, tau, mi.Float(t_in), t_stop, stopped, mi.Bool(act)), cond, body,
+                    label="majorant_grid_cell")
+                return (user, tau, t_stop, stopped), ~stopped
+
+            outer = (state, mi.Float(dr.detach(tau)), mi.Float(maxt), mi.Bool(False))
+            state, _, t_stop, stopped = dda(start, d, maxt - mint, self._res, lo,
+                                            mi.Vector3f(self.bbox_max), visit, outer, active)
+            return state, t_stop, stopped
+
     # -- the DDA walk ----------------------------------------------------------------
     def _walk(self, o, d, mint, maxt, tau, active, stop):
         with dr.suspend_grad():
