@@ -226,24 +226,34 @@ class MajorantGrid:
                 rate = mu * norm_d                                  # depth per unit of t
                 inv_rate = dr.rcp(dr.select(rate > 0, rate, 1.0))
 
+                def depth_left(t0):
+                    return rate * dr.maximum(t_out - t0, 0.0)
+
+                # the cell's loop runs only on lanes with a collision in it (a packet
+                # without any skips it: collide's field evaluation is the cost)
+                depth = depth_left(t_in)
+                first = act & (mu > 0) & (tau < depth)
+                tau = dr.select(act & ~first, tau - depth, tau)
+
                 def cond(user, tau, t0, t_stop, stopped, lanes):
                     return lanes
 
                 def body(user, tau, t0, t_stop, stopped, lanes):
-                    depth = rate * dr.maximum(t_out - t0, 0.0)
-                    hit = lanes & (mu > 0) & (tau < depth)
-                    tau = dr.select(lanes & ~hit, tau - depth, tau)
                     t = dr.minimum(dr.maximum(dr.fma(tau, inv_rate, t0), t0), t_out)
-                    user, tau_next, stop = collide(user, t, mu, hit)
-                    stop = hit & stop
+                    user, tau_next, stop = collide(user, t, mu, lanes)
+                    stop = lanes & stop
                     stopped |= stop
                     t_stop = dr.select(stop, t, t_stop)
-                    tau = dr.select(hit & ~stop, tau_next, tau)
-                    t0 = dr.select(hit, t, t0)
-                    return user, tau, t0, t_stop, stopped, hit & ~stop
+                    going = lanes & ~stop
+                    t0 = dr.select(lanes, t, t0)
+                    depth = depth_left(t0)
+                    again = going & (tau_next < depth)
+                    tau = dr.select(again, tau_next,
+                                    dr.select(going, tau_next - depth, tau))
+                    return user, tau, t0, t_stop, stopped, again
 
                 user, tau, _, t_stop, stopped, _ = dr.while_loop(
-                    (user, tau, mi.Float(t_in), t_stop, stopped, mi.Bool(act)), cond, body,
+                    (user, tau, mi.Float(t_in), t_stop, stopped, mi.Bool(first)), cond, body,
                     label="majorant_grid_cell")
                 return (user, tau, t_stop, stopped), ~stopped
 

@@ -22,8 +22,9 @@ D⁻ and "outside" per box:
   lattice point falls and their Euclidean distance transform (scipy.ndimage: the
   distance from each voxel centre c_v to the nearest marked voxel's centre); a point
   of H lies within ε of a lattice point, itself within (√3/2)·s of its voxel's centre,
-  so D(P) ≥ EDT(c_v) − |P − c_v| − (√3/2)·s − ε for P in voxel v (s a third of the
-  cell's half-diagonal, ε = s/2: within 0.74 half-diagonals of the true distance).  (It replaced the bounding boxes of 1024 clusters of triangles, only as
+  so D(P) ≥ EDT(c_v) − |P − c_v| − (√3/2)·s − ε for P in voxel v; the same steps the
+  other way bound it from below by D(P) − (2√3 + 1)·s (s a third of the cell's
+  half-diagonal, ε = s/2: within 1.5 half-diagonals of the true distance).  (It replaced the bounding boxes of 1024 clusters of triangles, only as
   good as the clusters are small: on the 52 k-triangle teapot they left 12 k of its
   19.5 k non-empty 64³ cells empty in fact but unproved; the lattice leaves 6.5 k.)  D is
   1-Lipschitz, so D⁻ = that at the cell centre minus the half-diagonal.  When D⁻ > 0 the cell does not

@@ -1,0 +1,115 @@
+"""Issue 17 §4 (the disintegrating teapot's speed): the mesh distance bound of the
+majorant grid (a lattice on H and a Euclidean distance transform) and the one-walk
+tracking of plain renders (tracking.track_real / track_transmittance), against
+oracles: Mitsuba's own ray casts, the exact distance to a sphere, the closed-form
+optical depth of the linear ball, and the per-collision path of the integrator."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import trimesh
+
+from helpers import (assert_mean_agrees, block_z, check_z, fresh_rng, grid_of,
+                     linear_ball_depth, make_mesh, ortho_scene, sphere_medium, teapot)
+from mi_hypertex.field.majorant import verify_majorant
+from mi_hypertex.field.majorant._outside import MAX_CLUSTERS, VOXEL_SPACING, _lattice_distance
+from mi_hypertex.geometry.boundary import Boundary, to_points
+from mi_hypertex.tracking import track_real, track_transmittance
+
+
+def test_lattice_distance_is_a_sound_lower_bound_within_its_stated_slack():
+    ico = trimesh.creation.icosphere(subdivisions=4)          # 5120 faces: the lattice path
+    assert len(ico.faces) > MAX_CLUSTERS
+    boundary = Boundary(make_mesh(ico.vertices, ico.faces))
+    rng = fresh_rng()
+    u = rng.normal(size=(400, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    radius = np.concatenate([rng.uniform(0.1, 0.9, 200), rng.uniform(1.02, 1.8, 200)])
+    p = u * radius[:, None]
+    h = 0.06                                                # the queried boxes' half-diagonal
+    bound = np.array(_lattice_distance(boundary, to_points(p), mi.Float(h)), np.float64)
+    # sound: never above the distance along any ray Mitsuba casts (≥ the true distance)
+    along = boundary.min_distance_along_rays(p, count=64)
+    assert np.all(bound <= along + 1e-6), np.max(bound - along)
+    # tight: the mesh lies between the inscribed radius r_in and 1, so the true distance
+    # is at least |p| − 1 outside and r_in − |p| inside; the bound stays within its slack
+    # (2√3 + 1)·s of the voxel size s (module docstring) of that
+    r_in = float(np.min(np.abs(np.einsum("ij,ij->i", ico.face_normals,
+                                         ico.vertices[ico.faces[:, 0]]))))
+    below = np.where(radius > 1, radius - 1.0, r_in - radius)
+    s = VOXEL_SPACING * h
+    assert np.all(bound >= below - (2 * np.sqrt(3) + 1) * s - 1e-4), np.min(bound - below)
+    assert np.mean(bound > 0) > 0.9                         # it proves something
+
+
+def test_teapot_hard_shell_grid_stays_an_upper_bound_and_is_tighter():
+    # the shipped scene's field (fBm Perlin at P, α 0.6, hard profile) on the 52 k-triangle
+    # mesh: the lattice bound; dense sampling never exceeds the grid
+    d = teapot(perturbation={"type": "noise", "basis": "perlin", "fractal": "fbm",
+                             "octaves": 3, "frequency": 5.0, "amplitude": 1.6, "seed": 11},
+               alpha=0.6, profile="hard", density=80.0)
+    medium = mi.load_dict(d)
+    grid = grid_of(medium, 20)
+    check = verify_majorant(medium, grid, n=24, seed=int(fresh_rng().integers(1 << 30)))
+    assert check.valid, check
+    assert check.mean_sigma_t > 0
+    # most of the box is empty shell: the grid proves it (the global majorant is 80
+    # everywhere; the old cluster-box bound left 0.21 real at 64³ on this scene)
+    values = np.array(grid.values.array)
+    assert np.mean(values > 0) < 0.5
+
+
+def _rays(n, b):
+    """n rays along −z at impact parameter b from the centre of the unit sphere."""
+    o = mi.Point3f(dr.full(mi.Float, b, n), dr.zeros(mi.Float, n), dr.full(mi.Float, 3.0, n))
+    return mi.Ray3f(o, mi.Vector3f(0.0, 0.0, -1.0))
+
+
+def _sampler(n):
+    s = mi.load_dict({"type": "independent"})
+    s.seed(int(fresh_rng().integers(1 << 30)), n)
+    return s
+
+
+def test_one_walk_tracking_matches_the_linear_ball_closed_form():
+    # σt = density·(1 − r): T = exp(−τ(b)); a real collision happens with probability
+    # 1 − T, and before the chord's middle with probability 1 − exp(−τ(b)/2); both with
+    # the majorant grid (one DDA walk) and with the global majorant
+    density, b, n = 3.0, 0.3, 1 << 16
+    tau = float(linear_ball_depth(b, 1.0, density))
+    medium = mi.load_dict(sphere_medium(profile="linear", density=density,
+                                        majorant_resolution=8))
+    medium.majorant_grid()
+    for grid in (True, False):
+        ray = _rays(n, b)
+        tr = np.array(track_transmittance(medium, ray, mi.Float(dr.inf), _sampler(n),
+                                          True, grid)[0])
+        assert_mean_agrees(tr, np.exp(-tau), rel=0.0)
+        mei, weight, real = track_real(medium, ray, mi.Float(dr.inf), _sampler(n), True, grid)
+        real = np.array(real)
+        assert_mean_agrees(real, 1.0 - np.exp(-tau), rel=0.0)
+        first_half = real & (np.array(mei.t) < 3.0)
+        assert_mean_agrees(first_half, 1.0 - np.exp(-tau / 2), rel=0.0)
+        # the weight makes β·σs = albedo: 1/σt at the collision, where σt = density·(1 − r)
+        p = np.stack([np.array(mei.p[k]) for k in range(3)], 1)[real]
+        sigma_t = density * (1.0 - np.linalg.norm(p, axis=1))
+        assert np.allclose(np.array(weight[0])[real] * sigma_t, 1.0, rtol=1e-3)
+
+
+def test_plain_render_agrees_with_the_per_collision_path():
+    # mi.render takes the one-walk tracking; RBIntegrator.render called directly keeps
+    # one integrator event per tentative collision (as path replay does): same image
+    medium = sphere_medium(profile="hard", density=6.0, alpha=0.6,
+                           perturbation={"type": "noise", "frequency": 3.0},
+                           albedo={"type": "rgb", "value": [0.8, 0.6, 0.4]})
+    scene = ortho_scene(medium, res=16, spp=16, integrator="hypertexture_volpath",
+                        max_depth=6)
+    integrator = scene.integrator()
+    base = mi.ad.integrators.common.RBIntegrator.render
+    fast = np.stack([np.array(mi.render(scene, seed=i))[..., :3] for i in range(6)])
+    slow = np.stack([np.array(base(integrator, scene, seed=(1 << 20) + i))[..., :3]
+                     for i in range(6)])
+    assert not integrator._plain
+    check_z(block_z(fast, b=slow, block=4))
