@@ -5,6 +5,7 @@ block z-test showing that the image's expectation did not change.
     python benchmarks/bench_teapot.py                  # before = 5c648bb, writes RESULTS.md
     python benchmarks/bench_teapot.py --before REV     # another baseline
     python benchmarks/bench_teapot.py --quick          # smoke run, prints only
+    python benchmarks/bench_teapot.py --surface        # part 3 only (own section)
 
 *Before* is the tree of git revision REV (``git archive`` into a temporary folder), run by
 this same script in a subprocess; *after* is this checkout; the parts alternate between
@@ -21,6 +22,14 @@ ratio of one run, not seconds across runs.
    z = (after − before)/√(se²_after + se²_before) per block and channel.  Under an
    unchanged expectation the z are about N(0, 1) (Student-t with 2K − 2 degrees of
    freedom): mean ≈ 0, RMS ≈ 1, few beyond 3.
+3. ``--surface``: why the teapot's ``hypertexture_surface`` mesh stays above the
+   ray-marcher's RMSE in ``bench_surface_vs_raymarch.py`` (its teapot_holes scene, 64 px,
+   8 spp, mesh resolution 256, reference ray-march at diagonal/1024): the same-seed RMSE
+   against the noise of either method (seed 0 against seed 1), the RMSE at high spp with
+   independent seeds against its noise-only floor, and the share of the same-seed
+   squared error in pixels near a jump of the closest projection (G moves by more than 3×
+   the offset within 2 cells) and in pixels whose interpolated shading normal is more than
+   2°/5° from −∇W at the reference's hit.
 """
 
 from __future__ import annotations
@@ -38,10 +47,11 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 SECTION = "bench_teapot"
+SURFACE_SECTION = "bench_teapot_surface"
 BEFORE = "5c648bb"
 SCENE = os.path.join("scenes", "teapot_disintegration.xml")
-FULL = dict(speed=(400, 300, 9), images=(100, 75, 16, 8), block=5)
-QUICK = dict(speed=(64, 48, 2), images=(32, 24, 2, 3), block=4)
+FULL = dict(speed=(400, 300, 9), images=(100, 75, 16, 8), block=5, surface=(64, 8, 64, 256))
+QUICK = dict(speed=(64, 48, 2), images=(32, 24, 2, 3), block=4, surface=(32, 2, 4, 64))
 
 
 # -- measurements (run in the tree on PYTHONPATH) ---------------------------------------
@@ -81,6 +91,100 @@ def part_images(cfg, out, seed0):
     np.save(out, np.stack(imgs))
 
 
+def part_surface(cfg, out):
+    """Part 3 (module docstring); runs in this checkout only."""
+    mi = _setup()
+    sys.path.insert(0, HERE)
+    import common
+    import bench_surface_vs_raymarch as S
+    spec = S.scene_specs()["teapot_holes"]
+    field = mi.load_dict(spec["medium"]).field
+    lo, hi = (np.asarray(x, np.float64) for x in field.bbox())
+    diag = float(np.linalg.norm(hi - lo))
+    width, spp, high, res = cfg["surface"]
+    ref = S.scene_dict(spec, width, S.marcher_dict(spec, diag, step=1024, bisection=24))
+    mesh = S.scene_dict(spec, width, {"type": "path", "max_depth": 2},
+                        {"type": "hypertexture_surface", "resolution": res,
+                         "field": spec["medium"], "bsdf": spec["bsdf"]})
+    r0, r1 = common.render(ref, spp, 0), common.render(ref, spp, 1)
+    m0, m1 = common.render(mesh, spp, 0), common.render(mesh, spp, 1)
+    rh, mh = common.render(ref, high, 7), common.render(mesh, high, 8)
+    rmse = common.rmse
+    floor = np.sqrt(0.5 * (rmse(r0, r1) ** 2 + rmse(m0, m1) ** 2) / (high / spp))
+    # per pixel: the reference's first hit, jumps of G near it, normals there
+    o, d = S.camera_rays(ref, 1)
+    t, h = (np.array(x) for x in ref.integrator().first_hit(S.p3(o), S.v3(d)))
+    h = h.astype(bool) & (t < S.ground_t(o, d, spec["ground_y"]))
+    p = o + t[:, None] * d
+
+    def closest(q):
+        g, _ = field.primitives.closest(S.p3(q))
+        return np.stack([np.array(g[k]) for k in range(3)], 1)
+    g0, delta, moved = closest(p), 2 * diag / res, np.zeros(len(p))
+    for k in range(3):
+        for sign in (-1, 1):
+            q = p.copy()
+            q[:, k] += sign * delta
+            moved = np.maximum(moved, np.linalg.norm(closest(q) - g0, axis=1))
+    jump = h & (moved > 3 * delta)
+    si = mesh.ray_intersect(mi.Ray3f(S.p3(o), S.v3(d)))
+    n_sh = np.stack([np.array(si.sh_frame.n[k]) for k in range(3)], 1)
+    _, grad = field.grad(S.p3(p))
+    n_ex = -np.stack([np.array(grad[k]) for k in range(3)], 1)
+    n_ex /= np.maximum(np.linalg.norm(n_ex, axis=1, keepdims=True), 1e-12)
+    on = h & np.array(si.is_valid())
+    angle = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n_sh, n_ex), -1, 1)))
+    err2 = ((m0 - r0) ** 2).mean(axis=2).reshape(-1)
+    share = lambda m: float(err2[m].sum() / err2.sum())
+    json.dump(dict(width=width, spp=spp, high=high, res=res, same_seed=rmse(m0, r0),
+                   noise_ref=rmse(r0, r1), noise_mesh=rmse(m0, m1), high_rmse=rmse(mh, rh),
+                   floor=float(floor), on_object=float(h.mean()),
+                   share_object=share(h), jump_pixels=float(jump.mean()),
+                   share_jump=share(jump),
+                   angle_median=float(np.median(angle[on])),
+                   angle_90=float(np.percentile(angle[on], 90)),
+                   **{f"pixels_{a}": float(np.mean(on & (angle > a))) for a in (2, 5)},
+                   **{f"share_{a}": share(on & (angle > a)) for a in (2, 5)}),
+              open(out, "w"))
+
+
+def report_surface(r, total):
+    sys.path.insert(0, HERE)
+    _setup()
+    from common import machine_info, machine_markdown
+    bias = np.sqrt(max(r["high_rmse"] ** 2 - r["floor"] ** 2, 0.0))
+    return "\n".join([
+        "## Why the teapot mesh stays above the ray-marcher's RMSE (`bench_teapot.py --surface`)",
+        "",
+        f"Generated by `python benchmarks/bench_teapot.py --surface` (total {total:.0f} s).",
+        "",
+        machine_markdown(machine_info()),
+        "",
+        f"`bench_surface_vs_raymarch.py`'s teapot_holes (gold `roughconductor`, α 0.12), "
+        f"{r['width']} px, mesh resolution {r['res']} rendered by `path`, reference "
+        "`hypertexture_raymarch` at diagonal/1024.",
+        "",
+        "| measure | value |",
+        "|---|---|",
+        f"| same-seed RMSE mesh vs reference, {r['spp']} spp (what that benchmark reports) "
+        f"| {r['same_seed']:.4f} |",
+        f"| Monte Carlo noise: reference seed 0 vs 1 / mesh seed 0 vs 1 | "
+        f"{r['noise_ref']:.4f} / {r['noise_mesh']:.4f} |",
+        f"| RMSE at {r['high']} spp, independent seeds / its noise-only floor | "
+        f"{r['high_rmse']:.4f} / {r['floor']:.4f} (bias ≈ {bias:.4f}) |",
+        f"| share of the same-seed squared error on object pixels ({r['on_object']:.3f} of "
+        f"the pixels) | {r['share_object']:.3f} |",
+        f"| pixels near a jump of the closest projection (walls) / their share | "
+        f"{r['jump_pixels']:.3f} / {r['share_jump']:.3f} |",
+        f"| mesh shading normal vs −∇W at the reference hit: median / 90th percentile | "
+        f"{r['angle_median']:.2f}° / {r['angle_90']:.1f}° |",
+        f"| pixels with a normal error > 2° / their share | {r['pixels_2']:.3f} / "
+        f"{r['share_2']:.3f} |",
+        f"| pixels with a normal error > 5° / their share | {r['pixels_5']:.3f} / "
+        f"{r['share_5']:.3f} |",
+    ])
+
+
 # -- driver ------------------------------------------------------------------------------
 def run_in(tree, part, quick, out, seed0=0):
     env = dict(os.environ, PYTHONPATH=tree)
@@ -114,6 +218,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--before", default=BEFORE, help="git revision of the baseline")
     ap.add_argument("--quick", action="store_true", help="smoke run, prints only")
+    ap.add_argument("--surface", action="store_true", help="part 3 only (own section)")
     ap.add_argument("--part", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     ap.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
@@ -123,6 +228,21 @@ def main(argv=None):
         return part_speed(cfg, args.out)
     if args.part == "images":
         return part_images(cfg, args.out, args.seed)
+    if args.part == "surface":
+        return part_surface(cfg, args.out)
+    if args.surface:
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory() as tmp:
+            out = os.path.join(tmp, "surface.json")
+            run_in(ROOT, "surface", args.quick, out)
+            r = json.load(open(out))
+        body = report_surface(r, time.perf_counter() - t0)
+        print(body)
+        if not args.quick:
+            sys.path.insert(0, HERE)
+            from common import write_section
+            write_section(SURFACE_SECTION, body)
+        return None
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
@@ -155,6 +275,7 @@ def main(argv=None):
 
 def report(speed, z, cfg, before, total):
     sys.path.insert(0, HERE)
+    _setup()                                 # the variant the trees rendered with
     from common import machine_info, machine_markdown
     b, a = speed["before"], speed["after"]
     w, h, spp = cfg["speed"]
