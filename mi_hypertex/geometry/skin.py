@@ -146,24 +146,31 @@ class Skin:
     # -- the projection (Dr.Jit, all lanes at once) --------------------------------
     def locate(self, p, active=True) -> SkinLocation:
         """The prism holding each point and its (u, v, h).  The candidate search runs
-        without AD; one Newton step from the found h then carries the exact derivative
+        without AD and hands over the best prism's (u, v, h); where ``p`` carries
+        gradients one Newton step from the found h then carries the exact derivative
         in ``p`` (that of the implicit function f(h; P) = 0) without changing its value
-        (h = h₀ − (f − detach(f))/f′), so h stays the verified root in [0, h_top]."""
+        (h = h₀ − (f − detach(f))/f′), so h stays the verified root in [0, h_top].
+        Without gradients the found values are used as they are (the same numbers:
+        the step is exactly 0 there)."""
         with dr.suspend_grad():
-            face, score, h0 = self._scan(dr.detach(p), active)
+            face, score, h0, u0, v0 = self._scan(dr.detach(p), active)
         found = mi.Bool(active) & (score >= -BARY_TOL)
         a, k0, _, _, e1, e2, na, d1, d2 = _face(self.packed, face, found)
-        q = p - a
-        f, df = _poly(_cubic(q, k0, e1, e2, na, d1, d2), h0)
-        h = h0 - safe_div(f - dr.detach(f), dr.detach(df))
-        u, v = _barycentric(q, e1, e2, na, d1, d2, h)[:2]
+        if dr.grad_enabled(p):
+            q = p - a
+            f, df = _poly(_cubic(q, k0, e1, e2, na, d1, d2), h0)
+            h = h0 - safe_div(f - dr.detach(f), dr.detach(df))
+            u, v = _barycentric(q, e1, e2, na, d1, d2, h)[:2]
+        else:
+            h, u, v = h0, u0, v0
         g = mi.Point3f(a + e1 * u + e2 * v)
         n = mi.Vector3f(na + d1 * u + d2 * v)
         return SkinLocation(found, face, u, v, h, g, n)
 
     def _scan(self, p, active, exclude=None):
         """Best prism over the candidates of p's cell: the one where p's smallest
-        barycentric coordinate is largest (ties on shared edges agree on h).  With
+        barycentric coordinate is largest (ties on shared edges agree on h), as (face,
+        that coordinate, h, u, v).  With
         ``exclude`` (face ids) count instead the prisms other than it holding p well
         inside (the overlap check)."""
         start, end = self.grid.cell_range(p, active)
@@ -174,7 +181,7 @@ class Skin:
         def cond(i, *state):
             return i < end
 
-        def body(i, best, score, best_h, hits):
+        def body(i, best, score, best_h, best_u, best_v, hits):
             f = dr.gather(mi.UInt32, entries, i)
             # first packet: a, k0 = e1 × e2 and the k-range (1 of 3 cache lines); a
             # point below the face's plane or above its highest offset needs no more
@@ -195,12 +202,15 @@ class Skin:
                 hits += dr.select(deep & (f != exclude), mi.UInt32(1), mi.UInt32(0))
             better = s > score
             return (i + 1, dr.select(better, f, best), dr.select(better, s, score),
-                    dr.select(better, h, best_h), hits)
+                    dr.select(better, h, best_h), dr.select(better, u, best_u),
+                    dr.select(better, v, best_v), hits)
 
-        state = (mi.UInt32(start), mi.UInt32(0), mi.Float(-dr.inf), mi.Float(0.0),
+        zero = mi.Float(0.0)
+        state = (mi.UInt32(start), mi.UInt32(0), mi.Float(-dr.inf), zero, zero, zero,
                  mi.UInt32(0))
-        _, best, score, h, hits = dr.while_loop(state, cond, body, label="skin_prisms")
-        return (best, score, h) if exclude is None else hits
+        _, best, score, h, u, v, hits = dr.while_loop(state, cond, body,
+                                                      label="skin_prisms")
+        return (best, score, h, u, v) if exclude is None else hits
 
     # -- load-time checks (numpy + one query) ----------------------------------------
     def check(self, span: float, h_top: float) -> None:
@@ -262,7 +272,7 @@ class Skin:
             return None
         k = bad[np.argmin(hs[bad])]
         with dr.suspend_grad():  # the prism holding it best (it may be its own)
-            other, _, _ = self._scan(_vec(pts[k:k + 1]), True)
+            other = self._scan(_vec(pts[k:k + 1]), True)[0]
         return int(own[k]), int(np.array(other)[0]), float(hs[k]), pts[k]
 
 

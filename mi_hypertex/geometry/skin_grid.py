@@ -25,18 +25,25 @@ import numpy as np
 #: Upper bound on the face references the grid may hold (cells grow past it).
 MAX_ENTRIES = 1 << 24
 
+#: Upper bound on the candidate cells of all slab boxes (before the cull), the build's
+#: work: they are expanded :data:`CHUNK` at a time, so only the kept entries take memory.
+PRE_CULL_WORK = 1 << 28
+
+#: Candidate cells expanded per build kernel.
+CHUNK = 1 << 22
+
 #: First cell size tried, in mean edge lengths of H.  Smaller cells mean fewer
 #: candidate prisms per query (the loop runs as long as the packet's longest bucket)
 #: and more entries: 0.4 halved the render time of the cotton torus against 1.0
 #: (issue 17 §1); the cell grows while the entries exceed the budget below.
 CELL_FACTOR = 0.4
 
-#: Candidate entries (before the hull cull) allowed per face before the cell grows.
+#: Entries (after the hull cull) allowed per face before the cell grows.
 ENTRIES_PER_FACE = 1024
 
 #: Entries per hash bucket, on average: a larger table has fewer collisions (each adds
 #: another cell's prisms as candidates) for 8 bytes a bucket.
-TABLE_LOAD = 2
+TABLE_LOAD = 0.5
 
 #: Spatial-hash multipliers (large primes).
 _PRIMES = (73856093, 19349663, 83492791)
@@ -56,89 +63,59 @@ class PrismGrid:
         while (built := self._build(faces, h_top, lo, cell)) is None:
             cell *= 1.5
         self.cell = cell                                    # cell edge (host)
-        self.entries, self.bucket_start, self.bucket_count, self.max_count = built
+        self.entries, self.bucket_start, self.max_count = built
         self.origin = dr.opaque(mi.Point3f, [float(x) for x in lo])  # grid corner
         self.inv_cell = dr.opaque(mi.Float, 1.0 / cell)
-        self.mask = dr.opaque(mi.UInt32, dr.width(self.bucket_count) - 1)
+        self.mask = dr.opaque(mi.UInt32, dr.width(self.bucket_start) - 2)
         self.box = (dr.opaque(mi.Point3f, [float(x) for x in lo]),
                     dr.opaque(mi.Point3f, [float(x) for x in hi]))
 
     def _build(self, faces, h_top, lo, cell):
-        a, e1, e2, na, d1, d2 = faces
-        nf = dr.width(a)
+        """(entries, bucket_start, max_count), or None when the cell is too small for
+        the budgets (the caller grows it)."""
+        nf = dr.width(faces[0])
         n_slabs = max(int(np.ceil(h_top / cell)), 1)        # height pieces per prism
-        # opaque, so that a new span or mesh rebuilds without recompiling
-        slabs = dr.opaque(mi.UInt32, n_slabs)
-        dh = dr.opaque(mi.Float, h_top / n_slabs)
-        item = dr.arange(mi.UInt32, nf * n_slabs)
-        face = item // slabs
-        s = mi.Float(item % slabs)
-        h0, h1 = s * dh, (s + 1.0) * dh
-        base = dr.gather(mi.Point3f, a, face)
-        normal = dr.gather(mi.Vector3f, na, face)
-        verts = ((base, normal),
-                 (base + dr.gather(mi.Vector3f, e1, face), normal + dr.gather(mi.Vector3f, d1, face)),
-                 (base + dr.gather(mi.Vector3f, e2, face), normal + dr.gather(mi.Vector3f, d2, face)))
-        corners = [dr.fma(n, h, p) for p, n in verts for h in (h0, h1)]
-        bmin, bmax = corners[0], corners[0]
-        for x in corners[1:]:
-            bmin, bmax = dr.minimum(bmin, x), dr.maximum(bmax, x)
-        # the slab's extent along its face normal: a separating axis of its hull
-        fn = dr.normalize(dr.cross(dr.gather(mi.Vector3f, e1, face),
-                                   dr.gather(mi.Vector3f, e2, face)))
-        smin = smax = dr.dot(fn, corners[0])
-        for x in corners[1:]:
-            smin, smax = dr.minimum(smin, dr.dot(fn, x)), dr.maximum(smax, dr.dot(fn, x))
         origin = dr.opaque(mi.Point3f, [float(x) for x in lo])
         cell_j = dr.opaque(mi.Float, cell)
-        # a slack of 1e-4 cell on either side covers rounding in the corners
-        i0 = mi.Vector3i(dr.floor((bmin - origin) / cell_j - 1e-4))
-        n = mi.Vector3i(dr.floor((bmax - origin) / cell_j + 1e-4)) - i0 + 1
-        count = mi.UInt32(n.x * n.y * n.z)
+        slabs = _slabs(faces, h_top, n_slabs, origin, cell_j)
+        count = mi.UInt32(slabs["n"].x * slabs["n"].y * slabs["n"].z)
         # (a float sum first: a 32-bit integer sum could wrap for far too small cells)
-        if float(dr.sum(mi.Float(count))[0]) > min(MAX_ENTRIES, ENTRIES_PER_FACE * nf):
+        if float(dr.sum(mi.Float(count))[0]) > PRE_CULL_WORK:
             return None
-        total = int(dr.sum(count)[0])
-        offset = dr.prefix_sum(count)                       # exclusive
-        # owner item of every entry: a 1 where each item's run starts, summed up
-        marks = dr.zeros(mi.UInt32, total)
-        dr.scatter(marks, mi.UInt32(1), offset, active=item > 0)
-        owner = dr.prefix_reduce(dr.ReduceOp.Add, marks, exclusive=False)
-        local = mi.Int32(dr.arange(mi.UInt32, total) - dr.gather(mi.UInt32, offset, owner))
-        o0 = dr.gather(mi.Vector3i, i0, owner)
-        # ≥ 1 even in the masked tail lanes of a packet, which integer division would trap
-        on = dr.maximum(dr.gather(mi.Vector3i, n, owner), 1)
-        ijk = mi.Vector3i(o0.x + local % on.x, o0.y + (local // on.x) % on.y,
-                          o0.z + local // (on.x * on.y))
-        # drop the cells of the box that the slab's hull misses along its face normal
-        centre = origin + (mi.Vector3f(ijk) + 0.5) * cell_j
-        f_n = dr.gather(mi.Vector3f, fn, owner)
-        reach = 0.5 * cell_j * (dr.abs(f_n.x) + dr.abs(f_n.y) + dr.abs(f_n.z)) * (1 + 1e-4)
-        c_n = dr.dot(f_n, centre)
-
-        def covers(it, valid):
-            """Does slab ``it`` (of the same face) keep this cell?"""
-            lo_i = dr.gather(mi.Vector3i, i0, it, valid)
-            hi_i = lo_i + dr.gather(mi.Vector3i, n, it, valid) - 1
-            return (valid & dr.all((ijk >= lo_i) & (ijk <= hi_i))
-                    & (c_n + reach >= dr.gather(mi.Float, smin, it, valid))
-                    & (c_n - reach <= dr.gather(mi.Float, smax, it, valid)))
-
-        # ... and keep a face once per cell: only its lowest slab that covers the cell
-        keep = covers(owner, True) & ~covers(owner - 1, owner % slabs > 0)
-        # counting sort into the buckets of a table ~ as large as the entries
-        size = 1 << max(int(np.ceil(np.log2(max(total, 1) / TABLE_LOAD + 1))), 10)
-        bucket = _hash(ijk, dr.opaque(mi.UInt32, size - 1))
-        bucket_count = dr.zeros(mi.UInt32, size)
-        slot = dr.scatter_inc(bucket_count, bucket, keep)
+        budget = min(MAX_ENTRIES, ENTRIES_PER_FACE * nf)
+        # the candidate cells of the slabs' boxes are expanded and culled in chunks of
+        # whole items (slabs) of at most CHUNK candidates: only the kept entries count
+        # against the budget, however loose the boxes
+        counts = np.array(count, dtype=np.int64)
+        ends = np.cumsum(counts)
+        keys, owners, kept = [], [], 0
+        first = 0
+        while first < len(counts):
+            base = int(ends[first - 1]) if first else 0
+            last = max(int(np.searchsorted(ends, base + CHUNK, side="right")), first + 1)
+            key, face = _chunk(slabs, count, first, last, n_slabs, origin, cell_j)
+            kept += dr.width(key)
+            if kept > budget:
+                return None
+            keys.append(key)
+            owners.append(face)
+            first = last
+        key = keys[0] if len(keys) == 1 else mi.UInt32(np.concatenate([np.array(k) for k in keys]))
+        face = owners[0] if len(owners) == 1 else mi.UInt32(
+            np.concatenate([np.array(f) for f in owners]))
+        # counting sort into the buckets of a table ~ as large as the kept entries
+        size = 1 << max(int(np.ceil(np.log2(max(kept, 1) / TABLE_LOAD + 1))), 10)
+        bucket = key & dr.opaque(mi.UInt32, size - 1)
+        bucket_count = dr.zeros(mi.UInt32, size + 1)        # + 1: the end of the last
+        slot = dr.scatter_inc(bucket_count, bucket)
         dr.eval(slot, bucket_count)
-        bucket_start = dr.prefix_sum(bucket_count)
-        entries = dr.zeros(mi.UInt32, max(int(dr.sum(bucket_count)[0]), 1))
-        dr.scatter(entries, owner // slabs,
-                   dr.gather(mi.UInt32, bucket_start, bucket) + slot, keep)
+        bucket_start = dr.prefix_sum(bucket_count)          # exclusive: [size] = kept
+        entries = dr.zeros(mi.UInt32, max(kept, 1))
+        if kept:
+            dr.scatter(entries, face, dr.gather(mi.UInt32, bucket_start, bucket) + slot)
         dr.eval(entries, bucket_start)
         max_count = int(dr.max(bucket_count)[0])
-        return entries, bucket_start, bucket_count, max_count
+        return entries, bucket_start, max_count
 
     def cell_range(self, p, active=True):
         """(start, end) into :attr:`entries` of the bucket of ``p``'s cell; empty
@@ -146,20 +123,131 @@ class PrismGrid:
         lo, hi = self.box
         inside = mi.Bool(active) & dr.all((p >= lo) & (p <= hi))
         ijk = mi.Vector3i(dr.floor((dr.clip(p, lo, hi) - self.origin) * self.inv_cell))
-        b = _hash(ijk, self.mask)
-        start = dr.gather(mi.UInt32, self.bucket_start, b, inside)
-        count = dr.gather(mi.UInt32, self.bucket_count, b, inside)
-        return start, start + dr.select(inside, count, 0)
+        return self.bucket_range(_hash(ijk, self.mask), inside)
+
+    def bucket_range(self, b, active=True):
+        """(start, end) into :attr:`entries` of buckets ``b`` (empty where not
+        ``active``): two neighbouring words of :attr:`bucket_start`."""
+        start = dr.gather(mi.UInt32, self.bucket_start, b, active)
+        end = dr.gather(mi.UInt32, self.bucket_start, b + 1, active)
+        return start, dr.select(active, end, start)
 
     def stats(self) -> dict:
-        counts = np.array(self.bucket_count)
+        counts = np.diff(np.array(self.bucket_start))
         nonempty = counts[counts > 0]
         return {"buckets": len(counts), "cell": self.cell,
                 "entries": int(dr.width(self.entries)), "max_per_cell": self.max_count,
                 "mean_per_nonempty_cell": float(nonempty.mean()) if len(nonempty) else 0.0}
 
 
+def _slabs(faces, h_top, n_slabs, origin, cell):
+    """Per item (face-major: item = face·n_slabs + slab) the slab's cell box [i0, i0 +
+    n) and its separating axes: along the face normal the extent [smin, smax] of its
+    six corners, along each edge's outward axis their largest value ``top`` (grown by a
+    margin for the barycentric tolerance and rounding)."""
+    a, e1, e2, na, d1, d2 = faces
+    nf = dr.width(a)
+    slabs = dr.opaque(mi.UInt32, n_slabs)
+    dh = dr.opaque(mi.Float, h_top / n_slabs)
+    item = dr.arange(mi.UInt32, nf * n_slabs)
+    face = item // slabs
+    s = mi.Float(item % slabs)
+    h0, h1 = s * dh, (s + 1.0) * dh
+    base = dr.gather(mi.Point3f, a, face)
+    normal = dr.gather(mi.Vector3f, na, face)
+    ea, eb = dr.gather(mi.Vector3f, e1, face), dr.gather(mi.Vector3f, e2, face)
+    verts = ((base, normal), (base + ea, normal + dr.gather(mi.Vector3f, d1, face)),
+             (base + eb, normal + dr.gather(mi.Vector3f, d2, face)))
+    corners = [dr.fma(n, h, p) for p, n in verts for h in (h0, h1)]
+    bmin, bmax = corners[0], corners[0]
+    for x in corners[1:]:
+        bmin, bmax = dr.minimum(bmin, x), dr.maximum(bmax, x)
+    # a slack of 1e-4 cell on either side covers rounding in the corners
+    i0 = mi.Vector3i(dr.floor((bmin - origin) / cell - 1e-4))
+    n = mi.Vector3i(dr.floor((bmax - origin) / cell + 1e-4)) - i0 + 1
+    # the face normal: a separating axis of the slab's hull (both sides)
+    fn = dr.normalize(dr.cross(ea, eb))
+    smin = smax = dr.dot(fn, corners[0])
+    for x in corners[1:]:
+        smin, smax = dr.minimum(smin, dr.dot(fn, x)), dr.maximum(smax, dr.dot(fn, x))
+    out = {"i0": i0, "n": n, "fn": fn, "smin": smin, "smax": smax, "face": face}
+    # each edge (i, j): the axis ⟂ to it and to nᵢ + nⱼ, pointing away from the third
+    # vertex; the hull of the six corners lies below their largest value on it.  A
+    # point counts as inside down to a barycentric −BARY_TOL (a fraction of the height
+    # over that edge), so the bound is raised by 1e-3 of the corners' spread on the axis
+    for k in range(3):
+        (pi, ni), (pj, nj), (pk, _) = verts[(k + 1) % 3], verts[(k + 2) % 3], verts[k]
+        m = dr.cross(pj - pi, ni + nj)
+        m = dr.select(dr.dot(m, pk - pi) > 0, -m, m)
+        m = m * dr.rsqrt(dr.maximum(dr.squared_norm(m), 1e-30))
+        lo_k = hi_k = dr.dot(m, corners[0])
+        for x in corners[1:]:
+            lo_k, hi_k = dr.minimum(lo_k, dr.dot(m, x)), dr.maximum(hi_k, dr.dot(m, x))
+        out[f"m{k}"] = m
+        out[f"top{k}"] = hi_k + 1e-3 * (hi_k - lo_k) + 1e-4 * cell
+    dr.eval(*out.values())
+    return out
+
+
+def _chunk(slabs, count, first, last, n_slabs, origin, cell):
+    """The kept (cell hash, face) entries of items [first, last): every cell of each
+    slab's box, less those a separating axis of the slab's hull misses, and a face kept
+    once per cell (only its lowest slab that covers the cell)."""
+    width = last - first
+    item = dr.arange(mi.UInt32, width) + dr.opaque(mi.UInt32, first)
+    cnt = dr.gather(mi.UInt32, count, item)
+    offset = dr.prefix_sum(cnt)                           # exclusive
+    total = int(dr.sum(cnt)[0])
+    if total == 0:
+        return dr.zeros(mi.UInt32, 0), dr.zeros(mi.UInt32, 0)
+    # owner item of every candidate: a 1 where each item's run starts, summed up
+    marks = dr.zeros(mi.UInt32, total)
+    # (every item has a candidate: n ≥ 1 on every axis, so the offsets are distinct)
+    dr.scatter(marks, mi.UInt32(1), offset, active=item > dr.opaque(mi.UInt32, first))
+    local_owner = dr.prefix_reduce(dr.ReduceOp.Add, marks, exclusive=False)
+    owner = local_owner + dr.opaque(mi.UInt32, first)
+    local = mi.Int32(dr.arange(mi.UInt32, total) - dr.gather(mi.UInt32, offset, local_owner))
+    i0, n = slabs["i0"], slabs["n"]
+    o0 = dr.gather(mi.Vector3i, i0, owner)
+    # ≥ 1 even in the masked tail lanes of a packet, which integer division would trap
+    on = dr.maximum(dr.gather(mi.Vector3i, n, owner), 1)
+    ijk = mi.Vector3i(o0.x + local % on.x, o0.y + (local // on.x) % on.y,
+                      o0.z + local // (on.x * on.y))
+    centre = origin + (mi.Vector3f(ijk) + 0.5) * cell
+
+    def axis(m):
+        """(centre·m, half the cell's extent on m) for the owner's axis m."""
+        m = dr.gather(mi.Vector3f, m, owner)
+        return (dr.dot(m, centre),
+                0.5 * cell * (dr.abs(m.x) + dr.abs(m.y) + dr.abs(m.z)) * (1 + 1e-4))
+
+    # the axes belong to the face: the same for the owner slab and the one below it
+    c_n, r_n = axis(slabs["fn"])
+    sides = [axis(slabs[f"m{k}"]) for k in range(3)]
+
+    def covers(it, valid):
+        """Does slab ``it`` (of the same face) keep this cell?"""
+        lo_i = dr.gather(mi.Vector3i, i0, it, valid)
+        hi_i = lo_i + dr.gather(mi.Vector3i, n, it, valid) - 1
+        ok = (valid & dr.all((ijk >= lo_i) & (ijk <= hi_i))
+              & (c_n + r_n >= dr.gather(mi.Float, slabs["smin"], it, valid))
+              & (c_n - r_n <= dr.gather(mi.Float, slabs["smax"], it, valid)))
+        for k, (c_k, r_k) in enumerate(sides):
+            ok &= c_k - r_k <= dr.gather(mi.Float, slabs[f"top{k}"], it, valid)
+        return ok
+
+    slab_no = owner % dr.opaque(mi.UInt32, n_slabs)
+    keep = covers(owner, True) & ~covers(owner - 1, slab_no > 0)
+    idx = dr.compress(keep)
+    key = _hash(dr.gather(mi.Vector3i, ijk, idx), None)
+    face = dr.gather(mi.UInt32, slabs["face"], dr.gather(mi.UInt32, owner, idx))
+    dr.eval(key, face)
+    return key, face
+
+
 def _hash(ijk, mask):
-    """Bucket of integer cell coordinates (wrapping unsigned arithmetic)."""
+    """Bucket of integer cell coordinates (wrapping unsigned arithmetic); the full
+    32-bit hash when ``mask`` is None."""
     x, y, z = (mi.UInt32(c) for c in ijk)
-    return ((x * _PRIMES[0]) ^ (y * _PRIMES[1]) ^ (z * _PRIMES[2])) & mask
+    h = (x * _PRIMES[0]) ^ (y * _PRIMES[1]) ^ (z * _PRIMES[2])
+    return h if mask is None else h & mask

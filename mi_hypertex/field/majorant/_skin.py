@@ -18,9 +18,13 @@ h⁻: each candidate prism is cut into :data:`SLABS` height slabs [s, s + 1]·h_
 slab s lies in the hull of its six corners (X is affine in (u, v) and linear in h, see
 :mod:`...geometry.skin`), so in their box, grown by :data:`PAD` of its diagonal (points
 count as inside down to a barycentric −1e-4, and rounding).  A point of B in prism f has
-its height in some slab t whose grown box meets B, so h ≥ t·h_top/SLABS ≥ s_min·h_top/SLABS,
-s_min the lowest slab (over all candidates) whose grown box meets B; no such slab: no
-prism meets B.  An absolute :data:`H_SLACK`·h_top is taken off for the cubic's solve.
+its height in some slab t whose grown box meets B, so h ≥ t·h_top/SLABS ≥ s_f·h_top/SLABS,
+s_f the lowest slab of f whose grown box meets B; no such slab: f does not meet B.  And
+along f's face normal k₀ = e₁ × e₂, k₀·(P − a) = h·k₀·N(u, v) with k₀·N ≤ k_hi (the
+bracket of the skin's solve, ``geometry.skin._bracket``, tolerance included), so also
+h ≥ min_B k₀·(P − a) / k_hi: a bound without the slabs' steps, tight on flat parts.  h⁻
+is the least over the candidates of the larger of the two.  An absolute
+:data:`H_SLACK`·h_top is taken off for the cubic's solve.
 
 The test runs once per grid cell (``prepare``), a loop over the PrismGrid cells the cell
 overlaps and their buckets' faces, in one Dr.Jit kernel over all cells (a cell overlapping
@@ -32,6 +36,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
+from ...geometry.skin import _packet0
 from ...geometry.skin_grid import _hash
 
 #: Height slabs per prism for h⁻ (1 would give the coarse occupancy bound only).
@@ -62,9 +67,11 @@ def skin_cells(skin, lo, hi):
     h_top = skin.h_top
     dh = h_top * (1.0 / SLABS)
 
-    def lowest_slab(f, best):
-        """Lowest slab of face ``f`` whose grown box meets [lo, hi] (SLABS if none),
-        min with ``best``."""
+    centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+
+    def lowest_height(f, best):
+        """h⁻ of face ``f`` on [lo, hi] (inf if no slab's grown box meets it), min with
+        ``best``: the larger of its lowest slab's base and the face-normal bound."""
         p0 = dr.gather(mi.Point3f, a, f)
         n0 = dr.gather(mi.Vector3f, na, f)
         p1, p2 = p0 + dr.gather(mi.Vector3f, e1, f), p0 + dr.gather(mi.Vector3f, e2, f)
@@ -80,7 +87,13 @@ def skin_cells(skin, lo, hi):
             pad = PAD * dr.norm(b_hi - b_lo) + 1e-6 * (dr.max(dr.abs(b_lo)) + dr.max(dr.abs(b_hi)))
             meets = dr.all((hi >= b_lo - pad) & (lo <= b_hi + pad))
             found = dr.select(meets, mi.Float(s), found)
-        return dr.minimum(best, found)
+        # along the face normal k0: k0·(P − a) = h·k0·N(u, v) ≤ h·k_hi (the bracket of
+        # the skin's solve), so h ≥ min over the box of k0·(P − a), over k_hi
+        q, k0, _, k_hi = _packet0(skin.packed, f)
+        d_min = dr.dot(k0, centre - q) - dr.dot(dr.abs(k0), half)
+        h_n = dr.select(k_hi > 0, dr.maximum(d_min, 0.0) / k_hi, 0.0)
+        h_f = dr.select(found < SLABS, dr.maximum(found * dh, h_n), dr.inf)
+        return dr.minimum(best, h_f)
 
     def cond(j, best):
         return j < count
@@ -89,23 +102,21 @@ def skin_cells(skin, lo, hi):
         ijk = i0 + mi.Vector3i(mi.Int32(j % mi.UInt32(n.x)),
                                mi.Int32((j // mi.UInt32(n.x)) % mi.UInt32(n.y)),
                                mi.Int32(j // mi.UInt32(n.x * n.y)))
-        b = _hash(ijk, grid.mask)
-        start = dr.gather(mi.UInt32, grid.bucket_start, b)
-        end = start + dr.gather(mi.UInt32, grid.bucket_count, b)
+        start, end = grid.bucket_range(_hash(ijk, grid.mask))
 
         def cond_e(i, best):
             return i < end
 
         def body_e(i, best):
             f = dr.gather(mi.UInt32, grid.entries, i)
-            return i + 1, lowest_slab(f, best)
+            return i + 1, lowest_height(f, best)
 
         _, best = dr.while_loop((mi.UInt32(start), best), cond_e, body_e,
                                 label="skin_majorant_faces")
         return j + 1, best
 
-    _, best = dr.while_loop((mi.UInt32(0), mi.Float(SLABS)), cond, body,
+    _, best = dr.while_loop((mi.UInt32(0), mi.Float(dr.inf)), cond, body,
                             label="skin_majorant_cells")
-    meets = many | (best < SLABS)
-    h_lo = dr.select(many, 0.0, dr.maximum(best * dh - H_SLACK * h_top, 0.0))
+    meets = many | dr.isfinite(best)
+    h_lo = dr.select(many, 0.0, dr.maximum(best - H_SLACK * h_top, 0.0))
     return meets, dr.select(meets, h_lo, 0.0)
