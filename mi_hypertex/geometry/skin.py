@@ -61,6 +61,11 @@ BARY_TOL = 1e-4
 #: [0, h_top], from which Newton converges quadratically on a fold-free prism.
 ITERATIONS = 3
 
+#: A point whose smallest barycentric coordinate in a prism exceeds this lies "well
+#: inside" it: the overlap check refuses a skin where such a point is in another prism,
+#: and the query stops at the first prism holding its point that deep.
+DEEP = 1e-3
+
 #: A root is accepted only if P lies within this fraction of √|e1(h) × e2(h)| (about
 #: an edge of the offset triangle T(h)) of T(h)'s plane: an unconverged solve is a miss,
 #: never a wrong height.
@@ -129,7 +134,9 @@ class Skin:
             return False
         lo, hi = self.bbox(h_top)
         pad = 1e-4 * max(float(np.max(hi - lo)), 1e-9)
-        self.grid = PrismGrid(self.face_arrays, h_top, lo - pad, hi + pad, self.edge)
+        top = dr.opaque(mi.Float, h_top)
+        self.grid = PrismGrid(self.face_arrays, h_top, lo - pad, hi + pad, self.edge,
+                              lambda p, face: self._depth(p, face, top))
         self.box = (lo - pad, hi + pad)     # no point outside it is ever located
         self.h_top = dr.opaque(mi.Float, h_top)                     # JIT variable
         return True
@@ -167,19 +174,40 @@ class Skin:
         n = mi.Vector3f(na + d1 * u + d2 * v)
         return SkinLocation(found, face, u, v, h, g, n)
 
+    def _depth(self, p, face, h_top):
+        """How deep points ``p`` lie in the prisms of ``face`` (per lane): the smallest
+        barycentric coordinate at the height the solve finds, verified or not (it
+        orders the grid's buckets; nothing relies on it)."""
+        with dr.suspend_grad():
+            a, k0, k_lo, k_hi, e1, e2, na, d1, d2 = _face(self.packed, face)
+            q = p - a
+            lo, hi = _bracket(dr.dot(k0, q), k_lo, k_hi, h_top)
+            h = _root(_cubic(q, k0, e1, e2, na, d1, d2), lo, hi)[0]
+            u, v, _ = _barycentric(q, e1, e2, na, d1, d2, h)
+            s = dr.minimum(dr.minimum(u, v), 1.0 - u - v)
+            s = dr.select(dr.isfinite(s), s, -dr.inf)
+            dr.eval(s)
+        return s
+
     def _scan(self, p, active, exclude=None):
         """Best prism over the candidates of p's cell: the one where p's smallest
         barycentric coordinate is largest (ties on shared edges agree on h), as (face,
-        that coordinate, h, u, v).  With
+        that coordinate, h, u, v).  A lane stops at the first prism that holds p deeper
+        than :data:`DEEP`: prisms meet only along their shared sides (the overlap check
+        tests the same depth), so no other prism holds p better; the buckets put the
+        prism deepest at the cell's centre first, so most queries stop at their first
+        candidate (a SIMD packet runs as long as its slowest lane).  With
         ``exclude`` (face ids) count instead the prisms other than it holding p well
-        inside (the overlap check)."""
+        inside (the overlap check), over every candidate."""
         start, end = self.grid.cell_range(p, active)
         h_top = self.h_top
         packed, entries = self.packed, self.grid.entries
         pad = 1e-6 * h_top
 
-        def cond(i, *state):
-            return i < end
+        def cond(i, best, score, *state):
+            if exclude is not None:
+                return i < end
+            return (i < end) & (score <= DEEP)
 
         def body(i, best, score, best_h, best_u, best_v, hits):
             f = dr.gather(mi.UInt32, entries, i)
@@ -198,7 +226,7 @@ class Skin:
             ok &= plausible & (res * res <= (RESIDUAL * RESIDUAL) * n2 * dr.sqrt(n2))
             s = dr.select(ok, dr.minimum(dr.minimum(u, v), 1.0 - u - v), -dr.inf)
             if exclude is not None:
-                deep = (s > 1e-3) & (h > 1e-3 * h_top) & (h < (1.0 - 1e-3) * h_top)
+                deep = (s > DEEP) & (h > 1e-3 * h_top) & (h < (1.0 - 1e-3) * h_top)
                 hits += dr.select(deep & (f != exclude), mi.UInt32(1), mi.UInt32(0))
             better = s > score
             return (i + 1, dr.select(better, f, best), dr.select(better, s, score),

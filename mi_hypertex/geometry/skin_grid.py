@@ -53,10 +53,15 @@ class PrismGrid:
     """Cells → lists of prism (face) indices; :meth:`cell_range` for the query loop."""
 
     def __init__(self, faces, h_top: float, lo: np.ndarray, hi: np.ndarray,
-                 edge: float):
+                 edge: float, depth=None):
         """``faces``: the skin's Dr.Jit face arrays (a, e1, e2, na, d1, d2, width F);
         prisms span heights [0, ``h_top``]; [``lo``, ``hi``]: a box holding every prism
-        (numpy); ``edge``: the mean edge length of H (the first cell size tried)."""
+        (numpy); ``edge``: the mean edge length of H (the first cell size tried);
+        ``depth(points, faces)``: how deep each point lies in each face's prism (larger
+        is deeper), which orders each bucket, deepest at its cell's centre first (a
+        query that stops at the first prism holding it deeply then mostly stops at
+        the first candidate); None keeps the faces in any order."""
+        self._depth = depth
         extent = np.maximum(hi - lo, 1e-9)
         # at most 2^20 cells along an axis keeps the integer cell coordinates exact
         cell = max(CELL_FACTOR * float(edge), float(np.max(extent)) * 2.0 ** -20)
@@ -88,33 +93,35 @@ class PrismGrid:
         # against the budget, however loose the boxes
         counts = np.array(count, dtype=np.int64)
         ends = np.cumsum(counts)
-        keys, owners, kept = [], [], 0
+        keys, owners, depths, kept = [], [], [], 0
         first = 0
         while first < len(counts):
             base = int(ends[first - 1]) if first else 0
             last = max(int(np.searchsorted(ends, base + CHUNK, side="right")), first + 1)
-            key, face = _chunk(slabs, count, first, last, n_slabs, origin, cell_j)
+            key, face, centre = _chunk(slabs, count, first, last, n_slabs, origin,
+                                       cell_j)
             kept += dr.width(key)
             if kept > budget:
                 return None
-            keys.append(key)
-            owners.append(face)
+            depth = self._depth(centre, face) if self._depth is not None and \
+                dr.width(key) else dr.zeros(mi.Float, dr.width(key))
+            keys.append(np.array(key))
+            owners.append(np.array(face))
+            depths.append(np.array(depth))
             first = last
-        key = keys[0] if len(keys) == 1 else mi.UInt32(np.concatenate([np.array(k) for k in keys]))
-        face = owners[0] if len(owners) == 1 else mi.UInt32(
-            np.concatenate([np.array(f) for f in owners]))
-        # counting sort into the buckets of a table ~ as large as the kept entries
+        key, face, depth = (np.concatenate(x) for x in (keys, owners, depths))
+        # sorted into the buckets of a table ~ as large as the kept entries: by bucket,
+        # in each bucket deepest first, then by face (deterministic)
         size = 1 << max(int(np.ceil(np.log2(max(kept, 1) / TABLE_LOAD + 1))), 10)
-        bucket = key & dr.opaque(mi.UInt32, size - 1)
-        bucket_count = dr.zeros(mi.UInt32, size + 1)        # + 1: the end of the last
-        slot = dr.scatter_inc(bucket_count, bucket)
-        dr.eval(slot, bucket_count)
-        bucket_start = dr.prefix_sum(bucket_count)          # exclusive: [size] = kept
-        entries = dr.zeros(mi.UInt32, max(kept, 1))
-        if kept:
-            dr.scatter(entries, face, dr.gather(mi.UInt32, bucket_start, bucket) + slot)
+        bucket = key & np.uint32(size - 1)
+        order = np.lexsort((face, -depth, bucket))
+        counts = np.bincount(bucket, minlength=size)
+        start = np.zeros(size + 1, dtype=np.uint32)          # [size]: the end of the last
+        np.cumsum(counts, out=start[1:])
+        entries = mi.UInt32(face[order] if kept else np.zeros(1, dtype=np.uint32))
+        bucket_start = mi.UInt32(start)
         dr.eval(entries, bucket_start)
-        max_count = int(dr.max(bucket_count)[0])
+        max_count = int(counts.max())
         return entries, bucket_start, max_count
 
     def cell_range(self, p, active=True):
@@ -190,7 +197,7 @@ def _slabs(faces, h_top, n_slabs, origin, cell):
 
 
 def _chunk(slabs, count, first, last, n_slabs, origin, cell):
-    """The kept (cell hash, face) entries of items [first, last): every cell of each
+    """The kept (cell hash, face, cell centre) entries of items [first, last): every cell of each
     slab's box, less those a separating axis of the slab's hull misses, and a face kept
     once per cell (only its lowest slab that covers the cell)."""
     width = last - first
@@ -199,7 +206,7 @@ def _chunk(slabs, count, first, last, n_slabs, origin, cell):
     offset = dr.prefix_sum(cnt)                           # exclusive
     total = int(dr.sum(cnt)[0])
     if total == 0:
-        return dr.zeros(mi.UInt32, 0), dr.zeros(mi.UInt32, 0)
+        return dr.zeros(mi.UInt32, 0), dr.zeros(mi.UInt32, 0), dr.zeros(mi.Point3f, 0)
     # owner item of every candidate: a 1 where each item's run starts, summed up
     marks = dr.zeros(mi.UInt32, total)
     # (every item has a candidate: n ≥ 1 on every axis, so the offsets are distinct)
@@ -241,8 +248,9 @@ def _chunk(slabs, count, first, last, n_slabs, origin, cell):
     idx = dr.compress(keep)
     key = _hash(dr.gather(mi.Vector3i, ijk, idx), None)
     face = dr.gather(mi.UInt32, slabs["face"], dr.gather(mi.UInt32, owner, idx))
-    dr.eval(key, face)
-    return key, face
+    centre = mi.Point3f(*(dr.gather(mi.Float, c, idx) for c in centre))
+    dr.eval(key, face, centre)
+    return key, face, centre
 
 
 def _hash(ijk, mask):
