@@ -38,6 +38,12 @@ CHUNK = 1 << 22
 #: (issue 17 §1); the cell grows while the entries exceed the budget below.
 CELL_FACTOR = 0.4
 
+#: Prisms taller than this many mean edges get larger cells (:class:`PrismGrid`): on
+#: the cotton torus (h_top = 5.2 edges) cells of 0.55 edge answer as fast as 0.4 with
+#: half the entries, on a 100k-triangle torus (7.5 edges) 0.7 as fast as 0.4 with a
+#: third (issue 17 §1).
+TALL = 2.0
+
 #: Entries (after the hull cull) allowed per face before the cell grows.
 ENTRIES_PER_FACE = 1024
 
@@ -63,8 +69,11 @@ class PrismGrid:
         the first candidate); None keeps the faces in any order."""
         self._depth = depth
         extent = np.maximum(hi - lo, 1e-9)
+        # tall prisms (h_top over TALL edges) pass through h_top/cell cells each: the
+        # cell grows as the cube root of their height, which bounds the entries per face
+        tall = max(1.0, h_top / (TALL * float(edge))) ** (1.0 / 3.0)
         # at most 2^20 cells along an axis keeps the integer cell coordinates exact
-        cell = max(CELL_FACTOR * float(edge), float(np.max(extent)) * 2.0 ** -20)
+        cell = max(CELL_FACTOR * tall * float(edge), float(np.max(extent)) * 2.0 ** -20)
         while (built := self._build(faces, h_top, lo, cell)) is None:
             cell *= 1.5
         self.cell = cell                                    # cell edge (host)
@@ -111,14 +120,22 @@ class PrismGrid:
             first = last
         key, face, depth = (np.concatenate(x) for x in (keys, owners, depths))
         # sorted into the buckets of a table ~ as large as the kept entries: by bucket,
-        # in each bucket deepest first, then by face (deterministic)
+        # in each bucket deepest first (depth quantized), then by face: one 64-bit key
+        # (bucket | depth rank | face), so one integer sort, deterministic
         size = 1 << max(int(np.ceil(np.log2(max(kept, 1) / TABLE_LOAD + 1))), 10)
-        bucket = key & np.uint32(size - 1)
-        order = np.lexsort((face, -depth, bucket))
-        counts = np.bincount(bucket, minlength=size)
+        bucket = (key & np.uint32(size - 1)).astype(np.uint64)
+        face_bits = max(int(nf - 1).bit_length(), 1)
+        depth_bits = 64 - (size - 1).bit_length() - face_bits
+        levels = (1 << max(min(depth_bits, 20), 0)) - 1
+        rank = np.rint((1.0 / 3.0 - np.clip(np.nan_to_num(depth, nan=-1.0), -1.0, 1.0 / 3.0))
+                       * (0.75 * levels)).astype(np.uint64)
+        packed = np.sort((bucket << np.uint64(depth_bits + face_bits))
+                         | (rank << np.uint64(face_bits)) | face.astype(np.uint64))
+        counts = np.bincount(bucket.astype(np.int64), minlength=size)
         start = np.zeros(size + 1, dtype=np.uint32)          # [size]: the end of the last
         np.cumsum(counts, out=start[1:])
-        entries = mi.UInt32(face[order] if kept else np.zeros(1, dtype=np.uint32))
+        face = (packed & np.uint64((1 << face_bits) - 1)).astype(np.uint32)
+        entries = mi.UInt32(face if kept else np.zeros(1, dtype=np.uint32))
         bucket_start = mi.UInt32(start)
         dr.eval(entries, bucket_start)
         max_count = int(counts.max())
