@@ -9,7 +9,8 @@ skeleton projection on the same torus.
    2²⁰ points drawn uniformly in the skin's bounding box and 2²⁰ in the prisms, on
    icospheres (r = 1,
    span 0.1) and tori (R = 1, r = 0.35, span 0.1) from about 1k to 100k triangles.
-   Median of 3 timed runs after a warm-up (which compiles once: the grid's origin, cell
+   CPU time of the process, median of 3 timed runs after a warm-up (which compiles
+   once: the grid's origin, cell
    size and dimensions are opaque, so a new mesh does not recompile).  Also the grid's
    build time, its size and the mean number of candidate prisms in a query point's cell;
    and, for the small meshes only, the same solve over *all* triangles (the grid forced
@@ -29,6 +30,7 @@ import os
 import re
 import sys
 import tempfile
+import time
 
 import numpy as np
 
@@ -85,11 +87,21 @@ def cost_per_sample(v, f, span, n_points, scan=False):
         p = mi.Point3f(*(np.ascontiguousarray(pts[:, k]) for k in range(3)))
         dr.eval(p)
         field.w(p)                     # warm-up (compiles once per process)
-        times = [common.timed(field.w, p)[1] for _ in range(3)]
+        times = [cpu_seconds(field.w, p) for _ in range(3)]
         out.append(1e9 * float(np.median(times)) / n_points)
     start, end = field.skin.grid.cell_range(p)
     cands = float(np.mean(np.array(end - start)))
     return out[0], out[1], d["build"], field.skin.grid.stats(), cands
+
+
+def cpu_seconds(fn, *args):
+    """CPU seconds of the process (all threads) for ``fn(*args)``, outputs evaluated:
+    on a shared machine far steadier than wall time."""
+    common.sync()
+    t0 = time.process_time()
+    dr.eval(fn(*args))
+    common.sync()
+    return time.process_time() - t0
 
 
 def prism_points(skin, h_top, n, rng):
@@ -162,9 +174,9 @@ def render_times(cfg):
         for name, path in skeleton_variant(tmp).items():
             scene = mi_hypertex.load_file(path, {"resx": str(w), "resy": str(h),
                                                  "spp": str(spp)})
-            _, seconds, info = common.warm_and_time(scene, spp, seeds=(1, 2))
-            rows.append([name, f"{w}×{h}", spp, float(np.median(seconds)),
-                         info["compile_s"]])
+            common.render(scene, spp, 10_000)          # warm-up: compiles
+            seconds = [cpu_seconds(common.render, scene, spp, s) for s in (1, 2)]
+            rows.append([name, f"{w}×{h}", spp, float(np.median(seconds))])
             print(rows[-1], flush=True)
     return rows
 
@@ -186,7 +198,7 @@ def main(argv=None):
         f"W of projection `skin` (span 0.1, α = 0.5, no perturbation) at {cfg['points']} "
         "points uniform in the skin's box (most in empty cells) and as many uniform in "
         "the prisms (face by area, barycentric, height in [0, 1.5·span]: every query "
-        "solves its cell's candidates); ns per sample, median of 3 runs. *scan*: the "
+        "solves its cell's candidates); CPU ns per sample (process time, all threads), median of 3 runs. *scan*: the "
         "same solve over all triangles (the grid forced to one cell), small meshes only, "
         "1/16 of the points.",
         "",
@@ -198,10 +210,9 @@ def main(argv=None):
         "",
         "Render of scenes/cotton_torus.xml (volpath, its defaults otherwise) with the skin "
         "and with the `closest` projection on the same torus (H thickened by the span, a "
-        "64-segment core circle as S); seconds per render, median of 2 after a warm-up.",
+        "64-segment core circle as S); CPU seconds per render, median of 2 after a warm-up.",
         "",
-        common.markdown_table(["projection", "image", "spp", "render s", "compile s"],
-                              renders),
+        common.markdown_table(["projection", "image", "spp", "render CPU s"], renders),
     ]
     text = "\n".join(body)
     print(text)
