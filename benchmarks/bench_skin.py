@@ -72,9 +72,11 @@ def cost_per_sample(v, f, span, n_points, scan=False):
         skin_grid.CELL_FACTOR = 1e9
     try:
         d = {}
-        with common.stopwatch(d, "build"):
-            field = Field(Boundary(make_mesh(v, f)), None, "skin", alpha=0.5, span=span,
-                          perturbation=None)
+        t0 = time.process_time()
+        field = Field(Boundary(make_mesh(v, f)), None, "skin", alpha=0.5, span=span,
+                      perturbation=None)
+        common.sync()
+        d["build"] = time.process_time() - t0
     finally:
         skin_grid.CELL_FACTOR = old
     rng = np.random.default_rng(0)
@@ -198,7 +200,7 @@ def main(argv=None):
         f"W of projection `skin` (span 0.1, α = 0.5, no perturbation) at {cfg['points']} "
         "points uniform in the skin's box (most in empty cells) and as many uniform in "
         "the prisms (face by area, barycentric, height in [0, 1.5·span]: every query "
-        "solves its cell's candidates); CPU ns per sample (process time, all threads), median of 3 runs. *scan*: the "
+        "solves its cell's candidates); CPU ns per sample (process time, all threads), median of 3 runs; build: CPU s of the skin's construction (weld, normals, grid, fold and overlap checks; the first one compiles). *scan*: the "
         "same solve over all triangles (the grid forced to one cell), small meshes only, "
         "1/16 of the points.",
         "",
