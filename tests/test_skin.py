@@ -451,3 +451,50 @@ def test_skin_over_flat_and_ruled_analytic_shapes(kind):
         tol = 1e-4
     w = np.array(field.w(points(p + [0.2, 0.1, -0.3])))
     assert np.max(np.abs(w - (1 - d / S))) < tol
+
+
+@pytest.mark.parametrize("mesh,span", [("torus", 0.35), ("ico1", 10.0), ("plane", 0.3)])
+def test_grid_lists_every_prism_at_its_points(mesh, span):
+    # The prism grid's cull (face normal and three side axes per height slab) is
+    # conservative: every point of a prism, on its edges, corners, base and top included,
+    # finds that prism among its cell's candidates.  This is what makes a cull exact.
+    v, f = {"ico1": (trimesh.creation.icosphere(1).vertices,
+                     trimesh.creation.icosphere(1).faces),
+            "torus": (torus().vertices, torus().faces),
+            "plane": grid_plane(6)}[mesh]
+    skin = skin_field(v, f, span).skin
+    a, e1, e2, na, d1, d2 = skin._face_np
+    rng = fresh_rng()
+    n = 30000
+    face = rng.integers(0, len(a), n)
+    r1, r2 = rng.uniform(0.0, 1.0, (2, n))
+    u, w = np.sqrt(r1) * (1 - r2), np.sqrt(r1) * r2
+    edge = rng.integers(0, 4, n)                  # a third on an edge, some on corners
+    u, w = np.where(edge == 1, 0.0, u), np.where(edge == 2, 0.0, w)
+    s = u + w
+    u, w = np.where(edge == 3, u / np.maximum(s, 1e-12), u), np.where(edge == 3, w / np.maximum(s, 1e-12), w)
+    h = rng.uniform(0.0, 1.0, n) * float(skin.h_top[0])
+    h[: n // 10] = 0.0
+    h[n // 10: n // 5] = float(skin.h_top[0])
+    x = (a[face] + u[:, None] * e1[face] + w[:, None] * e2[face]
+         + h[:, None] * (na[face] + u[:, None] * d1[face] + w[:, None] * d2[face]))
+    start, end = (np.array(t) for t in skin.grid.cell_range(points(x)))
+    entries = np.array(skin.grid.entries)
+    listed = np.zeros(n, dtype=bool)
+    for k in range(int((end - start).max())):
+        at = np.minimum(start + k, len(entries) - 1)
+        listed |= (start + k < end) & (entries[at] == face)
+    assert listed.all(), f"{(~listed).sum()} of {n} points miss their prism in the grid"
+
+
+def test_chunked_grid_build_is_the_same(monkeypatch):
+    # The grid is expanded and culled a chunk of slabs at a time: any chunk size gives the
+    # same, deterministic table (buckets sorted by depth rank, then face), so the same W.
+    import mi_hypertex.geometry.skin_grid as skin_grid
+    v, f = torus().vertices, torus().faces
+    one = skin_field(v, f, 0.3).skin.grid
+    monkeypatch.setattr(skin_grid, "CHUNK", 997)
+    many = skin_field(v, f, 0.3).skin.grid
+    assert one.cell == many.cell and one.max_count == many.max_count
+    assert np.array_equal(np.array(one.bucket_start), np.array(many.bucket_start))
+    assert np.array_equal(np.array(one.entries), np.array(many.entries))

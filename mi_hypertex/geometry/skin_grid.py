@@ -2,18 +2,25 @@
 
 Each prism is cut into height slabs about one cell thick; every slab's bounding box (of
 its six corners, which contain it: see :mod:`.skin`) is binned into the cells it
-overlaps, less the cells its hull misses along the face normal (one separating axis:
-a tilted triangle's box is mostly empty).  Cells are about one mean edge long, so a cell
-holds a bounded number of prism pieces however fine the mesh: the cost of a query does
-not grow with the triangle count.
+overlaps, less the cells its hull misses along one of four separating axes: the face
+normal (both sides) and, per edge, the axis perpendicular to the edge and to the mean
+of its two vertex normals (the outer side; its bound is raised by 1e-3 of the corners'
+spread for the barycentric tolerance).  Cells are about 0.4 mean edge long, larger for
+prisms taller than :data:`TALL` edges (cube root of the height), so a cell holds a
+bounded number of prism pieces however fine the mesh.
 
-Only occupied cells cost memory: a cell (i, j, k) is stored in bucket hash(i, j, k) of a
-table about as large as the number of entries (a collision only adds candidates, whose
-solve then fails), so a far-away part of the mesh enlarges neither the table nor the
-cells.  The buckets are filled by a counting sort (``dr.scatter_inc`` for each entry's
-slot, an exclusive prefix sum for the bucket offsets), without a Python loop over
-triangles.  Origin, cell size, table mask and box are opaque JIT variables, so a rebuilt
-grid (a new ``span``) does not recompile the kernels that read it.
+The slabs' candidate cells are expanded :data:`CHUNK` at a time and culled at once, so
+only the kept entries take memory and count against :data:`MAX_ENTRIES` (a
+100k-triangle skin no longer outgrows it).  Only occupied cells cost memory: a cell
+(i, j, k) is stored in bucket hash(i, j, k) of a table about twice as large as the
+entries (a collision only adds candidates, whose solve then fails), so a far-away part
+of the mesh enlarges neither the table nor the cells.  Each bucket lists its faces
+deepest first at its cell's centre (the query stops at the first prism that holds its
+point deeply: :meth:`.skin.Skin._scan`), ties by face index: one 64-bit integer sort
+(bucket | depth rank | face), deterministic; ``bucket_start`` holds each bucket's
+first entry, the next word its end.  Origin, cell size, table mask and box are opaque
+JIT variables, so a rebuilt grid (a new ``span``) does not recompile the kernels that
+read it.
 """
 
 from __future__ import annotations
@@ -32,10 +39,10 @@ PRE_CULL_WORK = 1 << 28
 #: Candidate cells expanded per build kernel.
 CHUNK = 1 << 22
 
-#: First cell size tried, in mean edge lengths of H.  Smaller cells mean fewer
-#: candidate prisms per query (the loop runs as long as the packet's longest bucket)
-#: and more entries: 0.4 halved the render time of the cotton torus against 1.0
-#: (issue 17 §1); the cell grows while the entries exceed the budget below.
+#: First cell size tried, in mean edge lengths of H (times the tall-prism factor, see
+#: :data:`TALL`).  Smaller cells mean fewer candidate prisms per query and more
+#: entries: 0.4 halved the render time of the cotton torus against 1.0 (issue 17 §1);
+#: the cell grows while the entries exceed the budget below.
 CELL_FACTOR = 0.4
 
 #: Prisms taller than this many mean edges get larger cells (:class:`PrismGrid`): on
@@ -48,7 +55,7 @@ TALL = 2.0
 ENTRIES_PER_FACE = 1024
 
 #: Entries per hash bucket, on average: a larger table has fewer collisions (each adds
-#: another cell's prisms as candidates) for 8 bytes a bucket.
+#: another cell's prisms as candidates) for 4 bytes a bucket.
 TABLE_LOAD = 0.5
 
 #: Spatial-hash multipliers (large primes).
