@@ -133,6 +133,8 @@ class PrismGrid:
         bucket = (key & np.uint32(size - 1)).astype(np.uint64)
         face_bits = max(int(nf - 1).bit_length(), 1)
         depth_bits = 64 - (size - 1).bit_length() - face_bits
+        if depth_bits < 8:      # (not with MAX_ENTRIES = 2^24: 26 + 24 bits at most)
+            return None         # a larger cell: fewer entries, a smaller table
         levels = (1 << max(min(depth_bits, 20), 0)) - 1
         rank = np.rint((1.0 / 3.0 - np.clip(np.nan_to_num(depth, nan=-1.0), -1.0, 1.0 / 3.0))
                        * (0.75 * levels)).astype(np.uint64)
