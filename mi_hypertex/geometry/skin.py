@@ -61,6 +61,11 @@ BARY_TOL = 1e-4
 #: [0, h_top], from which Newton converges quadratically on a fold-free prism.
 ITERATIONS = 3
 
+#: A point whose smallest barycentric coordinate in a prism exceeds this lies "well
+#: inside" it: the overlap check refuses a skin where such a point is in another prism,
+#: and the query stops at the first prism holding its point that deep.
+DEEP = 1e-3
+
 #: A root is accepted only if P lies within this fraction of √|e1(h) × e2(h)| (about
 #: an edge of the offset triangle T(h)) of T(h)'s plane: an unconverged solve is a miss,
 #: never a wrong height.
@@ -129,7 +134,9 @@ class Skin:
             return False
         lo, hi = self.bbox(h_top)
         pad = 1e-4 * max(float(np.max(hi - lo)), 1e-9)
-        self.grid = PrismGrid(self.face_arrays, h_top, lo - pad, hi + pad, self.edge)
+        top = dr.opaque(mi.Float, h_top)
+        self.grid = PrismGrid(self.face_arrays, h_top, lo - pad, hi + pad, self.edge,
+                              lambda p, face: self._depth(p, face, top))
         self.box = (lo - pad, hi + pad)     # no point outside it is ever located
         self.h_top = dr.opaque(mi.Float, h_top)                     # JIT variable
         return True
@@ -146,35 +153,63 @@ class Skin:
     # -- the projection (Dr.Jit, all lanes at once) --------------------------------
     def locate(self, p, active=True) -> SkinLocation:
         """The prism holding each point and its (u, v, h).  The candidate search runs
-        without AD; one Newton step from the found h then carries the exact derivative
+        without AD and hands over the best prism's (u, v, h); where ``p`` carries
+        gradients one Newton step from the found h then carries the exact derivative
         in ``p`` (that of the implicit function f(h; P) = 0) without changing its value
-        (h = h₀ − (f − detach(f))/f′), so h stays the verified root in [0, h_top]."""
+        (h = h₀ − (f − detach(f))/f′), so h stays the verified root in [0, h_top].
+        Without gradients the found values are used as they are (the same numbers:
+        the step is exactly 0 there)."""
         with dr.suspend_grad():
-            face, score, h0 = self._scan(dr.detach(p), active)
+            face, score, h0, u0, v0 = self._scan(dr.detach(p), active)
         found = mi.Bool(active) & (score >= -BARY_TOL)
         a, k0, _, _, e1, e2, na, d1, d2 = _face(self.packed, face, found)
-        q = p - a
-        f, df = _poly(_cubic(q, k0, e1, e2, na, d1, d2), h0)
-        h = h0 - safe_div(f - dr.detach(f), dr.detach(df))
-        u, v = _barycentric(q, e1, e2, na, d1, d2, h)[:2]
+        if dr.grad_enabled(p):
+            q = p - a
+            f, df = _poly(_cubic(q, k0, e1, e2, na, d1, d2), h0)
+            h = h0 - safe_div(f - dr.detach(f), dr.detach(df))
+            u, v = _barycentric(q, e1, e2, na, d1, d2, h)[:2]
+        else:
+            h, u, v = h0, u0, v0
         g = mi.Point3f(a + e1 * u + e2 * v)
         n = mi.Vector3f(na + d1 * u + d2 * v)
         return SkinLocation(found, face, u, v, h, g, n)
 
+    def _depth(self, p, face, h_top):
+        """How deep points ``p`` lie in the prisms of ``face`` (per lane): the smallest
+        barycentric coordinate at the height the solve finds, verified or not (it
+        orders the grid's buckets; nothing relies on it)."""
+        with dr.suspend_grad():
+            a, k0, k_lo, k_hi, e1, e2, na, d1, d2 = _face(self.packed, face)
+            q = p - a
+            lo, hi = _bracket(dr.dot(k0, q), k_lo, k_hi, h_top)
+            h = _root(_cubic(q, k0, e1, e2, na, d1, d2), lo, hi)[0]
+            u, v, _ = _barycentric(q, e1, e2, na, d1, d2, h)
+            s = dr.minimum(dr.minimum(u, v), 1.0 - u - v)
+            s = dr.select(dr.isfinite(s), s, -dr.inf)
+            dr.eval(s)
+        return s
+
     def _scan(self, p, active, exclude=None):
         """Best prism over the candidates of p's cell: the one where p's smallest
-        barycentric coordinate is largest (ties on shared edges agree on h).  With
+        barycentric coordinate is largest (ties on shared edges agree on h), as (face,
+        that coordinate, h, u, v).  A lane stops at the first prism that holds p deeper
+        than :data:`DEEP`: prisms meet only along their shared sides (the overlap check
+        tests the same depth), so no other prism holds p better; the buckets put the
+        prism deepest at the cell's centre first, so most queries stop at their first
+        candidate (a SIMD packet runs as long as its slowest lane).  With
         ``exclude`` (face ids) count instead the prisms other than it holding p well
-        inside (the overlap check)."""
+        inside (the overlap check), over every candidate."""
         start, end = self.grid.cell_range(p, active)
         h_top = self.h_top
         packed, entries = self.packed, self.grid.entries
         pad = 1e-6 * h_top
 
-        def cond(i, *state):
-            return i < end
+        def cond(i, best, score, *state):
+            if exclude is not None:
+                return i < end
+            return (i < end) & (score <= DEEP)
 
-        def body(i, best, score, best_h, hits):
+        def body(i, best, score, best_h, best_u, best_v, hits):
             f = dr.gather(mi.UInt32, entries, i)
             # first packet: a, k0 = e1 × e2 and the k-range (1 of 3 cache lines); a
             # point below the face's plane or above its highest offset needs no more
@@ -191,16 +226,19 @@ class Skin:
             ok &= plausible & (res * res <= (RESIDUAL * RESIDUAL) * n2 * dr.sqrt(n2))
             s = dr.select(ok, dr.minimum(dr.minimum(u, v), 1.0 - u - v), -dr.inf)
             if exclude is not None:
-                deep = (s > 1e-3) & (h > 1e-3 * h_top) & (h < (1.0 - 1e-3) * h_top)
+                deep = (s > DEEP) & (h > 1e-3 * h_top) & (h < (1.0 - 1e-3) * h_top)
                 hits += dr.select(deep & (f != exclude), mi.UInt32(1), mi.UInt32(0))
             better = s > score
             return (i + 1, dr.select(better, f, best), dr.select(better, s, score),
-                    dr.select(better, h, best_h), hits)
+                    dr.select(better, h, best_h), dr.select(better, u, best_u),
+                    dr.select(better, v, best_v), hits)
 
-        state = (mi.UInt32(start), mi.UInt32(0), mi.Float(-dr.inf), mi.Float(0.0),
+        zero = mi.Float(0.0)
+        state = (mi.UInt32(start), mi.UInt32(0), mi.Float(-dr.inf), zero, zero, zero,
                  mi.UInt32(0))
-        _, best, score, h, hits = dr.while_loop(state, cond, body, label="skin_prisms")
-        return (best, score, h) if exclude is None else hits
+        _, best, score, h, u, v, hits = dr.while_loop(state, cond, body,
+                                                      label="skin_prisms")
+        return (best, score, h, u, v) if exclude is None else hits
 
     # -- load-time checks (numpy + one query) ----------------------------------------
     def check(self, span: float, h_top: float) -> None:
@@ -262,7 +300,7 @@ class Skin:
             return None
         k = bad[np.argmin(hs[bad])]
         with dr.suspend_grad():  # the prism holding it best (it may be its own)
-            other, _, _ = self._scan(_vec(pts[k:k + 1]), True)
+            other = self._scan(_vec(pts[k:k + 1]), True)[0]
         return int(own[k]), int(np.array(other)[0]), float(hs[k]), pts[k]
 
 
