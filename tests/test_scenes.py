@@ -67,8 +67,11 @@ def test_scene_renders(path):
     if not keys:
         return                                      # surfaces only: seen above
     def mean_of(seed0):
+        # 8 renders: with 2 the teapot's margin was seed luck (effect 0.24–0.30 against
+        # 3 × noise 0.14–0.32 over three seed bases, on main and on a changed sampler
+        # stream alike); with 8, 0.23–0.25 against 0.11–0.13
         return np.mean([np.array(mi.render(scene, seed=seed0 + i))[..., :3]
-                        for i in range(2)], axis=0)
+                        for i in range(8)], axis=0)
     on = mean_of(100)
     saved = {k: float(params[k][0]) for k in keys}
     for k in keys:
