@@ -275,6 +275,7 @@ RULES: dict[str, dict[str, Rule]] = {
         Rule("majorant_grid", "bool"),
         Rule("emission_sampling", "bool"),
         Rule("emission_points", "bool"),
+        Rule("one_walk", "bool"),
         Rule("hide_emitters", "bool"),
     )},
     "hypertexture_raymarch": {r.name: r for r in (

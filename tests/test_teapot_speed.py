@@ -113,3 +113,9 @@ def test_plain_render_agrees_with_the_per_collision_path():
                      for i in range(6)])
     assert not integrator._plain
     check_z(block_z(fast, b=slow, block=4))
+    # one_walk false (what the fitter sets): render draws the random numbers path replay
+    # draws, image for image
+    integrator.one_walk = False
+    same = np.array(mi.render(scene, seed=5))[..., :3]
+    assert np.allclose(same, np.array(base(integrator, scene, seed=5))[..., :3], atol=1e-6)
+    assert not np.allclose(same, fast[0])

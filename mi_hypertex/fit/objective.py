@@ -192,8 +192,17 @@ class Objective:
     # -- primal ----------------------------------------------------------------------
     def render(self, seed: int, sensor, full: bool = False):
         """The image (H×W×3; ``full``: every channel the film writes)."""
-        img = np.asarray(self.integrator.render(self.scene, sensor, seed=int(seed),
-                                                spp=self.spp), np.float64)
+        # hypertexture_volpath's one-walk tracking draws other random numbers than its
+        # path replay: off, so that L(θ; seed) and its derivative passes share them
+        walk = getattr(self.integrator, "one_walk", None)
+        if walk is not None:
+            self.integrator.one_walk = False
+        try:
+            img = np.asarray(self.integrator.render(self.scene, sensor, seed=int(seed),
+                                                    spp=self.spp), np.float64)
+        finally:
+            if walk is not None:
+                self.integrator.one_walk = walk
         return img if full else img[..., :3]
 
     def images(self, theta, seed: int) -> list[np.ndarray]:

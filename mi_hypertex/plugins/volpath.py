@@ -61,6 +61,13 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
        - |bool|
        - With emission_sampling: add the point strategy to the cone strategy.
          (Default: true)
+     * - one_walk
+       - |bool|
+       - In ``render`` (a primal image), track each non-emissive field medium's null
+         collisions in one walk of its majorant grid (same estimator, other random
+         numbers than path replay); false: one integrator event per tentative
+         collision, the random numbers ``render_forward``/``render_backward`` replay
+         (what a fit with common random numbers needs). (Default: true)
 
     Estimators.
 
@@ -119,6 +126,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         self.use_majorant_grid = read(props, NAME, "majorant_grid", True)
         self.emission_sampling = read(props, NAME, "emission_sampling", True)
         self.emission_points = read(props, NAME, "emission_points", True)
+        self.one_walk = read(props, NAME, "one_walk", True)
         super().__init__(props)
         self._sensor_medium = None
         self._plain = False          # inside render(): a primal image, no path replay
@@ -126,10 +134,10 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
     def render(self, *args, **kwargs):
         # A plain render takes each non-emissive field medium's null collisions inside one
         # tracking loop (tracking.track_real / track_transmittance: the same estimator,
-        # other random numbers); path replay (render_forward/backward, the fit's
-        # replayed columns) keeps one event per tentative collision, which its primal
-        # pass must reproduce.
-        self._plain = True
+        # other random numbers) unless one_walk is false; path replay
+        # (render_forward/backward, the fit's replayed columns) keeps one event per
+        # tentative collision, which its primal pass must reproduce.
+        self._plain = self.one_walk
         try:
             return super().render(*args, **kwargs)
         finally:
