@@ -189,10 +189,10 @@ def fire_beside_floor(mode, res, spp):
 
 def thick_ball(kind, res, spp):
     """An optically thick (σt = 2000), black (albedo 0), uniformly emitting (Le = 4) ball
-    of radius 0.3 above a floor (alpha 0: no perturbation, so the bounds are H itself;
-    a fine majorant grid, 128: the cone of emission sampling is the sphere around its
-    cells with μ̄ > 0, one cell larger than the ball, and its missed directions are noise): as a hypertexture with emission sampling ('medium'), or
-    as a sphere area light of the same radiance rendered by Mitsuba's path ('area')."""
+    of radius 0.3 above a floor (alpha 0: no perturbation, so W > 0 exactly inside H, and
+    the field's proved ball, the cone of emission sampling and the tracking interval are
+    H itself): as a hypertexture with emission sampling ('medium', default majorant grid),
+    or as a sphere area light of the same radiance rendered by Mitsuba's path ('area')."""
     import mitsuba as mi
     tf = mi.ScalarTransform4f
     scene = {"type": "scene", "sensor": _camera(res, spp, [0, 1.2, 3.0], [0, 0.3, 0]),
@@ -210,61 +210,69 @@ def thick_ball(kind, res, spp):
                                       "boundary": {"type": "sphere", "radius": 0.3,
                                                    "center": [0, 0.6, 0]},
                                       "skeleton": "point 0 0.6 0", "density": 2000.0,
-                                      "albedo": 0.0, "emission": 4.0, "alpha": 0.0,
-                                      "majorant_resolution": 128}}
+                                      "albedo": 0.0, "emission": 4.0, "alpha": 0.0}}
     return mi.load_dict(scene)
 
 
-def _efficiency_runs(make, modes, res, spp_list, ref, mask, seeds=2):
+def reference(make, mode, res, spp, parts=4):
+    """The mean of ``parts`` independent renders of ``spp`` each (seeds 900…)."""
+    from common import render
+    scene = make(mode, res, spp)
+    return np.mean([render(scene, spp, seed=900 + k) for k in range(parts)], axis=0)
+
+
+def _efficiency_runs(make, modes, res, spp_list, ref, mask, seeds=3):
     """{mode: [(spp, kernel seconds, image RMSE, masked MSE, wall seconds)]} (warm
-    renders, mean over seeds).  The time used for comparisons is the render kernels'
-    execution time (Dr.Jit's kernel history): the per-render Python tracing of the
-    integrator (seconds on the loaded shared machine, independent of spp) is left out."""
+    renders, mean over seeds; the modes rendered in turn, seed by seed, so that the
+    shared machine's load falls on all of them alike).  The time used for comparisons is
+    the render kernels' execution time (Dr.Jit's kernel history, median over seeds): the
+    per-render Python tracing of the integrator (seconds on the loaded shared machine,
+    independent of spp) is left out."""
     from common import KernelLog, render
-    out = {}
-    for mode in modes:
-        rows = []
-        for spp in spp_list:
-            scene = make(mode, res, spp)
+    out = {mode: [] for mode in modes}
+    for spp in spp_list:
+        scenes = {mode: make(mode, res, spp) for mode in modes}
+        for scene in scenes.values():
             render(scene, spp, seed=10_000)                      # compile
-            err, mse, wall, kern = [], [], [], []
-            for s in range(seeds):
+        rec = {mode: ([], [], [], []) for mode in modes}
+        for s in range(seeds):
+            for mode, scene in scenes.items():
                 t0 = time.perf_counter()
                 with KernelLog() as log:
                     im = render(scene, spp, seed=s)
+                err, mse, wall, kern = rec[mode]
                 wall.append(time.perf_counter() - t0)
                 kern.append(log.execution_s)
                 err.append(np.sqrt(np.mean((im - ref) ** 2)))
                 mse.append(np.mean((im - ref)[mask] ** 2))
-            rows.append((spp, float(np.median(kern)), float(np.mean(err)),
-                         float(np.mean(mse)), float(np.median(wall))))
-            print(mode, rows[-1], flush=True)
-        out[mode] = rows
+        for mode in modes:
+            err, mse, wall, kern = rec[mode]
+            out[mode].append((spp, float(np.median(kern)), float(np.mean(err)),
+                              float(np.mean(mse)), float(np.median(wall))))
+            print(mode, out[mode][-1], flush=True)
     return out
 
 
 def part_floor(args):
-    from common import render
     res = 48 if args.quick else 64
-    ref_spp = 256 if args.quick else 1024
-    ref = render(fire_beside_floor("all", res, ref_spp), ref_spp, seed=999)
+    ref_spp = 512 if args.quick else 1024
+    ref = reference(fire_beside_floor, "all", res, ref_spp)   # 4 × ref_spp, own seeds
     mask = np.zeros(ref.shape[:2], bool)
     mask[int(0.72 * res):, :] = True                      # the lit floor, below the fire
     runs = _efficiency_runs(fire_beside_floor, ("off", "cone", "all"), res,
                             (8, 32) if args.quick else (8, 32, 128), ref, mask)
-    return runs, res, ref_spp
+    return runs, res, 4 * ref_spp
 
 
 def part_ball(args):
-    from common import render
     res = 48 if args.quick else 64
-    ref_spp = 1024 if args.quick else 4096
-    ref = render(thick_ball("area", res, ref_spp), ref_spp, seed=999)
+    ref_spp = 2048 if args.quick else 8192
+    ref = reference(thick_ball, "area", res, ref_spp)
     mask = np.zeros(ref.shape[:2], bool)
     mask[int(0.75 * res):, :] = True
     runs = _efficiency_runs(thick_ball, ("area", "medium"), res,
                             (8, 32) if args.quick else (8, 32, 128), ref, mask)
-    return runs, res, ref_spp
+    return runs, res, 4 * ref_spp
 
 
 def _equal_time_ratio(runs, a, b):

@@ -142,6 +142,16 @@ class EmissionPoints:
             else parts[0][1] * parts[0][5]
         dr.eval(weights)
         self.total = float(dr.sum(weights)[0]) if len(parts) else 0.0
+        #: c, the probability that a vertex draws a point besides its cone direction,
+        #: from the share s of the bound's mass that can be seen (:func:`visible_share`):
+        #: c = s²/(s² + (1 − s)²), 1/2 at s = 1/2, → 1 for a thin flame, → 0 for a dense
+        #: core whose points are hidden by the core itself (a shadow ray to nothing).
+        #: Any c in [0, 1] is unbiased: the cone alone reaches every emitting point.
+        self.share = visible_share([(np.array(p[1].numpy()) * p[5],
+                                     np.array(p[6].numpy()), p[2], p[4]) for p in parts])
+        s = self.share
+        self.chance_value = s * s / max(s * s + (1.0 - s) ** 2, 1e-30)
+        self.chance = dr.opaque(mi.Float, self.chance_value)
         self.distribution = mi.DiscreteDistribution(weights) if self.total > 0 else None
         self._cells = []                    # per medium: (first index, count, res, lo, size)
         first = 0
@@ -195,3 +205,29 @@ class EmissionPoints:
             else:
                 out += dr.select(inside, dr.gather(mi.Float, mu, flat, inside), 0.0)
         return out
+
+
+def visible_share(parts, blocks: int = 8) -> float:
+    """The share of the point strategy's mass that a vertex outside can see: per medium
+    (``(mass per cell, μ̄ per cell, (nx, ny, nz), cell size)``, cells x fastest) the grid
+    is cut into about ``blocks`` blocks per axis, each block's optical size
+    τ = mean μ̄ × its mean edge, and its mass counted with (1 − e^−τ)/τ, the mean
+    transmittance from a uniform point of a slab of optical thickness τ to its face.
+    A heuristic for the strategy's probability, not a bound."""
+    num = den = 0.0
+    for mass, mu, res, size in parts:
+        nx, ny, nz = res
+        k = max(1, int(np.ceil(max(res) / blocks)))
+        shape = tuple(int(np.ceil(n / k)) * k for n in (nz, ny, nx))
+
+        def block_sum(a):
+            padded = np.zeros(shape)
+            padded[:nz, :ny, :nx] = np.asarray(a, np.float64).reshape(nz, ny, nx)
+            z, y, x = (n // k for n in shape)
+            return padded.reshape(z, k, y, k, x, k).sum(axis=(1, 3, 5))
+        tau = block_sum(mu) / k ** 3 * k * float(np.mean(size))
+        seen = np.where(tau > 1e-6, -np.expm1(-tau) / np.maximum(tau, 1e-6), 1.0)
+        m = block_sum(mass)
+        num += float(np.sum(m * seen))
+        den += float(np.sum(m))
+    return num / den if den > 0 else 0.0

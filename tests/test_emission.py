@@ -16,7 +16,7 @@ import pytest
 from helpers import (block_z, check_z, grad_backward, grad_forward, jit_kernels,
                      linear_ball_depth, ortho_scene, pixel_impact, seeds, sphere_medium)
 
-from mi_hypertex.field.emission import blackbody
+from mi_hypertex.field.emission import blackbody, blackbody_upper_bound
 
 INTEGRATOR = "hypertexture_volpath"
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])          # linear sRGB → Y
@@ -34,6 +34,32 @@ def test_blackbody_has_unit_luminance_and_warms_with_lower_temperature():
     assert rgb[3] == pytest.approx([1.0, 1.0, 1.0], abs=0.06)   # 6504 K ≈ D65 white
     low = _bb([1000])[0]
     assert low[0] > 1 and low[2] == 0.0                   # out of gamut: clipped to 0
+
+
+@pytest.mark.parametrize("lo, hi", [(900.0, 1900.0), (800.0, 2200.0), (1500.0, 1600.0),
+                                    (1000.0, 1e5), (5000.0, 5000.0)])
+def test_blackbody_upper_bound_is_proved_and_tight(lo, hi):
+    """The interval bound (Planck monotone in T at every λ, the XYZ → sRGB matrix split
+    into its positive and negative parts) is above the kernel's Le at 20 001 temperatures
+    of the range (its ends included) in every channel, and within 5 % of their maximum
+    in every channel that matters (not a padded sample: the old bound was max × 1.1)."""
+    temps = np.concatenate([np.geomspace(lo, hi, 20001), [lo, hi]])
+    le = np.array(blackbody(mi.Float(temps.astype(np.float32)))).reshape(3, -1)
+    top = le.max(axis=1)
+    bound = blackbody_upper_bound(lo, hi)
+    assert bound.shape == (3,) and np.all(np.isfinite(bound))
+    assert np.all(bound >= top), (bound, top)
+    big = top > 0.05 * top.max()
+    assert np.all(bound[big] <= 1.05 * top[big]), (bound, top)
+    assert np.all(blackbody_upper_bound(hi, lo) == bound)          # either order
+
+
+def test_blackbody_upper_bound_is_finite_at_extreme_temperatures():
+    for lo, hi in [(1.0, 50.0), (1e-3, 1e8), (1e5, 1e5)]:
+        bound = blackbody_upper_bound(lo, hi)
+        temps = np.geomspace(max(lo, 1.0), max(hi, 1.0), 4001).astype(np.float32)
+        le = np.array(blackbody(mi.Float(temps))).reshape(3, -1)
+        assert np.all(np.isfinite(bound)) and np.all(bound >= le.max(axis=1))
 
 
 def test_blackbody_is_finite_with_finite_derivative_at_extremes():

@@ -47,7 +47,7 @@ def test_density_and_alpha_gradients_with_and_without_the_grid_agree():
         scene = grid_scene(med, grid, res=8, spp=16)
         for key in ("density", "alpha"):
             grads[grid, key] = [grad_backward(scene, f"container.interior_medium.{key}",
-                                              side * SIDE + s, 16) for s in range(4)]
+                                              side * SIDE + s, 16) for s in range(8)]
     for key in ("density", "alpha"):
         assert_mean_agrees(grads[True, key], b=grads[False, key], rel=0.03)
 

@@ -42,6 +42,11 @@ class FieldBase:
         """(lo, hi) numpy arrays: a proved box of {W > 0}."""
         raise NotImplementedError
 
+    def support_sphere(self):
+        """(centre, radius) (numpy, float): a proved ball holding {W > 0}, or None where
+        the field has none (then only :meth:`bbox` bounds it)."""
+        return None
+
     def w(self, p, active=True):
         """Just W (mi.Float)."""
         return self.eval(p, active).w

@@ -97,3 +97,15 @@ class BlendField(FieldBase):
         only where some Wᵢ > 0."""
         boxes = [f.bbox() for f in self.members]
         return (np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0))
+
+    def support_sphere(self):
+        """A ball around the members' balls (W > 0 only where some Wᵢ > 0), or None
+        where a member has none."""
+        balls = [f.support_sphere() for f in self.members]
+        if any(b is None for b in balls):
+            return None
+        lo = np.min([c - r for c, r in balls], axis=0)
+        hi = np.max([c + r for c, r in balls], axis=0)
+        centre = 0.5 * (lo + hi)
+        return centre, max(float(np.linalg.norm(c - centre)) + r for c, r in balls) \
+            * (1.0 + 1e-6)

@@ -19,6 +19,8 @@ clipped to 0; monochrome variants return the luminance, 1.  The integrals are a 
 
 from __future__ import annotations
 
+import functools
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -54,6 +56,77 @@ def blackbody(temperature, wavelengths=None):
     z = sum(w * zb * r for w, zb, r in zip(weights, zbar, rel)) * inv_y
     rgb = mi.xyz_to_srgb(mi.Color3f(x, 1.0 + 0.0 * x, z))
     return mi.Spectrum(dr.maximum(rgb, 0.0))
+
+
+def blackbody_upper_bound(t_lo: float, t_hi: float, tolerance: float = 0.02,
+                          max_pieces: int = 1 << 12) -> np.ndarray:
+    """A proved upper bound, per channel of the active variant's Spectrum (numpy), of
+    :func:`blackbody` over every temperature in [t_lo, t_hi] (top level, float64).
+
+    Planck's B(λ, T) increases with T at every λ (∂B/∂T > 0), and so does
+    Y(T) = Σᵢ wᵢ ȳᵢ B(λᵢ, T) (weights and ȳ ≥ 0).  On a piece [a, b] of the range
+    (geometric pieces) Le(λ, T) = B(λ, T)/Y(T) therefore lies in
+    [B(λ, a)/Y(b), B(λ, b)/Y(a)]; X and Z, sums of it with weights wᵢ x̄ᵢ, wᵢ z̄ᵢ ≥ 0, lie in
+    the same sums of the ends, Y is 1; each sRGB channel Σⱼ Mᵢⱼ XYZⱼ is at most
+    Σⱼ (M⁺ᵢⱼ·XYZ⁺ⱼ − M⁻ᵢⱼ·XYZ⁻ⱼ) with M = M⁺ − M⁻ (the kernel's own matrix), and the kernel
+    clips it at 0.  Spectral variants: Le(λ, T) ≤ max over λ ∈ [360, 830] of B(λ, b)/Y(a),
+    B being unimodal in λ (largest at Wien's λ·T = 2.8978·10⁶ nm·K, clamped to the
+    range).  Everything in log space (no underflow at any T ≥ 1 K).  The pieces are
+    fine enough that B(λ, b)/B(λ, a) ≤ e^tolerance at every node (at most
+    ``max_pieces``: looser, still valid, below ~100 K), so the bound is within a few % of
+    the true maximum; a relative margin of 10⁻³ covers the kernel's float32 rounding."""
+    lo, hi = sorted((max(float(t_lo), 1.0), max(float(t_hi), 1.0)))
+    return _upper_bound_cached(mi.variant(), lo, hi, float(tolerance), int(max_pieces)).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _upper_bound_cached(variant, lo, hi, tolerance, max_pieces):
+    """:func:`blackbody_upper_bound` for one variant and range (a render rebuilds the
+    emission bounds; the same range costs nothing the second time)."""
+    if mi.is_monochromatic:
+        return np.ones(1)
+    x_max = 1.438776877e7 / (_NODES[0] * lo)          # c₂/(λT), largest at λ_min, T_lo
+    pieces = int(min(max_pieces, max(1, np.ceil(x_max * np.log(hi / lo) / tolerance))))
+    edges = np.geomspace(lo, hi, pieces + 1)
+    a, b = edges[:-1, None], edges[1:, None]
+    xbar, ybar, zbar, weights = (np.array(v) for v in _cmf_table())
+    lam = _NODES[None, :]
+    la, lb = _log_planck_np(lam, a), _log_planck_np(lam, b)
+    log_ya, log_yb = _log_sum(la, weights * ybar), _log_sum(lb, weights * ybar)
+    margin = 1 + 1e-3
+    if mi.is_spectral:
+        wien = np.clip(2.897771955e6 / b[:, 0], _NODES[0], _NODES[-1])
+        return np.array([float(np.exp(np.max(_log_planck_np(wien, b[:, 0]) - log_ya)))
+                         * margin])
+    rows = np.stack([weights * xbar, weights * zbar])          # X and Z weights
+    upper = np.stack([np.exp(_log_sum(lb, r) - log_ya) for r in rows], axis=1)
+    lower = np.stack([np.exp(_log_sum(la, r) - log_yb) for r in rows], axis=1)
+    m = _srgb_matrix()                               # rgb = m @ (X, Y, Z)
+    mx, mz = m[:, 0][None, :], m[:, 2][None, :]
+    rgb = (np.maximum(mx, 0) * upper[:, :1] - np.maximum(-mx, 0) * lower[:, :1]
+           + m[:, 1][None, :]
+           + np.maximum(mz, 0) * upper[:, 1:] - np.maximum(-mz, 0) * lower[:, 1:])
+    return np.maximum(rgb.max(axis=0), 0.0) * margin
+
+
+def _log_sum(log_b, w):
+    """log Σᵢ wᵢ·exp(log_bᵢ) along the last axis (wᵢ ≥ 0), without underflow."""
+    peak = np.max(log_b, axis=-1, keepdims=True)
+    return peak[..., 0] + np.log(np.maximum(np.exp(log_b - peak) @ w, 1e-300))
+
+
+def _log_planck_np(lam, t):
+    """:func:`_log_planck` in NumPy float64."""
+    x = 1.438776877e7 / (lam * t)
+    return -5.0 * np.log(lam) - (x + np.log(-np.expm1(-x)))
+
+
+def _srgb_matrix() -> np.ndarray:
+    """The 3×3 XYZ → linear sRGB matrix of ``mi.xyz_to_srgb`` (columns: its images of
+    the unit vectors)."""
+    cols = [np.array(mi.xyz_to_srgb(mi.Color3f(*[float(v) for v in e]))).ravel()
+            for e in np.eye(3)]
+    return np.stack(cols, axis=1).astype(np.float64)
 
 
 def prepare_blackbody() -> None:

@@ -207,6 +207,34 @@ class Field(FieldBase):
         return lo, hi
 
 
+    def support_sphere(self):
+        """A proved ball of {W > 0} (the box's companion: it cuts the box's corners off a
+        round H), or None with a skin or a deformation.
+
+        With c the centre of H's box, r_H ≥ |X − c| over H (a sphere's radius, else the
+        farthest mesh vertex or box corner: H lies in their hull) and ρ_S ≥ |G − c| over
+        the skeleton: W > 0 needs P = G + t·(R − G) with t < σ ≤ s = σ_max (R on H, G a
+        point of S or, for ``smooth``, a mean of such points).  For t ≤ 1, P is a convex
+        combination of G and R: |P − c| ≤ r_H; for t ∈ [1, s],
+        |P − c| = |t(R − c) − (t − 1)(G − c)| ≤ s·r_H + (s − 1)·ρ_S."""
+        if self.skin is not None or self.deformation is not None:
+            return None
+        b = self.boundary
+        centre = 0.5 * (np.asarray(b.bbox_min, np.float64) + np.asarray(b.bbox_max, np.float64))
+        if b.sphere is not None:
+            r_h = 0.5 * float(np.mean(np.asarray(b.bbox_max) - np.asarray(b.bbox_min)))
+        else:
+            arrays = b.mesh_arrays()
+            pts = np.asarray(arrays[0], np.float64) if arrays is not None else \
+                np.array([[x, y, z] for x in (b.bbox_min[0], b.bbox_max[0])
+                          for y in (b.bbox_min[1], b.bbox_max[1])
+                          for z in (b.bbox_min[2], b.bbox_max[2])], np.float64)
+            r_h = float(np.max(np.linalg.norm(pts - centre, axis=1)))
+        rho_s = float(np.max(np.linalg.norm(self.skeleton.vertices() - centre, axis=1)))
+        s = self.sigma_max()
+        radius = s * r_h + (s - 1.0) * max(rho_s, 0.0)
+        return centre, radius * (1.0 + 1e-5) + 1e-6 * max(r_h, 1e-30)
+
 #: A skin over an analytic boundary (sphere, cylinder, disk, rectangle) is built on a
 #: tessellation within this fraction of the span of the true surface (issue 17 §2).
 SKIN_TESSELLATION = 1e-3

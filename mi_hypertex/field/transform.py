@@ -65,6 +65,15 @@ class TransformedField(FieldBase):
         moved = corners @ self.matrix.T
         return moved[:, :3].min(axis=0), moved[:, :3].max(axis=0)
 
+    def support_sphere(self):
+        """The inner field's ball moved by T (centre mapped, radius times the scale)."""
+        inner = self.inner.support_sphere()
+        if inner is None:
+            return None
+        centre, radius = inner
+        moved = self.matrix @ np.append(np.asarray(centre, np.float64), 1.0)
+        return moved[:3], radius * self.scale * (1.0 + 1e-6)
+
     # the optional parts are the inner field's (declared on FieldBase, so they are
     # forwarded explicitly; everything else through __getattr__)
     deformation = property(lambda self: self.inner.deformation)

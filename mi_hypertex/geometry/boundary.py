@@ -207,6 +207,24 @@ def ray_box(o, d, lo, hi):
     return (maxt >= mint) & (maxt >= 0), mint, maxt
 
 
+def ray_box_sphere(o, d, lo, hi, centre, radius):
+    """The segment of rays (o, d) inside both the box [lo, hi] and the ball (centre,
+    radius): (hit, mint, maxt), the slab test's interval cut by the sphere's (both are
+    convex, so the intersection is one interval).  ``d`` need not be unit."""
+    hit, mint, maxt = ray_box(o, d, lo, hi)
+    oc = o - centre
+    a = dr.squared_norm(d)
+    b = dr.dot(d, oc)
+    disc = b * b - a * (dr.squared_norm(oc) - radius * radius)
+    q = -(b + dr.copysign(dr.safe_sqrt(disc), b))        # stable roots q/a and c/q
+    c = dr.squared_norm(oc) - radius * radius
+    t0 = q * dr.rcp(dr.select(a > 0, a, 1.0))
+    t1 = c * dr.rcp(dr.select(q == 0, 1.0, q))
+    near, far = dr.minimum(t0, t1), dr.maximum(t0, t1)
+    mint, maxt = dr.maximum(mint, near), dr.minimum(maxt, far)
+    return hit & (disc >= 0) & (q != 0) & (maxt >= mint) & (maxt >= 0), mint, maxt
+
+
 def box_corners(lo, hi) -> np.ndarray:
     """The 8 corners (8, 3) of the box [lo, hi] (numpy, in the dtype of lo and hi)."""
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])

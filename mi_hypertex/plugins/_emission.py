@@ -6,11 +6,11 @@
 from __future__ import annotations
 
 import drjit as dr
-import numpy as np
 import mitsuba as mi
 import numpy as np
 
-from ..field.emission import blackbody, prepare_blackbody, temperature_ramp
+from ..field.emission import (blackbody, blackbody_upper_bound, prepare_blackbody,
+                              temperature_ramp)
 from ..field.profile import ramp
 from ..validation import check_params, check_texture_values, read
 from ._spatial import texture_or_volume
@@ -76,21 +76,18 @@ class MediumEmission:
         return mi.Spectrum(dr.select(active & dr.isfinite(le), le, 0.0))
 
     def upper_bound(self) -> float:
-        """A bound of every channel of Le over the medium (top level: reads values):
-        the textures' ``max()`` (a ramp is a convex combination of its two ends); the
-        blackbody ramp's largest channel over 257 temperatures spanning its two ends,
-        padded by 10 % (Le(T) is smooth in T).  0 without emission."""
+        """A proved bound of every channel of Le over the medium (top level: reads
+        values): the textures' ``max()`` (a ramp is a convex combination of its two
+        ends); for the blackbody ramp, whose temperatures lie between its two ends,
+        :func:`~mi_hypertex.field.emission.blackbody_upper_bound` over that range.  0
+        without emission."""
         if self.mode is None:
             return 0.0
         scale = float(self.scale[0])
         if self.mode in ("constant", "ramp"):
             return scale * max(float(t.max()) for t in self.textures.values())
         ends = [float(v[0]) for v in self.temperatures.values()]
-        # opaque ends, no NumPy buffer: a new temperature reuses the compiled kernel
-        lo, hi = dr.opaque(mi.Float, min(ends)), dr.opaque(mi.Float, max(ends))
-        temps = lo + (hi - lo) * (dr.arange(mi.Float, 257) / 256.0)
-        le = np.array(blackbody(temps, mi.Spectrum(550.0)))
-        return scale * 1.1 * float(np.max(le))
+        return scale * float(np.max(blackbody_upper_bound(min(ends), max(ends))))
 
     def traverse(self, cb):
         if self.mode is None:

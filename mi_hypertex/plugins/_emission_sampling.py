@@ -28,6 +28,10 @@ import numpy as np
 NAME = "hypertexture_volpath"
 #: Most loop iterations of one emission ray (bounded work, as the integrator's loops).
 MAX_EVENTS = 10_000_000
+#: Mitsuba's ray epsilon (1500 float32 ulps of 1): the scale of its spawn offsets.
+RAY_EPSILON = 1500 * 2.0 ** -24
+#: Spawn offsets the emitters' sphere is grown by (several null surfaces crossed).
+SPAWN_MARGIN = 4
 
 
 class EmissionSampling:
@@ -62,10 +66,13 @@ class EmissionSampling:
     def _mis(self, strategy, y, wo, x, p_dir):
         """Power-heuristic weight of ``strategy`` (0: the BSDF/phase free flight, 1: the
         cone direction tracked, 2: the point) for emission at ``x`` reached from ``y``
-        along ``wo``, every density in volume measure at x: p₀ = p_dir(ω)·μ̄(x)/t²,
-        p₁ = p_cone(ω)·μ̄(x)/t² (tentative collisions have density μ̄ along a ray; the
-        transmittance is left out, the same on both tracked sides), p₂ = the point
-        density.  The same function on every side, so the weights sum to 1 at each x."""
+        along ``wo``, every density in volume measure at x and times its strategy's
+        expected number of samples per vertex (1 for the free flight and the cone, c for
+        the point, drawn with probability c = :attr:`EmissionPoints.chance`):
+        p₀ = p_dir(ω)·μ̄(x)/t², p₁ = p_cone(ω)·μ̄(x)/t² (tentative collisions have density
+        μ̄ along a ray; the transmittance is left out, the same on both tracked sides),
+        p₂ = c·p_points(x).  The same function on every side, so the weights sum to 1 at
+        each x."""
         y, wo, p_dir = dr.detach(y), dr.detach(wo), dr.detach(p_dir)
         pdfs = [p_dir, self._cone_pdf(y, wo)]
         if dr.hint(self._points is None, mode="scalar"):
@@ -73,82 +80,115 @@ class EmissionSampling:
             return _safe_ratio(dr.square(own), dr.square(pdfs[0]) + dr.square(pdfs[1]))
         x = dr.detach(x)
         scale = self._points.majorant(x) * dr.rcp(dr.maximum(dr.squared_norm(x - y), 1e-12))
-        pdfs = [pdfs[0] * scale, pdfs[1] * scale, self._points.pdf(x)]
+        pdfs = [pdfs[0] * scale, pdfs[1] * scale, self._points.chance * self._points.pdf(x)]
         top = dr.maximum(dr.maximum(pdfs[0], pdfs[1]), pdfs[2])
         pdfs = [_safe_ratio(q, top) for q in pdfs]          # no overflow in the squares
         return _safe_ratio(dr.square(pdfs[strategy]),
                            dr.square(pdfs[0]) + dr.square(pdfs[1]) + dr.square(pdfs[2]))
 
+    def _draw_cone(self, sampler, ref, active):
+        """A direction ω uniform in the cone of the emitters' sphere from ``ref`` (all
+        directions from inside it): (ω, distance to the sphere's far side, its pdf)."""
+        axis, cos_max, inside, pdf = self._cone(ref.p)
+        u = sampler.next_2d(active)
+        local = dr.select(inside, mi.warp.square_to_uniform_sphere(u),
+                          mi.warp.square_to_uniform_cone(u, cos_max))
+        wo = dr.select(inside, local, mi.Frame3f(axis).to_world(local))
+        centre, radius = self._sphere
+        perp = (centre - ref.p) - dr.dot(centre - ref.p, wo) * wo
+        dist = dr.dot(centre - ref.p, wo) + dr.safe_sqrt(dr.square(radius)
+                                                         - dr.squared_norm(perp))
+        return wo, dist, pdf
+
+    def _draw_point(self, sampler, ref, active):
+        """With probability c (:attr:`EmissionPoints.chance`) a point x of the emitters
+        drawn ∝ the per-cell bounds of σa·Le: (lanes that draw one and can use it, x,
+        medium index k, p(x), ω towards x, distance).  The same sampler calls on every
+        lane of ``active``, so a replay draws the same."""
+        chosen = active & (sampler.next_1d(active) < self._points.chance)
+        x, which, pdf_x = self._points.sample(sampler.next_1d(active),
+                                              sampler.next_2d(active),
+                                              sampler.next_1d(active), chosen)
+        to_x = x - ref.p
+        dist = dr.norm(to_x)
+        chosen &= (pdf_x > 0.0) & (dist > 1e-6)
+        return chosen, x, which, pdf_x, to_x * dr.rcp(dr.maximum(dist, 1e-12)), dist
+
     def _sample_emission(self, mode, scene, sampler, mei, si, bsdf, ctx, phase, phase_ctx,
                          on_medium, on_surface, medium, channel, β, L, δL):
         """Medium emission sampled from a scattering vertex: a direction ω uniform in the
-        cone of the emitters' bounding sphere, then ∫ T σa·Le along ω by ratio tracking
-        (:meth:`_emission_ray`), weighted by f(ω)/p(ω) and by the power heuristic against
-        the BSDF/phase direction whose free flight collects the same emission."""
+        cone of the emitters' bounding sphere, ∫ T σa·Le along it by ratio tracking
+        (:meth:`_emission_ray`), weighted f(ω)/p(ω); and with probability c a point x
+        drawn ∝ the per-cell bounds of σa·Le, its transmittance T(y, x) by the same loop,
+        f·T·σa·Le(x)/(c·t²·p(x)) (c ≈ 0 for a dense core, whose points are hidden: one
+        tracked ray per vertex there).  Power heuristic (:meth:`_mis`) against each other
+        and the BSDF/phase free flight that collects the same emission."""
         primal = mode == dr.ADMode.Primal
         active = on_medium | on_surface
         ref = _vertex(mei, si, on_medium, on_surface)
         replay_sampler = sampler if primal else sampler.clone()
         with dr.suspend_grad():
-            axis, cos_max, inside, pdf = self._cone(ref.p)
-            u = sampler.next_2d(active)
-            local = dr.select(inside, mi.warp.square_to_uniform_sphere(u),
-                              mi.warp.square_to_uniform_cone(u, cos_max))
-            wo = dr.select(inside, local, mi.Frame3f(axis).to_world(local))
-        bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(wo), on_surface)
-        phase_val, phase_pdf = phase.eval_pdf(phase_ctx, mei, wo, on_medium)
-        f = dr.select(on_surface, bsdf_val, phase_val)
-        p_dir = dr.detach(dr.select(on_surface, bsdf_pdf, phase_pdf))
-        weight = f * dr.rcp(pdf) * dr.select(self._cone_pdf(ref.p, wo) > 0.0, 1.0, 0.0)
-        active &= dr.any(dr.detach(weight) != 0.0) & dr.any(β != 0.0)
+            wo, dist, pdf = self._draw_cone(sampler, ref, active)
+        f, p_dir = self._scattering(bsdf, ctx, si, phase, phase_ctx, mei, wo, on_medium,
+                                    on_surface)
+        weight = f * dr.select(self._cone_pdf(ref.p, wo) > 0.0,
+                               dr.rcp(dr.maximum(pdf, 1e-30)), 0.0)
+        lanes = active & dr.any(dr.detach(weight) != 0.0) & dr.any(β != 0.0)
         with dr.suspend_grad():
-            collected, _ = self._emission_ray(dr.ADMode.Primal, scene, sampler, ref, si,
-                                              on_surface, medium, channel, wo, active,
-                                              p_dir=p_dir)
-        contrib = β * weight * collected
-        L[active] += dr.detach(contrib if primal else -contrib)
+            collected, _, _ = self._emission_ray(
+                dr.ADMode.Primal, scene, sampler, ref, si, on_surface, medium, channel, wo,
+                dist, True, lanes, p_dir=p_dir)
+        contrib = dr.select(lanes, β * weight * collected, 0.0)
+        L[lanes] += dr.detach(contrib if primal else -contrib)
         if dr.hint(not primal, mode="scalar"):
-            replay_sampler.next_2d(active)       # the direction, replayed as is
-            _, δ_em = self._emission_ray(mode, scene, replay_sampler, ref, si, on_surface,
-                                         medium, channel, wo, active,
-                                         adjoint=dr.detach(β * weight), total=collected,
-                                         δL=δL, p_dir=p_dir)
+            self._draw_cone(replay_sampler, ref, active)          # replayed as is
+            _, _, δ_em = self._emission_ray(mode, scene, replay_sampler, ref, si,
+                                            on_surface, medium, channel, wo, dist, True,
+                                            lanes, adjoint=dr.detach(β * weight),
+                                            total=collected, δL=δL, p_dir=p_dir)
             δL += δ_em
             if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
-                δL = self._propagate(mode, δL, dr.select(active, contrib, 0.0))
-        if dr.hint(self._points is not None, mode="scalar"):
-            L, δL = self._sample_point(mode, scene, sampler, mei, si, bsdf, ctx, phase,
-                                       phase_ctx, on_medium, on_surface, medium, channel,
-                                       β, L, δL)
+                δL = self._propagate(mode, δL, contrib)
+        if dr.hint(self._points is None, mode="scalar"):
+            return L, δL
+
+        # the point strategy, on the lanes that draw it
+        with dr.suspend_grad():
+            chosen, x, which, pdf_x, wo, dist = self._draw_point(sampler, ref, active)
+        f, p_dir = self._scattering(bsdf, ctx, si, phase, phase_ctx, mei, wo, on_medium,
+                                    on_surface)
+        source = self._point_source(x, wo, ref, which, chosen)
+        weight = f * source * self._mis(2, ref.p, wo, x, p_dir) * dr.rcp(
+            dr.maximum(dr.square(dist) * pdf_x * self._points.chance, 1e-30))
+        chosen &= dr.any(dr.detach(weight) != 0.0) & dr.any(β != 0.0)
+        with dr.suspend_grad():
+            _, tr, _ = self._emission_ray(dr.ADMode.Primal, scene, sampler, ref, si,
+                                          on_surface, medium, channel, wo, dist, False,
+                                          chosen)
+        contrib = dr.select(chosen, β * weight * tr, 0.0)
+        L[chosen] += dr.detach(contrib if primal else -contrib)
+        if dr.hint(not primal, mode="scalar"):
+            self._draw_point(replay_sampler, ref, active)         # replayed as is
+            _, _, δ_tr = self._emission_ray(mode, scene, replay_sampler, ref, si,
+                                            on_surface, medium, channel, wo, dist, False,
+                                            chosen, adjoint=dr.detach(β * weight),
+                                            total=tr, δL=δL)
+            δL += δ_tr
+            if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
+                δL = self._propagate(mode, δL, contrib)
         return L, δL
 
-    def _sample_point(self, mode, scene, sampler, mei, si, bsdf, ctx, phase, phase_ctx,
-                      on_medium, on_surface, medium, channel, β, L, δL):
-        """The point strategy: x drawn ∝ the per-cell bound of σa·Le
-        (:class:`~mi_hypertex.tracking.EmissionPoints`), the shadow ray's transmittance
-        T(y, x) by ratio tracking (:meth:`_visibility`), contribution
-        β·f·T·σa·Le(x)·w/(t²·p(x))."""
-        primal = mode == dr.ADMode.Primal
-        active = on_medium | on_surface
-        ref = _vertex(mei, si, on_medium, on_surface)
-        replay_sampler = sampler if primal else sampler.clone()
-        with dr.suspend_grad():
-            x, which, pdf_x = self._points.sample(sampler.next_1d(active),
-                                                  sampler.next_2d(active),
-                                                  sampler.next_1d(active), active)
-            ds = dr.zeros(mi.DirectionSample3f)
-            ds.p = x
-            ds.dist = dr.norm(x - ref.p)
-            ds.d = (x - ref.p) * dr.rcp(dr.maximum(ds.dist, 1e-12))
-            active &= (pdf_x > 0.0) & (ds.dist > 1e-6)
-            ds.pdf = dr.select(active, 1.0, 0.0)
-        wo = ds.d
+    @staticmethod
+    def _scattering(bsdf, ctx, si, phase, phase_ctx, mei, wo, on_medium, on_surface):
+        """(f, detached pdf) of scattering towards ``wo``: the BSDF on surface lanes,
+        the phase function on medium lanes."""
         bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(wo), on_surface)
         phase_val, phase_pdf = phase.eval_pdf(phase_ctx, mei, wo, on_medium)
-        f = dr.select(on_surface, bsdf_val, phase_val)
-        p_dir = dr.select(on_surface, bsdf_pdf, phase_pdf)
-        active &= dr.any(dr.detach(f) != 0.0) & dr.any(β != 0.0)
-        # σa·Le at x, from the medium whose cell was drawn
+        return (dr.select(on_surface, bsdf_val, phase_val),
+                dr.detach(dr.select(on_surface, bsdf_pdf, phase_pdf)))
+
+    def _point_source(self, x, wo, ref, which, active):
+        """σa·Le at the drawn points ``x``, from the medium whose cell was drawn."""
         mei_x = dr.zeros(mi.MediumInteraction3f)
         mei_x.p, mei_x.wi, mei_x.time = x, -wo, ref.time
         mei_x.wavelengths = ref.wavelengths
@@ -158,47 +198,29 @@ class EmissionSampling:
             lanes = active & (which == k)
             sigma_s, _, sigma_t, le = m.collision_coefficients(mei_x, lanes)
             source[lanes] = mi.Spectrum(dr.maximum(sigma_t - sigma_s, 0.0) * le)
-        with dr.suspend_grad():
-            tr, _ = self._visibility(dr.ADMode.Primal, scene, sampler, mei, si, ds,
-                                     on_surface, medium, channel, active)
-        weight = self._mis(2, ref.p, wo, x, p_dir) \
-            * dr.rcp(dr.maximum(dr.square(ds.dist) * pdf_x, 1e-30))
-        contrib = β * f * source * weight * tr
-        contrib = dr.select(active, contrib, 0.0)
-        L[active] += dr.detach(contrib if primal else -contrib)
-        if dr.hint(not primal, mode="scalar"):
-            replay_sampler.next_1d(active)      # the point, replayed as is
-            replay_sampler.next_2d(active)
-            replay_sampler.next_1d(active)
-            _, δ_tr = self._visibility(mode, scene, replay_sampler, mei, si, ds, on_surface,
-                                       medium, channel, active, adjoint=dr.detach(contrib),
-                                       δL=δL)
-            δL += δ_tr
-            if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
-                δL = self._propagate(mode, δL, contrib)
-        return L, δL
+        return source
 
     @dr.syntax
     def _emission_ray(self, mode, scene, sampler, ref, si, on_surface, medium, channel,
-                      wo, active, adjoint=None, total=None, δL=None, p_dir=None):
-        """∫ T(t) σa·Le(t) dt along ``wo`` from ``ref`` to the far side of the emitters'
-        bounding sphere: ratio tracking through every medium (σa·Le/σ̄ collected at each
-        tentative collision in an emissive medium, times the transmittance so far) and
-        null surfaces, stopped by any other surface; Russian roulette once the
-        transmittance is below 0.1.  Returns (the estimate, detached; tangent).  In the
-        replay (``adjoint`` = β·f·w/p, ``total`` = the primal estimate), the derivatives of
-        the collected terms and of the transmittance factors (times what is collected
-        after them) are propagated."""
+                      wo, dist, collect, active, adjoint=None, total=None, δL=None,
+                      p_dir=None):
+        """Ratio tracking along ``wo`` from ``ref`` over ``dist`` through every medium
+        and null surface, stopped by any other surface; Russian roulette once the
+        transmittance is below 0.1.  With ``collect`` (the cone strategy) it gathers
+        ∫ T(t) σa·Le(t) dt: σa·Le/σ̄ at each tentative collision in an emissive medium,
+        times the transmittance so far and the MIS weight there; on the others (the point
+        strategy) only the transmittance T(ref, ref + dist·wo).  ``collect`` is a Python
+        bool: the point strategy's loop traces no emission.  Returns (the collected
+        estimate, the transmittance, both detached; tangent).  In the replay (``adjoint``
+        = the contribution's factor, ``total`` = the primal estimate: the collected one
+        or the transmittance), the derivatives of the collected terms and of the
+        transmittance factors (times what is found after them) are propagated."""
         primal = mode == dr.ADMode.Primal
         active = mi.Bool(active)
-        centre, radius = self._sphere
-        perp = (centre - ref.p) - dr.dot(centre - ref.p, wo) * wo
-        far = dr.dot(centre - ref.p, wo) + dr.safe_sqrt(dr.square(radius)
-                                                        - dr.squared_norm(perp))
         medium = dr.select(active, medium, dr.zeros(mi.MediumPtr))
         medium[on_surface & si.is_medium_transition()] = si.target_medium(wo)
         ray = ref.spawn_ray(wo)
-        max_dist = mi.Float(far)
+        max_dist = mi.Float(dist)
         active &= max_dist > 0.0
         travelled = mi.Float(0.0)
         si_s = dr.zeros(mi.SurfaceInteraction3f)
@@ -221,17 +243,18 @@ class EmissionSampling:
 
             mei_s, w, homog, source = self._medium_step(
                 medium, ray, si_s, sampler.next_1d(in_medium), channel, in_medium,
-                emission=True)
+                emission=collect)
             collided = in_medium & mei_s.is_valid()
-            # emission at the tentative collision: T·σa·Le/σ̄, MIS-weighted at the point
-            mis = self._mis(1, ref.p, wo, mei_s.p, p_dir)
-            term = dr.select(collided, w * source * mis, 0.0)
-            collected += transmittance * dr.detach(term)
-            if dr.hint(not primal, mode="scalar"):
-                remaining_L -= transmittance * dr.detach(term)
-                if dr.hint(dr.grad_enabled(term), mode="scalar"):
-                    tangent = self._propagate(mode, tangent, adjoint * transmittance * term,
-                                              δL)
+            if dr.hint(collect, mode="scalar"):
+                # emission at the tentative collision: T·σa·Le/σ̄, MIS-weighted there
+                mis = self._mis(1, ref.p, wo, mei_s.p, p_dir)
+                term = dr.select(collided, w * source * mis, 0.0)
+                collected += transmittance * dr.detach(term)
+                if dr.hint(not primal, mode="scalar"):
+                    remaining_L -= transmittance * dr.detach(term)
+                    if dr.hint(dr.grad_enabled(term), mode="scalar"):
+                        tangent = self._propagate(mode, tangent,
+                                                  adjoint * transmittance * term, δL)
             multiplier = dr.select(collided, w * mei_s.sigma_n, w)
             if dr.hint(self._homogeneous, mode="scalar"):
                 multiplier[homog] = self._homogeneous_transmittance(
@@ -263,41 +286,55 @@ class EmissionSampling:
             active &= (collided | on_surf) & dr.any(transmittance != 0.0)
             travelled[active] += dr.select(collided, mei_s.t, si_s.t)
             medium[on_surf & si_s.is_medium_transition()] = si_s.target_medium(ray.d)
-        return dr.detach(collected), tangent
+        return dr.detach(collected), dr.detach(transmittance), tangent
 
 
 def emitter_sphere(media, grid=True):
     """A sphere holding every point where an emissive medium of ``media`` can have
-    σt > 0: around the cells of their majorant grids with μ̄ > 0 (their bounds where a
-    medium has no grid), padded by half a cell diagonal and float rounding."""
-    lo_all, hi_all, cells_all = [], [], []     # boxes; (cell centres, half diagonal)
-    for m in media:
-        grid_of = getattr(m, "majorant_grid", None) if grid else None
-        g = grid_of() if callable(grid_of) else None
-        if g is None:
-            lo_all.append(np.asarray(m.bbox_arrays[0]))
-            hi_all.append(np.asarray(m.bbox_arrays[1]))
-            continue
+    σt > 0: per medium the smaller of the ball around its majorant grid's cells with
+    μ̄ > 0 (padded by half a cell diagonal and float rounding; its bounds' ball where it
+    has no grid) and its field's proved ball (:meth:`FieldBase.support_sphere`), then
+    the ball around those."""
+    balls = [b for b in (medium_sphere(m, grid) for m in media) if b is not None]
+    if not balls:                               # nothing can emit: a tiny sphere
+        return np.zeros(3), 1e-6
+    lo = np.min([c - r for c, r in balls], axis=0)
+    hi = np.max([c + r for c, r in balls], axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = max(float(np.linalg.norm(c - centre)) + r for c, r in balls)
+    # rays leave surfaces offset by up to (1 + max|p|)·RayEpsilon along the normal, so a
+    # free flight through null surfaces runs beside the line from its vertex: a cone that
+    # fits the emitter exactly would miss emission those rays find (MIS weight 1 where
+    # the cone's should share it: rare, large spikes at the silhouette)
+    spawn = SPAWN_MARGIN * RAY_EPSILON * (1.0 + float(np.max(np.abs(centre))) + radius)
+    return centre, radius * 1.0001 + spawn + 1e-6
+
+
+def medium_sphere(m, grid=True):
+    """(centre, radius) of a ball holding {σt > 0} of one field medium (see
+    :func:`emitter_sphere`), or None where its majorant grid is all zero."""
+    grid_of = getattr(m, "majorant_grid", None) if grid else None
+    g = grid_of() if callable(grid_of) else None
+    if g is None:
+        lo, hi = (np.asarray(a, dtype=np.float64) for a in m.bbox_arrays)
+        best = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+    else:
         nx, ny, nz = g.resolution
         values = np.array(g.values.array).reshape(nz, ny, nx)
         iz, iy, ix = np.nonzero(values > 0)
         if len(ix) == 0:
-            continue
+            return None
         lo, hi = (np.asarray(a, dtype=np.float64) for a in g.bbox_arrays)
         size = (hi - lo) / np.array([nx, ny, nz])
         cells = np.stack([ix, iy, iz], axis=1)
-        lo_all.append(lo + cells.min(axis=0) * size)
-        hi_all.append(lo + (cells.max(axis=0) + 1) * size)
-        cells_all.append((lo + (cells + 0.5) * size, 0.5 * float(np.linalg.norm(size))))
-    if not lo_all:                              # nothing can emit: a tiny sphere
-        return np.zeros(3), 1e-6
-    lo, hi = np.min(lo_all, axis=0), np.max(hi_all, axis=0)
-    centre = 0.5 * (lo + hi)
-    radius = 0.5 * float(np.linalg.norm(hi - lo))      # the box's sphere ...
-    if len(cells_all) == len(lo_all):                  # ... or the cells' own, tighter
-        radius = max(float(np.max(np.linalg.norm(c - centre, axis=1))) + half
-                     for c, half in cells_all)
-    return centre, radius * 1.0001 + 1e-6
+        centre = lo + 0.5 * (cells.min(axis=0) + cells.max(axis=0) + 1) * size
+        centres = lo + (cells + 0.5) * size
+        best = centre, float(np.max(np.linalg.norm(centres - centre, axis=1))) \
+            + 0.5 * float(np.linalg.norm(size))
+    support = getattr(m, "support_arrays", None)
+    if support is not None and support[1] < best[1]:
+        best = np.asarray(support[0], dtype=np.float64), float(support[1])
+    return best
 
 
 def _safe_ratio(a, b):

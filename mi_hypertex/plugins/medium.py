@@ -13,7 +13,7 @@ from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint, verify_
 from ..field.profile import PROFILES, density_profile, ramp
 from ..field import build as build_field
 from ..field.transform import TransformedField
-from ..geometry.boundary import Boundary, check_inside, ray_box
+from ..geometry.boundary import Boundary, check_inside, ray_box, ray_box_sphere
 from ..geometry.skeleton import parse_skeleton
 from ._emission import MediumEmission
 from ..validation import check_params, check_texture_values, read, validate
@@ -105,6 +105,10 @@ class FieldMedium(mi.Medium):
         return mi.UnpolarizedSpectrum(self.density)
 
     def intersect_aabb(self, ray):
+        # the box cut by the field's proved ball where it has one (σt = 0 outside
+        # both): fewer null collisions in the box's corners, none around a round core
+        if self._support is not None:
+            return ray_box_sphere(ray.o, ray.d, *self._aabb, *self._support)
         return ray_box(ray.o, ray.d, *self._aabb)
 
     def get_scattering_coefficients(self, mei, active=True):
@@ -173,6 +177,10 @@ class FieldMedium(mi.Medium):
         # opaque corners: a new alpha moves the box without recompiling
         self._aabb = (dr.opaque(mi.Point3f, [float(x) for x in lo]),
                       dr.opaque(mi.Point3f, [float(x) for x in hi]))
+        ball = self.field.support_sphere()
+        self.support_arrays = ball                # (centre, radius) numpy, or None
+        self._support = None if ball is None else (
+            dr.opaque(mi.Point3f, [float(x) for x in ball[0]]), dr.opaque(mi.Float, ball[1]))
 
     def _check_work(self, lo, hi):
         """Refuse, before any render, a medium whose tracking cannot end in bounded time."""

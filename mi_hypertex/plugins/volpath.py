@@ -103,10 +103,10 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
     """
 
     # emission sampling (plugins/_emission_sampling.py; nanobind classes take no mixin)
-    _cone, _cone_pdf, _collected_weight, _mis, _sample_emission, _sample_point, \
-        _emission_ray = (vars(EmissionSampling)[n] for n in (
-            "_cone", "_cone_pdf", "_collected_weight", "_mis", "_sample_emission",
-            "_sample_point", "_emission_ray"))
+    _cone, _cone_pdf, _collected_weight, _mis, _draw_cone, _draw_point, _sample_emission, \
+        _scattering, _point_source, _emission_ray = (vars(EmissionSampling)[n] for n in (
+            "_cone", "_cone_pdf", "_collected_weight", "_mis", "_draw_cone", "_draw_point",
+            "_sample_emission", "_scattering", "_point_source", "_emission_ray"))
 
     def __init__(self, props: mi.Properties):
         read(props, NAME, "max_depth", 6)
