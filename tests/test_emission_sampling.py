@@ -211,3 +211,22 @@ def test_scene_without_emission_traces_no_emission_sampling():
     grown = largest_kernel(fire_floor(True, res=8, spp=4)) \
         - largest_kernel(fire_floor(False, res=8, spp=4))
     assert grown > 200, grown
+
+
+def test_cone_leaves_out_mass_only_where_points_find_it():
+    """The scenes above exercise a cone narrower than the flame: for a thin flame the
+    point chance c is large and the cone's sphere holds only most of the mass (the rest
+    found by the points and the free flights, the MIS knowing the cone's range); for a
+    dense core c ≈ 0 and the sphere is the emitter's proved ball."""
+    from mi_hypertex.plugins._emission_sampling import MASS_SLACK, emitter_sphere
+    from mi_hypertex.tracking import EmissionPoints
+    thin = fire_floor(True).shapes()[0].interior_medium()
+    c = EmissionPoints([thin]).chance_value
+    assert c > 0.5
+    full = emitter_sphere([thin])[1]
+    assert emitter_sphere([thin], True, MASS_SLACK * c)[1] < 0.95 * full
+    core = mi.load_dict(sphere_medium(profile="hard", density=2000.0, albedo=0.0,
+                                      emission=4.0, alpha=0.0))
+    c = EmissionPoints([core]).chance_value
+    assert c < 1e-3
+    assert emitter_sphere([core], True, MASS_SLACK * c)[1] == pytest.approx(1.0, abs=2e-3)

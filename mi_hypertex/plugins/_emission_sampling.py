@@ -32,6 +32,9 @@ MAX_EVENTS = 10_000_000
 RAY_EPSILON = 1500 * 2.0 ** -24
 #: Spawn offsets the emitters' sphere is grown by (several null surfaces crossed).
 SPAWN_MARGIN = 4
+#: Share of a medium's mass the cone's sphere may leave out, times the point chance c
+#: (the points and the free flights find it; c ≈ 0 for a dense core: its whole ball).
+MASS_SLACK = 0.2
 
 
 class EmissionSampling:
@@ -80,11 +83,21 @@ class EmissionSampling:
             return _safe_ratio(dr.square(own), dr.square(pdfs[0]) + dr.square(pdfs[1]))
         x = dr.detach(x)
         scale = self._points.majorant(x) * dr.rcp(dr.maximum(dr.squared_norm(x - y), 1e-12))
-        pdfs = [pdfs[0] * scale, pdfs[1] * scale, self._points.chance * self._points.pdf(x)]
+        # the cone's sphere may leave out a little of the mass (emitter_sphere's
+        # mass_fraction): its ray tracks up to the sphere's far side only
+        cone = dr.select(dr.dot(x - y, wo) <= self._far(y, wo), pdfs[1], 0.0)
+        pdfs = [pdfs[0] * scale, cone * scale, self._points.chance * self._points.pdf(x)]
         top = dr.maximum(dr.maximum(pdfs[0], pdfs[1]), pdfs[2])
         pdfs = [_safe_ratio(q, top) for q in pdfs]          # no overflow in the squares
         return _safe_ratio(dr.square(pdfs[strategy]),
                            dr.square(pdfs[0]) + dr.square(pdfs[1]) + dr.square(pdfs[2]))
+
+    def _far(self, p, wo):
+        """Distance from ``p`` along ``wo`` to the far side of the emitters' sphere (the
+        end of the cone strategy's tracking)."""
+        centre, radius = self._sphere
+        perp = (centre - p) - dr.dot(centre - p, wo) * wo
+        return dr.dot(centre - p, wo) + dr.safe_sqrt(dr.square(radius) - dr.squared_norm(perp))
 
     def _draw_cone(self, sampler, ref, active):
         """A direction ω uniform in the cone of the emitters' sphere from ``ref`` (all
@@ -94,11 +107,7 @@ class EmissionSampling:
         local = dr.select(inside, mi.warp.square_to_uniform_sphere(u),
                           mi.warp.square_to_uniform_cone(u, cos_max))
         wo = dr.select(inside, local, mi.Frame3f(axis).to_world(local))
-        centre, radius = self._sphere
-        perp = (centre - ref.p) - dr.dot(centre - ref.p, wo) * wo
-        dist = dr.dot(centre - ref.p, wo) + dr.safe_sqrt(dr.square(radius)
-                                                         - dr.squared_norm(perp))
-        return wo, dist, pdf
+        return wo, self._far(ref.p, wo), pdf
 
     def _draw_point(self, sampler, ref, active):
         """With probability c (:attr:`EmissionPoints.chance`) a point x of the emitters
@@ -289,13 +298,17 @@ class EmissionSampling:
         return dr.detach(collected), dr.detach(transmittance), tangent
 
 
-def emitter_sphere(media, grid=True):
-    """A sphere holding every point where an emissive medium of ``media`` can have
-    σt > 0: per medium the smaller of the ball around its majorant grid's cells with
-    μ̄ > 0 (padded by half a cell diagonal and float rounding; its bounds' ball where it
-    has no grid) and its field's proved ball (:meth:`FieldBase.support_sphere`), then
-    the ball around those."""
-    balls = [b for b in (medium_sphere(m, grid) for m in media) if b is not None]
+def emitter_sphere(media, grid=True, mass_fraction=0.0):
+    """The sphere of the cone strategy: per medium the smaller of the ball around its
+    majorant grid's cells with μ̄ > 0 (padded by half a cell diagonal; its bounds' ball
+    where it has no grid) and its field's proved ball
+    (:meth:`FieldBase.support_sphere`), then the ball around those.  With
+    ``mass_fraction`` ε > 0 (a point strategy and the free flights find the rest) the
+    grid's ball may leave out up to ε of the medium's cell mass Σ μ̄·V: the ball around
+    the mass centroid holding the rest, a narrower cone for a flame whose mass sits in
+    its core.  Grown by a few of Mitsuba's spawn offsets."""
+    balls = [b for b in (medium_sphere(m, grid, mass_fraction) for m in media)
+             if b is not None]
     if not balls:                               # nothing can emit: a tiny sphere
         return np.zeros(3), 1e-6
     lo = np.min([c - r for c, r in balls], axis=0)
@@ -310,9 +323,10 @@ def emitter_sphere(media, grid=True):
     return centre, radius * 1.0001 + spawn + 1e-6
 
 
-def medium_sphere(m, grid=True):
-    """(centre, radius) of a ball holding {σt > 0} of one field medium (see
-    :func:`emitter_sphere`), or None where its majorant grid is all zero."""
+def medium_sphere(m, grid=True, mass_fraction=0.0):
+    """(centre, radius) of a ball holding {σt > 0} of one field medium, or all but
+    ``mass_fraction`` of its grid's mass (see :func:`emitter_sphere`); None where its
+    majorant grid is all zero."""
     grid_of = getattr(m, "majorant_grid", None) if grid else None
     g = grid_of() if callable(grid_of) else None
     if g is None:
@@ -327,10 +341,20 @@ def medium_sphere(m, grid=True):
         lo, hi = (np.asarray(a, dtype=np.float64) for a in g.bbox_arrays)
         size = (hi - lo) / np.array([nx, ny, nz])
         cells = np.stack([ix, iy, iz], axis=1)
-        centre = lo + 0.5 * (cells.min(axis=0) + cells.max(axis=0) + 1) * size
         centres = lo + (cells + 0.5) * size
-        best = centre, float(np.max(np.linalg.norm(centres - centre, axis=1))) \
-            + 0.5 * float(np.linalg.norm(size))
+        half = 0.5 * float(np.linalg.norm(size))
+        centre = lo + 0.5 * (cells.min(axis=0) + cells.max(axis=0) + 1) * size
+        best = centre, float(np.max(np.linalg.norm(centres - centre, axis=1))) + half
+        if mass_fraction > 0:
+            mass = values[iz, iy, ix].astype(np.float64)
+            core = (centres * mass[:, None]).sum(axis=0) / mass.sum()
+            reach = np.linalg.norm(centres - core, axis=1) + half
+            order = np.argsort(reach)
+            kept = np.cumsum(mass[order]) / mass.sum()
+            radius = float(reach[order][np.searchsorted(kept, 1.0 - mass_fraction)
+                                        .clip(0, len(order) - 1)])
+            if radius < best[1]:
+                best = core, radius
     support = getattr(m, "support_arrays", None)
     if support is not None and support[1] < best[1]:
         best = np.asarray(support[0], dtype=np.float64), float(support[1])

@@ -8,7 +8,7 @@ import mitsuba as mi
 
 from ..tracking import EmissionPoints, channel_value, field_step
 from ..validation import read
-from ._emission_sampling import EmissionSampling, emitter_sphere
+from ._emission_sampling import MASS_SLACK, EmissionSampling, emitter_sphere
 
 NAME = "hypertexture_volpath"
 
@@ -58,8 +58,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
          only by the paths' free flights. (Default: true)
      * - emission_points
        - |bool|
-       - With emission_sampling: add the point strategy to the cone strategy.
-         (Default: true)
+       - With emission_sampling: add the point strategy to the cone strategy (drawn at
+         a vertex with probability c from the share of its mass a vertex outside can
+         see: ≈ 1 for a thin flame, ≈ 0 for a dense core). (Default: true)
 
     Estimators.
 
@@ -75,8 +76,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
       emitter shows Le.  One field evaluation per tentative collision gives the
       coefficients and Le together (``collision_coefficients``).
     - *Emission sampling* (``emission_sampling``) at every next-event vertex: a
-      direction uniform in the cone of a sphere around the emitters' majorant cells with
-      μ̄ > 0, ∫ T σa·Le along it by ratio tracking (:meth:`_emission_ray`); and a point
+      direction uniform in the cone of a sphere around the emitters (their majorant
+      cells with μ̄ > 0 or their fields' proved balls, whichever is smaller), ∫ T σa·Le
+      along it by ratio tracking (:meth:`_emission_ray`); and with probability c a point
       drawn ∝ per-cell bounds μ̄·E of σa·Le (:class:`~mi_hypertex.tracking.EmissionPoints`)
       with a ratio-tracked shadow ray.  Three-way power heuristic in volume measure at the
       emission point against the free flight's own collection (:meth:`_mis`).
@@ -103,10 +105,12 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
     """
 
     # emission sampling (plugins/_emission_sampling.py; nanobind classes take no mixin)
-    _cone, _cone_pdf, _collected_weight, _mis, _draw_cone, _draw_point, _sample_emission, \
-        _scattering, _point_source, _emission_ray = (vars(EmissionSampling)[n] for n in (
-            "_cone", "_cone_pdf", "_collected_weight", "_mis", "_draw_cone", "_draw_point",
-            "_sample_emission", "_scattering", "_point_source", "_emission_ray"))
+    _cone, _cone_pdf, _collected_weight, _mis, _far, _draw_cone, _draw_point, \
+        _sample_emission, _scattering, _point_source, _emission_ray = (
+            vars(EmissionSampling)[n] for n in (
+                "_cone", "_cone_pdf", "_collected_weight", "_mis", "_far", "_draw_cone",
+                "_draw_point", "_sample_emission", "_scattering", "_point_source",
+                "_emission_ray"))
 
     def __init__(self, props: mi.Properties):
         read(props, NAME, "max_depth", 6)
@@ -344,15 +348,17 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             if callable(grid_of) and self.use_majorant_grid:
                 grid_of()
         self._emissive = [m for m in self._field if m.has_emission]
-        self._sphere = None          # bounding sphere of the emissive media, or none
-        if self._emissive and self.emission_sampling:
-            centre, radius = emitter_sphere(self._emissive, self.use_majorant_grid)
-            self._sphere = (dr.opaque(mi.Point3f, [float(x) for x in centre]),
-                            dr.opaque(mi.Float, max(radius, 1e-6)))
+        sampling = bool(self._emissive) and self.emission_sampling
         self._points = None          # the point strategy (bounds of σa·Le per cell)
-        if self._sphere is not None and self.emission_points:
+        if sampling and self.emission_points:
             points = EmissionPoints(self._emissive, self.use_majorant_grid)
             self._points = points if points.distribution is not None else None
+        self._sphere = None          # the cone strategy's sphere, or none
+        if sampling:
+            slack = MASS_SLACK * self._points.chance_value if self._points else 0.0
+            centre, radius = emitter_sphere(self._emissive, self.use_majorant_grid, slack)
+            self._sphere = (dr.opaque(mi.Point3f, [float(x) for x in centre]),
+                            dr.opaque(mi.Float, max(radius, 1e-6)))
         self._homogeneous = any(m.is_homogeneous() for m in self._other)
 
     def _medium_step(self, medium, ray, si, u, channel, active, emission=False):
