@@ -366,10 +366,14 @@ def main():
             "### Emission sampling: a fire lighting a floor and a sphere", "", stamp, "",
             f"`fire_beside_floor` in `bench_fire.py`: a thin scattering flame (blackbody "
             f"ramp) beside a diffuse sphere on a diffuse floor, {res}², hypertexture_volpath "
-            f"max_depth 4; reference {ref_spp} spp with sampling. *off*: emission found "
-            "only by the paths' own free flights; *cone*: + the cone-direction strategy; "
-            "*all*: + the point strategy (the default), three-way MIS. Floor MSE on the "
-            "bottom rows (lit floor only).", "", _run_table(floor), "",
+            f"max_depth 4; reference: the mean of 4 independent renders with sampling, "
+            f"{ref_spp} spp in all. *off*: emission found only by the paths' own free "
+            "flights; *cone*: + the cone-direction strategy (its sphere: the flame's "
+            "proved bounds); *all* (the default): + the point strategy, drawn with "
+            "probability c from the visible share of its mass (here c ≈ 0.87), and the "
+            "cone narrowed to the ball holding all but 0.2·c of the flame's majorant "
+            "mass, three-way MIS. Floor MSE on the bottom rows (lit floor only); the "
+            "estimators rendered in turn, seed by seed.", "", _run_table(floor), "",
             f"Equal-time floor MSE, off / all: **{ratio:.1f}×** (off / cone: "
             f"{ratio_cone:.1f}×). Plot: `benchmarks/fire.png` (left).", ""])
         print(done["floor"])
@@ -379,9 +383,12 @@ def main():
         done["ball"] = "\n".join([
             "### Thick emitting ball vs the same ball as an area light", "", stamp, "",
             f"`thick_ball`: σt = 2000, albedo 0, Le = 4, radius 0.3, above a diffuse floor, "
-            f"{res}². *medium*: hypertexture_volpath with emission sampling; *area*: a "
-            f"sphere area light of radiance 4 rendered by Mitsuba's `path`; reference: "
-            f"`path` at {ref_spp} spp (both converge to it).", "", _run_table(ball), "",
+            f"{res}². *medium*: hypertexture_volpath with emission sampling (defaults: "
+            f"the cone is the field's proved ball, the tracking interval box ∩ ball, "
+            f"point chance c ≈ 5·10⁻⁵); *area*: a sphere area light of radiance 4 "
+            f"rendered by Mitsuba's `path`; reference: `path`, 4 renders, {ref_spp} spp in "
+            f"all (both converge to it); rendered in turn, seed by seed.", "",
+            _run_table(ball), "",
             f"Equal-time floor MSE, medium / area light: **{ratio:.1f}×** (1 would be the "
             "area light's efficiency). Plot: `benchmarks/fire.png` (right).", ""])
         print(done["ball"])
