@@ -215,9 +215,9 @@ def ray_box_sphere(o, d, lo, hi, centre, radius):
     oc = o - centre
     a = dr.squared_norm(d)
     b = dr.dot(d, oc)
-    disc = b * b - a * (dr.squared_norm(oc) - radius * radius)
-    q = -(b + dr.copysign(dr.safe_sqrt(disc), b))        # stable roots q/a and c/q
     c = dr.squared_norm(oc) - radius * radius
+    disc = b * b - a * c
+    q = -(b + dr.copysign(dr.safe_sqrt(disc), b))        # stable roots q/a and c/q
     t0 = q * dr.rcp(dr.select(a > 0, a, 1.0))
     t1 = c * dr.rcp(dr.select(q == 0, 1.0, q))
     near, far = dr.minimum(t0, t1), dr.maximum(t0, t1)
