@@ -109,6 +109,7 @@ class ParticleDeformation:
             self.params[name] = _opaque(size, value)
         self.validate()
         self.bound = False
+        self.skin = None             # the texel skin it deforms (bind_skin), or None
 
     # -- binding ----------------------------------------------------------------------
     def bind(self, boundary, primitives, support=None) -> None:
@@ -126,9 +127,7 @@ class ParticleDeformation:
         self.rest, self.grid_count, self.faces = seed_particles(boundary, self.spacing,
                                                                 self.owner, support)
         self.boundary = boundary
-        n = len(self.rest)
         rest = mi.Point3d(*(np.ascontiguousarray(self.rest[:, k]) for k in range(3)))
-        self.rest_d = rest                                # xᵢ(0), float64
         dist = skeleton_distance(primitives, self.rest)
         self.distance = dist                              # to the skeleton (numpy)
         # u = distance / the largest one inside H (vertices included), clipped to 1:
@@ -136,7 +135,6 @@ class ParticleDeformation:
         in_h = boundary.contains(self.rest)
         in_h[self.grid_count:] = True
         reach = float(dist[in_h].max()) if in_h.any() else float(dist.max())
-        self.u_norm = mi.Float64(np.minimum(dist / max(reach, 1e-30), 1.0))
         outward = None
         if self.mode == "burning":
             g, _ = primitives.closest(mi.Point3f(rest))
@@ -146,6 +144,42 @@ class ParticleDeformation:
             outward = dr.select(norm > 1e-12 * extent, away / dr.maximum(norm, 1e-300),
                                 fallback)
             dr.eval(outward)
+        self._finish_bind(np.minimum(dist / max(reach, 1e-30), 1.0), outward)
+
+    def bind_skin(self, skin) -> None:
+        """Seed the particles in the texel skin ``skin`` (a geometry.skin.Skin) and its
+        vertex columns, with u = h/h_top (rooted at H, soft at the tips) and the
+        interpolated normal as outward direction (:mod:`.skin`); simulate to ``time``.
+        In ``spring`` mode every new lattice of Ω⁻¹ is checked not to fold the skin."""
+        from .skin import default_spacing, skin_particles
+        if self.bound:
+            raise ValueError(f"{self.owner}: this deformation is already bound to a medium;"
+                             " give each medium its own <texture name=\"deformation\">")
+        if self.moves_object and self.lookup != "baked":
+            raise ValueError(f"{self.owner}: 'lookup' must be 'baked' inside projection "
+                             f"'skin' (got '{self.lookup}'): the fold check of the deformed "
+                             "skin is proved on the baked lattice renders read")
+        if self.spacing is None:
+            self.spacing = default_spacing(skin)
+        if self._given.get("cutoff") is None:
+            self.params["cutoff"] = _opaque(1, 2.0 * self.spacing)
+        parts = skin_particles(skin, self.spacing, float(self.params["cutoff"][0]),
+                               self.owner)
+        self.rest, self.grid_count, self.faces = parts.rest, parts.grid_count, parts.faces
+        self.boundary, self.skin = None, skin
+        self.distance = parts.height                      # height above H (numpy)
+        outward = None
+        if self.mode == "burning":
+            outward = mi.Vector3d(*(np.ascontiguousarray(parts.outward[:, k])
+                                    for k in range(3)))
+        self._finish_bind(parts.u, outward)
+
+    def _finish_bind(self, u, outward) -> None:
+        """Stiffness coordinate u ∈ [0, 1] (numpy), outward directions (burning) and
+        the first simulation, for either kind of binding."""
+        n = len(self.rest)
+        self.rest_d = mi.Point3d(*(np.ascontiguousarray(self.rest[:, k]) for k in range(3)))
+        self.u_norm = mi.Float64(np.ascontiguousarray(u, dtype=np.float64))
         self._outward = outward
         self.grid = ParticleGrid(float(self.params["cutoff"][0]))
         self.baked = None
@@ -265,6 +299,20 @@ class ParticleDeformation:
             if self.baked is None or self.baked.pitch != pitch:
                 self.baked = BakedInverse(pitch)
             self.baked.bake(self.grid)
+        self.check_folds()
+
+    def check_folds(self) -> None:
+        """In a skin (``spring`` mode): raise SkinFoldError if Ω⁻¹ folds the skin at the
+        current time (:func:`.skin.check_skin_folds`; also after the skin's prisms grew).
+        Nothing to check for a skeleton field, or in ``burning`` mode (H does not move)."""
+        if self.skin is None or not self.moves_object:
+            return
+        from .skin import check_skin_folds
+        try:
+            check_skin_folds(self)
+        except ValueError:
+            self._lookup_time = None      # still wrong next time: check again
+            raise
 
     def _advance(self, u, v, t0, dt, n):
         u, v = advance(self.scheme, u, v, self.rest_d, self.omega2, self.gamma, self.forces,

@@ -32,19 +32,11 @@ def seed_particles(boundary, spacing: float, owner: str = "particle_deformation"
     inside_test = boundary.contains
     if support is not None:
         lo, hi, inside_test = support
-        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
-    extent = hi - lo
-    counts = np.maximum(np.floor(extent / spacing).astype(np.int64), 1)   # ≥ s/2 from the box
-    if int(np.prod(counts)) > MAX_GRID_NODES:
-        raise ValueError(f"{owner}: 'spacing' {spacing:g} gives {int(np.prod(counts))} grid "
-                         f"nodes over the boundary's box (at most {MAX_GRID_NODES}); use a "
-                         f"larger spacing (e.g. {float(extent.max()) / 16:.3g})")
-    start = lo + 0.5 * (extent - (counts - 1) * spacing)      # centred lattice
-    axes = [start[k] + spacing * np.arange(counts[k]) for k in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    grid = lattice_nodes(lo, hi, spacing, owner)
     inside = np.concatenate([inside_test(chunk)
                              for chunk in np.array_split(grid, max(1, len(grid) // 250_000))])
     grid = grid[inside]
+    extent = np.asarray(hi, np.float64) - np.asarray(lo, np.float64)
     arrays = boundary.mesh_arrays()
     vertices, inverse = np.zeros((0, 3)), None
     if arrays is not None:
@@ -60,6 +52,21 @@ def seed_particles(boundary, spacing: float, owner: str = "particle_deformation"
     if arrays is not None:
         faces = len(grid) + inverse.reshape(-1)[arrays[1]]
     return rest, len(grid), faces
+
+
+def lattice_nodes(lo, hi, spacing: float, owner: str = "particle_deformation"):
+    """The nodes (K, 3) float64 of a regular lattice of pitch ``spacing`` centred in the
+    box [lo, hi], at least spacing/2 from its faces (at least one node per axis)."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    extent = hi - lo
+    counts = np.maximum(np.floor(extent / spacing).astype(np.int64), 1)   # ≥ s/2 from the box
+    if int(np.prod(counts)) > MAX_GRID_NODES:
+        raise ValueError(f"{owner}: 'spacing' {spacing:g} gives {int(np.prod(counts))} grid "
+                         f"nodes over the boundary's box (at most {MAX_GRID_NODES}); use a "
+                         f"larger spacing (e.g. {float(extent.max()) / 16:.3g})")
+    start = lo + 0.5 * (extent - (counts - 1) * spacing)      # centred lattice
+    axes = [start[k] + spacing * np.arange(counts[k]) for k in range(3)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
 def perturbed_support(field):

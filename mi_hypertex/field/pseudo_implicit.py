@@ -95,6 +95,8 @@ class Field(FieldBase):
             h_top = span * self.sigma_max()
             if self.skin.rebuild(h_top):   # only a new height can fold the skin
                 self.skin.check(span, h_top)
+                if self.deformation is not None:   # the deformed skin, taller prisms
+                    self.deformation.check_folds()
 
     def eval(self, p, active=True, spatial_grad=False, need="value") -> FieldSample:
         """W at points ``p`` (mi.Point3f), all lanes at once.
@@ -194,10 +196,14 @@ class Field(FieldBase):
         h < s·span, and each prism up to that height lies in the hull of its corners;
         the box of the skin's prism grid (that box grown by a rounding pad) holds every
         point it locates, those a barycentric tolerance beside an open rim included.
+        A deformation (either kind of field) maps that box through ``deformed_bounds``.
         """
         s = self.sigma_max()
         if self.skin is not None:  # W > 0 needs h < σ·span: the prisms up to s·span
-            return tuple(np.array(x) for x in self.skin.box)
+            lo, hi = (np.array(x) for x in self.skin.box)
+            if self.deformation is not None:   # §3: the box of Ω(skin), proved
+                lo, hi = self.deformation.deformed_bounds(lo, hi)
+            return lo, hi
         h_min, h_max = self.boundary.bbox_min, self.boundary.bbox_max
         s_min, s_max = self.skeleton.bbox()
         lo = np.minimum(h_min, s * h_min - (s - 1.0) * s_max)

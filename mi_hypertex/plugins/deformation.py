@@ -225,11 +225,10 @@ def attach(texture, field, owner: str) -> None:
     if not isinstance(model, ParticleDeformation):
         raise ValueError(f"{owner}: 'deformation' must be a nested '{NAME}' texture, got "
                          f"{type(texture).__name__}")
-    if field.primitives is None:        # projection 'skin' has no skeleton
-        raise ValueError(f"{owner}: 'deformation' needs a skeleton (its particles' stiffness "
-                         "and the deformed bounds are measured from it); it is not available "
-                         "with projection 'skin'")
-    model.bind(field.boundary, field.primitives, perturbed_support(field))
+    if field.skin is not None:          # projection 'skin': measured from H instead
+        model.bind_skin(field.skin)
+    else:
+        model.bind(field.boundary, field.primitives, perturbed_support(field))
     field.deformation = model
 
 
