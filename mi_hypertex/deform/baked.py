@@ -57,11 +57,12 @@ class BakedInverse:
             h *= 2.0 ** (1.0 / 3.0)
         n = int(np.prod(dims))
         idx = dr.arange(mi.UInt32, n)
-        nx, ny = int(dims[0]), int(dims[1])
+        # opaque sizes and corner: a lattice moved by a time step compiles nothing
+        nx, ny = dr.opaque(mi.UInt32, int(dims[0])), dr.opaque(mi.UInt32, int(dims[1]))
         ix, rest = idx % nx, idx // nx
         iy, iz = rest % ny, rest // ny
-        node = mi.Point3f(mi.Float(ix), mi.Float(iy), mi.Float(iz)) * h + \
-            mi.Point3f(*(float(x) for x in lo_l))
+        node = mi.Point3f(mi.Float(ix), mi.Float(iy), mi.Float(iz)) * \
+            dr.opaque(mi.Float, h) + opaque_point(lo_l)
         self.values = grid.displacement(node)
         dr.eval(self.values)
         self.origin = opaque_point(lo_l)

@@ -135,6 +135,33 @@ class ParticleGrid:
         scale = coverage(sw, radius) / dr.select(sw > 0, sw, 1.0)
         return mi.Vector3f(sx, sy, sz) * scale
 
+    def nearest(self, p, active=True):
+        """(found, value) of the nearest particle within the cutoff radius of points
+        ``p``: its stored displacement vector (used as any per-particle attribute)."""
+        p = mi.Point3f(p)
+        radius = mi.Float(self.radius)
+        c = self._cell_of(p)
+        row0 = dr.zeros(mi.UInt32, dr.width(p))
+        begin, end = self._row(c, row0, active)
+
+        def body(row, i, end, best, value):
+            has = i < end
+            xp = dr.gather(mi.Point3f, self.positions, i, has)
+            d = dr.gather(mi.Vector3f, self.displacements, i, has)
+            r2 = dr.select(has, dr.squared_norm(p - xp), dr.inf)
+            closer = r2 < best
+            best, value = dr.select(closer, r2, best), dr.select(closer, d, value)
+            nxt = row + 1
+            b, e = self._row(c, nxt, active)
+            return (dr.select(has, row, nxt), dr.select(has, i + 1, b),
+                    dr.select(has, end, e), best, value)
+
+        state = (row0, begin, end, dr.full(mi.Float, dr.inf, dr.width(p)),
+                 dr.zeros(mi.Vector3f, dr.width(p)))
+        _, _, _, best, value = dr.while_loop(state, lambda row, *_: row < 9, body,
+                                             label="nearest_particle")
+        return best < radius * radius, value
+
     def inverse(self, p, active=True):
         """Ω⁻¹(p) (mi.Point3f)."""
         return mi.Point3f(p) + self.displacement(p, active)

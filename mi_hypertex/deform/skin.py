@@ -9,6 +9,10 @@ A skin has no skeleton, so what the skeleton gives a deformation comes from H in
   ⌈h_top/spacing⌉): the roots on H (j = 0, the paper's "particles representing the
   vertices of the mesh of H"), the tips at h_top.  The columns make the skin's motion
   defined through its whole depth even when the skin is thinner than the lattice pitch.
+  Plus a *halo*: the lattice nodes outside the prisms within the cutoff radius of those
+  particles, each with the height (so the stiffness) of its nearest one.  Without it
+  Ω⁻¹ blends to the identity right across the tips and roots, and a motion of a sixth
+  of the cutoff already folds the skin there (the blend's slope is ~6/cutoff).
 * **Stiffness** by u = h/h_top: 0 on H (``stiffness_axis``, the rooted end), 1 at the
   tips (``stiffness``, the soft end), modulated as for skeletons.
 * **Outward direction** (``burning``): the unit interpolated normal N(u, v)/|N|.
@@ -26,8 +30,9 @@ Renders read Ω⁻¹ from the baked lattice, trilinear per cell, so the check ru
 that function.  On a lattice cell each entry Jₖₐ = ∂δₖ/∂xₐ of the displacement's Jacobian
 is bilinear in the other two coordinates, so it lies between the least and the largest of
 the cell's four differences of node values along axis a (divided by the pitch); interval
-arithmetic on det(I + J) over those nine intervals gives a lower bound D⁻ of the Jacobian
-determinant of Ω⁻¹ on the whole cell.  Ω⁻¹ maps the cell into the cell grown by the range
+arithmetic on det(I + J) over those nine intervals, or the centred form (the determinant
+at the midpoints less a Hadamard bound of the change, :func:`_centred_det`), whichever is
+larger, gives a lower bound D⁻ of the Jacobian determinant of Ω⁻¹ on the whole cell.  Ω⁻¹ maps the cell into the cell grown by the range
 of its corners' values (trilinear values are convex combinations), a box the skin's prism
 grid tests (:func:`...field.majorant._skin.skin_cells`).  If D⁻ > :data:`FOLD_MARGIN` on every
 cell whose image may meet a prism, every point of the skin has preimages of positive
@@ -57,6 +62,9 @@ FOLD_MARGIN = 1e-3
 
 #: Lattice nodes the default spacing of a skin's particles may test (locate per node).
 DEFAULT_NODES = 1 << 20
+
+#: Sub-cells per axis a lattice cell that fails the fold bound is split into.
+REFINE = 4
 
 #: Bisection steps of the fold-free factor on the displacements.
 LIMIT_STEPS = 16
@@ -136,78 +144,116 @@ def skin_particles(skin, spacing: float, cutoff: float,
 
 def _halo(nodes, rest, height, normal, cutoff):
     """The lattice nodes outside the prisms within ``cutoff`` of a skin particle, with
-    the kernel-weighted mean height and normal of those particles: they move like the
-    skin beside them, so Ω⁻¹'s blend to the identity (where no particle is in reach)
-    lies a cutoff beyond the skin instead of across its tips and roots."""
+    the height and normal of the nearest one: they move like the skin beside them (soft
+    above the tips, stiff below the roots), so Ω⁻¹'s blend to the identity (where no
+    particle is in reach) lies a cutoff beyond the skin instead of across it."""
     if len(nodes) == 0:
         return nodes, np.zeros(0), np.zeros((0, 3))
     grid = ParticleGrid(cutoff)
     f32 = lambda a: [np.ascontiguousarray(a[:, k], dtype=np.float32) for k in range(3)]
-    pos = mi.Point3f(*f32(rest))
-    q = mi.Point3f(*f32(nodes))
-    # coverage s and s·mean(h) in one pass, then s·mean(normal)
-    grid.build(pos, mi.Vector3f(mi.Float(height.astype(np.float32)), 1.0, 0.0))
-    hs = np.array(grid.displacement(q), dtype=np.float64)
+    pos, q = mi.Point3f(*f32(rest)), mi.Point3f(*f32(nodes))
+    grid.build(pos, mi.Vector3f(mi.Float(height.astype(np.float32)), 0.0, 0.0))
+    near, h = grid.nearest(q)
     grid.build(pos, mi.Vector3f(*f32(normal)))
-    ns = np.array(grid.displacement(q), dtype=np.float64).T
-    near = hs[1] > 0.0
-    cover = np.where(near, hs[1], 1.0)
-    return nodes[near], (hs[0] / cover)[near], ns[near]
+    _, n = grid.nearest(q)
+    near = np.array(near, dtype=bool)
+    return (nodes[near], np.array(h.x, dtype=np.float64)[near],
+            np.array(n, dtype=np.float64).T[near])
 
 
 # -- the fold check of the deformed skin ------------------------------------------------
 def fold_bound(baked, skin, scale=1.0):
     """Per cell of the baked lattice of Ω⁻¹ − id (:class:`~.baked.BakedInverse`), with
-    the displacements scaled by ``scale``: (D⁻, the centre of the cell, whether Ω⁻¹ may
-    map it into a prism of ``skin``), as numpy arrays over the cells where D⁻ ≤
-    :data:`FOLD_MARGIN` (the others are fold-free whatever they map to)."""
-    dims = [int(x) for x in np.array(baked.dims).ravel()]
-    nx, ny, nz = dims
+    the displacements scaled by ``scale``: (D⁻, the centre, whether Ω⁻¹ may map it into
+    a prism of ``skin``), numpy arrays over the cells (sub-cells, see below) where D⁻ ≤
+    :data:`FOLD_MARGIN`; the others are fold-free whatever they map to.
+
+    Two stages: every cell, then the :data:`REFINE`³ sub-cells of the cells that failed
+    (the trilinear function restricted to a sub-cell is trilinear in the values
+    interpolated at its corners, so the same bound applies with intervals as many times
+    narrower; Shepard's kernel makes Ω⁻¹ vary fast inside a cell, where one box of
+    Jacobians over the whole cell is loose)."""
+    nx, ny, nz = (int(x) for x in np.array(baked.dims).ravel())
     h = float(baked.used_pitch)
     cells = (nx - 1) * (ny - 1) * (nz - 1)
+    none = np.zeros(0), np.zeros((0, 3)), np.zeros(0, dtype=bool)
     if cells <= 0:
-        return np.zeros(0), np.zeros((0, 3)), np.zeros(0, dtype=bool)
+        return none
     with dr.suspend_grad():
-        c = dr.arange(mi.UInt32, cells)
-        ix, rest = c % (nx - 1), c // (nx - 1)
-        iy, iz = rest % (ny - 1), rest // (ny - 1)
+        # sizes and scales opaque: a new lattice (every time step) compiles nothing
         s = dr.opaque(mi.Float, float(scale))
-        corner = []
-        for k in range(8):
-            ox, oy, oz = k & 1, (k >> 1) & 1, (k >> 2) & 1
-            i = (ix + ox) + nx * ((iy + oy) + ny * (iz + oz))
-            corner.append(dr.gather(mi.Vector3f, baked.values, i) * s)
-        inv_h = 1.0 / h
-        jac = {}
-        for a in range(3):                         # ∂δ/∂x_a: the four edges along a
-            bit = 1 << a
-            diffs = [(corner[k | bit] - corner[k]) * inv_h for k in range(8) if not k & bit]
-            lo_v, hi_v = diffs[0], diffs[0]
-            for d in diffs[1:]:
-                lo_v, hi_v = dr.minimum(lo_v, d), dr.maximum(hi_v, d)
-            for k in range(3):
-                jac[k, a] = (lo_v[k] + (1.0 if k == a else 0.0),
-                             hi_v[k] + (1.0 if k == a else 0.0))
-        m = jac
-        det = _isub(_iadd(_imul(m[0, 0], _isub(_imul(m[1, 1], m[2, 2]), _imul(m[1, 2], m[2, 1]))),
-                          _imul(m[0, 2], _isub(_imul(m[1, 0], m[2, 1]), _imul(m[1, 1], m[2, 0])))),
-                    _imul(m[0, 1], _isub(_imul(m[1, 0], m[2, 2]), _imul(m[1, 2], m[2, 0]))))[0]
-        bad = det <= FOLD_MARGIN
-        idx = dr.compress(bad)
-        if dr.width(idx) == 0:
-            return np.zeros(0), np.zeros((0, 3)), np.zeros(0, dtype=bool)
-        d_lo, d_hi = corner[0], corner[0]
-        for x in corner[1:]:
+        cx, cy = dr.opaque(mi.UInt32, nx - 1), dr.opaque(mi.UInt32, ny - 1)
+        nxo, nyo = dr.opaque(mi.UInt32, nx), dr.opaque(mi.UInt32, ny)
+        h, pad = dr.opaque(mi.Float, h), dr.opaque(mi.Float, 1e-4 * h)
+
+        def corners_of(c):
+            """Cell coordinates and the 8 scaled corner values of cells ``c``."""
+            ix, rest = c % cx, c // cx
+            iy, iz = rest % cy, rest // cy
+            out = []
+            for k in range(8):
+                ox, oy, oz = k & 1, (k >> 1) & 1, (k >> 2) & 1
+                i = (ix + ox) + nxo * ((iy + oy) + nyo * (iz + oz))
+                out.append(dr.gather(mi.Vector3f, baked.values, i) * s)
+            return mi.Vector3f(mi.Float(ix), mi.Float(iy), mi.Float(iz)), out
+
+        index, corners = corners_of(dr.arange(mi.UInt32, cells))
+        det = _det_lower(corners, h)
+        failed = dr.compress(det <= FOLD_MARGIN)
+        if dr.width(failed) == 0:
+            return none
+        # stage 2: the sub-cells of the failed cells
+        k = REFINE
+        lane = dr.arange(mi.UInt32, dr.width(failed) * k ** 3)
+        parent = dr.gather(mi.UInt32, failed, lane // k ** 3)
+        sub = lane % k ** 3
+        frac = mi.Vector3f(mi.Float(sub % k), mi.Float((sub // k) % k), mi.Float(sub // (k * k)))
+        index, parent_corners = corners_of(parent)
+        sub_corners = []
+        for j in range(8):
+            f = (frac + mi.Vector3f(j & 1, (j >> 1) & 1, (j >> 2) & 1)) * (1.0 / k)
+            sub_corners.append(_trilinear(parent_corners, f))
+        det = _det_lower(sub_corners, h / k)
+        bad = dr.compress(det <= FOLD_MARGIN)
+        if dr.width(bad) == 0:
+            return none
+        pick = lambda x: dr.gather(type(x), x, bad)
+        sub_corners = [pick(x) for x in sub_corners]
+        d_lo, d_hi = sub_corners[0], sub_corners[0]
+        for x in sub_corners[1:]:      # Ω⁻¹ maps the sub-cell into it + [d_lo, d_hi]
             d_lo, d_hi = dr.minimum(d_lo, x), dr.maximum(d_hi, x)
-        origin = mi.Point3f(baked.origin)
-        cell_lo = origin + mi.Vector3f(mi.Float(ix), mi.Float(iy), mi.Float(iz)) * h
-        pick = lambda x: dr.gather(type(x), x, idx)
-        lo = pick(cell_lo) + pick(d_lo) - 1e-4 * h
-        hi = pick(cell_lo) + h + pick(d_hi) + 1e-4 * h
-        meets, _ = skin_cells(skin, lo, hi)
-        centre = pick(cell_lo) + 0.5 * h
+        cell_lo = mi.Point3f(baked.origin) + (pick(index) + pick(frac) * (1.0 / k)) * h
+        meets, _ = skin_cells(skin, cell_lo + d_lo - pad, cell_lo + h / k + d_hi + pad)
+        centre = cell_lo + 0.5 * h / k
         return (np.array(pick(det), dtype=np.float64), np.array(centre, dtype=np.float64).T,
                 np.array(meets, dtype=bool))
+
+
+def _trilinear(c, f):
+    """The trilinear interpolation of corner values ``c`` (8, x-major bits) at ``f``."""
+    out = mi.Vector3f(0.0)
+    for j in range(8):
+        w = ((f.x if j & 1 else 1.0 - f.x) * (f.y if j & 2 else 1.0 - f.y)
+             * (f.z if j & 4 else 1.0 - f.z))
+        out += w * c[j]
+    return out
+
+
+def _det_lower(corner, pitch):
+    """Lower bound of det(I + J) over a cell of side ``pitch`` with corner values
+    ``corner`` (module docstring): the better of interval arithmetic and the centred
+    form over the entry intervals of J."""
+    jac = {}
+    for a in range(3):                         # ∂δ/∂x_a: the four edges along a
+        bit = 1 << a
+        diffs = [(corner[k | bit] - corner[k]) / pitch for k in range(8) if not k & bit]
+        lo_v, hi_v = diffs[0], diffs[0]
+        for d in diffs[1:]:
+            lo_v, hi_v = dr.minimum(lo_v, d), dr.maximum(hi_v, d)
+        for k in range(3):
+            one = 1.0 if k == a else 0.0
+            jac[k, a] = (lo_v[k] + one, hi_v[k] + one)
+    return dr.maximum(_interval_det(jac), _centred_det(jac))
 
 
 def check_skin_folds(model) -> None:
@@ -240,6 +286,31 @@ def check_skin_folds(model) -> None:
         f"{det[worst]:.3g} (it must stay above {FOLD_MARGIN:g}).  Displacements up to "
         f"{lo:.3g}× these keep the skin fold-free: {forces}; or raise 'stiffness', "
         f"'stiffness_axis' or 'friction', or a larger 'cutoff' (a smoother motion)")
+
+
+def _interval_det(m):
+    """Lower end of det over the entry intervals m[k, a] = (lo, hi), interval arithmetic
+    on the cofactor expansion along the first row."""
+    return _isub(_iadd(_imul(m[0, 0], _isub(_imul(m[1, 1], m[2, 2]), _imul(m[1, 2], m[2, 1]))),
+                       _imul(m[0, 2], _isub(_imul(m[1, 0], m[2, 1]), _imul(m[1, 1], m[2, 0])))),
+                 _imul(m[0, 1], _isub(_imul(m[1, 0], m[2, 2]), _imul(m[1, 2], m[2, 0]))))[0]
+
+
+def _centred_det(m):
+    """Lower bound of det over the entry intervals by the centred form: with M = A + E,
+    A the midpoints and |Eₖₐ| ≤ rₖₐ, det is multilinear in the columns and |det(x, y, z)|
+    ≤ |x||y||z| (Hadamard), so det M ≥ det A − (Πₐ(|aₐ| + |rₐ|) − Πₐ|aₐ|), aₐ, rₐ the
+    columns of A and of the radii.  Much tighter than interval arithmetic when the
+    intervals are narrow beside the entries."""
+    mid = [[0.5 * (m[k, a][0] + m[k, a][1]) for a in range(3)] for k in range(3)]
+    rad = [[0.5 * (m[k, a][1] - m[k, a][0]) for a in range(3)] for k in range(3)]
+    col = lambda x, a: dr.sqrt(x[0][a] * x[0][a] + x[1][a] * x[1][a] + x[2][a] * x[2][a])
+    det = (mid[0][0] * (mid[1][1] * mid[2][2] - mid[1][2] * mid[2][1])
+           - mid[0][1] * (mid[1][0] * mid[2][2] - mid[1][2] * mid[2][0])
+           + mid[0][2] * (mid[1][0] * mid[2][1] - mid[1][1] * mid[2][0]))
+    a = [col(mid, k) for k in range(3)]
+    r = [col(rad, k) for k in range(3)]
+    return det - ((a[0] + r[0]) * (a[1] + r[1]) * (a[2] + r[2]) - a[0] * a[1] * a[2])
 
 
 def _imul(a, b):
