@@ -162,8 +162,11 @@ def test_plugin_errors(deformation, message):
         mi.load_dict(sphere_medium(deformation={"type": "noise"}))
 
 
-def test_deformation_with_a_skin_is_a_clear_error():
+def test_deformation_with_a_skin_is_bound_to_the_skin():
+    # (it was refused before issue 17 §3; tests/test_skin_deform.py tests it in depth)
     d = skin_medium(sphere_mesh())
-    d["deformation"] = {"type": "particle_deformation"}
-    with pytest.raises(Exception, match="'deformation' needs a skeleton"):
-        mi.load_dict(d)
+    d["deformation"] = {"type": "particle_deformation", "gravity": [0.0, -1.0, 0.0],
+                        "time": 0.5}
+    medium = mi.load_dict(d)
+    assert medium.deformation.model.skin is medium.field.skin
+    assert medium.field.bbox()[0][1] < mi.load_dict(skin_medium(sphere_mesh())).field.bbox()[0][1]

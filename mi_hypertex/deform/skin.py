@@ -22,25 +22,29 @@ the skin's box goes through ``deformed_bounds`` and the majorant bounds the unde
 skin on boxes shifted by [δ⁻, δ⁺] (:mod:`...field.majorant._bounds`), both proved.
 
 **Folds** (:func:`check_skin_folds`).  The undeformed skin passed its own fold check
-(:meth:`~...geometry.skin.Skin.check`); the deformed one is the preimage of it under
-Ω⁻¹, which folds it where Ω⁻¹ is not injective: two points of space map to one point of
-the skin, which then shows twice, inside out (a tip pushed below its root, or a skin moved
-farther than the kernel's reach, whose rest place is then left uncovered and shows a ghost).
-Renders read Ω⁻¹ from the baked lattice, trilinear per cell, so the check runs on exactly
-that function.  On a lattice cell each entry Jₖₐ = ∂δₖ/∂xₐ of the displacement's Jacobian
-is bilinear in the other two coordinates, so it lies between the least and the largest of
-the cell's four differences of node values along axis a (divided by the pitch); interval
-arithmetic on det(I + J) over those nine intervals, or the centred form (the determinant
-at the midpoints less a Hadamard bound of the change, :func:`_centred_det`), whichever is
-larger, gives a lower bound D⁻ of the Jacobian determinant of Ω⁻¹ on the whole cell.  Ω⁻¹ maps the cell into the cell grown by the range
-of its corners' values (trilinear values are convex combinations), a box the skin's prism
-grid tests (:func:`...field.majorant._skin.skin_cells`).  If D⁻ > :data:`FOLD_MARGIN` on every
-cell whose image may meet a prism, every point of the skin has preimages of positive
-Jacobian only, and since Ω⁻¹ is the identity outside the lattice (degree 1) each has
-exactly one: the deformed skin is the skin, unfolded (proved, up to the float32
-rounding of the bound, which the margin covers).  Otherwise :class:`SkinFoldError`
-names the time, where, the forces that move the particles and the factor on the
-displacements (bisected on the same bound) below which the skin stays fold-free.
+(:meth:`~...geometry.skin.Skin.check`); the deformed one is its preimage under Ω⁻¹,
+folded wherever Ω⁻¹ is not injective: two points of space map to one point of the
+skin, which then shows twice, once inside out (a tip pushed below its root; a skin
+moved farther than the kernel's reach, whose rest place, left uncovered, shows a ghost;
+or Shepard's kernel steepening a motion that changes fast from root to tip).  Renders
+read Ω⁻¹ from the baked lattice, trilinear per cell, so the check runs on exactly that
+function.  On a lattice cell each entry Jₖₐ = ∂δₖ/∂xₐ of the displacement's Jacobian is
+bilinear in the other two coordinates, so it lies between the least and the largest of
+the cell's four differences of node values along axis a, over the pitch.  Interval
+arithmetic on det(I + J) over those nine intervals, or the centred form (the
+determinant at the midpoints less a Hadamard bound of the change, :func:`_centred_det`),
+whichever is larger, is a lower bound D⁻ of det(∂Ω⁻¹/∂P) on the cell; a cell that fails
+is split into :data:`REFINE`³ sub-cells (trilinear again, on interpolated corner values,
+with narrower intervals) and bounded again.  Ω⁻¹ maps a (sub-)cell into itself grown by
+the range of its corner values (trilinear values are convex combinations), a box the
+skin's prism grid tests (:func:`...field.majorant._skin.skin_cells`).  If D⁻ >
+:data:`FOLD_MARGIN` on every (sub-)cell whose image may meet a prism, every point of the
+skin has only preimages of positive Jacobian, and since Ω⁻¹ is the identity outside the
+lattice (degree 1) it has exactly one: the deformed skin is the skin, unfolded (proved,
+up to the float32 rounding of the bound, which the margin covers).  Otherwise
+:class:`SkinFoldError` names the time, the place, the forces that move the particles and
+the factor on the displacements (bisected on the same bound) that keeps the skin
+fold-free.
 """
 
 from __future__ import annotations
@@ -291,9 +295,9 @@ def check_skin_folds(model) -> None:
 def _interval_det(m):
     """Lower end of det over the entry intervals m[k, a] = (lo, hi), interval arithmetic
     on the cofactor expansion along the first row."""
-    return _isub(_iadd(_imul(m[0, 0], _isub(_imul(m[1, 1], m[2, 2]), _imul(m[1, 2], m[2, 1]))),
-                       _imul(m[0, 2], _isub(_imul(m[1, 0], m[2, 1]), _imul(m[1, 1], m[2, 0])))),
-                 _imul(m[0, 1], _isub(_imul(m[1, 0], m[2, 2]), _imul(m[1, 2], m[2, 0]))))[0]
+    minor = lambda i, j, k, l: _isub(_imul(m[1, i], m[2, j]), _imul(m[1, k], m[2, l]))
+    return _isub(_iadd(_imul(m[0, 0], minor(1, 2, 2, 1)), _imul(m[0, 2], minor(0, 1, 1, 0))),
+                 _imul(m[0, 1], minor(0, 2, 2, 0)))[0]
 
 
 def _centred_det(m):

@@ -65,17 +65,18 @@ class ParticleDeformationTexture(mi.Texture):
      * - stiffness
        - |float|
        - Spring stiffness k (> 0); when modulated, at H's particles farthest from the
-         skeleton and beyond (the fur). JIT variable. (Default: 50)
+         skeleton and beyond (the fur; in a skin: at the tips). JIT variable.
+         (Default: 50)
        - |exposed|
      * - stiffness_axis
        - |float|
-       - Stiffness on the skeleton (the rigid "deepest interior", > 0). JIT variable.
-         (Default: 100 × stiffness)
+       - Stiffness on the skeleton (the rigid "deepest interior", > 0; in a skin: on
+         H, the roots). JIT variable. (Default: 100 × stiffness)
        - |exposed|
      * - modulation
        - |string|
        - k along u = min(1, distance to the skeleton / largest such distance of a
-         particle in H): ``none`` (k =
+         particle in H; in a skin u = h/h_top, the height above H): ``none`` (k =
          stiffness), ``linear`` (k_axis + (k − k_axis)·u), ``exponential``
          (k_axis·(k/k_axis)^u). (Default: ``none``)
      * - friction
@@ -114,12 +115,14 @@ class ParticleDeformationTexture(mi.Texture):
        - Seed of the wind noise (channels use seed, seed + 1, seed + 2). (Default: 0)
      * - burn_strength
        - |float|
-       - ``burning`` mode: outward force away from the skeleton (≥ 0). JIT variable.
-         (Default: 1)
+       - ``burning`` mode: outward force away from the skeleton (in a skin: along the
+         interpolated normal; ≥ 0). JIT variable. (Default: 1)
        - |exposed|
      * - spacing
        - |float|
-       - Pitch of the particle grid inside H. (Default: longest side of H's box / 12)
+       - Pitch of the particle grid inside H (in a skin also the most distance
+         between a vertex column's particles). (Default: longest side of H's box / 12;
+         in a skin H's mean edge)
      * - cutoff
        - |float|
        - Kernel radius R (> 0; ≥ √3·spacing keeps constant motions exact inside H).
@@ -130,7 +133,9 @@ class ParticleDeformationTexture(mi.Texture):
        - How samples evaluate Ω⁻¹: ``baked`` (the kernel sum sampled on a lattice after
          each time change, trilinear per sample: 8 gathers, continuous, exact for
          constant motions) or ``particles`` (the kernel sum over the particles of the 27
-         voxels around every sample, the paper's way; slower). (Default: ``baked``)
+         voxels around every sample, the paper's way; slower; not in a skin in
+         ``spring`` mode, whose fold check is proved on the lattice). (Default:
+         ``baked``)
      * - bake_pitch
        - |float|
        - Lattice pitch of ``baked``. (Default: cutoff / 6)
@@ -150,6 +155,16 @@ class ParticleDeformationTexture(mi.Texture):
        - |int|
        - Most sub-steps per frame a stability limit may ask for; beyond, a clear error.
          (Default: 100000)
+
+    Inside a texel skin (``projection="skin"``: fur on any surface waving in the wind)
+    everything is measured from H instead of a skeleton (:mod:`mi_hypertex.deform.skin`):
+    the particles are the lattice nodes in the skin's prisms, a column over each vertex
+    of H from root to tip, and a halo within the cutoff; u = h/h_top sets the stiffness;
+    ``burning`` pushes along the interpolated normal.  Every new time (and span or α)
+    checks that the deformation does not fold the skin (a proved lower bound of
+    det ∂Ω⁻¹/∂P on the baked lattice wherever Ω⁻¹ may map into the skin); otherwise a
+    ``SkinFoldError`` names the forces and the factor on the displacements that keeps
+    the skin fold-free.
 
     Evaluated as a texture it returns the displacement Ω⁻¹(p) − p (``eval_3``) or its
     length (``eval``, ``eval_1``), useful to look at the motion.  Bounds: the medium's
