@@ -18,7 +18,7 @@
     <default name="span" value="0.1"/>
     <default name="alpha" value="0.8"/>
     <default name="density" value="40"/>
-    <default name="hair_frequency" value="28"/>
+    <default name="hair_frequency" value="20"/>
     <default name="stiffness" value="10"/>
     <default name="stiffness_axis" value="100"/>
     <default name="friction" value="1.5"/>

@@ -299,12 +299,18 @@ class ParticleDeformation:
             if self.baked is None or self.baked.pitch != pitch:
                 self.baked = BakedInverse(pitch)
             self.baked.bake(self.grid)
-        self.check_folds()
+        self._check_folds()
 
     def check_folds(self) -> None:
         """In a skin (``spring`` mode): raise SkinFoldError if Ω⁻¹ folds the skin at the
         current time (:func:`.skin.check_skin_folds`; also after the skin's prisms grew).
         Nothing to check for a skeleton field, or in ``burning`` mode (H does not move)."""
+        if self._lookup_time != self.time:
+            self._ensure_lookup()          # rebuilds Ω⁻¹ and checks it
+        else:
+            self._check_folds()
+
+    def _check_folds(self) -> None:
         if self.skin is None or not self.moves_object:
             return
         from .skin import check_skin_folds

@@ -365,7 +365,9 @@ class HypertextureMedium(FieldMedium):
        - |texture|
        - Ω⁻¹ (§3): a ``particle_deformation`` texture (mass-spring particles, wind,
          ``time``); W is evaluated on the original H at Ω⁻¹(P), and the bounds grow by
-         the particles' largest displacement. Without it no deformation code is traced.
+         the particles' largest displacement. With ``skin`` its particles, stiffness and
+         outward push are measured from H, and each time step is checked not to fold
+         the skin. Without it no deformation code is traced.
          (Default: none)
      * - emission
        - rgb, float or texture
