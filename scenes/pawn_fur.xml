@@ -20,11 +20,11 @@
     <default name="density" value="40"/>
     <default name="hair_frequency" value="20"/>
     <default name="stiffness" value="10"/>
-    <default name="stiffness_axis" value="100"/>
-    <default name="friction" value="1.5"/>
-    <default name="wind_strength" value="0.35"/>
+    <default name="stiffness_axis" value="40"/>
+    <default name="friction" value="0.6"/>
+    <default name="wind_strength" value="0.5"/>
     <default name="wind_frequency" value="0.8"/>
-    <default name="wind_rate" value="0.8"/>
+    <default name="wind_rate" value="1.5"/>
     <default name="spacing" value="0.05"/>
     <default name="cutoff" value="0.12"/>
     <default name="integrator" value="hypertexture_volpath"/>
@@ -85,7 +85,7 @@
             <float name="wind_strength" value="$wind_strength"/>
             <float name="wind_frequency" value="$wind_frequency"/>
             <float name="wind_rate" value="$wind_rate"/>
-            <vector name="wind_direction" x="0.8" y="0" z="0.3"/>
+            <vector name="wind_direction" x="0.3" y="0" z="0.1"/>
             <float name="time" value="$time"/>
         </texture>
     </medium>
@@ -93,8 +93,8 @@
     <!-- The container encloses the skin (H offset by (1 + alpha)·span) plus the motion. -->
     <shape type="cube">
         <transform name="to_world">
-            <scale x="0.95" y="1.1" z="0.95"/>
-            <translate y="0.88"/>
+            <scale x="0.95" y="1.14" z="0.95"/>
+            <translate y="0.91"/>
         </transform>
         <bsdf type="null"/>
         <ref name="interior" id="fur"/>
@@ -113,7 +113,7 @@
         <transform name="to_world">
             <scale value="8"/>
             <rotate x="1" angle="-90"/>
-            <translate y="-0.22"/>
+            <translate y="-0.25"/>
         </transform>
         <bsdf type="diffuse">
             <rgb name="reflectance" value="0.45, 0.45, 0.42"/>
