@@ -54,10 +54,11 @@ def frames(path, size, times, spp):
                 params[key] = float(t)
                 params.update()
         _, up = _cpu(update)
+        _, maj = _cpu(medium.majorant_grid)      # rebuilt when the time changed
         img, ren = _cpu(lambda: dr.eval(mi.render(scene, spp=spp, seed=i)))
-        rows.append((up, ren))
-        print(f"{os.path.basename(path)} t={t:.3f}: update {up:.2f} s, render {ren:.2f} s CPU",
-              flush=True)
+        rows.append((up, maj, ren))
+        print(f"{os.path.basename(path)} t={t:.3f}: update {up:.2f} s, majorant {maj:.2f} s, "
+              f"render {ren:.2f} s CPU", flush=True)
     model = medium.field.deformation
     fold = 0.0
     if model is not None:
@@ -88,13 +89,15 @@ def main():
         def_rows, model, fold = frames(SCENE, size, times, args.spp)
     finally:
         os.remove(rest_path)
-    r_up, r_ren = np.median(np.array(rest_rows[1:]), axis=0)
-    d_up, d_ren = np.median(np.array(def_rows[1:]), axis=0)
+    r_up, r_maj, r_ren = np.median(np.array(rest_rows[1:]), axis=0)
+    d_up, d_maj, d_ren = np.median(np.array(def_rows[1:]), axis=0)
+    r_all, d_all = r_up + r_maj + r_ren, d_up + d_maj + d_ren
     table = common.markdown_table(
-        ["case", "time step (CPU s)", "render (CPU s)", "frame (CPU s)", "frame / rest"],
-        [["skin, no deformation", float(r_up), float(r_ren), float(r_up + r_ren), 1.0],
-         ["skin + particle_deformation", float(d_up), float(d_ren), float(d_up + d_ren),
-          float((d_up + d_ren) / (r_up + r_ren))]])
+        ["case", "time step (CPU s)", "majorant grid (CPU s)", "render (CPU s)",
+         "frame (CPU s)", "frame / rest"],
+        [["skin, no deformation", float(r_up), float(r_maj), float(r_ren), float(r_all), 1.0],
+         ["skin + particle_deformation", float(d_up), float(d_maj), float(d_ren),
+          float(d_all), float(d_all / r_all)]])
     body = "\n".join([
         "## Deformation inside a texel skin: the fur pawn in the wind (`bench_skin_deform.py`)",
         "",
@@ -107,12 +110,13 @@ def main():
         "CPU seconds). The time step simulates 1/12 s, rebuilds Ω⁻¹'s voxel grid and "
         f"baked lattice ({model.baked.nodes} nodes) and runs the fold check of the "
         f"deformed skin ({fold:.2f} CPU s of it, median of 3); {model.count} particles "
-        "(lattice nodes in the prisms, vertex columns, halo).",
+        "(lattice nodes in the prisms, vertex columns, halo). The majorant grid "
+        "(resolution 64) depends on the time (W⁺ on boxes shifted by Ω⁻¹'s offset range), "
+        "so a deforming skin rebuilds it every frame, the undeformed skin once.",
         "",
         table,
         "",
-        f"Render alone: {d_ren / r_ren:.2f}× the undeformed skin's (Ω⁻¹ per sample: 8 "
-        "gathers of the lattice; the deformed box is larger).",
+        f"Render alone: {d_ren / r_ren:.2f}× the undeformed skin's.",
     ])
     print(body)
     if not args.quick:

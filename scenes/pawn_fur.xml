@@ -27,6 +27,7 @@
     <default name="wind_rate" value="1.5"/>
     <default name="spacing" value="0.05"/>
     <default name="cutoff" value="0.12"/>
+    <default name="majorant_resolution" value="64"/>
     <default name="integrator" value="hypertexture_volpath"/>
 
     <integrator type="$integrator">
@@ -73,6 +74,7 @@
         <string name="phi_at" value="boundary"/>
         <string name="profile" value="linear"/>
         <float name="density" value="$density"/>
+        <integer name="majorant_resolution" value="$majorant_resolution"/>
         <rgb name="albedo_skeleton" value="0.30, 0.16, 0.07"/>
         <rgb name="albedo_boundary" value="0.93, 0.84, 0.64"/>
         <texture type="particle_deformation" name="deformation">
