@@ -71,12 +71,16 @@ def main():
     ap.add_argument("--res", default="64x85")
     ap.add_argument("--spp", type=int, default=4)
     ap.add_argument("--frames", type=int, default=4)
+    ap.add_argument("--majorant", default=None,
+                    help="majorant_resolution (default: the scene's)")
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     if args.quick:
         args.res, args.spp, args.frames = "32x42", 2, 2
     w, h = args.res.split("x")
     size = {"resx": w, "resy": h, "spp": str(args.spp)}
+    if args.majorant is not None:
+        size["majorant_resolution"] = args.majorant
     text = open(SCENE).read()
     rest = re.sub(r'\s*<texture type="particle_deformation".*?</texture>', "", text,
                   flags=re.S)
@@ -104,15 +108,16 @@ def main():
         common.machine_markdown(common.machine_info()),
         "",
         f"`python benchmarks/bench_skin_deform.py --res {args.res} --spp {args.spp} "
-        f"--frames {args.frames}`: scenes/pawn_fur.xml at {args.res}, {args.spp} spp, "
+        f"--frames {args.frames}" + (f" --majorant {args.majorant}" if args.majorant else "")
+        + f"`: scenes/pawn_fur.xml at {args.res}, {args.spp} spp, "
         f"median of {args.frames} frames 1/12 s apart after a warm-up frame (t = 1 s), "
         "against the same file without its `particle_deformation` (same run, process "
         "CPU seconds). The time step simulates 1/12 s, rebuilds Ω⁻¹'s voxel grid and "
         f"baked lattice ({model.baked.nodes} nodes) and runs the fold check of the "
         f"deformed skin ({fold:.2f} CPU s of it, median of 3); {model.count} particles "
         "(lattice nodes in the prisms, vertex columns, halo). The majorant grid "
-        "(resolution 64) depends on the time (W⁺ on boxes shifted by Ω⁻¹'s offset range), "
-        "so a deforming skin rebuilds it every frame, the undeformed skin once.",
+        "(the scene's `majorant_resolution`) depends on the time (W⁺ on boxes "
+        "shifted by Ω⁻¹'s offset range), so a deforming skin rebuilds it every frame, the undeformed skin once.",
         "",
         table,
         "",

@@ -8,6 +8,9 @@
      (stiffness_axis) and soft at the tips (stiffness, u = h/h_top), pushed by a
      low-frequency noise wind.  Every time step checks that the deformation does not
      fold the skin (a clear error names the forces and the fold-free factor otherwise).
+     majorant_resolution 24: a deforming skin rebuilds its majorant grid every frame
+     (boxes shifted by the offset range of Ω⁻¹), 30 CPU s at 64 against 0.03 s at 24,
+     for a render 1.7× slower (benchmarks/bench_skin_deform.py).
      mi-hypertex render scenes/pawn_fur.xml -o out/pawn_fur.exr -D time=1.5
      mi-hypertex animate scenes/pawn_fur.xml scenes/pawn_fur.anim.json -o out/pawn_fur.gif -->
 <scene version="3.0.0">
@@ -27,7 +30,7 @@
     <default name="wind_rate" value="1.5"/>
     <default name="spacing" value="0.05"/>
     <default name="cutoff" value="0.12"/>
-    <default name="majorant_resolution" value="64"/>
+    <default name="majorant_resolution" value="24"/>
     <default name="integrator" value="hypertexture_volpath"/>
 
     <integrator type="$integrator">
