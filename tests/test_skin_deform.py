@@ -186,7 +186,7 @@ def test_continuous_changes_do_not_recompile():
     # the first change of each kind may compile (the loader thread built the medium);
     # later ones reuse every kernel: a value baked in would compile at every change.
     # One later change may compile once (seen once in a full-file run, [0, 0, 0, 0, 0,
-    # 1], not reproduced in six: the NumPy-buffer alignment variants of MITSUBA-NOTES,
+    # 1], not reproduced in six; probably a NumPy-buffer alignment variant (MITSUBA-NOTES),
     # as in test_skin's span test), not more.
     assert sum(1 for c in compiled[3:] if c) <= 1, compiled
 
