@@ -29,44 +29,68 @@ import numpy as np
 from .numerics import safe_div
 
 
-def free_flight(medium, ray, mint, maxt, u, active, grid=True):
+def free_flight(medium, ray, mint, maxt, u, active, grid=True, margin=0.0):
     """Tentative collision of a field medium on [mint, maxt] along ``ray``:
     (t, σ̄ at t (Float, grey), collided, ∫σ̄ over [mint, min(t, maxt)] with the
     majorant's derivatives), t sampled with density σ̄·exp(−∫σ̄).  ``grid``: use the
-    medium's majorant grid when it has one (else its global majorant)."""
+    medium's majorant grid when it has one (else its global majorant).  ``margin``
+    (a Python float in [0, 1)): σ̄ is the medium's majorant raised by 1/(1 − margin)
+    (see :func:`field_step`)."""
     tau = -dr.log(dr.maximum(1.0 - u, 1e-30))               # Exp(1) optical depth
+    raise_by = 1.0 / (1.0 - margin)
     grid_of = getattr(medium, "majorant_grid", None) if grid else None
     grid = grid_of() if callable(grid_of) else None
     if grid is not None:                                     # per-cell majorants
+        tau_grid = tau * (1.0 - margin) if margin > 0.0 else tau   # ∫ raise_by·σ̄ = τ
         t, sigma_maj, collided, depth = grid.sample_distance(ray.o, ray.d, mint, maxt,
-                                                             tau, active, with_depth=True)
+                                                             tau_grid, active,
+                                                             with_depth=True)
         sigma_maj, depth = dr.detach(mi.Float(sigma_maj)), dr.detach(mi.Float(depth))
         density = getattr(medium, "density", None)
         if density is not None:     # μ̄ ∝ density: keep that derivative (exact)
             scale = safe_div(density, dr.detach(density))
             sigma_maj, depth = sigma_maj * scale, depth * scale
+        if margin > 0.0:
+            sigma_maj, depth = sigma_maj * raise_by, depth * raise_by
         return t, sigma_maj, mi.Bool(collided) & active, depth
     # global majorant: independent of the position (Mitsuba's get_majorant contract)
     sigma_maj = mi.Float(medium.get_majorant(dr.zeros(mi.MediumInteraction3f), active)[0])
+    if margin > 0.0:
+        sigma_maj = sigma_maj * raise_by
     t = mint + tau / dr.detach(sigma_maj)
     collided = active & (sigma_maj > 0.0) & (t <= maxt)
     depth = sigma_maj * dr.maximum(dr.select(collided, t, maxt) - mint, 0.0)
     return t, sigma_maj, collided, depth
 
 
-def field_step(medium, ray, si_t, u, active, grid=True, emission=False):
+def field_step(medium, ray, si_t, u, active, grid=True, emission=False, margin=0.0):
     """One delta-tracking step in a field medium up to the surface at ``si_t``:
     (mei, weight, collided, Le).  ``mei`` holds σt, σs, σn = σ̄ − σt and σ̄ at a tentative
     collision (t = inf where there is none); ``weight`` is T̄/pdf (see the module
     docstring): 1/σ̄ at a collision, 1 past the end, derivatives of σ̄ kept.
     ``emission`` (a Python bool): also Le at the collision, from the same field
     evaluation (``medium.collision_coefficients``); else Le is None and no emission
-    code is traced."""
+    code is traced.
+
+    ``margin`` (a Python float in [0, 1)): the *differential-tracking majorant*.  With
+    margin m > 0 the majorant is raised to σ̄/(1 − m) and **detached**: σn ≥ m·σ̄' > 0
+    everywhere, so a null collision happens with probability ≥ m wherever σt is, and
+    the path-replay derivative of a null weight, −∂σt/σn, is bounded by ∂σt/(m·σ̄').
+    With m = 0 (the tight majorant) σn → 0 where σt reaches its bound and that term's
+    variance ∝ 1/σn is unbounded; and a majorant ∝ density carried its own derivative,
+    a score term (N_collisions − ∫σ̄)/density whose variance grows with the optical
+    depth.  Both estimators are unbiased (any majorant ≥ σt gives the same expectation
+    for every θ near the current one, and with m > 0 the null events cover every point
+    where ∂σt ≠ 0: :mod:`tests.test_fit_estimators`); m > 0 costs 1/(1 − m) more
+    tentative collisions."""
     hit, mint, maxt = medium.intersect_aabb(ray)
     mint = dr.maximum(mint, 0.0)
     maxt = dr.minimum(dr.minimum(maxt, ray.maxt), si_t)
     active = mi.Bool(active) & hit & (maxt > mint)
-    t, sigma_maj, collided, depth = free_flight(medium, ray, mint, maxt, u, active, grid)
+    t, sigma_maj, collided, depth = free_flight(medium, ray, mint, maxt, u, active, grid,
+                                                margin)
+    if margin > 0.0:                    # a sampling construct only: no derivative
+        sigma_maj, depth = dr.detach(sigma_maj), dr.detach(depth)
 
     mei = dr.zeros(mi.MediumInteraction3f)
     mei.t = dr.select(collided, t, dr.inf)
@@ -92,6 +116,19 @@ def field_step(medium, ray, si_t, u, active, grid=True, emission=False):
     weight = dr.exp(-(depth - dr.detach(depth))) \
         * dr.select(collided, dr.rcp(dr.maximum(detached, 1e-30)), 1.0)
     return mei, mi.Spectrum(dr.select(active, weight, 1.0)), collided, le
+
+
+def real_probability(mei):
+    """Probability that a tentative collision is real: mean(σt/σ̄) over the channels,
+    detached (delta tracking; the real weight is σs/(σ̄·p), the null one
+    σn/(σ̄·(1 − p))).  (A floor p ≥ m wherever σt > 0 would bound the variance of the
+    real weight's derivative ∂σs/σs at the thin edge of a profile, but the weights then
+    leave 1 and the primal's noise rose 17×, the radiance derivative's with it: not
+    used.)"""
+    sigma_maj = mei.combined_extinction
+    ok = sigma_maj > 0.0
+    return dr.detach(mi.Float(dr.mean(dr.select(ok, mei.sigma_t / dr.select(ok, sigma_maj,
+                                                                             1.0), 0.0))))
 
 
 def channel_value(spectrum, channel):

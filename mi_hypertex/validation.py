@@ -276,6 +276,8 @@ RULES: dict[str, dict[str, Rule]] = {
         Rule("emission_sampling", "bool"),
         Rule("emission_points", "bool"),
         Rule("hide_emitters", "bool"),
+        _r("null_margin", 0.0, 0.9, what="in [0, 0.9] (the least null-collision "
+           "probability)"),
     )},
     "hypertexture_raymarch": {r.name: r for r in (
         _r("step", 0.0, LIMIT, True, "a positive finite length"),

@@ -6,7 +6,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from ..tracking import EmissionPoints, channel_value, field_step
+from ..tracking import EmissionPoints, channel_value, field_step, real_probability
 from ..validation import read
 from ._emission_sampling import EmissionSampling, emitter_sphere
 
@@ -20,6 +20,10 @@ MAX_EVENTS = 10_000_000
 #: Ratio tracking ends a shadow ray once its transmittance is below e^-50 (the fast
 #: path of an optically thick medium: what is left cannot add more than 2e-22 · Le).
 OPAQUE_TRANSMITTANCE = 1.9e-22
+#: Default ``null_margin``: field media are tracked against their majorant raised by
+#: 1/(1 − m), detached (:func:`mi_hypertex.tracking.field_step`): bounded-variance
+#: derivatives through null collisions for 1/(1 − m) = 1.25× the tentative collisions.
+NULL_MARGIN = 0.2
 
 
 class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
@@ -60,6 +64,16 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
        - |bool|
        - With emission_sampling: add the point strategy to the cone strategy.
          (Default: true)
+     * - null_margin
+       - |float|
+       - In [0, 0.9]: field media are tracked against their majorant raised by
+         1/(1 − null_margin) and detached, so every tentative collision is null with
+         probability ≥ null_margin: the derivatives of α, density and noise parameters
+         through null collisions have bounded variance (on the fuzzy ball: 34× less
+         variance for density, 1.4× for α and amplitude, README fitting section) for
+         1/(1 − m) more collisions; 0: the tight,
+         attached majorant (density's derivative through the majorant, unbounded
+         variance where σt reaches it). (Default: 0.2)
 
     Estimators.
 
@@ -87,8 +101,12 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
       left through shapes' ``interior``/``exterior``; the sensor's ``medium`` is used.
 
     Derivatives: detached sampling (σt, σs, albedo, emission, phase, BSDF and emitter
-    values are differentiated; sampling decisions are not), the majorant's own derivative
-    kept in the free-flight weights, so ``density`` is differentiable too.  Not
+    values are differentiated; sampling decisions are not).  Field media are tracked
+    against their majorant raised by 1/(1 − ``null_margin``) and detached (a
+    differential-tracking majorant: every tentative collision may be null, so the
+    derivative of σn = σ̄ − σt reaches ``density``, α and the noise parameters with
+    bounded variance; :func:`mi_hypertex.tracking.field_step`); with ``null_margin`` 0
+    the tight majorant keeps its own derivative in the free-flight weights instead.  Not
     differentiable: shape and geometry parameters (no reparameterisation: use ``prb_projective``
     for visibility), ideal specular parameters.  Not supported: polarised variants, AOVs.
 
@@ -114,6 +132,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         self.use_majorant_grid = read(props, NAME, "majorant_grid", True)
         self.emission_sampling = read(props, NAME, "emission_sampling", True)
         self.emission_points = read(props, NAME, "emission_points", True)
+        self.null_margin = float(read(props, NAME, "null_margin", NULL_MARGIN))
         super().__init__(props)
         self._sensor_medium = None
 
@@ -187,7 +206,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                         δL = self._propagate(mode, δL, emitted)
 
                 # ---------------------- real or null collision ------------------------
-                p_real = dr.mean(_safe_ratio(mei.sigma_t, mei.combined_extinction))
+                p_real = real_probability(mei)
                 null = collided & (sampler.next_1d(collided) >= p_real)
                 real = collided & ~null
                 w[null] *= mei.sigma_n / dr.detach(1.0 - p_real)
@@ -320,7 +339,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         return (f"HypertextureVolpath[\n  max_depth = {self.max_depth},\n"
                 f"  rr_depth = {self.rr_depth},\n  hide_emitters = {self.hide_emitters},\n"
                 f"  majorant_grid = {self.use_majorant_grid},\n"
-                f"  emission_sampling = {self.emission_sampling}\n]")
+                f"  emission_sampling = {self.emission_sampling},\n"
+                f"  null_margin = {self.null_margin}\n]")
 
     # -- our own ----------------------------------------------------------------------
     def _collect_media(self, scene):
@@ -370,7 +390,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             lanes = active & (medium == mi.MediumPtr(m))
             emits = emission and m.has_emission
             mei_m, weight_m, collided_m, le = field_step(m, ray, si.t, u, lanes,
-                                                         self.use_majorant_grid, emits)
+                                                         self.use_majorant_grid, emits,
+                                                         self.null_margin)
             mei[lanes] = mei_m
             weight[lanes] = weight_m
             if emits:
@@ -492,10 +513,6 @@ def _is_field_medium(medium) -> bool:
 def _mis_weight(pdf_a, pdf_b):
     """Power heuristic (Mitsuba's, for the active variant)."""
     return mi.ad.integrators.common.mis_weight(pdf_a, pdf_b)
-
-
-def _safe_ratio(a, b):
-    return dr.select(b > 0.0, a / dr.select(b > 0.0, b, 1.0), 0.0)
 
 
 def register():

@@ -1,0 +1,118 @@
+"""The derivative estimators of hypertexture_volpath that fits use (forward mode, the
+Jacobian columns): the differential-tracking majorant and the real-probability floor
+(``null_margin``, mi_hypertex.tracking.field_step / real_probability) are unbiased, and
+they cut the variance of the density derivative.
+
+Oracle: an absorbing noisy ball seen by an orthographic camera against a constant sky
+shows exp(−∫σt) per ray; the integral is taken by a fine midpoint rule through the
+medium's own ``get_scattering_coefficients`` and differentiated by Dr.Jit's AD (no Monte
+Carlo noise), as in tests/test_gradients.py.  Scattering derivatives (α, albedo against
+prbvolpath; density against a closed form through shadow rays) are in test_volpath.py.
+"""
+
+from pathlib import Path
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import mi_hypertex
+from helpers import ortho_scene, sphere_medium
+
+RES, HW, SUB, STEPS = 8, 1.6, 3, 256
+FUZZY = str(Path(__file__).resolve().parents[1] / "scenes" / "fuzzy_ball.xml")
+
+
+def _marched(medium):
+    """exp(−∫σt dz) for SUB×SUB rays per pixel of the film (row-major)."""
+    n = RES * SUB
+    c = ((np.arange(n) + 0.5) / n * 2 - 1) * HW
+    xx, yy = np.meshgrid(c, c[::-1])
+    zs = ((np.arange(STEPS) + 0.5) / STEPS * 2 - 1) * HW
+    mei = dr.zeros(mi.MediumInteraction3f, n * n * STEPS)
+    mei.p = mi.Point3f(np.repeat(xx.ravel(), STEPS).astype(np.float32),
+                       np.repeat(yy.ravel(), STEPS).astype(np.float32),
+                       np.tile(zs, n * n).astype(np.float32))
+    _, _, sigma_t = medium.get_scattering_coefficients(mei)
+    return dr.exp(-dr.block_sum(sigma_t[0], STEPS) * (2 * HW / STEPS))
+
+
+def _weights():
+    """A fixed random image direction (pixels) and its per-ray expansion."""
+    w = np.random.default_rng(11).uniform(0.0, 2.0, (RES, RES))
+    return w, np.repeat(np.repeat(w, SUB, 0), SUB, 1).ravel() / SUB ** 2
+
+
+def _scene(margin):
+    med = sphere_medium(profile="linear", density=6.0, albedo=0.0, alpha=0.6,
+                        perturbation={"type": "noise", "frequency": 1.5, "fractal": "fbm",
+                                      "octaves": 2, "seed": 5})
+    scene = ortho_scene(med, res=RES, spp=64, integrator="hypertexture_volpath",
+                        half_width=HW, max_depth=8)
+    scene.integrator().null_margin = margin
+    return scene
+
+
+def _forward(scene, key, w_img, seed, spp):
+    """⟨w, ∂image/∂key⟩ by render_forward (the fit's Jacobian column)."""
+    params = mi.traverse(scene)
+    value = type(params[key])(params[key])
+    theta = mi.Float(0.0)
+    dr.enable_grad(theta)
+    params[key] = value + theta
+    params.update()
+    dr.forward(theta, dr.ADFlag.ClearEdges)
+    img = np.array(scene.integrator().render_forward(scene, params, seed=seed, spp=spp))
+    params[key] = dr.detach(value)
+    params.update()
+    return float((img[..., :3].mean(-1) * w_img).mean())
+
+
+def _exact(scene, key, w_rays):
+    params = mi.traverse(scene)
+    value = params[key]
+    dr.enable_grad(value)
+    params.update()
+    m = scene.shapes()[0].interior_medium()
+    dr.backward(dr.sum(_marched(m) * mi.Float(w_rays.astype(np.float32))) / RES ** 2)
+    g = float(np.array(dr.grad(value)).ravel()[0])
+    dr.disable_grad(value)
+    params.update()
+    return g
+
+
+@pytest.mark.parametrize("name", ["alpha", "density", "perturbation.amplitude"])
+def test_differential_tracking_is_unbiased(name):
+    """Mean of 8 independent forward-mode estimates at null_margin 0.2 against the
+    marched oracle: |Δ| < 5.4 SE (t, 7 dof, 99.9 %) + 3 % (the oracle's quadrature and
+    float32), with the power guard SE < 25 % of the derivative."""
+    scene = _scene(0.2)
+    key = f"container.interior_medium.{name}"
+    w_img, w_rays = _weights()
+    exact = _exact(scene, key, w_rays)
+    est = [_forward(scene, key, w_img, seed, 64) for seed in range(8)]
+    mean, se = np.mean(est), np.std(est, ddof=1) / np.sqrt(len(est))
+    assert abs(exact) > 1e-3, "the test needs a visible derivative"
+    assert se < 0.25 * abs(exact), ("power guard", se, exact)
+    assert abs(mean - exact) < 5.4 * se + 0.03 * abs(exact), (name, mean, se, exact)
+
+
+def test_density_derivative_variance_falls():
+    """On the fitting benchmark's fuzzy ball (scenes/fuzzy_ball.xml, 12², scattering),
+    the tight attached majorant (null_margin 0) carries density's derivative as a score
+    term (collisions − ∫σ̄)/density over the whole majorant region; the detached raised
+    majorant does not: the per-pixel variance of the density column over 6 seeds, summed
+    over the image, is at least 4× lower (measured 33× at 48², see the README).  (Not in
+    every scene: on an absorbing ball whose core sits at the majorant, 0 is 2× better.)"""
+    from mi_hypertex.fit import Objective, l2, resolve
+    var = {}
+    for margin in (0.0, 0.2):
+        scene = mi_hypertex.load_file(FUZZY, {"resx": "12", "resy": "12"})
+        scene.integrator().null_margin = margin
+        obj = Objective(scene, resolve(mi.traverse(scene), ["density"]),
+                        [(scene.sensors()[0], np.zeros((12, 12, 3)))], scene.integrator(),
+                        8, l2())
+        cols = np.array([obj.residual_jacobian(obj.start, 1000 + s)[1] for s in range(6)])
+        var[margin] = float(np.var(cols, axis=0, ddof=1).sum())
+    assert var[0.2] * 4.0 < var[0.0], var
