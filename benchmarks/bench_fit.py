@@ -6,6 +6,9 @@ standard errors cover the true error.
 
     python benchmarks/bench_fit.py            # writes its RESULTS.md section + fit.png
     python benchmarks/bench_fit.py --quick    # smoke run (tiny), prints only
+    python benchmarks/bench_fit.py --headline # only the goal row (fuzzy ball 48², 4
+                                              # unknowns, LM, 60 s budget), prints only
+    python benchmarks/bench_fit.py --headline --adam   # the same row for Adam too
 
 Targets are rendered from the truth at ``target_spp``; every fit starts from the stated
 offsets.  *worst error* = max over the unknowns of |θ − θ*|/θ*; *to 2 %*: the wall time
@@ -38,10 +41,13 @@ from mi_hypertex.fit.gauss_newton import tea  # noqa: E402
 SECTION = "bench_fit"
 SCENES = os.path.join(common.ROOT, "scenes")
 
-FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512, budget=(60, 90, 180),
-            fur_budget=90, fire_budget=120, coverage_seeds=4, coverage_budget=60,
+# budgets (wall seconds) per number of unknowns: (LM, Adam); None: not run
+FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
+            budget={1: (60, 60), 2: (90, 90), 4: (120, 180), 6: (150, None)},
+            fur_budget=90, fire_budget=120, coverage_seeds=6, coverage_budget=120,
             cost_spp=16, rmse_spp=64)
-QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32, budget=(8, 8, 10),
+QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
+             budget={1: (8, 8), 2: (8, 8), 4: (10, 10), 6: (10, None)},
              fur_budget=8, fire_budget=8, coverage_seeds=2, coverage_budget=6,
              cost_spp=2, rmse_spp=4)
 
@@ -52,6 +58,9 @@ UNKNOWNS = {
     2: [("alpha", "alpha", 0.6, 0.45), ("albedo", "albedo", 0.7, 0.55)],
     4: [("alpha", "alpha", 0.6, 0.5), ("density", "density", 8.0, 6.8),
         ("albedo", "albedo", 0.7, 0.6), ("sky", "radiance", 0.3, 0.26)],
+    6: [("alpha", "alpha", 0.6, 0.5), ("density", "density", 8.0, 6.8),
+        ("albedo", "albedo", 0.7, 0.6), ("sky", "radiance", 0.3, 0.26),
+        ("amplitude", "amplitude", 1.0, 0.85), ("frequency", "frequency", 2.0, 1.85)],
 }
 FUR = dict(path="fur_ball.xml", defaults={"integrator": "hypertexture_volpath"},
            unknowns=[("alpha", "alpha", 0.9, 0.7), ("density", "density", 30.0, 24.0)])
@@ -92,8 +101,10 @@ def time_to(curve, names, truths, level=0.02):
     k = len(errs)
     while k > 0 and errs[k - 1] < level:
         k -= 1
-    return (pts[k]["seconds"] if k < len(errs) else float("nan")), \
-        [(c["seconds"], e) for c, e in zip(pts, errs)]
+    at = pts[k] if k < len(errs) else None
+    return (at["seconds"] if at else float("nan")), \
+        [(c["seconds"], e) for c, e in zip(pts, errs)], \
+        (at.get("cpu_seconds", float("nan")) if at else float("nan"))
 
 
 def image_rmse(scene, target, names, cfg):
@@ -109,22 +120,26 @@ def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label=""):
     scene = load(spec, res, {u[0]: u[3] for u in unknowns})
     names = [u[1] for u in unknowns]
     truths = [u[2] for u in unknowns]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     r = fit(scene, target, names, optimizer=optimizer, spp=4, time_budget=budget,
             seed=seed, iterations=30 if optimizer != "adam" else 400,
             error_bars=optimizer != "adam")
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     values = list(r.values.values())
-    t2, curve = time_to(r.curve, r.names, truths)
+    t2, curve, t2_cpu = time_to(r.curve, r.names, truths)
     rmse = image_rmse(scene, target, names, cfg)
     se = [r.errors.get(n, float("nan")) for n in r.names]
     row = dict(scene=label, unknowns=len(unknowns), optimizer=optimizer, seconds=wall,
+               cpu=cpu, t2_cpu=t2_cpu,
                worst=worst(values, truths), t2=t2, rmse=rmse, values=values, se=se,
                truths=truths, iterations=r.iterations, final_spp=r.final_spp,
                message=r.message, curve=curve,
-               start=[u[3] for u in unknowns], names=[u[0] for u in unknowns])
-    print(f"  {label:10s} n={len(unknowns)} {optimizer:12s} {wall:6.1f} s worst "
-          f"{row['worst']:.4f} to 2 %: {t2:.1f} s rmse {rmse:.4g} ({r.message})", flush=True)
+               start=[u[3] for u in unknowns], names=[u[0] for u in unknowns], seed=seed)
+    print(f"  {label:10s} n={len(unknowns)} {optimizer:12s} {wall:6.1f} s wall "
+          f"({cpu:.1f} s process CPU) worst {row['worst']:.4f} to 2 %: {t2:.1f} s wall "
+          f"({t2_cpu:.1f} s CPU) "
+          f"rmse {rmse:.4g} ({r.message})\n    values {np.round(values, 4).tolist()} "
+          f"± {np.round(se, 4).tolist()} truth {truths}", flush=True)
     return row
 
 
@@ -209,9 +224,11 @@ def markdown(cfg, rows, cost, cover, info, total):
     lines = ["## Inverse tuning: unbiased LM / Gauss–Newton vs Adam (`bench_fit.py`)", "",
              common.machine_markdown(info), "",
              f"Command: `{common.command_line()}` (total {total:.0f} s). The machine was "
-             "shared by six sessions (load average ≈ 14 on 2 cores while this ran): "
-             "absolute times are inflated several-fold and noisy; compare ratios within "
-             "this run.", "",
+             f"shared by five sessions (load average {os.getloadavg()[0]:.1f} on 2 cores "
+             "at the end of this run): wall times are inflated and noisy; *CPU s* is this "
+             "process's CPU time (all its threads), the better guide to a quiet machine; "
+             "compare ratios within this run.  hypertexture_volpath at its default "
+             "null_margin 0.2 (the detached raised majorant).", "",
              "Method: targets rendered from the truth at "
              f"{cfg['target_spp']} spp by `hypertexture_volpath`; fits start at 4 spp "
              "(LM/GN raise it ×4 up to 64 as they reach the noise floor; Adam stays at "
@@ -221,8 +238,8 @@ def markdown(cfg, rows, cost, cover, info, total):
              "unbiased image RMSE at the result (64 spp, two seeds); *± SE*: the "
              "reported standard errors (Gauss–Newton sandwich covariance from the "
              "measured render noise).", ""]
-    header = ["scene", "film", "unknowns (truth ← start)", "optimizer", "seconds",
-              "to 2 % (s)", "worst error", "image RMSE", "fitted ± SE", "stop"]
+    header = ["scene", "film", "unknowns (truth ← start)", "optimizer", "wall s", "CPU s",
+              "to 2 %: wall s (CPU s)", "worst error", "image RMSE", "fitted ± SE", "stop"]
     table = []
     for r in rows:
         unk = ", ".join(f"{n} {t:g}←{s:g}" for n, t, s in zip(r["names"], r["truths"],
@@ -230,12 +247,14 @@ def markdown(cfg, rows, cost, cover, info, total):
         fitted = ", ".join(f"{v:.4g}" + (f" ± {e:.2g}" if e == e else "")
                            for v, e in zip(r["values"], r["se"]))
         table.append([r["scene"], r.get("film", ""), unk, r["optimizer"], r["seconds"],
-                      f(r["t2"]), f"{100 * r['worst']:.2f} %", f(r["rmse"]), fitted,
+                      r.get("cpu", float("nan")),
+                      f"{f(r['t2'])} ({f(r.get('t2_cpu', float('nan')))})",
+                      f"{100 * r['worst']:.2f} %", f(r["rmse"]), fitted,
                       r["message"][:70]])
     lines.append(common.markdown_table(header, table))
     lines.append("")
     by = {(r["scene"], r["unknowns"], r["optimizer"]): r for r in rows}
-    for n in (1, 2, 4):
+    for n in (1, 2, 4, 6):
         lm, ad = by.get(("fuzzy", n, "lm")), by.get(("fuzzy", n, "adam"))
         if lm and ad:
             ta = ad["t2"] if ad["t2"] == ad["t2"] else ad["seconds"]
@@ -269,13 +288,15 @@ def markdown(cfg, rows, cost, cover, info, total):
                 total_ += 1
                 hits += abs(v - t) <= e
         lines += [f"### Do the standard errors cover the true error? ({len(cover)} seeds, "
-                  "fuzzy ball, α + albedo, LM)", "",
+                  f"fuzzy ball, α + albedo, LM, {cfg['coverage_budget']} s budget each)", "",
                   f"|θ − θ*| ≤ SE in **{hits} of {total_}** (parameter, seed) pairs "
                   f"(≈ 68 % expected for a correct SE): "
                   + "; ".join(", ".join(f"{100 * abs(v - t) / t:.2f} % (SE "
                                         f"{100 * e / t:.2f} %)" for v, t, e in
                                         zip(r["values"], r["truths"], r["se"]))
-                              for r in cover) + ".", ""]
+                              for r in cover) + ".", "",
+                  "Stops: " + "; ".join(f"seed {r['seed']}: {r['iterations']} iterations, "
+                                        f"{r['message'][:60]}" for r in cover) + ".", ""]
     lines += ["![fit](fit.png)", ""]
     return "\n".join(lines)
 
@@ -284,23 +305,45 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--skip-costs", action="store_true")
+    ap.add_argument("--headline", action="store_true",
+                    help="only the goal row: fuzzy ball 48², 4 unknowns, LM (printed)")
+    ap.add_argument("--adam", action="store_true", help="with --headline: Adam too")
+    ap.add_argument("--seed", type=int, default=1, help="with --headline: the fit's seed")
+    ap.add_argument("--budget", type=float, default=60.0,
+                    help="with --headline: LM's time budget, wall seconds (Adam: 3×)")
+    ap.add_argument("--parts", default="costs,fuzzy,fur,fire,cover",
+                    help="comma-separated parts to run (the section shows those only)")
     args = ap.parse_args()
+    if args.headline:
+        cfg = FULL
+        for opt in ["lm"] + (["adam"] if args.adam else []):
+            run(FUZZY, cfg["res"], UNKNOWNS[4], opt,
+                args.budget * (3 if opt == "adam" else 1), cfg, seed=args.seed,
+                label="fuzzy")
+        return
+    parts = set(args.parts.split(","))
     cfg = QUICK if args.quick else FULL
     info = common.machine_info()
     t0 = time.perf_counter()
-    cost = None if args.skip_costs else costs(cfg)
+    cost = None if args.skip_costs or "costs" not in parts else costs(cfg)
     rows = []
-    for n, b in zip((1, 2, 4), cfg["budget"]):
-        opts = ["lm", "adam"] + (["gauss-newton"] if n == 2 else [])
-        for opt in opts:
-            rows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], opt, b, cfg, label="fuzzy"))
-            rows[-1]["film"] = f"{cfg['res']}²"
-    for spec, res, budget, label in ((FUR, cfg["fur_res"], cfg["fur_budget"], "fur ball"),
-                                     (FIRE, cfg["fire_res"], cfg["fire_budget"], "fireball")):
+    if "fuzzy" in parts:
+        for n in (1, 2, 4, 6):
+            for opt, b in zip(("lm", "adam"), cfg["budget"][n]):
+                if b is None:
+                    continue
+                rows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], opt, b, cfg,
+                                label="fuzzy"))
+                rows[-1]["film"] = f"{cfg['res']}²"
+    for spec, res, budget, label, part in (
+            (FUR, cfg["fur_res"], cfg["fur_budget"], "fur ball", "fur"),
+            (FIRE, cfg["fire_res"], cfg["fire_budget"], "fireball", "fire")):
+        if part not in parts:
+            continue
         for opt in ("lm", "adam"):
             rows.append(run(spec, res, spec["unknowns"], opt, budget, cfg, label=label))
             rows[-1]["film"] = f"{res}²"
-    cover = coverage(cfg)
+    cover = coverage(cfg) if "cover" in parts else []
     total = time.perf_counter() - t0
     text = markdown(cfg, rows, cost, cover, info, total)
     if args.quick:

@@ -22,7 +22,8 @@ where |r_a|² carries the render's variance.  The step −A⁻¹g is a ratio of 
 estimates: its bias is second order in A's relative noise, which falls as 1/(pixels·spp),
 whereas the one-render step's bias is first order and does not fall with the pixel count
 (tests/test_fit_unbiased.py measures both on a slab with a closed form).  A is not
-positive definite in general: negative eigenvalues (noise) are floored before solving.
+positive definite in general: in its eigenbasis, an eigenvalue within 2 of its
+standard errors (from the blocks' spread) is damped by its SE, the others are kept.
 
 **Step acceptance at common random numbers.**  A trial point is rendered at the *same*
 seeds a, b; ΔL = L̂(θ') − L̂(θ) then cancels most of the noise, and its standard error is
@@ -40,9 +41,11 @@ The result's covariance is the sandwich A⁻¹ Cov(g) A⁻¹ of that last step, 
 the centred spread of the blocks' contributions to g — at the optimum each block's mean
 contribution is zero up to the target's noise, so this covers the render noise of the
 fit and the target's own noise (both reach g through r) — in the unconstrained
-coordinates u, mapped to θ by dθ/du.  Directions whose curvature is below the noise of
-A are damped by diag(SE of A's diagonal) (a small bias towards shorter steps, only
-where A cannot be measured), which also keeps their error bars finite.
+coordinates u, mapped to θ by dθ/du.  Eigen-directions of A whose curvature is below
+2 of its standard errors are damped by that SE (a small bias towards shorter steps, only
+where A cannot be measured), which also keeps their error bars finite; measured ones are
+not damped (damping every direction by the SE of A's diagonal, as before, shortened
+the α–density valley's steps ~2× at 4 spp and shrank the error bars).
 
 **Why not optimistix here.**  optimistix's least-squares solvers build their normal
 equations from one linearisation of the residual (JVP and its transpose), i.e. J_aᵀJ_a;
@@ -76,12 +79,25 @@ class NormalEquations:
 
     A: np.ndarray            # n×n, ½(J_aᵀJ_b + J_bᵀJ_a)
     g: np.ndarray            # n,   ½(J_aᵀr_b + J_bᵀr_a)
-    D: np.ndarray            # n,   diag of ½(J_aᵀJ_a + J_bᵀJ_b): LM's damping scale
+    D: np.ndarray            # n,   max(diag A, its SE): LM's damping scale
     cov_g: np.ndarray        # n×n, Cov(g): render and target noise (blocks' spread)
     cov_render: np.ndarray   # n×n, the render noise's part of Cov(g) alone
     loss: float              # r_aᵀr_b (unbiased loss of the expected image)
     blocks: int
     se_A: np.ndarray | None = None   # n, standard error of A's diagonal (blocks)
+    se_eig: np.ndarray | None = None  # n, standard errors of A's eigenvalues (blocks)
+    _M: np.ndarray | None = None      # the regularised curvature (cached)
+
+    def curvature(self) -> np.ndarray:
+        """A made positive definite where it is measured, damped where it is noise:
+        in A's eigenbasis an eigenvalue above 2 of its standard errors (measured from
+        the blocks' spread of vᵀA_b v) is kept as it is, one below is replaced by
+        max(λ, 0) + SE (a direction whose curvature is noise is damped, not inverted);
+        every eigenvalue is floored at 1e-6 of the largest."""
+        if self._M is None:
+            self._M = _psd(self.A, se_eig=self.se_eig) if self.se_eig is not None \
+                else _psd(self.A, self.se_A)
+        return self._M
 
     @property
     def z2(self) -> float:
@@ -116,11 +132,18 @@ def normal_equations(ra, Ja, rb, Jb, block: int = 3) -> NormalEquations:
     # render noise (the target's noise and the signal cancel in it)
     H = _block_sums(0.5 * (Ja * rb[:, None] - Jb * ra[:, None]), block)
     cov_render = H.T @ H
-    D = 0.5 * (np.sum(Ja * Ja, axis=0) + np.sum(Jb * Jb, axis=0))
     # the noise of A's diagonal, from the blocks' spread of J_a,ij·J_b,ij
     Ad = _block_sums(Ja * Jb, block)
     se_A = np.sqrt(nb * Ad.var(axis=0, ddof=1)) if nb > 1 else np.zeros(A.shape[0])
-    return NormalEquations(A, g, D, cov_g, cov_render, float(ra @ rb), nb, se_A)
+    # LM's damping scale: A's diagonal, at least its noise (the one-render diagonal
+    # ½(J_aᵀJ_a + J_bᵀJ_b) used before carries Σ Var(J): 19× A for α at 16 spp, so
+    # λ·D damped the noisy unknowns' steps ~20 % more than the others')
+    D = np.maximum(np.diag(A), se_A)
+    # the noise of A's eigenvalues: λ_k = Σ_b v_kᵀ A_b v_k over the blocks' parts A_b
+    _, V = np.linalg.eigh(0.5 * (A + A.T))
+    parts = _block_sums((Ja @ V) * (Jb @ V), block)                  # nb×n: v_kᵀA_b v_k
+    se_eig = np.sqrt(nb * parts.var(axis=0, ddof=1)) if nb > 1 else None
+    return NormalEquations(A, g, D, cov_g, cov_render, float(ra @ rb), nb, se_A, se_eig)
 
 
 def loss_change(ra0, rb0, ra1, rb1, block: int = 3):
@@ -131,7 +154,7 @@ def loss_change(ra0, rb0, ra1, rb1, block: int = 3):
     return float(d.sum()), float(np.sqrt(nb * blocks.var(ddof=1))) if nb > 1 else 0.0
 
 
-def _psd(A: np.ndarray, se=None) -> np.ndarray:
+def _psd(A: np.ndarray, se=None, se_eig=None) -> np.ndarray:
     """A made positive definite: its eigenvalues floored at 1e-6 of the largest (noise
     can make the symmetrised cross product indefinite); with ``se`` (the standard
     errors of A's diagonal) A + diag(se) is used first, so that a direction whose
@@ -140,6 +163,9 @@ def _psd(A: np.ndarray, se=None) -> np.ndarray:
     if se is not None:
         A = A + np.diag(np.asarray(se))
     w, V = np.linalg.eigh(A)
+    if se_eig is not None:
+        se_eig = np.asarray(se_eig)
+        w = np.where(w > 2.0 * se_eig, w, np.maximum(w, 0.0) + se_eig)
     top = max(float(w.max()), 0.0)
     floor = max(1e-6 * top, 1e-300)
     return (V * np.maximum(w, floor)) @ V.T
@@ -151,13 +177,13 @@ def _pinv(M):
 
 def solve_step(ne: NormalEquations, lam: float = 0.0) -> np.ndarray:
     """δ = −(A⁺ + λ·diag(D))⁻¹ g, A⁺ = A with its eigenvalues floored."""
-    M = _psd(ne.A, ne.se_A) + lam * np.diag(np.maximum(ne.D, 1e-300))
+    M = ne.curvature() + lam * np.diag(np.maximum(ne.D, 1e-300))
     return -np.linalg.solve(M, ne.g)
 
 
 def covariance(ne: NormalEquations) -> np.ndarray:
     """Covariance of the Gauss–Newton step's end point: A⁻¹ Cov(g) A⁻¹ (sandwich)."""
-    Ai = np.linalg.inv(_psd(ne.A, ne.se_A))
+    Ai = np.linalg.inv(ne.curvature())
     return Ai @ ne.cov_g @ Ai
 
 
@@ -239,9 +265,17 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             break
         if z2 < 9.0 * n and cur_spp < max_spp:
             # the step is within ~3 of its standard errors: noise, not the distance to
-            # the optimum, limits the next iterate — more samples from here on
+            # the optimum, limits the next iterate — more samples from here on, and no
+            # step on this noise (measured: such steps at 4 spp sent density from 7 %
+            # to 15 % off, then cost an iteration at 16 spp to undo)
             cur_spp = min(max_spp, cur_spp * spp_growth)
-            entry["event"] = f"step within 3 SE of its noise: spp -> {cur_spp}"
+            entry["event"] = f"step within 3 SE of its noise: spp -> {cur_spp}, no step"
+            log.append(entry)
+            if time_budget is not None and recorder.seconds > time_budget:
+                message = f"stopped by the time budget after {it + 1} iterations"
+                cov_u = covariance(ne)
+                break
+            continue
         # trial steps at common random numbers, inside a trust radius in u
         accepted = False
         for _ in range(6):
@@ -249,7 +283,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             u_try = _clip_u(u + delta, bounds)
             ra1, rb1 = residuals(_theta(bounds, u_try), sa, sb)
             dL, se = loss_change(ra, rb, ra1, rb1, block)
-            pred = float(-(ne.g @ delta + 0.5 * delta @ _psd(ne.A, ne.se_A) @ delta))
+            pred = float(-(ne.g @ delta + 0.5 * delta @ ne.curvature() @ delta))
             recorder.record(ne.loss + dL, _theta(bounds, u_try), spp=cur_spp, kind="trial")
             # better at common random numbers, or both the change and the predicted
             # change lie within the noise (the noise floor: no test can tell)

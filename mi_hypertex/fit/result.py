@@ -105,6 +105,7 @@ class Recorder:
         self.curve: list[dict] = []
         self.iteration = 0
         self.t0 = time.perf_counter()
+        self.c0 = time.process_time()
         self.callback = callback
         self.bar = None
         if progress:
@@ -124,7 +125,8 @@ class Recorder:
         """One curve entry; ``kind``: 'iterate' (a point the optimiser stands on),
         'trial' (a tested step, maybe rejected) or 'final'."""
         entry = {"iteration": self.iteration,
-                 "seconds": time.perf_counter() - self.t0, "loss": float(loss),
+                 "seconds": time.perf_counter() - self.t0,
+                 "cpu_seconds": time.process_time() - self.c0, "loss": float(loss),
                  "params": {n: float(t) for n, t in zip(self.names, theta)},
                  "kind": kind}
         if spp is not None:
