@@ -186,6 +186,65 @@ def costs(cfg):
     return out
 
 
+def derivative_variance(seeds=12, res=48, spp=16, margins=(0.0, 0.2)):
+    """Per-pixel noise of the Jacobian columns of the fuzzy ball (hypertexture_volpath,
+    forward mode, the fit's path) at each ``null_margin``: over independent seeds,
+    R = Σᵢ Var(Jᵢ) / Σᵢ J̄ᵢ² (the one-render JᵀJ diagonal's bias relative to its value;
+    J̄ᵢ² estimated unbiasedly as mean² − Var/K) and the median per-pixel |J̄|/sd."""
+    names = ["alpha", "density", "albedo", "radiance", "amplitude"]
+    out = {}
+    for m in margins:
+        s = load(FUZZY, res, {}, spp=spp)
+        s.integrator().null_margin = float(m)
+        obj = Objective(s, resolve(mi.traverse(s), names),
+                        [(s.sensors()[0], np.zeros((res, res, 3)))], s.integrator(), spp,
+                        l2())
+        obj.residual_jacobian(obj.start, 1)                             # compile
+        w0, c0 = time.perf_counter(), time.process_time()
+        Js = np.array([obj.residual_jacobian(obj.start, tea(7, k))[1] for k in range(seeds)])
+        wall, cpu = (time.perf_counter() - w0) / seeds, (time.process_time() - c0) / seeds
+        out[m] = dict(mean=Js.mean(0), var=Js.var(0, ddof=1), wall=wall, cpu=cpu)
+    # both estimators are unbiased: the signal Σ J̄² from the pooled means
+    k = seeds * len(margins)
+    pooled = sum(out[m]["mean"] for m in margins) / len(margins)
+    pooled_var = sum(out[m]["var"] for m in margins) / len(margins)
+    for m in margins:
+        row = {}
+        for j, n in enumerate(names):
+            signal = max(float((pooled[:, j] ** 2).sum() - pooled_var[:, j].sum() / k),
+                         1e-30)
+            var = out[m]["var"][:, j]
+            snr = np.abs(pooled[:, j]) / np.sqrt(var + 1e-30)
+            row[n] = (float(var.sum()) / signal, float(np.median(snr)))
+        out[m]["columns"] = row
+        print(f"  null_margin {m}: " + ", ".join(f"{n} R={v[0]:.3g}" for n, v in
+                                                  row.items())
+              + f"; per Jacobian {out[m]['wall']:.2f} s wall, {out[m]['cpu']:.2f} s CPU",
+              flush=True)
+    return out
+
+
+def variance_markdown(v, seeds=12, res=48, spp=16):
+    ms = sorted(v)
+    names = list(v[ms[0]]["columns"])
+    rows = [[n] + [f"{v[m]['columns'][n][0]:.3g} ({v[m]['columns'][n][1]:.2f})" for m in ms]
+            + [f"{v[ms[0]]['columns'][n][0] / v[ms[-1]]['columns'][n][0]:.2f}×"]
+            for n in names]
+    rows.append(["CPU s per Jacobian (5 columns)"] + [f"{v[m]['cpu']:.2f}" for m in ms]
+                + [f"{v[ms[-1]]['cpu'] / v[ms[0]]['cpu']:.2f}× the cost"])
+    return "\n".join([
+        f"### Variance of the derivative estimators (fuzzy ball {res}², {spp} spp, "
+        f"{seeds} seeds, `python benchmarks/bench_fit.py --variance`)", "",
+        "R = Σᵢ Var(Jᵢ) / Σᵢ J̄ᵢ² per Jacobian column (one render; the one-render JᵀJ "
+        "diagonal is (1 + R)× too large; J̄ from the pooled means of both estimators, "
+        "both unbiased), in brackets the median per-pixel |J̄|/sd; the ratio is "
+        "that of Σᵢ Var(Jᵢ); "
+        "`null_margin` 0 is the tight attached majorant (last round), 0.2 the detached "
+        "raised majorant (now the default).", "",
+        common.markdown_table(["unknown"] + [f"null_margin {m}" for m in ms]
+                              + ["variance ratio"], rows), ""])
+
+
 def coverage(cfg):
     rows = []
     for k in range(cfg["coverage_seeds"]):
@@ -305,6 +364,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--skip-costs", action="store_true")
+    ap.add_argument("--variance", action="store_true",
+                    help="only the derivative-variance table (null_margin 0 vs 0.2), "
+                         "printed")
     ap.add_argument("--headline", action="store_true",
                     help="only the goal row: fuzzy ball 48², 4 unknowns, LM (printed)")
     ap.add_argument("--adam", action="store_true", help="with --headline: Adam too")
@@ -320,6 +382,11 @@ def main():
             run(FUZZY, cfg["res"], UNKNOWNS[4], opt,
                 args.budget * (3 if opt == "adam" else 1), cfg, seed=args.seed,
                 label="fuzzy")
+        return
+    if args.variance:
+        print(variance_markdown(derivative_variance(seeds=3 if args.quick else 12,
+                                                    res=12 if args.quick else 48),
+                                3 if args.quick else 12, 12 if args.quick else 48))
         return
     parts = set(args.parts.split(","))
     cfg = QUICK if args.quick else FULL

@@ -203,8 +203,26 @@ def _run_ray(reload, targets, params, points, labels, film_levels, seed, kw):
         import mi_hypertex  # noqa: F401  (registers the plugins in the worker)
         sc = reload()
         sc = sc[0] if isinstance(sc, list) and len(sc) == 1 else sc
-        _write(sc if isinstance(sc, list) else [sc], labels, point)
-        return fit_coarse_to_fine(sc, targets, params, film_levels=film_levels,
-                                  seed=seed + 101 * k, **kw)
+        scs = sc if isinstance(sc, list) else [sc]
+        # the worker's own keys: an unnamed object's key carries its id, which differs
+        # from the driver's; the user's names resolve in the same order in both
+        own = [u.label for u in resolve(_params(scs[0]), params)]
+        _write(scs, own, point)
+        res = fit_coarse_to_fine(sc, targets, params, film_levels=film_levels,
+                                 seed=seed + 101 * k, **kw)
+        return _relabel(res, own, labels)
 
     return ray.get([one.remote(k, p) for k, p in enumerate(points)])
+
+
+def _relabel(res, own, labels):
+    """A worker's result with its keys ``own`` renamed to the driver's ``labels``."""
+    to = dict(zip(own, labels))
+    ren = lambda d: {to.get(k, k): v for k, v in d.items()}  # noqa: E731
+    res.names = [to.get(n, n) for n in res.names]
+    res.start, res.values, res.errors = ren(res.start), ren(res.values), ren(res.errors)
+    res.short_names = ren(res.short_names)
+    for c in res.curve:
+        if "params" in c:
+            c["params"] = ren(c["params"])
+    return res
