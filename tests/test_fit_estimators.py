@@ -116,3 +116,10 @@ def test_density_derivative_variance_falls():
         cols = np.array([obj.residual_jacobian(obj.start, 1000 + s)[1] for s in range(6)])
         var[margin] = float(np.var(cols, axis=0, ddof=1).sum())
     assert var[0.2] * 4.0 < var[0.0], var
+
+
+def test_null_margin_is_validated():
+    assert "null_margin = 0.3" in str(mi.load_dict({"type": "hypertexture_volpath",
+                                                      "null_margin": 0.3}))
+    with pytest.raises(Exception, match="null_margin"):
+        mi.load_dict({"type": "hypertexture_volpath", "null_margin": 0.95})
