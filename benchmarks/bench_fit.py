@@ -316,11 +316,17 @@ def markdown(cfg, rows, cost, cover, info, total):
     for n in (1, 2, 4, 6):
         lm, ad = by.get(("fuzzy", n, "lm")), by.get(("fuzzy", n, "adam"))
         if lm and ad:
-            ta = ad["t2"] if ad["t2"] == ad["t2"] else ad["seconds"]
-            reached = "" if ad["t2"] == ad["t2"] else " (Adam never reached 2 %: its whole run used)"
+            reached = ad["t2"] == ad["t2"]
+            ta = ad["t2"] if reached else ad["seconds"]
+            rel = "" if reached else "> "
+            note = "" if reached else (f" (Adam never reached 2 %: ended at "
+                                       f"{100 * ad['worst']:.1f} % after its whole "
+                                       f"{ad['seconds']:.0f} s, so the ratio is only a "
+                                       "lower bound)")
+            ratio = f"{rel}{f(ta / lm['t2'])}" if lm["t2"] == lm["t2"] else "–"
             lines.append(f"* fuzzy ball, {n} unknown(s): LM time to 2 % "
-                         f"{f(lm['t2'])} s, Adam {f(ad['t2'])} s{reached}: ratio Adam/LM "
-                         f"**{f(ta / lm['t2']) if lm['t2'] == lm['t2'] else '–'}** "
+                         f"{f(lm['t2'])} s wall ({f(lm.get('t2_cpu', float('nan')))} s "
+                         f"CPU), Adam {f(ad['t2'])} s{note}: ratio Adam/LM **{ratio}** "
                          "(goal ≥ 3).")
     lines.append("")
     if cost:
