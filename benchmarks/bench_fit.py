@@ -240,7 +240,7 @@ def variance_markdown(v, seeds=12, res=48, spp=16):
         "both unbiased), in brackets the median per-pixel |J̄|/sd; the ratio is "
         "that of Σᵢ Var(Jᵢ); "
         "`null_margin` 0 is the tight attached majorant (last round), 0.2 the detached "
-        "raised majorant (now the default).", "",
+        "raised majorant (what fit() now uses).", "",
         common.markdown_table(["unknown"] + [f"null_margin {m}" for m in ms]
                               + ["variance ratio"], rows), ""])
 
@@ -286,8 +286,8 @@ def markdown(cfg, rows, cost, cover, info, total):
              f"shared by five sessions (load average {os.getloadavg()[0]:.1f} on 2 cores "
              "at the end of this run): wall times are inflated and noisy; *CPU s* is this "
              "process's CPU time (all its threads), the better guide to a quiet machine; "
-             "compare ratios within this run.  hypertexture_volpath at its default "
-             "null_margin 0.2 (the detached raised majorant).", "",
+             "compare ratios within this run.  hypertexture_volpath at "
+             "null_margin 0.2 (the detached raised majorant, which fit() sets).", "",
              "Method: targets rendered from the truth at "
              f"{cfg['target_spp']} spp by `hypertexture_volpath`; fits start at 4 spp "
              "(LM/GN raise it ×4 up to 64 as they reach the noise floor; Adam stays at "

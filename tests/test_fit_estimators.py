@@ -123,3 +123,15 @@ def test_null_margin_is_validated():
                                                       "null_margin": 0.3}))
     with pytest.raises(Exception, match="null_margin"):
         mi.load_dict({"type": "hypertexture_volpath", "null_margin": 0.95})
+
+
+def test_fit_sets_the_margin_unless_the_scene_did():
+    """Plain renders keep the tight majorant (0: noise-free thick emitters); a fit uses
+    0.2 while it runs and restores the integrator's value; a scene's own choice stays."""
+    from mi_hypertex.fit.fit import FIT_NULL_MARGIN, _margin_policy
+    default = mi.load_dict({"type": "hypertexture_volpath"})
+    given = mi.load_dict({"type": "hypertexture_volpath", "null_margin": 0.0})
+    assert default.null_margin == 0.0
+    restore = _margin_policy([default, given, default])
+    assert default.null_margin == FIT_NULL_MARGIN and given.null_margin == 0.0
+    assert restore == [(default, "null_margin", 0.0)]

@@ -126,6 +126,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     shorts = {u.label: (short_name(u.key, keys0) +
                         ("" if u.index is None else f"[{u.index}]")) for u in unknowns}
     grid_was = _grid_policy([p.integrator for p in parts], unknowns, majorant_grid)
+    grid_was += _margin_policy([p.integrator for p in parts])
     theta0 = objective.start
     if check_dependence:
         _check_dependence(objective, theta0, names, shorts, seed)
@@ -172,8 +173,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         recorder.record(final, theta, spp=final_spp, kind="final")
     finally:
         recorder.close()
-        for integ_, was in grid_was:
-            integ_.use_majorant_grid = was
+        for integ_, attr, was in grid_was:
+            setattr(integ_, attr, was)
     errors, cov_theta = {}, None
     if cov_u is not None:
         chain = np.array([float(b.dtheta_du(x)) for b, x in zip(bounds, u)])
@@ -203,19 +204,39 @@ def _changes_bounds(key: str) -> bool:
     return parts[-1] in ("alpha", "smoothing", "span", "pw")
 
 
-def _grid_policy(integrators, unknowns, mode):
-    """Set ``use_majorant_grid`` on the integrators for the fit (see :func:`fit`);
-    returns [(integrator, previous value)] to restore."""
+#: ``null_margin`` a fit gives hypertexture_volpath when the scene did not set one: the
+#: detached raised majorant (tracking.field_step), whose Jacobian columns are far less
+#: noisy (density 31×, α 1.5× on the fuzzy ball); plain renders keep the tight majorant
+#: (0), whose optically thick emitters are noise-free.
+FIT_NULL_MARGIN = 0.2
+
+
+def _margin_policy(integrators):
+    """Set hypertexture_volpath's ``null_margin`` to :data:`FIT_NULL_MARGIN` for the fit
+    where the scene left it at its default; returns [(integrator, attribute, previous)]."""
     out = []
     for integ in integrators:
-        if not hasattr(integ, "use_majorant_grid") or any(integ is i for i, _ in out):
+        if any(integ is i for i, _, _ in out):
+            continue
+        if hasattr(integ, "null_margin") and not getattr(integ, "null_margin_given", True):
+            out.append((integ, "null_margin", integ.null_margin))
+            integ.null_margin = FIT_NULL_MARGIN
+    return out
+
+
+def _grid_policy(integrators, unknowns, mode):
+    """Set ``use_majorant_grid`` on the integrators for the fit (see :func:`fit`);
+    returns [(integrator, attribute, previous value)] to restore."""
+    out = []
+    for integ in integrators:
+        if not hasattr(integ, "use_majorant_grid") or any(integ is i for i, _, _ in out):
             continue
         was = integ.use_majorant_grid
         if mode == "auto":
             new = was and not any(_changes_bounds(u.key) for u in unknowns)
         else:
             new = bool(mode)
-        out.append((integ, was))
+        out.append((integ, "use_majorant_grid", was))
         integ.use_majorant_grid = new
     return out
 

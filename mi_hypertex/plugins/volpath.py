@@ -20,10 +20,12 @@ MAX_EVENTS = 10_000_000
 #: Ratio tracking ends a shadow ray once its transmittance is below e^-50 (the fast
 #: path of an optically thick medium: what is left cannot add more than 2e-22 · Le).
 OPAQUE_TRANSMITTANCE = 1.9e-22
-#: Default ``null_margin``: field media are tracked against their majorant raised by
-#: 1/(1 − m), detached (:func:`mi_hypertex.tracking.field_step`): bounded-variance
-#: derivatives through null collisions for 1/(1 − m) = 1.25× the tentative collisions.
-NULL_MARGIN = 0.2
+#: Default ``null_margin``: 0, the tight majorant (an optically thick emitter shows Le
+#: without noise).  ``mi_hypertex.fit`` sets 0.2 while it fits (``FIT_NULL_MARGIN``):
+#: field media tracked against their majorant raised by 1/(1 − m), detached
+#: (:func:`mi_hypertex.tracking.field_step`), bounded-variance derivatives through null
+#: collisions for 1/(1 − m) = 1.25× the tentative collisions.
+NULL_MARGIN = 0.0
 
 
 class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
@@ -73,7 +75,10 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
          variance for density, 1.4× for α and amplitude, README fitting section) for
          1/(1 − m) more collisions; 0: the tight,
          attached majorant (density's derivative through the majorant, unbounded
-         variance where σt reaches it). (Default: 0.2)
+         variance where σt reaches it; noise-free optically thick emitters).
+         ``mi_hypertex.fit`` uses 0.2 while it fits unless the scene sets it.
+         Set 0.2 for your own ``render_forward``/``render_backward`` of media.
+         (Default: 0)
 
     Estimators.
 
@@ -133,6 +138,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         self.emission_sampling = read(props, NAME, "emission_sampling", True)
         self.emission_points = read(props, NAME, "emission_points", True)
         self.null_margin = float(read(props, NAME, "null_margin", NULL_MARGIN))
+        self.null_margin_given = "null_margin" in props     # else a fit sets its own
         super().__init__(props)
         self._sensor_medium = None
 
