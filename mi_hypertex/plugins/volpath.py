@@ -71,9 +71,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
        - In [0, 0.9]: field media are tracked against their majorant raised by
          1/(1 − null_margin) and detached, so every tentative collision is null with
          probability ≥ null_margin: the derivatives of α, density and noise parameters
-         through null collisions have bounded variance (on the fuzzy ball: 34× less
-         variance for density, 1.4× for α and amplitude, README fitting section) for
-         1/(1 − m) more collisions; 0: the tight,
+         through null collisions have bounded variance (on the fuzzy ball: 31× less
+         variance for density, 1.5× for α, 1.1× for amplitude, README fitting section)
+         for 1/(1 − m) more collisions; 0: the tight,
          attached majorant (density's derivative through the majorant, unbounded
          variance where σt reaches it; noise-free optically thick emitters).
          ``mi_hypertex.fit`` uses 0.2 while it fits unless the scene sets it.
