@@ -1,13 +1,14 @@
 """The derivative estimators of hypertexture_volpath that fits use (forward mode, the
-Jacobian columns): the differential-tracking majorant and the real-probability floor
-(``null_margin``, mi_hypertex.tracking.field_step / real_probability) are unbiased, and
-they cut the variance of the density derivative.
+Jacobian columns) at ``null_margin`` 0.2, the differential-tracking majorant that
+``fit()`` sets (mi_hypertex.tracking.field_step): unbiased, and it cuts the variance of
+the density derivative.
 
 Oracle: an absorbing noisy ball seen by an orthographic camera against a constant sky
 shows exp(−∫σt) per ray; the integral is taken by a fine midpoint rule through the
 medium's own ``get_scattering_coefficients`` and differentiated by Dr.Jit's AD (no Monte
-Carlo noise), as in tests/test_gradients.py.  Scattering derivatives (α, albedo against
-prbvolpath; density against a closed form through shadow rays) are in test_volpath.py.
+Carlo noise), as in tests/test_gradients.py.  With scattering: α against Mitsuba's
+prbvolpath, and density through ratio-tracked shadow rays against a closed form (the
+scenes of test_volpath.py, which checks the same at the default 0).
 """
 
 from pathlib import Path
@@ -135,3 +136,22 @@ def test_fit_sets_the_margin_unless_the_scene_did():
     restore = _margin_policy([default, given, default])
     assert default.null_margin == FIT_NULL_MARGIN and given.null_margin == 0.0
     assert restore == [(default, "null_margin", 0.0)]
+
+
+def test_scattering_and_shadow_ray_derivatives_at_the_margin():
+    from helpers import SIDE, assert_mean_agrees, grad_backward, linear_ball_depth, \
+        pixel_impact
+    from test_volpath import _shadowed_plane, mixed_scene
+    ours, ref = mixed_scene("hypertexture_volpath", res=8), mixed_scene("prbvolpath", res=8)
+    ours.integrator().null_margin = 0.2
+    k = "ball.interior_medium.alpha"
+    a = [grad_backward(ours, k, s, 32) for s in range(4)]
+    b = [grad_backward(ref, k, SIDE + s, 32) for s in range(4)]         # independent
+    assert_mean_agrees(a, b=b)
+    rho, res = 2.0, 16
+    scene = _shadowed_plane("linear", rho, res=res)
+    scene.integrator().null_margin = 0.2
+    tau = linear_ball_depth(pixel_impact(res, 1.6), 1.0, rho)
+    ref_grad = (0.5 * np.exp(-2 * tau) * (-2 * tau / rho)).mean()
+    g = [grad_backward(scene, "container.interior_medium.density", s, 64) for s in range(4)]
+    assert_mean_agrees(g, ref_grad)
