@@ -7,8 +7,8 @@ Oracle: an absorbing noisy ball seen by an orthographic camera against a constan
 shows exp(−∫σt) per ray; the integral is taken by a fine midpoint rule through the
 medium's own ``get_scattering_coefficients`` and differentiated by Dr.Jit's AD (no Monte
 Carlo noise), as in tests/test_gradients.py.  With scattering: α against Mitsuba's
-prbvolpath, and density through ratio-tracked shadow rays against a closed form (the
-scenes of test_volpath.py, which checks the same at the default 0).
+prbvolpath, and density through ratio-tracked shadow rays against a closed form (as
+test_volpath.py checks at the default 0).
 """
 
 from pathlib import Path
@@ -138,19 +138,44 @@ def test_fit_sets_the_margin_unless_the_scene_did():
     assert restore == [(default, "null_margin", 0.0)]
 
 
+def _shadowed_plane(rho, res=16, spp=64):
+    """An absorbing linear ball between an orthographic camera and a diffuse plane lit
+    along the view: the plane shows 0.5·exp(−2τ) (view ray and shadow ray cross the same
+    optical depth τ; test_volpath.py's closed form)."""
+    T = mi.ScalarTransform4f
+    med = sphere_medium(profile="linear", density=rho, albedo=0.0)
+    cam = ortho_scene(med, res=res, spp=spp, integrator="hypertexture_volpath",
+                      emitter=0.0).sensors()[0]
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "hypertexture_volpath", "max_depth": 4,
+                                        "null_margin": 0.2},
+        "sensor": cam,
+        "sun": {"type": "directional", "direction": [0, 0, -1],
+                "irradiance": {"type": "rgb", "value": np.pi}},
+        "container": {"type": "sphere", "radius": 1.5, "bsdf": {"type": "null"},
+                      "interior": sphere_medium(profile="linear", density=rho, albedo=0.0)},
+        "plane": {"type": "rectangle", "to_world": T().translate([0, 0, -3]).scale(3),
+                  "bsdf": {"type": "diffuse", "reflectance": 0.5}},
+    })
+
+
 def test_scattering_and_shadow_ray_derivatives_at_the_margin():
+    """With scattering (albedo 0.8, max_depth 8): α's gradient at 0.2 against Mitsuba's
+    prbvolpath at independent seeds; density through ratio-tracked shadow rays against
+    the closed form d/dρ mean(0.5·exp(−2τ))."""
     from helpers import SIDE, assert_mean_agrees, grad_backward, linear_ball_depth, \
         pixel_impact
-    from test_volpath import _shadowed_plane, mixed_scene
-    ours, ref = mixed_scene("hypertexture_volpath", res=8), mixed_scene("prbvolpath", res=8)
+    med = sphere_medium(profile="linear", density=6.0, alpha=0.5, albedo=0.8,
+                        perturbation={"type": "noise", "frequency": 3.0})
+    ours = ortho_scene(med, res=8, spp=32, integrator="hypertexture_volpath", max_depth=8)
+    ref = ortho_scene(med, res=8, spp=32, integrator="prbvolpath", max_depth=8)
     ours.integrator().null_margin = 0.2
-    k = "ball.interior_medium.alpha"
+    k = "container.interior_medium.alpha"
     a = [grad_backward(ours, k, s, 32) for s in range(4)]
     b = [grad_backward(ref, k, SIDE + s, 32) for s in range(4)]         # independent
     assert_mean_agrees(a, b=b)
     rho, res = 2.0, 16
-    scene = _shadowed_plane("linear", rho, res=res)
-    scene.integrator().null_margin = 0.2
+    scene = _shadowed_plane(rho, res=res)
     tau = linear_ball_depth(pixel_impact(res, 1.6), 1.0, rho)
     ref_grad = (0.5 * np.exp(-2 * tau) * (-2 * tau / rho)).mean()
     g = [grad_backward(scene, "container.interior_medium.density", s, 64) for s in range(4)]
