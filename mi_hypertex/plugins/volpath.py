@@ -6,8 +6,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from ..tracking import (EmissionPoints, channel_value, field_step, track_real,
-                        track_transmittance)
+from ..tracking import (EmissionPoints, channel_value, field_step, real_probability,
+                        track_real, track_transmittance)
 from ..validation import read
 from ._emission_sampling import MASS_SLACK, EmissionSampling, emitter_sphere
 
@@ -21,6 +21,12 @@ MAX_EVENTS = 10_000_000
 #: Ratio tracking ends a shadow ray once its transmittance is below e^-50 (the fast
 #: path of an optically thick medium: what is left cannot add more than 2e-22 · Le).
 OPAQUE_TRANSMITTANCE = 1.9e-22
+#: Default ``null_margin``: 0, the tight majorant (an optically thick emitter shows Le
+#: without noise).  ``mi_hypertex.fit`` sets 0.2 while it fits (``FIT_NULL_MARGIN``):
+#: field media tracked against their majorant raised by 1/(1 − m), detached
+#: (:func:`mi_hypertex.tracking.field_step`), bounded-variance derivatives through null
+#: collisions for 1/(1 − m) = 1.25× the tentative collisions.
+NULL_MARGIN = 0.0
 
 
 class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
@@ -69,6 +75,19 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
          numbers than path replay); false: one integrator event per tentative
          collision, the random numbers ``render_forward``/``render_backward`` replay
          (what a fit with common random numbers needs). (Default: true)
+     * - null_margin
+       - |float|
+       - In [0, 0.9]: field media are tracked against their majorant raised by
+         1/(1 − null_margin) and detached, so every tentative collision is null with
+         probability ≥ null_margin: the derivatives of α, density and noise parameters
+         through null collisions have bounded variance (on the fuzzy ball: 31× less
+         variance for density, 1.5× for α, 1.1× for amplitude, README fitting section)
+         for 1/(1 − m) more collisions; 0: the tight,
+         attached majorant (density's derivative through the majorant, unbounded
+         variance where σt reaches it; noise-free optically thick emitters).
+         ``mi_hypertex.fit`` uses 0.2 while it fits unless the scene sets it.
+         Set 0.2 for your own ``render_forward``/``render_backward`` of media.
+         (Default: 0)
 
     Estimators.
 
@@ -101,8 +120,12 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
       left through shapes' ``interior``/``exterior``; the sensor's ``medium`` is used.
 
     Derivatives: detached sampling (σt, σs, albedo, emission, phase, BSDF and emitter
-    values are differentiated; sampling decisions are not), the majorant's own derivative
-    kept in the free-flight weights, so ``density`` is differentiable too.  Not
+    values are differentiated; sampling decisions are not).  Field media are tracked
+    against their majorant raised by 1/(1 − ``null_margin``) and detached (a
+    differential-tracking majorant: every tentative collision may be null, so the
+    derivative of σn = σ̄ − σt reaches ``density``, α and the noise parameters with
+    bounded variance; :func:`mi_hypertex.tracking.field_step`); with ``null_margin`` 0
+    the tight majorant keeps its own derivative in the free-flight weights instead.  Not
     differentiable: shape and geometry parameters (no reparameterisation: use ``prb_projective``
     for visibility), ideal specular parameters.  Not supported: polarised variants, AOVs.
 
@@ -131,6 +154,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         self.emission_sampling = read(props, NAME, "emission_sampling", True)
         self.emission_points = read(props, NAME, "emission_points", True)
         self.one_walk = read(props, NAME, "one_walk", True)
+        self.null_margin = float(read(props, NAME, "null_margin", NULL_MARGIN))
+        self.null_margin_given = "null_margin" in props     # else a fit sets its own
         super().__init__(props)
         self._sensor_medium = None
         self._plain = False          # inside render(): a primal image, no path replay
@@ -218,7 +243,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                         δL = self._propagate(mode, δL, emitted)
 
                 # ---------------------- real or null collision ------------------------
-                p_real = dr.mean(_safe_ratio(mei.sigma_t, mei.combined_extinction))
+                p_real = real_probability(mei)
                 null = collided & (sampler.next_1d(collided) >= p_real)
                 real = collided & ~null
                 w[null] *= mei.sigma_n / dr.detach(1.0 - p_real)
@@ -351,7 +376,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         return (f"HypertextureVolpath[\n  max_depth = {self.max_depth},\n"
                 f"  rr_depth = {self.rr_depth},\n  hide_emitters = {self.hide_emitters},\n"
                 f"  majorant_grid = {self.use_majorant_grid},\n"
-                f"  emission_sampling = {self.emission_sampling}\n]")
+                f"  emission_sampling = {self.emission_sampling},\n"
+                f"  null_margin = {self.null_margin}\n]")
 
     # -- our own ----------------------------------------------------------------------
     def _collect_media(self, scene):
@@ -418,7 +444,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                                                         self.use_majorant_grid)
                 continue
             mei_m, weight_m, collided_m, le = field_step(m, ray, si.t, u, lanes,
-                                                         self.use_majorant_grid, emits)
+                                                         self.use_majorant_grid, emits,
+                                                         self.null_margin)
             mei[lanes] = mei_m
             weight[lanes] = weight_m
             if emits:
@@ -541,10 +568,6 @@ def _is_field_medium(medium) -> bool:
 def _mis_weight(pdf_a, pdf_b):
     """Power heuristic (Mitsuba's, for the active variant)."""
     return mi.ad.integrators.common.mis_weight(pdf_a, pdf_b)
-
-
-def _safe_ratio(a, b):
-    return dr.select(b > 0.0, a / dr.select(b > 0.0, b, 1.0), 0.0)
 
 
 def register():
