@@ -130,7 +130,10 @@ def test_starts_and_film_levels(truth_image):
     kept = [s for s in r.starts if s["kept"]][0]
     assert kept["loss"] == min(s["loss"] for s in r.starts)
     assert [st["film"] for st in r.stages] == ["6x6", "12x12"]
-    assert abs(list(r.values.values())[0] - 0.6) < 0.03
+    # 4 iterations at ≤ 8 spp: the kept start is within its own error bar (starts 0.43,
+    # 0.45, 0.47 measured 0.583 ± 0.037, 0.599 ± 0.022, 0.600 ± 0.026)
+    (a,), (e,) = r.values.values(), r.errors.values()
+    assert abs(a - 0.6) < max(3 * e, 0.03), (r.values, r.errors)
 
 
 def test_cli_lm_reports_error_bars(tmp_path, capsys):
