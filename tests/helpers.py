@@ -208,9 +208,9 @@ def grad_backward(scene, key, seed, spp):
     return g
 
 
-def grad_forward(scene, key, seed, spp):
-    """d mean(image)/d key by render_forward (Mitsuba's own test pattern: the parameter
-    is value + θ and θ's unit tangent is pushed into it before rendering)."""
+def forward_image(scene, key, seed, spp) -> np.ndarray:
+    """∂image/∂key by render_forward (Mitsuba's own test pattern: the parameter is
+    value + θ and θ's unit tangent is pushed into it before rendering)."""
     params = mi.traverse(scene)
     value = type(params[key])(params[key])
     theta = mi.Float(0.0)
@@ -218,10 +218,15 @@ def grad_forward(scene, key, seed, spp):
     params[key] = value + theta
     params.update()
     dr.forward(theta, dr.ADFlag.ClearEdges)
-    g = scene.integrator().render_forward(scene, params, seed=seed, spp=spp)
+    g = np.array(scene.integrator().render_forward(scene, params, seed=seed, spp=spp))
     params[key] = dr.detach(value)
     params.update()
-    return float(np.mean(np.array(g)))
+    return g
+
+
+def grad_forward(scene, key, seed, spp):
+    """d mean(image)/d key by render_forward (:func:`forward_image`)."""
+    return float(np.mean(forward_image(scene, key, seed, spp)))
 
 
 # --------------------------------------------------------------- JIT kernels of a render

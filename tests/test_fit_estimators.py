@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import mi_hypertex
-from helpers import ortho_scene, sphere_medium
+from helpers import forward_image, ortho_scene, sphere_medium
 
 RES, HW, SUB, STEPS = 8, 1.6, 3, 256
 FUZZY = str(Path(__file__).resolve().parents[1] / "scenes" / "fuzzy_ball.xml")
@@ -57,16 +57,7 @@ def _scene(margin):
 
 def _forward(scene, key, w_img, seed, spp):
     """⟨w, ∂image/∂key⟩ by render_forward (the fit's Jacobian column)."""
-    params = mi.traverse(scene)
-    value = type(params[key])(params[key])
-    theta = mi.Float(0.0)
-    dr.enable_grad(theta)
-    params[key] = value + theta
-    params.update()
-    dr.forward(theta, dr.ADFlag.ClearEdges)
-    img = np.array(scene.integrator().render_forward(scene, params, seed=seed, spp=spp))
-    params[key] = dr.detach(value)
-    params.update()
+    img = forward_image(scene, key, seed, spp)
     return float((img[..., :3].mean(-1) * w_img).mean())
 
 

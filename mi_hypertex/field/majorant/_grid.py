@@ -206,23 +206,12 @@ class MajorantGrid:
         ``maxt`` where the walk did not stop.  Gradients suspended; inside symbolic loops
         too."""
         with dr.suspend_grad():
-            o, d = mi.Vector3f(dr.detach(o)), mi.Vector3f(dr.detach(d))
-            mint, maxt = mi.Float(dr.detach(mint)), mi.Float(dr.detach(maxt))
-            active = mi.Bool(active) & (maxt > mint)
-            dd = dr.squared_norm(d)
-            norm_d = dr.sqrt(dd)
-            inv_dd = dr.rcp(dr.select(dd > 0, dd, 1.0))
-            start = dr.fma(d, mint, o)
-            lo, cell = mi.Vector3f(self.bbox_min), self._cell
-            values, nx, ny = self.values.array, self._nx, self._ny
+            o, d, mint, maxt, active, norm_d, start, cell_span = self._ray(o, d, mint,
+                                                                           maxt, active)
 
             def visit(outer, index, p_in, p_out, act):
                 user, tau, t_stop, stopped = outer
-                flat = (index[0] * ny + index[1]) * nx + index[2]        # index is ZYX
-                mu = dr.gather(mi.Float, values, flat, act)
-                base = mi.Vector3f(mi.Float(index[2]), mi.Float(index[1]), mi.Float(index[0]))
-                t_in = mint + dr.dot(dr.fma(base + p_in, cell, lo) - start, d) * inv_dd
-                t_out = mint + dr.dot(dr.fma(base + p_out, cell, lo) - start, d) * inv_dd
+                mu, t_in, t_out = cell_span(index, p_in, p_out, act)
                 rate = mu * norm_d                                  # depth per unit of t
                 inv_rate = dr.rcp(dr.select(rate > 0, rate, 1.0))
 
@@ -258,31 +247,21 @@ class MajorantGrid:
                 return (user, tau, t_stop, stopped), ~stopped
 
             outer = (state, mi.Float(dr.detach(tau)), mi.Float(maxt), mi.Bool(False))
-            state, _, t_stop, stopped = dda(start, d, maxt - mint, self._res, lo,
+            state, _, t_stop, stopped = dda(start, d, maxt - mint, self._res,
+                                            mi.Vector3f(self.bbox_min),
                                             mi.Vector3f(self.bbox_max), visit, outer, active)
             return state, t_stop, stopped
 
     # -- the DDA walk ----------------------------------------------------------------
     def _walk(self, o, d, mint, maxt, tau, active, stop):
         with dr.suspend_grad():
-            o, d = mi.Vector3f(dr.detach(o)), mi.Vector3f(dr.detach(d))
-            mint, maxt = mi.Float(dr.detach(mint)), mi.Float(dr.detach(maxt))
+            o, d, mint, maxt, active, norm_d, start, cell_span = self._ray(o, d, mint,
+                                                                           maxt, active)
             tau = mi.Float(dr.detach(tau)) if stop else mi.Float(dr.inf)
-            active = mi.Bool(active) & (maxt > mint)
-            dd = dr.squared_norm(d)
-            norm_d = dr.sqrt(dd)
-            inv_dd = dr.rcp(dr.select(dd > 0, dd, 1.0))
-            start = dr.fma(d, mint, o)
-            lo, cell = mi.Vector3f(self.bbox_min), self._cell
-            values, nx, ny = self.values.array, self._nx, self._ny
 
             def visit(state, index, p_in, p_out, act):
                 acc, t, mu_hit, hit = state
-                flat = (index[0] * ny + index[1]) * nx + index[2]        # index is ZYX
-                mu = dr.gather(mi.Float, values, flat, act)
-                base = mi.Vector3f(mi.Float(index[2]), mi.Float(index[1]), mi.Float(index[0]))
-                t_in = mint + dr.dot(dr.fma(base + p_in, cell, lo) - start, d) * inv_dd
-                t_out = mint + dr.dot(dr.fma(base + p_out, cell, lo) - start, d) * inv_dd
+                mu, t_in, t_out = cell_span(index, p_in, p_out, act)
                 depth = mu * dr.maximum(t_out - t_in, 0.0) * norm_d
                 new = act & (mu > 0) & (acc + depth >= tau)
                 t_new = dr.minimum(t_in + (tau - acc) * dr.rcp(dr.select(new, mu, 1.0))
@@ -293,8 +272,30 @@ class MajorantGrid:
                 return (acc, t, mu_hit, hit | new), ~new
 
             state = (mi.Float(0.0), mi.Float(maxt), mi.Float(0.0), mi.Bool(False))
-            return dda(start, d, maxt - mint, self._res, lo,
-                              mi.Vector3f(self.bbox_max), visit, state, active)
+            return dda(start, d, maxt - mint, self._res, mi.Vector3f(self.bbox_min),
+                       mi.Vector3f(self.bbox_max), visit, state, active)
+
+    def _ray(self, o, d, mint, maxt, active):
+        """What both DDA walks start from (detached): (o, d, mint, maxt, active, |d|, the
+        point at ``mint``, ``cell_span(index, p_in, p_out, act) -> (μ̄, t_in, t_out)`` of
+        the cell ``index`` (ZYX) the walk visits, in the ray's t)."""
+        o, d = mi.Vector3f(dr.detach(o)), mi.Vector3f(dr.detach(d))
+        mint, maxt = mi.Float(dr.detach(mint)), mi.Float(dr.detach(maxt))
+        active = mi.Bool(active) & (maxt > mint)
+        dd = dr.squared_norm(d)
+        inv_dd = dr.rcp(dr.select(dd > 0, dd, 1.0))
+        start = dr.fma(d, mint, o)
+        lo, cell = mi.Vector3f(self.bbox_min), self._cell
+        values, nx, ny = self.values.array, self._nx, self._ny
+
+        def cell_span(index, p_in, p_out, act):
+            flat = (index[0] * ny + index[1]) * nx + index[2]
+            mu = dr.gather(mi.Float, values, flat, act)
+            base = mi.Vector3f(mi.Float(index[2]), mi.Float(index[1]), mi.Float(index[0]))
+            t_in = mint + dr.dot(dr.fma(base + p_in, cell, lo) - start, d) * inv_dd
+            t_out = mint + dr.dot(dr.fma(base + p_out, cell, lo) - start, d) * inv_dd
+            return mu, t_in, t_out
+        return o, d, mint, maxt, active, dr.sqrt(dd), start, cell_span
 
     @property
     def nbytes(self) -> int:
