@@ -26,7 +26,10 @@ import mitsuba as mi
 import numpy as np
 
 NAME = "hypertexture_volpath"
-#: Most loop iterations of one emission ray (bounded work, as the integrator's loops).
+#: Bounded work: most loop iterations (events: null collisions included) of one camera
+#: path, shadow ray or emission ray.  Media are refused above an optical depth of 1e6
+#: (plugins/medium.py), so a path that gets here is stuck (a walk that cannot advance);
+#: it is ended (its radiance so far kept) instead of hanging the render.
 MAX_EVENTS = 10_000_000
 #: Mitsuba's ray epsilon (1500 float32 ulps of 1): the scale of its spawn offsets.
 RAY_EPSILON = 1500 * 2.0 ** -24
@@ -240,15 +243,9 @@ class EmissionSampling:
         tangent = mi.Spectrum(0.0)
         events = mi.UInt32(0)
         while dr.hint(active, label=f"{NAME} emission ray ({mode.name})"):
-            remaining = max_dist - travelled
-            ray.maxt = dr.detach(remaining)
-            active &= (remaining > 0.0) & (events < MAX_EVENTS)
-            events += 1
-            needs_intersection &= active
-            si_s[needs_intersection] = scene.ray_intersect(ray, needs_intersection)
-            needs_intersection &= False
-            in_medium = active & (medium != None)
-            on_surf = active & ~in_medium
+            remaining, active, events, needs_intersection, in_medium, on_surf = \
+                segment_start(scene, ray, max_dist, travelled, si_s, needs_intersection,
+                              events, active, medium)
 
             mei_s, w, homog, source = self._medium_step(
                 medium, ray, si_s, sampler.next_1d(in_medium), channel, in_medium,
@@ -372,3 +369,20 @@ def _vertex(mei, si, on_medium, on_surface):
     ref[on_medium] = dr.detach(mei)
     ref[on_surface] = dr.detach(si)
     return ref
+
+
+def segment_start(scene, ray, max_dist, travelled, si_s, needs_intersection, events,
+                  active, medium):
+    """The top of one iteration of a shadow or emission ray's loop (both trace the same
+    segment walk): the ray's remaining length as its ``maxt``, the event cap
+    :data:`MAX_EVENTS`, the next surface into ``si_s`` where the previous step asked for
+    it.  Returns (remaining, active, events, needs_intersection, lanes in a medium,
+    lanes on a surface)."""
+    remaining = max_dist - travelled
+    ray.maxt = dr.detach(remaining)
+    active = active & (remaining > 0.0) & (events < MAX_EVENTS)
+    events = events + 1
+    needs = needs_intersection & active
+    si_s[needs] = scene.ray_intersect(ray, needs)
+    in_medium = active & (medium != None)  # noqa: E711 (a MediumPtr array)
+    return remaining, active, events, needs & False, in_medium, active & ~in_medium

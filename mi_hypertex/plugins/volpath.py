@@ -9,15 +9,11 @@ import mitsuba as mi
 from ..tracking import (EmissionPoints, channel_value, field_step, real_probability,
                         track_real, track_transmittance)
 from ..validation import read
-from ._emission_sampling import MASS_SLACK, EmissionSampling, emitter_sphere
+from ._emission_sampling import (MASS_SLACK, MAX_EVENTS, EmissionSampling, emitter_sphere,
+                                 segment_start)
 
 NAME = "hypertexture_volpath"
 
-#: Bounded work: most loop iterations (events: null collisions included) of one camera
-#: path or one shadow ray.  Media are refused above an optical depth of 1e6
-#: (plugins/medium.py), so a path that gets here is stuck (a walk that cannot advance);
-#: it is ended (its radiance so far kept) instead of hanging the render.
-MAX_EVENTS = 10_000_000
 #: Ratio tracking ends a shadow ray once its transmittance is below e^-50 (the fast
 #: path of an optically thick medium: what is left cannot add more than 2e-22 · Le).
 OPAQUE_TRANSMITTANCE = 1.9e-22
@@ -509,15 +505,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         tangent = mi.Spectrum(0.0)
         events = mi.UInt32(0)
         while dr.hint(active, label=f"{NAME} shadow ray ({mode.name})"):
-            remaining = max_dist - travelled
-            ray.maxt = dr.detach(remaining)
-            active &= (remaining > 0.0) & (events < MAX_EVENTS)
-            events += 1
-            needs_intersection &= active
-            si_s[needs_intersection] = scene.ray_intersect(ray, needs_intersection)
-            needs_intersection &= False
-            in_medium = active & (medium != None)
-            on_surf = active & ~in_medium
+            remaining, active, events, needs_intersection, in_medium, on_surf = \
+                segment_start(scene, ray, max_dist, travelled, si_s, needs_intersection,
+                              events, active, medium)
 
             # ratio tracking: ∏ σn/σ̄ (homogeneous media: their exact transmittance)
             mei_s, w, homog, _ = self._medium_step(
