@@ -73,11 +73,44 @@ def unit_interval(bits, count: int):
 
 def unit_vector(h):
     """A direction uniformly distributed on the sphere from one hash word (Archimedes:
-    z uniform in (−1, 1) from the high 16 bits, azimuth from the low 16 bits)."""
+    z uniform in (−1, 1) from the high 16 bits, azimuth φ = 2π(j + ½)/2¹⁶ from the low
+    16 bits j)."""
     z = 2.0 * unit_interval(h >> 16, 16) - 1.0
     r = dr.safe_sqrt(1.0 - z * z)
-    sin_phi, cos_phi = dr.sincos((2.0 * math.pi) * unit_interval(h & 0xFFFF, 16))
+    cos_phi, sin_phi = _bin_sincos(h & 0xFFFF)
     return mi.Vector3f(r * cos_phi, r * sin_phi, z)
+
+
+#: Taylor coefficients of sin x / x and cos x in x² (|x| ≤ π/4: truncation below
+#: x¹¹/11! ≈ 2e-9 and x¹²/12! ≈ 1e-10, under float32's half ulp).
+_SIN = (1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0)
+_COS = (1.0, -0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0, -1.0 / 3628800.0)
+
+
+def _bin_sincos(j):
+    """(cos φ, sin φ) of φ = 2π(j + ½)/2¹⁶ for UInt32 j < 2¹⁶ (the azimuth of
+    :func:`unit_vector`), equal to ``dr.sincos`` of that angle up to float32 rounding
+    and about half its cost: the quadrant is j's top two bits and the bin's mirror in
+    its octant (k → 2¹⁴ − 1 − k is φ → π/2 − φ, exactly) leaves |x| < π/4, where two
+    short Taylor polynomials suffice — no range reduction in floating point."""
+    k = j & 0x3FFF
+    mirror = k >= 0x2000
+    k = dr.select(mirror, 0x3FFF - k, k)
+    x = (mi.Float(k) + 0.5) * (2.0 * math.pi / 65536.0)
+    x2 = x * x
+
+    def horner(coefficients):
+        out = mi.Float(coefficients[-1])
+        for c in reversed(coefficients[:-1]):
+            out = dr.fma(out, x2, c)
+        return out
+    s, c = x * horner(_SIN), horner(_COS)
+    s, c = dr.select(mirror, c, s), dr.select(mirror, s, c)
+    quadrant = j >> 14                 # φ = quadrant·π/2 + (the angle of (c, s))
+    odd = (quadrant & 1) != 0
+    cos_phi, sin_phi = dr.select(odd, -s, c), dr.select(odd, c, s)
+    flip = quadrant >= 2
+    return dr.select(flip, -cos_phi, cos_phi), dr.select(flip, -sin_phi, sin_phi)
 
 
 def cube_point(h):

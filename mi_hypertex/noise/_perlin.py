@@ -51,7 +51,9 @@ def perlin(q, key, with_grad: bool):
     """
     cell, t = split_cell(q)
     fade = [_fade(t[i]) for i in range(3)]
-    dfade = [_fade_derivative(t[i]) for i in range(3)] if with_grad else None
+    if not with_grad:
+        return PERLIN_SCALE * _value(cell, t, fade, key), None
+    dfade = [_fade_derivative(t[i]) for i in range(3)]
 
     value = mi.Float(0.0)
     grad = mi.Vector3f(0.0) if with_grad else None
@@ -67,6 +69,25 @@ def perlin(q, key, with_grad: bool):
                                                      w[0] * dw[1] * w[2],
                                                      w[0] * w[1] * dw[2])
     return PERLIN_SCALE * value, (PERLIN_SCALE * grad if with_grad else None)
+
+
+def _value(cell, t, fade, key):
+    """n(q) alone: the eight corners' g_c·(t − c) blended by three nested linear
+    interpolations in the fades (x, then y, then z): the same sum Σ w_c g_c·(t − c) up
+    to float rounding, in 7 interpolations instead of 8 weight products."""
+    shifted = [t, t - 1.0]                  # t − c per axis, c ∈ {0, 1}
+    along = {}
+    for corner, h in lattice_hashes(cell, (0, 1), key).items():
+        g = unit_vector(h)
+        d = [shifted[corner[i]][i] for i in range(3)]
+        along[corner] = dr.fma(g.x, d[0], dr.fma(g.y, d[1], g.z * d[2]))
+
+    def lerp(a, b, s):
+        return dr.fma(s, b - a, a)
+    x = {(dy, dz): lerp(along[0, dy, dz], along[1, dy, dz], fade[0])
+         for dy in (0, 1) for dz in (0, 1)}
+    y = {dz: lerp(x[0, dz], x[1, dz], fade[1]) for dz in (0, 1)}
+    return lerp(y[0], y[1], fade[2])
 
 
 def _fade(t):
