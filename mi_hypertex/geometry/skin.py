@@ -158,18 +158,22 @@ class Skin:
         in ``p`` (that of the implicit function f(h; P) = 0) without changing its value
         (h = h₀ − (f − detach(f))/f′), so h stays the verified root in [0, h_top].
         Without gradients the found values are used as they are (the same numbers:
-        the step is exactly 0 there)."""
+        the step is exactly 0 there), G and N too, as the scan computed them (no
+        second read of the face)."""
+        plain = not dr.grad_enabled(p)
         with dr.suspend_grad():
-            face, score, h0, u0, v0 = self._scan(dr.detach(p), active)
+            face, score, h0, u0, v0, *frame = self._scan(dr.detach(p), active,
+                                                         frame=plain)
         found = mi.Bool(active) & (score >= -BARY_TOL)
+        if plain:                                   # (G, N = 0 where missed, as before)
+            g0, n0 = frame
+            return SkinLocation(found, face, u0, v0, h0, dr.select(found, g0, 0.0),
+                                dr.select(found, n0, 0.0))
         a, k0, _, _, e1, e2, na, d1, d2 = _face(self.packed, face, found)
-        if dr.grad_enabled(p):
-            q = p - a
-            f, df = _poly(_cubic(q, k0, e1, e2, na, d1, d2), h0)
-            h = h0 - safe_div(f - dr.detach(f), dr.detach(df))
-            u, v = _barycentric(q, e1, e2, na, d1, d2, h)[:2]
-        else:
-            h, u, v = h0, u0, v0
+        q = p - a
+        f, df = _poly(_cubic(q, k0, e1, e2, na, d1, d2), h0)
+        h = h0 - safe_div(f - dr.detach(f), dr.detach(df))
+        u, v = _barycentric(q, e1, e2, na, d1, d2, h)[:2]
         g = mi.Point3f(a + e1 * u + e2 * v)
         n = mi.Vector3f(na + d1 * u + d2 * v)
         return SkinLocation(found, face, u, v, h, g, n)
@@ -189,7 +193,7 @@ class Skin:
             dr.eval(s)
         return s
 
-    def _scan(self, p, active, exclude=None):
+    def _scan(self, p, active, exclude=None, frame=False):
         """Best prism over the candidates of p's cell: the one where p's smallest
         barycentric coordinate is largest (ties on shared edges agree on h), as (face,
         that coordinate, h, u, v).  A lane stops at the first prism that holds p deeper
@@ -198,7 +202,9 @@ class Skin:
         prism deepest at the cell's centre first, so most queries stop at their first
         candidate (a SIMD packet runs as long as its slowest lane).  With
         ``exclude`` (face ids) count instead the prisms other than it holding p well
-        inside (the overlap check), over every candidate."""
+        inside (the overlap check), over every candidate.  ``frame``: also the best
+        prism's G = A(u, v) and N(u, v), kept as the loop goes (no second read of its
+        face after the loop)."""
         start, end = self.grid.cell_range(p, active)
         h_top = self.h_top
         packed, entries = self.packed, self.grid.entries
@@ -209,7 +215,7 @@ class Skin:
                 return i < end
             return (i < end) & (score <= DEEP)
 
-        def body(i, best, score, best_h, best_u, best_v, hits):
+        def body(i, best, score, best_h, best_u, best_v, hits, *kept):
             f = dr.gather(mi.UInt32, entries, i)
             # first packet: a, k0 = e1 × e2 and the k-range (1 of 3 cache lines); a
             # point below the face's plane or above its highest offset needs no more
@@ -229,16 +235,24 @@ class Skin:
                 deep = (s > DEEP) & (h > 1e-3 * h_top) & (h < (1.0 - 1e-3) * h_top)
                 hits += dr.select(deep & (f != exclude), mi.UInt32(1), mi.UInt32(0))
             better = s > score
+            if frame:
+                g, n = kept
+                kept = (dr.select(better, mi.Point3f(a + e1 * u + e2 * v), g),
+                        dr.select(better, mi.Vector3f(na + d1 * u + d2 * v), n))
             return (i + 1, dr.select(better, f, best), dr.select(better, s, score),
                     dr.select(better, h, best_h), dr.select(better, u, best_u),
-                    dr.select(better, v, best_v), hits)
+                    dr.select(better, v, best_v), hits, *kept)
 
         zero = mi.Float(0.0)
         state = (mi.UInt32(start), mi.UInt32(0), mi.Float(-dr.inf), zero, zero, zero,
                  mi.UInt32(0))
-        _, best, score, h, u, v, hits = dr.while_loop(state, cond, body,
-                                                      label="skin_prisms")
-        return (best, score, h, u, v) if exclude is None else hits
+        if frame:
+            state += (dr.zeros(mi.Point3f), dr.zeros(mi.Vector3f))
+        _, best, score, h, u, v, hits, *kept = dr.while_loop(state, cond, body,
+                                                             label="skin_prisms")
+        if exclude is not None:
+            return hits
+        return (best, score, h, u, v, *kept)
 
     # -- load-time checks (numpy + one query) ----------------------------------------
     def check(self, span: float, h_top: float) -> None:
