@@ -2,7 +2,7 @@
 procedural medium against the same field baked into a 256³ grid for Mitsuba's native
 ``heterogeneous`` medium, and the texel skin's cost per sample against the triangle count.
 
-    python benchmarks/bench_field_cost.py                  # before = 801517e, writes RESULTS.md
+    python benchmarks/bench_field_cost.py                  # before = f3d0018, writes RESULTS.md
     python benchmarks/bench_field_cost.py --before REV     # another baseline
     python benchmarks/bench_field_cost.py --quick          # smoke run, prints only
 
@@ -46,7 +46,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 SECTION = "bench_field_cost"
-BEFORE = "801517e"
+BEFORE = "f3d0018"
 FULL = dict(ball=(128, 16, 3), scene=(96, 72, 8, 3), grid=256, points=1 << 19,
             ico=(3, 6), torus=((32, 16), (320, 160)))
 QUICK = dict(ball=(32, 4, 1), scene=(24, 18, 2, 1), grid=32, points=1 << 14,
