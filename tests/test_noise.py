@@ -146,6 +146,33 @@ def test_perlin_normalisation_and_constants(rng):
                                              * 2 / math.sqrt(3))
 
 
+def test_gradient_directions_to_float_rounding(rng):
+    # The azimuth of every one of the 2¹⁶ bins (quadrant/octant symmetry and two short
+    # polynomials, not dr.sincos) against float64 cos/sin, and whole directions from
+    # random hash words against Archimedes' formula in float64.
+    from mi_hypertex.noise._lattice import _bin_sincos, unit_vector
+    j = np.arange(1 << 16)
+    c, s = (np.array(x, dtype=np.float64) for x in _bin_sincos(mi.UInt32(j)))
+    phi = 2 * np.pi * (j + 0.5) / 65536
+    assert np.abs(c - np.cos(phi)).max() < 2e-7 and np.abs(s - np.sin(phi)).max() < 2e-7
+    h = rng.integers(0, 1 << 32, 20000, dtype=np.uint64).astype(np.uint32)
+    g = vec(unit_vector(mi.UInt32(h)))
+    z = 2 * ((h >> 16) + 0.5) / 65536 - 1
+    a = 2 * np.pi * ((h & 0xFFFF) + 0.5) / 65536
+    r = np.sqrt(1 - z * z)
+    # (r = √(1 − z²) in float32 carries a few ulps near the poles, as it always did)
+    assert np.abs(g - np.stack([r * np.cos(a), r * np.sin(a), z], -1)).max() < 1e-6
+
+
+def test_perlin_value_path_is_the_weighted_sum(rng):
+    # The value-only path (nested lerps) against the gradient path's Σ w_c g_c·(t − c).
+    q = mi.Vector3f(pts(rng.uniform(-40, 40, (50000, 3))))
+    key = octave_key(mi.UInt32(7), 0)
+    fast, _ = perlin(q, key, False)
+    summed, _ = perlin(q, key, True)
+    assert np.abs(np.array(fast) - np.array(summed)).max() < 1e-6
+
+
 def test_worley_27_cells_are_exact(rng):
     """The 27-cell search equals a 125-cell brute force, also next to cell corners."""
     q = np.concatenate([rng.uniform(-30, 30, (6000, 3)),

@@ -498,3 +498,33 @@ def test_chunked_grid_build_is_the_same(monkeypatch):
     assert one.cell == many.cell and one.max_count == many.max_count
     assert np.array_equal(np.array(one.bucket_start), np.array(many.bucket_start))
     assert np.array_equal(np.array(one.entries), np.array(many.entries))
+
+
+def test_located_g_and_n_are_those_of_the_found_prism():
+    # locate() without gradients takes G and N from the scan (no second read of the
+    # face): they must be A(u, v) and N(u, v) of the face it names, at its (u, v), and
+    # equal what the gradient path (which reads the face again) gives, value for value.
+    field = skin_field(torus().vertices, torus().faces, 0.35)
+    skin = field.skin
+    x, _ = prism_points(skin, np.random.default_rng(23), 4000)
+    box = np.random.default_rng(24).uniform(-1.5, 1.5, (4000, 3))   # misses too
+    p = points(np.concatenate([x, box]))
+    loc = skin.locate(p)
+    found = np.array(loc.found)
+    face, u, v = np.array(loc.face), np.array(loc.u), np.array(loc.v)
+    a, e1, e2, na, d1, d2 = (t[face] for t in skin._face_np)
+    g = a + u[:, None] * e1 + v[:, None] * e2
+    n = na + u[:, None] * d1 + v[:, None] * d2
+    vec = lambda t: np.stack([np.array(t.x), np.array(t.y), np.array(t.z)], -1)  # noqa: E731
+    assert found[:4000].all() and not found[4000:].all()
+    assert np.abs(vec(loc.g)[found] - g[found]).max() < 1e-5
+    assert np.abs(vec(loc.n)[found] - n[found]).max() < 1e-5
+    assert np.all(vec(loc.g)[~found] == 0) and np.all(vec(loc.n)[~found] == 0)
+    q = mi.Point3f(p)
+    dr.enable_grad(q)
+    ad = skin.locate(q)
+    assert np.array_equal(np.array(loc.h), np.array(dr.detach(ad.h)))
+    for plain, with_grad in ((loc.u, ad.u), (loc.v, ad.v)):    # (unused where missed)
+        assert np.array_equal(np.array(plain)[found], np.array(dr.detach(with_grad))[found])
+    assert np.array_equal(vec(loc.g), vec(dr.detach(ad.g)))
+    assert np.array_equal(vec(loc.n), vec(dr.detach(ad.n)))
