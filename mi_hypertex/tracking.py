@@ -281,7 +281,7 @@ def _exp1(sampler, active):
 
 
 def _walk(medium, g, ray, mint, maxt, sampler, active, collide, user):
-    """Every tentative collision of [mint, maxt] in one walk: through the majorant grid
+    """Every tentative collision of [mint, maxt] in one loop: through the majorant grid
     ``g`` (:meth:`MajorantGrid.track`), else against the global majorant.  ``user`` is
     the loop state ``collide`` reads and returns; its first entry the sampler."""
     if g is not None:
@@ -311,7 +311,7 @@ def _walk(medium, g, ray, mint, maxt, sampler, active, collide, user):
 
 def track_real(medium, ray, si_t, sampler, active, grid=True):
     """Delta tracking through a field medium up to the surface at ``si_t``, every null
-    collision taken inside one walk (primal renders of non-emissive media only):
+    collision taken inside one loop (primal renders of non-emissive media only):
     (mei, weight, collided) as :func:`field_step` returns them for a collision that is
     real with probability 1 — ``combined_extinction`` = σt, σn = 0, weight 1/σt — or no
     collision (weight 1).
@@ -319,9 +319,9 @@ def track_real(medium, ray, si_t, sampler, active, grid=True):
     Same estimator as one :func:`field_step` per tentative collision with the integrator
     deciding real or null: σt is grey (field media have no spectral extinction), so a
     null collision's weight σn/(σ̄·(1 − σt/σ̄)) is exactly 1 and a real one's σs/(σ̄·σt/σ̄)
-    = σs/σt.  What it saves per null collision: the integrator's other work, and a new
-    DDA walk of the majorant grid from the collision (one walk carries on through all of
-    them).  Not for derivatives (path replay needs the per-collision weights) nor for
+    = σs/σt.  What it saves per null collision: the integrator's other work (one
+    iteration of a tight loop per tentative collision, the field evaluated on all its
+    lanes together: :meth:`MajorantGrid.track`).  Not for derivatives (path replay needs the per-collision weights) nor for
     emissive media (σa·Le is collected at every tentative collision)."""
     mint, maxt, active = _segment(medium, ray, si_t, active)
 
@@ -359,7 +359,7 @@ def track_real(medium, ray, si_t, sampler, active, grid=True):
 
 
 def track_transmittance(medium, ray, si_t, sampler, active, grid=True):
-    """Ratio tracking through a field medium up to the surface at ``si_t`` in one walk:
+    """Ratio tracking through a field medium up to the surface at ``si_t`` in one loop:
     T = ∏ (1 − σt/σ̄) over the tentative collisions (primal, non-emissive; the same
     estimator as one :func:`field_step` per collision multiplied by σn/σ̄), ended once
     T ≤ :data:`OPAQUE` (a hard profile's first collision inside gives T = 0)."""

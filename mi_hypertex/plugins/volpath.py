@@ -94,9 +94,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
       ``majorant_resolution`` 0, or ``majorant_grid`` is false); Mitsuba's own media
       (``homogeneous``, ``heterogeneous``) by their ``sample_interaction``.  In a plain
       render (``mi.render``; not in path replay) a non-emissive field medium takes all
-      its null collisions inside one walk of its grid (``tracking.track_real``, and
-      ``track_transmittance`` for shadow rays): the same estimator, without a loop
-      iteration of the integrator and a new DDA walk per null collision.
+      its null collisions inside one tracking loop through its grid
+      (``tracking.track_real``, and ``track_transmittance`` for shadow rays): the same
+      estimator, without a loop iteration of the integrator per null collision.
     - *Medium emission*: the source term σa·Le (σa = σt − σs) is collected at *every*
       tentative collision, real or null, with weight β·σa·Le/σ̄: the collision estimator
       of ∫ T̄(t) σa Le dt, unbiased for any majorant (as pbrt-v4).  An optically thick

@@ -35,6 +35,10 @@ BUDGET = 1 << 22
 MAX_SUBDIVISION = 16
 #: Largest ``resolution`` accepted.
 MAX_RESOLUTION = 256
+#: Most tentative collisions :meth:`MajorantGrid.track` visits on one ray before it
+#: gives up (media are refused above an optical depth of 1e6: a walk that gets here is
+#: stuck, and ends as if it had not collided).
+MAX_COLLISIONS = 10_000_000
 #: Relative margin on μ̄ (rounding of the profile, e.g. exp(e·log W) of ``power``).
 REL_MARGIN = 1e-4
 
@@ -197,59 +201,45 @@ class MajorantGrid:
         return self._walk(o, d, mint, maxt, None, active, stop=False)[0]
 
     def track(self, o, d, mint, maxt, tau, collide, state, active=True):
-        """One DDA walk from ``mint`` to ``maxt`` visiting every tentative collision:
-        where the optical depth ∫μ̄ since the last collision (or ``mint``) reaches ``tau``,
-        ``collide(state, t, μ̄, lanes) -> (state, τ', stop)`` is called, and the walk goes
-        on from t towards the next depth τ' unless ``stop``.  No restart per collision
-        (:meth:`sample_distance` walks again from ``mint`` each time, which costs about
-        as much as a field evaluation).  Returns (state, t of the stop, stopped); t =
-        ``maxt`` where the walk did not stop.  Gradients suspended; inside symbolic loops
-        too."""
+        """Every tentative collision of [``mint``, ``maxt``] in one loop: where the
+        optical depth ∫μ̄ since the last collision (or ``mint``) reaches ``tau``,
+        ``collide(state, t, μ̄, lanes) -> (state, τ', stop)`` is called, and the
+        tracking goes on from t towards the next depth τ' unless ``stop``.  Returns
+        (state, t of the stop, stopped); t = ``maxt`` where it did not stop.  Gradients
+        suspended; inside symbolic loops too.
+
+        One iteration per collision: a DDA walk (:meth:`sample_distance`) from the last
+        collision to the next, then ``collide`` — the field evaluation, the cost — on
+        every lane that found one, together.  (Calling ``collide`` from inside the walk's
+        per-cell visit, as a first version did, ran it in as many rounds as a SIMD
+        packet's lanes had collisions in *different* cells, each with few lanes active:
+        the cotton torus rendered in 0.78 against 0.56 CPU s this way, the moss ground
+        in 0.66 against 0.51 s, issue 17 §1.)  The walk restarts at each collision, the
+        same estimator (the depths are memoryless)."""
         with dr.suspend_grad():
-            o, d, mint, maxt, active, norm_d, start, cell_span = self._ray(o, d, mint,
-                                                                           maxt, active)
+            o, d = mi.Vector3f(dr.detach(o)), mi.Vector3f(dr.detach(d))
+            mint, maxt = mi.Float(dr.detach(mint)), mi.Float(dr.detach(maxt))
+            active = mi.Bool(active) & (maxt > mint)
 
-            def visit(outer, index, p_in, p_out, act):
-                user, tau, t_stop, stopped = outer
-                mu, t_in, t_out = cell_span(index, p_in, p_out, act)
-                rate = mu * norm_d                                  # depth per unit of t
-                inv_rate = dr.rcp(dr.select(rate > 0, rate, 1.0))
+            def cond(user, tau, t0, t_stop, stopped, count, lanes):
+                return lanes
 
-                def depth_left(t0):
-                    return rate * dr.maximum(t_out - t0, 0.0)
+            def body(user, tau, t0, t_stop, stopped, count, lanes):
+                t, mu, hit = self.sample_distance(o, d, t0, maxt, tau, lanes)
+                hit &= lanes
+                user, tau_next, stop = collide(user, t, mu, hit)
+                stop = hit & stop
+                stopped |= stop
+                t_stop = dr.select(stop, t, t_stop)
+                going = hit & ~stop
+                t0 = dr.select(going, t, t0)
+                tau = dr.select(going, tau_next, tau)
+                count += 1
+                return user, tau, t0, t_stop, stopped, count, going & (count < MAX_COLLISIONS)
 
-                # the cell's loop runs only on lanes with a collision in it (a packet
-                # without any skips it: collide's field evaluation is the cost)
-                depth = depth_left(t_in)
-                first = act & (mu > 0) & (tau < depth)
-                tau = dr.select(act & ~first, tau - depth, tau)
-
-                def cond(user, tau, t0, t_stop, stopped, lanes):
-                    return lanes
-
-                def body(user, tau, t0, t_stop, stopped, lanes):
-                    t = dr.minimum(dr.maximum(dr.fma(tau, inv_rate, t0), t0), t_out)
-                    user, tau_next, stop = collide(user, t, mu, lanes)
-                    stop = lanes & stop
-                    stopped |= stop
-                    t_stop = dr.select(stop, t, t_stop)
-                    going = lanes & ~stop
-                    t0 = dr.select(lanes, t, t0)
-                    depth = depth_left(t0)
-                    again = going & (tau_next < depth)
-                    tau = dr.select(again, tau_next,
-                                    dr.select(going, tau_next - depth, tau))
-                    return user, tau, t0, t_stop, stopped, again
-
-                user, tau, _, t_stop, stopped, _ = dr.while_loop(
-                    (user, tau, mi.Float(t_in), t_stop, stopped, mi.Bool(first)), cond, body,
-                    label="majorant_grid_cell")
-                return (user, tau, t_stop, stopped), ~stopped
-
-            outer = (state, mi.Float(dr.detach(tau)), mi.Float(maxt), mi.Bool(False))
-            state, _, t_stop, stopped = dda(start, d, maxt - mint, self._res,
-                                            mi.Vector3f(self.bbox_min),
-                                            mi.Vector3f(self.bbox_max), visit, outer, active)
+            state, _, _, t_stop, stopped, _, _ = dr.while_loop(
+                (state, mi.Float(dr.detach(tau)), mint, mi.Float(maxt), mi.Bool(False),
+                 mi.UInt32(0), mi.Bool(active)), cond, body, label="majorant_grid_track")
             return state, t_stop, stopped
 
     # -- the DDA walk ----------------------------------------------------------------
