@@ -277,6 +277,7 @@ RULES: dict[str, dict[str, Rule]] = {
         Rule("emission_points", "bool"),
         Rule("one_walk", "bool"),
         Rule("hide_emitters", "bool"),
+        Rule("derivative_nee", "bool"),
         _r("null_margin", 0.0, 0.9, what="in [0, 0.9] (the least null-collision "
            "probability)"),
     )},

@@ -11,6 +11,7 @@ from ..tracking import (EmissionPoints, channel_value, field_step, real_probabil
 from ..validation import read
 from ._emission_sampling import (MASS_SLACK, MAX_EVENTS, EmissionSampling, emitter_sphere,
                                  segment_start)
+from ._in_scatter import InScatter
 
 NAME = "hypertexture_volpath"
 
@@ -84,6 +85,15 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
          ``mi_hypertex.fit`` uses 0.2 while it fits unless the scene sets it.
          Set 0.2 for your own ``render_forward``/``render_backward`` of media.
          (Default: 0)
+     * - derivative_nee
+       - |bool|
+       - In derivative replays (``render_forward``/``render_backward``): estimate the
+         direct-light part of ∂σs·Ls at every tentative collision in field media with
+         its own next-event estimate (its own random numbers: the primal and its
+         paths are unchanged) and take it off the real collisions' score ∂σs/σs,
+         whose variance diverges at the thin edge of a profile
+         (:mod:`mi_hypertex.plugins._in_scatter`).  Plain renders do not trace it.
+         (Default: true)
 
     Estimators.
 
@@ -142,6 +152,10 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 "_cone", "_cone_pdf", "_collected_weight", "_mis", "_far", "_draw_cone",
                 "_draw_point", "_sample_emission", "_scattering", "_point_source",
                 "_emission_ray"))
+    # the in-scattering derivative of path replay (plugins/_in_scatter.py)
+    _score_rng, _field_lanes, _in_scatter_direct, _drop_direct, _vertex_score = (
+        vars(InScatter)[n] for n in ("_score_rng", "_field_lanes", "_in_scatter_direct",
+                                     "_drop_direct", "_vertex_score"))
 
     def __init__(self, props: mi.Properties):
         read(props, NAME, "max_depth", 6)
@@ -152,6 +166,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         self.one_walk = read(props, NAME, "one_walk", True)
         self.null_margin = float(read(props, NAME, "null_margin", NULL_MARGIN))
         self.null_margin_given = "null_margin" in props     # else a fit sets its own
+        self.derivative_nee = read(props, NAME, "derivative_nee", True)
         super().__init__(props)
         self._sensor_medium = None
         self._plain = False          # inside render(): a primal image, no path replay
@@ -200,6 +215,13 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         if dr.hint(mi.is_rgb, mode="scalar"):           # channel that drives free flights
             channel = mi.UInt32(dr.minimum(3 * sampler.next_1d(active), 2))
 
+        # derivative replays: the direct part of ∂σs·Ls at every tentative collision
+        # (plugins/_in_scatter.py), from a generator of its own; the last real vertex's
+        # field medium, for the score taken off the emitter its phase ray hits
+        direct = not primal and self.derivative_nee and len(self._field) > 0
+        score_rng = self._score_rng(sampler, dr.width(ray)) if direct else None
+        prev_field = dr.zeros(mi.MediumPtr) if direct else None
+
         events = mi.UInt32(0)
         while dr.hint(active, label=f"{NAME} ({mode.name})"):
             active &= dr.any(β != 0.0) & (events < MAX_EVENTS)
@@ -227,6 +249,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                     sampler=sampler)
                 collided = in_medium & mei.is_valid()
                 escaped = in_medium & ~collided
+                if dr.hint(direct, mode="scalar"):
+                    δL = self._in_scatter_direct(mode, scene, score_rng, mei, si, medium,
+                                                 channel, β, w, collided, depth, δL)
 
                 # ---------------------- medium emission σa·Le -------------------------
                 if dr.hint(emissive, mode="scalar"):
@@ -250,6 +275,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 ray.o[null] = dr.detach(mei.p)
                 si.t[null] = si.t - dr.detach(mei.t)
                 w[real] *= mei.sigma_s / dr.detach(p_real)
+                if dr.hint(direct, mode="scalar"):
+                    prev_field[real] = dr.select(self._field_lanes(medium, real),
+                                                 mei.medium, dr.zeros(mi.MediumPtr))
                 β *= dr.detach(w)
                 if dr.hint(not primal and dr.grad_enabled(w), mode="scalar"):
                     Lo = dr.detach(dr.select(in_medium, L / dr.maximum(1e-8, w), 0.0))
@@ -281,6 +309,10 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 L[active_e] += dr.detach(contrib if primal else -contrib)
                 if dr.hint(not primal and dr.grad_enabled(contrib), mode="scalar"):
                     δL = self._propagate(mode, δL, dr.select(active_e, contrib, 0.0))
+                if dr.hint(direct, mode="scalar"):     # the last real vertex's direct light
+                    hit = active_e & (prev_field != None)
+                    score = self._vertex_score(prev_field, prev_event, hit)
+                    δL = self._drop_direct(mode, δL, score, contrib, hit)
 
                 on_surface &= si.is_valid()
                 bsdf = si.bsdf(ray)
@@ -306,6 +338,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 nee_pdf = dr.select(ds.delta, 0.0, dr.select(nee_surface, bsdf_pdf, phase_pdf))
                 contrib = β * nee_weight * _mis_weight(ds.pdf, nee_pdf) * em_val
                 L[nee] += dr.detach(contrib if primal else -contrib)
+                if dr.hint(direct, mode="scalar"):     # this vertex's direct light
+                    score = self._vertex_score(prev_field, prev_event, nee_medium)
+                    δL = self._drop_direct(mode, δL, score, contrib, nee_medium)
                 if dr.hint(not primal, mode="scalar"):
                     nee_sampler.next_2d(nee)    # the emitter sample, replayed as is
                     _, δ_tr = self._visibility(
@@ -353,6 +388,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 non_null = on_surface & ~mi.has_flag(bs.sampled_type, mi.BSDFFlags.Null)
                 depth[non_null] += 1
                 prev_event[non_null] = si
+                if dr.hint(direct, mode="scalar"):
+                    prev_field[non_null] = dr.zeros(mi.MediumPtr)
                 prev_pdf[non_null] = bs.pdf
                 em_nee[non_null] = nee_surface
                 valid_ray |= non_null
@@ -373,7 +410,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 f"  rr_depth = {self.rr_depth},\n  hide_emitters = {self.hide_emitters},\n"
                 f"  majorant_grid = {self.use_majorant_grid},\n"
                 f"  emission_sampling = {self.emission_sampling},\n"
-                f"  null_margin = {self.null_margin}\n]")
+                f"  null_margin = {self.null_margin},\n"
+                f"  derivative_nee = {self.derivative_nee}\n]")
 
     # -- our own ----------------------------------------------------------------------
     def _collect_media(self, scene):

@@ -1,0 +1,139 @@
+"""The in-scattering derivative of ``hypertexture_volpath``'s path replay (issue 12).
+Methods of the integrator (they use its ``_emitter_sample``, ``_visibility`` and
+``_propagate``), traced only in derivative replays (``render_forward`` /
+``render_backward``, the fit's Jacobian columns) when ``derivative_nee`` is true.
+
+The problem.  Per unit length a free flight gains T̄·(σs·Ls + σn·L) (null scattering, μ̄
+detached); the derivative holds ∂σs·Ls.  Path replay estimates it at a *real* collision
+(probability σt/σ̄) by the score ∂σs/σs times the path's remaining radiance.  At the
+thin edge of a profile σs → 0 while ∂σs = albedo·∂σt stays finite (the edge moves with
+α and the noise), so the second moment ∝ ∫ (∂σt)²/σt diverges logarithmically: the heavy
+tail of the α and amplitude columns (one pixel held 12–20 % of the summed variance).
+
+The estimator.  Split Ls = D + R, D the direct light of the scene's emitters, R the rest.
+
+- At every tentative collision x of a field medium (real or null; where a real
+  collision would continue the path, depth + 1 < max_depth) the replay adds
+  β·w·∂σs(x)·D̂(x): D̂ an emitter-sampled next-event estimate (phase × Le/pdf ×
+  ratio-tracked transmittance, no MIS) drawn from a generator of its own
+  (:class:`ScoreRng`, seeded by hashing the sampler's next values without advancing
+  it), so the primal path and its common random numbers are unchanged.  Tentative
+  collisions have density σ̄·T̄ and weight w = 1/σ̄: this term's variance is bounded by
+  (∂σs/σ̄)²·D², no 1/σt.
+- At a real collision the score is taken back off the direct light the path collects
+  from that vertex: its next-event contribution (MIS weighted) and the MIS-weighted
+  emitter its phase-sampled ray hits next.  Their expectation is D (the MIS weights of
+  the two strategies sum to one), so the score is left on R only.
+
+Unbiased: each added or removed term has the expectation of the part of ∂σs·Ls it
+stands for (tests/test_fit_estimators.py: against prbvolpath and the estimator without
+it).  In the spirit of Nimier-David & Jakob 2022 (differential ratio tracking: derivative
+terms estimated at points drawn ∝ T rather than ∝ σt·T), restricted to the direct light
+so that no second path is traced.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+
+class ScoreRng:
+    """A random generator with the sampler's ``next_1d``/``next_2d`` interface for the
+    derivative-only estimates (a PyTree: loop state of the integrator's loops)."""
+
+    DRJIT_STRUCT = {"pcg": mi.PCG32}
+
+    def __init__(self, pcg=None):
+        self.pcg = pcg if pcg is not None else mi.PCG32()
+
+    def next_1d(self, active=True):
+        return self.pcg.next_float32(mi.Bool(active))
+
+    def next_2d(self, active=True):
+        active = mi.Bool(active)
+        return mi.Point2f(self.pcg.next_float32(active), self.pcg.next_float32(active))
+
+
+class InScatter:
+    """The methods of :class:`HypertextureVolpath` for ``derivative_nee``, bound into its
+    class body (a nanobind-derived class cannot take a second base)."""
+
+    def _score_rng(self, sampler, width):
+        """A :class:`ScoreRng` per lane, seeded from the sampler's next two values (read
+        from a clone: the sampler does not advance; the same state in the primal pass
+        and in every replay, so the replays of one render agree)."""
+        u = sampler.clone().next_2d(True)
+        hi = mi.UInt64(dr.reinterpret_array(mi.UInt32, u.x))
+        lo = mi.UInt64(dr.reinterpret_array(mi.UInt32, u.y))
+        state = mi.UInt64(mi.sample_tea_32(mi.UInt32(hi), mi.UInt32(lo))[0])
+        return ScoreRng(mi.PCG32(width, (hi << 32) | lo, state))
+
+    def _field_lanes(self, medium, active):
+        """Lanes of ``active`` whose MediumPtr is one of the scene's field media."""
+        lanes = mi.Bool(False)
+        for m in self._field:
+            lanes |= medium == mi.MediumPtr(m)
+        return mi.Bool(active) & lanes
+
+    def _in_scatter_direct(self, mode, scene, rng, mei, si, medium, channel, β, w,
+                           collided, depth, δL):
+        """At every tentative collision of a field medium: β·w·∂σs·D̂ with D̂ the
+        emitter-sampled direct light at the collision (derivative only: no radiance)."""
+        lanes = self._field_lanes(medium, collided) & (depth + 1 < self.max_depth) \
+            & dr.any(dr.detach(mei.sigma_s) > 0.0)
+        with dr.suspend_grad():
+            em_val, ds = self._emitter_sample(scene, rng, mei, si, lanes, mi.Bool(False),
+                                              lanes)
+            plain, self._plain = self._plain, True     # any transmittance estimate: the
+            try:                                       # one-walk ratio tracking
+                tr, _ = self._visibility(dr.ADMode.Primal, scene, rng, mei, si, ds,
+                                         mi.Bool(False), medium, channel, lanes)
+            finally:
+                self._plain = plain
+            phase = mei.medium.phase_function()
+            phase_val, _ = phase.eval_pdf(mi.PhaseFunctionContext(), dr.detach(mei),
+                                          ds.d, lanes)
+            direct = dr.detach(β * w) * phase_val * em_val * tr
+        x = (mei.sigma_s - dr.detach(mei.sigma_s)) * direct
+        if not dr.grad_enabled(x):              # σs does not depend on the parameters
+            return δL
+        return _propagate_keeping_edges(mode, δL, dr.select(lanes, x, 0.0))
+
+    def _drop_direct(self, mode, δL, score, contrib, lanes):
+        """Take the score off a direct-light contribution ``contrib`` of the vertex."""
+        x = -score * dr.detach(contrib)
+        if not dr.grad_enabled(x):
+            return δL
+        return self._propagate(mode, δL, dr.select(lanes, x, 0.0))
+
+    def _vertex_score(self, prev_medium, prev_event, lanes):
+        """∂σs/σs at the last real vertex (``prev_event``, a collision in the field
+        medium ``prev_medium``; 0 on other lanes), σs evaluated there again: the real
+        collision's own replay has consumed the AD graph of its σs (``forward_to``
+        clears the edges it traverses)."""
+        score = mi.Spectrum(0.0)
+        for m in self._field:
+            at = mi.Bool(lanes) & (prev_medium == mi.MediumPtr(m))
+            mei = dr.zeros(mi.MediumInteraction3f)
+            mei.p = prev_event.p
+            mei.t = prev_event.t
+            mei.time = prev_event.time
+            mei.wavelengths = prev_event.wavelengths
+            mei.medium = dr.select(at, mi.MediumPtr(m), dr.zeros(mi.MediumPtr))
+            sigma_s, _, _ = m.get_scattering_coefficients(mei, at)
+            s = dr.detach(sigma_s)
+            ok = at & (s > 0.0)
+            score[at] = dr.select(ok, sigma_s / dr.select(ok, s, 1.0) - 1.0, 0.0)
+        return score
+
+
+def _propagate_keeping_edges(mode, δ, x):
+    """The integrator's ``_propagate`` without deleting the traversed edges: ``x``
+    shares σs's graph with the real or null weight that the same collision propagates
+    next (the default flags would leave that weight without a derivative); the
+    gradients of interior vertices are cleared, so nothing is counted twice."""
+    if mode == dr.ADMode.Backward:
+        dr.backward_from(δ * x, flags=dr.ADFlag.ClearInterior)
+        return δ
+    return δ + dr.forward_to(x, flags=dr.ADFlag.ClearInterior)
