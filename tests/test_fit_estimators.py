@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import mi_hypertex
-from helpers import forward_image, ortho_scene, sphere_medium
+from helpers import SIDE, assert_mean_agrees, forward_image, ortho_scene, sphere_medium
 
 RES, HW, SUB, STEPS = 8, 1.6, 3, 256
 FUZZY = str(Path(__file__).resolve().parents[1] / "scenes" / "fuzzy_ball.xml")
@@ -164,6 +164,7 @@ def test_scattering_and_shadow_ray_derivatives_at_the_margin():
     k = "container.interior_medium.alpha"
     a = [grad_backward(ours, k, s, 32) for s in range(4)]
     b = [grad_backward(ref, k, SIDE + s, 32) for s in range(4)]         # independent
+    print("STATS", np.mean(a), np.std(a, ddof=1), np.mean(b), np.std(b, ddof=1))
     assert_mean_agrees(a, b=b)
     rho, res = 2.0, 16
     scene = _shadowed_plane(rho, res=res)
@@ -171,3 +172,92 @@ def test_scattering_and_shadow_ray_derivatives_at_the_margin():
     ref_grad = (0.5 * np.exp(-2 * tau) * (-2 * tau / rho)).mean()
     g = [grad_backward(scene, "container.interior_medium.density", s, 64) for s in range(4)]
     assert_mean_agrees(g, ref_grad)
+
+
+# ---- derivative_nee: the direct part of ∂σs·Ls at every tentative collision -----------
+
+def _fuzzy(res, integrator="hypertexture_volpath", derivative_nee=True, tmp=None):
+    """The fitting benchmark's fuzzy ball (sun + sky, scattering, max_depth 4) at res²;
+    ours at null_margin 0.2 (what fit() uses)."""
+    d = {"resx": str(res), "resy": str(res)}
+    if integrator != "hypertexture_volpath":
+        d["integrator"] = integrator
+    path = FUZZY
+    if integrator == "prbvolpath":                   # prbvolpath has no majorant_grid
+        text = Path(FUZZY).read_text().replace(
+            '<boolean name="majorant_grid" value="$majorant_grid"/>', "")
+        path = str(tmp / "fuzzy_prb.xml")
+        Path(path).write_text(text)
+    scene = mi_hypertex.load_file(path, d)
+    if integrator == "hypertexture_volpath":
+        scene.integrator().null_margin = 0.2
+        scene.integrator().derivative_nee = derivative_nee
+    return scene
+
+
+def _key(scene, name):
+    return next(k for k in mi.traverse(scene).keys() if k.endswith("interior_medium." + name))
+
+
+def _backward_projection(scene, key, weights, seed, spp):
+    """⟨weights, ∂image/∂key⟩ by render_backward (prbvolpath's only mode)."""
+    params = mi.traverse(scene)
+    dr.enable_grad(params[key])
+    params.update()
+    grad_in = mi.TensorXf(np.repeat(weights[..., None], 3, -1).astype(np.float32) / 3)
+    scene.integrator().render_backward(scene, params, grad_in, seed=seed, spp=spp)
+    g = float(np.array(dr.grad(params[key])).ravel()[0])
+    dr.disable_grad(params[key])
+    params.update()
+    return g
+
+
+def _forward_projection(scene, key, weights, seed, spp):
+    return float((forward_image(scene, key, seed, spp)[..., :3].mean(-1) * weights).sum())
+
+
+def test_derivative_nee_is_unbiased(tmp_path):
+    """α on the fuzzy ball (sun: delta NEE; sky: MIS NEE + the phase ray's hit) by
+    render_forward with derivative_nee, against the estimator without it (checked
+    against prbvolpath and the marched oracle above) and against Mitsuba's prbvolpath
+    (reverse mode), at independent seeds and more samples (their variance is 7× and 45×
+    ours), projected on the sign of a pilot estimate (seeds of their own: fixed weights
+    that keep the edge's signal from cancelling): |Δ| < 4 SE + 2 %, power guards SE <
+    30 % / 35 %.  (The first version, whose extra term consumed the AD graph of σs that
+    the collision's own weight still needed, was 60 % off.)"""
+    res, spp = 10, 16
+    ours, old = _fuzzy(res), _fuzzy(res, derivative_nee=False)
+    ref = _fuzzy(res, "prbvolpath", tmp=tmp_path)
+    k = _key(ours, "alpha")
+    pilot = sum(forward_image(ours, k, 900 + s, spp)[..., :3].mean(-1) for s in range(3))
+    weights = np.sign(pilot)
+    a = [_forward_projection(ours, k, weights, s, spp) for s in range(6)]
+    b = [_forward_projection(old, _key(old, "alpha"), weights, SIDE + s, 4 * spp)
+         for s in range(6)]
+    c = [_backward_projection(ref, _key(ref, "alpha"), weights, 2 * SIDE + s, 8 * spp)
+         for s in range(8)]
+    assert_mean_agrees(a, b=b)
+    assert_mean_agrees(a, b=c, power=0.35)
+
+
+def test_derivative_nee_cuts_the_edge_variance_and_keeps_the_primal():
+    """The fit's Jacobian columns (Objective.residual_jacobian: one primal, one replay
+    per unknown) on the fuzzy ball at 10², 6 seeds each, with and without
+    derivative_nee: the residuals (the primal) are identical, the summed per-pixel
+    variance of the α and noise-amplitude columns is ≥ 3× lower (measured 11× at 12²,
+    ≈ 5× at 48², RESULTS.md) and density's is not higher (measured 2× lower)."""
+    from mi_hypertex.fit import Objective, l2, resolve
+    from mi_hypertex.fit.gauss_newton import tea
+    names, res, var, rs = ["alpha", "amplitude", "density"], 10, {}, {}
+    for on in (False, True):
+        scene = _fuzzy(res, derivative_nee=on)
+        obj = Objective(scene, resolve(mi.traverse(scene), names),
+                        [(scene.sensors()[0], np.zeros((res, res, 3)))], scene.integrator(),
+                        8, l2())
+        out = [obj.residual_jacobian(obj.start, tea(3, s)) for s in range(6)]
+        rs[on] = np.array([r for r, _ in out])
+        var[on] = np.var(np.array([j for _, j in out]), axis=0, ddof=1).sum(0)
+    assert np.array_equal(rs[False], rs[True])
+    assert np.all(var[True][:2] * 3.0 < var[False][:2]), var
+    assert var[True][2] < 1.2 * var[False][2], var
+
