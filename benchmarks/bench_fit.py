@@ -186,16 +186,23 @@ def costs(cfg):
     return out
 
 
-def derivative_variance(seeds=12, res=48, spp=16, margins=(0.0, 0.2)):
+#: (label, null_margin, derivative_nee) of the --variance table's columns
+VARIANCE_CONFIGS = (("null_margin 0", 0.0, False), ("0.2", 0.2, False),
+                    ("0.2 + derivative_nee", 0.2, True))
+
+
+def derivative_variance(seeds=12, res=48, spp=16, configs=VARIANCE_CONFIGS):
     """Per-pixel noise of the Jacobian columns of the fuzzy ball (hypertexture_volpath,
-    forward mode, the fit's path) at each ``null_margin``: over independent seeds,
-    R = Σᵢ Var(Jᵢ) / Σᵢ J̄ᵢ² (the one-render JᵀJ diagonal's bias relative to its value;
-    J̄ᵢ² estimated unbiasedly as mean² − Var/K) and the median per-pixel |J̄|/sd."""
+    forward mode, the fit's path) for each estimator (``null_margin``,
+    ``derivative_nee``): over independent seeds, R = Σᵢ Var(Jᵢ) / Σᵢ J̄ᵢ² (the one-render
+    JᵀJ diagonal's bias relative to its value; J̄ᵢ² estimated unbiasedly as
+    mean² − Var/K) and the median per-pixel |J̄|/sd."""
     names = ["alpha", "density", "albedo", "radiance", "amplitude"]
     out = {}
-    for m in margins:
+    for label, m, nee in configs:
         s = load(FUZZY, res, {}, spp=spp)
         s.integrator().null_margin = float(m)
+        s.integrator().derivative_nee = bool(nee)
         obj = Objective(s, resolve(mi.traverse(s), names),
                         [(s.sensors()[0], np.zeros((res, res, 3)))], s.integrator(), spp,
                         l2())
@@ -203,12 +210,13 @@ def derivative_variance(seeds=12, res=48, spp=16, margins=(0.0, 0.2)):
         w0, c0 = time.perf_counter(), time.process_time()
         Js = np.array([obj.residual_jacobian(obj.start, tea(7, k))[1] for k in range(seeds)])
         wall, cpu = (time.perf_counter() - w0) / seeds, (time.process_time() - c0) / seeds
-        out[m] = dict(mean=Js.mean(0), var=Js.var(0, ddof=1), wall=wall, cpu=cpu)
-    # both estimators are unbiased: the signal Σ J̄² from the pooled means
-    k = seeds * len(margins)
-    pooled = sum(out[m]["mean"] for m in margins) / len(margins)
-    pooled_var = sum(out[m]["var"] for m in margins) / len(margins)
-    for m in margins:
+        out[label] = dict(mean=Js.mean(0), var=Js.var(0, ddof=1), wall=wall, cpu=cpu)
+    # every estimator is unbiased: the signal Σ J̄² from the pooled means
+    labels = [c[0] for c in configs]
+    k = seeds * len(labels)
+    pooled = sum(out[m]["mean"] for m in labels) / len(labels)
+    pooled_var = sum(out[m]["var"] for m in labels) / len(labels)
+    for m in labels:
         row = {}
         for j, n in enumerate(names):
             signal = max(float((pooled[:, j] ** 2).sum() - pooled_var[:, j].sum() / k),
@@ -217,32 +225,36 @@ def derivative_variance(seeds=12, res=48, spp=16, margins=(0.0, 0.2)):
             snr = np.abs(pooled[:, j]) / np.sqrt(var + 1e-30)
             row[n] = (float(var.sum()) / signal, float(np.median(snr)))
         out[m]["columns"] = row
-        print(f"  null_margin {m}: " + ", ".join(f"{n} R={v[0]:.3g}" for n, v in
-                                                  row.items())
+        print(f"  {m}: " + ", ".join(f"{n} R={v[0]:.3g}" for n, v in row.items())
               + f"; per Jacobian {out[m]['wall']:.2f} s wall, {out[m]['cpu']:.2f} s CPU",
               flush=True)
     return out
 
 
 def variance_markdown(v, seeds=12, res=48, spp=16):
-    ms = sorted(v)
+    ms = list(v)
     names = list(v[ms[0]]["columns"])
+
+    def ratio(a, b, n):
+        return f"{v[a]['columns'][n][0] / v[b]['columns'][n][0]:.2f}×"
     rows = [[n] + [f"{v[m]['columns'][n][0]:.3g} ({v[m]['columns'][n][1]:.2f})" for m in ms]
-            + [f"{v[ms[0]]['columns'][n][0] / v[ms[-1]]['columns'][n][0]:.2f}×"]
-            for n in names]
+            + [ratio(ms[-2], ms[-1], n), ratio(ms[0], ms[-1], n)] for n in names]
     rows.append(["CPU s per Jacobian (5 columns)"] + [f"{v[m]['cpu']:.2f}" for m in ms]
-                + [f"{v[ms[-1]]['cpu'] / v[ms[0]]['cpu']:.2f}× the cost"])
+                + [f"{v[ms[-1]]['cpu'] / v[ms[-2]]['cpu']:.2f}× the cost",
+                   f"{v[ms[-1]]['cpu'] / v[ms[0]]['cpu']:.2f}× the cost"])
     return "\n".join([
         f"### Variance of the derivative estimators (fuzzy ball {res}², {spp} spp, "
         f"{seeds} seeds, `python benchmarks/bench_fit.py --variance`)", "",
         "R = Σᵢ Var(Jᵢ) / Σᵢ J̄ᵢ² per Jacobian column (one render; the one-render JᵀJ "
-        "diagonal is (1 + R)× too large; J̄ from the pooled means of both estimators, "
-        "both unbiased), in brackets the median per-pixel |J̄|/sd; the ratio is "
-        "that of Σᵢ Var(Jᵢ); "
-        "`null_margin` 0 is the tight attached majorant (last round), 0.2 the detached "
-        "raised majorant (what fit() now uses).", "",
-        common.markdown_table(["unknown"] + [f"null_margin {m}" for m in ms]
-                              + ["variance ratio"], rows), ""])
+        "diagonal is (1 + R)× too large; J̄ from the pooled means of all estimators, "
+        "all unbiased), in brackets the median per-pixel |J̄|/sd; the ratios are "
+        "those of Σᵢ Var(Jᵢ) (= of R).  `null_margin` 0: the tight attached majorant; "
+        "0.2: the detached raised majorant (what fit() uses); `derivative_nee` "
+        "(hypertexture_volpath, default on): the direct-light part of ∂σs·Ls "
+        "estimated at every tentative collision by its own NEE and taken off the real "
+        "collision's score ∂σs/σs (plugins/_in_scatter.py).", "",
+        common.markdown_table(["unknown"] + ms + [f"{ms[-2]} → {ms[-1]}",
+                                                   f"{ms[0]} → {ms[-1]}"], rows), ""])
 
 
 def coverage(cfg):
@@ -371,7 +383,8 @@ def main():
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--skip-costs", action="store_true")
     ap.add_argument("--variance", action="store_true",
-                    help="only the derivative-variance table (null_margin 0 vs 0.2), "
+                    help="only the derivative-variance table (null_margin 0 / 0.2 / 0.2 + "
+                         "derivative_nee), "
                          "printed")
     ap.add_argument("--headline", action="store_true",
                     help="only the goal row: fuzzy ball 48², 4 unknowns, LM (printed)")
