@@ -261,3 +261,22 @@ def test_derivative_nee_cuts_the_edge_variance_and_keeps_the_primal():
     assert np.all(var[True][:2] * 3.0 < var[False][:2]), var
     assert var[True][2] < 1.2 * var[False][2], var
 
+
+
+def test_derivative_nee_is_validated_and_plain_renders_do_not_trace_it():
+    from helpers import jit_kernels
+    assert "derivative_nee = False" in str(mi.load_dict({"type": "hypertexture_volpath",
+                                                          "derivative_nee": False}))
+    with pytest.raises(Exception, match="derivative_nee"):
+        mi.load_dict({"type": "hypertexture_volpath", "derivative_nee": 2})
+    # (a scene's kernel alternates between two hashes from one load to the next,
+    # whatever the flag: compare against both)
+    runs = []
+    for on in (False, True, True, False):
+        scene = _fuzzy(6, derivative_nee=on)
+        scene.integrator().null_margin = 0.0
+        img, kernels = jit_kernels(scene)
+        runs.append((on, img, frozenset(kernels.items())))
+    plain = {k for on, _, k in runs if not on}
+    assert all(k in plain for on, _, k in runs if on), runs
+    assert all(np.array_equal(runs[0][1], img) for _, img, _ in runs)
