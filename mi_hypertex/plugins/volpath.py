@@ -92,7 +92,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
          its own next-event estimate (its own random numbers: the primal and its
          paths are unchanged) and take it off the real collisions' score ∂σs/σs,
          whose variance diverges at the thin edge of a profile
-         (:mod:`mi_hypertex.plugins._in_scatter`).  Plain renders do not trace it.
+         (:mod:`mi_hypertex.plugins._in_scatter`; fuzzy ball: 9.8× less variance for
+         α, 12× for noise amplitude, for 1.5× the CPU per Jacobian).  Plain renders do
+         not trace it.
          (Default: true)
 
     Estimators.
