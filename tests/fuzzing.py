@@ -71,7 +71,7 @@ def random_structure(rng, grids=(0, 8, 16)) -> dict:
     blend = rng.random() < 0.2
     projection = str(rng.choice(["closest", "smooth", "skin"], p=[0.45, 0.3, 0.25]))
     noise = NOISES[int(rng.integers(len(NOISES)))]
-    deformation = projection != "skin" and not blend and rng.random() < 0.2
+    deformation = not blend and rng.random() < 0.2
     emission = EMISSIONS[int(rng.integers(len(EMISSIONS)))]
     if blend:
         medium = {"type": "hypertexture_blend", "pw": 0.5,
