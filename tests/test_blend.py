@@ -184,3 +184,72 @@ def test_xml_nests_the_objects():
     bb = medium.bbox()
     assert np.allclose(_np(bb.min), [-1, -1, -1]) and np.allclose(_np(bb.max), [2, 1, 1])
     assert float(medium.field.params["pw"][0]) == pytest.approx(0.4)
+
+
+def _mei(p):
+    mei = dr.zeros(mi.MediumInteraction3f, dr.width(p))
+    mei.p = p
+    return mei
+
+
+def test_members_emission_is_weighted_by_the_blend():
+    # member m0 emits a constant 2, m1 nothing: Le = 2·(m0's normalised weight), which
+    # the blend's own evaluation gives; σt is the blend's, unchanged by the emission
+    fire = dict(_obj(noise=True, alpha=0.3), emission=2.0)
+    smoke = _obj((1.2, 0, 0), radius=0.8)
+    medium = mi.load_dict(_blend(0.5, [fire, smoke], density=4.0, albedo=0.5))
+    plain = mi.load_dict(_blend(0.5, [_obj(noise=True, alpha=0.3), smoke], density=4.0,
+                                albedo=0.5))
+    assert medium.has_emission and not plain.has_emission
+    p, _ = _points()
+    sample = medium.field.eval(p)
+    s, n, t, le = medium.collision_coefficients(_mei(p))
+    _, _, t0, _ = plain.collision_coefficients(_mei(p))
+    expected = 2.0 * _np(sample.weights[0])
+    assert np.abs(_np(le)[0] - expected).max() < 1e-5
+    assert np.abs(_np(medium.emission(_mei(p)))[0] - expected).max() < 1e-5
+    assert np.array_equal(_np(t), _np(t0))
+    assert expected.max() > 1.9 and expected.min() < 0.1        # both sides are sampled
+    assert medium.emission_bound() == pytest.approx(2.0)
+
+
+def test_members_emitting_alike_equal_the_blend_emitting():
+    # Σ weights = 1: members with the same Le render as the blend with that Le itself
+    members = [dict(_obj(), emission=1.5), dict(_obj((1.2, 0, 0), radius=0.8), emission=1.5)]
+    per_member = _blend(0.5, members, density=3.0, albedo=0.0)
+    own = _blend(0.5, [_obj(), _obj((1.2, 0, 0), radius=0.8)], density=3.0, albedo=0.0,
+                 emission=1.5)
+    imgs = []
+    for medium in (per_member, own):
+        scene = ortho_scene(medium, res=12, spp=8, half_width=2.2,
+                            integrator="hypertexture_volpath", emitter=0.0,
+                            container={"type": "cube",
+                                       "to_world": mi.ScalarTransform4f().scale(2.2)})
+        imgs.append(render(scene, seed=3))
+    assert np.isfinite(imgs[0]).all() and imgs[1].max() > 0.3
+    assert np.abs(imgs[0] - imgs[1]).max() < 1e-4 * max(1.0, imgs[1].max())
+
+
+def test_a_members_emission_scale_is_traversed():
+    members = [dict(_obj(), emission=1.0), _obj((1.2, 0, 0), radius=0.8)]
+    scene = ortho_scene(_blend(0.5, members, density=3.0, albedo=0.0), res=8, spp=8,
+                        half_width=2.2, integrator="hypertexture_volpath", emitter=0.0,
+                        container={"type": "cube",
+                                   "to_world": mi.ScalarTransform4f().scale(2.2)})
+    before = render(scene, seed=1)
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("m0.emission_scale"))
+    params[key] = 3.0
+    params.update()
+    after = render(scene, seed=1)
+    assert before.max() > 0.1
+    assert np.abs(after - 3.0 * before).max() < 1e-4 * after.max()
+    params[key] = -1.0
+    with pytest.raises(ValueError, match="emission_scale"):
+        params.update()
+
+
+def test_emission_on_the_blend_and_a_member_is_refused():
+    members = [dict(_obj(), emission=1.0), _obj((1.2, 0, 0), radius=0.8)]
+    with pytest.raises(Exception, match="either on the blend or on its members"):
+        mi.load_dict(_blend(0.5, members, emission=1.0))

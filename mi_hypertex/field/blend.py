@@ -79,11 +79,12 @@ class BlendField(FieldBase):
         shift = dr.detach(dr.select(any_hit, e_max, 0.0))
         ms = [dr.select(hit, dr.exp(dr.select(hit, e, shift) - shift), 0.0)
               for e, hit in zip(exps, hits)]
-        total = ms[0]
+        # sums built anew (``total = ms[0]; total += m`` would add in place into ms[0])
+        total = ms[0] + 0.0
         num = ms[0] * dr.select(hits[0], samples[0].w, 0.0)
         for m, hit, s in zip(ms[1:], hits[1:], samples[1:]):
-            total += m
-            num += m * dr.select(hit, s.w, 0.0)
+            total = total + m
+            num = num + m * dr.select(hit, s.w, 0.0)
         ok = any_hit & (total > 0)
         inv_total = 1.0 / dr.select(ok, total, 1.0)
         w = dr.select(ok, num * inv_total, W_MISS)

@@ -51,6 +51,14 @@ class HypertextureBlendMedium(FieldMedium):
        -
        - As in ``hypertexture`` (ramps along the blended W); rendered by
          ``hypertexture_volpath`` only. (Default: none)
+     * - (members' emission)
+       -
+       - Instead of the blend's own emission, members may emit: Le = Σᵢ (mᵢ/Σⱼmⱼ)·Leᵢ,
+         each member's Leᵢ as in ``hypertexture`` along its own Wᵢ (its
+         ``emission_scale`` and temperatures traversed under its name). A flame member
+         blended with a smoke member that does not emit: the smoke pours out of the
+         flame, glowing where the flame's weight is. Either the blend or its members
+         emit, not both.
 
     The weights use σᵢGᵢRᵢ (the perturbed radius; the paper's GᵢRᵢ where σ = 1), so mᵢ
     increases with Wᵢ.  Bounds are the union of the members' bounds (W is a convex
@@ -98,7 +106,48 @@ class HypertextureBlendMedium(FieldMedium):
         pw = read(props, NAME, "pw", 0.5)
         self.field = BlendField([m.field for m in self.members.values()], pw, NAME)
         self._parse_appearance(props, NAME)
+        #: the members whose emission the blend weighs (empty: the blend's own, or none)
+        self.emitting = [m for m in self.members.values() if m.has_emission]
+        if self.emitting and self.emission_model.mode is not None:
+            names = [n for n, m in self.members.items() if m.has_emission]
+            raise ValueError(f"{NAME}: give the emission either on the blend or on its "
+                             f"members, not both (the blend has "
+                             f"{self.emission_model.describe()}; members {names} emit)")
         self._update_bounds()
+
+    # -- emission of the members ----------------------------------------------------
+    @property
+    def has_emission(self) -> bool:
+        return self.emission_model.mode is not None or bool(self.emitting)
+
+    def _members_le(self, mei, sample, active):
+        """Σᵢ weightᵢ·Leᵢ(Wᵢ) over the emitting members (weights from the blend's own
+        evaluation ``sample``, which sum to 1 where some member's ray hit its H)."""
+        le = mi.Spectrum(0.0)
+        for member, s, weight in zip(self.members.values(), sample.members,
+                                     sample.weights):
+            if member.has_emission:
+                model = member.emission_model
+                le += weight * model.eval(mei, s.w if model.needs_w else None, active)
+        return le
+
+    def emission(self, mei, active=True):
+        if not self.emitting:
+            return super().emission(mei, active)
+        return self._members_le(mei, self.field.eval(mei.p, active), active)
+
+    def emission_bound(self) -> float:
+        # a convex combination of the members' Le is bounded by the largest of their bounds
+        if not self.emitting:
+            return super().emission_bound()
+        return max(m.emission_bound() for m in self.emitting)
+
+    def collision_coefficients(self, mei, active=True):
+        if not self.emitting:
+            return super().collision_coefficients(mei, active)
+        sample = self.field.eval(mei.p, active)
+        sigma_s, sigma_n, sigma_t = self._coefficients(mei, sample.w, active)
+        return sigma_s, sigma_n, sigma_t, self._members_le(mei, sample, active)
 
     def traverse(self, cb):
         flags = mi.ParamFlags.Differentiable
@@ -118,7 +167,14 @@ class HypertextureBlendMedium(FieldMedium):
         return (f"HypertextureBlendMedium[\n  members = {list(self.members)},\n"
                 f"  pw = {float(self.field.params['pw'][0])},\n  profile = {self.profile},\n"
                 f"  density = {float(self.density[0])},\n"
+                f"  emission = {self._describe_emission()},\n"
                 f"  bbox = [{lo.tolist()}, {hi.tolist()}]\n]")
+
+    def _describe_emission(self):
+        if not self.emitting:
+            return self.emission_model.describe()
+        return "; ".join(f"{n}: {m.emission_model.describe()}"
+                         for n, m in self.members.items() if m.has_emission)
 
 
 def register():
