@@ -35,9 +35,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     c = run(args.seed, args.structures, args.sets, res=4, spp=2, grids=(0, 8, 16))
     rows = [["structures (loaded scenes)", c.structures],
-            ["parameter sets (rendered + W checked)", c.sets],
-            ["images with NaN/Inf", c.non_finite_images],
-            ["sets with W out of range", c.w_out_of_range]]
+            ["parameter sets (rendered + W checked)", c.sets]]
+    rows += [[f"structures: {k}", v] for k, v in sorted(c.kinds.items())]
+    rows += [["images with NaN/Inf", c.non_finite_images],
+             ["sets with W out of range", c.w_out_of_range]]
     rows += [[f"refused by name: {k}", v] for k, v in sorted(c.refused.items())]
     rows += [[f"exception {k}", v] for k, v in sorted(c.exceptions.items())] or \
         [["exceptions", 0]]

@@ -169,6 +169,7 @@ class Counts:
     sets: int = 0
     non_finite_images: int = 0
     w_out_of_range: int = 0
+    kinds: Counter = field(default_factory=Counter)        # structures by projection
     refused: Counter = field(default_factory=Counter)      # named, expected refusals
     exceptions: Counter = field(default_factory=Counter)    # type name → count
     failures: list = field(default_factory=list)            # (structure, values, what)
@@ -177,6 +178,13 @@ class Counts:
     @property
     def ok(self) -> bool:
         return not (self.non_finite_images or self.w_out_of_range or self.exceptions)
+
+
+def kind_of(medium: dict) -> str:
+    """A structure's projection (or 'blend'), '+ deformation' where it has one."""
+    if medium["type"] == "hypertexture_blend":
+        return "blend"
+    return medium["projection"] + (" + deformation" if "deformation" in medium else "")
 
 
 def _w_in_range(medium, rng, skin: bool, n: int = 256) -> bool:
@@ -200,6 +208,7 @@ def run(seed: int, structures: int, sets_per_structure: int, res: int = 4,
     for _ in range(structures):
         medium_dict = random_structure(rng, grids)
         counts.structures += 1
+        counts.kinds[kind_of(medium_dict)] += 1
         try:
             scene = scene_of(medium_dict, res, spp)
         except Exception as e:                       # noqa: BLE001 - counted
