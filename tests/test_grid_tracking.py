@@ -41,13 +41,15 @@ def test_grid_and_global_majorant_render_the_same_image(name, medium):
 
 
 def test_density_and_alpha_gradients_with_and_without_the_grid_agree():
+    # 12 seeds a side: with 8 the density power guard sat at its limit (se 0.000556
+    # against 0.00056, with or without derivative_nee)
     med = fur_ball(majorant_resolution=16, albedo=0.5)
     grads = {}
     for side, grid in enumerate((True, False)):        # independent seeds per side
         scene = grid_scene(med, grid, res=8, spp=16)
         for key in ("density", "alpha"):
             grads[grid, key] = [grad_backward(scene, f"container.interior_medium.{key}",
-                                              side * SIDE + s, 16) for s in range(8)]
+                                              side * SIDE + s, 16) for s in range(12)]
     for key in ("density", "alpha"):
         assert_mean_agrees(grads[True, key], b=grads[False, key], rel=0.03)
 
