@@ -60,14 +60,14 @@ class InScatter:
     class body (a nanobind-derived class cannot take a second base)."""
 
     def _score_rng(self, sampler, width):
-        """A :class:`ScoreRng` per lane, seeded from the sampler's next two values (read
-        from a clone: the sampler does not advance; the same state in the primal pass
-        and in every replay, so the replays of one render agree)."""
+        """A :class:`ScoreRng` per lane (built in derivative replays only), seeded from
+        the sampler's next two values read from a clone (the sampler does not advance;
+        every replay of one render, forward or adjoint, draws the same numbers)."""
         u = sampler.clone().next_2d(True)
         hi = mi.UInt64(dr.reinterpret_array(mi.UInt32, u.x))
         lo = mi.UInt64(dr.reinterpret_array(mi.UInt32, u.y))
-        state = mi.UInt64(mi.sample_tea_32(mi.UInt32(hi), mi.UInt32(lo))[0])
-        return ScoreRng(mi.PCG32(width, (hi << 32) | lo, state))
+        seq = mi.UInt64(mi.sample_tea_32(mi.UInt32(hi), mi.UInt32(lo))[0])
+        return ScoreRng(mi.PCG32(width, (hi << 32) | lo, seq))
 
     def _field_lanes(self, medium, active):
         """Lanes of ``active`` whose MediumPtr is one of the scene's field media."""
