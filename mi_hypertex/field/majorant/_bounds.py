@@ -54,7 +54,11 @@ octaves' scale, where a Lipschitz bound alone is useless.
 
 Outside H (:mod:`._outside`): on boxes proved to lie outside H at a distance ≥ D⁻,
 GR ≤ GP − D, so W ≤ 1 − GP⁺/(σ⁺·(GP⁺ − D⁻)) as well; W⁺ is the smaller of the two.  This
-clears the empty space around a non-convex mesh, which the global GR⁺ cannot.
+clears the empty space around a non-convex mesh, which the global GR⁺ cannot.  The
+shrink certificate (:mod:`._outside`) bounds GR itself: GR ≤ λ·GP wherever the point
+G + λ(P − G) is proved outside H (for every P of the box and every primitive that can
+be closest there), so W ≤ 1 − 1/(σ⁺·λ), ≤ 0 for λ < 1/σ⁺; it is what proves the
+shell empty where the ray from the skeleton leaves H far from P (GR ≪ GP − D).
 
 Deformations (§3, :mod:`...deform`): Ω⁻¹(P) − P ∈ [δ⁻, δ⁺] per axis everywhere
 (``inverse_offset_range``).  ``spring`` (W_def(P) = W(Ω⁻¹(P))):
@@ -93,7 +97,8 @@ from ..transform import TransformedField
 from ...noise import PERLIN_LIPSCHITZ, WORLEY_LIPSCHITZ, box_interval
 from ...numerics import opaque_point, opaque_vector, safe_div, safe_normalize
 from ..pseudo_implicit import W_MISS
-from ._outside import mesh_cell_outside, sphere_box_outside
+from ._outside import (SHRINK_SPACING, SphereShrink, mesh_cell_outside, shrink_grid,
+                       sphere_box_outside)
 from ._skin import skin_cells
 
 #: Absolute margin added to W⁺ (W ∈ (−∞, 1]; covers float32 rounding of W's terms).
@@ -111,6 +116,7 @@ class FieldBound:
         self.skin = field.skin                       # texel skin: bounds of ``._skin``
         skel = field.skeleton
         self.cells = None                  # per-cell data of ``prepare``
+        self.shrink = None                 # the shrink certificate's outside test
         if self.skin is not None:
             self.points_only = self.sphere_point = self.smooth = False
             self.sphere = self.outside_mode = None
@@ -139,6 +145,10 @@ class FieldBound:
             else:
                 self.outside_mode = None
             self.smooth = field.projection == "smooth" and skel.count > 1
+            # the shrink certificate (``_outside``): GR ≤ λ·GP where G + λ(P − G) is
+            # outside H; a sphere's test is exact, a mesh's grid is built in ``prepare``
+            self.shrink = (SphereShrink(self.centre, self.rho)
+                           if self.outside_mode == "sphere" else None)
         # a deformation: Ω⁻¹(P) − P ∈ [δ⁻, δ⁺] (opaque: a new time does not recompile)
         deform = field.deformation
         self.shift = self.phi_shift = self.phi_box = None
@@ -176,8 +186,10 @@ class FieldBound:
             self.cells = skin_cells(self.skin, cell_lo, cell_hi)
         elif self.outside_mode == "mesh":
             c = 0.5 * (cell_lo + cell_hi)
-            self.cells = mesh_cell_outside(self.field.boundary, c,
-                                           0.5 * dr.norm(cell_hi - cell_lo), clusters)
+            half = 0.5 * dr.norm(cell_hi - cell_lo)
+            edge = SHRINK_SPACING * float(np.max(np.array(half)))
+            self.shrink = shrink_grid(self.field.boundary, edge)
+            self.cells = mesh_cell_outside(self.field.boundary, c, half, clusters)
 
     def w_upper(self, lo, hi, cell=None):
         """W⁺ over the boxes [lo, hi] (mi.Point3f per lane), ``cell`` the index of the
@@ -225,7 +237,37 @@ class FieldBound:
         w = 1.0 - safe_div(gp_lo, sigma_hi * gr_hi)
         if self.outside_mode is not None:
             w = dr.minimum(w, self._w_outside(c, lo, hi, h, sigma_hi, cell))
+        if self.shrink is not None:
+            w = dr.minimum(w, self._w_shrink(c, h, sigma_hi))
         return dr.minimum(w + W_MARGIN, 1.0 + W_MARGIN)
+
+    #: λ-ladder of the shrink certificate: λⱼ = σ⁺^(−eⱼ) (e = 1: W⁺ ≤ 0, the rest graded)
+    SHRINK_EXPONENTS = (1.0, 2.0 / 3.0, 1.0 / 3.0)
+
+    def _w_shrink(self, c, h, sigma_hi):
+        """1 − 1/(σ⁺·λ) with the smallest λ of the ladder whose shrunk balls
+        ball(πᵢ(c) + λ(c − πᵢ(c)), h) are outside H for every primitive i that can be
+        closest in the box (:mod:`._outside`, the shrink certificate); +inf if none."""
+        _, d_min = self.field.primitives.closest(c)
+        reach = d_min + 2.0 * h
+        if self.smooth:
+            reach = reach + self.field.params["smoothing"]
+        reach = reach * (1.0 + 1e-5) + 1e-6            # rounding of the distances
+        radius = h * (1.0 + 1e-4) + 1e-6
+        # λ₀ a hair below 1/σ⁺, so that W⁺ + W_MARGIN stays ≤ 0 for the hard profile
+        lams = [dr.exp(-e * dr.log(sigma_hi)) * (1.0 - 1e-3 if e == 1.0 else 1.0)
+                for e in self.SHRINK_EXPONENTS]
+
+        def body(state, g):
+            near = dr.norm(c - g) <= reach
+            return tuple(ok & (~near | self.shrink.ball_outside(dr.fma(lam, c - g, g), radius))
+                         for ok, lam in zip(state, lams))
+
+        oks = self.field.primitives.fold(c, tuple(mi.Bool(True) for _ in lams), body)
+        w = mi.Float(dr.inf)
+        for ok, lam in reversed(list(zip(oks, lams))):
+            w = dr.select(ok, 1.0 - 1.0 / (sigma_hi * lam), w)
+        return w
 
     def _w_outside(self, c, lo, hi, h, sigma_hi, cell):
         """1 − GP⁺/(σ⁺·(GP⁺ − D⁻)) on boxes outside H, +inf (no bound) elsewhere."""

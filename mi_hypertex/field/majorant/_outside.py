@@ -123,15 +123,23 @@ def _lattice_distance(boundary, centres, half_diagonal):
 
 
 def _distance_grid(boundary, edge, q_lo, q_hi):
-    """(voxel edge s, origin, EDT, ε, slack): voxels of edge ≈ ``edge`` over H's box and
-    the queried points' box [q_lo, q_hi] (padded by two voxels), marked where a lattice point of H falls (every point of H within
-    ε = s/2 of one); EDT = the distance from each voxel centre to the nearest marked
-    voxel's centre (scipy.ndimage), so D(c_v) ≥ EDT(c_v) − (√3/2)·s − ε."""
-    from scipy.ndimage import distance_transform_edt
+    """(voxel edge s, origin, EDT, ε, slack) of :func:`_build_distance_grid` over H's box
+    and [q_lo, q_hi], cached per boundary (reused by any coarser or smaller query)."""
     cached = _DISTANCE_GRIDS.get(boundary)
     if cached is not None and cached[0] <= edge and np.all(cached[1] <= q_lo) \
             and np.all(cached[2] >= q_hi):
         return cached[3:]
+    out = _build_distance_grid(boundary, edge, q_lo, q_hi)
+    _DISTANCE_GRIDS[boundary] = (edge, np.array(q_lo), np.array(q_hi)) + out
+    return out
+
+
+def _build_distance_grid(boundary, edge, q_lo, q_hi):
+    """(voxel edge s, origin, EDT, ε, slack): voxels of edge ≈ ``edge`` (coarser where
+    :data:`MAX_VOXELS` asks) over H's box and the queried points' box [q_lo, q_hi] (padded by two voxels), marked where a lattice point of H falls (every point of H within
+    ε = s/2 of one); EDT = the distance from each voxel centre to the nearest marked
+    voxel's centre (scipy.ndimage), so D(c_v) ≥ EDT(c_v) − (√3/2)·s − ε."""
+    from scipy.ndimage import distance_transform_edt
     v, f = boundary.mesh_arrays()
     lo = np.minimum(v.min(axis=0), q_lo)
     hi = np.maximum(v.max(axis=0), q_hi)
@@ -162,7 +170,6 @@ def _distance_grid(boundary, edge, q_lo, q_hi):
     edt = distance_transform_edt(~marked, sampling=s)
     size = float(np.max(v.max(axis=0) - v.min(axis=0)))
     slack = 1e-6 * (size + float(np.max(np.abs(v)))) + 1e-6 * s
-    _DISTANCE_GRIDS[boundary] = (edge, lo, hi, s, origin, edt, eps, slack)
     return s, origin, edt, eps, slack
 
 
@@ -205,3 +212,114 @@ def _outward_sign(boundary, v):
 def _points(a):
     a = np.asarray(a, dtype=np.float32)
     return mi.Point3f(*(mi.Float(np.ascontiguousarray(a[:, k])) for k in range(3)))
+
+
+# -- the shrink certificate: a bound of GR through the homothety about G -----------------
+r"""GR ≤ λ·GP where the shrunk point G + λ(P − G) lies outside H.
+
+R is the first hit of H on the ray from G (inside H) through P, so the half-open
+segment [G, R) lies inside H.  If Q_λ = G + λ·(P − G), λ ∈ (0, 1], lies outside H, it is
+not on [G, R): λ·GP ≥ GR, and then W = 1 − GP/(σ·GR) ≤ 1 − 1/(σ⁺·λ) (``closest``; for
+``smooth`` every GᵢRᵢ ≤ λ·GᵢP for the primitives of weight > 0, hence the weighted
+means too).  In particular W ≤ 0 (nothing, any profile) once λ ≤ 1/σ⁺: a P whose point
+shrunk towards its skeleton point by σ⁺ is still outside H is outside the perturbed
+object.  This holds whether P itself is inside or outside H, and needs no distance from
+P to H at all (it is exact on the unperturbed surface: W = 1 − 1/σ where GR = GP/σ).
+
+Over a box B (centre c, half-diagonal h): G(P) is the projection of P onto one primitive
+Sᵢ of the skeleton, a convex set, so G(P) = πᵢ(P) with |πᵢ(P) − πᵢ(c)| ≤ |P − c| ≤ h
+(projection onto a convex set is 1-Lipschitz), and only primitives with dᵢ(c) ≤ d_S(c)
++ 2h can be closest somewhere in B (``smooth``: + the kernel radius, beyond which the
+weight is 0).  Hence Q_λ ∈ ball(qᵢ, h), qᵢ = πᵢ(c) + λ·(c − πᵢ(c)), since
+Q_λ − qᵢ = (1 − λ)(G − πᵢ(c)) + λ(P − c).  Those balls are proved outside H by
+:func:`ball_outside`.
+
+Outside H, per voxel of the distance transform above: a voxel is *clear* when its box
+is at positive distance from H (D⁻(c_v) > (√3/2)·s); face-adjacent clear voxels form a
+connected set that does not meet H, so each connected component (scipy.ndimage.label)
+lies on one side of H, and a component holding a voxel centre outside H's bounding box
+is outside H.  For q in a clear voxel of such a component, D(q) ≥ D⁻(c_v) − |q − c_v|,
+and ball(q, r) with r below that does not meet H and contains q: it lies outside H.
+Components that do not reach beyond H's box (enclosed pockets, H's inside) prove nothing.
+"""
+
+#: Voxel edge of the shrink certificate's distance transform, relative to the sub-boxes'
+#: half-diagonal (the balls it proves outside have that radius).
+SHRINK_SPACING = 0.2
+
+
+class ShrinkGrid:
+    """The outside certificate on voxels (block comment above): per voxel D⁻(c_v) where
+    the voxel is clear and in a component outside H, −1e30 elsewhere (mi.Float, flat
+    (ix·ny + iy)·nz + iz), with the voxel grid's origin and edge as opaque variables."""
+
+    def __init__(self, val, origin, s, shape, box):
+        self.val = val
+        self.box_lo = dr.opaque(mi.Point3f, [float(x) for x in box[0]])
+        self.box_hi = dr.opaque(mi.Point3f, [float(x) for x in box[1]])
+        self.origin = dr.opaque(mi.Point3f, [float(x) for x in origin])
+        self.inv_s = dr.opaque(mi.Float, 1.0 / s)
+        self.s = dr.opaque(mi.Float, s)
+        self.shape = tuple(int(x) for x in shape)
+
+    def ball_outside(self, q, r):
+        """True where ball(q, r) provably lies outside H (q mi.Point3f, r mi.Float)."""
+        rel = (q - self.origin) * self.inv_s
+        i = mi.Vector3i(dr.floor(rel))
+        nx, ny, nz = self.shape
+        inside = (i.x >= 0) & (i.y >= 0) & (i.z >= 0) & (i.x < nx) & (i.y < ny) & (i.z < nz)
+        flat = mi.UInt32((i.x * ny + i.y) * nz + i.z)
+        d = dr.gather(mi.Float, self.val, flat, inside)
+        to_centre = dr.norm((rel - mi.Vector3f(i) - 0.5) * self.s)
+        # beyond H's box: outside H, at least that box's distance away
+        gap = dr.norm(dr.maximum(dr.maximum(self.box_lo - q, q - self.box_hi), 0.0))
+        return (inside & (d - to_centre > r)) | (gap > r)
+
+
+_SHRINK_GRIDS = weakref.WeakKeyDictionary()     # Boundary -> (edge, lo, hi, ShrinkGrid)
+
+
+def shrink_grid(boundary, edge) -> ShrinkGrid:
+    """The :class:`ShrinkGrid` of a mesh boundary, voxels of edge ≈ ``edge`` over H's box
+    grown by a tenth of its size (beyond, the distance to H's box serves); top level
+    (evaluates); cached per boundary."""
+    from scipy.ndimage import label
+    cached = _SHRINK_GRIDS.get(boundary)
+    if cached is not None and cached[0] <= edge:
+        return cached[1]
+    v, _ = boundary.mesh_arrays()
+    v_lo, v_hi = v.min(axis=0), v.max(axis=0)
+    grow = max(4 * edge, 0.1 * float(np.max(v_hi - v_lo)))   # balls beside H's box
+    s, origin, edt, eps, slack = _build_distance_grid(boundary, edge, v_lo - grow,
+                                                      v_hi + grow)
+    half = 0.5 * np.sqrt(3.0) * s
+    d_centre = edt - half - eps - slack                  # D(c_v) ≥ this (docstring above)
+    clear = d_centre > half * (1 + 1e-6)
+    labels, count = label(clear)                         # 6-connected components
+    axes = [origin[k] + (np.arange(edt.shape[k]) + 0.5) * s for k in range(3)]
+    beyond = np.zeros(edt.shape, dtype=bool)             # voxel centre outside H's box
+    for k in range(3):
+        out = (axes[k] < v_lo[k] - 1e-6 * s) | (axes[k] > v_hi[k] + 1e-6 * s)
+        shape = [1, 1, 1]
+        shape[k] = -1
+        beyond |= out.reshape(shape)
+    outer = np.zeros(count + 1, dtype=bool)
+    outer[np.unique(labels[beyond & clear])] = True
+    outer[0] = False                                     # label 0: not clear
+    val = np.where(outer[labels], d_centre * (1 - 1e-6), -1e30).astype(np.float32)
+    pad = 1e-6 * float(np.max(np.abs(v))) + slack        # float32 rounding of the box
+    grid = ShrinkGrid(mi.Float(val.ravel()), origin, s, edt.shape, (v_lo - pad, v_hi + pad))
+    dr.eval(grid.val)
+    _SHRINK_GRIDS[boundary] = (edge, grid)
+    return grid
+
+
+class SphereShrink:
+    """:class:`ShrinkGrid`'s test for a round sphere H (centre C, radius ρ): exact,
+    ball(q, r) is outside H iff |q − C| − ρ > r."""
+
+    def __init__(self, centre, rho):
+        self.centre, self.rho = centre, rho
+
+    def ball_outside(self, q, r):
+        return dr.norm(q - self.centre) - self.rho > r
