@@ -156,3 +156,40 @@ def test_shrink_grid_balls_lie_outside_the_mesh():
     # slack, (2√3 + 1)·s at the voxel edge s = 0.03, and the sagitta
     clear = d > r + (2 * np.sqrt(3) + 1) * 0.03 + 0.007
     assert np.mean(ok[clear]) > 0.95, np.mean(ok[clear])
+
+
+def test_field_eval_skips_the_ray_cast_only_where_w_is_not_positive(monkeypatch):
+    # the certificate at one point (Field.eval, need='positive'): W exact wherever it
+    # is > 0, ≤ 0 elsewhere, and the shortcut does take lanes (some W differ)
+    medium, _ = _grid(_torus_medium, monkeypatch)
+    field = medium.field
+    assert field.outside is not None
+    lo, hi = field.bbox()
+    p = to_points(fresh_rng().uniform(lo, hi, size=(1 << 16, 3)))
+    short = np.array(field.eval(p, need="positive").w)
+    keep, field.outside = field.outside, None
+    exact = np.array(field.eval(p, need="value").w)
+    plain = np.array(field.eval(p, need="positive").w)
+    field.outside = keep
+    assert np.mean(exact > 0) > 0.05
+    pos = exact > 0
+    assert np.allclose(short[pos], exact[pos], atol=1e-6)
+    assert np.all(short[~pos] <= 0)
+    assert np.mean(short != plain) > 0.05
+
+
+def test_render_is_the_same_image_with_or_without_the_shortcut():
+    from helpers import ortho_scene
+    medium = _torus_medium()
+    medium["albedo"] = {"type": "rgb", "value": [0.8, 0.6, 0.4]}
+    scene = ortho_scene(medium, res=16, spp=4, integrator="hypertexture_volpath",
+                        max_depth=4, half_width=2.0)
+    inner = scene.shapes()[0].interior_medium()
+    inner.majorant_grid()
+    assert inner.field.outside is not None
+    a = np.array(mi.render(scene, seed=3))
+    keep, inner.field.outside = inner.field.outside, None
+    b = np.array(mi.render(scene, seed=3))
+    inner.field.outside = keep
+    assert np.mean(a) > 0.01
+    assert np.allclose(a, b, atol=1e-5)

@@ -73,6 +73,9 @@ class Field(FieldBase):
         # Ω⁻¹ (§3), set by the medium: an object with inverse(p), moves_object (apply to
         # P before projecting, or only where Φ is evaluated) and deformed_bounds(lo, hi)
         self.deformation = None
+        # a proved outside-H test (ball_outside(q, r)) that the majorant grid's shrink
+        # certificate sets for a mesh H: lets eval skip R's ray cast where W ≤ 0 anyway
+        self.outside = None
 
         self.primitives = self.skin = None
         if projection == "skin":
@@ -120,6 +123,9 @@ class Field(FieldBase):
                          else self.boundary.exit_distance)
         if self.deformation is not None and self.deformation.moves_object:
             p = self.deformation.inverse(p, active)     # §3: W on the original H at Ω⁻¹(P)
+        if (self.outside is not None and need != "value" and not spatial_grad
+                and self.projection == "closest" and self.phi_at == "point"):
+            exit_distance = self._outside_exit(p, exit_distance)
         if self.projection == "skin":
             proj = project_skin(self.skin, p, self.params["span"], active)
         elif self.projection == "smooth" and self.primitives.skeleton.count > 1:
@@ -144,6 +150,25 @@ class Field(FieldBase):
             # now, so a caller that drops this Field before reading W cannot crash.
             dr.eval(sample.w, sample.gp, sample.gr, sample.sigma, sample.r)
         return sample
+
+    def _outside_exit(self, p, exit_distance):
+        """``exit_distance`` that skips the ray cast where Q = G + (P − G)/σ_max is
+        proved outside H: then Q ∉ [G, R) (inside H), so GR ≤ GP/σ_max and W ≤ 0 for
+        every Φ (the shrink certificate of :mod:`.majorant._outside`, at one point).
+        There GR is reported as GP/σ_max·(1 − 10⁻⁵): W < 0 and Φ is skipped, which is
+        all that ``need='positive'``/``'sign'`` promise where W ≤ 0; R is not used
+        (``phi_at='point'``)."""
+        s_max = 1.0 + self.params["alpha"]
+        outside = self.outside
+
+        def shortcut(g, direction, active=True):
+            to_p = p - g
+            gp = dr.norm(to_p)
+            skip = outside.ball_outside(dr.fma(to_p, 1.0 / s_max, g), mi.Float(1e-5))
+            skip &= gp > 0
+            gr = exit_distance(g, direction, mi.Bool(active) & ~skip)
+            return dr.select(skip, gp / s_max * (1.0 - 1e-5), gr)
+        return shortcut
 
     def _phi_skippable(self, p, r) -> bool:
         """Whether Φ may be evaluated under a ``dr.if_stmt``: inside a symbolic loop,

@@ -189,6 +189,7 @@ class FieldBound:
             half = 0.5 * dr.norm(cell_hi - cell_lo)
             edge = SHRINK_SPACING * float(np.max(np.array(half)))
             self.shrink = shrink_grid(self.field.boundary, edge)
+            self.field.outside = self.shrink     # the same test at one point (Field.eval)
             self.cells = mesh_cell_outside(self.field.boundary, c, half, clusters)
 
     def w_upper(self, lo, hi, cell=None):
