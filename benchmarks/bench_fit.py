@@ -366,6 +366,177 @@ def markdown(cfg, rows, cost, cover, info, total):
     return "\n".join(lines)
 
 
+# -- the majorant grid during a fit (its own section) --------------------------------------
+GRID_SECTION = "bench_fit_grid"
+GRID_POLICIES = (("off", None), ("rebuild", None), ("interval", 0.1), ("interval", 0.25))
+
+
+def _field_medium(scene):
+    return [sh.interior_medium() for sh in scene.shapes()
+            if hasattr(sh.interior_medium(), "majorant_builds")][0]
+
+
+def grid_fits(cfg, problems=(1, 4), iterations=6, seed=3):
+    """The same LM fit (fixed iterations, so equal work) under each grid policy: wall and
+    CPU time, W⁺ builds, the result's worst error."""
+    F = sys.modules["mi_hypertex.fit.fit"]        # (the package exports the function fit)
+    rows = []
+    for n in problems:
+        unknowns = UNKNOWNS[n]
+        target = target_of(FUZZY, cfg["res"], unknowns, cfg)
+        names, truths = [u[1] for u in unknowns], [u[2] for u in unknowns]
+        for policy in ("off", "interval"):         # compile every kernel first (untimed)
+            scene = load(FUZZY, cfg["res"], {**{u[0]: u[3] for u in unknowns},
+                                             "majorant_grid": "true"})
+            fit(scene, target, names, optimizer="lm", spp=4, iterations=1, seed=seed,
+                majorant_grid=policy)
+        for policy, slack in GRID_POLICIES:
+            scene = load(FUZZY, cfg["res"], {**{u[0]: u[3] for u in unknowns},
+                                             "majorant_grid": "true"})
+            medium = _field_medium(scene)
+            saved = F.FIT_GRID_SLACK
+            if slack is not None:
+                F.FIT_GRID_SLACK = slack
+            t0, c0 = time.perf_counter(), time.process_time()
+            try:
+                r = fit(scene, target, names, optimizer="lm", spp=4,
+                        iterations=iterations, seed=seed, majorant_grid=policy)
+            finally:
+                F.FIT_GRID_SLACK = saved
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            row = dict(unknowns=n, policy=policy, slack=slack, seconds=wall, cpu=cpu,
+                       builds=medium.majorant_builds, iterations=r.iterations,
+                       evaluations=r.evaluations, final_spp=r.final_spp,
+                       worst=worst(list(r.values.values()), truths),
+                       names=[u[0] for u in unknowns])
+            rows.append(row)
+            print(f"  grid n={n} {policy:8s} slack {slack}: {wall:.1f} s wall, {cpu:.1f} s "
+                  f"CPU, {row['builds']} builds, {r.iterations} it, spp {r.final_spp}, "
+                  f"worst {row['worst']:.4f}", flush=True)
+    return rows
+
+
+def jacobian_costs(cfg, names=("alpha", "density", "albedo", "radiance", "amplitude",
+                               "frequency"), reps=2):
+    """Where a Jacobian column's time goes, grid off and on: primal, the shared-primal
+    Jacobian (1 primal + n replays), one reverse-mode pass (primal + backward), CPU s."""
+    out = {}
+    for grid in ("false", "true"):
+        s = load(FUZZY, cfg["res"], {"majorant_grid": grid})
+        obj = Objective(s, resolve(mi.traverse(s), list(names)),
+                        [(s.sensors()[0], np.zeros((cfg["res"], cfg["res"], 3)))],
+                        s.integrator(), cfg["cost_spp"], l2())
+        th = obj.start
+        obj.residual_jacobian(th, 1)
+        obj.residual(th, 1)
+        obj.loss_grad(th, 1)
+
+        def timed(fn):
+            import drjit as dr
+            w, c = time.perf_counter(), time.process_time()
+            for k in range(reps):
+                fn(k)
+            dr.sync_thread()
+            return (time.perf_counter() - w) / reps, (time.process_time() - c) / reps
+        out[grid] = dict(primal=timed(lambda k: obj.residual(th, 10 + k)),
+                         jacobian=timed(lambda k: obj.residual_jacobian(th, 30 + k)),
+                         backward=timed(lambda k: obj.loss_grad(th, 50 + k)), n=len(names))
+        print(f"  jacobian costs grid={grid}: "
+              + ", ".join(f"{k} {v[0]:.2f} s wall / {v[1]:.2f} s CPU"
+                          for k, v in out[grid].items() if k != "n"), flush=True)
+    return out
+
+
+def grid_markdown(cfg, rows, jac, info, total, iterations):
+    lines = ["### The majorant grid during a fit: off, rebuilt per step, proved over a "
+             "parameter box (`bench_fit.py --parts grid`)", "",
+             common.machine_markdown(info), "",
+             f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
+             f"{os.getloadavg()[0]:.1f} on 2 cores at the end, five sessions: compare CPU s "
+             "and ratios within this run).  The fuzzy ball "
+             f"{cfg['res']}² with `majorant_grid` on, LM from 4 spp, {iterations} "
+             "iterations each (equal work; the trajectories differ since the grid changes "
+             "the tracking's random numbers), `fit(majorant_grid=…)`: *off* renders "
+             "without the grid, *rebuild* rebuilds W⁺ at every new α (or noise value), "
+             "*interval s* proves W⁺ over v ± s·|v| of every geometry unknown and "
+             "rebuilds only when a step leaves that box (FIT_GRID_SLACK = s; 0.1 is "
+             "the default).", ""]
+    if rows:
+        base = {r["unknowns"]: r for r in rows if r["policy"] == "off"}
+        table = []
+        for r in rows:
+            b = base.get(r["unknowns"])
+            table.append([", ".join(r["names"]),
+                          r["policy"] + ("" if r["slack"] is None else f" {r['slack']:g}"),
+                          r["seconds"], r["cpu"],
+                          f"{r['cpu'] / b['cpu']:.2f}" if b else "–", r["builds"],
+                          r["iterations"], r["final_spp"], f"{100 * r['worst']:.2f} %"])
+        lines += [common.markdown_table(
+            ["unknowns", "grid policy", "wall s", "CPU s", "CPU / off", "W⁺ builds",
+             "iterations", "final spp", "worst error"], table), ""]
+    if jac:
+        n = jac["false"]["n"]
+        t = []
+        for grid in ("false", "true"):
+            c = jac[grid]
+            col = tuple((c["jacobian"][i] - c["primal"][i]) / n for i in range(2))
+            t.append([f"grid {'on' if grid == 'true' else 'off'}",
+                      f"{c['primal'][0]:.2f} / {c['primal'][1]:.2f}",
+                      f"{c['jacobian'][0]:.2f} / {c['jacobian'][1]:.2f}",
+                      f"{col[0]:.2f} / {col[1]:.2f}",
+                      f"{c['backward'][0]:.2f} / {c['backward'][1]:.2f}",
+                      f"{(c['backward'][1] - c['primal'][1]) / max(col[1], 1e-9):.2f}"])
+        lines += [f"Where a Jacobian column's time goes ({n} unknowns: "
+                  f"{', '.join(['alpha', 'density', 'albedo', 'radiance', 'amplitude', 'frequency'][:n])}; "
+                  f"{cfg['res']}², {cfg['cost_spp']} spp; wall s / CPU s):", "",
+                  common.markdown_table(
+                      ["", "primal", f"Jacobian (1 primal + {n} replays)",
+                       "per column (replay)", "reverse pass (primal + backward)",
+                       "backward / replay (CPU)"], t), ""]
+    return "\n".join(lines)
+
+
+# -- the fur ball and fireball rows (their own section) -----------------------------------
+ROWS_SECTION = "bench_fit_rows"
+ROW_PARTS = {"fur", "fire"}
+
+
+def _dump(obj, name):
+    """The raw rows as JSON (out/, not committed)."""
+    import json
+    out = os.path.join(common.ROOT, "out")
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, f"bench_fit_{name}.json"), "w") as f:
+        json.dump(obj, f, default=float, indent=1)
+
+
+def rows_markdown(cfg, rows, info, total):
+    f = lambda x: "–" if x != x else f"{x:.3g}"  # noqa: E731
+    header = ["scene", "film", "unknowns (truth ← start)", "optimizer", "wall s", "CPU s",
+              "to 2 %: wall s (CPU s)", "worst error", "image RMSE", "fitted ± SE", "stop"]
+    table = []
+    for r in rows:
+        unk = ", ".join(f"{n} {t:g}←{s:g}" for n, t, s in zip(r["names"], r["truths"],
+                                                             r["start"]))
+        fitted = ", ".join(f"{v:.4g}" + (f" ± {e:.2g}" if e == e else "")
+                           for v, e in zip(r["values"], r["se"]))
+        table.append([r["scene"], r.get("film", ""), unk, r["optimizer"], r["seconds"],
+                      r.get("cpu", float("nan")),
+                      f"{f(r['t2'])} ({f(r.get('t2_cpu', float('nan')))})",
+                      f"{100 * r['worst']:.2f} %", f(r["rmse"]), fitted,
+                      r["message"][:70]])
+    return "\n".join([
+        "### Fur ball and fireball rows (`bench_fit.py --parts fur,fire`)", "",
+        common.machine_markdown(info), "",
+        f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
+        f"{os.getloadavg()[0]:.1f} on 2 cores at the end: five sessions share the machine, "
+        "so *CPU s*, this process's CPU time, is the better guide to a quiet machine). "
+        f"Targets at {cfg['target_spp']} spp, fits from 4 spp, the same method and columns "
+        "as the table above; budgets: fur ball "
+        f"{cfg['fur_budget']} s, fireball {cfg['fire_budget']} s (wall).", "",
+        common.markdown_table(header, table), ""])
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
@@ -418,6 +589,28 @@ def main():
             rows[-1]["film"] = f"{res}²"
     cover = coverage(cfg) if "cover" in parts else []
     total = time.perf_counter() - t0
+    if parts <= {"grid", "jaccost"}:     # the grid policies: their own section
+        its = 2 if args.quick else 6
+        grows = grid_fits(cfg, iterations=its) if "grid" in parts else []
+        jac = jacobian_costs(cfg, reps=1 if args.quick else 2) if "jaccost" in parts \
+            else None
+        text = grid_markdown(cfg, grows, jac, info, time.perf_counter() - t0, its)
+        if args.quick:
+            print(text)
+            return
+        _dump(dict(rows=grows, jac=jac), "grid")
+        common.write_section(GRID_SECTION, text)
+        print(f"wrote {common.RESULTS}")
+        return
+    if parts <= ROW_PARTS:       # the fur/fire rows only: their own section
+        text = rows_markdown(cfg, rows, info, total)
+        if args.quick:
+            print(text)
+            return
+        _dump(rows, "rows")
+        common.write_section(ROWS_SECTION, text)
+        print(f"wrote {common.RESULTS} ({total:.0f} s)")
+        return
     text = markdown(cfg, rows, cost, cover, info, total)
     if args.quick:
         print(text)

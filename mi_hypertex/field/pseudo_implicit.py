@@ -181,13 +181,14 @@ class Field(FieldBase):
                           label="hypertexture_phi")
 
     # -- bounds ---------------------------------------------------------------------
-    def sigma_max(self) -> float:
-        """Largest σ over space: 1 + α (Φ ≥ −1), or 1 without a perturbation."""
+    def sigma_max(self, alpha=None) -> float:
+        """Largest σ over space: 1 + α (Φ ≥ −1), or 1 without a perturbation (``alpha``:
+        at that value instead of the current one)."""
         if self.perturbation is None:
             return 1.0
-        return 1.0 + float(self.params["alpha"][0])
+        return 1.0 + (float(self.params["alpha"][0]) if alpha is None else float(alpha))
 
-    def bbox(self) -> tuple[np.ndarray, np.ndarray]:
+    def bbox(self, alpha=None) -> tuple[np.ndarray, np.ndarray]:
         """Tight bounds of {W > 0}: H scaled by s = σ_max about the skeleton.
 
         W > 0 needs GP < σ·GR ≤ s·GR, i.e. P = G + t·(R − G) with t < s, G ∈ S, R ∈ H.
@@ -197,8 +198,10 @@ class Field(FieldBase):
         the box of the skin's prism grid (that box grown by a rounding pad) holds every
         point it locates, those a barycentric tolerance beside an open rim included.
         A deformation (either kind of field) maps that box through ``deformed_bounds``.
+        ``alpha``: the box at that α (it grows with α: the box at the top of an
+        interval holds every smaller α's).
         """
-        s = self.sigma_max()
+        s = self.sigma_max(alpha)
         if self.skin is not None:  # W > 0 needs h < σ·span: the prisms up to s·span
             lo, hi = (np.array(x) for x in self.skin.box)
             if self.deformation is not None:   # §3: the box of Ω(skin), proved

@@ -70,11 +70,16 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       exists);
     * ``check_dependence``: before the fit, one cheap reverse-mode probe; unknowns the
       image does not depend on raise :class:`NotDependingError` naming them;
-    * ``majorant_grid``: 'auto' switches ``hypertexture_volpath``'s majorant grid off
-      for the fit when an unknown changes the field's bounds (α, smoothing, span, pw,
-      noise or deformation parameters: each new value would rebuild the grid, measured
-      2.3 s a rebuild against 0.5 s saved per 16-spp render on the fuzzy ball, 48²),
-      and keeps it for density, exponent, albedo and emission; True/False force it.
+    * ``majorant_grid``: how ``hypertexture_volpath``'s majorant grid follows unknowns
+      that change the field's bounds (α, smoothing, span, pw, noise or deformation
+      parameters; density, exponent, albedo and emission only rescale it):
+      'interval' proves the grid over a box of ±10 % around their current values and
+      rebuilds it only when a step leaves the box (α, smoothing and, for Perlin noise
+      at P, frequency, offset, amplitude; other unknowns of that kind switch the grid
+      off); 'rebuild' rebuilds at every new value; 'off' (False) renders without it;
+      'auto' (default) is 'interval' where the scene has the grid on and keeps it off
+      otherwise.  True = 'rebuild'.  Measured in benchmarks/RESULTS.md
+      (``bench_fit.py --parts grid``).
 
     Returns a :class:`~mi_hypertex.fit.result.FitResult`.
     """
@@ -125,7 +130,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     keys0 = list(mi.traverse(scenes[0]).keys())
     shorts = {u.label: (short_name(u.key, keys0) +
                         ("" if u.index is None else f"[{u.index}]")) for u in unknowns}
-    grid_was = _grid_policy([p.integrator for p in parts], unknowns, majorant_grid)
+    grid_was = _grid_policy([p.integrator for p in parts], unknowns, majorant_grid,
+                            [p.params for p in parts])
     grid_was += _margin_policy([p.integrator for p in parts])
     theta0 = objective.start
     if check_dependence:
@@ -191,6 +197,12 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         log=gn_log, final_spp=final_spp)
 
 
+#: ``majorant_grid`` values :func:`fit` accepts (besides True/False).
+GRID_MODES = ("auto", "interval", "rebuild", "off")
+#: Relative half-width of the parameter box a fit's majorant grid is proved over
+#: (``FieldMedium.set_majorant_slack``): v ± FIT_GRID_SLACK·|v| per fitted unknown.
+FIT_GRID_SLACK = 0.1
+
 #: Properties whose change leaves a field medium's majorant-grid geometry (W⁺) alone.
 _GRID_SAFE = ("density", "exponent", "albedo", "albedo_skeleton", "albedo_boundary",
               "emission", "emission_skeleton", "emission_boundary", "emission_scale",
@@ -224,20 +236,86 @@ def _margin_policy(integrators):
     return out
 
 
-def _grid_policy(integrators, unknowns, mode):
-    """Set ``use_majorant_grid`` on the integrators for the fit (see :func:`fit`);
-    returns [(integrator, attribute, previous value)] to restore."""
+def check_grid_mode(mode):
+    """The ``majorant_grid`` argument of :func:`fit`, normalised ('auto', 'interval',
+    'rebuild', 'off'); True = 'rebuild', False = 'off'."""
+    if mode is True or mode is False:
+        return "rebuild" if mode else "off"
+    m = str(mode).lower() if isinstance(mode, str) else None
+    if m not in GRID_MODES:
+        raise FitError(f"fit: 'majorant_grid' must be one of {', '.join(GRID_MODES)} "
+                       f"(or True/False), got {mode!r}")
+    return m
+
+
+def _grid_slack(params, unknowns):
+    """{medium: {name: slack}} for the unknowns that change a field medium's grid
+    geometry, or None when one of them cannot be covered by a parameter box (a noise
+    parameter other than frequency/offset/amplitude, a deformation, to_world, a blend,
+    a skin …)."""
+    out = {}
+    for u in unknowns:
+        if not _changes_bounds(u.key):
+            continue
+        node = params.properties[u.key][2] if u.key in params.properties else None
+        name = [q for q in u.key.split(".") if q not in ("value", "data")][-1]
+        owner = None
+        for m in _field_media(params):
+            if node is m or node is getattr(m, "perturbation", None):
+                owner = m
+        if owner is None or name not in owner.majorant_interval_params():
+            return None
+        out.setdefault(owner, {})[name] = FIT_GRID_SLACK
+    return out
+
+
+def _field_media(params):
+    """The field media (with a majorant grid) among the traversed objects."""
+    seen = []
+    for key in params.keys():
+        node = params.properties[key][2]
+        if hasattr(node, "set_majorant_slack") and not any(node is m for m in seen):
+            seen.append(node)
+    return seen
+
+
+def _grid_policy(integrators, unknowns, mode, params_list=()):
+    """Set ``use_majorant_grid`` on the integrators (and a parameter box on the media)
+    for the fit (see :func:`fit`); returns [(object, attribute, previous value)] to
+    restore.
+
+    'rebuild': the grid on, rebuilt at every new value of a geometry unknown; 'off': no
+    grid; 'interval': the grid on, proved over a box of ±:data:`FIT_GRID_SLACK` around
+    the current values of the geometry unknowns and rebuilt only when a step leaves it
+    (where the medium cannot prove such a box: 'off'); 'auto': 'interval' where the
+    scene has the grid on, else off (the scene's choice is kept)."""
+    mode = check_grid_mode(mode)
+    changes = any(_changes_bounds(u.key) for u in unknowns)
+    slack = {}
+    if changes and mode in ("auto", "interval"):
+        for params in params_list:
+            got = _grid_slack(params, unknowns)
+            if got is None:
+                slack = None
+                break
+            slack.update(got)
     out = []
     for integ in integrators:
         if not hasattr(integ, "use_majorant_grid") or any(integ is i for i, _, _ in out):
             continue
         was = integ.use_majorant_grid
         if mode == "auto":
-            new = was and not any(_changes_bounds(u.key) for u in unknowns)
+            new = was and (not changes or slack is not None)
+        elif mode == "interval":
+            new = not changes or slack is not None
         else:
-            new = bool(mode)
+            new = mode == "rebuild"
         out.append((integ, "use_majorant_grid", was))
         integ.use_majorant_grid = new
+    if slack and any(getattr(i, "use_majorant_grid", False) for i in integrators):
+        for medium, entries in slack.items():
+            out.append((medium, "majorant_slack", medium.majorant_slack))
+            medium.set_majorant_slack(entries)
     return out
 
 

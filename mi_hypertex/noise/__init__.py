@@ -7,6 +7,7 @@ The public entry is :class:`SolidNoise`; the ``noise`` texture plugin
 
 from ._fractal import FRACTALS as FRACTALS
 from ._interval import box_interval as box_interval
+from ._interval import INTERVAL_PARAMS as NOISE_INTERVAL_PARAMS
 from ._perlin import PERLIN_LIPSCHITZ as PERLIN_LIPSCHITZ
 from ._solid import BASES as BASES
 from ._solid import MAX_OCTAVES as MAX_OCTAVES

@@ -58,15 +58,39 @@ from ._worley import WORLEY_LIPSCHITZ
 COORD_PAD = 1e-5
 
 
-def box_interval(noise, lo, hi):
+#: Parameters :func:`box_interval` accepts as intervals (``ranges``).
+INTERVAL_PARAMS = ("frequency", "offset", "amplitude")
+
+
+def box_interval(noise, lo, hi, ranges=None):
     """(Φ⁻, Φ⁺), mi.Float, over the world boxes [lo, hi] (mi.Point3f per lane) of the
-    :class:`SolidNoise` ``noise`` at its current parameters (module docstring)."""
+    :class:`SolidNoise` ``noise`` at its current parameters (module docstring).
+
+    ``ranges``: {name: (low, high)} for names in :data:`INTERVAL_PARAMS` (per-axis
+    vectors for frequency and offset, scalars for amplitude; opaque JIT values or
+    floats): the enclosure then holds for every parameter value in those intervals too.
+    With f ∈ f_c ± f_h and offset ∈ o_c ± o_h, q = p ⊙ f + offset satisfies
+    |q − (c ⊙ f_c + o_c)| ≤ h ⊙ (|f_c| + f_h) + |c| ⊙ f_h + o_h (as (p − c)·f + c·(f − f_c)
+    + (offset − o_c)), the octave boxes follow as before; a·F is bilinear, so its
+    extremes over a ∈ [a⁻, a⁺] and F ∈ [F⁻, F⁺] are at the four corners."""
     prm = noise.params
-    f = mi.Vector3f(prm["frequency"])
+    ranges = ranges or {}
+    unknown = set(ranges) - set(INTERVAL_PARAMS)
+    if unknown:
+        raise ValueError(f"box_interval: no interval bound for {sorted(unknown)}; "
+                         f"supported: {', '.join(INTERVAL_PARAMS)}")
+
+    def centre_half(name):
+        if name not in ranges:
+            return mi.Vector3f(prm[name]), mi.Vector3f(0.0)
+        a, b = (mi.Vector3f(x) for x in ranges[name])
+        return 0.5 * (a + b), 0.5 * dr.abs(b - a)
+    f, f_h = centre_half("frequency")
+    o_c, o_h = centre_half("offset")
     c = 0.5 * (mi.Vector3f(lo) + mi.Vector3f(hi))
     h = 0.5 * dr.abs(mi.Vector3f(hi) - mi.Vector3f(lo))
-    qc = c * f + mi.Vector3f(prm["offset"])
-    qh = h * dr.abs(f)
+    qc = c * f + o_c
+    qh = h * (dr.abs(f) + f_h) + dr.abs(c) * f_h + o_h
     lacunarity, gain = mi.Float(prm["lacunarity"]), mi.Float(prm["gain"])
     count = octave_count(noise.fractal, noise.octaves)
     absolute = noise.fractal in ("turbulence", "squared_turbulence")
@@ -109,9 +133,11 @@ def box_interval(noise, lo, hi):
         f_lo, f_hi = 2.0 * t_lo * t_lo - 1.0, 2.0 * t_hi * t_hi - 1.0
     else:
         f_lo, f_hi = t_lo, t_hi
-    a = mi.Float(prm["amplitude"])
-    p_lo = dr.minimum(a * f_lo, a * f_hi)
-    p_hi = dr.maximum(a * f_lo, a * f_hi)
+    a_lo, a_hi = (mi.Float(x) for x in ranges["amplitude"]) if "amplitude" in ranges \
+        else (mi.Float(prm["amplitude"]),) * 2
+    corners = (a_lo * f_lo, a_lo * f_hi, a_hi * f_lo, a_hi * f_hi)
+    p_lo = dr.minimum(dr.minimum(corners[0], corners[1]), dr.minimum(corners[2], corners[3]))
+    p_hi = dr.maximum(dr.maximum(corners[0], corners[1]), dr.maximum(corners[2], corners[3]))
     return dr.clip(p_lo, -1.0, 1.0), dr.clip(p_hi, -1.0, 1.0)
 
 

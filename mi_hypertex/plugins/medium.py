@@ -10,6 +10,8 @@ import mitsuba as mi
 import numpy as np
 
 from ..field.majorant import MAX_RESOLUTION, build_w_upper, fingerprint, verify_majorant
+from ..field.majorant import MAX_SLACK, box_holds, interval_params, parameter_box, \
+    parameter_values
 from ..field.profile import PROFILES, density_profile, ramp
 from ..field import build as build_field
 from ..field.transform import TransformedField
@@ -223,6 +225,48 @@ class FieldMedium(mi.Medium):
                                         MAJORANT_RESOLUTION)
         self._majorant = None               # (key, MajorantGrid), built lazily
         self._majorant_w = None             # (key, WUpperGrid): W⁺ per cell
+        self.majorant_slack = None          # {name: s}: grids proved over a box (fits)
+        self.majorant_builds = 0            # W⁺ grids built so far (a fit reports it)
+
+    def majorant_interval_params(self) -> tuple:
+        """Names :meth:`set_majorant_slack` accepts for this medium (those whose
+        intervals the majorant grid's bounds can be proved over): ``alpha``,
+        ``smoothing`` and, for Perlin noise evaluated at P, ``frequency``, ``offset``,
+        ``amplitude``; none for blends, skins, deformations and moved (to_world) fields."""
+        if getattr(self, "members", None):
+            return ()
+        return interval_params(self.field, self._noise_of(self.field))
+
+    def set_majorant_slack(self, slack) -> None:
+        """Prove the majorant grid over a box of parameter values around the current ones
+        and rebuild it only when a value leaves that box (a fit's steps: most stay inside,
+        and a rebuild costs several renders).  ``slack``: {name: s} with s in
+        (0, :data:`~mi_hypertex.field.majorant.MAX_SLACK`]: the box is v ± s·max(|v|, floor) per component (floor
+        :data:`~mi_hypertex.field.majorant.SLACK_FLOOR`), α clipped to [0, 1]; None or {} restores exact grids.  Names
+        from :meth:`majorant_interval_params`."""
+        owner = getattr(self, "VALIDATION_KIND", "hypertexture")
+        if not slack:
+            self.majorant_slack = None
+            return
+        allowed = self.majorant_interval_params()
+        out = {}
+        for name, value in dict(slack).items():
+            if name not in allowed:
+                raise ValueError(
+                    f"{owner}: majorant slack for '{name}': the majorant grid cannot be "
+                    "proved over an interval of it for this medium; allowed: "
+                    + (", ".join(allowed) if allowed else "none (blend, skin, deformation "
+                       "or to_world)"))
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                value = float("nan")
+            if not 0.0 < value <= MAX_SLACK:
+                raise ValueError(f"{owner}: majorant slack for '{name}' must be a number in "
+                                 f"(0, {MAX_SLACK:g}] (relative half-width of the box), "
+                                 f"got {slack[name]!r}")
+            out[name] = value
+        self.majorant_slack = out
 
     def majorant_grid(self):
         """The :class:`~mi_hypertex.field.majorant.MajorantGrid` of proved per-cell upper
@@ -239,14 +283,22 @@ class FieldMedium(mi.Medium):
                 raise RuntimeError(f"{type(self).__name__}.majorant_grid(): build it at "
                                    "top level, before the tracking loop")
             return self._majorant[1]
-        geometry = (self.majorant_resolution, fingerprint(self.field, self._noise_of))
-        key = (geometry, float(self.density[0]), float(self.exponent[0]))
+        slack = self.majorant_slack or {}
+        geometry = (self.majorant_resolution,
+                    fingerprint(self.field, self._noise_of, skip=tuple(slack)))
+        current = (parameter_values(self.field, self._noise_of(self.field), slack)
+                   if slack else None)
+        cached = self._majorant_w
+        if cached is None or cached[0] != geometry or not box_holds(cached[1].ranges, current):
+            ranges = parameter_box(current, slack) if slack else None
+            self._majorant_w = (geometry, build_w_upper(
+                self.field, self.majorant_resolution, self._noise_of, ranges=ranges))
+            self.majorant_builds += 1
+        w_grid = self._majorant_w[1]
+        key = (id(w_grid), float(self.density[0]), float(self.exponent[0]))
         if self._majorant is not None and self._majorant[0] == key:
             return self._majorant[1]
-        if self._majorant_w is None or self._majorant_w[0] != geometry:
-            self._majorant_w = (geometry, build_w_upper(self.field, self.majorant_resolution,
-                                                        self._noise_of))
-        grid = self._majorant_w[1].majorant(self.density, self.profile, self.exponent)
+        grid = w_grid.majorant(self.density, self.profile, self.exponent)
         samples = int(os.environ.get(CHECK_MAJORANT_ENV, "0") or 0)
         if samples > 0:                  # debug mode: sample σt densely against the grid
             check = verify_majorant(self, grid, n=samples)

@@ -7,6 +7,12 @@ compare the integrator's tracking against are in ``tests/reference_tracking.py``
 from ._bounds import W_MARGIN as W_MARGIN
 from ._bounds import PHI_MARGIN as PHI_MARGIN
 from ._bounds import fingerprint as fingerprint
+from ._bounds import MAX_SLACK as MAX_SLACK
+from ._bounds import SLACK_FLOOR as SLACK_FLOOR
+from ._bounds import box_holds as box_holds
+from ._bounds import interval_params as interval_params
+from ._bounds import parameter_box as parameter_box
+from ._bounds import parameter_values as parameter_values
 from ._grid import BUDGET as BUDGET
 from ._grid import MAX_RESOLUTION as MAX_RESOLUTION
 from ._grid import MajorantGrid as MajorantGrid

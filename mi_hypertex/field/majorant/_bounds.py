@@ -74,6 +74,14 @@ Texel skins (``projection='skin'``, :mod:`._skin`): W = 1 − h/(σ·span) in a 
 W_MISS outside every prism, so W⁺ = 1 − h⁻/(σ⁺·span) with h⁻ from the prisms' height
 slabs that may meet the cell, and W_MISS on cells that provably meet no prism.
 
+Parameter intervals (:func:`interval_params`, a fit's box around its current values, so
+that its steps reuse one grid): with α ∈ [α⁻, α⁺], σ ≤ 1 + α⁺/2·(1 − Φ⁻) since 1 − Φ⁻ ≥ 0,
+and {W > 0} lies in the support box at α⁺; the outside bound takes the largest
+smoothing; for Perlin noise at P, Φ⁻ is the enclosure over the box and over frequency,
+offset and amplitude intervals together (``noise.box_interval(ranges=…)``).  Every
+value inside the intervals then has σt ≤ μ̄ on every cell (tests/test_fit_grid.py samples
+it densely).
+
 Float32 rounding: W⁺ is raised by :data:`W_MARGIN` and Φ⁻ lowered by :data:`PHI_MARGIN`;
 they cover the rounding of GP, GR and σ and a float32 noise lattice of up to ~10³ cells
 of coordinate magnitude (the medium evaluates the same code at the same points).
@@ -90,7 +98,7 @@ import numpy as np
 from ...geometry.boundary import box_corners, round_sphere
 from ..lipschitz import sphere_constants
 from ..transform import TransformedField
-from ...noise import PERLIN_LIPSCHITZ, WORLEY_LIPSCHITZ, box_interval
+from ...noise import NOISE_INTERVAL_PARAMS, PERLIN_LIPSCHITZ, WORLEY_LIPSCHITZ, box_interval
 from ...numerics import opaque_point, opaque_vector, safe_div, safe_normalize
 from ..pseudo_implicit import W_MISS
 from ._outside import mesh_cell_outside, sphere_box_outside
@@ -106,8 +114,19 @@ class FieldBound:
     """The scalar constants of the bounds for one :class:`Field`, read from its current
     parameters (opaque JIT scalars, so new values never recompile the build kernel)."""
 
-    def __init__(self, field, noise):
+    def __init__(self, field, noise, ranges=None):
         self.field = field
+        # parameter intervals (:func:`interval_params`): the bounds hold over all of them
+        ranges = dict(ranges or {})
+        self.alpha = (_opaque(float(np.max(ranges.pop("alpha")[1]))) if "alpha" in ranges
+                      else None)
+        self.smoothing = (_opaque(float(np.max(ranges.pop("smoothing")[1])))
+                          if "smoothing" in ranges else None)
+        self.noise_ranges = {k: tuple(opaque_vector(np.broadcast_to(np.asarray(x, float),
+                                                                      (3,)))
+                                      if k != "amplitude" else _opaque(float(np.ravel(x)[0]))
+                                      for x in v)
+                             for k, v in ranges.items()} or None
         self.skin = field.skin                       # texel skin: bounds of ``._skin``
         skel = field.skeleton
         self.cells = None                  # per-cell data of ``prepare``
@@ -162,7 +181,12 @@ class FieldBound:
             self.phi_mode = "boundary_sphere"
         else:
             self.phi_mode = "range"
+        if self.noise_ranges is not None and (noise is None or not (
+                self.phi_mode == "point" and noise.basis == "perlin")):
+            self.phi_mode = "range"    # only the Perlin enclosure takes parameter intervals
         v = 1.0 if noise is None else noise.value_bound()
+        if noise is not None and "amplitude" in ranges:
+            v = min(1.0, float(np.max(np.abs(np.ravel(ranges["amplitude"])))))
         self.phi_floor = _opaque(-v)
         self.spread = NoiseSpread(noise) if noise is not None else None
         self.noise = noise
@@ -207,7 +231,9 @@ class FieldBound:
                 # the noise's enclosure on the box (burning: grown by Ω⁻¹'s offset range)
                 box = (lo, hi) if self.phi_box is None else (lo + self.phi_box[0],
                                                              hi + self.phi_box[1])
-                phi_lo = dr.maximum(phi_lo, box_interval(self.noise, *box)[0] - PHI_MARGIN)
+                phi_lo = dr.maximum(phi_lo, box_interval(self.noise, *box,
+                                                         ranges=self.noise_ranges)[0]
+                                    - PHI_MARGIN)
             elif self.phi_mode == "point":
                 phi = dr.clip(field.perturbation(c + mid), -1.0, 1.0)
                 phi_lo = dr.maximum(phi_lo, phi - self.spread(h + grow) - PHI_MARGIN)
@@ -216,7 +242,8 @@ class FieldBound:
                 phi = dr.clip(field.perturbation(r), -1.0, 1.0)
                 phi_lo = dr.maximum(phi_lo, phi - self.spread(geo["K"] * theta + grow)
                                     - PHI_MARGIN)
-            sigma_hi = 1.0 + 0.5 * field.params["alpha"] * (1.0 - phi_lo)
+            alpha = field.params["alpha"] if self.alpha is None else self.alpha
+            sigma_hi = 1.0 + 0.5 * alpha * (1.0 - phi_lo)
         if self.skin is not None:       # W = 1 − h/(σ·span) in a prism, W_MISS outside
             meets = dr.gather(mi.Bool, self.cells[0], cell)
             h_lo = dr.gather(mi.Float, self.cells[1], cell)
@@ -236,8 +263,9 @@ class FieldBound:
             d_lo = dr.gather(mi.Float, self.cells[1], cell)
         _, gp_hi = self.field.primitives.closest(c)
         gp_hi = gp_hi + h
-        if self.smooth:
-            gp_hi = gp_hi + self.field.params["smoothing"]
+        if self.smooth:      # W⁺ rises with GP⁺ (D⁻ > 0): the largest smoothing
+            gp_hi = gp_hi + (self.field.params["smoothing"] if self.smoothing is None
+                             else self.smoothing)
         # GP ≥ GR + D > D⁻ on the box; the max only guards the rounding
         w = 1.0 - safe_div(gp_hi, sigma_hi * dr.maximum(gp_hi - d_lo, 1e-12))
         return dr.select(outside, w, dr.inf)
@@ -315,18 +343,49 @@ class MovedBound:
         return self.inner.w_upper(*self.local_box(lo, hi), cell)
 
 
-def _bound(field, noise):
+def _bound(field, noise, ranges=None):
     if isinstance(field, TransformedField):
+        if ranges:
+            raise ValueError("majorant grid: parameter intervals are not supported for a "
+                             "moved field (to_world)")
         return MovedBound(field, noise)
-    return FieldBound(field, noise)
+    return FieldBound(field, noise, ranges)
 
 
-def bounds_for(field, noise_of) -> list:
+def bounds_for(field, noise_of, ranges=None) -> list:
     """:class:`FieldBound` (:class:`MovedBound` for a moved field) of every object whose
     W bounds ``field`` (a Field, or the members of a blend); ``noise_of(member) ->
-    SolidNoise | None``."""
+    SolidNoise | None``.  ``ranges`` ({name: (low, high)}, names from
+    :func:`interval_params`): bounds that hold for every parameter value in them."""
     members = field.members
-    return [_bound(f, noise_of(f)) for f in (members if members is not None else [field])]
+    if ranges and members is not None:
+        raise ValueError("majorant grid: parameter intervals are not supported for a blend")
+    return [_bound(f, noise_of(f), ranges) for f in
+            (members if members is not None else [field])]
+
+
+#: Field parameters a majorant grid can be proved over an interval of: W⁺ rises with
+#: both (σ⁺ = 1 + α⁺/2·(1 − Φ⁻) with 1 − Φ⁻ ≥ 0; the outside bound's GP⁺ + smoothing,
+#: where 1 − GP⁺/(σ⁺·(GP⁺ − D⁻)) rises with GP⁺), so the interval's top is used, and
+#: {W > 0} grows with α (:meth:`bbox` at its top holds every smaller α's support).
+FIELD_INTERVAL_PARAMS = ("alpha", "smoothing")
+
+
+def interval_params(field, noise) -> tuple:
+    """Names whose intervals :func:`bounds_for` can prove a grid over for ``field``
+    (``noise`` its perturbation's SolidNoise or None): α and smoothing of a plain
+    pseudo-implicit field (no skin, deformation, blend or to_world), and for Perlin
+    noise at P its frequency, offset and amplitude (:func:`~mi_hypertex.noise.box_interval`;
+    other noise modes fall back to Φ ≥ −max|a|, which is sound but loose, so they are not
+    offered)."""
+    if field.members is not None or isinstance(field, TransformedField) or \
+            field.skin is not None or field.deformation is not None:
+        return ()
+    names = FIELD_INTERVAL_PARAMS
+    if noise is not None and field.perturbation is not None and field.phi_at == "point" \
+            and noise.basis == "perlin":
+        names += NOISE_INTERVAL_PARAMS
+    return names
 
 
 def w_upper(bounds: list, lo, hi, cell=None):
@@ -337,16 +396,17 @@ def w_upper(bounds: list, lo, hi, cell=None):
     return w
 
 
-def fingerprint(field, noise_of) -> tuple:
+def fingerprint(field, noise_of, skip=()) -> tuple:
     """Every continuous parameter W depends on, as Python floats: a changed value means
-    a stale grid (whether it was changed through ``mi.traverse`` or directly)."""
-    out = list(_values(field.params))
+    a stale grid (whether it was changed through ``mi.traverse`` or directly).  ``skip``:
+    names left out (those a grid proved over their intervals covers)."""
+    out = list(_values(field.params, skip))
     for f in field.members or [field]:
         if f is not field:
             out += _values(f.params)
         noise = noise_of(f)
         if noise is not None:
-            out += _values(noise.params) + [int(noise.seed[0])]
+            out += _values(noise.params, skip) + [int(noise.seed[0])]
         deform = f.deformation
         if deform is not None:               # a new time moves the particles
             out += [float(getattr(deform, "time", 0.0)), *np.concatenate(deform.inverse_offset_range())]
@@ -355,11 +415,57 @@ def fingerprint(field, noise_of) -> tuple:
     return tuple(out)
 
 
+#: Largest relative half-width of a majorant grid's parameter box
+#: (``FieldMedium.set_majorant_slack``).
+MAX_SLACK = 1.0
+#: Smallest half-width scale per parameter (a box around 0 is not empty).
+SLACK_FLOOR = {"alpha": 0.05, "smoothing": 0.01, "frequency": 0.05, "offset": 1.0,
+               "amplitude": 0.05}
+
+
+def parameter_box(values, slack) -> dict:
+    """{name: (low, high)}: v ± s·max(|v|, floor), rounded outwards to float32 (the
+    medium's values are float32), α kept in [0, 1] and the non-negative ones ≥ 0."""
+    out = {}
+    for name, v in values.items():
+        half = slack[name] * np.maximum(np.abs(v), SLACK_FLOOR.get(name, 0.0))
+        lo, hi = v - half, v + half
+        if name in ("alpha", "smoothing", "frequency"):
+            lo = np.maximum(lo, 0.0)
+        if name == "alpha":
+            hi = np.minimum(hi, 1.0)
+        lo = np.nextafter(lo.astype(np.float32), np.float32(-np.inf)).astype(np.float64)
+        hi = np.nextafter(hi.astype(np.float32), np.float32(np.inf)).astype(np.float64)
+        out[name] = (np.minimum(lo, v), np.maximum(hi, v))
+    return out
+
+
+def box_holds(ranges, values) -> bool:
+    """Whether a grid proved over ``ranges`` (None: at exact values) holds for the
+    parameter ``values`` (None: exact values, whose fingerprint the caller compares)."""
+    if values is None:
+        return ranges is None
+    if ranges is None or set(ranges) != set(values):
+        return False
+    return all(np.all((ranges[k][0] <= v) & (v <= ranges[k][1])) for k, v in values.items())
+
+
 # -- helpers -----------------------------------------------------------------------------
-def _values(params) -> list:
+def _values(params, skip=()) -> list:
     out = []
     for key in sorted(params):
-        out += [float(x) for x in np.ravel(np.array(params[key]))]
+        if key not in skip:
+            out += [float(x) for x in np.ravel(np.array(params[key]))]
+    return out
+
+
+def parameter_values(field, noise, names) -> dict:
+    """{name: numpy array} of the ``names`` (from :func:`interval_params`) at the field's
+    and its noise's current values."""
+    out = {}
+    for name in names:
+        src = field.params if name in FIELD_INTERVAL_PARAMS else noise.params
+        out[name] = np.ravel(np.array(src[name], dtype=np.float64))
     return out
 
 

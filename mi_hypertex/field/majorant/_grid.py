@@ -64,6 +64,7 @@ class WUpperGrid:
         self.bbox_min = bbox_min
         self.bbox_max = bbox_max
         self.subdivision = subdivision  # k
+        self.ranges = None              # {name: (low, high)} it was proved over, or None
 
     def majorant(self, density, profile: str, exponent=None) -> "MajorantGrid":
         """μ̄ = density·profile(W⁺) (profiles are non-decreasing in W)."""
@@ -77,9 +78,15 @@ class WUpperGrid:
                             self.bbox_max, self.subdivision)
 
 
-def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET) -> WUpperGrid:
+def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET,
+                  ranges=None) -> WUpperGrid:
     """W⁺ of ``field`` on every cell: the bounds of :mod:`._bounds` on k³ sub-boxes per
-    cell, all at once in one kernel, and their block maximum."""
+    cell, all at once in one kernel, and their block maximum.
+
+    ``ranges`` ({name: (low, high)}, names from :func:`._bounds.interval_params`): a grid
+    proved for every value of those parameters in their intervals (a fit's box around
+    its current values, :meth:`~mi_hypertex.plugins.medium.FieldMedium.majorant_grid`);
+    its cells span the support at the largest α of the interval."""
     if isinstance(resolution, bool) or not isinstance(resolution, int) \
             or not 1 <= resolution <= MAX_RESOLUTION:
         raise ValueError(f"majorant grid: 'resolution' must be an integer in "
@@ -88,13 +95,17 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET) -
         raise RuntimeError("majorant grid: cannot be built inside a symbolic loop or call; "
                            "call medium.majorant_grid() before the integrator's loop")
     noise_of = noise_of or (lambda f: None)
-    lo, hi = (np.asarray(a, dtype=np.float64) for a in field.bbox())
+    if ranges and "alpha" in ranges:
+        box = field.bbox(alpha=float(np.max(ranges["alpha"][1])))
+    else:
+        box = field.bbox()
+    lo, hi = (np.asarray(a, dtype=np.float64) for a in box)
     ext = np.maximum(hi - lo, 1e-12)
     n = [max(1, math.ceil(resolution * e / ext.max() - 1e-6)) for e in ext]
     cells = n[0] * n[1] * n[2]
     k = int(max(1, min(MAX_SUBDIVISION, math.floor((budget / cells) ** (1 / 3) + 1e-9))))
     k3 = k ** 3
-    bounds = bounds_for(field, noise_of)
+    bounds = bounds_for(field, noise_of, ranges)
     box_lo = opaque_point(lo)
     with dr.suspend_grad():
         if any(b.outside_mode == "mesh" or b.skin is not None for b in bounds):
@@ -120,7 +131,10 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET) -
         if k3 > 1:
             w = dr.block_reduce(dr.ReduceOp.Max, w, k3)
         dr.eval(w)
-    return WUpperGrid(w, tuple(n), lo, hi, k)
+    grid = WUpperGrid(w, tuple(n), lo, hi, k)
+    grid.ranges = None if not ranges else {k_: tuple(np.array(x, np.float64) for x in v)
+                                           for k_, v in ranges.items()}
+    return grid
 
 
 class MajorantGrid:
