@@ -50,8 +50,23 @@ class TransformedField(FieldBase):
         self._scale = dr.opaque(mi.Float, self.scale)
 
     def refresh(self) -> None:
-        """Re-read the traversed :attr:`to_world` (after ``params.update()``)."""
-        self.set_transform(np.array(self.to_world.matrix, dtype=np.float64))
+        """Re-read the traversed :attr:`to_world` (after ``params.update()``).  When its
+        matrix carries derivatives (a fit of the placement), the maps :meth:`eval` uses
+        are derived from it differentiably: T⁻¹ = (Aᵀ/s², −Aᵀb/s²) for T = (A, b),
+        A = s·Q with s² = tr(AᵀA)/3, which needs no matrix inverse."""
+        m = self.to_world.matrix
+        self.set_transform(np.array(m, dtype=np.float64))     # validates, numpy mirror
+        if dr.grad_enabled(m):
+            s2 = sum(m[i][j] * m[i][j] for i in range(3) for j in range(3)) / 3.0
+            a_t = [[m[j][i] / s2 for j in range(3)] for i in range(3)]     # Aᵀ/s²
+            b = [m[i][3] for i in range(3)]
+            inv = [a_t[i] + [-(a_t[i][0] * b[0] + a_t[i][1] * b[1] + a_t[i][2] * b[2])]
+                   for i in range(3)] + [[0.0, 0.0, 0.0, 1.0]]
+            inv = mi.Matrix4f(*[v for row in inv for v in row])
+            self._to_world = mi.AffineTransform4f(m, inv.T)
+            self.to_local = mi.AffineTransform4f(inv, m.T)
+            self._scale = dr.sqrt(s2)
+            dr.eval(self._to_world, self.to_local, self._scale)
 
     def eval(self, p, active=True, spatial_grad=False, need="value") -> FieldSample:
         s = self.inner.eval(self.to_local @ mi.Point3f(p), active, spatial_grad, need)

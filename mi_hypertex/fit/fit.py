@@ -129,6 +129,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     names = [u.label for u in unknowns]
     keys0 = list(mi.traverse(scenes[0]).keys())
     shorts = {u.label: (short_name(u.key, keys0) +
+                        ("" if u.placement is None else f".{u.placement}") +
                         ("" if u.index is None else f"[{u.index}]")) for u in unknowns}
     grid_was = _grid_policy([p.integrator for p in parts], unknowns, majorant_grid,
                             [p.params for p in parts])
@@ -213,7 +214,7 @@ def _changes_bounds(key: str) -> bool:
     parts = [p for p in key.split(".") if p not in ("value", "data")]
     if "perturbation" in parts or "deformation" in parts:
         return True
-    return parts[-1] in ("alpha", "smoothing", "span", "pw")
+    return parts[-1] in ("alpha", "smoothing", "span", "pw", "to_world")
 
 
 #: ``null_margin`` a fit gives hypertexture_volpath when the scene did not set one: the

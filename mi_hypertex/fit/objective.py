@@ -26,7 +26,7 @@ import numpy as np
 
 from ..validation import check_traversed
 from .losses import Loss
-from .params import FitError, Unknown
+from .params import FitError, Unknown, placements
 
 __all__ = ["Objective", "ForwardModeError", "choose_integrator", "supports_forward",
            "FORWARD_INTEGRATOR"]
@@ -139,8 +139,9 @@ class Objective:
         self.loss = loss
         self.evaluations = 0                     # primal renders done (per target set)
         self._theta = None
-        self._keys = list(dict.fromkeys(u.key for u in unknowns))
+        self._keys = list(dict.fromkeys(u.key for u in unknowns if u.placement is None))
         self._base = {k: _host(self.params[k]) for k in self._keys}
+        self._placements = placements(self.params, unknowns)     # to_world unknowns
 
     @property
     def n(self) -> int:
@@ -182,12 +183,31 @@ class Objective:
                     raise FitError(f"fit: {e}") from None
             self.params[key] = comps[0] if len(comps) == 1 and isinstance(old, mi.Float) \
                 else type(old)(*comps)
+        for place in self._placements:
+            self._write_placement(place, variables, grad)
         try:
             self.params.update()
         except ValueError as e:
             raise FitError(f"fit: the scene rejected θ = {theta.tolist()}: {e}") from e
         self._theta = theta
         return variables
+
+    def _write_placement(self, place, variables, grad):
+        """T(θ) of one to_world key from its placement unknowns (fit.params.Placement)."""
+        values, names = {}, {}
+        for u, v in zip(self.unknowns, variables):
+            if u.placement is None or u.key != place.key:
+                continue
+            names[u.placement] = u.name
+            if u.placement == "translate":
+                t = values.setdefault("translate", [0.0, 0.0, 0.0])
+                for i in (range(3) if u.index is None else [u.index]):
+                    t[i] = v
+            else:
+                values[u.placement] = v
+        if not grad:
+            place.check(values, lambda kind: names.get(kind, kind))
+        self.params[place.key] = mi.Transform4f(place.matrix(values))
 
     # -- primal ----------------------------------------------------------------------
     def render(self, seed: int, sensor, full: bool = False):

@@ -11,6 +11,13 @@
 * Bounds are reparameterisations, never clipping: the optimisers work on u ∈ ℝ and the
   scene sees θ(u) — a logistic for (lo, hi) intervals (α, gain, albedo), exp for
   positive quantities (frequency, density, …), the identity otherwise.
+* A hypertexture's placement is fitted through its medium's ``to_world`` (a similarity):
+  ``<to_world key>.translate`` (world units; ``translate[i]`` per axis), ``.scale`` (a
+  uniform factor, log-bounded) and ``.rotate_x`` / ``.rotate_y`` / ``.rotate_z``
+  (degrees about that world axis), all relative to the start: T(θ) = Tr(c + t)·R·s·Tr(−c)·T₀
+  with c the start's origin T₀·0 (the object turns and scales about where it is), so
+  θ = (0, 1, 0) is the scene's own placement (:class:`Placement`), e.g.
+  ``interior_medium.to_world.translate[0]``.
 * :func:`read_target` reads an EXR, PNG or JPEG (mi.Bitmap, sRGB decoded to
   linear) and checks its size and values.
 """
@@ -26,7 +33,8 @@ import numpy as np
 
 from ..scene_params import ParameterNameError, resolve_key
 
-__all__ = ["FitError", "Bound", "Unknown", "resolve", "bound_for", "read_target"]
+__all__ = ["FitError", "Bound", "Unknown", "resolve", "bound_for", "read_target", "PLACEMENT",
+           "Placement"]
 
 
 class FitError(ValueError):
@@ -130,10 +138,12 @@ class Unknown:
     width: int           # components of the value (1 for a Float)
     bound: Bound
     start: float         # θ at the start
+    placement: str | None = None   # translate, scale, rotate_x|y|z of a to_world key
 
     @property
     def label(self) -> str:
-        return self.key if self.index is None else f"{self.key}[{self.index}]"
+        base = self.key if self.placement is None else f"{self.key}.{self.placement}"
+        return base if self.index is None else f"{base}[{self.index}]"
 
 
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
@@ -158,6 +168,16 @@ def resolve(params, names) -> list[Unknown]:
     for name in names:
         m = _INDEXED.match(name)
         base, index = (m[1], int(m[2])) if m else (name, None)
+        head, _, last = base.rpartition(".")
+        if last in PLACEMENT and head.rpartition(".")[2] == "to_world":
+            unknown = _placement_unknown(params, keys, name, head, last, index)
+            label = (unknown.key + "." + last, index)
+            if label in seen or (label[0], None) in seen or (index is None and any(
+                    k == label[0] for k, _ in seen)):
+                raise FitError(f"fit: parameter '{name}' is given twice")
+            seen.add(label)
+            out.append(unknown)
+            continue
         try:
             key = resolve_key(keys, base)
         except ParameterNameError as e:
@@ -187,6 +207,114 @@ def resolve(params, names) -> list[Unknown]:
         bound.to_u(start, key)                      # raises when the start is out of range
         out.append(Unknown(name, key, index, len(comps), bound, start))
     return out
+
+
+# -- placement (to_world) ------------------------------------------------------------------
+#: The placement unknowns of a ``to_world`` key, their start values and bounds.
+PLACEMENT = {"translate": (0.0, Bound()), "scale": (1.0, Bound(0.0)),
+             "rotate_x": (0.0, Bound()), "rotate_y": (0.0, Bound()),
+             "rotate_z": (0.0, Bound())}
+
+
+def _placement_unknown(params, keys, name, head, kind, index) -> Unknown:
+    try:
+        key = resolve_key(keys, head)
+    except ParameterNameError as e:
+        raise FitError(f"fit: '{name}': {e} (a placement is fitted through a medium's "
+                       "to_world: give the medium a <transform name=\"to_world\"> — the "
+                       "identity is fine)") from None
+    if _matrix_of(params[key]) is None:
+        raise FitError(f"fit: '{name}': '{key}' is not a transform")
+    width = 3 if kind == "translate" else 1
+    if index is not None and not (kind == "translate" and 0 <= index < 3):
+        raise FitError(f"fit: '{name}': only 'translate' has components (0, 1, 2); "
+                       f"'{kind}' is one scalar")
+    start, bound = PLACEMENT[kind]
+    return Unknown(name, key, index, width, bound, start, placement=kind)
+
+
+def _matrix_of(value):
+    """The 4×4 matrix (numpy float64) of a traversed transform, or None."""
+    import drjit as dr
+    m = getattr(value, "matrix", None)
+    if m is None:
+        return None
+    try:
+        a = np.array(dr.detach(m), dtype=np.float64)
+    except Exception:
+        return None
+    a = a[..., 0] if a.ndim == 3 else a
+    return a if a.shape == (4, 4) else None
+
+
+class Placement:
+    """Writes the placement unknowns of one ``to_world`` key: T(θ) = Tr(c + t)·R·s·
+    Tr(−c)·T₀ (module docstring), R = R_z·R_y·R_x (degrees), built from the unknowns'
+    Dr.Jit values so that their derivatives reach the medium (``TransformedField.refresh``
+    derives T⁻¹ differentiably)."""
+
+    def __init__(self, params, key):
+        self.key = key
+        self.base = _matrix_of(params[key])
+        self.pivot = self.base[:3, 3].copy()
+
+    def check(self, values: dict, name_of) -> None:
+        """Finite placement values (the medium's own rule, a similarity, checks T)."""
+        for kind, v in values.items():
+            for x in (v if isinstance(v, list) else [v]):
+                x = float(x[0]) if hasattr(x, "__len__") else float(x)
+                if not np.isfinite(x) or (kind == "scale" and not x > 0):
+                    raise FitError(f"fit: placement '{name_of(kind)}' = {x!r} is not "
+                                   + ("a positive finite scale" if kind == "scale" else
+                                      "finite"))
+
+    def matrix(self, values: dict):
+        """mi.Matrix4f of T(θ); ``values``: {kind: Float (translate: [Float]×3)}."""
+        import mitsuba as mi
+        t = values.get("translate", [0.0, 0.0, 0.0])
+        s = values.get("scale", 1.0)
+        r = _rotation([values.get(f"rotate_{a}", None) for a in "xyz"])
+        c = [float(x) for x in self.pivot]
+        b0 = [[float(self.base[i][j]) for j in range(4)] for i in range(4)]
+        # M = s·R·(B₀ − c·e₄ᵀ) + (c + t)·e₄ᵀ, e₄ = (0, 0, 0, 1)
+        shifted = [[b0[i][j] - (c[i] if j == 3 else 0.0) for j in range(4)]
+                   for i in range(3)]
+        rows = []
+        for i in range(3):
+            row = []
+            for j in range(4):
+                v = sum(r[i][k] * shifted[k][j] for k in range(3)) * s
+                if j == 3:
+                    v = v + c[i] + t[i]
+                row.append(mi.Float(v))
+            rows.append(row)
+        rows.append([mi.Float(0.0), mi.Float(0.0), mi.Float(0.0), mi.Float(1.0)])
+        return mi.Matrix4f(*[v for row in rows for v in row])
+
+
+def _rotation(angles):
+    """R_z·R_y·R_x (3×3 nested lists of Dr.Jit or Python floats), angles in degrees
+    (None: no turn about that axis)."""
+    import drjit as dr
+    r = [[1.0 if i == j else 0.0 for j in range(3)] for i in range(3)]
+    for axis, angle in enumerate(angles):
+        if angle is None:
+            continue
+        a = angle * (np.pi / 180.0)
+        c, s = dr.cos(a), dr.sin(a)
+        i, j = [(1, 2), (0, 2), (0, 1)][axis]
+        turn = [[1.0 if p == q else 0.0 for q in range(3)] for p in range(3)]
+        turn[i][i], turn[j][j] = c, c
+        turn[i][j], turn[j][i] = (-s, s) if axis != 1 else (s, -s)
+        r = [[sum(turn[p][k] * r[k][q] for k in range(3)) for q in range(3)]
+             for p in range(3)]
+    return r
+
+
+def placements(params, unknowns) -> list:
+    """A :class:`Placement` per ``to_world`` key among the unknowns."""
+    keys = list(dict.fromkeys(u.key for u in unknowns if u.placement is not None))
+    return [Placement(params, k) for k in keys]
 
 
 def _is_float_array(value) -> bool:

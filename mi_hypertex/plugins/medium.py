@@ -568,7 +568,9 @@ class HypertextureMedium(FieldMedium):
             if obj is not None:
                 cb.put(name, obj, flags)
         if isinstance(self.field, TransformedField):
-            cb.put("to_world", self.field.to_world, mi.ParamFlags.NonDifferentiable)
+            # differentiable: TransformedField.refresh derives T⁻¹ with its derivatives
+            # (fits of the placement, fit.params.Placement)
+            cb.put("to_world", self.field.to_world, flags)
 
     def parameters_changed(self, keys=[]):
         # mi.traverse writes new values in place, as literals: make them opaque again so
