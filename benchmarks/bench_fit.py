@@ -45,11 +45,11 @@ SCENES = os.path.join(common.ROOT, "scenes")
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             budget={1: (60, 60), 2: (90, 90), 4: (120, 180), 6: (150, None)},
             fur_budget=90, fire_budget=120, coverage_seeds=6, coverage_budget=120,
-            cost_spp=16, rmse_spp=64)
+            cost_spp=16, rmse_spp=64, basin_res=24, basin_budget=30)
 QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
              budget={1: (8, 8), 2: (8, 8), 4: (10, 10), 6: (10, None)},
              fur_budget=8, fire_budget=8, coverage_seeds=2, coverage_budget=6,
-             cost_spp=2, rmse_spp=4)
+             cost_spp=2, rmse_spp=4, basin_res=8, basin_budget=3)
 
 # scene file, -D names of the unknowns, fit names, truth, start
 FUZZY = dict(path="fuzzy_ball.xml", defaults={})
@@ -496,6 +496,86 @@ def grid_markdown(cfg, rows, jac, info, total, iterations):
     return "\n".join(lines)
 
 
+# -- basins of frequency and offset (their own section) -----------------------------------
+BASIN_SECTION = "bench_fit_basin"
+# (fit name, -D name or None, truth, starts, tolerance, relative?)
+BASIN = [("frequency", "frequency", 2.0, (2.6, 1.4, 3.2, 0.8), 0.05, True),
+         ("offset[0]", None, 0.0, (0.15, 0.3, 0.6), 0.05, False)]
+BASIN_STRATEGIES = (("plain", {}), ("film_levels 2", {"film_levels": 2}),
+                    ("starts 3", {"starts": 3}))
+
+
+def basin(cfg):
+    """From which starts does an LM fit of frequency (or offset[0]) alone converge, plain,
+    coarse-to-fine over 2 film levels, and with 3 starts (the others spread about it)."""
+    from mi_hypertex.fit.strategies import fit_strategies
+    res, budget = cfg["basin_res"], cfg["basin_budget"]
+    rows = []
+    for name, d_name, truth, starts, tol, relative in BASIN:
+        target = target_of(FUZZY, res, [("frequency", "frequency", 2.0, 2.0)], cfg)
+        for start in starts:
+            for label, kw in BASIN_STRATEGIES:
+                scene = load(FUZZY, res, {"frequency": start} if d_name else {})
+                if not d_name:                        # offset[0]: written through traverse
+                    p = mi.traverse(scene)
+                    key = resolve(p, "offset")[0].key
+                    p[key] = type(p[key])(start, 0.0, 0.0)
+                    p.update()
+                t0, c0 = time.perf_counter(), time.process_time()
+                r = fit_strategies(scene, target, name, optimizer="lm", spp=4,
+                                   iterations=12, time_budget=budget, seed=5, **kw)
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                value = list(r.values.values())[0]
+                err = abs(value - truth) / (abs(truth) if relative else 1.0)
+                rows.append(dict(name=name, truth=truth, start=start, strategy=label,
+                                 value=value, error=err, ok=err < tol, seconds=wall,
+                                 cpu=cpu, tol=tol, relative=relative,
+                                 se=r.errors.get(r.names[0], float("nan"))))
+                print(f"  basin {name} {start:g} {label:14s}: {value:.4f} (err {err:.3f}, "
+                      f"{'ok' if err < tol else 'MISSED'}) {wall:.0f} s wall / {cpu:.0f} s CPU",
+                      flush=True)
+    return rows
+
+
+def basin_markdown(cfg, rows, info, total):
+    lines = ["### Basins of frequency and offset: plain LM, film-resolution coarse-to-fine, "
+             "several starts (`bench_fit.py --parts basin`)", "",
+             common.machine_markdown(info), "",
+             f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
+             f"{os.getloadavg()[0]:.1f} on 2 cores at the end).  The fuzzy ball "
+             f"{cfg['basin_res']}², one unknown at a time (the others at their truth), LM "
+             f"from 4 spp, at most 12 iterations and a {cfg['basin_budget']} s wall "
+             "budget (shared by the film levels' stages; each of the 3 starts gets its "
+             "own); target "
+             f"{cfg['target_spp']} spp.  *film_levels 2*: "
+             f"{cfg['basin_res'] // 2}² then {cfg['basin_res']}²; *starts 3*: the given "
+             "start and two spread log-normally (σ 0.3) or additively about it, best "
+             "loss kept.  ✓: within 5 % of the truth (frequency) or 0.05 lattice units "
+             "(offset, truth 0).", ""]
+    strategies = [s for s, _ in BASIN_STRATEGIES]
+    table = []
+    for name, _, truth, starts, tol, relative in BASIN:
+        for start in starts:
+            cells = []
+            for st in strategies:
+                r = next((x for x in rows if x["name"] == name and x["start"] == start
+                          and x["strategy"] == st), None)
+                cells.append("–" if r is None else
+                             f"{'✓' if r['ok'] else '✗'} {r['value']:.3g} "
+                             f"({r['seconds']:.0f} s / {r['cpu']:.0f} s CPU)")
+            off = (f"{100 * (start - truth) / truth:+.0f} %" if relative else
+                   f"{start - truth:+g}")
+            table.append([name, f"{start:g} ({off})"] + cells)
+    lines += [common.markdown_table(["unknown (truth)", "start (offset)"] + strategies,
+                                    table), ""]
+    for st in strategies:
+        ok = sum(r["ok"] for r in rows if r["strategy"] == st)
+        n = sum(1 for r in rows if r["strategy"] == st)
+        lines.append(f"* {st}: {ok} of {n} starts converge.")
+    lines.append("")
+    return "\n".join(lines)
+
+
 # -- the fur ball and fireball rows (their own section) -----------------------------------
 ROWS_SECTION = "bench_fit_rows"
 ROW_PARTS = {"fur", "fire"}
@@ -589,6 +669,16 @@ def main():
             rows[-1]["film"] = f"{res}²"
     cover = coverage(cfg) if "cover" in parts else []
     total = time.perf_counter() - t0
+    if parts == {"basin"}:
+        brows = basin(cfg)
+        text = basin_markdown(cfg, brows, info, time.perf_counter() - t0)
+        if args.quick:
+            print(text)
+            return
+        _dump(brows, "basin")
+        common.write_section(BASIN_SECTION, text)
+        print(f"wrote {common.RESULTS}")
+        return
     if parts <= {"grid", "jaccost"}:     # the grid policies: their own section
         its = 2 if args.quick else 6
         grows = grid_fits(cfg, iterations=its) if "grid" in parts else []
