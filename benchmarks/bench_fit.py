@@ -632,7 +632,15 @@ def main():
                     help="with --headline: LM's time budget, wall seconds (Adam: 3×)")
     ap.add_argument("--parts", default="costs,fuzzy,fur,fire,cover",
                     help="comma-separated parts to run (the section shows those only)")
+    ap.add_argument("--fur-budget", type=float, default=None,
+                    help="with --parts fur: the fur ball's wall-time budget per fit (s)")
+    ap.add_argument("--fire-budget", type=float, default=None,
+                    help="with --parts fire: the fireball's wall-time budget per fit (s)")
     args = ap.parse_args()
+    for name in ("fur_budget", "fire_budget"):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            ap.error(f"--{name.replace('_', '-')} must be a positive number of seconds")
     if args.headline:
         cfg = FULL
         for opt in ["lm"] + (["adam"] if args.adam else []):
@@ -646,7 +654,9 @@ def main():
                                 3 if args.quick else 12, 12 if args.quick else 48))
         return
     parts = set(args.parts.split(","))
-    cfg = QUICK if args.quick else FULL
+    cfg = dict(QUICK if args.quick else FULL)
+    cfg.update({k: getattr(args, k) for k in ("fur_budget", "fire_budget")
+                if getattr(args, k) is not None})
     info = common.machine_info()
     t0 = time.perf_counter()
     cost = None if args.skip_costs or "costs" not in parts else costs(cfg)

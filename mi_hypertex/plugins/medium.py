@@ -458,8 +458,10 @@ class HypertextureMedium(FieldMedium):
          opaque, so keyframing it (``mi-hypertex animate``) does not recompile. Without
          it no transform is traced. A ``hypertexture_surface`` is extracted with the
          transform but not re-extracted when only ``to_world`` changes;
-         ``hypertexture_raymarch`` refuses ``safe`` stepping with it. (Default: none)
-       - |exposed|
+         ``hypertexture_raymarch`` refuses ``safe`` stepping with it. Differentiable:
+         a fit recovers the placement (``….to_world.translate[i]``, ``.scale``,
+         ``.rotate_x|y|z``, :mod:`mi_hypertex.fit.params`). (Default: none)
+       - |exposed|, |differentiable|
      * - (nested phase)
        - phase
        - Phase function. (Default: isotropic)
