@@ -45,11 +45,11 @@ SCENES = os.path.join(common.ROOT, "scenes")
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             budget={1: (60, 60), 2: (90, 90), 4: (120, 180), 6: (150, None)},
             fur_budget=90, fire_budget=120, coverage_seeds=6, coverage_budget=120,
-            cost_spp=16, rmse_spp=64, basin_res=24, basin_budget=30)
+            cost_spp=16, rmse_spp=64, basin_res=24, basin_iterations=8, grid_res=32)
 QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
              budget={1: (8, 8), 2: (8, 8), 4: (10, 10), 6: (10, None)},
              fur_budget=8, fire_budget=8, coverage_seeds=2, coverage_budget=6,
-             cost_spp=2, rmse_spp=4, basin_res=8, basin_budget=3)
+             cost_spp=2, rmse_spp=4, basin_res=8, basin_iterations=2, grid_res=12)
 
 # scene file, -D names of the unknowns, fit names, truth, start
 FUZZY = dict(path="fuzzy_ball.xml", defaults={})
@@ -368,6 +368,7 @@ def markdown(cfg, rows, cost, cover, info, total):
 
 # -- the majorant grid during a fit (its own section) --------------------------------------
 GRID_SECTION = "bench_fit_grid"
+GRID_SPP = 16          # fixed (no spp schedule): every policy does the same work per step
 GRID_POLICIES = (("off", None), ("rebuild", None), ("interval", 0.1), ("interval", 0.25))
 
 
@@ -376,22 +377,22 @@ def _field_medium(scene):
             if hasattr(sh.interior_medium(), "majorant_builds")][0]
 
 
-def grid_fits(cfg, problems=(1, 4), iterations=6, seed=3):
+def grid_fits(cfg, problems=(1, 4), iterations=5, seed=3):
     """The same LM fit (fixed iterations, so equal work) under each grid policy: wall and
     CPU time, W⁺ builds, the result's worst error."""
     F = sys.modules["mi_hypertex.fit.fit"]        # (the package exports the function fit)
     rows = []
     for n in problems:
         unknowns = UNKNOWNS[n]
-        target = target_of(FUZZY, cfg["res"], unknowns, cfg)
+        target = target_of(FUZZY, cfg["grid_res"], unknowns, cfg)
         names, truths = [u[1] for u in unknowns], [u[2] for u in unknowns]
         for policy in ("off", "interval"):         # compile every kernel first (untimed)
-            scene = load(FUZZY, cfg["res"], {**{u[0]: u[3] for u in unknowns},
+            scene = load(FUZZY, cfg["grid_res"], {**{u[0]: u[3] for u in unknowns},
                                              "majorant_grid": "true"})
             fit(scene, target, names, optimizer="lm", spp=4, iterations=1, seed=seed,
                 majorant_grid=policy)
         for policy, slack in GRID_POLICIES:
-            scene = load(FUZZY, cfg["res"], {**{u[0]: u[3] for u in unknowns},
+            scene = load(FUZZY, cfg["grid_res"], {**{u[0]: u[3] for u in unknowns},
                                              "majorant_grid": "true"})
             medium = _field_medium(scene)
             saved = F.FIT_GRID_SLACK
@@ -399,8 +400,9 @@ def grid_fits(cfg, problems=(1, 4), iterations=6, seed=3):
                 F.FIT_GRID_SLACK = slack
             t0, c0 = time.perf_counter(), time.process_time()
             try:
-                r = fit(scene, target, names, optimizer="lm", spp=4,
-                        iterations=iterations, seed=seed, majorant_grid=policy)
+                r = fit(scene, target, names, optimizer="lm", spp=GRID_SPP,
+                        max_spp=GRID_SPP, iterations=iterations, seed=seed,
+                        majorant_grid=policy)
             finally:
                 F.FIT_GRID_SLACK = saved
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -454,9 +456,9 @@ def grid_markdown(cfg, rows, jac, info, total, iterations):
              f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
              f"{os.getloadavg()[0]:.1f} on 2 cores at the end, five sessions: compare CPU s "
              "and ratios within this run).  The fuzzy ball "
-             f"{cfg['res']}² with `majorant_grid` on, LM from 4 spp, {iterations} "
-             "iterations each (equal work; the trajectories differ since the grid changes "
-             "the tracking's random numbers), `fit(majorant_grid=…)`: *off* renders "
+             f"{cfg['grid_res']}² with `majorant_grid` on, LM at a fixed {GRID_SPP} spp, "
+             f"{iterations} iterations each (equal work per iteration; the trajectories differ since the "
+             "grid changes the tracking's random numbers), `fit(majorant_grid=…)`: *off* renders "
              "without the grid, *rebuild* rebuilds W⁺ at every new α (or noise value), "
              "*interval s* proves W⁺ over v ± s·|v| of every geometry unknown and "
              "rebuilds only when a step leaves that box (FIT_GRID_SLACK = s; 0.1 is "
@@ -499,7 +501,7 @@ def grid_markdown(cfg, rows, jac, info, total, iterations):
 # -- basins of frequency and offset (their own section) -----------------------------------
 BASIN_SECTION = "bench_fit_basin"
 # (fit name, -D name or None, truth, starts, tolerance, relative?)
-BASIN = [("frequency", "frequency", 2.0, (2.6, 1.4, 3.2, 0.8), 0.05, True),
+BASIN = [("frequency", "frequency", 2.0, (2.6, 1.4, 3.2), 0.05, True),
          ("offset[0]", None, 0.0, (0.15, 0.3, 0.6), 0.05, False)]
 BASIN_STRATEGIES = (("plain", {}), ("film_levels 2", {"film_levels": 2}),
                     ("starts 3", {"starts": 3}))
@@ -509,7 +511,7 @@ def basin(cfg):
     """From which starts does an LM fit of frequency (or offset[0]) alone converge, plain,
     coarse-to-fine over 2 film levels, and with 3 starts (the others spread about it)."""
     from mi_hypertex.fit.strategies import fit_strategies
-    res, budget = cfg["basin_res"], cfg["basin_budget"]
+    res, budget = cfg["basin_res"], cfg["basin_iterations"]
     rows = []
     for name, d_name, truth, starts, tol, relative in BASIN:
         target = target_of(FUZZY, res, [("frequency", "frequency", 2.0, 2.0)], cfg)
@@ -523,7 +525,7 @@ def basin(cfg):
                     p.update()
                 t0, c0 = time.perf_counter(), time.process_time()
                 r = fit_strategies(scene, target, name, optimizer="lm", spp=4,
-                                   iterations=12, time_budget=budget, seed=5, **kw)
+                                   max_spp=16, iterations=budget, seed=5, **kw)
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 value = list(r.values.values())[0]
                 err = abs(value - truth) / (abs(truth) if relative else 1.0)
@@ -544,9 +546,9 @@ def basin_markdown(cfg, rows, info, total):
              f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
              f"{os.getloadavg()[0]:.1f} on 2 cores at the end).  The fuzzy ball "
              f"{cfg['basin_res']}², one unknown at a time (the others at their truth), LM "
-             f"from 4 spp, at most 12 iterations and a {cfg['basin_budget']} s wall "
-             "budget (shared by the film levels' stages; each of the 3 starts gets its "
-             "own); target "
+             f"from 4 to 16 spp, {cfg['basin_iterations']} iterations (no time budget: "
+             "the load would decide; split between the film levels' stages, each of the "
+             "3 starts gets its own); target "
              f"{cfg['target_spp']} spp.  *film_levels 2*: "
              f"{cfg['basin_res'] // 2}² then {cfg['basin_res']}²; *starts 3*: the given "
              "start and two spread log-normally (σ 0.3) or additively about it, best "
@@ -690,7 +692,7 @@ def main():
         print(f"wrote {common.RESULTS}")
         return
     if parts <= {"grid", "jaccost"}:     # the grid policies: their own section
-        its = 2 if args.quick else 6
+        its = 2 if args.quick else 5
         grows = grid_fits(cfg, iterations=its) if "grid" in parts else []
         jac = jacobian_costs(cfg, reps=1 if args.quick else 2) if "jaccost" in parts \
             else None
