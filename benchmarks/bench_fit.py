@@ -45,7 +45,7 @@ SCENES = os.path.join(common.ROOT, "scenes")
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             budget={1: (60, 60), 2: (90, 90), 4: (120, 180), 6: (150, None)},
             fur_budget=90, fire_budget=120, coverage_seeds=6, coverage_budget=120,
-            cost_spp=16, rmse_spp=64, basin_res=24, basin_iterations=8, grid_res=32)
+            cost_spp=16, rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32)
 QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
              budget={1: (8, 8), 2: (8, 8), 4: (10, 10), 6: (10, None)},
              fur_budget=8, fire_budget=8, coverage_seeds=2, coverage_budget=6,
@@ -377,44 +377,64 @@ def _field_medium(scene):
             if hasattr(sh.interior_medium(), "majorant_builds")][0]
 
 
-def grid_fits(cfg, problems=(1, 4), iterations=5, seed=3):
-    """The same LM fit (fixed iterations, so equal work) under each grid policy: wall and
-    CPU time, W⁺ builds, the result's worst error."""
+def _trajectory(start, truth, steps):
+    """θ after each of ``steps`` LM-like iterations: the gap to the truth shrinks 2.5×
+    per step (with one overshoot), as an LM run's accepted points do."""
+    start, truth = np.asarray(start, float), np.asarray(truth, float)
+    gaps = [0.6, 0.25, -0.08, 0.03, 0.01, 0.004, 0.0015, 0.0006][:steps]
+    return [truth + g * (start - truth) for g in gaps]
+
+
+def grid_fits(cfg, problems=(1, 4), iterations=6, seed=3):
+    """The cost of the work an LM fit does (two Jacobians and two primal renders per
+    iteration at a new θ, one rejected trial) along the same θ path for every grid policy
+    (so equal work, unlike whole fits whose paths and stops differ): process CPU s, wall
+    s and W⁺ builds.  ``fit()``'s own policy code sets the grid up (``_grid_policy``)."""
     F = sys.modules["mi_hypertex.fit.fit"]        # (the package exports the function fit)
     rows = []
     for n in problems:
         unknowns = UNKNOWNS[n]
-        target = target_of(FUZZY, cfg["grid_res"], unknowns, cfg)
-        names, truths = [u[1] for u in unknowns], [u[2] for u in unknowns]
-        for policy in ("off", "interval"):         # compile every kernel first (untimed)
+        names = [u[1] for u in unknowns]
+        path = _trajectory([u[3] for u in unknowns], [u[2] for u in unknowns], iterations)
+        for policy, slack in (("warm-up", None),) + GRID_POLICIES:
             scene = load(FUZZY, cfg["grid_res"], {**{u[0]: u[3] for u in unknowns},
-                                             "majorant_grid": "true"})
-            fit(scene, target, names, optimizer="lm", spp=4, iterations=1, seed=seed,
-                majorant_grid=policy)
-        for policy, slack in GRID_POLICIES:
-            scene = load(FUZZY, cfg["grid_res"], {**{u[0]: u[3] for u in unknowns},
-                                             "majorant_grid": "true"})
+                                                  "majorant_grid": "true"})
             medium = _field_medium(scene)
+            zero = np.zeros((cfg["grid_res"], cfg["grid_res"], 3))
+            obj = Objective(scene, resolve(mi.traverse(scene), names),
+                            [(scene.sensors()[0], zero)], scene.integrator(), GRID_SPP, l2())
             saved = F.FIT_GRID_SLACK
-            if slack is not None:
-                F.FIT_GRID_SLACK = slack
-            t0, c0 = time.perf_counter(), time.process_time()
+            F.FIT_GRID_SLACK = slack or saved
+            mode = "interval" if policy == "warm-up" else policy
+            restore = F._grid_policy([obj.integrator], obj.unknowns, mode, [obj.params])
             try:
-                r = fit(scene, target, names, optimizer="lm", spp=GRID_SPP,
-                        max_spp=GRID_SPP, iterations=iterations, seed=seed,
-                        majorant_grid=policy)
+                theta = obj.start
+                obj.residual_jacobian(theta, 1)          # the first θ's grid and kernels
+                builds0 = medium.majorant_builds
+                t0, c0 = time.perf_counter(), time.process_time()
+                for k, nxt in enumerate(path[:2] if policy == "warm-up" else path):
+                    for sd in (2 * k + 10, 2 * k + 11):
+                        obj.residual_jacobian(theta, sd)
+                    if k == 1:                           # a rejected trial: there and back
+                        obj.residual(theta + 1.5 * (nxt - theta), 7)
+                    for sd in (2 * k + 10, 2 * k + 11):
+                        obj.residual(nxt, sd)
+                    theta = nxt
+                import drjit as dr
+                dr.sync_thread()
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             finally:
+                for o, attr, was in restore:
+                    setattr(o, attr, was)
                 F.FIT_GRID_SLACK = saved
-            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            if policy == "warm-up":
+                continue
             row = dict(unknowns=n, policy=policy, slack=slack, seconds=wall, cpu=cpu,
-                       builds=medium.majorant_builds, iterations=r.iterations,
-                       evaluations=r.evaluations, final_spp=r.final_spp,
-                       worst=worst(list(r.values.values()), truths),
+                       builds=medium.majorant_builds - builds0, iterations=len(path),
                        names=[u[0] for u in unknowns])
             rows.append(row)
             print(f"  grid n={n} {policy:8s} slack {slack}: {wall:.1f} s wall, {cpu:.1f} s "
-                  f"CPU, {row['builds']} builds, {r.iterations} it, spp {r.final_spp}, "
-                  f"worst {row['worst']:.4f}", flush=True)
+                  f"CPU, {row['builds']} builds over {len(path)} iterations", flush=True)
     return rows
 
 
@@ -456,9 +476,11 @@ def grid_markdown(cfg, rows, jac, info, total, iterations):
              f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
              f"{os.getloadavg()[0]:.1f} on 2 cores at the end, five sessions: compare CPU s "
              "and ratios within this run).  The fuzzy ball "
-             f"{cfg['grid_res']}² with `majorant_grid` on, LM at a fixed {GRID_SPP} spp, "
-             f"{iterations} iterations each (equal work per iteration; the trajectories differ since the "
-             "grid changes the tracking's random numbers), `fit(majorant_grid=…)`: *off* renders "
+             f"{cfg['grid_res']}² with `majorant_grid` on, {GRID_SPP} spp: the work of "
+             f"{iterations} LM iterations (per iteration two Jacobians at θ and two primal "
+             "renders at the next θ, plus one rejected trial) along one fixed θ path "
+             "towards the truth (the gap shrinking ~2.5× per step, one overshoot), the same "
+             "for every policy, set up by fit()'s own `_grid_policy`: *off* renders "
              "without the grid, *rebuild* rebuilds W⁺ at every new α (or noise value), "
              "*interval s* proves W⁺ over v ± s·|v| of every geometry unknown and "
              "rebuilds only when a step leaves that box (FIT_GRID_SLACK = s; 0.1 is "
@@ -472,10 +494,10 @@ def grid_markdown(cfg, rows, jac, info, total, iterations):
                           r["policy"] + ("" if r["slack"] is None else f" {r['slack']:g}"),
                           r["seconds"], r["cpu"],
                           f"{r['cpu'] / b['cpu']:.2f}" if b else "–", r["builds"],
-                          r["iterations"], r["final_spp"], f"{100 * r['worst']:.2f} %"])
+                          r["iterations"]])
         lines += [common.markdown_table(
             ["unknowns", "grid policy", "wall s", "CPU s", "CPU / off", "W⁺ builds",
-             "iterations", "final spp", "worst error"], table), ""]
+             "iterations"], table), ""]
     if jac:
         n = jac["false"]["n"]
         t = []
@@ -501,8 +523,8 @@ def grid_markdown(cfg, rows, jac, info, total, iterations):
 # -- basins of frequency and offset (their own section) -----------------------------------
 BASIN_SECTION = "bench_fit_basin"
 # (fit name, -D name or None, truth, starts, tolerance, relative?)
-BASIN = [("frequency", "frequency", 2.0, (2.6, 1.4, 3.2), 0.05, True),
-         ("offset[0]", None, 0.0, (0.15, 0.3, 0.6), 0.05, False)]
+BASIN = [("frequency", "frequency", 2.0, (2.2, 2.6, 3.2), 0.05, True),
+         ("offset[0]", None, 0.0, (0.1, 0.3, 0.6), 0.05, False)]
 BASIN_STRATEGIES = (("plain", {}), ("film_levels 2", {"film_levels": 2}),
                     ("starts 3", {"starts": 3}))
 
@@ -525,7 +547,7 @@ def basin(cfg):
                     p.update()
                 t0, c0 = time.perf_counter(), time.process_time()
                 r = fit_strategies(scene, target, name, optimizer="lm", spp=4,
-                                   max_spp=16, iterations=budget, seed=5, **kw)
+                                   max_spp=32, iterations=budget, seed=5, **kw)
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 value = list(r.values.values())[0]
                 err = abs(value - truth) / (abs(truth) if relative else 1.0)
@@ -546,7 +568,7 @@ def basin_markdown(cfg, rows, info, total):
              f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
              f"{os.getloadavg()[0]:.1f} on 2 cores at the end).  The fuzzy ball "
              f"{cfg['basin_res']}², one unknown at a time (the others at their truth), LM "
-             f"from 4 to 16 spp, {cfg['basin_iterations']} iterations (no time budget: "
+             f"from 4 to 32 spp, {cfg['basin_iterations']} iterations (no time budget: "
              "the load would decide; split between the film levels' stages, each of the "
              "3 starts gets its own); target "
              f"{cfg['target_spp']} spp.  *film_levels 2*: "
@@ -692,7 +714,7 @@ def main():
         print(f"wrote {common.RESULTS}")
         return
     if parts <= {"grid", "jaccost"}:     # the grid policies: their own section
-        its = 2 if args.quick else 5
+        its = 2 if args.quick else 6
         grows = grid_fits(cfg, iterations=its) if "grid" in parts else []
         jac = jacobian_costs(cfg, reps=1 if args.quick else 2) if "jaccost" in parts \
             else None
