@@ -438,8 +438,10 @@ def grid_fits(cfg, problems=(1, 4), iterations=6, seed=3):
     return rows
 
 
-def jacobian_costs(cfg, names=("alpha", "density", "albedo", "radiance", "amplitude",
-                               "frequency"), reps=2):
+JAC_NAMES = ("alpha", "density", "albedo", "radiance", "amplitude", "frequency")
+
+
+def jacobian_costs(cfg, names=JAC_NAMES, reps=2):
     """Where a Jacobian column's time goes, grid off and on: primal, the shared-primal
     Jacobian (1 primal + n replays), one reverse-mode pass (primal + backward), CPU s."""
     out = {}
@@ -511,7 +513,7 @@ def grid_markdown(cfg, rows, jac, info, total, iterations):
                       f"{c['backward'][0]:.2f} / {c['backward'][1]:.2f}",
                       f"{(c['backward'][1] - c['primal'][1]) / max(col[1], 1e-9):.2f}"])
         lines += [f"Where a Jacobian column's time goes ({n} unknowns: "
-                  f"{', '.join(['alpha', 'density', 'albedo', 'radiance', 'amplitude', 'frequency'][:n])}; "
+                  f"{', '.join(JAC_NAMES[:n])}; "
                   f"{cfg['res']}², {cfg['cost_spp']} spp; wall s / CPU s):", "",
                   common.markdown_table(
                       ["", "primal", f"Jacobian (1 primal + {n} replays)",

@@ -63,9 +63,10 @@ def test_placement_derivatives_match_the_spatial_gradient():
         obj.set(obj.start)
         base = np.array(_sigma_t(medium, pt))
         h = 2e-3
-        grad = np.stack([(np.array(_sigma_t(medium, pt + mi.Vector3f(*[float(x) for x in h * e])))
-                          - np.array(_sigma_t(medium, pt - mi.Vector3f(*[float(x) for x in h * e])))) / (2 * h)
-                         for e in np.eye(3)], axis=1)
+        steps = [mi.Vector3f(*[float(x) for x in h * e]) for e in np.eye(3)]
+        grad = np.stack([(np.array(_sigma_t(medium, pt + d))
+                          - np.array(_sigma_t(medium, pt - d))) / (2 * h) for d in steps],
+                        axis=1)
     rel = p - np.array(C)
     expected = [-grad[:, 0], -grad[:, 1], -(grad * rel).sum(1),
                 -(grad * np.cross([0.0, 0.0, 1.0], rel)).sum(1) * np.pi / 180]

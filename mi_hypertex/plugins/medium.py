@@ -241,9 +241,9 @@ class FieldMedium(mi.Medium):
         """Prove the majorant grid over a box of parameter values around the current ones
         and rebuild it only when a value leaves that box (a fit's steps: most stay inside,
         and a rebuild costs several renders).  ``slack``: {name: s} with s in
-        (0, :data:`~mi_hypertex.field.majorant.MAX_SLACK`]: the box is v ± s·max(|v|, floor) per component (floor
-        :data:`~mi_hypertex.field.majorant.SLACK_FLOOR`), α clipped to [0, 1]; None or {} restores exact grids.  Names
-        from :meth:`majorant_interval_params`."""
+        (0, ``MAX_SLACK``]: the box is v ± s·max(|v|, floor) per component (floor
+        ``SLACK_FLOOR``, both in :mod:`mi_hypertex.field.majorant`), α clipped to [0, 1];
+        None or {} restores exact grids.  Names from :meth:`majorant_interval_params`."""
         owner = getattr(self, "VALIDATION_KIND", "hypertexture")
         if not slack:
             self.majorant_slack = None
@@ -295,7 +295,7 @@ class FieldMedium(mi.Medium):
                 self.field, self.majorant_resolution, self._noise_of, ranges=ranges))
             self.majorant_builds += 1
         w_grid = self._majorant_w[1]
-        key = (id(w_grid), float(self.density[0]), float(self.exponent[0]))
+        key = (self.majorant_builds, float(self.density[0]), float(self.exponent[0]))
         if self._majorant is not None and self._majorant[0] == key:
             return self._majorant[1]
         grid = w_grid.majorant(self.density, self.profile, self.exponent)
