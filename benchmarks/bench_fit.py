@@ -485,8 +485,8 @@ def grid_markdown(cfg, rows, jac, info, total, iterations):
              "for every policy, set up by fit()'s own `_grid_policy`: *off* renders "
              "without the grid, *rebuild* rebuilds W⁺ at every new α (or noise value), "
              "*interval s* proves W⁺ over v ± s·|v| of every geometry unknown and "
-             "rebuilds only when a step leaves that box (FIT_GRID_SLACK = s; 0.1 is "
-             "the default).", ""]
+             "rebuilds only when a step leaves that box (FIT_GRID_SLACK = s; "
+             f"{sys.modules['mi_hypertex.fit.fit'].FIT_GRID_SLACK:g} is the default).", ""]
     if rows:
         base = {r["unknowns"]: r for r in rows if r["policy"] == "off"}
         table = []

@@ -73,7 +73,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     * ``majorant_grid``: how ``hypertexture_volpath``'s majorant grid follows unknowns
       that change the field's bounds (α, smoothing, span, pw, noise or deformation
       parameters; density, exponent, albedo and emission only rescale it):
-      'interval' proves the grid over a box of ±10 % around their current values and
+      'interval' proves the grid over a box of ±25 % around their current values and
       rebuilds it only when a step leaves the box (α, smoothing and, for Perlin noise
       at P, frequency, offset, amplitude; other unknowns of that kind switch the grid
       off); 'rebuild' rebuilds at every new value; 'off' (False) renders without it;
@@ -202,7 +202,10 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
 GRID_MODES = ("auto", "interval", "rebuild", "off")
 #: Relative half-width of the parameter box a fit's majorant grid is proved over
 #: (``FieldMedium.set_majorant_slack``): v ± FIT_GRID_SLACK·|v| per fitted unknown.
-FIT_GRID_SLACK = 0.1
+#: Measured (``bench_fit.py --parts grid``, fuzzy ball 32², 16 spp, 6 LM iterations' work):
+#: CPU 0.73× (α) and 0.53× (α, density, albedo, sky) of the grid off, 0.50×/0.59× of a
+#: rebuild per step; 0.1 gave 1.01×/0.70× (more rebuilds, a tighter grid).
+FIT_GRID_SLACK = 0.25
 
 #: Properties whose change leaves a field medium's majorant-grid geometry (W⁺) alone.
 _GRID_SAFE = ("density", "exponent", "albedo", "albedo_skeleton", "albedo_boundary",
