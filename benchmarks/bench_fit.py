@@ -471,6 +471,11 @@ def jacobian_costs(cfg, names=JAC_NAMES, reps=2):
     return out
 
 
+def _col(c, n):
+    """CPU s of one Jacobian column (a forward replay) from the timings of a Jacobian."""
+    return (c["jacobian"][1] - c["primal"][1]) / n
+
+
 def grid_markdown(cfg, rows, jac, info, total, iterations):
     lines = ["### The majorant grid during a fit: off, rebuilt per step, proved over a "
              "parameter box (`bench_fit.py --parts grid`)", "",
@@ -512,13 +517,28 @@ def grid_markdown(cfg, rows, jac, info, total, iterations):
                       f"{col[0]:.2f} / {col[1]:.2f}",
                       f"{c['backward'][0]:.2f} / {c['backward'][1]:.2f}",
                       f"{(c['backward'][1] - c['primal'][1]) / max(col[1], 1e-9):.2f}"])
+        off, on = jac["false"], jac["true"]
+        k_max = [c["jacobian"][1] / c["backward"][1] for c in (off, on)]
+        note = (f"Reverse mode with K random probe directions z costs K reverse passes "
+                f"(primal + backward: {off['backward'][1]:.2f} s CPU grid off, "
+                f"{on['backward'][1]:.2f} s on) against one primal + {n} forward replays "
+                f"({off['jacobian'][1]:.2f} s, {on['jacobian'][1]:.2f} s), so it is "
+                f"cheaper only for K < {k_max[0]:.1f} (off) or {k_max[1]:.1f} (on).  But "
+                "LM needs JᵀJ, and probes give it only as (1/K)·Σ Jᵀz zᵀJ (unbiased "
+                "for z ~ N(0, I)): rank ≤ K, so K ≥ n, and its relative noise ~√(2/K) "
+                f"needs K ≫ n.  For n = {n} forward mode wins; reverse mode wins only "
+                "for the gradient Jᵀr alone (one pass: what adam and bfgs use).  A "
+                f"column (one forward replay) costs {_col(off, n) / off['primal'][1]:.1f}"
+                f"× a primal's CPU grid off, {_col(on, n) / on['primal'][1]:.1f}× on "
+                "(the replay re-evaluates the field at every collision of the primal's "
+                "paths with its tangent); W⁺ builds are counted after the first θ's.")
         lines += [f"Where a Jacobian column's time goes ({n} unknowns: "
                   f"{', '.join(JAC_NAMES[:n])}; "
                   f"{cfg['res']}², {cfg['cost_spp']} spp; wall s / CPU s):", "",
                   common.markdown_table(
                       ["", "primal", f"Jacobian (1 primal + {n} replays)",
                        "per column (replay)", "reverse pass (primal + backward)",
-                       "backward / replay (CPU)"], t), ""]
+                       "backward / replay (CPU)"], t), "", note, ""]
     return "\n".join(lines)
 
 
