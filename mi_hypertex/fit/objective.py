@@ -371,8 +371,10 @@ def _replay_columns(obj, theta, sensor, seed: int):
         L, valid, aovs, state = integ.sample(
             mode=dr.ADMode.Primal, scene=scene, sampler=sampler.clone(), ray=ray,
             depth=mi.UInt32(0), δL=None, state_in=None, active=mi.Bool(True))
+        # one kernel for the image and the replay's state: evaluated apart, the second
+        # eval re-ran the whole primal path loop (a second primal pass per Jacobian)
+        dr.eval(L, valid, aovs, state, sampler, ray, pos, weight)
         primal = _develop(film, pos, L * weight, valid, aovs, ray, spp)
-        dr.eval(state, sampler, ray, pos, weight)
     out = []
     for j in range(obj.n):
         variables = obj.set(theta, grad=True)
