@@ -636,7 +636,7 @@ def _dump(obj, name):
         json.dump(obj, f, default=float, indent=1)
 
 
-def rows_markdown(cfg, rows, info, total):
+def rows_markdown(cfg, rows, info, total, label):
     f = lambda x: "–" if x != x else f"{x:.3g}"  # noqa: E731
     header = ["scene", "film", "unknowns (truth ← start)", "optimizer", "wall s", "CPU s",
               "to 2 %: wall s (CPU s)", "worst error", "image RMSE", "fitted ± SE", "stop"]
@@ -651,15 +651,16 @@ def rows_markdown(cfg, rows, info, total):
                       f"{f(r['t2'])} ({f(r.get('t2_cpu', float('nan')))})",
                       f"{100 * r['worst']:.2f} %", f(r["rmse"]), fitted,
                       r["message"][:70]])
+    budget = cfg["fur_budget"] if label == "fur ball" else cfg["fire_budget"]
     return "\n".join([
-        "### Fur ball and fireball rows (`bench_fit.py --parts fur,fire`)", "",
+        f"### The {label} row (`bench_fit.py --parts "
+        f"{'fur' if label == 'fur ball' else 'fire'}`)", "",
         common.machine_markdown(info), "",
         f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
         f"{os.getloadavg()[0]:.1f} on 2 cores at the end: five sessions share the machine, "
         "so *CPU s*, this process's CPU time, is the better guide to a quiet machine). "
         f"Targets at {cfg['target_spp']} spp, fits from 4 spp, the same method and columns "
-        "as the table above; budgets: fur ball "
-        f"{cfg['fur_budget']} s, fireball {cfg['fire_budget']} s (wall).", "",
+        f"as the table above; a {budget:g} s wall budget per fit.", "",
         common.markdown_table(header, table), ""])
 
 
@@ -748,14 +749,18 @@ def main():
         common.write_section(GRID_SECTION, text)
         print(f"wrote {common.RESULTS}")
         return
-    if parts <= ROW_PARTS:       # the fur/fire rows only: their own section
-        text = rows_markdown(cfg, rows, info, total)
-        if args.quick:
-            print(text)
-            return
-        _dump(rows, "rows")
-        common.write_section(ROWS_SECTION, text)
-        print(f"wrote {common.RESULTS} ({total:.0f} s)")
+    if parts <= ROW_PARTS:       # the fur/fire rows only: a section per scene
+        for part, label in (("fur", "fur ball"), ("fire", "fireball")):
+            mine = [r for r in rows if r["scene"] == label]
+            if not mine:
+                continue
+            text = rows_markdown(cfg, mine, info, total, label)
+            if args.quick:
+                print(text)
+                continue
+            _dump(mine, f"rows_{part}")
+            common.write_section(f"{ROWS_SECTION}_{part}", text)
+            print(f"wrote {common.RESULTS} ({total:.0f} s)")
         return
     text = markdown(cfg, rows, cost, cover, info, total)
     if args.quick:
