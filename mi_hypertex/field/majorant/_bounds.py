@@ -278,8 +278,9 @@ class FieldBound:
         closest in the box (:mod:`._outside`, the shrink certificate); +inf if none."""
         _, d_min = self.field.primitives.closest(c)
         reach = d_min + 2.0 * h
-        if self.smooth:
-            reach = reach + self.field.params["smoothing"]
+        if self.smooth:      # a longer reach is safer: the interval's top smoothing
+            reach = reach + (self.field.params["smoothing"] if self.smoothing is None
+                             else self.smoothing)
         reach = reach * (1.0 + 1e-5) + 1e-6            # rounding of the distances
         radius = h * (1.0 + 1e-4) + 1e-6
         # λ₀ a hair below 1/σ⁺, so that W⁺ + W_MARGIN stays ≤ 0 for the hard profile
