@@ -127,3 +127,29 @@ def test_placement_recovery_on_a_small_image():
     assert all(0 < e < 0.05 for e in se), se            # power: the data pin them down
     assert abs(got[0] - 0.15) < max(4 * se[0], 0.01), (got, se)
     assert abs(got[1] - 1.1) < max(4 * se[1], 0.02), (got, se)
+
+
+def test_cli_refuses_to_write_a_placement_into_the_xml(tmp_path, capsys):
+    from mi_hypertex.cli import main
+    scene = tmp_path / "moved.xml"
+    scene.write_text("""<scene version="3.0.0">
+  <integrator type="hypertexture_volpath"/>
+  <sensor type="perspective">
+    <transform name="to_world"><lookat origin="0, 0, 5" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>
+  </sensor>
+  <shape type="sphere"><float name="radius" value="3"/><bsdf type="null"/>
+    <medium type="hypertexture" name="interior">
+      <shape type="sphere" name="boundary"/>
+      <string name="skeleton" value="point 0 0 0"/>
+      <transform name="to_world"><translate x="0.1"/></transform>
+    </medium>
+  </shape>
+</scene>""")
+    target = tmp_path / "t.exr"
+    mi.Bitmap(np.zeros((8, 8, 3), np.float32)).write(str(target))
+    code = main(["fit", str(scene), "--target", str(target), "--params",
+                 "interior_medium.to_world.translate[0]", "-o", str(tmp_path / "out.xml")])
+    assert code == 2
+    assert "-o cannot write the placement unknowns" in capsys.readouterr().err
+    assert not (tmp_path / "out.xml").exists()

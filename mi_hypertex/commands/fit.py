@@ -101,6 +101,15 @@ def run(args: argparse.Namespace) -> int:
         check_output_path(path, make_parents=True)
     defaults = dict(args.define)
     scenes = [load_file(path, defaults) for path in args.scene]
+    if args.output:      # a placement (to_world.translate …) has no XML value to rewrite
+        import mitsuba as mi
+        from ..fit.params import resolve
+        moved = [u.name for u in resolve(mi.traverse(scenes[0]), args.params)
+                 if u.placement is not None]
+        if moved:
+            raise CLIError(f"-o cannot write the placement unknowns {', '.join(moved)} "
+                           "into the XML (a to_world may be built from several elements); "
+                           "drop -o and read them from the printed table or --report")
     if len(scenes) == 1:
         scene, targets = scenes[0], args.target
     else:
