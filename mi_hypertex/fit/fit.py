@@ -203,7 +203,7 @@ GRID_MODES = ("auto", "interval", "rebuild", "off")
 #: Relative half-width of the parameter box a fit's majorant grid is proved over
 #: (``FieldMedium.set_majorant_slack``): v ± FIT_GRID_SLACK·|v| per fitted unknown.
 #: Measured (``bench_fit.py --parts grid``, fuzzy ball 32², 16 spp, 6 LM iterations' work):
-#: CPU 0.73× (α) and 0.53× (α, density, albedo, sky) of the grid off, 0.50×/0.59× of a
+#: CPU 0.73× (α) and 0.53× (α, density, albedo, sky) of the grid off, 0.50×/0.58× of a
 #: rebuild per step; 0.1 gave 1.01×/0.70× (more rebuilds, a tighter grid).
 FIT_GRID_SLACK = 0.25
 
