@@ -45,11 +45,11 @@ SCENES = os.path.join(common.ROOT, "scenes")
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             budget={1: (60, 60), 2: (90, 90), 4: (120, 180), 6: (150, None)},
             fur_budget=90, fire_budget=120, coverage_seeds=6, coverage_budget=120,
-            cost_spp=16, rmse_spp=64)
+            cost_spp=16, rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32)
 QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
              budget={1: (8, 8), 2: (8, 8), 4: (10, 10), 6: (10, None)},
              fur_budget=8, fire_budget=8, coverage_seeds=2, coverage_budget=6,
-             cost_spp=2, rmse_spp=4)
+             cost_spp=2, rmse_spp=4, basin_res=8, basin_iterations=2, grid_res=12)
 
 # scene file, -D names of the unknowns, fit names, truth, start
 FUZZY = dict(path="fuzzy_ball.xml", defaults={})
@@ -186,16 +186,23 @@ def costs(cfg):
     return out
 
 
-def derivative_variance(seeds=12, res=48, spp=16, margins=(0.0, 0.2)):
+#: (label, null_margin, derivative_nee) of the --variance table's columns
+VARIANCE_CONFIGS = (("null_margin 0", 0.0, False), ("0.2", 0.2, False),
+                    ("0.2 + derivative_nee", 0.2, True))
+
+
+def derivative_variance(seeds=12, res=48, spp=16, configs=VARIANCE_CONFIGS):
     """Per-pixel noise of the Jacobian columns of the fuzzy ball (hypertexture_volpath,
-    forward mode, the fit's path) at each ``null_margin``: over independent seeds,
-    R = Σᵢ Var(Jᵢ) / Σᵢ J̄ᵢ² (the one-render JᵀJ diagonal's bias relative to its value;
-    J̄ᵢ² estimated unbiasedly as mean² − Var/K) and the median per-pixel |J̄|/sd."""
+    forward mode, the fit's path) for each estimator (``null_margin``,
+    ``derivative_nee``): over independent seeds, R = Σᵢ Var(Jᵢ) / Σᵢ J̄ᵢ² (the one-render
+    JᵀJ diagonal's bias relative to its value; J̄ᵢ² estimated unbiasedly as
+    mean² − Var/K) and the median per-pixel |J̄|/sd."""
     names = ["alpha", "density", "albedo", "radiance", "amplitude"]
     out = {}
-    for m in margins:
+    for label, m, nee in configs:
         s = load(FUZZY, res, {}, spp=spp)
         s.integrator().null_margin = float(m)
+        s.integrator().derivative_nee = bool(nee)
         obj = Objective(s, resolve(mi.traverse(s), names),
                         [(s.sensors()[0], np.zeros((res, res, 3)))], s.integrator(), spp,
                         l2())
@@ -203,12 +210,13 @@ def derivative_variance(seeds=12, res=48, spp=16, margins=(0.0, 0.2)):
         w0, c0 = time.perf_counter(), time.process_time()
         Js = np.array([obj.residual_jacobian(obj.start, tea(7, k))[1] for k in range(seeds)])
         wall, cpu = (time.perf_counter() - w0) / seeds, (time.process_time() - c0) / seeds
-        out[m] = dict(mean=Js.mean(0), var=Js.var(0, ddof=1), wall=wall, cpu=cpu)
-    # both estimators are unbiased: the signal Σ J̄² from the pooled means
-    k = seeds * len(margins)
-    pooled = sum(out[m]["mean"] for m in margins) / len(margins)
-    pooled_var = sum(out[m]["var"] for m in margins) / len(margins)
-    for m in margins:
+        out[label] = dict(mean=Js.mean(0), var=Js.var(0, ddof=1), wall=wall, cpu=cpu)
+    # every estimator is unbiased: the signal Σ J̄² from the pooled means
+    labels = [c[0] for c in configs]
+    k = seeds * len(labels)
+    pooled = sum(out[m]["mean"] for m in labels) / len(labels)
+    pooled_var = sum(out[m]["var"] for m in labels) / len(labels)
+    for m in labels:
         row = {}
         for j, n in enumerate(names):
             signal = max(float((pooled[:, j] ** 2).sum() - pooled_var[:, j].sum() / k),
@@ -217,32 +225,36 @@ def derivative_variance(seeds=12, res=48, spp=16, margins=(0.0, 0.2)):
             snr = np.abs(pooled[:, j]) / np.sqrt(var + 1e-30)
             row[n] = (float(var.sum()) / signal, float(np.median(snr)))
         out[m]["columns"] = row
-        print(f"  null_margin {m}: " + ", ".join(f"{n} R={v[0]:.3g}" for n, v in
-                                                  row.items())
+        print(f"  {m}: " + ", ".join(f"{n} R={v[0]:.3g}" for n, v in row.items())
               + f"; per Jacobian {out[m]['wall']:.2f} s wall, {out[m]['cpu']:.2f} s CPU",
               flush=True)
     return out
 
 
 def variance_markdown(v, seeds=12, res=48, spp=16):
-    ms = sorted(v)
+    ms = list(v)
     names = list(v[ms[0]]["columns"])
+
+    def ratio(a, b, n):
+        return f"{v[a]['columns'][n][0] / v[b]['columns'][n][0]:.2f}×"
     rows = [[n] + [f"{v[m]['columns'][n][0]:.3g} ({v[m]['columns'][n][1]:.2f})" for m in ms]
-            + [f"{v[ms[0]]['columns'][n][0] / v[ms[-1]]['columns'][n][0]:.2f}×"]
-            for n in names]
+            + [ratio(ms[-2], ms[-1], n), ratio(ms[0], ms[-1], n)] for n in names]
     rows.append(["CPU s per Jacobian (5 columns)"] + [f"{v[m]['cpu']:.2f}" for m in ms]
-                + [f"{v[ms[-1]]['cpu'] / v[ms[0]]['cpu']:.2f}× the cost"])
+                + [f"{v[ms[-1]]['cpu'] / v[ms[-2]]['cpu']:.2f}× the cost",
+                   f"{v[ms[-1]]['cpu'] / v[ms[0]]['cpu']:.2f}× the cost"])
     return "\n".join([
         f"### Variance of the derivative estimators (fuzzy ball {res}², {spp} spp, "
         f"{seeds} seeds, `python benchmarks/bench_fit.py --variance`)", "",
         "R = Σᵢ Var(Jᵢ) / Σᵢ J̄ᵢ² per Jacobian column (one render; the one-render JᵀJ "
-        "diagonal is (1 + R)× too large; J̄ from the pooled means of both estimators, "
-        "both unbiased), in brackets the median per-pixel |J̄|/sd; the ratio is "
-        "that of Σᵢ Var(Jᵢ); "
-        "`null_margin` 0 is the tight attached majorant (last round), 0.2 the detached "
-        "raised majorant (what fit() now uses).", "",
-        common.markdown_table(["unknown"] + [f"null_margin {m}" for m in ms]
-                              + ["variance ratio"], rows), ""])
+        "diagonal is (1 + R)× too large; J̄ from the pooled means of all estimators, "
+        "all unbiased), in brackets the median per-pixel |J̄|/sd; the ratios are "
+        "those of Σᵢ Var(Jᵢ) (= of R).  `null_margin` 0: the tight attached majorant; "
+        "0.2: the detached raised majorant (what fit() uses); `derivative_nee` "
+        "(hypertexture_volpath, default on): the direct-light part of ∂σs·Ls "
+        "estimated at every tentative collision by its own NEE and taken off the real "
+        "collision's score ∂σs/σs (plugins/_in_scatter.py).", "",
+        common.markdown_table(["unknown"] + ms + [f"{ms[-2]} → {ms[-1]}",
+                                                   f"{ms[0]} → {ms[-1]}"], rows), ""])
 
 
 def coverage(cfg):
@@ -366,12 +378,311 @@ def markdown(cfg, rows, cost, cover, info, total):
     return "\n".join(lines)
 
 
+# -- the majorant grid during a fit (its own section) --------------------------------------
+GRID_SECTION = "bench_fit_grid"
+GRID_SPP = 16          # fixed (no spp schedule): every policy does the same work per step
+GRID_POLICIES = (("off", None), ("rebuild", None), ("interval", 0.1), ("interval", 0.25))
+
+
+def _field_medium(scene):
+    return [sh.interior_medium() for sh in scene.shapes()
+            if hasattr(sh.interior_medium(), "majorant_builds")][0]
+
+
+def _trajectory(start, truth, steps):
+    """θ after each of ``steps`` LM-like iterations: the gap to the truth shrinks 2.5×
+    per step (with one overshoot), as an LM run's accepted points do."""
+    start, truth = np.asarray(start, float), np.asarray(truth, float)
+    gaps = [0.6, 0.25, -0.08, 0.03, 0.01, 0.004, 0.0015, 0.0006][:steps]
+    return [truth + g * (start - truth) for g in gaps]
+
+
+def grid_fits(cfg, problems=(1, 4), iterations=6, seed=3):
+    """The cost of the work an LM fit does (two Jacobians and two primal renders per
+    iteration at a new θ, one rejected trial) along the same θ path for every grid policy
+    (so equal work, unlike whole fits whose paths and stops differ): process CPU s, wall
+    s and W⁺ builds.  ``fit()``'s own policy code sets the grid up (``_grid_policy``)."""
+    F = sys.modules["mi_hypertex.fit.fit"]        # (the package exports the function fit)
+    rows = []
+    for n in problems:
+        unknowns = UNKNOWNS[n]
+        names = [u[1] for u in unknowns]
+        path = _trajectory([u[3] for u in unknowns], [u[2] for u in unknowns], iterations)
+        for policy, slack in (("warm-up", None),) + GRID_POLICIES:
+            scene = load(FUZZY, cfg["grid_res"], {**{u[0]: u[3] for u in unknowns},
+                                                  "majorant_grid": "true"})
+            medium = _field_medium(scene)
+            zero = np.zeros((cfg["grid_res"], cfg["grid_res"], 3))
+            obj = Objective(scene, resolve(mi.traverse(scene), names),
+                            [(scene.sensors()[0], zero)], scene.integrator(), GRID_SPP, l2())
+            saved = F.FIT_GRID_SLACK
+            F.FIT_GRID_SLACK = slack or saved
+            mode = "interval" if policy == "warm-up" else policy
+            restore = F._grid_policy([obj.integrator], obj.unknowns, mode, [obj.params])
+            try:
+                theta = obj.start
+                obj.residual_jacobian(theta, 1)          # the first θ's grid and kernels
+                builds0 = medium.majorant_builds
+                t0, c0 = time.perf_counter(), time.process_time()
+                for k, nxt in enumerate(path[:2] if policy == "warm-up" else path):
+                    for sd in (2 * k + 10, 2 * k + 11):
+                        obj.residual_jacobian(theta, sd)
+                    if k == 1:                           # a rejected trial: there and back
+                        obj.residual(theta + 1.5 * (nxt - theta), 7)
+                    for sd in (2 * k + 10, 2 * k + 11):
+                        obj.residual(nxt, sd)
+                    theta = nxt
+                import drjit as dr
+                dr.sync_thread()
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            finally:
+                for o, attr, was in restore:
+                    setattr(o, attr, was)
+                F.FIT_GRID_SLACK = saved
+            if policy == "warm-up":
+                continue
+            row = dict(unknowns=n, policy=policy, slack=slack, seconds=wall, cpu=cpu,
+                       builds=medium.majorant_builds - builds0, iterations=len(path),
+                       names=[u[0] for u in unknowns])
+            rows.append(row)
+            print(f"  grid n={n} {policy:8s} slack {slack}: {wall:.1f} s wall, {cpu:.1f} s "
+                  f"CPU, {row['builds']} builds over {len(path)} iterations", flush=True)
+    return rows
+
+
+JAC_NAMES = ("alpha", "density", "albedo", "radiance", "amplitude", "frequency")
+
+
+def jacobian_costs(cfg, names=JAC_NAMES, reps=2):
+    """Where a Jacobian column's time goes, grid off and on: primal, the shared-primal
+    Jacobian (1 primal + n replays), one reverse-mode pass (primal + backward), CPU s."""
+    out = {}
+    for grid in ("false", "true"):
+        s = load(FUZZY, cfg["res"], {"majorant_grid": grid})
+        obj = Objective(s, resolve(mi.traverse(s), list(names)),
+                        [(s.sensors()[0], np.zeros((cfg["res"], cfg["res"], 3)))],
+                        s.integrator(), cfg["cost_spp"], l2())
+        th = obj.start
+        obj.residual_jacobian(th, 1)
+        obj.residual(th, 1)
+        obj.loss_grad(th, 1)
+
+        def timed(fn):
+            import drjit as dr
+            w, c = time.perf_counter(), time.process_time()
+            for k in range(reps):
+                fn(k)
+            dr.sync_thread()
+            return (time.perf_counter() - w) / reps, (time.process_time() - c) / reps
+        out[grid] = dict(primal=timed(lambda k: obj.residual(th, 10 + k)),
+                         jacobian=timed(lambda k: obj.residual_jacobian(th, 30 + k)),
+                         backward=timed(lambda k: obj.loss_grad(th, 50 + k)), n=len(names))
+        print(f"  jacobian costs grid={grid}: "
+              + ", ".join(f"{k} {v[0]:.2f} s wall / {v[1]:.2f} s CPU"
+                          for k, v in out[grid].items() if k != "n"), flush=True)
+    return out
+
+
+def _col(c, n):
+    """CPU s of one Jacobian column (a forward replay) from the timings of a Jacobian."""
+    return (c["jacobian"][1] - c["primal"][1]) / n
+
+
+def grid_markdown(cfg, rows, jac, info, total, iterations):
+    lines = ["### The majorant grid during a fit: off, rebuilt per step, proved over a "
+             "parameter box (`bench_fit.py --parts grid`)", "",
+             common.machine_markdown(info), "",
+             f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
+             f"{os.getloadavg()[0]:.1f} on 2 cores at the end, five sessions: compare CPU s "
+             "and ratios within this run).  The fuzzy ball "
+             f"{cfg['grid_res']}² with `majorant_grid` on, {GRID_SPP} spp: the work of "
+             f"{iterations} LM iterations (per iteration two Jacobians at θ and two primal "
+             "renders at the next θ, plus one rejected trial) along one fixed θ path "
+             "towards the truth (the gap shrinking ~2.5× per step, one overshoot), the same "
+             "for every policy, set up by fit()'s own `_grid_policy`: *off* renders "
+             "without the grid, *rebuild* rebuilds W⁺ at every new α (or noise value), "
+             "*interval s* proves W⁺ over v ± s·|v| of every geometry unknown and "
+             "rebuilds only when a step leaves that box (FIT_GRID_SLACK = s; "
+             f"{sys.modules['mi_hypertex.fit.fit'].FIT_GRID_SLACK:g} is the default).", ""]
+    if rows:
+        base = {r["unknowns"]: r for r in rows if r["policy"] == "off"}
+        table = []
+        for r in rows:
+            b = base.get(r["unknowns"])
+            table.append([", ".join(r["names"]),
+                          r["policy"] + ("" if r["slack"] is None else f" {r['slack']:g}"),
+                          r["seconds"], r["cpu"],
+                          f"{r['cpu'] / b['cpu']:.2f}" if b else "–", r["builds"],
+                          r["iterations"]])
+        lines += [common.markdown_table(
+            ["unknowns", "grid policy", "wall s", "CPU s", "CPU / off", "W⁺ builds",
+             "iterations"], table), ""]
+    if jac:
+        n = jac["false"]["n"]
+        t = []
+        for grid in ("false", "true"):
+            c = jac[grid]
+            col = tuple((c["jacobian"][i] - c["primal"][i]) / n for i in range(2))
+            t.append([f"grid {'on' if grid == 'true' else 'off'}",
+                      f"{c['primal'][0]:.2f} / {c['primal'][1]:.2f}",
+                      f"{c['jacobian'][0]:.2f} / {c['jacobian'][1]:.2f}",
+                      f"{col[0]:.2f} / {col[1]:.2f}",
+                      f"{c['backward'][0]:.2f} / {c['backward'][1]:.2f}",
+                      f"{(c['backward'][1] - c['primal'][1]) / max(col[1], 1e-9):.2f}"])
+        off, on = jac["false"], jac["true"]
+        k_max = [c["jacobian"][1] / c["backward"][1] for c in (off, on)]
+        note = (f"Reverse mode with K random probe directions z costs K reverse passes "
+                f"(primal + backward: {off['backward'][1]:.2f} s CPU grid off, "
+                f"{on['backward'][1]:.2f} s on) against one primal + {n} forward replays "
+                f"({off['jacobian'][1]:.2f} s, {on['jacobian'][1]:.2f} s), so it is "
+                f"cheaper only for K < {k_max[0]:.1f} (off) or {k_max[1]:.1f} (on).  But "
+                "LM needs JᵀJ, and probes give it only as (1/K)·Σ Jᵀz zᵀJ (unbiased "
+                "for z ~ N(0, I)): rank ≤ K, so K ≥ n, and its relative noise ~√(2/K) "
+                f"needs K ≫ n.  For n = {n} forward mode wins; reverse mode wins only "
+                "for the gradient Jᵀr alone (one pass: what adam and bfgs use).  A "
+                f"column (one forward replay) costs {_col(off, n) / off['primal'][1]:.1f}"
+                f"× a primal's CPU grid off, {_col(on, n) / on['primal'][1]:.1f}× on "
+                "(the replay re-evaluates the field at every collision of the primal's "
+                "paths with its tangent); W⁺ builds are counted after the first θ's.")
+        lines += [f"Where a Jacobian column's time goes ({n} unknowns: "
+                  f"{', '.join(JAC_NAMES[:n])}; "
+                  f"{cfg['res']}², {cfg['cost_spp']} spp; wall s / CPU s):", "",
+                  common.markdown_table(
+                      ["", "primal", f"Jacobian (1 primal + {n} replays)",
+                       "per column (replay)", "reverse pass (primal + backward)",
+                       "backward / replay (CPU)"], t), "", note, ""]
+    return "\n".join(lines)
+
+
+# -- basins of frequency and offset (their own section) -----------------------------------
+BASIN_SECTION = "bench_fit_basin"
+# (fit name, -D name or None, truth, starts, tolerance, relative?)
+BASIN = [("frequency", "frequency", 2.0, (2.2, 2.6, 3.2), 0.05, True),
+         ("offset[0]", None, 0.0, (0.1, 0.3, 0.6), 0.05, False)]
+BASIN_STRATEGIES = (("plain", {}), ("film_levels 2", {"film_levels": 2}),
+                    ("starts 3", {"starts": 3}))
+
+
+def basin(cfg):
+    """From which starts does an LM fit of frequency (or offset[0]) alone converge, plain,
+    coarse-to-fine over 2 film levels, and with 3 starts (the others spread about it)."""
+    from mi_hypertex.fit.strategies import fit_strategies
+    res, budget = cfg["basin_res"], cfg["basin_iterations"]
+    rows = []
+    for name, d_name, truth, starts, tol, relative in BASIN:
+        target = target_of(FUZZY, res, [("frequency", "frequency", 2.0, 2.0)], cfg)
+        for start in starts:
+            for label, kw in BASIN_STRATEGIES:
+                scene = load(FUZZY, res, {"frequency": start} if d_name else {})
+                if not d_name:                        # offset[0]: written through traverse
+                    p = mi.traverse(scene)
+                    key = resolve(p, "offset")[0].key
+                    p[key] = type(p[key])(start, 0.0, 0.0)
+                    p.update()
+                t0, c0 = time.perf_counter(), time.process_time()
+                r = fit_strategies(scene, target, name, optimizer="lm", spp=4,
+                                   max_spp=32, iterations=budget, seed=5, **kw)
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                value = list(r.values.values())[0]
+                err = abs(value - truth) / (abs(truth) if relative else 1.0)
+                rows.append(dict(name=name, truth=truth, start=start, strategy=label,
+                                 value=value, error=err, ok=err < tol, seconds=wall,
+                                 cpu=cpu, tol=tol, relative=relative,
+                                 se=r.errors.get(r.names[0], float("nan"))))
+                print(f"  basin {name} {start:g} {label:14s}: {value:.4f} (err {err:.3f}, "
+                      f"{'ok' if err < tol else 'MISSED'}) {wall:.0f} s wall / {cpu:.0f} s CPU",
+                      flush=True)
+    return rows
+
+
+def basin_markdown(cfg, rows, info, total):
+    lines = ["### Basins of frequency and offset: plain LM, film-resolution coarse-to-fine, "
+             "several starts (`bench_fit.py --parts basin`)", "",
+             common.machine_markdown(info), "",
+             f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
+             f"{os.getloadavg()[0]:.1f} on 2 cores at the end).  The fuzzy ball "
+             f"{cfg['basin_res']}², one unknown at a time (the others at their truth), LM "
+             f"from 4 to 32 spp, {cfg['basin_iterations']} iterations (no time budget: "
+             "the load would decide; split between the film levels' stages, each of the "
+             "3 starts gets its own); target "
+             f"{cfg['target_spp']} spp.  *film_levels 2*: "
+             f"{cfg['basin_res'] // 2}² then {cfg['basin_res']}²; *starts 3*: the given "
+             "start and two spread log-normally (σ 0.3) or additively about it, best "
+             "loss kept.  ✓: within 5 % of the truth (frequency) or 0.05 lattice units "
+             "(offset, truth 0).", ""]
+    strategies = [s for s, _ in BASIN_STRATEGIES]
+    table = []
+    for name, _, truth, starts, tol, relative in BASIN:
+        for start in starts:
+            cells = []
+            for st in strategies:
+                r = next((x for x in rows if x["name"] == name and x["start"] == start
+                          and x["strategy"] == st), None)
+                cells.append("–" if r is None else
+                             f"{'✓' if r['ok'] else '✗'} {r['value']:.3g} "
+                             f"({r['seconds']:.0f} s / {r['cpu']:.0f} s CPU)")
+            off = (f"{100 * (start - truth) / truth:+.0f} %" if relative else
+                   f"{start - truth:+g}")
+            table.append([name, f"{start:g} ({off})"] + cells)
+    lines += [common.markdown_table(["unknown (truth)", "start (offset)"] + strategies,
+                                    table), ""]
+    for st in strategies:
+        ok = sum(r["ok"] for r in rows if r["strategy"] == st)
+        n = sum(1 for r in rows if r["strategy"] == st)
+        lines.append(f"* {st}: {ok} of {n} starts converge.")
+    lines.append("")
+    return "\n".join(lines)
+
+
+# -- the fur ball and fireball rows (their own section) -----------------------------------
+ROWS_SECTION = "bench_fit_rows"
+ROW_PARTS = {"fur", "fire"}
+
+
+def _dump(obj, name):
+    """The raw rows as JSON (out/, not committed)."""
+    import json
+    out = os.path.join(common.ROOT, "out")
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, f"bench_fit_{name}.json"), "w") as f:
+        json.dump(obj, f, default=float, indent=1)
+
+
+def rows_markdown(cfg, rows, info, total, label):
+    f = lambda x: "–" if x != x else f"{x:.3g}"  # noqa: E731
+    header = ["scene", "film", "unknowns (truth ← start)", "optimizer", "wall s", "CPU s",
+              "to 2 %: wall s (CPU s)", "worst error", "image RMSE", "fitted ± SE", "stop"]
+    table = []
+    for r in rows:
+        unk = ", ".join(f"{n} {t:g}←{s:g}" for n, t, s in zip(r["names"], r["truths"],
+                                                             r["start"]))
+        fitted = ", ".join(f"{v:.4g}" + (f" ± {e:.2g}" if e == e else "")
+                           for v, e in zip(r["values"], r["se"]))
+        table.append([r["scene"], r.get("film", ""), unk, r["optimizer"], r["seconds"],
+                      r.get("cpu", float("nan")),
+                      f"{f(r['t2'])} ({f(r.get('t2_cpu', float('nan')))})",
+                      f"{100 * r['worst']:.2f} %", f(r["rmse"]), fitted,
+                      r["message"][:70]])
+    budget = cfg["fur_budget"] if label == "fur ball" else cfg["fire_budget"]
+    return "\n".join([
+        f"### The {label} row (`bench_fit.py --parts "
+        f"{'fur' if label == 'fur ball' else 'fire'}`)", "",
+        common.machine_markdown(info), "",
+        f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
+        f"{os.getloadavg()[0]:.1f} on 2 cores at the end: five sessions share the machine, "
+        "so *CPU s*, this process's CPU time, is the better guide to a quiet machine). "
+        f"Targets at {cfg['target_spp']} spp, fits from 4 spp, the same method and columns "
+        f"as the table above; a {budget:g} s wall budget per fit.", "",
+        common.markdown_table(header, table), ""])
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--skip-costs", action="store_true")
     ap.add_argument("--variance", action="store_true",
-                    help="only the derivative-variance table (null_margin 0 vs 0.2), "
+                    help="only the derivative-variance table (null_margin 0 / 0.2 / 0.2 + "
+                         "derivative_nee), "
                          "printed")
     ap.add_argument("--headline", action="store_true",
                     help="only the goal row: fuzzy ball 48², 4 unknowns, LM (printed)")
@@ -381,7 +692,15 @@ def main():
                     help="with --headline: LM's time budget, wall seconds (Adam: 3×)")
     ap.add_argument("--parts", default="costs,fuzzy,fur,fire,cover",
                     help="comma-separated parts to run (the section shows those only)")
+    ap.add_argument("--fur-budget", type=float, default=None,
+                    help="with --parts fur: the fur ball's wall-time budget per fit (s)")
+    ap.add_argument("--fire-budget", type=float, default=None,
+                    help="with --parts fire: the fireball's wall-time budget per fit (s)")
     args = ap.parse_args()
+    for name in ("fur_budget", "fire_budget"):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            ap.error(f"--{name.replace('_', '-')} must be a positive number of seconds")
     if args.headline:
         cfg = FULL
         for opt in ["lm"] + (["adam"] if args.adam else []):
@@ -395,7 +714,9 @@ def main():
                                 3 if args.quick else 12, 12 if args.quick else 48))
         return
     parts = set(args.parts.split(","))
-    cfg = QUICK if args.quick else FULL
+    cfg = dict(QUICK if args.quick else FULL)
+    cfg.update({k: getattr(args, k) for k in ("fur_budget", "fire_budget")
+                if getattr(args, k) is not None})
     info = common.machine_info()
     t0 = time.perf_counter()
     cost = None if args.skip_costs or "costs" not in parts else costs(cfg)
@@ -418,6 +739,42 @@ def main():
             rows[-1]["film"] = f"{res}²"
     cover = coverage(cfg) if "cover" in parts else []
     total = time.perf_counter() - t0
+    if parts == {"basin"}:
+        brows = basin(cfg)
+        text = basin_markdown(cfg, brows, info, time.perf_counter() - t0)
+        if args.quick:
+            print(text)
+            return
+        _dump(brows, "basin")
+        common.write_section(BASIN_SECTION, text)
+        print(f"wrote {common.RESULTS}")
+        return
+    if parts <= {"grid", "jaccost"}:     # the grid policies: their own section
+        its = 2 if args.quick else 6
+        grows = grid_fits(cfg, iterations=its) if "grid" in parts else []
+        jac = jacobian_costs(cfg, reps=1 if args.quick else 2) if "jaccost" in parts \
+            else None
+        text = grid_markdown(cfg, grows, jac, info, time.perf_counter() - t0, its)
+        if args.quick:
+            print(text)
+            return
+        _dump(dict(rows=grows, jac=jac), "grid")
+        common.write_section(GRID_SECTION, text)
+        print(f"wrote {common.RESULTS}")
+        return
+    if parts <= ROW_PARTS:       # the fur/fire rows only: a section per scene
+        for part, label in (("fur", "fur ball"), ("fire", "fireball")):
+            mine = [r for r in rows if r["scene"] == label]
+            if not mine:
+                continue
+            text = rows_markdown(cfg, mine, info, total, label)
+            if args.quick:
+                print(text)
+                continue
+            _dump(mine, f"rows_{part}")
+            common.write_section(f"{ROWS_SECTION}_{part}", text)
+            print(f"wrote {common.RESULTS} ({total:.0f} s)")
+        return
     text = markdown(cfg, rows, cost, cover, info, total)
     if args.quick:
         print(text)
