@@ -44,12 +44,12 @@ SCENES = os.path.join(common.ROOT, "scenes")
 # budgets (wall seconds) per number of unknowns: (LM, Adam); None: not run
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             budget={1: (60, 60), 2: (90, 90), 4: (120, 180), 6: (150, None)},
-            fur_budget=90, fire_budget=120, coverage_seeds=6, coverage_budget=120,
-            cost_spp=16, rmse_spp=64)
+            fur_budget=90, fire_budget=120, coverage_seeds=6,
+            coverage_budget={2: 120, 4: 120}, views_budget=240, cost_spp=16, rmse_spp=64)
 QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
              budget={1: (8, 8), 2: (8, 8), 4: (10, 10), 6: (10, None)},
-             fur_budget=8, fire_budget=8, coverage_seeds=2, coverage_budget=6,
-             cost_spp=2, rmse_spp=4)
+             fur_budget=8, fire_budget=8, coverage_seeds=2,
+             coverage_budget={2: 6, 4: 6}, views_budget=10, cost_spp=2, rmse_spp=4)
 
 # scene file, -D names of the unknowns, fit names, truth, start
 FUZZY = dict(path="fuzzy_ball.xml", defaults={})
@@ -70,11 +70,29 @@ FIRE = dict(path="fireball.xml", defaults={},
                       ("brightness", "emission_scale", 0.9, 0.7)])
 
 
+#: camera origins of the several-view fuzzy ball (front: the scene's own; side; above)
+VIEWS = ("0, 0.5, 5.5", "5.5, 0.5, 0.5", "0.4, 5.2, 1.8")
+
+
+def views_file(n_views):
+    """scenes/fuzzy_ball.xml with its sensor repeated for the first ``n_views`` of
+    :data:`VIEWS` (one target per sensor), written next to this script."""
+    import re
+    text = open(os.path.join(SCENES, FUZZY["path"])).read()
+    block = re.search(r"<sensor .*?</sensor>", text, re.S).group(0)
+    sensors = "\n    ".join(block.replace('origin="0, 0.5, 5.5"', f'origin="{o}"')
+                           for o in VIEWS[:n_views])
+    path = os.path.join(common.HERE, f"_fuzzy_ball_{n_views}views.xml")
+    with open(path, "w") as f:
+        f.write(text.replace(block, sensors))
+    return path
+
+
 def load(spec, res, values, spp=4):
     d = dict(spec["defaults"], resx=res, resy=res, spp=spp)
     d.update({k: v for k, v in values.items()})
-    return mi_hypertex.load_file(os.path.join(SCENES, spec["path"]),
-                                 {k: str(v) for k, v in d.items()})
+    path = spec.get("file") or os.path.join(SCENES, spec["path"])
+    return mi_hypertex.load_file(path, {k: str(v) for k, v in d.items()})
 
 
 _TARGETS = {}
@@ -83,11 +101,12 @@ _TARGETS = {}
 def target_of(spec, res, unknowns, cfg):
     """The target (cached: the unknowns' truths are the scene's defaults, so one image
     per scene and film)."""
-    key = (spec["path"], res, tuple((u[0], u[2]) for u in unknowns))
+    key = (spec.get("file", spec["path"]), res, tuple((u[0], u[2]) for u in unknowns))
     if key not in _TARGETS:
         scene = load(spec, res, {u[0]: u[2] for u in unknowns})
-        _TARGETS[key] = np.array(scene.integrator().render(
-            scene, seed=12345, spp=cfg["target_spp"]))[..., :3]
+        _TARGETS[key] = [np.array(scene.integrator().render(
+            scene, sensor, seed=12345 + k, spp=cfg["target_spp"]))[..., :3]
+            for k, sensor in enumerate(scene.sensors())]
     return _TARGETS[key]
 
 
@@ -109,21 +128,21 @@ def time_to(curve, names, truths, level=0.02):
 
 def image_rmse(scene, target, names, cfg):
     obj = Objective(scene, resolve(mi.traverse(scene), names),
-                    [(scene.sensors()[0], target)], scene.integrator(), cfg["rmse_spp"],
-                    l2())
+                    list(zip(scene.sensors(), target)), scene.integrator(),
+                    cfg["rmse_spp"], l2())
     ra, rb = obj.residual(obj.start, tea(5, 1)), obj.residual(obj.start, tea(5, 2))
     return float(np.sqrt(max(ra @ rb, 0.0)))
 
 
-def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label=""):
+def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
     target = target_of(spec, res, unknowns, cfg)
     scene = load(spec, res, {u[0]: u[3] for u in unknowns})
     names = [u[1] for u in unknowns]
     truths = [u[2] for u in unknowns]
     t0, c0 = time.perf_counter(), time.process_time()
+    kw.setdefault("error_bars", optimizer != "adam")
     r = fit(scene, target, names, optimizer=optimizer, spp=4, time_budget=budget,
-            seed=seed, iterations=30 if optimizer != "adam" else 400,
-            error_bars=optimizer != "adam")
+            seed=seed, iterations=30 if optimizer != "adam" else 400, **kw)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     values = list(r.values.values())
     t2, curve, t2_cpu = time_to(r.curve, r.names, truths)
@@ -133,13 +152,19 @@ def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label=""):
                cpu=cpu, t2_cpu=t2_cpu,
                worst=worst(values, truths), t2=t2, rmse=rmse, values=values, se=se,
                truths=truths, iterations=r.iterations, final_spp=r.final_spp,
-               message=r.message, curve=curve,
-               start=[u[3] for u in unknowns], names=[u[0] for u in unknowns], seed=seed)
+               message=r.message, curve=curve, views=len(target),
+               start=[u[3] for u in unknowns], names=[u[0] for u in unknowns], seed=seed,
+               weak=[w["message"] for w in r.identifiability],
+               weak_at=[w.get("stage", "") for w in r.identifiability],
+               error_cost=r.error_cost, notes_cpu=None)
     print(f"  {label:10s} n={len(unknowns)} {optimizer:12s} {wall:6.1f} s wall "
           f"({cpu:.1f} s process CPU) worst {row['worst']:.4f} to 2 %: {t2:.1f} s wall "
           f"({t2_cpu:.1f} s CPU) "
           f"rmse {rmse:.4g} ({r.message})\n    values {np.round(values, 4).tolist()} "
-          f"± {np.round(se, 4).tolist()} truth {truths}", flush=True)
+          f"± {np.round(se, 4).tolist()} truth {truths}; error bars {r.error_cost}",
+          flush=True)
+    for w in r.identifiability:
+        print(f"    identifiability [{w.get('stage', '')}]: {w['message']}", flush=True)
     return row
 
 
@@ -245,11 +270,11 @@ def variance_markdown(v, seeds=12, res=48, spp=16):
                               + ["variance ratio"], rows), ""])
 
 
-def coverage(cfg):
+def coverage(cfg, n=2):
     rows = []
     for k in range(cfg["coverage_seeds"]):
-        rows.append(run(FUZZY, cfg["res"], UNKNOWNS[2], "lm", cfg["coverage_budget"], cfg,
-                        seed=100 + 17 * k, label=f"cover{k}"))
+        rows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], "lm", cfg["coverage_budget"][n], cfg,
+                        seed=100 + 17 * k, label=f"cover{k}", error_bars=True))
     return rows
 
 
@@ -278,98 +303,143 @@ def plot(rows, path):
     plt.close(fig)
 
 
-def markdown(cfg, rows, cost, cover, info, total):
-    f = lambda x: "–" if x != x else f"{x:.3g}"  # noqa: E731
-    lines = ["## Inverse tuning: unbiased LM / Gauss–Newton vs Adam (`bench_fit.py`)", "",
-             common.machine_markdown(info), "",
-             f"Command: `{common.command_line()}` (total {total:.0f} s). The machine was "
-             f"shared by five sessions (load average {os.getloadavg()[0]:.1f} on 2 cores "
-             "at the end of this run): wall times are inflated and noisy; *CPU s* is this "
-             "process's CPU time (all its threads), the better guide to a quiet machine; "
-             "compare ratios within this run.  hypertexture_volpath at "
-             "null_margin 0.2 (the detached raised majorant, which fit() sets).", "",
-             "Method: targets rendered from the truth at "
-             f"{cfg['target_spp']} spp by `hypertexture_volpath`; fits start at 4 spp "
-             "(LM/GN raise it ×4 up to 64 as they reach the noise floor; Adam stays at "
-             "4, its default cosine step size from 0.05) under the stated time budget. "
-             "*worst*: max relative parameter error of the result; *to 2 %*: the time "
-             "after which every later iterate stays under 2 % (– never); *RMSE*: "
-             "unbiased image RMSE at the result (64 spp, two seeds); *± SE*: the "
-             "reported standard errors (Gauss–Newton sandwich covariance from the "
-             "measured render noise).", ""]
-    header = ["scene", "film", "unknowns (truth ← start)", "optimizer", "wall s", "CPU s",
-              "to 2 %: wall s (CPU s)", "worst error", "image RMSE", "fitted ± SE", "stop"]
+def _f(x):
+    return "–" if x != x else f"{x:.3g}"
+
+
+def run_note(info, total, what):
+    return (f"{what}: `{common.command_line()}` (total {total:.0f} s; commit "
+            f"{info.get('commit', '?')}, {info.get('date', '')}; load average "
+            f"{os.getloadavg()[0]:.1f} on 2 cores at the end: the machine was shared by "
+            "five sessions, wall times are inflated and noisy, *CPU s* is this process's "
+            "CPU time (all its threads; quiet wall ≈ CPU / 1.75, measured last round), "
+            "compare within one run).")
+
+
+def rows_markdown(rows, title):
+    header = ["scene", "film", "views", "unknowns (truth ← start)", "optimizer", "wall s",
+              "CPU s", "to 2 %: wall s (CPU s)", "worst error", "image RMSE",
+              "fitted ± SE", "stop"]
     table = []
     for r in rows:
         unk = ", ".join(f"{n} {t:g}←{s:g}" for n, t, s in zip(r["names"], r["truths"],
                                                              r["start"]))
         fitted = ", ".join(f"{v:.4g}" + (f" ± {e:.2g}" if e == e else "")
                            for v, e in zip(r["values"], r["se"]))
-        table.append([r["scene"], r.get("film", ""), unk, r["optimizer"], r["seconds"],
-                      r.get("cpu", float("nan")),
-                      f"{f(r['t2'])} ({f(r.get('t2_cpu', float('nan')))})",
-                      f"{100 * r['worst']:.2f} %", f(r["rmse"]), fitted,
+        table.append([r["scene"], r.get("film", ""), r.get("views", 1), unk,
+                      r["optimizer"], r["seconds"], r.get("cpu", float("nan")),
+                      f"{_f(r['t2'])} ({_f(r.get('t2_cpu', float('nan')))})",
+                      f"{100 * r['worst']:.2f} %", _f(r["rmse"]), fitted,
                       r["message"][:70]])
-    lines.append(common.markdown_table(header, table))
+    lines = [title, "", common.markdown_table(header, table), ""]
+    for r in rows:
+        for w, at in zip(r.get("weak", []), r.get("weak_at", [])):
+            lines.append(f"* {r['scene']}, {r['unknowns']} unknowns, {r.get('views', 1)} "
+                         f"view(s), {r['optimizer']} — identifiability [{at}]: {w}")
     lines.append("")
+    return lines
+
+
+def ratio_lines(rows):
+    lines = []
     by = {(r["scene"], r["unknowns"], r["optimizer"]): r for r in rows}
     for n in (1, 2, 4, 6):
         lm, ad = by.get(("fuzzy", n, "lm")), by.get(("fuzzy", n, "adam"))
         if lm and ad:
-            reached = ad["t2"] == ad["t2"]
-            ta = ad["t2"] if reached else ad["seconds"]
+            reached = ad["t2_cpu"] == ad["t2_cpu"]
+            ta = ad["t2_cpu"] if reached else ad["cpu"]
             rel = "" if reached else "> "
             note = "" if reached else (f" (Adam never reached 2 %: ended at "
                                        f"{100 * ad['worst']:.1f} % after its whole "
-                                       f"{ad['seconds']:.0f} s, so the ratio is only a "
+                                       f"{ad['cpu']:.0f} CPU s, so the ratio is only a "
                                        "lower bound)")
-            ratio = f"{rel}{f(ta / lm['t2'])}" if lm["t2"] == lm["t2"] else "–"
-            lines.append(f"* fuzzy ball, {n} unknown(s): LM time to 2 % "
-                         f"{f(lm['t2'])} s wall ({f(lm.get('t2_cpu', float('nan')))} s "
-                         f"CPU), Adam {f(ad['t2'])} s{note}: ratio Adam/LM **{ratio}** "
-                         "(goal ≥ 3).")
-    lines.append("")
-    if cost:
-        n = cost["n"]
-        lines += ["### Where a Jacobian column's time goes (fuzzy ball, "
-                  f"{cfg['res']}², {cfg['cost_spp']} spp, {n} unknowns, grid off)", "",
-                  common.markdown_table(
-                      ["pass", "seconds"],
-                      [["primal render", cost["primal"]],
-                       [f"Jacobian, shared primal + {n} replays", cost["jac_shared"]],
-                       [f"Jacobian, render_forward per column ({n} primal+replay)",
-                        cost["jac_per_column"]],
-                       ["per column (shared)", (cost["jac_shared"] - cost["primal"]) / n],
-                       ["one reverse-mode pass (primal + backward: loss_grad)",
-                        cost["backward"]],
-                       ["primal, majorant grid on, α unchanged", cost["grid_true_same"]],
-                       ["primal, majorant grid on, new α (grid rebuilt)",
-                        cost["grid_true_new_alpha"]],
-                       ["primal, grid off, new α", cost["grid_false_new_alpha"]]]), ""]
-    if cover:
-        hits = total_ = 0
-        for r in cover:
-            for v, t, e in zip(r["values"], r["truths"], r["se"]):
-                total_ += 1
-                hits += abs(v - t) <= e
-        lines += [f"### Do the standard errors cover the true error? ({len(cover)} seeds, "
-                  f"fuzzy ball, α + albedo, LM, {cfg['coverage_budget']} s budget each)", "",
-                  f"|θ − θ*| ≤ SE in **{hits} of {total_}** (parameter, seed) pairs "
-                  f"(≈ 68 % expected for a correct SE): "
-                  + "; ".join(", ".join(f"{100 * abs(v - t) / t:.2f} % (SE "
-                                        f"{100 * e / t:.2f} %)" for v, t, e in
-                                        zip(r["values"], r["truths"], r["se"]))
-                              for r in cover) + ".", "",
-                  "Stops: " + "; ".join(f"seed {r['seed']}: {r['iterations']} iterations, "
-                                        f"{r['message'][:60]}" for r in cover) + ".", ""]
-    lines += ["![fit](fit.png)", ""]
-    return "\n".join(lines)
+            ratio = f"{rel}{_f(ta / lm['t2_cpu'])}" if lm["t2_cpu"] == lm["t2_cpu"] else "–"
+            lines.append(f"* fuzzy ball, {n} unknown(s): time to 2 %, CPU s: LM "
+                         f"{_f(lm['t2_cpu'])}, Adam {_f(ad['t2_cpu'])}{note}: ratio "
+                         f"Adam/LM **{ratio}** (goal ≥ 3).")
+    return lines + [""]
+
+
+def costs_markdown(cfg, cost):
+    n = cost["n"]
+    return "\n".join([
+        "### Where a Jacobian column's time goes (fuzzy ball, "
+        f"{cfg['res']}², {cfg['cost_spp']} spp, {n} unknowns, grid off)", "",
+        common.markdown_table(
+            ["pass", "seconds"],
+            [["primal render", cost["primal"]],
+             [f"Jacobian, shared primal + {n} replays", cost["jac_shared"]],
+             [f"Jacobian, render_forward per column ({n} primal+replay)",
+              cost["jac_per_column"]],
+             ["per column (shared)", (cost["jac_shared"] - cost["primal"]) / n],
+             ["one reverse-mode pass (primal + backward: loss_grad)", cost["backward"]],
+             ["primal, majorant grid on, α unchanged", cost["grid_true_same"]],
+             ["primal, majorant grid on, new α (grid rebuilt)",
+              cost["grid_true_new_alpha"]],
+             ["primal, grid off, new α", cost["grid_false_new_alpha"]]]), ""])
+
+
+def cover_markdown(cfg, cover, n):
+    hits = total_ = 0
+    pairs = []
+    for r in cover:
+        for v, t, e in zip(r["values"], r["truths"], r["se"]):
+            total_ += 1
+            hits += abs(v - t) <= e
+    for r in cover:
+        pairs.append(", ".join(f"{nm} {100 * (v - t) / t:+.2f} % (SE {100 * e / t:.2f} %)"
+                               for nm, v, t, e in zip(r["names"], r["values"], r["truths"],
+                                                      r["se"])))
+    cost = [r.get("error_cost") or {} for r in cover]
+    mean = lambda k: float(np.mean([c.get(k, float("nan")) for c in cost]))  # noqa: E731
+    names = ", ".join(cover[0]["names"])
+    return "\n".join([
+        f"### Do the standard errors cover the true error? ({len(cover)} seeds, fuzzy ball, "
+        f"{names}, LM, {cfg['coverage_budget'][n]} s budget each)", "",
+        f"|θ − θ*| ≤ SE in **{hits} of {total_}** (parameter, seed) pairs (≈ 68 % "
+        f"expected for a correct SE; 2 SE: "
+        f"{sum(abs(v - t) <= 2 * e for r in cover for v, t, e in zip(r['values'], r['truths'], r['se']))}"
+        f" of {total_}, ≈ 95 % expected).  Error bars from {cost[0].get('pairs', '?')} "
+        f"independent pairs of Jacobians at the result ({cost[0].get('spp', '?')} spp "
+        f"each, the result polished by their mean step): on average "
+        f"{mean('cpu_seconds'):.1f} CPU s ({mean('seconds'):.1f} s wall) per fit.  "
+        "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + ".", "",
+        "Stops: " + "; ".join(f"seed {r['seed']}: {r['iterations']} iterations, "
+                              f"{r['message'][:60]}" for r in cover) + ".", ""])
+
+
+CACHE = os.path.join(common.HERE, "fit_parts.json")
+#: the order of the section's parts (each part's latest markdown is kept in CACHE)
+ORDER = ("fuzzy", "headline", "profile", "adam", "views", "costs", "cover", "cover4",
+         "variance", "fur", "fire")
+
+
+def write_parts(new: dict):
+    import json
+    cache = json.load(open(CACHE)) if os.path.exists(CACHE) else {}
+    cache.update(new)
+    from mi_hypertex.atomic import write_text
+    write_text(CACHE, json.dumps(cache, indent=1, ensure_ascii=False) + "\n")
+    keys = [k for k in ORDER if k in cache] + sorted(k for k in cache if k not in ORDER)
+    text = "\n".join(["## Inverse tuning: unbiased LM / Gauss–Newton vs Adam "
+                      "(`bench_fit.py`)", "",
+                      "Each part below is rerun by `python benchmarks/bench_fit.py --parts "
+                      "NAME` and states its own command, commit and load; the others keep "
+                      "their last run (`benchmarks/fit_parts.json`).  Method: targets "
+                      "rendered from the truth at 512 spp by `hypertexture_volpath`; fits "
+                      "start at 4 spp (LM/GN raise it ×4 up to 64 as they reach the noise "
+                      "floor) under the stated time budget. *worst*: max relative "
+                      "parameter error of the result; *to 2 %*: the time after which every "
+                      "later iterate stays under 2 % (– never); *RMSE*: unbiased image "
+                      "RMSE at the result (64 spp, two seeds); *± SE*: the reported "
+                      "standard errors.", ""]
+                     + [cache[k] for k in keys] + ["![fit](fit.png)", ""])
+    common.write_section(SECTION, text)
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--skip-costs", action="store_true")
     ap.add_argument("--variance", action="store_true",
                     help="only the derivative-variance table (null_margin 0 vs 0.2), "
                          "printed")
@@ -380,7 +450,9 @@ def main():
     ap.add_argument("--budget", type=float, default=60.0,
                     help="with --headline: LM's time budget, wall seconds (Adam: 3×)")
     ap.add_argument("--parts", default="costs,fuzzy,fur,fire,cover",
-                    help="comma-separated parts to run (the section shows those only)")
+                    help="comma-separated parts to run: costs, fuzzy, views, cover "
+                    "(α + albedo), cover4 (4 unknowns), fur, fire; each replaces its part "
+                    "of the RESULTS.md section")
     args = ap.parse_args()
     if args.headline:
         cfg = FULL
@@ -398,32 +470,60 @@ def main():
     cfg = QUICK if args.quick else FULL
     info = common.machine_info()
     t0 = time.perf_counter()
-    cost = None if args.skip_costs or "costs" not in parts else costs(cfg)
-    rows = []
+    out, rows = {}, []
+    if "costs" in parts:
+        cost = costs(cfg)
+        out["costs"] = costs_markdown(cfg, cost)
     if "fuzzy" in parts:
+        fuzzy = []
         for n in (1, 2, 4, 6):
             for opt, b in zip(("lm", "adam"), cfg["budget"][n]):
                 if b is None:
                     continue
-                rows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], opt, b, cfg,
-                                label="fuzzy"))
-                rows[-1]["film"] = f"{cfg['res']}²"
+                fuzzy.append(run(FUZZY, cfg["res"], UNKNOWNS[n], opt, b, cfg,
+                                 label="fuzzy"))
+                fuzzy[-1]["film"] = f"{cfg['res']}²"
+        rows += fuzzy
+        out["fuzzy"] = "\n".join(rows_markdown(fuzzy, "### Fuzzy noisy ball, 1–6 unknowns")
+                                 + ratio_lines(fuzzy)
+                                 + [run_note(info, time.perf_counter() - t0, "Run")])
+    if "views" in parts:
+        vrows = []
+        for nv in (1, 3):
+            spec = dict(FUZZY, file=views_file(nv)) if nv > 1 else FUZZY
+            vrows.append(run(spec, cfg["res"], UNKNOWNS[6], "lm", cfg["views_budget"], cfg,
+                             label="fuzzy"))
+            vrows[-1]["film"] = f"{cfg['res']}²"
+        rows += vrows
+        out["views"] = "\n".join(rows_markdown(
+            vrows, "### Six unknowns: one view against three (one target per sensor)")
+            + [f"Views: camera origins {'; '.join(VIEWS)} looking at the ball's centre "
+               "(`views_file()`), same lights.",
+               "", run_note(info, time.perf_counter() - t0, "Run")])
     for spec, res, budget, label, part in (
             (FUR, cfg["fur_res"], cfg["fur_budget"], "fur ball", "fur"),
             (FIRE, cfg["fire_res"], cfg["fire_budget"], "fireball", "fire")):
         if part not in parts:
             continue
+        prow = []
         for opt in ("lm", "adam"):
-            rows.append(run(spec, res, spec["unknowns"], opt, budget, cfg, label=label))
-            rows[-1]["film"] = f"{res}²"
-    cover = coverage(cfg) if "cover" in parts else []
+            prow.append(run(spec, res, spec["unknowns"], opt, budget, cfg, label=label))
+            prow[-1]["film"] = f"{res}²"
+        rows += prow
+        out[part] = "\n".join(rows_markdown(prow, f"### {label}")
+                               + [run_note(info, time.perf_counter() - t0, "Run")])
+    for part, n in (("cover", 2), ("cover4", 4)):
+        if part in parts:
+            t1 = time.perf_counter()
+            out[part] = cover_markdown(cfg, coverage(cfg, n), n) + "\n" + run_note(
+                info, time.perf_counter() - t1, "Run")
     total = time.perf_counter() - t0
-    text = markdown(cfg, rows, cost, cover, info, total)
     if args.quick:
-        print(text)
+        print("\n\n".join(out.values()))
         return
-    plot(rows, os.path.join(common.HERE, "fit.png"))
-    common.write_section(SECTION, text)
+    if rows and "fuzzy" in parts:
+        plot(rows, os.path.join(common.HERE, "fit.png"))
+    write_parts(out)
     print(f"wrote {common.RESULTS} ({total:.0f} s)")
 
 

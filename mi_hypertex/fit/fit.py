@@ -7,7 +7,8 @@ import numpy as np
 
 from ..scene_params import short_name
 from .adam import run_adam
-from .gauss_newton import covariance, normal_equations, run_gauss_newton, tea
+from .gauss_newton import identifiability, normal_equations, pair_estimate, \
+    run_gauss_newton, tea
 from .losses import make_loss
 from .objective import MultiObjective, Objective, choose_integrator, forward_mode_error, \
     integrator_name, supports_forward
@@ -38,8 +39,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         integrator=None, max_depth: int = 6, lr: float = 0.05, seed: int = 1,
         coarse_to_fine: int = 1, rtol: float = 1e-3, atol: float = 1e-6,
         time_budget: float | None = None, progress: bool = False, callback=None,
-        error_bars: bool = True, check_dependence: bool = True,
-        majorant_grid="auto") -> FitResult:
+        error_bars: bool | int = True, error_spp: int | None = None, polish: bool = True,
+        check_dependence: bool = True, majorant_grid="auto") -> FitResult:
     """Fit ``params`` of ``scene`` so that its renders match ``targets``.
 
     * ``scene``: an ``mi.Scene`` (changed in place: it ends at the fitted values), or a
@@ -65,9 +66,21 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       passes it; ``coarse_to_fine`` = K > 1 splits the iterations into K stages whose
       multiscale loss starts at its coarsest level and ends at full resolution (see
       also :func:`mi_hypertex.fit.strategies.fit_coarse_to_fine` for film resolution);
-    * ``error_bars``: each value's standard error in ``result.errors`` (free for lm/gn;
-      one extra pair of Jacobians at ``max_spp`` for the others, when forward mode
-      exists);
+    * ``error_bars``: True (= :data:`ERROR_PAIRS` pairs), a number K ≥ 2 of pairs, or
+      False: at the result, K independent pairs of Jacobians at ``error_spp`` spp each
+      (default: the fit's final spp / K, at least 4 — the cost of one more iteration at
+      the final spp) give the mean normal equations and the covariance of the gradient
+      from the pairs' spread; ``result.errors`` holds each value's standard error (the
+      sandwich M⁻¹ Cov(g) M⁻¹), ``result.error_cost`` what they cost, and
+      ``result.identifiability`` the combinations of unknowns the images do not
+      determine (from the measured curvature's eigen-decomposition; also checked on the
+      first iteration of lm/gn and reported at once).  Needs forward mode and a
+      least-squares loss (else no error bars).  False: no extra renders; lm/gn then
+      report the sandwich of their last step alone (free, but it covered the true error
+      in only 6 of 12 runs of ``benchmarks/bench_fit.py --parts cover``);
+    * ``polish``: with error bars, the result takes the Gauss–Newton step of those K
+      pairs' mean normal equations (kept inside the first trust radius), and the error
+      bars are those of the polished point;
     * ``check_dependence``: before the fit, one cheap reverse-mode probe; unknowns the
       image does not depend on raise :class:`NotDependingError` naming them;
     * ``majorant_grid``: 'auto' switches ``hypertexture_volpath``'s majorant grid off
@@ -92,6 +105,13 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     max_spp = 16 * int(spp) if max_spp is None else int(max_spp)
     if max_spp < spp:
         raise FitError(f"fit: 'max_spp' ({max_spp}) must be >= 'spp' ({spp})")
+    n_pairs = ERROR_PAIRS if error_bars is True else (0 if error_bars is False else error_bars)
+    if not (isinstance(n_pairs, (int, np.integer)) and (n_pairs == 0 or n_pairs >= 2)):
+        raise FitError(f"fit: 'error_bars' must be True, False or a number of pairs >= 2, "
+                       f"got {error_bars!r}")
+    if error_spp is not None and not (isinstance(error_spp, (int, np.integer))
+                                      and error_spp >= 1):
+        raise FitError(f"fit: 'error_spp' must be a positive integer, got {error_spp!r}")
     if time_budget is not None and not (float(time_budget) > 0):
         raise FitError(f"fit: 'time_budget' must be a positive number of seconds, got "
                        f"{time_budget!r}")
@@ -132,6 +152,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         _check_dependence(objective, theta0, names, shorts, seed)
     u = np.array([b.to_u(x, n) for b, x, n in zip(bounds, theta0, names)])
     recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts)
+    labels = [shorts.get(nm, nm) for nm in names]
+    weak, error_cost = [], {}
     messages, stage_log, cov_u, gn_log, final_spp = [], [], None, [], spp
     try:
         per_stage = [iterations // stages + (k < iterations % stages) for k in range(stages)]
@@ -149,7 +171,9 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                 u, info = run_gauss_newton(
                     objective, u, bounds, recorder, damped=optimizer == "lm",
                     iterations=its, spp=spp, max_spp=max_spp if last else spp,
-                    seed=tea(seed, 1000 + k), time_budget=left, check_columns=None)
+                    seed=tea(seed, 1000 + k), time_budget=left, check_columns=None,
+                    names=labels if k == 0 else None, notify=recorder.note)
+                weak += info.identifiability or []
                 messages.append(f"{optimizer}: {info.message}")
                 cov_u, gn_log, final_spp = info.cov_u, gn_log + info.log, info.spp
             else:
@@ -166,8 +190,17 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                 break
         objective.loss = loss
         theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
-        if error_bars and cov_u is None and supports_forward(integ) and loss.least_squares:
-            cov_u, final_spp = _error_bars(objective, u, bounds, seed, max_spp), max_spp
+        if n_pairs and supports_forward(integ) and loss.least_squares:
+            K = int(n_pairs)
+            spp_e = int(error_spp) if error_spp is not None else max(final_spp // K, 4)
+            u, cov_u, found, error_cost = _error_bars(objective, u, bounds, seed, spp_e, K,
+                                                      labels, polish)
+            weak += found
+            for item in found:
+                recorder.note(item["message"] + " (measured at the result)")
+        elif n_pairs:
+            cov_u = None        # asked for, but no forward mode / not least squares
+        theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
         objective.spp = final_spp
         final = objective.value(theta, tea(seed, 99991))
         recorder.record(final, theta, spp=final_spp, kind="final")
@@ -188,7 +221,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         seconds=recorder.seconds, message="; ".join(messages), curve=recorder.curve,
         stages=stage_log, errors=errors,
         covariance=None if cov_theta is None else cov_theta.tolist(), short_names=shorts,
-        log=gn_log, final_spp=final_spp)
+        log=gn_log, final_spp=final_spp, identifiability=weak, error_cost=error_cost)
 
 
 #: Properties whose change leaves a field medium's majorant-grid geometry (W⁺) alone.
@@ -258,15 +291,36 @@ def _check_dependence(objective, theta, names, shorts, seed):
             "alpha). Remove them from --params.", [names[i] for i in dead])
 
 
-def _error_bars(objective, u, bounds, seed, spp):
-    """The sandwich covariance in u at the result (two Jacobians at ``spp``)."""
+#: Independent pairs of Jacobians the error bars are measured from (``error_bars=True``).
+ERROR_PAIRS = 4
+
+
+def _error_bars(objective, u, bounds, seed, spp, K, labels, polish):
+    """(u, covariance in u, identifiability report, cost) at the result from K
+    independent pairs of Jacobians at ``spp`` (:func:`.gauss_newton.pair_estimate`);
+    with ``polish`` u takes the pairs' mean Gauss–Newton step first."""
+    import time
+    from .gauss_newton import _clip_u, _trust
+    w0, c0 = time.perf_counter(), time.process_time()
     theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
     chain = np.array([float(b.dtheta_du(x)) for b, x in zip(bounds, u)])
     objective.spp = spp
-    ra, Ja = objective.residual_jacobian(theta, tea(seed, 77001))
-    rb, Jb = objective.residual_jacobian(theta, tea(seed, 77002))
-    ne = normal_equations(ra, Ja * chain, rb, Jb * chain)
-    return covariance(ne)
+    nes = []
+    for k in range(K):
+        ra, Ja = objective.residual_jacobian(theta, tea(seed, 77001 + 2 * k))
+        rb, Jb = objective.residual_jacobian(theta, tea(seed, 77002 + 2 * k))
+        nes.append(normal_equations(ra, Ja * chain, rb, Jb * chain))
+    est = pair_estimate(nes)
+    if polish:
+        scales = np.array([max(abs(float(x)), 1.0) if b.kind == "identity" else 1.0
+                           for b, x in zip(bounds, u)])
+        u = _clip_u(u + _trust(est.step(), 0.5, scales), bounds)
+    found = identifiability(est.modes, labels)
+    for item in found:
+        item["stage"] = f"result ({K} pairs at {spp} spp)"
+    cost = {"pairs": K, "spp": int(spp), "jacobians": 2 * K, "polished": bool(polish),
+            "seconds": time.perf_counter() - w0, "cpu_seconds": time.process_time() - c0}
+    return u, est.covariance(polish), found, cost
 
 
 def _targets(scene, targets) -> list:

@@ -64,7 +64,8 @@ import numpy as np
 from .params import FitError
 
 __all__ = ["NormalEquations", "normal_equations", "solve_step", "run_gauss_newton",
-           "covariance", "tea"]
+           "covariance", "tea", "PairEstimate", "pair_estimate", "curvature_modes",
+           "identifiability"]
 
 
 def tea(a: int, b: int) -> int:
@@ -87,6 +88,13 @@ class NormalEquations:
     se_A: np.ndarray | None = None   # n, standard error of A's diagonal (blocks)
     se_eig: np.ndarray | None = None  # n, standard errors of A's eigenvalues (blocks)
     _M: np.ndarray | None = None      # the regularised curvature (cached)
+    block_A: np.ndarray | None = None  # nb×n×n, the blocks' parts of A (sum: A)
+
+    def modes(self):
+        """:func:`curvature_modes` of A, SEs from the pixel blocks' spread."""
+        if self.block_A is None:
+            return curvature_modes(self.A, [self.A], self.D)
+        return curvature_modes(self.A, self.blocks * self.block_A, self.D)
 
     def curvature(self) -> np.ndarray:
         """A made positive definite where it is measured, damped where it is noise:
@@ -143,7 +151,10 @@ def normal_equations(ra, Ja, rb, Jb, block: int = 3) -> NormalEquations:
     _, V = np.linalg.eigh(0.5 * (A + A.T))
     parts = _block_sums((Ja @ V) * (Jb @ V), block)                  # nb×n: v_kᵀA_b v_k
     se_eig = np.sqrt(nb * parts.var(axis=0, ddof=1)) if nb > 1 else None
-    return NormalEquations(A, g, D, cov_g, cov_render, float(ra @ rb), nb, se_A, se_eig)
+    block_A = _block_sums(0.5 * (Ja[:, :, None] * Jb[:, None, :]
+                                 + Jb[:, :, None] * Ja[:, None, :]), block)
+    return NormalEquations(A, g, D, cov_g, cov_render, float(ra @ rb), nb, se_A, se_eig,
+                           block_A=block_A)
 
 
 def loss_change(ra0, rb0, ra1, rb1, block: int = 3):
@@ -201,19 +212,24 @@ class GNInfo:
     iterations: int
     rejected: int
     log: list
+    identifiability: list | None = None
 
 
 def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                      iterations: int = 30, spp: int = 4, max_spp: int = 64,
                      spp_growth: int = 4, seed: int = 1, time_budget: float | None = None,
                      max_step: float = 1.5, first_step: float = 0.5, block: int = 3,
-                     check_columns=None):
+                     check_columns=None, names=None, notify=None):
     """Levenberg–Marquardt (``damped``) or Gauss–Newton on the unbiased normal equations;
     returns (u, :class:`GNInfo`).  The steps are kept inside a trust radius in u that
     starts at ``first_step`` (a log parameter changes by at most e^0.5 = 1.65×), doubles
     after a step that delivered at least a quarter of its predicted decrease, up to
     ``max_step``, and shrinks to a quarter of a rejected step; ``check_columns``:
-    called with the first Jacobians (u coordinates) before any step."""
+    called with the first Jacobians (u coordinates) before any step; ``names`` (the
+    unknowns' names) and ``notify`` (a callable taking a message): the first
+    iteration's curvature is checked by :func:`identifiability` and each combination the
+    images do not determine is reported at once through ``notify`` (and in
+    ``GNInfo.identifiability``)."""
     u = np.asarray(u0, np.float64).copy()
     n = len(u)
     # the trust radius is measured in u scaled per unknown: 1 for log/logistic ones
@@ -227,6 +243,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     max_spp = max(int(max_spp), cur_spp)
     cov_u, message = None, ""
     it = 0
+    weak = []
 
     def renders(theta, sa, sb):
         objective.spp = cur_spp
@@ -247,6 +264,12 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         if it == 0 and check_columns is not None:
             check_columns(Ja, Jb)
         ne = normal_equations(ra, Ja, rb, Jb, block)
+        if it == 0 and names is not None:
+            for item in identifiability(ne.modes(), names):
+                item["stage"] = f"start ({cur_spp} spp)"
+                weak.append(item)
+                if notify is not None:
+                    notify(f"{item['message']} (measured at the start, {cur_spp} spp)")
         recorder.step()
         recorder.record(ne.loss, theta, spp=cur_spp)
         z2 = ne.z2
@@ -311,7 +334,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     else:
         message = f"stopped after {iterations} iterations (not converged)"
         cov_u = covariance(ne) if iterations else None
-    return u, GNInfo(message, cov_u, cur_spp, it + 1, rejected, log)
+    return u, GNInfo(message, cov_u, cur_spp, it + 1, rejected, log, weak)
 
 
 def _trust(delta, radius, scales=None):
@@ -339,3 +362,137 @@ def check_finite(u, names):
     bad = [n for n, x in zip(names, u) if not np.isfinite(x)]
     if bad:
         raise FitError(f"fit: non-finite values for {', '.join(bad)}")
+
+
+# -- error bars from independent pairs at the result ---------------------------------------
+@dataclass
+class PairEstimate:
+    """K independent pairs of renders at one point (the result of a fit): their mean
+    normal equations and the covariance of the mean gradient measured from the pairs'
+    spread (see :func:`pair_estimate`)."""
+
+    A: np.ndarray            # n×n, mean of the pairs' ½(J_aᵀJ_b + J_bᵀJ_a)
+    g: np.ndarray            # n,   mean of the pairs' gradients
+    cov_g: np.ndarray        # n×n, Cov of that mean gradient (render noise / K + target)
+    M: np.ndarray            # the curvature used: A, damped in unmeasured directions
+    modes: list              # [(λ, SE, v)] of the scaled curvature, weakest first
+    pairs: int
+
+    def step(self) -> np.ndarray:
+        return -np.linalg.solve(self.M, self.g)
+
+    def covariance(self, polished: bool) -> np.ndarray:
+        """Covariance of the point after the step (``polished``) or of the point itself
+        (taken as within one final-spp step's noise of the optimum)."""
+        Mi = np.linalg.inv(self.M)
+        S = Mi @ self.cov_g @ Mi
+        if not polished:
+            return S
+        # what a damped direction's step leaves of the point's own error, (I − M⁻¹A)·e,
+        # with e of the size of one step's noise: added, not assumed away
+        P = np.eye(len(self.g)) - Mi @ self.A
+        return S + P @ S @ P.T
+
+
+def pair_estimate(nes: list[NormalEquations], threshold: float = 3.0) -> PairEstimate:
+    """Combine K ≥ 2 :class:`NormalEquations` of independent seed pairs at one point.
+
+    Cov(g) of one pair is measured two ways: the sample covariance of the K pairs'
+    gradients (exact in expectation, whatever the tails of the derivative noise, but
+    only K − 1 degrees of freedom) and the pixel blocks' spread (many degrees of
+    freedom; it misses what is correlated across pixels).  In every direction the
+    larger of the two is used (conservative), then the render noise is divided by K
+    (the mean of K pairs) while the target's own noise — the blocks' total minus their
+    pure render part, the same in every pair — is not.  The curvature is the pairs'
+    mean A, whose eigenvalues' standard errors come from the pairs' spread: one within
+    ``threshold`` of them is damped by its SE (and reported by :func:`identifiability`)."""
+    K = len(nes)
+    if K < 2:
+        raise FitError("fit: error bars from independent pairs need at least 2 pairs")
+    n = len(nes[0].g)
+    A = np.mean([ne.A for ne in nes], axis=0)
+    A = 0.5 * (A + A.T)
+    G = np.array([ne.g for ne in nes])
+    g = G.mean(axis=0)
+    P = np.cov(G.T, ddof=1).reshape(n, n)                       # one pair, K − 1 dof
+    B = np.mean([ne.cov_g for ne in nes], axis=0)               # one pair, blocks
+    R = np.mean([ne.cov_render for ne in nes], axis=0)
+    C1 = _larger(B, P)
+    target = _psd_part(B - R)
+    render = _psd_part(C1 - target)
+    cov_g = render / K + target
+    d_se = np.sqrt(np.var([np.diag(ne.A) for ne in nes], axis=0, ddof=1) / K)
+    modes = curvature_modes(A, [ne.A for ne in nes], np.maximum(np.diag(A), d_se))
+    # the curvature: A in its own eigenbasis, eigenvalues within `threshold` SE damped
+    w, V = np.linalg.eigh(A)
+    se = np.sqrt(np.array([np.var([v @ ne.A @ v for ne in nes], ddof=1) for v in V.T]) / K)
+    w = np.where(w > threshold * se, w, np.maximum(w, 0.0) + se)
+    w = np.maximum(w, max(1e-6 * float(w.max()), 1e-300))
+    M = (V * w) @ V.T
+    return PairEstimate(A, g, cov_g, M, modes, K)
+
+
+def _larger(B, P):
+    """The PSD matrix that is, in every direction of B's metric, the larger of B and P."""
+    w, V = np.linalg.eigh(0.5 * (B + B.T))
+    w = np.maximum(w, 1e-12 * max(float(w.max()), 1e-300))
+    H = V * np.sqrt(w)                                   # B = H Hᵀ
+    Hi = np.linalg.pinv(H)
+    s, U = np.linalg.eigh(Hi @ (0.5 * (P + P.T)) @ Hi.T)
+    T = H @ U
+    return (T * np.maximum(s, 1.0)) @ T.T
+
+
+def _psd_part(X):
+    w, V = np.linalg.eigh(0.5 * (X + X.T))
+    return (V * np.maximum(w, 0.0)) @ V.T
+
+
+def curvature_modes(A, parts, scale=None):
+    """[(λ, SE, v)] of the scaled curvature S·A·S (S = ``scale``^-½, by default diag(A):
+    λ is free of the parameters' units and Σλ ≈ n; pass max(diag A, its SE) where the
+    diagonal itself may be noise), weakest first; SE of each λ from the
+    spread of ``parts`` (independent estimates of A whose mean is A: K pairs, or the
+    pixel blocks of one pair scaled so that their sum is A)."""
+    A = 0.5 * (np.asarray(A) + np.asarray(A).T)
+    d = np.diag(A) if scale is None else np.asarray(scale)
+    s = 1.0 / np.sqrt(np.maximum(d, 1e-300 + 1e-12 * max(float(np.max(d)), 0.0)))
+    As = A * np.outer(s, s)
+    w, V = np.linalg.eigh(As)
+    K = len(parts)
+    vals = np.array([[v @ (np.asarray(p) * np.outer(s, s)) @ v for v in V.T] for p in parts])
+    se = np.sqrt(vals.var(axis=0, ddof=1) / K) if K > 1 else np.zeros(len(w))
+    return [(float(w[k]), float(se[k]), V[:, k].copy()) for k in range(len(w))]
+
+
+def identifiability(modes, names, threshold: float = 3.0, floor: float = 1e-4) -> list:
+    """The combinations of unknowns that the images do not determine: the modes of the
+    scaled curvature whose eigenvalue is within ``threshold`` of its standard errors (or
+    below ``floor``: determined only to far worse than the others).  Returns [] or one
+    {"names", "directions", "message"}: ``names`` those with weight ≥ 0.3 in a weak
+    mode's unit vector (largest first), ``directions`` [{"weights", "eigenvalue",
+    "se"}] per weak mode."""
+    weak = [(lam, se, v) for lam, se, v in modes
+            if len(names) >= 2 and (lam < threshold * se or lam < floor)]
+    if not weak:
+        return []
+    who, directions, parts = [], [], []
+    for lam, se, v in weak:
+        order = [i for i in np.argsort(-np.abs(v)) if abs(v[i]) >= 0.3]
+        if len(order) < 2:
+            order = list(np.argsort(-np.abs(v))[:2])
+        who += [names[i] for i in order if names[i] not in who]
+        directions.append({"weights": {names[i]: float(v[i]) for i in order},
+                           "eigenvalue": lam, "se": se})
+        combo = " ".join(f"{'+' if v[i] >= 0 else '−'} {abs(v[i]):.2f}·{names[i]}"
+                         for i in order).lstrip("+ ")
+        parts.append(f"{combo}: {lam:.2g} ± {se:.2g}")
+    listed = ", ".join(who[:-1]) + " and " + who[-1] if len(who) > 1 else who[0]
+    strong = [lam for lam, se, v in modes if not (lam < threshold * se or lam < floor)]
+    ref = f"; the determined directions' {min(strong):.2g} or more" if strong else ""
+    many = "directions" if len(weak) > 1 else "direction"
+    message = (f"{listed} are determined only as a combination here: the curvature "
+               f"(scaled, its eigenvalues sum to {len(names)}) in the {many} "
+               + "; ".join(parts) + f" is within {threshold:g} of its standard errors"
+               f"{ref}; fix one of them or add a view")
+    return [{"names": who, "directions": directions, "message": message}]

@@ -8,7 +8,12 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-__all__ = ["FitResult", "Recorder"]
+__all__ = ["FitResult", "Recorder", "FitNote"]
+
+
+class FitNote(UserWarning):
+    """A finding of a running fit (e.g. unknowns the images determine only as a
+    combination), issued when there is no progress bar to print it above."""
 
 
 @dataclass
@@ -41,6 +46,11 @@ class FitResult:
     starts: list[dict] = field(default_factory=list)  # --starts K: every start's outcome
     log: list[dict] = field(default_factory=list)     # per-iteration events (GN/LM)
     final_spp: int | None = None
+    #: combinations of unknowns the images do not determine (``names``, ``weights``,
+    #: ``eigenvalue``, ``se``, ``message``, where it was measured)
+    identifiability: list[dict] = field(default_factory=list)
+    #: what the error bars cost: pairs, spp, Jacobians, seconds, cpu_seconds, polished
+    error_cost: dict = field(default_factory=dict)
 
     def table(self) -> list[str]:
         """One line per unknown: start -> fitted ± standard error."""
@@ -107,6 +117,7 @@ class Recorder:
         self.t0 = time.perf_counter()
         self.c0 = time.process_time()
         self.callback = callback
+        self.notes: list[str] = []
         self.bar = None
         if progress:
             import sys
@@ -140,6 +151,17 @@ class Recorder:
             self.bar.set_postfix(loss=f"{loss:.3g}", **shown)
         if self.callback is not None:
             self.callback(entry)
+
+    def note(self, message: str) -> None:
+        """A finding to tell the user now (printed above the progress bar, or on stderr
+        when there is no bar) and keep."""
+        import sys
+        import warnings
+        self.notes.append(message)
+        if self.bar is not None:
+            self.bar.write(f"note: {message}", file=sys.stderr)
+        else:
+            warnings.warn(message, FitNote, stacklevel=3)
 
     @property
     def seconds(self) -> float:
