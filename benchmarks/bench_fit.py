@@ -39,13 +39,18 @@ from mi_hypertex.fit import Objective, fit, l2, resolve  # noqa: E402
 from mi_hypertex.fit.gauss_newton import tea  # noqa: E402
 
 SECTION = "bench_fit"
+#: the clock the fits' time budgets run on (``--clock``): 'process' CPU seconds by
+#: default — the machine is shared, and a wall budget then gives a fit a few CPU seconds
+CLOCK = ["process"]
+#: process CPU seconds per quiet wall second, measured last round (111.6 s CPU in 63.4 s)
+CPU_PER_WALL = 1.75
 SCENES = os.path.join(common.ROOT, "scenes")
 
 # budgets (wall seconds) per number of unknowns: (LM, Adam); None: not run
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
-            budget={1: (60, 60), 2: (90, 90), 4: (120, 180), 6: (150, None)},
+            budget={1: (60, 60), 2: (90, 90), 4: (105, 180), 6: (180, None)},
             fur_budget=90, fire_budget=120, coverage_seeds=6,
-            coverage_budget={2: 120, 4: 120}, views_budget=240, cost_spp=16, rmse_spp=64)
+            coverage_budget={2: 60, 4: 105}, views_budget=300, cost_spp=16, rmse_spp=64)
 QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
              budget={1: (8, 8), 2: (8, 8), 4: (10, 10), 6: (10, None)},
              fur_budget=8, fire_budget=8, coverage_seeds=2,
@@ -76,13 +81,14 @@ VIEWS = ("0, 0.5, 5.5", "5.5, 0.5, 0.5", "0.4, 5.2, 1.8")
 
 def views_file(n_views):
     """scenes/fuzzy_ball.xml with its sensor repeated for the first ``n_views`` of
-    :data:`VIEWS` (one target per sensor), written next to this script."""
+    :data:`VIEWS` (one target per sensor), written to the temporary directory."""
     import re
     text = open(os.path.join(SCENES, FUZZY["path"])).read()
     block = re.search(r"<sensor .*?</sensor>", text, re.S).group(0)
     sensors = "\n    ".join(block.replace('origin="0, 0.5, 5.5"', f'origin="{o}"')
                            for o in VIEWS[:n_views])
-    path = os.path.join(common.HERE, f"_fuzzy_ball_{n_views}views.xml")
+    import tempfile
+    path = os.path.join(tempfile.gettempdir(), f"mi_hypertex_fuzzy_ball_{n_views}views.xml")
     with open(path, "w") as f:
         f.write(text.replace(block, sensors))
     return path
@@ -141,6 +147,7 @@ def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
     truths = [u[2] for u in unknowns]
     t0, c0 = time.perf_counter(), time.process_time()
     kw.setdefault("error_bars", optimizer != "adam")
+    kw.setdefault("budget_clock", CLOCK[0])
     r = fit(scene, target, names, optimizer=optimizer, spp=4, time_budget=budget,
             seed=seed, iterations=30 if optimizer != "adam" else 400, **kw)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -268,6 +275,63 @@ def variance_markdown(v, seeds=12, res=48, spp=16):
         "raised majorant (what fit() now uses).", "",
         common.markdown_table(["unknown"] + [f"null_margin {m}" for m in ms]
                               + ["variance ratio"], rows), ""])
+
+
+def profile(cfg, budget=None, seed=1):
+    """Where the headline fit's CPU time goes: every residual / Jacobian the objective
+    renders, by kind and spp (wrapped Objective methods), the error bars, the rest."""
+    import mi_hypertex.fit.objective as O
+    spent = {}
+    inside = [0]
+
+    def wrap(name):
+        orig = getattr(O.Objective, name)
+
+        def timed(self, theta, seed, *a, **k):
+            if inside[0]:
+                return orig(self, theta, seed, *a, **k)
+            inside[0] += 1
+            c = time.process_time()
+            try:
+                return orig(self, theta, seed, *a, **k)
+            finally:
+                inside[0] -= 1
+                key = (name, int(self.spp))
+                n, t = spent.get(key, (0, 0.0))
+                spent[key] = (n + 1, t + time.process_time() - c)
+        return orig, timed
+    saved = {}
+    for name in ("residual", "residual_jacobian"):
+        saved[name], new = wrap(name)
+        setattr(O.Objective, name, new)
+    try:
+        budget = budget or 60.0 * CPU_PER_WALL
+        row = run(FUZZY, cfg["res"], UNKNOWNS[4], "lm", budget, cfg, seed=seed,
+                  label="fuzzy")
+    finally:
+        for name, f in saved.items():
+            setattr(O.Objective, name, f)
+    cost = row["error_cost"] or {}
+    eb_spp, eb_cpu = cost.get("spp"), cost.get("cpu_seconds", 0.0)
+    rows, accounted = [], 0.0
+    for (name, spp), (n, t) in sorted(spent.items(), key=lambda kv: (kv[0][0], kv[0][1])):
+        what = "Jacobian (1 primal + 4 replays)" if name == "residual_jacobian" else \
+            "residual only (trial steps, final loss)"
+        rows.append([what, spp, n, t, t / n, 100 * t / row["cpu"]])
+        accounted += t
+    rows.append(["rest (NumPy, probe, target, compiles, Python)", "", "", row["cpu"] - accounted,
+                 "", 100 * (row["cpu"] - accounted) / row["cpu"]])
+    text = "\n".join([
+        f"### Where the headline fit's time goes (fuzzy ball 48², 4 unknowns, LM, budget "
+        f"{budget:g} s on the {CLOCK[0]} clock)", "",
+        f"Total {row['cpu']:.1f} s CPU ({row['seconds']:.1f} s wall), worst error "
+        f"{100 * row['worst']:.2f} %, {row['iterations']} iterations, under 2 % from "
+        f"{_f(row['t2_cpu'])} s CPU; the error bars ({cost.get('pairs')} pairs at "
+        f"{eb_spp} spp, included in the Jacobian rows at that spp) took {eb_cpu:.1f} s CPU.",
+        "", common.markdown_table(["pass", "spp", "calls", "CPU s", "CPU s each",
+                                   "% of the fit"], rows), ""])
+    print(text, flush=True)
+    return text, row
 
 
 def coverage(cfg, n=2):
@@ -447,18 +511,27 @@ def main():
                     help="only the goal row: fuzzy ball 48², 4 unknowns, LM (printed)")
     ap.add_argument("--adam", action="store_true", help="with --headline: Adam too")
     ap.add_argument("--seed", type=int, default=1, help="with --headline: the fit's seed")
-    ap.add_argument("--budget", type=float, default=60.0,
-                    help="with --headline: LM's time budget, wall seconds (Adam: 3×)")
+    ap.add_argument("--budget", type=float, default=None,
+                    help="with --headline: LM's time budget on --clock (default 60 s "
+                    "wall, or 60 × 1.75 = 105 s of process CPU; Adam: 3×)")
+    ap.add_argument("--clock", choices=("process", "wall"), default="process",
+                    help="the clock of the fits' time budgets (default: process CPU "
+                    "time, reproducible on a shared machine)")
     ap.add_argument("--parts", default="costs,fuzzy,fur,fire,cover",
-                    help="comma-separated parts to run: costs, fuzzy, views, cover "
+                    help="comma-separated parts to run: costs, profile, fuzzy, views, cover "
                     "(α + albedo), cover4 (4 unknowns), fur, fire; each replaces its part "
                     "of the RESULTS.md section")
     args = ap.parse_args()
+    CLOCK[0] = args.clock
     if args.headline:
         cfg = FULL
+        budget = args.budget if args.budget is not None else \
+            60.0 * (CPU_PER_WALL if args.clock == "process" else 1.0)
+        print(f"headline: fuzzy ball 48², 4 unknowns, budget {budget:g} s on the "
+              f"{args.clock} clock", flush=True)
         for opt in ["lm"] + (["adam"] if args.adam else []):
             run(FUZZY, cfg["res"], UNKNOWNS[4], opt,
-                args.budget * (3 if opt == "adam" else 1), cfg, seed=args.seed,
+                budget * (3 if opt == "adam" else 1), cfg, seed=args.seed,
                 label="fuzzy")
         return
     if args.variance:
@@ -471,6 +544,10 @@ def main():
     info = common.machine_info()
     t0 = time.perf_counter()
     out, rows = {}, []
+    if "profile" in parts:
+        t1 = time.perf_counter()
+        text, _ = profile(cfg)
+        out["profile"] = text + "\n" + run_note(info, time.perf_counter() - t1, "Run")
     if "costs" in parts:
         cost = costs(cfg)
         out["costs"] = costs_markdown(cfg, cost)

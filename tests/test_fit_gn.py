@@ -156,6 +156,8 @@ def test_cli_lm_reports_error_bars(tmp_path, capsys):
     assert rc == 0
     out = capsys.readouterr().out
     assert "alpha: 0.45 ->" in out and "±" in out
+    assert "error bars: 4 independent pairs of Jacobians at 4 spp" in out
     data = json.loads((tmp_path / "f.json").read_text())
     assert data["optimizer"] == "lm" and all(v > 0 for v in data["errors"].values())
+    assert data["error_cost"]["jacobians"] == 8 and data["error_cost"]["cpu_seconds"] > 0
     assert data["log"] and "spp" in data["log"][0]

@@ -3,6 +3,7 @@
     mi-hypertex fit SCENE.xml [SCENE2.xml ...] --target IMG.exr [--target ...] --params alpha,density
         [--optimizer lm|gauss-newton|adam|bfgs|optx-lm|optx-gauss-newton] [--iterations N]
         [--spp N] [--max-spp N] [--time-budget SECONDS] [--starts K [--ray]]
+        [--error-pairs K] [--error-spp N] [--no-polish]
         [--film-levels K] [--loss l2|l1|multiscale] [-D name=value ...] -o FITTED.xml
         --report fit.json
 
@@ -49,6 +50,15 @@ def add_parser(sub, common):
                    "up to this as they reach the noise floor (default 16 x --spp)")
     p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
                    help="stop after the iteration that passes this wall time")
+    p.add_argument("--error-pairs", type=_pairs, default=4, metavar="K",
+                   help="error bars from K independent pairs of Jacobians at the result "
+                   "(default 4; 0: none, lm/gn then report their last step's estimate); "
+                   "their cost is printed")
+    p.add_argument("--error-spp", type=positive, default=None, metavar="N",
+                   help="spp of each of those renders (default: the final spp / K, at "
+                   "least 4: the cost of one more iteration)")
+    p.add_argument("--no-polish", action="store_true", help="keep the optimiser's result "
+                   "instead of taking the error-bar pairs' mean Gauss-Newton step")
     p.add_argument("--starts", type=positive, default=1, metavar="K",
                    help="K starting points (the given one and K-1 spread about it); "
                    "the best is kept, all are reported")
@@ -75,6 +85,17 @@ def add_parser(sub, common):
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
+
+
+def _pairs(text: str) -> int:
+    """0 (no error bars) or a number of pairs >= 2."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value != 0 and not 2 <= value <= 64:
+        raise argparse.ArgumentTypeError(f"--error-pairs: expected 0 or 2..64, got '{text}'")
+    return value
 
 
 def run(args: argparse.Namespace) -> int:
@@ -119,12 +140,22 @@ def run(args: argparse.Namespace) -> int:
         loss=args.loss, optimizer=args.optimizer, iterations=args.iterations,
         spp=args.spp, max_spp=args.max_spp, time_budget=args.time_budget,
         integrator=args.integrator, lr=args.lr, seed=args.seed,
-        coarse_to_fine=args.coarse_to_fine, progress=not args.quiet)
+        coarse_to_fine=args.coarse_to_fine, progress=not args.quiet,
+        error_bars=args.error_pairs if args.error_pairs else False,
+        error_spp=args.error_spp, polish=not args.no_polish)
     print(f"mi-hypertex fit: {result.optimizer} with {result.integrator}, "
           f"{result.iterations} iterations in {result.seconds:.2f} s, loss "
           f"{result.loss:.4g} ({result.message})")
     for line in result.table():
         print(f"  {line}")
+    cost = result.error_cost
+    if cost:
+        print(f"  error bars: {cost['pairs']} independent pairs of Jacobians at "
+              f"{cost['spp']} spp at the result ({cost['jacobians']} Jacobians, "
+              f"{cost['seconds']:.1f} s wall, {cost['cpu_seconds']:.1f} s CPU"
+              + ("; the result takes their mean step)" if cost.get("polished") else ")"))
+    for item in result.identifiability:
+        print(f"  identifiability [{item.get('stage', '')}]: {item['message']}")
     for k, other in enumerate(result.starts):
         print(f"  start {k}: loss {other['loss']:.4g} " + ", ".join(
             f"{result.short_names.get(n, n)}={v:.4g}" for n, v in other["values"].items())

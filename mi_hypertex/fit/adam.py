@@ -48,7 +48,7 @@ def run_adam(objective, u0: np.ndarray, bounds, recorder, iterations: int, lr: f
         recorder.step()
         if it >= first_avg:
             tail.append(u)
-        if time_budget is not None and recorder.seconds > time_budget:
+        if time_budget is not None and recorder.elapsed > time_budget:
             break
     return np.mean(tail, axis=0) if tail else u
 

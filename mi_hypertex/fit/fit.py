@@ -40,7 +40,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         coarse_to_fine: int = 1, rtol: float = 1e-3, atol: float = 1e-6,
         time_budget: float | None = None, progress: bool = False, callback=None,
         error_bars: bool | int = True, error_spp: int | None = None, polish: bool = True,
-        check_dependence: bool = True, majorant_grid="auto") -> FitResult:
+        check_dependence: bool = True, majorant_grid="auto",
+        budget_clock: str = "wall") -> FitResult:
     """Fit ``params`` of ``scene`` so that its renders match ``targets``.
 
     * ``scene``: an ``mi.Scene`` (changed in place: it ends at the fitted values), or a
@@ -63,7 +64,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       'optx-gauss-newton' on the loss at ``seed``;
     * ``iterations``: the most iterations (default 30 for lm/gn, 100 for adam, 20 for
       optimistix); ``time_budget`` (s) stops any optimiser after the iteration that
-      passes it; ``coarse_to_fine`` = K > 1 splits the iterations into K stages whose
+      passes it, measured by ``budget_clock``: 'wall' (default) or 'process' (this
+      process's CPU time, all threads: reproducible on a shared machine); ``coarse_to_fine`` = K > 1 splits the iterations into K stages whose
       multiscale loss starts at its coarsest level and ends at full resolution (see
       also :func:`mi_hypertex.fit.strategies.fit_coarse_to_fine` for film resolution);
     * ``error_bars``: True (= :data:`ERROR_PAIRS` pairs), a number K ≥ 2 of pairs, or
@@ -112,6 +114,9 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     if error_spp is not None and not (isinstance(error_spp, (int, np.integer))
                                       and error_spp >= 1):
         raise FitError(f"fit: 'error_spp' must be a positive integer, got {error_spp!r}")
+    if budget_clock not in ("wall", "process"):
+        raise FitError(f"fit: 'budget_clock' must be 'wall' or 'process', got "
+                       f"{budget_clock!r}")
     if time_budget is not None and not (float(time_budget) > 0):
         raise FitError(f"fit: 'time_budget' must be a positive number of seconds, got "
                        f"{time_budget!r}")
@@ -151,8 +156,16 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     if check_dependence:
         _check_dependence(objective, theta0, names, shorts, seed)
     u = np.array([b.to_u(x, n) for b, x, n in zip(bounds, theta0, names)])
-    recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts)
+    recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts,
+                        clock=budget_clock)
     labels = [shorts.get(nm, nm) for nm in names]
+
+    def reserve(cur_spp):
+        # the error bars' Jacobian·spp: 2K Jacobians at error_spp (see below)
+        if not n_pairs:
+            return 0.0
+        return 2 * n_pairs * (int(error_spp) if error_spp is not None
+                              else max(cur_spp // n_pairs, 4))
     weak, error_cost = [], {}
     messages, stage_log, cov_u, gn_log, final_spp = [], [], None, [], spp
     try:
@@ -160,7 +173,9 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         for k, its in enumerate(per_stage):
             if its == 0:
                 continue
-            left = None if time_budget is None else max(time_budget - recorder.seconds, 1e-3)
+            # the recorder's clock runs from the start of the fit: every stage gets the
+            # whole budget and stops once the fit as a whole passes it
+            left = time_budget
             objective.loss = loss.stage(k, stages)
             if optimizer == "adam":
                 u = run_adam(objective, u, bounds, recorder, its, lr=lr, seed=seed + 7919 * k,
@@ -172,7 +187,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                     objective, u, bounds, recorder, damped=optimizer == "lm",
                     iterations=its, spp=spp, max_spp=max_spp if last else spp,
                     seed=tea(seed, 1000 + k), time_budget=left, check_columns=None,
-                    names=labels if k == 0 else None, notify=recorder.note)
+                    names=labels if k == 0 else None, notify=recorder.note,
+                    reserve=reserve if last else None)
                 weak += info.identifiability or []
                 messages.append(f"{optimizer}: {info.message}")
                 cov_u, gn_log, final_spp = info.cov_u, gn_log + info.log, info.spp
@@ -185,7 +201,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
             stage_log.append({"stage": k, "loss": objective.loss.name,
                               "iterations_so_far": recorder.iteration,
                               "seconds": recorder.seconds})
-            if time_budget is not None and recorder.seconds > time_budget:
+            if time_budget is not None and recorder.elapsed > time_budget:
                 messages.append(f"time budget {time_budget:g} s reached")
                 break
         objective.loss = loss

@@ -219,7 +219,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                      iterations: int = 30, spp: int = 4, max_spp: int = 64,
                      spp_growth: int = 4, seed: int = 1, time_budget: float | None = None,
                      max_step: float = 1.5, first_step: float = 0.5, block: int = 3,
-                     check_columns=None, names=None, notify=None):
+                     check_columns=None, names=None, notify=None, reserve=None):
     """Levenberg–Marquardt (``damped``) or Gauss–Newton on the unbiased normal equations;
     returns (u, :class:`GNInfo`).  The steps are kept inside a trust radius in u that
     starts at ``first_step`` (a log parameter changes by at most e^0.5 = 1.65×), doubles
@@ -229,7 +229,10 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     unknowns' names) and ``notify`` (a callable taking a message): the first
     iteration's curvature is checked by :func:`identifiability` and each combination the
     images do not determine is reported at once through ``notify`` (and in
-    ``GNInfo.identifiability``)."""
+    ``GNInfo.identifiability``); ``reserve(spp)``: how many Jacobian·spp units the work
+    after the loop will render (the error bars), so that the loop stops early enough
+    for the whole fit to keep ``time_budget`` (priced at the measured cost of this
+    loop's Jacobians per spp)."""
     u = np.asarray(u0, np.float64).copy()
     n = len(u)
     # the trust radius is measured in u scaled per unknown: 1 for log/logistic ones
@@ -245,11 +248,21 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     it = 0
     weak = []
 
+    rate = [None]        # budget-clock seconds per Jacobian per spp (last measured)
+
     def renders(theta, sa, sb):
         objective.spp = cur_spp
+        t = recorder.elapsed
         ra, Ja = objective.residual_jacobian(theta, sa)
         rb, Jb = objective.residual_jacobian(theta, sb)
+        rate[0] = (recorder.elapsed - t) / (2.0 * cur_spp)
         return ra, Ja, rb, Jb
+
+    def over_budget():
+        if time_budget is None:
+            return False
+        ahead = 0.0 if reserve is None or rate[0] is None else reserve(cur_spp) * rate[0]
+        return recorder.elapsed + ahead > time_budget
 
     def residuals(theta, sa, sb):
         objective.spp = cur_spp
@@ -294,7 +307,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             cur_spp = min(max_spp, cur_spp * spp_growth)
             entry["event"] = f"step within 3 SE of its noise: spp -> {cur_spp}, no step"
             log.append(entry)
-            if time_budget is not None and recorder.seconds > time_budget:
+            if over_budget():
                 message = f"stopped by the time budget after {it + 1} iterations"
                 cov_u = covariance(ne)
                 break
@@ -327,7 +340,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             if cur_spp < max_spp:
                 cur_spp = min(max_spp, cur_spp * spp_growth)
         log.append(entry)
-        if time_budget is not None and recorder.seconds > time_budget:
+        if over_budget():
             message = f"stopped by the time budget after {it + 1} iterations"
             cov_u = covariance(ne)
             break
@@ -470,7 +483,7 @@ def identifiability(modes, names, threshold: float = 3.0, floor: float = 1e-4) -
     scaled curvature whose eigenvalue is within ``threshold`` of its standard errors (or
     below ``floor``: determined only to far worse than the others).  Returns [] or one
     {"names", "directions", "message"}: ``names`` those with weight ≥ 0.3 in a weak
-    mode's unit vector (largest first), ``directions`` [{"weights", "eigenvalue",
+    mode's unit vector (in the order of ``names``), ``directions`` [{"weights", "eigenvalue",
     "se"}] per weak mode."""
     weak = [(lam, se, v) for lam, se, v in modes
             if len(names) >= 2 and (lam < threshold * se or lam < floor)]
@@ -487,6 +500,7 @@ def identifiability(modes, names, threshold: float = 3.0, floor: float = 1e-4) -
         combo = " ".join(f"{'+' if v[i] >= 0 else '−'} {abs(v[i]):.2f}·{names[i]}"
                          for i in order).lstrip("+ ")
         parts.append(f"{combo}: {lam:.2g} ± {se:.2g}")
+    who.sort(key=names.index)                  # the user's order
     listed = ", ".join(who[:-1]) + " and " + who[-1] if len(who) > 1 else who[0]
     strong = [lam for lam, se, v in modes if not (lam < threshold * se or lam < floor)]
     ref = f"; the determined directions' {min(strong):.2g} or more" if strong else ""

@@ -109,7 +109,7 @@ class Recorder:
     """Collects the curve while an optimiser runs, and updates a tqdm bar."""
 
     def __init__(self, names, total: int, progress: bool = False, desc: str = "fit",
-                 callback=None, short: dict | None = None):
+                 callback=None, short: dict | None = None, clock: str = "wall"):
         self.names = names
         self.short = dict(short or {})          # label -> the name shown on the bar
         self.curve: list[dict] = []
@@ -117,6 +117,7 @@ class Recorder:
         self.t0 = time.perf_counter()
         self.c0 = time.process_time()
         self.callback = callback
+        self.clock = clock
         self.notes: list[str] = []
         self.bar = None
         if progress:
@@ -166,6 +167,11 @@ class Recorder:
     @property
     def seconds(self) -> float:
         return time.perf_counter() - self.t0
+
+    @property
+    def elapsed(self) -> float:
+        """Seconds on the budget's clock: wall, or this process's CPU time."""
+        return self.seconds if self.clock == "wall" else time.process_time() - self.c0
 
     def close(self):
         if self.bar is not None:

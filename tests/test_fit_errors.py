@@ -1,0 +1,149 @@
+"""Error bars and the identifiability report of the fit (issue 12), on problems with
+closed-form answers and no renders (NumPy only, a few seconds).
+
+* Coverage: a linear model image f(θ) = Xθ "rendered" with heavy-tailed Monte Carlo
+  noise whose Jacobian noise is correlated with the image's own (as a tangent shares
+  its primal's paths), a noisy target, the fit's own Levenberg–Marquardt and its error
+  bars from K independent pairs at the result: over independent replications the true
+  error is within one reported SE about 68 % of the time and within two about 95 %.
+* Identifiability: two parameters that enter only as a product (a·b) are reported by
+  name, from two renders (the start check) and from K pairs (the result); a
+  well-posed problem with the same noise is not.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mi_hypertex.fit import FitError, fit
+from mi_hypertex.fit.fit import _error_bars
+from mi_hypertex.fit.gauss_newton import identifiability, normal_equations, \
+    pair_estimate, run_gauss_newton
+from mi_hypertex.fit.params import Bound
+from mi_hypertex.fit.result import Recorder
+
+M = 400          # "pixels"
+
+
+class LinearRenders:
+    """r(θ; seed) = Xθ + ε_seed − y and J(seed) = X + E_seed: ε heavy-tailed (Student t,
+    5 dof) with variance σ²/spp, E = ρ·ε·X/σ + independent noise (correlated with ε)."""
+
+    def __init__(self, X, y, sigma=0.3, rho=2.0, eta=0.5, base_seed=0):
+        self.X, self.y = X, y
+        self.sigma, self.rho, self.eta = sigma, rho, eta
+        self.spp = 4
+        self.base = base_seed
+
+    def _noise(self, seed):
+        rng = np.random.default_rng([self.base, int(seed) & 0xFFFFFFFF, self.spp])
+        t = rng.standard_t(5, size=M) / np.sqrt(5.0 / 3.0)          # unit variance
+        eps = self.sigma * t / np.sqrt(self.spp)
+        E = (self.rho * eps[:, None] / self.sigma) * self.X * 0.1 + \
+            self.eta * rng.normal(size=self.X.shape) / np.sqrt(self.spp) * 0.1
+        return eps, E
+
+    def residual(self, theta, seed):
+        eps, _ = self._noise(seed)
+        return self.X @ theta + eps - self.y
+
+    def residual_jacobian(self, theta, seed):
+        eps, E = self._noise(seed)
+        return self.X @ theta + eps - self.y, self.X + E
+
+
+def _problem(rng):
+    x = np.linspace(-1, 1, M)
+    X = np.stack([1.0 + 0.5 * x, np.cos(3 * x) + 0.3 * x], axis=1) * 0.1
+    truth = np.array([0.7, -0.4])
+    y = X @ truth + 0.3 / np.sqrt(64) * rng.normal(size=M)      # the target: 64 spp
+    return X, y, truth
+
+
+def _fit_once(seed):
+    rng = np.random.default_rng(1000 + seed)
+    X, y, truth = _problem(rng)
+    obj = LinearRenders(X, y, base_seed=seed)
+    bounds = [Bound(), Bound()]
+    u0 = truth + np.array([0.5, 0.4])
+    rec = Recorder(["a", "b"], 30)
+    u, info = run_gauss_newton(obj, u0, bounds, rec, iterations=30, spp=4, max_spp=16,
+                               seed=seed)
+    # the OLS optimum for this target: what the fit can reach (the target's noise is
+    # part of the error bars, so the truth is the reference)
+    u, cov, weak, cost = _error_bars(obj, u, bounds, seed, 4, 4, ["a", "b"], True)
+    return u, np.sqrt(np.diag(cov)), truth, weak
+
+
+def test_error_bars_cover_the_true_error_about_two_thirds_of_the_time():
+    within1 = within2 = total = 0
+    for k in range(120):
+        u, se, truth, weak = _fit_once(k)
+        assert np.all(se > 0) and np.all(np.isfinite(se))
+        err = np.abs(u - truth)
+        within1 += int(np.sum(err <= se))
+        within2 += int(np.sum(err <= 2 * se))
+        total += len(u)
+    f1, f2 = within1 / total, within2 / total
+    print(f"coverage: 1 SE {f1:.3f}, 2 SE {f2:.3f}")
+    # 240 pairs: a binomial sd of 3 %; one SE should hold 68 %, two 95 %: errors bars
+    # 1.5× too small (what the last step's blocks gave) would give ≈ 50 % and 82 %
+    assert 0.58 <= f1 <= 0.85, (f1, f2)
+    assert f2 >= 0.89, (f1, f2)
+
+
+def _pairs(columns, K=4, spp=16, seed=0):
+    """K independent pairs of noisy Jacobians of the given exact columns (m×n) and
+    residuals at an optimum (zero-mean)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(K):
+        one = []
+        for _ in range(2):
+            J = columns + 0.3 * rng.normal(size=columns.shape) / np.sqrt(spp) * \
+                np.abs(columns).mean(axis=0)
+            r = 0.05 * rng.normal(size=columns.shape[0]) / np.sqrt(spp)
+            one.append((r, J))
+        (ra, Ja), (rb, Jb) = one
+        out.append(normal_equations(ra, Ja, rb, Jb))
+    return out
+
+
+def _columns(product: bool):
+    x = np.linspace(0.0, 1.0, 3 * 300)
+    img_a, img_c = np.exp(-3 * x), np.sin(5 * x) + 1.2
+    a, b = 0.8, 1.5
+    if product:         # f = a·b·img_a + c·img_c: ∂f/∂a = b·img_a, ∂f/∂b = a·img_a
+        return np.stack([b * img_a, a * img_a, img_c], axis=1)
+    return np.stack([img_a, x * x, img_c], axis=1)
+
+
+def test_a_product_of_two_parameters_is_reported_by_name():
+    names = ["a", "b", "c"]
+    nes = _pairs(_columns(True))
+    start = identifiability(nes[0].modes(), names)             # two renders: blocks
+    result = identifiability(pair_estimate(nes).modes, names)  # K pairs
+    for found in (start, result):
+        assert len(found) == 1, found
+        assert set(found[0]["names"]) == {"a", "b"}, found
+        w = found[0]["directions"][0]["weights"]
+        # the undetermined direction: a up, b down (a·b unchanged), scaled units
+        assert w["a"] * w["b"] < 0 and abs(abs(w["a"]) - abs(w["b"])) < 0.1, w
+        assert "a and b are determined only as a combination" in found[0]["message"]
+        assert "fix one of them or add a view" in found[0]["message"]
+
+
+def test_a_well_posed_problem_is_not_reported():
+    names = ["a", "b", "c"]
+    nes = _pairs(_columns(False))
+    assert identifiability(nes[0].modes(), names) == []
+    assert identifiability(pair_estimate(nes).modes, names) == []
+
+
+@pytest.mark.parametrize("kw, match", [({"error_bars": 1}, "error_bars"),
+                                       ({"error_bars": 2.5}, "error_bars"),
+                                       ({"error_spp": 0}, "error_spp")])
+def test_error_bar_options_are_validated(kw, match):
+    with pytest.raises(FitError, match=match):
+        fit(None, None, "alpha", **kw)
