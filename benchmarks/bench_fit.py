@@ -455,6 +455,16 @@ def cover_markdown(cfg, cover, n):
                                for nm, v, t, e in zip(r["names"], r["values"], r["truths"],
                                                       r["se"])))
     cost = [r.get("error_cost") or {} for r in cover]
+    raw = [(c.get("unpolished"), c.get("unpolished_errors")) for c in cost]
+    raw_hits = sum(abs(v - t) <= e for r, (vs, es) in zip(cover, raw) if vs
+                   for v, t, e in zip(vs, r["truths"], es))
+    raw_note = ("  The optimiser's own end points (before the polishing step) against "
+                "the same pairs' one-step error bars: within 1 SE in "
+                f"**{raw_hits} of {total_}**; signed errors "
+                + "; ".join(", ".join(f"{100 * (v - t) / t:+.2f} % (SE {100 * e / t:.2f} %)"
+                                      for v, t, e in zip(vs, r["truths"], es))
+                            for r, (vs, es) in zip(cover, raw) if vs) + ".") \
+        if all(vs for vs, _ in raw) else ""
     mean = lambda k: float(np.mean([c.get(k, float("nan")) for c in cost]))  # noqa: E731
     names = ", ".join(cover[0]["names"])
     return "\n".join([
@@ -467,7 +477,7 @@ def cover_markdown(cfg, cover, n):
         f"independent pairs of Jacobians at the result ({cost[0].get('spp', '?')} spp "
         f"each, the result polished by their mean step): on average "
         f"{mean('cpu_seconds'):.1f} CPU s ({mean('seconds'):.1f} s wall) per fit.  "
-        "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + ".", "",
+        "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + "." + raw_note, "",
         "Stops: " + "; ".join(f"seed {r['seed']}: {r['iterations']} iterations, "
                               f"{r['message'][:60]}" for r in cover) + ".", ""])
 
@@ -564,6 +574,39 @@ def main():
         out["fuzzy"] = "\n".join(rows_markdown(fuzzy, "### Fuzzy noisy ball, 1–6 unknowns")
                                  + ratio_lines(fuzzy)
                                  + [run_note(info, time.perf_counter() - t0, "Run")])
+    if "adam" in parts:
+        arows, lrs = [], (0.05, 0.1, 0.2)
+        for n in (1, 2, 4):
+            b_lm, b_adam = cfg["budget"][n]
+            arows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], "lm", b_lm, cfg,
+                             label="fuzzy"))
+            # Adam's step size: all of lrs on one unknown, the best (earliest under
+            # 2 %, else the smallest final error) for the others
+            for lr in (lrs if n == 1 else (best_lr,)):
+                arows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], "adam", b_adam, cfg,
+                                 label="fuzzy", lr=lr))
+                arows[-1]["optimizer"] = f"adam"
+                arows[-1]["lr"] = lr
+            if n == 1:
+                tried = [r for r in arows if r["optimizer"] == "adam"]
+                best = min(tried, key=lambda r: (r["t2_cpu"] != r["t2_cpu"],
+                                                 r["t2_cpu"] if r["t2_cpu"] == r["t2_cpu"]
+                                                 else r["worst"]))
+                best_lr = best["lr"]
+        for r in arows:
+            r["film"] = f"{cfg['res']}²"
+            if r["optimizer"] == "adam":
+                r["message"] = f"lr {r['lr']:g}; " + r["message"]
+        chosen = [r for r in arows if r["optimizer"] == "lm" or r["lr"] == best_lr]
+        out["adam"] = "\n".join(rows_markdown(
+            arows, "### LM against Adam: time to 2 % in process CPU seconds")
+            + [f"Adam: Dr.Jit's Adam at 4 spp, a new seed every step, the same L2 loss, "
+               f"cosine step size from lr down to 0.1·lr over its budget (the budget's "
+               f"fraction drives the schedule) and the mean of the last quarter's "
+               f"iterates; lr tried {', '.join(map(str, lrs))} on one unknown, the best "
+               f"({best_lr:g}) used for 2 and 4.  LM: the defaults (error bars "
+               "included in its time).", ""]
+            + ratio_lines(chosen) + [run_note(info, time.perf_counter() - t0, "Run")])
     if "views" in parts:
         vrows = []
         for nv in (1, 3):

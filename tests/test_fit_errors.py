@@ -122,9 +122,10 @@ def _columns(product: bool):
 def test_a_product_of_two_parameters_is_reported_by_name():
     names = ["a", "b", "c"]
     nes = _pairs(_columns(True))
-    start = identifiability(nes[0].modes(), names)             # two renders: blocks
+    early = identifiability(nes[0].modes(), names, early=True)  # two renders: blocks
+    start = identifiability(nes[0].modes(), names)
     result = identifiability(pair_estimate(nes).modes, names)  # K pairs
-    for found in (start, result):
+    for found in (early, start, result):
         assert len(found) == 1, found
         assert set(found[0]["names"]) == {"a", "b"}, found
         w = found[0]["directions"][0]["weights"]
@@ -138,12 +139,14 @@ def test_a_well_posed_problem_is_not_reported():
     names = ["a", "b", "c"]
     nes = _pairs(_columns(False))
     assert identifiability(nes[0].modes(), names) == []
+    assert identifiability(nes[0].modes(), names, early=True) == []
     assert identifiability(pair_estimate(nes).modes, names) == []
 
 
 @pytest.mark.parametrize("kw, match", [({"error_bars": 1}, "error_bars"),
                                        ({"error_bars": 2.5}, "error_bars"),
-                                       ({"error_spp": 0}, "error_spp")])
-def test_error_bar_options_are_validated(kw, match):
+                                       ({"error_spp": 0}, "error_spp"),
+                                       ({"budget_clock": "cpu"}, "budget_clock")])
+def test_new_options_are_validated(kw, match):
     with pytest.raises(FitError, match=match):
         fit(None, None, "alpha", **kw)

@@ -20,16 +20,19 @@ def run_adam(objective, u0: np.ndarray, bounds, recorder, iterations: int, lr: f
     """Adam for ``iterations`` steps (or until ``time_budget`` seconds).
 
     The step size follows a cosine from ``lr`` down to ``final_lr``·lr, and the result is
-    the mean of u over the last ``average`` fraction of the steps (iterate averaging):
+    the mean of u over the last ``average`` fraction of the run (iterate averaging):
     a stochastic gradient leaves the iterates jittering about the optimum by about the
-    step size, and both shrink that jitter."""
+    step size, and both shrink that jitter.  The run's progress is the larger of the
+    steps' and the time budget's fraction, so that a budget that ends the run before
+    ``iterations`` still gets the decayed step size and the averaged tail (before, a
+    budget that stopped 400 planned steps after 100 left the step size at its start and
+    returned the last, jittering iterate)."""
     opt = dr.opt.Adam(lr=lr)
     keys = [f"u{j}" for j in range(len(u0))]
     for k, u in zip(keys, u0):
         opt[k] = mi.Float(float(u))
     u = np.asarray(u0, np.float64)
     tail = []
-    first_avg = iterations - max(1, int(round(average * iterations)))
     for it in range(iterations):
         theta = _theta(bounds, u)
         # primal and gradient at hashed seeds, as mi.render does: consecutive seeds give
@@ -41,12 +44,14 @@ def run_adam(objective, u0: np.ndarray, bounds, recorder, iterations: int, lr: f
         for k, gk in zip(keys, gu):
             dr.set_grad(opt[k], float(gk))
         progress = it / max(iterations - 1, 1)
+        if time_budget is not None:
+            progress = min(max(progress, recorder.elapsed / time_budget), 1.0)
         opt.set_learning_rate(lr * (final_lr + (1 - final_lr) * 0.5 *
                                     (1 + np.cos(np.pi * progress))))
         opt.step()
         u = np.array([float(opt[k][0]) for k in keys])
         recorder.step()
-        if it >= first_avg:
+        if progress >= 1.0 - average or it == iterations - 1:
             tail.append(u)
         if time_budget is not None and recorder.elapsed > time_budget:
             break

@@ -327,6 +327,7 @@ def _error_bars(objective, u, bounds, seed, spp, K, labels, polish):
         rb, Jb = objective.residual_jacobian(theta, tea(seed, 77002 + 2 * k))
         nes.append(normal_equations(ra, Ja * chain, rb, Jb * chain))
     est = pair_estimate(nes)
+    u_in = np.array(u, np.float64)
     if polish:
         scales = np.array([max(abs(float(x)), 1.0) if b.kind == "identity" else 1.0
                            for b, x in zip(bounds, u)])
@@ -334,8 +335,13 @@ def _error_bars(objective, u, bounds, seed, spp, K, labels, polish):
     found = identifiability(est.modes, labels)
     for item in found:
         item["stage"] = f"result ({K} pairs at {spp} spp)"
+    # the optimiser's own end point and its error bar (one step's noise at these
+    # pairs), kept for comparison with the polished one
+    c_in = est.covariance(False) * np.outer(chain, chain)
     cost = {"pairs": K, "spp": int(spp), "jacobians": 2 * K, "polished": bool(polish),
-            "seconds": time.perf_counter() - w0, "cpu_seconds": time.process_time() - c0}
+            "seconds": time.perf_counter() - w0, "cpu_seconds": time.process_time() - c0,
+            "unpolished": [float(b.to_theta(x)) for b, x in zip(bounds, u_in)],
+            "unpolished_errors": np.sqrt(np.maximum(np.diag(c_in), 0.0)).tolist()}
     return u, est.covariance(polish), found, cost
 
 

@@ -226,10 +226,10 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     after a step that delivered at least a quarter of its predicted decrease, up to
     ``max_step``, and shrinks to a quarter of a rejected step; ``check_columns``:
     called with the first Jacobians (u coordinates) before any step; ``names`` (the
-    unknowns' names) and ``notify`` (a callable taking a message): the first
-    iteration's curvature is checked by :func:`identifiability` and each combination the
-    images do not determine is reported at once through ``notify`` (and in
-    ``GNInfo.identifiability``); ``reserve(spp)``: how many Jacobian·spp units the work
+    unknowns' names) and ``notify`` (a callable taking a message): every iteration's
+    curvature is checked by :func:`identifiability` (``early``: confidently small
+    directions only) and each new combination the images do not determine is reported
+    at once through ``notify`` (and in ``GNInfo.identifiability``); ``reserve(spp)``: how many Jacobian·spp units the work
     after the loop will render (the error bars), so that the loop stops early enough
     for the whole fit to keep ``time_budget`` (priced at the measured cost of this
     loop's Jacobians per spp)."""
@@ -277,12 +277,17 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         if it == 0 and check_columns is not None:
             check_columns(Ja, Jb)
         ne = normal_equations(ra, Ja, rb, Jb, block)
-        if it == 0 and names is not None:
-            for item in identifiability(ne.modes(), names):
-                item["stage"] = f"start ({cur_spp} spp)"
+        if names is not None:
+            # every iteration until reported: a confidently small curvature (its upper
+            # bound below `small`), named as soon as the spp can show it
+            for item in identifiability(ne.modes(), names, early=True):
+                if any(set(item["names"]) == set(w["names"]) for w in weak):
+                    continue
+                item["stage"] = f"iteration {it + 1} ({cur_spp} spp)"
                 weak.append(item)
                 if notify is not None:
-                    notify(f"{item['message']} (measured at the start, {cur_spp} spp)")
+                    notify(f"{item['message']} (measured at iteration {it + 1}, "
+                           f"{cur_spp} spp)")
         recorder.step()
         recorder.record(ne.loss, theta, spp=cur_spp)
         z2 = ne.z2
@@ -478,15 +483,21 @@ def curvature_modes(A, parts, scale=None):
     return [(float(w[k]), float(se[k]), V[:, k].copy()) for k in range(len(w))]
 
 
-def identifiability(modes, names, threshold: float = 3.0, floor: float = 1e-4) -> list:
-    """The combinations of unknowns that the images do not determine: the modes of the
-    scaled curvature whose eigenvalue is within ``threshold`` of its standard errors (or
-    below ``floor``: determined only to far worse than the others).  Returns [] or one
+def identifiability(modes, names, threshold: float = 3.0, small: float = 0.05,
+                    early: bool = False) -> list:
+    """The combinations of unknowns that the images do not determine, from the modes of
+    the scaled curvature (:func:`curvature_modes`: eigenvalues sum to n, so a typical
+    one is 1).  A mode is reported when it is *confidently small* — its eigenvalue plus
+    two standard errors is below ``small`` — or, unless ``early``, when it is within
+    ``threshold`` of its standard errors (the images at this spp cannot tell it from
+    zero).  ``early`` (the first iterations, few spp): only the first kind, so that a
+    direction that is merely not yet measured is not reported.  Returns [] or one
     {"names", "directions", "message"}: ``names`` those with weight ≥ 0.3 in a weak
-    mode's unit vector (in the order of ``names``), ``directions`` [{"weights", "eigenvalue",
-    "se"}] per weak mode."""
-    weak = [(lam, se, v) for lam, se, v in modes
-            if len(names) >= 2 and (lam < threshold * se or lam < floor)]
+    mode's unit vector (in the order of ``names``), ``directions`` [{"weights",
+    "eigenvalue", "se"}] per weak mode."""
+    def weak_mode(lam, se):
+        return lam + 2.0 * se < small or (not early and lam < threshold * se)
+    weak = [(lam, se, v) for lam, se, v in modes if len(names) >= 2 and weak_mode(lam, se)]
     if not weak:
         return []
     who, directions, parts = [], [], []
@@ -502,11 +513,11 @@ def identifiability(modes, names, threshold: float = 3.0, floor: float = 1e-4) -
         parts.append(f"{combo}: {lam:.2g} ± {se:.2g}")
     who.sort(key=names.index)                  # the user's order
     listed = ", ".join(who[:-1]) + " and " + who[-1] if len(who) > 1 else who[0]
-    strong = [lam for lam, se, v in modes if not (lam < threshold * se or lam < floor)]
+    strong = [lam for lam, se, v in modes if not weak_mode(lam, se)]
     ref = f"; the determined directions' {min(strong):.2g} or more" if strong else ""
     many = "directions" if len(weak) > 1 else "direction"
     message = (f"{listed} are determined only as a combination here: the curvature "
                f"(scaled, its eigenvalues sum to {len(names)}) in the {many} "
-               + "; ".join(parts) + f" is within {threshold:g} of its standard errors"
-               f"{ref}; fix one of them or add a view")
+               + "; ".join(parts) + f" is below {small:g} or within {threshold:g} of its "
+               f"standard errors{ref}; fix one of them or add a view")
     return [{"names": who, "directions": directions, "message": message}]
