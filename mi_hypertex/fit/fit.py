@@ -83,8 +83,10 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     * ``polish``: with error bars, the result takes the Gauss–Newton step of those K
       pairs' mean normal equations (kept inside the first trust radius), and the error
       bars are those of the polished point;
-    * ``check_dependence``: before the fit, one cheap reverse-mode probe; unknowns the
-      image does not depend on raise :class:`NotDependingError` naming them;
+    * ``check_dependence``: before any step, unknowns the image does not depend on raise
+      :class:`NotDependingError` naming them: lm/gn look at their first pair of
+      Jacobians (no extra render), the others run one reverse-mode probe (random
+      image direction, 1 spp);
     * ``majorant_grid``: 'auto' switches ``hypertexture_volpath``'s majorant grid off
       for the fit when an unknown changes the field's bounds (α, smoothing, span, pw,
       noise or deformation parameters: each new value would rebuild the grid, measured
@@ -153,7 +155,15 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     grid_was = _grid_policy([p.integrator for p in parts], unknowns, majorant_grid)
     grid_was += _margin_policy([p.integrator for p in parts])
     theta0 = objective.start
-    if check_dependence:
+    # lm/gn check their first pair of Jacobians (before any step: no extra render);
+    # the others a reverse-mode probe (its backward kernels would be a compile that
+    # forward-mode fits never use otherwise)
+    columns_check = None
+    if check_dependence and optimizer in ("lm", "gauss-newton"):
+        def columns_check(Ja, Jb):
+            mag = np.abs(Ja).sum(axis=0) + np.abs(Jb).sum(axis=0)
+            _raise_dead(mag, names, shorts, "the first Jacobians' columns are zero")
+    elif check_dependence:
         _check_dependence(objective, theta0, names, shorts, seed)
     u = np.array([b.to_u(x, n) for b, x, n in zip(bounds, theta0, names)])
     recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts,
@@ -186,7 +196,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                 u, info = run_gauss_newton(
                     objective, u, bounds, recorder, damped=optimizer == "lm",
                     iterations=its, spp=spp, max_spp=max_spp if last else spp,
-                    seed=tea(seed, 1000 + k), time_budget=left, check_columns=None,
+                    seed=tea(seed, 1000 + k), time_budget=left,
+                    check_columns=columns_check if k == 0 else None,
                     names=labels if k == 0 else None, notify=recorder.note,
                     reserve=reserve if last else None)
                 weak += info.identifiability or []
@@ -295,16 +306,19 @@ def _check_dependence(objective, theta, names, shorts, seed):
     reverse-mode probe (random image direction, 1 spp) measures as exactly zero."""
     g = objective.probe(theta, tea(seed, 424242), spp=1)
     scale = np.maximum(np.abs(theta), 1.0)
-    mag = g * scale
+    _raise_dead(g * scale, names, shorts, "a derivative probe measured zero")
+
+
+def _raise_dead(mag, names, shorts, how):
     dead = [i for i, x in enumerate(mag) if not x > 1e-7 * max(float(mag.max()), 1e-30)
             or x == 0.0]
     if dead:
         listed = ", ".join(f"'{shorts.get(names[i], names[i])}' ({names[i]})" for i in dead)
         raise NotDependingError(
-            f"fit: the rendered images do not depend on {listed}: a derivative probe "
-            "measured zero (not visible from the sensors, no derivative through this "
-            "integrator, or a non-differentiable setting such as profile='hard' for "
-            "alpha). Remove them from --params.", [names[i] for i in dead])
+            f"fit: the rendered images do not depend on {listed}: {how} (not visible "
+            "from the sensors, no derivative through this integrator, or a "
+            "non-differentiable setting such as profile='hard' for alpha). Remove them "
+            "from --params.", [names[i] for i in dead])
 
 
 #: Independent pairs of Jacobians the error bars are measured from (``error_bars=True``).
