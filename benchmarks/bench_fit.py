@@ -48,13 +48,13 @@ SCENES = os.path.join(common.ROOT, "scenes")
 
 # budgets (wall seconds) per number of unknowns: (LM, Adam); None: not run
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
-            budget={1: (60, 60), 2: (90, 90), 4: (105, 180), 6: (180, None)},
+            budget={1: (60, 60), 2: (90, 90), 4: (105, 150), 6: (180, None)},
             fur_budget=90, fire_budget=120, coverage_seeds=6,
-            coverage_budget={2: 60, 4: 105}, views_budget=300, cost_spp=16, rmse_spp=64)
+            coverage_budget={2: 60, 4: 105}, views_budget={1: 120, 3: 240}, cost_spp=16, rmse_spp=64)
 QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
              budget={1: (8, 8), 2: (8, 8), 4: (10, 10), 6: (10, None)},
              fur_budget=8, fire_budget=8, coverage_seeds=2,
-             coverage_budget={2: 6, 4: 6}, views_budget=10, cost_spp=2, rmse_spp=4)
+             coverage_budget={2: 6, 4: 6}, views_budget={1: 10, 3: 10}, cost_spp=2, rmse_spp=4)
 
 # scene file, -D names of the unknowns, fit names, truth, start
 FUZZY = dict(path="fuzzy_ball.xml", defaults={})
@@ -458,13 +458,13 @@ def cover_markdown(cfg, cover, n):
     raw = [(c.get("unpolished"), c.get("unpolished_errors")) for c in cost]
     raw_hits = sum(abs(v - t) <= e for r, (vs, es) in zip(cover, raw) if vs
                    for v, t, e in zip(vs, r["truths"], es))
-    raw_note = ("  The optimiser's own end points (before the polishing step) against "
+    raw_note = ("  The optimiser's own end points (before any polishing step) against "
                 "the same pairs' one-step error bars: within 1 SE in "
                 f"**{raw_hits} of {total_}**; signed errors "
                 + "; ".join(", ".join(f"{100 * (v - t) / t:+.2f} % (SE {100 * e / t:.2f} %)"
                                       for v, t, e in zip(vs, r["truths"], es))
                             for r, (vs, es) in zip(cover, raw) if vs) + ".") \
-        if all(vs for vs, _ in raw) else ""
+        if all(vs for vs, _ in raw) and cost[0].get("polished") else ""
     mean = lambda k: float(np.mean([c.get(k, float("nan")) for c in cost]))  # noqa: E731
     names = ", ".join(cover[0]["names"])
     return "\n".join([
@@ -475,7 +475,8 @@ def cover_markdown(cfg, cover, n):
         f"{sum(abs(v - t) <= 2 * e for r in cover for v, t, e in zip(r['values'], r['truths'], r['se']))}"
         f" of {total_}, ≈ 95 % expected).  Error bars from {cost[0].get('pairs', '?')} "
         f"independent pairs of Jacobians at the result ({cost[0].get('spp', '?')} spp "
-        f"each, the result polished by their mean step): on average "
+        f"each{', the result polished by their mean step' if cost[0].get('polished') else ''}"
+        f"): on average "
         f"{mean('cpu_seconds'):.1f} CPU s ({mean('seconds'):.1f} s wall) per fit.  "
         "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + "." + raw_note, "",
         "Stops: " + "; ".join(f"seed {r['seed']}: {r['iterations']} iterations, "
@@ -520,6 +521,8 @@ def main():
     ap.add_argument("--headline", action="store_true",
                     help="only the goal row: fuzzy ball 48², 4 unknowns, LM (printed)")
     ap.add_argument("--adam", action="store_true", help="with --headline: Adam too")
+    ap.add_argument("--adam-only", action="store_true",
+                    help="the adam part without its LM rows (LM's from other parts)")
     ap.add_argument("--seed", type=int, default=1, help="with --headline: the fit's seed")
     ap.add_argument("--budget", type=float, default=None,
                     help="with --headline: LM's time budget on --clock (default 60 s "
@@ -575,11 +578,12 @@ def main():
                                  + ratio_lines(fuzzy)
                                  + [run_note(info, time.perf_counter() - t0, "Run")])
     if "adam" in parts:
-        arows, lrs = [], (0.05, 0.1, 0.2)
+        arows, lrs = [], (0.05, 0.1)
         for n in (1, 2, 4):
             b_lm, b_adam = cfg["budget"][n]
-            arows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], "lm", b_lm, cfg,
-                             label="fuzzy"))
+            if not args.adam_only:
+                arows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], "lm", b_lm, cfg,
+                                 label="fuzzy"))
             # Adam's step size: all of lrs on one unknown, the best (earliest under
             # 2 %, else the smallest final error) for the others
             for lr in (lrs if n == 1 else (best_lr,)):
@@ -605,14 +609,16 @@ def main():
                f"fraction drives the schedule) and the mean of the last quarter's "
                f"iterates; lr tried {', '.join(map(str, lrs))} on one unknown, the best "
                f"({best_lr:g}) used for 2 and 4.  LM: the defaults (error bars "
-               "included in its time).", ""]
+               "included in its time)"
+               + (" — not in this run (`--adam-only`): LM's rows are in the other "
+                  "parts" if args.adam_only else "") + ".", ""]
             + ratio_lines(chosen) + [run_note(info, time.perf_counter() - t0, "Run")])
     if "views" in parts:
         vrows = []
         for nv in (1, 3):
             spec = dict(FUZZY, file=views_file(nv)) if nv > 1 else FUZZY
-            vrows.append(run(spec, cfg["res"], UNKNOWNS[6], "lm", cfg["views_budget"], cfg,
-                             label="fuzzy"))
+            vrows.append(run(spec, cfg["res"], UNKNOWNS[6], "lm", cfg["views_budget"][nv],
+                             cfg, label="fuzzy"))
             vrows[-1]["film"] = f"{cfg['res']}²"
         rows += vrows
         out["views"] = "\n".join(rows_markdown(

@@ -4,8 +4,10 @@ closed-form answers and no renders (NumPy only, a few seconds).
 * Coverage: a linear model image f(θ) = Xθ "rendered" with heavy-tailed Monte Carlo
   noise whose Jacobian noise is correlated with the image's own (as a tangent shares
   its primal's paths), a noisy target, the fit's own Levenberg–Marquardt and its error
-  bars from K independent pairs at the result: over independent replications the true
-  error is within one reported SE about 68 % of the time and within two about 95 %.
+  bars from K independent pairs at the result (its end point as it is, and polished by
+  the pairs' mean step): over independent replications the true error is within one
+  reported SE about 68 % of the time and within two about 95 % (measured: 76 % / 98 %
+  unpolished, 72 % / 98 % polished — slightly conservative, by construction).
 * Identifiability: two parameters that enter only as a product (a·b) are reported by
   name, from two renders (the start check) and from K pairs (the result); a
   well-posed problem with the same noise is not.
@@ -61,7 +63,7 @@ def _problem(rng):
     return X, y, truth
 
 
-def _fit_once(seed):
+def _fit_once(seed, polish):
     rng = np.random.default_rng(1000 + seed)
     X, y, truth = _problem(rng)
     obj = LinearRenders(X, y, base_seed=seed)
@@ -72,14 +74,15 @@ def _fit_once(seed):
                                seed=seed)
     # the OLS optimum for this target: what the fit can reach (the target's noise is
     # part of the error bars, so the truth is the reference)
-    u, cov, weak, cost = _error_bars(obj, u, bounds, seed, 4, 4, ["a", "b"], True)
+    u, cov, weak, cost = _error_bars(obj, u, bounds, seed, 4, 4, ["a", "b"], polish)
     return u, np.sqrt(np.diag(cov)), truth, weak
 
 
-def test_error_bars_cover_the_true_error_about_two_thirds_of_the_time():
+@pytest.mark.parametrize("polish", [False, True])
+def test_error_bars_cover_the_true_error_about_two_thirds_of_the_time(polish):
     within1 = within2 = total = 0
     for k in range(120):
-        u, se, truth, weak = _fit_once(k)
+        u, se, truth, weak = _fit_once(k, polish)
         assert np.all(se > 0) and np.all(np.isfinite(se))
         err = np.abs(u - truth)
         within1 += int(np.sum(err <= se))

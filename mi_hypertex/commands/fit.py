@@ -3,7 +3,7 @@
     mi-hypertex fit SCENE.xml [SCENE2.xml ...] --target IMG.exr [--target ...] --params alpha,density
         [--optimizer lm|gauss-newton|adam|bfgs|optx-lm|optx-gauss-newton] [--iterations N]
         [--spp N] [--max-spp N] [--time-budget SECONDS] [--starts K [--ray]]
-        [--error-pairs K] [--error-spp N] [--no-polish]
+        [--error-pairs K] [--error-spp N] [--polish]
         [--film-levels K] [--loss l2|l1|multiscale] [-D name=value ...] -o FITTED.xml
         --report fit.json
 
@@ -57,8 +57,8 @@ def add_parser(sub, common):
     p.add_argument("--error-spp", type=positive, default=None, metavar="N",
                    help="spp of each of those renders (default: the final spp / K, at "
                    "least 4: the cost of one more iteration)")
-    p.add_argument("--no-polish", action="store_true", help="keep the optimiser's result "
-                   "instead of taking the error-bar pairs' mean Gauss-Newton step")
+    p.add_argument("--polish", action="store_true", help="let the result take the "
+                   "error-bar pairs' mean Gauss-Newton step (off by default)")
     p.add_argument("--starts", type=positive, default=1, metavar="K",
                    help="K starting points (the given one and K-1 spread about it); "
                    "the best is kept, all are reported")
@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         integrator=args.integrator, lr=args.lr, seed=args.seed,
         coarse_to_fine=args.coarse_to_fine, progress=not args.quiet,
         error_bars=args.error_pairs if args.error_pairs else False,
-        error_spp=args.error_spp, polish=not args.no_polish)
+        error_spp=args.error_spp, polish=args.polish)
     print(f"mi-hypertex fit: {result.optimizer} with {result.integrator}, "
           f"{result.iterations} iterations in {result.seconds:.2f} s, loss "
           f"{result.loss:.4g} ({result.message})")

@@ -39,7 +39,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         integrator=None, max_depth: int = 6, lr: float = 0.05, seed: int = 1,
         coarse_to_fine: int = 1, rtol: float = 1e-3, atol: float = 1e-6,
         time_budget: float | None = None, progress: bool = False, callback=None,
-        error_bars: bool | int = True, error_spp: int | None = None, polish: bool = True,
+        error_bars: bool | int = True, error_spp: int | None = None, polish: bool = False,
         check_dependence: bool = True, majorant_grid="auto",
         budget_clock: str = "wall") -> FitResult:
     """Fit ``params`` of ``scene`` so that its renders match ``targets``.
@@ -82,7 +82,9 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       in only 6 of 12 runs of ``benchmarks/bench_fit.py --parts cover``);
     * ``polish``: with error bars, the result takes the Gauss–Newton step of those K
       pairs' mean normal equations (kept inside the first trust radius), and the error
-      bars are those of the polished point;
+      bars are those of the polished point.  Off by default: on the fuzzy ball's four
+      unknowns the pairs' curvature (at final spp / K each) is noisier than the fit's
+      own last one, and the polished point was worse (4.6 % against 2.1 %);
     * ``check_dependence``: before any step, unknowns the image does not depend on raise
       :class:`NotDependingError` naming them: lm/gn look at their first pair of
       Jacobians (no extra render), the others run one reverse-mode probe (random
@@ -169,6 +171,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts,
                         clock=budget_clock)
     labels = [shorts.get(nm, nm) for nm in names]
+    last_modes = (None, 0)
 
     def reserve(cur_spp):
         # the error bars' Jacobian·spp: 2K Jacobians at error_spp (see below)
@@ -202,6 +205,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                     reserve=reserve if last else None)
                 weak += info.identifiability or []
                 messages.append(f"{optimizer}: {info.message}")
+                if last:
+                    last_modes = (info.modes, info.modes_spp)
                 cov_u, gn_log, final_spp = info.cov_u, gn_log + info.log, info.spp
             else:
                 from .bridge import run_optimistix
@@ -222,6 +227,13 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
             spp_e = int(error_spp) if error_spp is not None else max(final_spp // K, 4)
             u, cov_u, found, error_cost = _error_bars(objective, u, bounds, seed, spp_e, K,
                                                       labels, polish)
+            modes, at = last_modes
+            if modes is not None and at >= 2 * spp_e:
+                # the fit's own last curvature (one pair at the final spp) is measured
+                # better than the error bars' pairs (K at final spp / K): it decides
+                found = identifiability(modes, labels)
+                for item in found:
+                    item["stage"] = f"result (last iteration, {at} spp)"
             weak += found
             for item in found:
                 recorder.note(item["message"] + " (measured at the result)")

@@ -213,6 +213,8 @@ class GNInfo:
     rejected: int
     log: list
     identifiability: list | None = None
+    modes: list | None = None        # curvature_modes of the last iteration
+    modes_spp: int = 0               # … measured at this spp
 
 
 def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
@@ -352,7 +354,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     else:
         message = f"stopped after {iterations} iterations (not converged)"
         cov_u = covariance(ne) if iterations else None
-    return u, GNInfo(message, cov_u, cur_spp, it + 1, rejected, log, weak)
+    last = ne.modes() if iterations else None
+    return u, GNInfo(message, cov_u, cur_spp, it + 1, rejected, log, weak, last,
+                     int(objective.spp))
 
 
 def _trust(delta, radius, scales=None):
