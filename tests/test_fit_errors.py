@@ -146,6 +146,14 @@ def test_a_well_posed_problem_is_not_reported():
     assert identifiability(pair_estimate(nes).modes, names) == []
 
 
+def test_a_clearly_negative_curvature_is_noise_not_a_degeneracy():
+    v = np.array([1.0, 0.0])
+    modes = [(-2.3, 1.0, v), (1.9, 0.1, v[::-1])]
+    assert identifiability(modes, ["a", "b"], early=True) == []
+    found = identifiability([(0.01, 0.005, v), (1.9, 0.1, v[::-1])], ["a", "b"], early=True)
+    assert len(found) == 1 and "a" in found[0]["names"]      # 0.01 ± 0.005: reported
+
+
 @pytest.mark.parametrize("kw, match", [({"error_bars": 1}, "error_bars"),
                                        ({"error_bars": 2.5}, "error_bars"),
                                        ({"error_spp": 0}, "error_spp"),

@@ -491,8 +491,8 @@ def identifiability(modes, names, threshold: float = 3.0, small: float = 0.05,
                     early: bool = False) -> list:
     """The combinations of unknowns that the images do not determine, from the modes of
     the scaled curvature (:func:`curvature_modes`: eigenvalues sum to n, so a typical
-    one is 1).  A mode is reported when it is *confidently small* — its eigenvalue plus
-    two standard errors is below ``small`` — or, unless ``early``, when it is within
+    one is 1).  A mode is reported when it is *confidently small* — its eigenvalue's
+    magnitude plus two standard errors is below ``small`` — or, unless ``early``, when it is within
     ``threshold`` of its standard errors (the images at this spp cannot tell it from
     zero).  ``early`` (the first iterations, few spp): only the first kind, so that a
     direction that is merely not yet measured is not reported.  Returns [] or one
@@ -500,7 +500,9 @@ def identifiability(modes, names, threshold: float = 3.0, small: float = 0.05,
     mode's unit vector (in the order of ``names``), ``directions`` [{"weights",
     "eigenvalue", "se"}] per weak mode."""
     def weak_mode(lam, se):
-        return lam + 2.0 * se < small or (not early and lam < threshold * se)
+        # confidently small: |λ| + 2 SE below `small` (a clearly negative λ is noise
+        # whose SE fell short, not a measured degeneracy)
+        return abs(lam) + 2.0 * se < small or (not early and lam < threshold * se)
     weak = [(lam, se, v) for lam, se, v in modes if len(names) >= 2 and weak_mode(lam, se)]
     if not weak:
         return []
@@ -517,7 +519,7 @@ def identifiability(modes, names, threshold: float = 3.0, small: float = 0.05,
         parts.append(f"{combo}: {lam:.2g} ± {se:.2g}")
     who.sort(key=names.index)                  # the user's order
     listed = ", ".join(who[:-1]) + " and " + who[-1] if len(who) > 1 else who[0]
-    strong = [lam for lam, se, v in modes if not weak_mode(lam, se)]
+    strong = [lam for lam, se, v in modes if not weak_mode(lam, se) and lam > 0]
     ref = f"; the determined directions' {min(strong):.2g} or more" if strong else ""
     many = "directions" if len(weak) > 1 else "direction"
     message = (f"{listed} are determined only as a combination here: the curvature "
