@@ -488,21 +488,24 @@ def curvature_modes(A, parts, scale=None):
 
 
 def identifiability(modes, names, threshold: float = 3.0, small: float = 0.05,
-                    early: bool = False) -> list:
+                    early: bool = False, loose: float = 0.25) -> list:
     """The combinations of unknowns that the images do not determine, from the modes of
     the scaled curvature (:func:`curvature_modes`: eigenvalues sum to n, so a typical
     one is 1).  A mode is reported when it is *confidently small* — its eigenvalue's
-    magnitude plus two standard errors is below ``small`` — or, unless ``early``, when it is within
-    ``threshold`` of its standard errors (the images at this spp cannot tell it from
-    zero).  ``early`` (the first iterations, few spp): only the first kind, so that a
-    direction that is merely not yet measured is not reported.  Returns [] or one
+    magnitude plus two standard errors is below ``small`` — or, unless ``early``, when it is
+    below ``loose`` and within ``threshold`` of its standard errors (the images at this
+    spp cannot tell it from zero; a direction whose curvature is a sizeable part of the
+    typical one is noisy, not degenerate, and is not reported).  ``early`` (the first
+    iterations, few spp): only the first kind, so that a direction that is merely not
+    yet measured is not reported.  Returns [] or one
     {"names", "directions", "message"}: ``names`` those with weight ≥ 0.3 in a weak
     mode's unit vector (in the order of ``names``), ``directions`` [{"weights",
     "eigenvalue", "se"}] per weak mode."""
     def weak_mode(lam, se):
         # confidently small: |λ| + 2 SE below `small` (a clearly negative λ is noise
         # whose SE fell short, not a measured degeneracy)
-        return abs(lam) + 2.0 * se < small or (not early and lam < threshold * se)
+        return abs(lam) + 2.0 * se < small or \
+            (not early and lam < threshold * se and lam < loose)
     weak = [(lam, se, v) for lam, se, v in modes if len(names) >= 2 and weak_mode(lam, se)]
     if not weak:
         return []
@@ -524,6 +527,6 @@ def identifiability(modes, names, threshold: float = 3.0, small: float = 0.05,
     many = "directions" if len(weak) > 1 else "direction"
     message = (f"{listed} are determined only as a combination here: the curvature "
                f"(scaled, its eigenvalues sum to {len(names)}) in the {many} "
-               + "; ".join(parts) + f" is below {small:g} or within {threshold:g} of its "
-               f"standard errors{ref}; fix one of them or add a view")
+               + "; ".join(parts) + f" is below {small:g}, or below {loose:g} and within "
+               f"{threshold:g} of its standard errors{ref}; fix one of them or add a view")
     return [{"names": who, "directions": directions, "message": message}]
