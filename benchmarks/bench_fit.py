@@ -329,7 +329,9 @@ def profile(cfg, budget=None, seed=1):
         f"{_f(row['t2_cpu'])} s CPU; the error bars ({cost.get('pairs')} pairs at "
         f"{eb_spp} spp, included in the Jacobian rows at that spp) took {eb_cpu:.1f} s CPU.",
         "", common.markdown_table(["pass", "spp", "calls", "CPU s", "CPU s each",
-                                   "% of the fit"], rows), ""])
+                                   "% of the fit"], rows), "",
+        "The 64-spp residual row includes the benchmark's own two image-RMSE renders after "
+        "the fit (outside its CPU total), hence a slightly negative rest.", ""])
     print(text, flush=True)
     return text, row
 
