@@ -65,7 +65,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     * ``iterations``: the most iterations (default 30 for lm/gn, 100 for adam, 20 for
       optimistix); ``time_budget`` (s) stops any optimiser after the iteration that
       passes it, measured by ``budget_clock``: 'wall' (default) or 'process' (this
-      process's CPU time, all threads: reproducible on a shared machine); ``coarse_to_fine`` = K > 1 splits the iterations into K stages whose
+      process's CPU time, all threads: reproducible on a shared machine);
+      ``coarse_to_fine`` = K > 1 splits the iterations into K stages whose
       multiscale loss starts at its coarsest level and ends at full resolution (see
       also :func:`mi_hypertex.fit.strategies.fit_coarse_to_fine` for film resolution);
     * ``error_bars``: True (= :data:`ERROR_PAIRS` pairs), a number K ≥ 2 of pairs, or
@@ -75,8 +76,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       from the pairs' spread; ``result.errors`` holds each value's standard error (the
       sandwich M⁻¹ Cov(g) M⁻¹), ``result.error_cost`` what they cost, and
       ``result.identifiability`` the combinations of unknowns the images do not
-      determine (from the measured curvature's eigen-decomposition; also checked on the
-      first iteration of lm/gn and reported at once).  Needs forward mode and a
+      determine (from the measured curvature's eigen-decomposition; also checked at
+      every lm/gn iteration and reported at once).  Needs forward mode and a
       least-squares loss (else no error bars).  False: no extra renders; lm/gn then
       report the sandwich of their last step alone (free, but it covered the true error
       in only 6 of 12 runs of ``benchmarks/bench_fit.py --parts cover``);
@@ -89,11 +90,16 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       :class:`NotDependingError` naming them: lm/gn look at their first pair of
       Jacobians (no extra render), the others run one reverse-mode probe (random
       image direction, 1 spp);
-    * ``majorant_grid``: 'auto' switches ``hypertexture_volpath``'s majorant grid off
-      for the fit when an unknown changes the field's bounds (α, smoothing, span, pw,
-      noise or deformation parameters: each new value would rebuild the grid, measured
-      2.3 s a rebuild against 0.5 s saved per 16-spp render on the fuzzy ball, 48²),
-      and keeps it for density, exponent, albedo and emission; True/False force it.
+    * ``majorant_grid``: how ``hypertexture_volpath``'s majorant grid follows unknowns
+      that change the field's bounds (α, smoothing, span, pw, noise or deformation
+      parameters; density, exponent, albedo and emission only rescale it):
+      'interval' proves the grid over a box of ±25 % around their current values and
+      rebuilds it only when a step leaves the box (α, smoothing and, for Perlin noise
+      at P, frequency, offset, amplitude; other unknowns of that kind switch the grid
+      off); 'rebuild' rebuilds at every new value; 'off' (False) renders without it;
+      'auto' (default) is 'interval' where the scene has the grid on and keeps it off
+      otherwise.  True = 'rebuild'.  Measured in benchmarks/RESULTS.md
+      (``bench_fit.py --parts grid``).
 
     Returns a :class:`~mi_hypertex.fit.result.FitResult`.
     """
@@ -153,8 +159,10 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     names = [u.label for u in unknowns]
     keys0 = list(mi.traverse(scenes[0]).keys())
     shorts = {u.label: (short_name(u.key, keys0) +
+                        ("" if u.placement is None else f".{u.placement}") +
                         ("" if u.index is None else f"[{u.index}]")) for u in unknowns}
-    grid_was = _grid_policy([p.integrator for p in parts], unknowns, majorant_grid)
+    grid_was = _grid_policy([p.integrator for p in parts], unknowns, majorant_grid,
+                            [p.params for p in parts])
     grid_was += _margin_policy([p.integrator for p in parts])
     theta0 = objective.start
     # lm/gn check their first pair of Jacobians (before any step: no extra render);
@@ -263,6 +271,15 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         log=gn_log, final_spp=final_spp, identifiability=weak, error_cost=error_cost)
 
 
+#: ``majorant_grid`` values :func:`fit` accepts (besides True/False).
+GRID_MODES = ("auto", "interval", "rebuild", "off")
+#: Relative half-width of the parameter box a fit's majorant grid is proved over
+#: (``FieldMedium.set_majorant_slack``): v ± FIT_GRID_SLACK·|v| per fitted unknown.
+#: Measured (``bench_fit.py --parts grid``, fuzzy ball 32², 16 spp, 6 LM iterations' work):
+#: CPU 0.73× (α) and 0.53× (α, density, albedo, sky) of the grid off, 0.50×/0.58× of a
+#: rebuild per step; 0.1 gave 1.01×/0.70× (more rebuilds, a tighter grid).
+FIT_GRID_SLACK = 0.25
+
 #: Properties whose change leaves a field medium's majorant-grid geometry (W⁺) alone.
 _GRID_SAFE = ("density", "exponent", "albedo", "albedo_skeleton", "albedo_boundary",
               "emission", "emission_skeleton", "emission_boundary", "emission_scale",
@@ -273,7 +290,7 @@ def _changes_bounds(key: str) -> bool:
     parts = [p for p in key.split(".") if p not in ("value", "data")]
     if "perturbation" in parts or "deformation" in parts:
         return True
-    return parts[-1] in ("alpha", "smoothing", "span", "pw")
+    return parts[-1] in ("alpha", "smoothing", "span", "pw", "to_world")
 
 
 #: ``null_margin`` a fit gives hypertexture_volpath when the scene did not set one: the
@@ -296,20 +313,86 @@ def _margin_policy(integrators):
     return out
 
 
-def _grid_policy(integrators, unknowns, mode):
-    """Set ``use_majorant_grid`` on the integrators for the fit (see :func:`fit`);
-    returns [(integrator, attribute, previous value)] to restore."""
+def check_grid_mode(mode):
+    """The ``majorant_grid`` argument of :func:`fit`, normalised ('auto', 'interval',
+    'rebuild', 'off'); True = 'rebuild', False = 'off'."""
+    if mode is True or mode is False:
+        return "rebuild" if mode else "off"
+    m = str(mode).lower() if isinstance(mode, str) else None
+    if m not in GRID_MODES:
+        raise FitError(f"fit: 'majorant_grid' must be one of {', '.join(GRID_MODES)} "
+                       f"(or True/False), got {mode!r}")
+    return m
+
+
+def _grid_slack(params, unknowns):
+    """{medium: {name: slack}} for the unknowns that change a field medium's grid
+    geometry, or None when one of them cannot be covered by a parameter box (a noise
+    parameter other than frequency/offset/amplitude, a deformation, to_world, a blend,
+    a skin …)."""
+    out = {}
+    for u in unknowns:
+        if not _changes_bounds(u.key):
+            continue
+        node = params.properties[u.key][2] if u.key in params.properties else None
+        name = [q for q in u.key.split(".") if q not in ("value", "data")][-1]
+        owner = None
+        for m in _field_media(params):
+            if node is m or node is getattr(m, "perturbation", None):
+                owner = m
+        if owner is None or name not in owner.majorant_interval_params():
+            return None
+        out.setdefault(owner, {})[name] = FIT_GRID_SLACK
+    return out
+
+
+def _field_media(params):
+    """The field media (with a majorant grid) among the traversed objects."""
+    seen = []
+    for key in params.keys():
+        node = params.properties[key][2]
+        if hasattr(node, "set_majorant_slack") and not any(node is m for m in seen):
+            seen.append(node)
+    return seen
+
+
+def _grid_policy(integrators, unknowns, mode, params_list=()):
+    """Set ``use_majorant_grid`` on the integrators (and a parameter box on the media)
+    for the fit (see :func:`fit`); returns [(object, attribute, previous value)] to
+    restore.
+
+    'rebuild': the grid on, rebuilt at every new value of a geometry unknown; 'off': no
+    grid; 'interval': the grid on, proved over a box of ±:data:`FIT_GRID_SLACK` around
+    the current values of the geometry unknowns and rebuilt only when a step leaves it
+    (where the medium cannot prove such a box: 'off'); 'auto': 'interval' where the
+    scene has the grid on, else off (the scene's choice is kept)."""
+    mode = check_grid_mode(mode)
+    changes = any(_changes_bounds(u.key) for u in unknowns)
+    slack = {}
+    if changes and mode in ("auto", "interval"):
+        for params in params_list:
+            got = _grid_slack(params, unknowns)
+            if got is None:
+                slack = None
+                break
+            slack.update(got)
     out = []
     for integ in integrators:
         if not hasattr(integ, "use_majorant_grid") or any(integ is i for i, _, _ in out):
             continue
         was = integ.use_majorant_grid
         if mode == "auto":
-            new = was and not any(_changes_bounds(u.key) for u in unknowns)
+            new = was and (not changes or slack is not None)
+        elif mode == "interval":
+            new = not changes or slack is not None
         else:
-            new = bool(mode)
+            new = mode == "rebuild"
         out.append((integ, "use_majorant_grid", was))
         integ.use_majorant_grid = new
+    if slack and any(getattr(i, "use_majorant_grid", False) for i in integrators):
+        for medium, entries in slack.items():
+            out.append((medium, "majorant_slack", medium.majorant_slack))
+            medium.set_majorant_slack(entries)
     return out
 
 
