@@ -7,7 +7,8 @@ import numpy as np
 
 from ..scene_params import short_name
 from .adam import run_adam
-from .gauss_newton import covariance, normal_equations, run_gauss_newton, tea
+from .gauss_newton import identifiability, normal_equations, pair_estimate, \
+    run_gauss_newton, tea
 from .losses import make_loss
 from .objective import MultiObjective, Objective, choose_integrator, forward_mode_error, \
     integrator_name, supports_forward
@@ -38,8 +39,9 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         integrator=None, max_depth: int = 6, lr: float = 0.05, seed: int = 1,
         coarse_to_fine: int = 1, rtol: float = 1e-3, atol: float = 1e-6,
         time_budget: float | None = None, progress: bool = False, callback=None,
-        error_bars: bool = True, check_dependence: bool = True,
-        majorant_grid="auto") -> FitResult:
+        error_bars: bool | int = True, error_spp: int | None = None, polish: bool = False,
+        check_dependence: bool = True, majorant_grid="auto",
+        budget_clock: str = "wall") -> FitResult:
     """Fit ``params`` of ``scene`` so that its renders match ``targets``.
 
     * ``scene``: an ``mi.Scene`` (changed in place: it ends at the fitted values), or a
@@ -62,14 +64,32 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       'optx-gauss-newton' on the loss at ``seed``;
     * ``iterations``: the most iterations (default 30 for lm/gn, 100 for adam, 20 for
       optimistix); ``time_budget`` (s) stops any optimiser after the iteration that
-      passes it; ``coarse_to_fine`` = K > 1 splits the iterations into K stages whose
+      passes it, measured by ``budget_clock``: 'wall' (default) or 'process' (this
+      process's CPU time, all threads: reproducible on a shared machine);
+      ``coarse_to_fine`` = K > 1 splits the iterations into K stages whose
       multiscale loss starts at its coarsest level and ends at full resolution (see
       also :func:`mi_hypertex.fit.strategies.fit_coarse_to_fine` for film resolution);
-    * ``error_bars``: each value's standard error in ``result.errors`` (free for lm/gn;
-      one extra pair of Jacobians at ``max_spp`` for the others, when forward mode
-      exists);
-    * ``check_dependence``: before the fit, one cheap reverse-mode probe; unknowns the
-      image does not depend on raise :class:`NotDependingError` naming them;
+    * ``error_bars``: True (= :data:`ERROR_PAIRS` pairs), a number K ≥ 2 of pairs, or
+      False: at the result, K independent pairs of Jacobians at ``error_spp`` spp each
+      (default: the fit's final spp / K, at least 4 — the cost of one more iteration at
+      the final spp) give the mean normal equations and the covariance of the gradient
+      from the pairs' spread; ``result.errors`` holds each value's standard error (the
+      sandwich M⁻¹ Cov(g) M⁻¹), ``result.error_cost`` what they cost, and
+      ``result.identifiability`` the combinations of unknowns the images do not
+      determine (from the measured curvature's eigen-decomposition; also checked at
+      every lm/gn iteration and reported at once).  Needs forward mode and a
+      least-squares loss (else no error bars).  False: no extra renders; lm/gn then
+      report the sandwich of their last step alone (free, but it covered the true error
+      in only 6 of 12 runs of ``benchmarks/bench_fit.py --parts cover``);
+    * ``polish``: with error bars, the result takes the Gauss–Newton step of those K
+      pairs' mean normal equations (kept inside the first trust radius), and the error
+      bars are those of the polished point.  Off by default: on the fuzzy ball's four
+      unknowns the pairs' curvature (at final spp / K each) is noisier than the fit's
+      own last one, and the polished point was worse (4.6 % against 2.1 %);
+    * ``check_dependence``: before any step, unknowns the image does not depend on raise
+      :class:`NotDependingError` naming them: lm/gn look at their first pair of
+      Jacobians (no extra render), the others run one reverse-mode probe (random
+      image direction, 1 spp);
     * ``majorant_grid``: how ``hypertexture_volpath``'s majorant grid follows unknowns
       that change the field's bounds (α, smoothing, span, pw, noise or deformation
       parameters; density, exponent, albedo and emission only rescale it):
@@ -97,6 +117,16 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     max_spp = 16 * int(spp) if max_spp is None else int(max_spp)
     if max_spp < spp:
         raise FitError(f"fit: 'max_spp' ({max_spp}) must be >= 'spp' ({spp})")
+    n_pairs = ERROR_PAIRS if error_bars is True else (0 if error_bars is False else error_bars)
+    if not (isinstance(n_pairs, (int, np.integer)) and (n_pairs == 0 or n_pairs >= 2)):
+        raise FitError(f"fit: 'error_bars' must be True, False or a number of pairs >= 2, "
+                       f"got {error_bars!r}")
+    if error_spp is not None and not (isinstance(error_spp, (int, np.integer))
+                                      and error_spp >= 1):
+        raise FitError(f"fit: 'error_spp' must be a positive integer, got {error_spp!r}")
+    if budget_clock not in ("wall", "process"):
+        raise FitError(f"fit: 'budget_clock' must be 'wall' or 'process', got "
+                       f"{budget_clock!r}")
     if time_budget is not None and not (float(time_budget) > 0):
         raise FitError(f"fit: 'time_budget' must be a positive number of seconds, got "
                        f"{time_budget!r}")
@@ -135,17 +165,38 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                             [p.params for p in parts])
     grid_was += _margin_policy([p.integrator for p in parts])
     theta0 = objective.start
-    if check_dependence:
+    # lm/gn check their first pair of Jacobians (before any step: no extra render);
+    # the others a reverse-mode probe (its backward kernels would be a compile that
+    # forward-mode fits never use otherwise)
+    columns_check = None
+    if check_dependence and optimizer in ("lm", "gauss-newton"):
+        def columns_check(Ja, Jb):
+            mag = np.abs(Ja).sum(axis=0) + np.abs(Jb).sum(axis=0)
+            _raise_dead(mag, names, shorts, "the first Jacobians' columns are zero")
+    elif check_dependence:
         _check_dependence(objective, theta0, names, shorts, seed)
     u = np.array([b.to_u(x, n) for b, x, n in zip(bounds, theta0, names)])
-    recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts)
+    recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts,
+                        clock=budget_clock)
+    labels = [shorts.get(nm, nm) for nm in names]
+    last_modes = (None, 0)
+
+    def reserve(cur_spp):
+        # the error bars' Jacobian·spp: 2K Jacobians at error_spp (see below)
+        if not n_pairs:
+            return 0.0
+        return 2 * n_pairs * (int(error_spp) if error_spp is not None
+                              else max(cur_spp // n_pairs, 4))
+    weak, error_cost = [], {}
     messages, stage_log, cov_u, gn_log, final_spp = [], [], None, [], spp
     try:
         per_stage = [iterations // stages + (k < iterations % stages) for k in range(stages)]
         for k, its in enumerate(per_stage):
             if its == 0:
                 continue
-            left = None if time_budget is None else max(time_budget - recorder.seconds, 1e-3)
+            # the recorder's clock runs from the start of the fit: every stage gets the
+            # whole budget and stops once the fit as a whole passes it
+            left = time_budget
             objective.loss = loss.stage(k, stages)
             if optimizer == "adam":
                 u = run_adam(objective, u, bounds, recorder, its, lr=lr, seed=seed + 7919 * k,
@@ -156,8 +207,14 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                 u, info = run_gauss_newton(
                     objective, u, bounds, recorder, damped=optimizer == "lm",
                     iterations=its, spp=spp, max_spp=max_spp if last else spp,
-                    seed=tea(seed, 1000 + k), time_budget=left, check_columns=None)
+                    seed=tea(seed, 1000 + k), time_budget=left,
+                    check_columns=columns_check if k == 0 else None,
+                    names=labels if k == 0 else None, notify=recorder.note,
+                    reserve=reserve if last else None)
+                weak += info.identifiability or []
                 messages.append(f"{optimizer}: {info.message}")
+                if last:
+                    last_modes = (info.modes, info.modes_spp)
                 cov_u, gn_log, final_spp = info.cov_u, gn_log + info.log, info.spp
             else:
                 from .bridge import run_optimistix
@@ -168,13 +225,29 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
             stage_log.append({"stage": k, "loss": objective.loss.name,
                               "iterations_so_far": recorder.iteration,
                               "seconds": recorder.seconds})
-            if time_budget is not None and recorder.seconds > time_budget:
+            if time_budget is not None and recorder.elapsed > time_budget:
                 messages.append(f"time budget {time_budget:g} s reached")
                 break
         objective.loss = loss
         theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
-        if error_bars and cov_u is None and supports_forward(integ) and loss.least_squares:
-            cov_u, final_spp = _error_bars(objective, u, bounds, seed, max_spp), max_spp
+        if n_pairs and supports_forward(integ) and loss.least_squares:
+            K = int(n_pairs)
+            spp_e = int(error_spp) if error_spp is not None else max(final_spp // K, 4)
+            u, cov_u, found, error_cost = _error_bars(objective, u, bounds, seed, spp_e, K,
+                                                      labels, polish)
+            modes, at = last_modes
+            if modes is not None and at >= 2 * spp_e:
+                # the fit's own last curvature (one pair at the final spp) is measured
+                # better than the error bars' pairs (K at final spp / K): it decides
+                found = identifiability(modes, labels)
+                for item in found:
+                    item["stage"] = f"result (last iteration, {at} spp)"
+            weak += found
+            for item in found:
+                recorder.note(item["message"] + " (measured at the result)")
+        elif n_pairs:
+            cov_u = None        # asked for, but no forward mode / not least squares
+        theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
         objective.spp = final_spp
         final = objective.value(theta, tea(seed, 99991))
         recorder.record(final, theta, spp=final_spp, kind="final")
@@ -195,7 +268,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         seconds=recorder.seconds, message="; ".join(messages), curve=recorder.curve,
         stages=stage_log, errors=errors,
         covariance=None if cov_theta is None else cov_theta.tolist(), short_names=shorts,
-        log=gn_log, final_spp=final_spp)
+        log=gn_log, final_spp=final_spp, identifiability=weak, error_cost=error_cost)
 
 
 #: ``majorant_grid`` values :func:`fit` accepts (besides True/False).
@@ -328,27 +401,57 @@ def _check_dependence(objective, theta, names, shorts, seed):
     reverse-mode probe (random image direction, 1 spp) measures as exactly zero."""
     g = objective.probe(theta, tea(seed, 424242), spp=1)
     scale = np.maximum(np.abs(theta), 1.0)
-    mag = g * scale
+    _raise_dead(g * scale, names, shorts, "a derivative probe measured zero")
+
+
+def _raise_dead(mag, names, shorts, how):
     dead = [i for i, x in enumerate(mag) if not x > 1e-7 * max(float(mag.max()), 1e-30)
             or x == 0.0]
     if dead:
         listed = ", ".join(f"'{shorts.get(names[i], names[i])}' ({names[i]})" for i in dead)
         raise NotDependingError(
-            f"fit: the rendered images do not depend on {listed}: a derivative probe "
-            "measured zero (not visible from the sensors, no derivative through this "
-            "integrator, or a non-differentiable setting such as profile='hard' for "
-            "alpha). Remove them from --params.", [names[i] for i in dead])
+            f"fit: the rendered images do not depend on {listed}: {how} (not visible "
+            "from the sensors, no derivative through this integrator, or a "
+            "non-differentiable setting such as profile='hard' for alpha). Remove them "
+            "from --params.", [names[i] for i in dead])
 
 
-def _error_bars(objective, u, bounds, seed, spp):
-    """The sandwich covariance in u at the result (two Jacobians at ``spp``)."""
+#: Independent pairs of Jacobians the error bars are measured from (``error_bars=True``).
+ERROR_PAIRS = 4
+
+
+def _error_bars(objective, u, bounds, seed, spp, K, labels, polish):
+    """(u, covariance in u, identifiability report, cost) at the result from K
+    independent pairs of Jacobians at ``spp`` (:func:`.gauss_newton.pair_estimate`);
+    with ``polish`` u takes the pairs' mean Gauss–Newton step first."""
+    import time
+    from .gauss_newton import _clip_u, _trust
+    w0, c0 = time.perf_counter(), time.process_time()
     theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
     chain = np.array([float(b.dtheta_du(x)) for b, x in zip(bounds, u)])
     objective.spp = spp
-    ra, Ja = objective.residual_jacobian(theta, tea(seed, 77001))
-    rb, Jb = objective.residual_jacobian(theta, tea(seed, 77002))
-    ne = normal_equations(ra, Ja * chain, rb, Jb * chain)
-    return covariance(ne)
+    nes = []
+    for k in range(K):
+        ra, Ja = objective.residual_jacobian(theta, tea(seed, 77001 + 2 * k))
+        rb, Jb = objective.residual_jacobian(theta, tea(seed, 77002 + 2 * k))
+        nes.append(normal_equations(ra, Ja * chain, rb, Jb * chain))
+    est = pair_estimate(nes)
+    u_in = np.array(u, np.float64)
+    if polish:
+        scales = np.array([max(abs(float(x)), 1.0) if b.kind == "identity" else 1.0
+                           for b, x in zip(bounds, u)])
+        u = _clip_u(u + _trust(est.step(), 0.5, scales), bounds)
+    found = identifiability(est.modes, labels)
+    for item in found:
+        item["stage"] = f"result ({K} pairs at {spp} spp)"
+    # the optimiser's own end point and its error bar (one step's noise at these
+    # pairs), kept for comparison with the polished one
+    c_in = est.covariance(False) * np.outer(chain, chain)
+    cost = {"pairs": K, "spp": int(spp), "jacobians": 2 * K, "polished": bool(polish),
+            "seconds": time.perf_counter() - w0, "cpu_seconds": time.process_time() - c0,
+            "unpolished": [float(b.to_theta(x)) for b, x in zip(bounds, u_in)],
+            "unpolished_errors": np.sqrt(np.maximum(np.diag(c_in), 0.0)).tolist()}
+    return u, est.covariance(polish), found, cost
 
 
 def _targets(scene, targets) -> list:
