@@ -396,16 +396,22 @@ def run_note(info, total, what):
             "compare within one run).")
 
 
+def _unknowns_and_fitted(r):
+    """A row's 'name truth←start' list and its 'value ± SE' list, as table cells."""
+    unk = ", ".join(f"{n} {t:g}←{s:g}" for n, t, s in zip(r["names"], r["truths"],
+                                                         r["start"]))
+    fitted = ", ".join(f"{v:.4g}" + (f" ± {e:.2g}" if e == e else "")
+                       for v, e in zip(r["values"], r["se"]))
+    return unk, fitted
+
+
 def rows_markdown(rows, title):
     header = ["scene", "film", "views", "unknowns (truth ← start)", "optimizer", "wall s",
               "CPU s", "to 2 %: wall s (CPU s)", "worst error", "image RMSE",
               "fitted ± SE", "stop"]
     table = []
     for r in rows:
-        unk = ", ".join(f"{n} {t:g}←{s:g}" for n, t, s in zip(r["names"], r["truths"],
-                                                             r["start"]))
-        fitted = ", ".join(f"{v:.4g}" + (f" ± {e:.2g}" if e == e else "")
-                           for v, e in zip(r["values"], r["se"]))
+        unk, fitted = _unknowns_and_fitted(r)
         table.append([r["scene"], r.get("film", ""), r.get("views", 1), unk,
                       r["optimizer"], r["seconds"], r.get("cpu", float("nan")),
                       f"{_f(r['t2'])} ({_f(r.get('t2_cpu', float('nan')))})",
@@ -804,10 +810,7 @@ def row_section_markdown(cfg, rows, info, total, label):
               "to 2 %: wall s (CPU s)", "worst error", "image RMSE", "fitted ± SE", "stop"]
     table = []
     for r in rows:
-        unk = ", ".join(f"{n} {t:g}←{s:g}" for n, t, s in zip(r["names"], r["truths"],
-                                                             r["start"]))
-        fitted = ", ".join(f"{v:.4g}" + (f" ± {e:.2g}" if e == e else "")
-                           for v, e in zip(r["values"], r["se"]))
+        unk, fitted = _unknowns_and_fitted(r)
         table.append([r["scene"], r.get("film", ""), unk, r["optimizer"], r["seconds"],
                       r.get("cpu", float("nan")),
                       f"{f(r['t2'])} ({f(r.get('t2_cpu', float('nan')))})",
