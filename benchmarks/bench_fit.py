@@ -46,9 +46,10 @@ CLOCK = ["process"]
 CPU_PER_WALL = 1.75
 SCENES = os.path.join(common.ROOT, "scenes")
 
-# budgets (seconds on --clock) per number of unknowns: (LM, Adam); None: not run
+# budgets (seconds on --clock) per number of unknowns: (LM, Adam); None: not run.  Adam
+# gets 90 s on one unknown: ≥ 3× LM's time to 2 % there (27 s CPU), so "3× sooner" can be seen
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
-            budget={1: (60, 60), 2: (90, 90), 4: (105, 150), 6: (180, None)},
+            budget={1: (60, 90), 2: (90, 90), 4: (105, 150), 6: (180, None)},
             fur_budget=90, fire_budget=120, coverage_seeds=6,
             coverage_budget={2: 60, 4: 105}, views_budget={1: 120, 3: 240}, cost_spp=16,
             rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32)
