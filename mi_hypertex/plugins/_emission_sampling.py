@@ -146,21 +146,10 @@ class EmissionSampling:
         weight = f * dr.select(self._cone_pdf(ref.p, wo) > 0.0,
                                dr.rcp(dr.maximum(pdf, 1e-30)), 0.0)
         lanes = active & dr.any(dr.detach(weight) != 0.0) & dr.any(β != 0.0)
-        with dr.suspend_grad():
-            collected, _, _ = self._emission_ray(
-                dr.ADMode.Primal, scene, sampler, ref, si, on_surface, medium, channel, wo,
-                dist, True, lanes, p_dir=p_dir)
-        contrib = dr.select(lanes, β * weight * collected, 0.0)
-        L[lanes] += dr.detach(contrib if primal else -contrib)
-        if dr.hint(not primal, mode="scalar"):
-            self._draw_cone(replay_sampler, ref, active)          # replayed as is
-            _, _, δ_em = self._emission_ray(mode, scene, replay_sampler, ref, si,
-                                            on_surface, medium, channel, wo, dist, True,
-                                            lanes, adjoint=dr.detach(β * weight),
-                                            total=collected, δL=δL, p_dir=p_dir)
-            δL += δ_em
-            if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
-                δL = self._propagate(mode, δL, contrib)
+        ray = (scene, ref, si, on_surface, medium, channel, wo, dist)
+        L, δL = self._strategy(mode, sampler, replay_sampler, ray, True, lanes, β * weight,
+                               L, δL, lambda: self._draw_cone(replay_sampler, ref, active),
+                               p_dir)
         if dr.hint(self._points is None, mode="scalar"):
             return L, δL
 
@@ -173,19 +162,32 @@ class EmissionSampling:
         weight = f * source * self._mis(2, ref.p, wo, x, p_dir) * dr.rcp(
             dr.maximum(dr.square(dist) * pdf_x * self._points.chance, 1e-30))
         chosen &= dr.any(dr.detach(weight) != 0.0) & dr.any(β != 0.0)
+        ray = (scene, ref, si, on_surface, medium, channel, wo, dist)
+        return self._strategy(mode, sampler, replay_sampler, ray, False, chosen, β * weight,
+                              L, δL, lambda: self._draw_point(replay_sampler, ref, active))
+
+    def _strategy(self, mode, sampler, replay_sampler, ray, collect, lanes, factor, L, δL,
+                  redraw, p_dir=None):
+        """One strategy's contribution ``factor`` × its emission ray's estimate (the
+        collected emission with ``collect``, else the transmittance) on ``lanes``: added
+        to L in the primal, taken off it in a replay (where L is the radiance still to
+        come), whose sample is then drawn again as is (``redraw``) and whose ray and
+        factor propagate their derivatives.  ``ray`` = (scene, ref, si, on_surface,
+        medium, channel, ω, distance)."""
+        primal = mode == dr.ADMode.Primal
+        scene, ref, si, *rest = ray
         with dr.suspend_grad():
-            _, tr, _ = self._emission_ray(dr.ADMode.Primal, scene, sampler, ref, si,
-                                          on_surface, medium, channel, wo, dist, False,
-                                          chosen)
-        contrib = dr.select(chosen, β * weight * tr, 0.0)
-        L[chosen] += dr.detach(contrib if primal else -contrib)
+            collected, tr, _ = self._emission_ray(dr.ADMode.Primal, scene, sampler, ref, si,
+                                                  *rest, collect, lanes, p_dir=p_dir)
+        estimate = collected if collect else tr
+        contrib = dr.select(lanes, factor * estimate, 0.0)
+        L[lanes] += dr.detach(contrib if primal else -contrib)
         if dr.hint(not primal, mode="scalar"):
-            self._draw_point(replay_sampler, ref, active)         # replayed as is
-            _, _, δ_tr = self._emission_ray(mode, scene, replay_sampler, ref, si,
-                                            on_surface, medium, channel, wo, dist, False,
-                                            chosen, adjoint=dr.detach(β * weight),
-                                            total=tr, δL=δL)
-            δL += δ_tr
+            redraw()                                              # replayed as is
+            _, _, δ = self._emission_ray(mode, scene, replay_sampler, ref, si, *rest,
+                                         collect, lanes, adjoint=dr.detach(factor),
+                                         total=estimate, δL=δL, p_dir=p_dir)
+            δL += δ
             if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
                 δL = self._propagate(mode, δL, contrib)
         return L, δL

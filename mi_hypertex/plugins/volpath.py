@@ -147,17 +147,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         {'type': 'hypertexture_volpath', 'max_depth': 8, 'rr_depth': 5}
     """
 
-    # emission sampling (plugins/_emission_sampling.py; nanobind classes take no mixin)
-    _cone, _cone_pdf, _collected_weight, _mis, _far, _draw_cone, _draw_point, \
-        _sample_emission, _scattering, _point_source, _emission_ray = (
-            vars(EmissionSampling)[n] for n in (
-                "_cone", "_cone_pdf", "_collected_weight", "_mis", "_far", "_draw_cone",
-                "_draw_point", "_sample_emission", "_scattering", "_point_source",
-                "_emission_ray"))
-    # the in-scattering derivative of path replay (plugins/_in_scatter.py)
-    _score_rng, _field_lanes, _in_scatter_direct, _drop_direct, _vertex_score = (
-        vars(InScatter)[n] for n in ("_score_rng", "_field_lanes", "_in_scatter_direct",
-                                     "_drop_direct", "_vertex_score"))
+    # emission sampling (plugins/_emission_sampling.py) and the in-scattering derivative
+    # of path replay (plugins/_in_scatter.py): their methods are copied onto this class
+    # below (nanobind classes take no mixin base)
 
     def __init__(self, props: mi.Properties):
         read(props, NAME, "max_depth", 6)
@@ -598,6 +590,21 @@ def _is_field_medium(medium) -> bool:
 def _mis_weight(pdf_a, pdf_b):
     """Power heuristic (Mitsuba's, for the active variant)."""
     return mi.ad.integrators.common.mis_weight(pdf_a, pdf_b)
+
+
+def _take_methods(cls, *mixins):
+    """Copies the mixins' methods onto ``cls`` (a nanobind class takes no mixin base)."""
+    for mixin in mixins:
+        for name, method in vars(mixin).items():
+            if name.startswith("__"):
+                continue
+            if name in vars(cls):
+                raise TypeError(f"{cls.__name__}.{name} is defined twice (the class and "
+                                f"{mixin.__name__})")
+            setattr(cls, name, method)
+
+
+_take_methods(HypertextureVolpath, EmissionSampling, InScatter)
 
 
 def register():
