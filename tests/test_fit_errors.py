@@ -7,7 +7,8 @@ closed-form answers and no renders (NumPy only, a few seconds).
   bars from K independent pairs at the result (its end point as it is, and polished by
   the pairs' mean step): over independent replications the true error is within one
   reported SE about 68 % of the time and within two about 95 % (measured: 76 % / 98 %
-  unpolished, 72 % / 98 % polished — slightly conservative, by construction).
+  unpolished, 72 % / 98 % polished — slightly conservative, by construction); the same
+  from the last iteration's own K sub-pairs, without renders after the fit (80 % / 97 %).
 * Identifiability: two parameters that enter only as a product (a·b) are reported by
   name, from two renders (the start check) and from K pairs (the result); a
   well-posed problem with the same noise is not.
@@ -71,14 +72,18 @@ def _fit_once(seed, polish):
     u0 = truth + np.array([0.5, 0.4])
     rec = Recorder(["a", "b"], 30)
     u, info = run_gauss_newton(obj, u0, bounds, rec, iterations=30, spp=4, max_spp=16,
-                               seed=seed)
+                               seed=seed, pairs=4 if polish == "own" else 0)
+    if polish == "own":
+        # the last iteration's own 4 sub-pairs at 4 spp: no renders after the fit
+        assert info.pairs == (4, 4) and info.log[-1]["subpairs"] == 4, info.message
+        return u, np.sqrt(np.diag(info.cov_u)), truth, []
     # the OLS optimum for this target: what the fit can reach (the target's noise is
     # part of the error bars, so the truth is the reference)
     u, cov, weak, cost = _error_bars(obj, u, bounds, seed, 4, 4, ["a", "b"], polish)
     return u, np.sqrt(np.diag(cov)), truth, weak
 
 
-@pytest.mark.parametrize("polish", [False, True])
+@pytest.mark.parametrize("polish", [False, True, "own"])
 def test_error_bars_cover_the_true_error_about_two_thirds_of_the_time(polish):
     within1 = within2 = total = 0
     for k in range(120):
@@ -161,3 +166,70 @@ def test_a_clearly_negative_curvature_is_noise_not_a_degeneracy():
 def test_new_options_are_validated(kw, match):
     with pytest.raises(FitError, match=match):
         fit(None, None, "alpha", **kw)
+
+
+class _CountedRenders(LinearRenders):
+    """LinearRenders whose renders cost spp units (a Jacobian 3 per spp: a primal and
+    two tangents), counted on a clock the budget runs on: the budget's arithmetic is
+    tested without timings."""
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self.cost = 0.0
+
+    def residual(self, theta, seed):
+        self.cost += self.spp
+        return super().residual(theta, seed)
+
+    def residual_jacobian(self, theta, seed):
+        self.cost += 3 * self.spp
+        return super().residual_jacobian(theta, seed)
+
+
+class _CostClock(Recorder):
+    def __init__(self, obj):
+        super().__init__(["a", "b"], 30)
+        self.obj = obj
+
+    @property
+    def elapsed(self):
+        return self.obj.cost
+
+
+@pytest.mark.parametrize("budget", [150, 300, 700, 1500])
+def test_the_budget_holds_the_whole_fit_and_its_own_error_bars(budget):
+    rng = np.random.default_rng(7)
+    X, y, truth = _problem(rng)
+    obj = _CountedRenders(X, y, base_seed=3)
+    rec = _CostClock(obj)
+    u, info = run_gauss_newton(obj, truth + np.array([0.5, 0.4]), [Bound(), Bound()], rec,
+                               iterations=30, spp=4, max_spp=64, seed=3, pairs=4,
+                               time_budget=budget,
+                               reserve=lambda spp: 8 * max(spp // 4, 4))
+    # the fit's last loss evaluation at its final spp, as fit() does
+    obj.spp = info.spp
+    obj.residual(u, 99)
+    if info.pairs is None:          # the error bars still to render: 4 pairs
+        obj.spp = max(info.spp // 4, 4)
+        for k in range(8):
+            obj.residual_jacobian(u, 1000 + k)
+    assert obj.cost <= budget, (obj.cost, info.message, [e["spp"] for e in info.log])
+    assert np.all(np.isfinite(info.cov_u)) and np.all(np.diag(info.cov_u) > 0)
+    if budget >= 300:               # room for a split iteration: no renders after it
+        assert info.pairs is not None and info.pairs[0] == 4, info.message
+
+
+def test_a_pair_that_did_not_step_is_one_of_the_next_iterations_sub_pairs():
+    rng = np.random.default_rng(8)
+    X, y, truth = _problem(rng)
+    obj = _CountedRenders(X, y, base_seed=4)
+    u, info = run_gauss_newton(obj, truth + np.array([0.05, 0.04]), [Bound(), Bound()],
+                               Recorder(["a", "b"], 30), iterations=30, spp=4,
+                               max_spp=64, seed=4, pairs=4)
+    grown = [k for k, e in enumerate(info.log[:-1]) if "spp ->" in e.get("event", "")]
+    assert grown, [e.get("event") for e in info.log]
+    for k in grown:
+        nxt = info.log[k + 1]
+        # the next iteration renders K − 1 of its K sub-pairs: 2·spp·3/4 spp
+        assert nxt["spp"] == 4 * info.log[k]["spp"] and nxt["subpairs"] == 4
+        assert nxt["rendered_spp"] == 2 * nxt["spp"] * 3 // 4, nxt

@@ -181,6 +181,10 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     labels = [shorts.get(nm, nm) for nm in names]
     last_modes = (None, 0)
 
+    # the error bars come from the last iteration's own K sub-pairs where it has them
+    # (lm/gn at K·4 spp or more: no renders after the fit), else from K more pairs
+    own_pairs = n_pairs if n_pairs and error_spp is None and not polish else 0
+
     def reserve(cur_spp):
         # the error bars' Jacobian·spp: 2K Jacobians at error_spp (see below)
         if not n_pairs:
@@ -189,6 +193,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                               else max(cur_spp // n_pairs, 4))
     weak, error_cost = [], {}
     messages, stage_log, cov_u, gn_log, final_spp = [], [], None, [], spp
+    own = None
     try:
         per_stage = [iterations // stages + (k < iterations % stages) for k in range(stages)]
         for k, its in enumerate(per_stage):
@@ -210,12 +215,13 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                     seed=tea(seed, 1000 + k), time_budget=left,
                     check_columns=columns_check if k == 0 else None,
                     names=labels if k == 0 else None, notify=recorder.note,
-                    reserve=reserve if last else None)
+                    reserve=reserve if last else None, pairs=own_pairs if last else 0)
                 weak += info.identifiability or []
                 messages.append(f"{optimizer}: {info.message}")
                 if last:
                     last_modes = (info.modes, info.modes_spp)
                 cov_u, gn_log, final_spp = info.cov_u, gn_log + info.log, info.spp
+                own = info.pairs if last else None
             else:
                 from .bridge import run_optimistix
                 name = optimizer.replace("optx-", "")
@@ -230,7 +236,21 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                 break
         objective.loss = loss
         theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
-        if n_pairs and supports_forward(integ) and loss.least_squares:
+        if own is not None:
+            # the last iteration's K sub-pairs measured the covariance of its step:
+            # the error bars cost nothing more
+            K, spp_e = own
+            error_cost = {"pairs": K, "spp": int(spp_e), "jacobians": 0,
+                          "polished": False, "seconds": 0.0, "cpu_seconds": 0.0,
+                          "own": True}
+            modes, at = last_modes
+            found = identifiability(modes, labels) if modes is not None else []
+            for item in found:
+                item["stage"] = f"result (last iteration, {at} spp)"
+            weak += found
+            for item in found:
+                recorder.note(item["message"] + " (measured at the result)")
+        elif n_pairs and supports_forward(integ) and loss.least_squares:
             K = int(n_pairs)
             spp_e = int(error_spp) if error_spp is not None else max(final_spp // K, 4)
             u, cov_u, found, error_cost = _error_bars(objective, u, bounds, seed, spp_e, K,

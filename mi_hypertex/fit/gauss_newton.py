@@ -215,13 +215,38 @@ class GNInfo:
     identifiability: list | None = None
     modes: list | None = None        # curvature_modes of the last iteration
     modes_spp: int = 0               # … measured at this spp
+    #: (K, spp of each) when ``cov_u`` comes from the last iteration's own K sub-pairs
+    #: (:func:`endpoint_covariance`): the error bars need no more renders
+    pairs: tuple | None = None
+
+
+class _Pair:
+    """One iteration's two independent renders at θ, each side the spp-weighted mean of
+    renders at several (seed, spp) — K sub-pairs of spp/K each, one of them possibly
+    the previous iteration's pair at the same θ (see :func:`run_gauss_newton`)."""
+
+    def __init__(self, subs):
+        self.subs = subs          # [((specs_a, ra, Ja), (specs_b, rb, Jb))], equal spp
+
+    @property
+    def spp(self) -> int:
+        return sum(sp for _, sp in self.subs[0][0][0]) * len(self.subs)
+
+    def side(self, k):
+        r = np.mean([sub[k][1] for sub in self.subs], axis=0)
+        J = np.mean([sub[k][2] for sub in self.subs], axis=0)
+        return r, J
+
+    def specs(self, k):
+        return [spec for sub in self.subs for spec in sub[k][0]]
 
 
 def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                      iterations: int = 30, spp: int = 4, max_spp: int = 64,
                      spp_growth: int = 4, seed: int = 1, time_budget: float | None = None,
                      max_step: float = 1.5, first_step: float = 0.5, block: int = 3,
-                     check_columns=None, names=None, notify=None, reserve=None):
+                     check_columns=None, names=None, notify=None, reserve=None,
+                     pairs: int = 0, sub_spp: int = 4):
     """Levenberg–Marquardt (``damped``) or Gauss–Newton on the unbiased normal equations;
     returns (u, :class:`GNInfo`).  The steps are kept inside a trust radius in u that
     starts at ``first_step`` (a log parameter changes by at most e^0.5 = 1.65×), doubles
@@ -231,10 +256,23 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     unknowns' names) and ``notify`` (a callable taking a message): every iteration's
     curvature is checked by :func:`identifiability` (``early``: confidently small
     directions only) and each new combination the images do not determine is reported
-    at once through ``notify`` (and in ``GNInfo.identifiability``); ``reserve(spp)``: how many Jacobian·spp units the work
-    after the loop will render (the error bars), so that the loop stops early enough
-    for the whole fit to keep ``time_budget`` (priced at the measured cost of this
-    loop's Jacobians per spp)."""
+    at once through ``notify`` (and in ``GNInfo.identifiability``).
+
+    **Error bars from the fit's own renders** (``pairs`` = K ≥ 2): an iteration at
+    K·``sub_spp`` spp or more renders each side as K renders at spp/K (the same samples'
+    worth: a render's cost is linear in its spp) whose means are that iteration's
+    Jacobians — the estimator is the same — and whose K independent sub-pairs measure
+    the covariance of its gradient (:func:`pair_estimate`); the covariance of the
+    step's end point (:func:`endpoint_covariance`) is then the result's error bar, with
+    no renders after the fit.  When the spp grows by K at a point that did not move,
+    the previous iteration's pair is one of the K sub-pairs of the next: growing costs
+    (K − 1)/K of an iteration, not one.
+
+    **Time budget**: before each iteration its cost is predicted from the measured cost
+    per spp of Jacobians and residuals (2 Jacobians, the trial residuals, the final
+    loss, and ``reserve(spp)`` Jacobian·spp units of error-bar renders where this
+    iteration gives none of its own); an iteration that would end past ``time_budget``
+    is not started."""
     u = np.asarray(u0, np.float64).copy()
     n = len(u)
     # the trust radius is measured in u scaled per unknown: 1 for log/logistic ones
@@ -246,36 +284,109 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     log, rejected = [], 0
     cur_spp = int(spp)
     max_spp = max(int(max_spp), cur_spp)
-    cov_u, message = None, ""
+    cov_u, message, used = None, "", None
     it = 0
     weak = []
+    # budget-clock seconds per spp of one Jacobian and of one residual (last measured);
+    # trial residual renders per iteration (running mean)
+    rate = {"jac": None, "res": None, "trials": 1.0}
 
-    rate = [None]        # budget-clock seconds per Jacobian per spp (last measured)
+    def split(total):
+        K = int(pairs)
+        return K if K >= 2 and total % K == 0 and total // K >= sub_spp else 1
 
-    def renders(theta, sa, sb):
-        objective.spp = cur_spp
+    def render_side(theta, chain, specs):
+        rs, Js = [], []
+        for sd, sp in specs:
+            objective.spp = sp
+            r, J = objective.residual_jacobian(theta, sd)
+            rs.append(r)
+            Js.append(J * chain[None, :])
+        w = np.array([sp for _, sp in specs], np.float64)
+        w /= w.sum()
+        return (list(specs), np.tensordot(w, np.array(rs), 1),
+                np.tensordot(w, np.array(Js), 1))
+
+    def residual_side(theta, specs):
+        w = np.array([sp for _, sp in specs], np.float64)
+        out = 0.0
+        for (sd, sp), wk in zip(specs, w / w.sum()):
+            objective.spp = sp
+            out = out + wk * objective.residual(theta, sd)
+        return out
+
+    def renders(theta, chain, it, carry):
+        """The iteration's _Pair: K sub-pairs at cur_spp/K (the carried pair first)."""
+        K = split(cur_spp)
+        s = cur_spp // K
+        subs = []
+        if carry is not None and carry.spp == s and K > 1:
+            subs.append(((carry.specs(0), *carry.side(0)), (carry.specs(1), *carry.side(1))))
+        t, fresh = recorder.elapsed, 0
+        for k in range(len(subs), K):
+            sa, sb = tea(seed, 2 * it), tea(seed, 2 * it + 1)
+            if k:
+                sa, sb = tea(sa, k), tea(sb, k)
+            subs.append((render_side(theta, chain, [(sa, s)]),
+                         render_side(theta, chain, [(sb, s)])))
+            fresh += 2 * s
+        if fresh:
+            rate["jac"] = (recorder.elapsed - t) / fresh
+        return _Pair(subs), fresh
+
+    def residuals(theta, pair):
         t = recorder.elapsed
-        ra, Ja = objective.residual_jacobian(theta, sa)
-        rb, Jb = objective.residual_jacobian(theta, sb)
-        rate[0] = (recorder.elapsed - t) / (2.0 * cur_spp)
-        return ra, Ja, rb, Jb
+        out = residual_side(theta, pair.specs(0)), residual_side(theta, pair.specs(1))
+        rate["res"] = (recorder.elapsed - t) / (2.0 * pair.spp)
+        return out
 
-    def over_budget():
-        if time_budget is None:
-            return False
-        ahead = 0.0 if reserve is None or rate[0] is None else reserve(cur_spp) * rate[0]
-        return recorder.elapsed + ahead > time_budget
+    def ahead(next_spp, carry_spp):
+        """Predicted budget-clock seconds of the next iteration and what must follow it."""
+        if rate["jac"] is None:
+            return 0.0
+        res = rate["res"] if rate["res"] is not None else 0.1 * rate["jac"]
+        if next_spp == 0:        # one more trial at this spp, then the final loss
+            return 3 * cur_spp * res
+        K = split(next_spp)
+        fresh = next_spp - (carry_spp if K > 1 and carry_spp == next_spp // K else 0)
+        cost = 2 * fresh * rate["jac"] + (2 * rate["trials"] + 1) * next_spp * res
+        if K == 1 and reserve is not None:
+            cost += reserve(next_spp) * rate["jac"]
+        return cost
 
-    def residuals(theta, sa, sb):
-        objective.spp = cur_spp
-        return objective.residual(theta, sa), objective.residual(theta, sb)
+    def over_budget(next_spp, carry_spp):
+        return time_budget is not None and \
+            recorder.elapsed + ahead(next_spp, carry_spp) > time_budget
 
+    def pair_cov(pair, ne, lam_):
+        nonlocal used
+        if len(pair.subs) < 2:
+            used = None
+            return covariance(ne)
+        subs = [normal_equations(a[1], a[2], b[1], b[2], block) for a, b in pair.subs]
+        used = (len(subs), pair.spp // len(subs))
+        return endpoint_covariance(ne, pair_estimate(subs).cov_g, lam_)
+
+    carry, pair, ne, trials = None, None, None, 0
     for it in range(iterations):
+        if it and over_budget(cur_spp, carry.spp if carry is not None else 0):
+            message = (f"stopped by the time budget after {it} iterations (the next, at "
+                       f"{cur_spp} spp, would end past it)")
+            if log and log[-1].get("event", "").startswith("step within"):
+                # the last iteration grew the spp and did not step: its step is the
+                # estimate now (a noise-sized one; its covariance is the error bar)
+                u = _clip_u(u + _trust(solve_step(ne, 0.0), radius, scales), bounds)
+                log[-1]["event"] += "; stepped at the budget's end"
+                cov_u = pair_cov(pair, ne, 0.0)
+            else:
+                cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0))
+            break
         theta = _theta(bounds, u)
         chain = _chain(bounds, u)
-        sa, sb = tea(seed, 2 * it), tea(seed, 2 * it + 1)
-        ra, Ja, rb, Jb = renders(theta, sa, sb)
-        Ja, Jb = Ja * chain[None, :], Jb * chain[None, :]
+        pair, fresh = renders(theta, chain, it, carry)
+        carry = None
+        ra, Ja = pair.side(0)
+        rb, Jb = pair.side(1)
         if it == 0 and check_columns is not None:
             check_columns(Ja, Jb)
         ne = normal_equations(ra, Ja, rb, Jb, block)
@@ -294,12 +405,13 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         recorder.record(ne.loss, theta, spp=cur_spp)
         z2 = ne.z2
         entry = {"iteration": it, "spp": cur_spp, "loss": ne.loss, "z2": z2, "lambda": lam,
-                 "theta": theta.tolist()}
+                 "theta": theta.tolist(), "subpairs": len(pair.subs),
+                 "rendered_spp": fresh}
         if z2 < noise_level(n) and cur_spp >= max_spp:
             # at the noise floor of the largest spp: the last (noise-sized) GN step
             # is the estimate; its sandwich covariance is the error bar
             u = _clip_u(u + _trust(solve_step(ne, 0.0), radius, scales), bounds)
-            cov_u = covariance(ne)
+            cov_u = pair_cov(pair, ne, 0.0)
             entry["event"] = "converged: step within its noise at max spp"
             log.append(entry)
             message = (f"converged after {it + 1} iterations: the step is within its "
@@ -310,21 +422,22 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             # the step is within ~3 of its standard errors: noise, not the distance to
             # the optimum, limits the next iterate — more samples from here on, and no
             # step on this noise (measured: such steps at 4 spp sent density from 7 %
-            # to 15 % off, then cost an iteration at 16 spp to undo)
+            # to 15 % off, then cost an iteration at 16 spp to undo); this pair stays
+            # one of the next iteration's sub-pairs
             cur_spp = min(max_spp, cur_spp * spp_growth)
+            carry = pair
             entry["event"] = f"step within 3 SE of its noise: spp -> {cur_spp}, no step"
             log.append(entry)
-            if over_budget():
-                message = f"stopped by the time budget after {it + 1} iterations"
-                cov_u = covariance(ne)
-                break
             continue
         # trial steps at common random numbers, inside a trust radius in u
-        accepted = False
+        accepted, trials = False, 0
         for _ in range(6):
+            if trials and over_budget(0, 0):
+                break           # one more trial and the final loss would not fit
             delta = _trust(solve_step(ne, lam), radius, scales)
             u_try = _clip_u(u + delta, bounds)
-            ra1, rb1 = residuals(_theta(bounds, u_try), sa, sb)
+            ra1, rb1 = residuals(_theta(bounds, u_try), pair)
+            trials += 1
             dL, se = loss_change(ra, rb, ra1, rb1, block)
             pred = float(-(ne.g @ delta + 0.5 * delta @ ne.curvature() @ delta))
             recorder.record(ne.loss + dL, _theta(bounds, u_try), spp=cur_spp, kind="trial")
@@ -332,31 +445,43 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             # change lie within the noise (the noise floor: no test can tell)
             if dL <= 0.0 or (dL < se and pred < 2.0 * se):
                 accepted = True
+                entry.update(dL=dL, se=se, pred=pred, accepted=True, lambda_step=lam)
                 if dL < 0.0 and -dL > 0.25 * pred:
                     radius = min(2.0 * radius, max_step)
                     lam = max(lam / 3.0, 1e-7) if damped else 0.0
                 u = u_try
-                entry.update(dL=dL, se=se, pred=pred, accepted=True)
                 break
             rejected += 1
             radius = max(0.25 * float(np.linalg.norm(delta / scales)), 1e-4)
             if damped:
                 lam = max(lam * 4.0, 1e-3)
+        rate["trials"] = 0.5 * (rate["trials"] + trials)
         if not accepted:
             entry["event"] = "no step accepted"
             if cur_spp < max_spp:
                 cur_spp = min(max_spp, cur_spp * spp_growth)
+                carry = pair            # u did not move: this pair is still at θ
         log.append(entry)
-        if over_budget():
-            message = f"stopped by the time budget after {it + 1} iterations"
-            cov_u = covariance(ne)
-            break
     else:
         message = f"stopped after {iterations} iterations (not converged)"
-        cov_u = covariance(ne) if iterations else None
+        if iterations:
+            cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0))
     last = ne.modes() if iterations else None
     return u, GNInfo(message, cov_u, cur_spp, it + 1, rejected, log, weak, last,
-                     int(objective.spp))
+                     pair.spp if pair is not None else int(objective.spp), used)
+
+
+def endpoint_covariance(ne: NormalEquations, cov_g: np.ndarray, lam: float = 0.0):
+    """Covariance of the end point of the step −(M + λD)⁻¹g taken from ``ne``, with
+    Cov(g) measured from independent sub-pairs (:func:`pair_estimate`).  Linearised
+    about the optimum u*, g = A(u − u*) + noise, so the end point's error is
+    −(M + λD)⁻¹·noise + (I − (M + λD)⁻¹A)(u − u*): the first term's covariance S, the
+    second (left where the step is damped: by λ, or in a direction whose curvature is
+    noise) taken as one step's noise S as well and added, not assumed away."""
+    Mi = np.linalg.inv(ne.curvature() + lam * np.diag(np.maximum(ne.D, 1e-300)))
+    S = Mi @ cov_g @ Mi
+    P = np.eye(len(ne.g)) - Mi @ ne.A
+    return S + P @ S @ P.T
 
 
 def _trust(delta, radius, scales=None):
