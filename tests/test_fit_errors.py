@@ -162,7 +162,9 @@ def test_a_clearly_negative_curvature_is_noise_not_a_degeneracy():
 @pytest.mark.parametrize("kw, match", [({"error_bars": 1}, "error_bars"),
                                        ({"error_bars": 2.5}, "error_bars"),
                                        ({"error_spp": 0}, "error_spp"),
-                                       ({"budget_clock": "cpu"}, "budget_clock")])
+                                       ({"budget_clock": "cpu"}, "budget_clock"),
+                                       ({"precision": 0}, "precision"),
+                                       ({"precision": 1.5}, "precision")])
 def test_new_options_are_validated(kw, match):
     with pytest.raises(FitError, match=match):
         fit(None, None, "alpha", **kw)
@@ -233,3 +235,23 @@ def test_a_pair_that_did_not_step_is_one_of_the_next_iterations_sub_pairs():
         # the next iteration renders K − 1 of its K sub-pairs: 2·spp·3/4 spp
         assert nxt["spp"] == 4 * info.log[k]["spp"] and nxt["subpairs"] == 4
         assert nxt["rendered_spp"] == 2 * nxt["spp"] * 3 // 4, nxt
+
+
+def test_precision_stops_once_every_error_bar_is_small_enough():
+    # the same problem to the noise floor of 64 spp, and with precision: the precise
+    # stop comes sooner, at an end point whose every SE is below precision·|θ|
+    rng = np.random.default_rng(9)
+    X, y, truth = _problem(rng)
+    runs = {}
+    for precision in (None, 0.1):
+        obj = _CountedRenders(X, y, base_seed=5)
+        u, info = run_gauss_newton(obj, truth + np.array([0.5, 0.4]), [Bound(), Bound()],
+                                   Recorder(["a", "b"], 30), iterations=30, spp=4,
+                                   max_spp=64, seed=5, pairs=4, precision=precision)
+        runs[precision] = (u, info, obj.cost)
+    u, info, cost = runs[0.1]
+    assert info.log[-1]["event"].startswith("precise enough"), info.message
+    se = np.sqrt(np.diag(info.cov_u))
+    assert np.all(se <= 0.1 * np.abs(u)) and info.pairs is not None
+    assert cost < runs[None][2], (cost, runs[None][2])
+    assert runs[None][1].log[-1]["event"].startswith("converged")

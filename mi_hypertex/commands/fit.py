@@ -158,7 +158,10 @@ def run(args: argparse.Namespace) -> int:
     for line in result.table():
         print(f"  {line}")
     cost = result.error_cost
-    if cost:
+    if cost.get("own"):
+        print(f"  error bars: the last iteration's own {cost['pairs']} independent "
+              f"sub-pairs of Jacobians at {cost['spp']} spp (no renders after the fit)")
+    elif cost:
         print(f"  error bars: {cost['pairs']} independent pairs of Jacobians at "
               f"{cost['spp']} spp at the result ({cost['jacobians']} Jacobians, "
               f"{cost['seconds']:.1f} s wall, {cost['cpu_seconds']:.1f} s CPU"

@@ -41,7 +41,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         time_budget: float | None = None, progress: bool = False, callback=None,
         error_bars: bool | int = True, error_spp: int | None = None, polish: bool = False,
         check_dependence: bool = True, majorant_grid="auto",
-        budget_clock: str = "wall") -> FitResult:
+        budget_clock: str = "wall", precision: float | None = None) -> FitResult:
     """Fit ``params`` of ``scene`` so that its renders match ``targets``.
 
     * ``scene``: an ``mi.Scene`` (changed in place: it ends at the fitted values), or a
@@ -63,17 +63,22 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       coordinates); optimistix's 'bfgs' (reverse mode) and fixed-seed 'optx-lm',
       'optx-gauss-newton' on the loss at ``seed``;
     * ``iterations``: the most iterations (default 30 for lm/gn, 100 for adam, 20 for
-      optimistix); ``time_budget`` (s) stops any optimiser after the iteration that
-      passes it, measured by ``budget_clock``: 'wall' (default) or 'process' (this
+      optimistix); ``time_budget`` (s): lm/gn do not start an iteration whose predicted
+      cost (and that of the error bars still to render) would end past it, so that
+      the whole fit, error bars included, keeps it; the other optimisers stop after
+      the step that passes it; measured by ``budget_clock``: 'wall' (default) or 'process' (this
       process's CPU time, all threads: reproducible on a shared machine);
       ``coarse_to_fine`` = K > 1 splits the iterations into K stages whose
       multiscale loss starts at its coarsest level and ends at full resolution (see
       also :func:`mi_hypertex.fit.strategies.fit_coarse_to_fine` for film resolution);
     * ``error_bars``: True (= :data:`ERROR_PAIRS` pairs), a number K ≥ 2 of pairs, or
-      False: at the result, K independent pairs of Jacobians at ``error_spp`` spp each
-      (default: the fit's final spp / K, at least 4 — the cost of one more iteration at
-      the final spp) give the mean normal equations and the covariance of the gradient
-      from the pairs' spread; ``result.errors`` holds each value's standard error (the
+      False: K independent pairs of Jacobians give the covariance of the gradient from
+      their spread.  lm/gn at K·4 spp or more render each side of an iteration as K
+      renders at spp/K, so that the last iteration's own K sub-pairs measure the
+      covariance of its step's end point: no renders after the fit.  Otherwise (a fit
+      stopped below K·4 spp, ``error_spp`` given, ``polish``, other optimisers) K pairs
+      at the result at ``error_spp`` spp each (default: the fit's final spp / K, at
+      least 4), inside the time budget; ``result.errors`` holds each value's standard error (the
       sandwich M⁻¹ Cov(g) M⁻¹), ``result.error_cost`` what they cost, and
       ``result.identifiability`` the combinations of unknowns the images do not
       determine (from the measured curvature's eigen-decomposition; also checked at
@@ -81,6 +86,9 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       least-squares loss (else no error bars).  False: no extra renders; lm/gn then
       report the sandwich of their last step alone (free, but it covered the true error
       in only 6 of 12 runs of ``benchmarks/bench_fit.py --parts cover``);
+    * ``precision``: lm/gn stop as soon as every unknown's standard error (measured from
+      an iteration's own sub-pairs, at K·4 spp or more) is at most ``precision`` times
+      its value, instead of climbing to the noise floor of ``max_spp`` (None: off);
     * ``polish``: with error bars, the result takes the Gauss–Newton step of those K
       pairs' mean normal equations (kept inside the first trust radius), and the error
       bars are those of the polished point.  Off by default: on the fuzzy ball's four
@@ -127,6 +135,10 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     if budget_clock not in ("wall", "process"):
         raise FitError(f"fit: 'budget_clock' must be 'wall' or 'process', got "
                        f"{budget_clock!r}")
+    if precision is not None and not (isinstance(precision, (int, float))
+                                      and 0 < float(precision) < 1):
+        raise FitError(f"fit: 'precision' must be a relative standard error in (0, 1), "
+                       f"got {precision!r}")
     if time_budget is not None and not (float(time_budget) > 0):
         raise FitError(f"fit: 'time_budget' must be a positive number of seconds, got "
                        f"{time_budget!r}")
@@ -215,7 +227,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                     seed=tea(seed, 1000 + k), time_budget=left,
                     check_columns=columns_check if k == 0 else None,
                     names=labels if k == 0 else None, notify=recorder.note,
-                    reserve=reserve if last else None, pairs=own_pairs if last else 0)
+                    reserve=reserve if last else None, pairs=own_pairs if last else 0,
+                    precision=precision if last and own_pairs else None)
                 weak += info.identifiability or []
                 messages.append(f"{optimizer}: {info.message}")
                 if last:

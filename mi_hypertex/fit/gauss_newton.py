@@ -246,7 +246,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                      spp_growth: int = 4, seed: int = 1, time_budget: float | None = None,
                      max_step: float = 1.5, first_step: float = 0.5, block: int = 3,
                      check_columns=None, names=None, notify=None, reserve=None,
-                     pairs: int = 0, sub_spp: int = 4):
+                     pairs: int = 0, sub_spp: int = 4, precision: float | None = None):
     """Levenberg–Marquardt (``damped``) or Gauss–Newton on the unbiased normal equations;
     returns (u, :class:`GNInfo`).  The steps are kept inside a trust radius in u that
     starts at ``first_step`` (a log parameter changes by at most e^0.5 = 1.65×), doubles
@@ -272,7 +272,13 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     per spp of Jacobians and residuals (2 Jacobians, the trial residuals, the final
     loss, and ``reserve(spp)`` Jacobian·spp units of error-bar renders where this
     iteration gives none of its own); an iteration that would end past ``time_budget``
-    is not started."""
+    is not started.
+
+    **Precise enough** (``precision``): after a step from an iteration with sub-pairs,
+    the fit stops when every unknown's standard error at the step's end point is at
+    most ``precision``·|θ| — more samples would only refine what is already known to
+    that relative precision (an unknown at θ = 0 never passes: the noise floor of
+    ``max_spp`` stops the fit then)."""
     u = np.asarray(u0, np.float64).copy()
     n = len(u)
     # the trust radius is measured in u scaled per unknown: 1 for log/logistic ones
@@ -446,6 +452,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             if dL <= 0.0 or (dL < se and pred < 2.0 * se):
                 accepted = True
                 entry.update(dL=dL, se=se, pred=pred, accepted=True, lambda_step=lam)
+                lam_step = lam
                 if dL < 0.0 and -dL > 0.25 * pred:
                     radius = min(2.0 * radius, max_step)
                     lam = max(lam / 3.0, 1e-7) if damped else 0.0
@@ -456,6 +463,16 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             if damped:
                 lam = max(lam * 4.0, 1e-3)
         rate["trials"] = 0.5 * (rate["trials"] + trials)
+        if accepted and precision is not None and len(pair.subs) >= 2:
+            cov_end = pair_cov(pair, ne, lam_step)
+            se_theta = np.sqrt(np.maximum(np.diag(cov_end), 0.0)) * np.abs(_chain(bounds, u))
+            if np.all(se_theta <= precision * np.abs(_theta(bounds, u))):
+                cov_u = cov_end
+                entry["event"] = f"precise enough: every SE below {precision:g}·|value|"
+                log.append(entry)
+                message = (f"precise enough after {it + 1} iterations: every standard "
+                           f"error is below {precision:g} of its value ({cur_spp} spp)")
+                break
         if not accepted:
             entry["event"] = "no step accepted"
             if cur_spp < max_spp:
