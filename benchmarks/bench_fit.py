@@ -466,6 +466,37 @@ def costs_markdown(cfg, cost):
              ["primal, grid off, new α", cost["grid_false_new_alpha"]]]), ""])
 
 
+def headline_markdown(rows, budget, clock, info, load0, total):
+    """The goal row (fuzzy ball 48², 4 unknowns) for each seed run by ``--headline``."""
+    u = UNKNOWNS[4]
+    lines = [f"### The headline row (`{common.command_line()}`)", "",
+             f"Fuzzy ball 48², {', '.join(x[1] for x in u)} from "
+             f"{', '.join(f'{x[3]:g}' for x in u)} (truth {', '.join(f'{x[2]:g}' for x in u)}), "
+             f"budget {budget:g} s on the {clock} clock (the whole fit, error bars "
+             "included); commit "
+             f"{info.get('commit', '?')}, {info.get('date', '')}; load average "
+             f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end "
+             f"(total {total:.0f} s wall).", "",
+             "| seed | optimizer | wall s | CPU s | to 2 %: CPU s | worst | "
+             "fitted ± SE | error bars | stop |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        c = r.get("error_cost") or {}
+        eb = ("own sub-pairs: " + f"{c['pairs']} at {c['spp']} spp, no extra renders"
+              if c.get("own") else f"{c['pairs']} pairs at {c['spp']} spp: "
+              f"{c['cpu_seconds']:.1f} CPU s" if c else "–")
+        fitted = ", ".join(f"{v:.4g}" + (f" ± {e:.2g}" if e == e else "")
+                           for v, e in zip(r["values"], r["se"]))
+        lines.append(f"| {r['seed']} | {r['optimizer']} | {r['seconds']:.1f} | "
+                     f"{r['cpu']:.1f} | {_f(r['t2_cpu'])} | **{100 * r['worst']:.2f} %** | "
+                     f"{fitted} | {eb} | {r['message'][:90]} |")
+    ok = sum(r["worst"] <= 0.02 for r in rows if r["optimizer"] == "lm")
+    n = sum(r["optimizer"] == "lm" for r in rows)
+    lines += ["", f"LM: all 4 within 2 % in **{ok} of {n}** seeds, the whole fit in at "
+              f"most {max(r['cpu'] for r in rows if r['optimizer'] == 'lm'):.1f} CPU s "
+              f"(budget {budget:g} s, {clock} clock).", ""]
+    return "\n".join(lines)
+
+
 def cover_markdown(cfg, cover, n):
     hits = total_ = 0
     pairs = []
@@ -497,9 +528,14 @@ def cover_markdown(cfg, cover, n):
         f"expected for a correct SE; 2 SE: "
         f"{sum(abs(v - t) <= 2 * e for r in cover for v, t, e in zip(r['values'], r['truths'], r['se']))}"
         f" of {total_}, ≈ 95 % expected).  Error bars from {cost[0].get('pairs', '?')} "
-        f"independent pairs of Jacobians at the result ({cost[0].get('spp', '?')} spp "
-        f"each{', the result polished by their mean step' if cost[0].get('polished') else ''}"
-        f"): on average "
+        + (f"independent sub-pairs of the last iteration's own Jacobians "
+           f"({', '.join(str(c.get('spp', '?')) for c in cost if c.get('own'))} spp each: its renders "
+           f"split, no renders after the fit; {sum(1 for c in cost if c.get('own'))} of "
+           f"{len(cost)} fits had them, the others K more pairs at the result)"
+           if any(c.get("own") for c in cost) else
+           f"independent pairs of Jacobians at the result ({cost[0].get('spp', '?')} spp "
+           f"each{', the result polished by their mean step' if cost[0].get('polished') else ''}"
+           ")") + f": on average "
         f"{mean('cpu_seconds'):.1f} CPU s ({mean('seconds'):.1f} s wall) per fit.  "
         "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + "." + raw_note, "",
         "Stops: " + "; ".join(f"seed {r['seed']}: {r['iterations']} iterations, "
@@ -843,6 +879,8 @@ def main():
     ap.add_argument("--adam-only", action="store_true",
                     help="the adam part without its LM rows (LM's from other parts)")
     ap.add_argument("--seed", type=int, default=1, help="with --headline: the fit's seed")
+    ap.add_argument("--seeds", default=None, metavar="a,b,...",
+                    help="with --headline: several seeds, one row each (default: --seed)")
     ap.add_argument("--budget", type=float, default=None,
                     help="with --headline: LM's time budget on --clock (default 60 s "
                     "wall, or 60 × 1.75 = 105 s of process CPU; Adam: 3×)")
@@ -869,10 +907,15 @@ def main():
             60.0 * (CPU_PER_WALL if args.clock == "process" else 1.0)
         print(f"headline: fuzzy ball 48², 4 unknowns, budget {budget:g} s on the "
               f"{args.clock} clock", flush=True)
-        for opt in ["lm"] + (["adam"] if args.adam else []):
-            run(FUZZY, cfg["res"], UNKNOWNS[4], opt,
-                budget * (3 if opt == "adam" else 1), cfg, seed=args.seed,
-                label="fuzzy")
+        info, load0, t0 = common.machine_info(), os.getloadavg()[0], time.perf_counter()
+        seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else [args.seed]
+        hrows = [run(FUZZY, cfg["res"], UNKNOWNS[4], opt,
+                     budget * (3 if opt == "adam" else 1), cfg, seed=sd, label="fuzzy")
+                 for sd in seeds for opt in ["lm"] + (["adam"] if args.adam else [])]
+        if not args.quick:
+            write_parts({"headline": headline_markdown(hrows, budget, args.clock, info,
+                                                       load0, time.perf_counter() - t0)})
+            print(f"wrote {common.RESULTS}")
         return
     if args.variance:
         print(variance_markdown(derivative_variance(seeds=3 if args.quick else 12,

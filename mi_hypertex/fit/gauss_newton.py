@@ -484,8 +484,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         if iterations:
             cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0))
     last = ne.modes() if iterations else None
-    return u, GNInfo(message, cov_u, cur_spp, it + 1, rejected, log, weak, last,
-                     pair.spp if pair is not None else int(objective.spp), used)
+    # the spp of the last renders (not the next, grown one): the fit's final spp
+    at = pair.spp if pair is not None else cur_spp
+    return u, GNInfo(message, cov_u, at, it + 1, rejected, log, weak, last, at, used)
 
 
 def endpoint_covariance(ne: NormalEquations, cov_g: np.ndarray, lam: float = 0.0):
