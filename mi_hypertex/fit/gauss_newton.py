@@ -37,11 +37,18 @@ z² < 9n (the step is within about 3 of its standard errors) noise rather than t
 distance to the optimum limits the next iterate: the spp is multiplied by ``spp_growth``
 up to ``max_spp``.  When z² is within the χ²ₙ range of pure noise at ``max_spp`` the
 iterate sits within its noise of the optimum: the fit takes that last step and stops.
-The result's covariance is the sandwich A⁻¹ Cov(g) A⁻¹ of that last step, Cov(g) from
-the centred spread of the blocks' contributions to g — at the optimum each block's mean
+The result's covariance is the sandwich M⁻¹ Cov(g) M⁻¹ of that last step in the
+unconstrained coordinates u (mapped to θ by dθ/du).  With ``pairs`` = K, an iteration at
+K·``sub_spp`` spp or more renders each side as K independent renders at spp/K: their
+means are the iteration's J_a, J_b (the same estimator, the same samples' cost), and
+their K sub-pairs measure Cov(g) as :func:`pair_estimate` does (the larger of the pixel
+blocks' and the sub-pairs' spread, render noise / K, the target's noise kept) — the
+error bars then cost no render after the fit.  The full pair's g has at most that
+covariance: its terms linear in the noise are the same, its products of two noises
+average over K² sub-pair combinations instead of K.  Without sub-pairs, Cov(g) is the
+centred spread of the blocks' contributions to g (at the optimum each block's mean
 contribution is zero up to the target's noise, so this covers the render noise of the
-fit and the target's own noise (both reach g through r) — in the unconstrained
-coordinates u, mapped to θ by dθ/du.  Eigen-directions of A whose curvature is below
+fit and the target's own noise, both reaching g through r).  Eigen-directions of A whose curvature is below
 2 of its standard errors are damped by that SE (a small bias towards shorter steps, only
 where A cannot be measured), which also keeps their error bars finite; measured ones are
 not damped (damping every direction by the SE of A's diagonal, as before, shortened
