@@ -50,7 +50,8 @@ SCENES = os.path.join(common.ROOT, "scenes")
 # gets 90 s on one unknown: ≥ 3× LM's time to 2 % there (27 s CPU), so "3× sooner" can be seen
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             budget={1: (60, 90), 2: (90, 90), 4: (105, 150), 6: (180, None)},
-            fur_budget=90, fire_budget=120, coverage_seeds=6,
+            fur_budget={2: 90, 4: 150}, fire_budget={1: 60, 2: 90, 3: 120},
+            coverage_seeds=6,
             coverage_budget={2: 60, 4: 105}, views_budget={1: 120, 3: 240}, cost_spp=16,
             rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32)
 QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
@@ -70,12 +71,17 @@ UNKNOWNS = {
         ("albedo", "albedo", 0.7, 0.6), ("sky", "radiance", 0.3, 0.26),
         ("amplitude", "amplitude", 1.0, 0.85), ("frequency", "frequency", 2.0, 1.85)],
 }
+# the fur ball's and fireball's rows by number of unknowns (a -D name None: the start
+# is written through mi.traverse, the truth is the scene file's value)
+_FUR_ALL = [("alpha", "alpha", 0.9, 0.7), ("density", "density", 30.0, 24.0),
+            (None, "albedo_boundary[1]", 0.8, 0.7), (None, "amplitude", 2.5, 2.2)]
 FUR = dict(path="fur_ball.xml", defaults={"integrator": "hypertexture_volpath"},
-           unknowns=[("alpha", "alpha", 0.9, 0.7), ("density", "density", 30.0, 24.0)])
-FIRE = dict(path="fireball.xml", defaults={},
-            unknowns=[("t_core", "temperature_skeleton", 3400.0, 3000.0),
-                      ("t_rim", "temperature_boundary", 1000.0, 1150.0),
-                      ("brightness", "emission_scale", 0.9, 0.7)])
+           unknowns=_FUR_ALL[:2], rows={2: _FUR_ALL[:2], 4: _FUR_ALL})
+_FIRE_ALL = [("t_core", "temperature_skeleton", 3400.0, 3000.0),
+             ("t_rim", "temperature_boundary", 1000.0, 1150.0),
+             ("brightness", "emission_scale", 0.9, 0.7)]
+FIRE = dict(path="fireball.xml", defaults={}, unknowns=_FIRE_ALL,
+            rows={1: _FIRE_ALL[:1], 2: _FIRE_ALL[:2], 3: _FIRE_ALL})
 
 
 #: camera origins of the several-view fuzzy ball (front: the scene's own; side; above)
@@ -104,6 +110,18 @@ def load(spec, res, values, spp=4):
     return mi_hypertex.load_file(path, {k: str(v) for k, v in d.items()})
 
 
+def load_at(spec, res, unknowns, which):
+    """The scene with the unknowns at their truth (``which`` 2) or start (3): through
+    ``-D`` where the unknown has a ``-D`` name, else written through ``mi.traverse``
+    (its truth must then be the scene file's own value)."""
+    scene = load(spec, res, {u[0]: u[which] for u in unknowns if u[0]})
+    direct = [u for u in unknowns if not u[0]]
+    if direct:
+        from mi_hypertex.fit.strategies import _write
+        _write([scene], [u[1] for u in direct], [u[which] for u in direct])
+    return scene
+
+
 _TARGETS = {}
 
 
@@ -112,7 +130,7 @@ def target_of(spec, res, unknowns, cfg):
     per scene and film)."""
     key = (spec.get("file", spec["path"]), res, tuple((u[0], u[2]) for u in unknowns))
     if key not in _TARGETS:
-        scene = load(spec, res, {u[0]: u[2] for u in unknowns})
+        scene = load_at(spec, res, unknowns, 2)
         _TARGETS[key] = [np.array(scene.integrator().render(
             scene, sensor, seed=12345 + k, spp=cfg["target_spp"]))[..., :3]
             for k, sensor in enumerate(scene.sensors())]
@@ -135,17 +153,42 @@ def time_to(curve, names, truths, level=0.02):
         (at.get("cpu_seconds", float("nan")) if at else float("nan"))
 
 
-def image_rmse(scene, target, names, cfg):
+def image_rmse(scene, target, names, cfg, renders=4):
+    """(RMSE, SE of RMSE², RMSE²): the image RMSE of the expected render at the scene's
+    current values against the target, from ``renders`` independent renders at
+    ``rmse_spp``: the mean over pairs i < j of r_iᵀr_j is unbiased for
+    |E[I] − target|² (each pair's factors are independent); its standard error comes
+    from the pixel blocks' spread.  One pair alone, as before, has a standard error of
+    the order of the target's own noise where the render noise is heavy-tailed (the
+    fireball: per-pixel kurtosis ≈ 35; its LM row read an RMSE of 0 because one pair's
+    r_aᵀr_b was −8e-7 against a mean of 3e-5 and was clamped): the table shows
+    "< bound" (the estimate + 2 SE) where the estimate is within 2 SE of zero."""
     obj = Objective(scene, resolve(mi.traverse(scene), names),
                     list(zip(scene.sensors(), target)), scene.integrator(),
                     cfg["rmse_spp"], l2())
-    ra, rb = obj.residual(obj.start, tea(5, 1)), obj.residual(obj.start, tea(5, 2))
-    return float(np.sqrt(max(ra @ rb, 0.0)))
+    rs = np.array([obj.residual(obj.start, tea(5, k + 1)) for k in range(renders)])
+    k = len(rs)
+    # per entry: Σ_{i<j} r_i r_j / (k(k−1)/2) = ((Σ r)² − Σ r²) / (k(k−1))
+    per = (rs.sum(axis=0) ** 2 - (rs ** 2).sum(axis=0)) / (k * (k - 1))
+    sq = float(per.sum())
+    blocks = per[: len(per) // 3 * 3].reshape(-1, 3).sum(axis=1)
+    se = float(np.sqrt(len(blocks) * blocks.var(ddof=1)))
+    return float(np.sqrt(max(sq, 0.0))), se, sq
+
+
+def rmse_cell(r):
+    """The image-RMSE cell: the estimate, or '< bound' where it is within 2 SE of 0."""
+    sq, se = r.get("rmse_sq"), r.get("rmse_sq_se")
+    if sq is None or se is None or not se == se:
+        return _f(r["rmse"])
+    if sq < 2.0 * se:
+        return f"< {np.sqrt(max(sq, 0.0) + 2.0 * se):.3g}"
+    return f"{np.sqrt(sq):.3g} ± {0.5 * se / np.sqrt(sq):.2g}"
 
 
 def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
     target = target_of(spec, res, unknowns, cfg)
-    scene = load(spec, res, {u[0]: u[3] for u in unknowns})
+    scene = load_at(spec, res, unknowns, 3)
     names = [u[1] for u in unknowns]
     truths = [u[2] for u in unknowns]
     t0, c0 = time.perf_counter(), time.process_time()
@@ -156,14 +199,16 @@ def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     values = list(r.values.values())
     t2, curve, t2_cpu = time_to(r.curve, r.names, truths)
-    rmse = image_rmse(scene, target, names, cfg)
+    rmse, rmse_sq_se, rmse_sq = image_rmse(scene, target, names, cfg)
     se = [r.errors.get(n, float("nan")) for n in r.names]
     row = dict(scene=label, unknowns=len(unknowns), optimizer=optimizer, seconds=wall,
                cpu=cpu, t2_cpu=t2_cpu,
-               worst=worst(values, truths), t2=t2, rmse=rmse, values=values, se=se,
+               worst=worst(values, truths), t2=t2, rmse=rmse, rmse_sq=rmse_sq,
+               rmse_sq_se=rmse_sq_se, values=values, se=se,
                truths=truths, iterations=r.iterations, final_spp=r.final_spp,
                message=r.message, curve=curve, views=len(target),
-               start=[u[3] for u in unknowns], names=[u[0] for u in unknowns], seed=seed,
+               start=[u[3] for u in unknowns], names=[u[0] or u[1] for u in unknowns],
+               seed=seed,
                weak=[w["message"] for w in r.identifiability],
                weak_at=[w.get("stage", "") for w in r.identifiability],
                error_cost=r.error_cost, notes_cpu=None)
@@ -416,7 +461,7 @@ def rows_markdown(rows, title):
         table.append([r["scene"], r.get("film", ""), r.get("views", 1), unk,
                       r["optimizer"], r["seconds"], r.get("cpu", float("nan")),
                       f"{_f(r['t2'])} ({_f(r.get('t2_cpu', float('nan')))})",
-                      f"{100 * r['worst']:.2f} %", _f(r["rmse"]), fitted,
+                      f"{100 * r['worst']:.2f} %", rmse_cell(r), fitted,
                       r["message"][:70]])
     lines = [title, "", common.markdown_table(header, table), ""]
     for r in rows:
@@ -815,7 +860,7 @@ def row_section_markdown(cfg, rows, info, total, label):
         table.append([r["scene"], r.get("film", ""), unk, r["optimizer"], r["seconds"],
                       r.get("cpu", float("nan")),
                       f"{f(r['t2'])} ({f(r.get('t2_cpu', float('nan')))})",
-                      f"{100 * r['worst']:.2f} %", f(r["rmse"]), fitted,
+                      f"{100 * r['worst']:.2f} %", rmse_cell(r), fitted,
                       r["message"][:70]])
     budget = cfg["fur_budget"] if label == "fur ball" else cfg["fire_budget"]
     return "\n".join([
@@ -857,6 +902,12 @@ def main():
                     help="with --parts fur: the fur ball's budget per fit (s, on --clock)")
     ap.add_argument("--fire-budget", type=float, default=None,
                     help="with --parts fire: the fireball's budget per fit (s, on --clock)")
+    ap.add_argument("--fur-unknowns", default=None,
+                    help="with --parts fur: which rows (numbers of unknowns, e.g. 2,4)")
+    ap.add_argument("--fire-unknowns", default=None,
+                    help="with --parts fire: which rows (numbers of unknowns, e.g. 1,2,3)")
+    ap.add_argument("--optimizers", default="lm,adam",
+                    help="with --parts fur/fire: the optimisers of their rows")
     args = ap.parse_args()
     CLOCK[0] = args.clock
     for name in ("fur_budget", "fire_budget"):
@@ -962,9 +1013,17 @@ def main():
         if part not in parts:
             continue
         prow = []
-        for opt in ("lm", "adam"):
-            prow.append(run(spec, res, spec["unknowns"], opt, budget, cfg, label=label))
-            prow[-1]["film"] = f"{res}²"
+        counts = getattr(args, f"{part}_unknowns")
+        counts = sorted(spec["rows"]) if counts is None else \
+            [int(c) for c in counts.split(",")]
+        for n in counts:
+            if n not in spec["rows"]:
+                ap.error(f"--{part}-unknowns: {n} is not one of {sorted(spec['rows'])}")
+            b = budget[n] if isinstance(budget, dict) else budget
+            for opt in args.optimizers.split(","):
+                prow.append(run(spec, res, spec["rows"][n], opt, b, cfg, label=label))
+                prow[-1]["film"] = f"{res}²"
+                prow[-1]["budget"] = b
         rows += prow
         out[part] = "\n".join(rows_markdown(prow, f"### {label}")
                                + [run_note(info, time.perf_counter() - t0, "Run")])

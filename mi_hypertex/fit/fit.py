@@ -41,7 +41,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         time_budget: float | None = None, progress: bool = False, callback=None,
         error_bars: bool | int = True, error_spp: int | None = None, polish: bool = False,
         check_dependence: bool = True, majorant_grid="auto",
-        budget_clock: str = "wall") -> FitResult:
+        budget_clock: str = "wall", jacobian_spp: int | None = None) -> FitResult:
     """Fit ``params`` of ``scene`` so that its renders match ``targets``.
 
     * ``scene``: an ``mi.Scene`` (changed in place: it ends at the fitted values), or a
@@ -99,7 +99,10 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       off); 'rebuild' rebuilds at every new value; 'off' (False) renders without it;
       'auto' (default) is 'interval' where the scene has the grid on and keeps it off
       otherwise.  True = 'rebuild'.  Measured in benchmarks/RESULTS.md
-      (``bench_fit.py --parts grid``).
+      (``bench_fit.py --parts grid``);
+    * ``jacobian_spp``: lm/gn render the Jacobians at no more than this spp while the
+      residuals follow the spp schedule (:mod:`.split_spp`: for scenes whose derivatives
+      are far less noisy than their primal, e.g. emission); default None: both alike.
 
     Returns a :class:`~mi_hypertex.fit.result.FitResult`.
     """
@@ -154,6 +157,12 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
             raise forward_mode_error(integ)
         parts.append(Objective(sc, unknowns, pairs, integ, spp, loss))
     objective = parts[0] if len(parts) == 1 else MultiObjective(parts)
+    if jacobian_spp is not None:
+        if not (isinstance(jacobian_spp, (int, np.integer)) and jacobian_spp >= 1):
+            raise FitError(f"fit: 'jacobian_spp' must be a positive integer, got "
+                           f"{jacobian_spp!r}")
+        from .split_spp import SplitSpp
+        objective = SplitSpp(objective, jacobian_spp)
     unknowns = parts[0].unknowns
     bounds = [u.bound for u in unknowns]
     names = [u.label for u in unknowns]

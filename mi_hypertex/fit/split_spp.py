@@ -1,0 +1,71 @@
+"""Residuals at more samples than their Jacobians (``fit(jacobian_spp=…)``).
+
+A Gauss–Newton step δ = −A⁻¹g, g = ½(J_aᵀr_b + J_bᵀr_a), is as noisy as its two factors:
+where the Jacobian is nearly noise-free and the residual is not, the samples belong in
+the residual.  The fireball is such a scene: its Jacobian columns (temperatures, emission
+scale) have R = ΣVar(J)/ΣJ̄² ≈ 0.002 at 64 spp, while the primal's emission estimate is
+heavy-tailed (per-pixel kurtosis ≈ 35) and a residual costs a sixth of a 3-column
+Jacobian per spp (``benchmarks/bench_fit.py --parts fire``).  :class:`SplitSpp` renders
+the residual at the fit's current spp (the schedule of :mod:`.gauss_newton`) and the
+Jacobian at ``min(spp, jacobian_spp)`` from a seed derived from the residual's.
+
+Unbiasedness is kept: g pairs J_a with r_b, both from independent sample sets (J_a and
+r_a need not share paths; only the cross products are used), and A = ½(J_aᵀJ_b + J_bᵀJ_a)
+is unchanged.  Trial points are compared at common random numbers as before: the
+residual of ``residual_jacobian(θ, s)`` is exactly ``residual(θ, s)``.  What the split
+gives up is the Jacobian's own accuracy: where R is not small (the fuzzy ball's α: R ≈ 2
+at 16 spp) it makes A and the error bars noisier, so it is off by default.
+"""
+
+from __future__ import annotations
+
+__all__ = ["SplitSpp"]
+
+#: the salt that derives the Jacobian's seed from the residual's
+_SALT = 0x5A17
+
+
+class SplitSpp:
+    """An objective whose residuals use its ``spp`` and whose Jacobians use at most
+    ``jacobian_spp`` (module docstring); everything else is the wrapped objective's."""
+
+    def __init__(self, objective, jacobian_spp: int):
+        object.__setattr__(self, "_inner", objective)      # the wrapped objective
+        object.__setattr__(self, "_cap", int(jacobian_spp))  # the Jacobian's spp cap
+        object.__setattr__(self, "_spp", int(objective.spp))  # the residual's spp
+
+    @property
+    def spp(self) -> int:
+        return self._spp
+
+    @spp.setter
+    def spp(self, value):
+        object.__setattr__(self, "_spp", int(value))
+        self._inner.spp = int(value)
+
+    def residual(self, theta, seed):
+        self._inner.spp = self._spp
+        return self._inner.residual(theta, seed)
+
+    def residual_jacobian(self, theta, seed):
+        from .gauss_newton import tea
+        r = self.residual(theta, seed)
+        self._inner.spp = min(self._spp, self._cap)
+        try:
+            _, J = self._inner.residual_jacobian(theta, tea(seed, _SALT))
+        finally:
+            self._inner.spp = self._spp
+        return r, J
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+    def __setattr__(self, name, value):
+        if name == "spp":
+            type(self).spp.fset(self, value)
+        else:                        # loss stages and the like belong to the objective
+            setattr(self._inner, name, value)
+
+    def __repr__(self):
+        return (f"SplitSpp[\n  jacobian_spp = {self._cap},\n  spp = {self._spp},\n"
+                f"  objective = {self._inner!r}\n]")
