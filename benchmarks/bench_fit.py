@@ -574,8 +574,9 @@ def write_parts(new: dict):
                       "floor) under the stated time budget. *worst*: max relative "
                       "parameter error of the result; *to 2 %*: the time after which every "
                       "later iterate stays under 2 % (– never); *RMSE*: unbiased image "
-                      "RMSE at the result (64 spp, two seeds); *± SE*: the reported "
-                      "standard errors.", ""]
+                      "RMSE at the result (64 spp, the mean of the pairwise products of "
+                      "four renders' residuals; '< x' where it is within 2 of its standard "
+                      "errors of 0); *± SE*: the reported standard errors.", ""]
                      + [cache[k] for k in keys] + ["![fit](fit.png)", ""])
     common.write_section(SECTION, text)
 
@@ -850,10 +851,16 @@ def _dump(obj, name):
         json.dump(obj, f, default=float, indent=1)
 
 
+def _kw_note(kw):
+    """The non-default fit options of a row, for its 'stop' cell."""
+    return "".join(f"{k} {v}; " for k, v in sorted(kw.items()))
+
+
 def row_section_markdown(cfg, rows, info, total, label):
     f = lambda x: "–" if x != x else f"{x:.3g}"  # noqa: E731
     header = ["scene", "film", "unknowns (truth ← start)", "optimizer", "wall s", "CPU s",
-              "to 2 %: wall s (CPU s)", "worst error", "image RMSE", "fitted ± SE", "stop"]
+              "to 2 %: wall s (CPU s)", "worst error", "image RMSE", "fitted ± SE",
+              "budget", "stop"]
     table = []
     for r in rows:
         unk, fitted = _unknowns_and_fitted(r)
@@ -861,8 +868,10 @@ def row_section_markdown(cfg, rows, info, total, label):
                       r.get("cpu", float("nan")),
                       f"{f(r['t2'])} ({f(r.get('t2_cpu', float('nan')))})",
                       f"{100 * r['worst']:.2f} %", rmse_cell(r), fitted,
-                      r["message"][:70]])
-    budget = cfg["fur_budget"] if label == "fur ball" else cfg["fire_budget"]
+                      f"{r.get('budget', float('nan')):g} s", r["message"][:120]])
+    weak = [f"* {r['scene']}, {r['unknowns']} unknowns, {r['optimizer']} — "
+            f"identifiability [{at}]: {w}" for r in rows
+            for w, at in zip(r.get("weak", []), r.get("weak_at", []))]
     return "\n".join([
         f"### The {label} row (`bench_fit.py --parts "
         f"{'fur' if label == 'fur ball' else 'fire'}`)", "",
@@ -871,8 +880,9 @@ def row_section_markdown(cfg, rows, info, total, label):
         f"{os.getloadavg()[0]:.1f} on 2 cores at the end: five sessions share the machine, "
         "so *CPU s*, this process's CPU time, is the better guide to a quiet machine). "
         f"Targets at {cfg['target_spp']} spp, fits from 4 spp, the same method and columns "
-        f"as the table above; a {budget:g} s wall budget per fit.", "",
-        common.markdown_table(header, table), ""])
+        f"as the table above; *budget*: each fit's time budget on the {CLOCK[0]} clock "
+        "(the error bars included).", "",
+        common.markdown_table(header, table), ""] + weak + ([""] if weak else []))
 
 
 def main():
@@ -908,6 +918,16 @@ def main():
                     help="with --parts fire: which rows (numbers of unknowns, e.g. 1,2,3)")
     ap.add_argument("--optimizers", default="lm,adam",
                     help="with --parts fur/fire: the optimisers of their rows")
+    ap.add_argument("--views", default="1,3",
+                    help="with --parts views: the numbers of views (of 1, 2, 3)")
+    ap.add_argument("--views-budget", type=float, default=None,
+                    help="with --parts views: the budget per fit (s, on --clock)")
+    ap.add_argument("--jacobian-spp", type=int, default=None,
+                    help="with --parts views/fur/fire: LM's Jacobians at no more than "
+                    "this spp, residuals on the spp schedule (fit(jacobian_spp=…))")
+    ap.add_argument("--max-spp", type=int, default=None,
+                    help="with --parts views/fur/fire: LM's largest spp (fit's default "
+                    "16 × 4 = 64)")
     args = ap.parse_args()
     CLOCK[0] = args.clock
     for name in ("fur_budget", "fire_budget"):
@@ -994,13 +1014,18 @@ def main():
                + (" — not in this run (`--adam-only`): LM's rows are in the other "
                   "parts" if args.adam_only else "") + ".", ""]
             + ratio_lines(chosen) + [run_note(info, time.perf_counter() - t0, "Run")])
+    lm_kw = {k: v for k, v in (("jacobian_spp", args.jacobian_spp),
+                               ("max_spp", args.max_spp)) if v is not None}
     if "views" in parts:
         vrows = []
-        for nv in (1, 3):
+        for nv in (int(v) for v in args.views.split(",")):
             spec = dict(FUZZY, file=views_file(nv)) if nv > 1 else FUZZY
-            vrows.append(run(spec, cfg["res"], UNKNOWNS[6], "lm", cfg["views_budget"][nv],
-                             cfg, label="fuzzy"))
+            b = args.views_budget or cfg["views_budget"].get(nv, 240)
+            vrows.append(run(spec, cfg["res"], UNKNOWNS[6], "lm", b, cfg, label="fuzzy",
+                             **lm_kw))
             vrows[-1]["film"] = f"{cfg['res']}²"
+            vrows[-1]["budget"] = b
+            vrows[-1]["message"] = _kw_note(lm_kw) + vrows[-1]["message"]
         rows += vrows
         out["views"] = "\n".join(rows_markdown(
             vrows, "### Six unknowns: one view against three (one target per sensor)")
@@ -1021,7 +1046,10 @@ def main():
                 ap.error(f"--{part}-unknowns: {n} is not one of {sorted(spec['rows'])}")
             b = budget[n] if isinstance(budget, dict) else budget
             for opt in args.optimizers.split(","):
-                prow.append(run(spec, res, spec["rows"][n], opt, b, cfg, label=label))
+                prow.append(run(spec, res, spec["rows"][n], opt, b, cfg, label=label,
+                                **(lm_kw if opt != "adam" else {})))
+                if opt != "adam":
+                    prow[-1]["message"] = _kw_note(lm_kw) + prow[-1]["message"]
                 prow[-1]["film"] = f"{res}²"
                 prow[-1]["budget"] = b
         rows += prow

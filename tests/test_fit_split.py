@@ -60,26 +60,31 @@ class _Recording:
 
 def test_jacobian_at_the_cap_residual_at_the_schedule():
     inner = _Recording()
-    split = SplitSpp(inner, 2)
+    split = SplitSpp(inner, 4)
     split.spp = 16                              # what the spp schedule does
     r, J = split.residual_jacobian(np.zeros(1), 7)
-    assert r.tolist() == [16.0] * 3 and J.ravel().tolist() == [2.0] * 3
-    kinds = [(k, spp) for k, spp, _ in inner.calls]
-    assert kinds == [("r", 16), ("J", 2)]
-    assert inner.calls[0][2] == 7 and inner.calls[1][2] != 7    # J from its own seed
+    # the residual: 16 spp as 4 passes at the cap (one kernel), the Jacobian at the cap
+    assert [(k, spp) for k, spp, _ in inner.calls] == [("r", 4)] * 4 + [("J", 4)]
+    seeds = [seed for _, _, seed in inner.calls]
+    assert len(set(seeds)) == 5                 # independent passes, J its own seed
+    assert r.tolist() == [4.0] * 3 and J.ravel().tolist() == [4.0] * 3
     assert inner.spp == 16 and split.spp == 16
-    split.spp = 1                               # a cap above the spp: both at the spp
+    inner.calls.clear()
+    split.spp = 2                               # under the cap: one render each
     split.residual_jacobian(np.zeros(1), 8)
-    assert [(k, spp) for k, spp, _ in inner.calls[2:]] == [("r", 1), ("J", 1)]
+    assert [(k, spp) for k, spp, _ in inner.calls] == [("r", 2), ("J", 2)]
+    assert inner.calls[0][2] == 8 and inner.calls[1][2] != 8
 
 
 def test_residual_is_the_objectives_at_the_same_seed():
-    obj = objective()
-    split = SplitSpp(obj, 1)
-    r, J = split.residual_jacobian(obj.start, tea(3, 1))
-    again = objective().residual(obj.start, tea(3, 1))          # a fresh one, 4 spp
+    obj = objective(spp=4)
+    r, J = SplitSpp(obj, 4).residual_jacobian(obj.start, tea(3, 1))
+    again = objective(spp=4).residual(obj.start, tea(3, 1))       # a fresh one
     assert np.array_equal(r, again)
     assert J.shape == (len(r), 2) and np.all(np.isfinite(J))
+    split = SplitSpp(obj, 1)                    # 4 passes of 1 spp: the same ones again
+    assert np.array_equal(split.residual_jacobian(obj.start, tea(3, 2))[0],
+                          split.residual(obj.start, tea(3, 2)))
 
 
 @pytest.fixture(scope="module")

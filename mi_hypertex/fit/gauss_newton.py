@@ -251,13 +251,19 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     weak = []
 
     rate = [None]        # budget-clock seconds per Jacobian per spp (last measured)
+    priced = set()       # the spps whose kernels have been compiled
 
     def renders(theta, sa, sb):
         objective.spp = cur_spp
         t = recorder.elapsed
         ra, Ja = objective.residual_jacobian(theta, sa)
         rb, Jb = objective.residual_jacobian(theta, sb)
-        rate[0] = (recorder.elapsed - t) / (2.0 * cur_spp)
+        # the first renders at an spp compile its kernels (measured: 40 s of CPU for
+        # the fireball's first Jacobian, 2 s after): priced from the second on, else the
+        # error bars' reserve stopped the fit after its first iteration
+        if cur_spp in priced or rate[0] is None and len(priced) > 1:
+            rate[0] = (recorder.elapsed - t) / (2.0 * cur_spp)
+        priced.add(cur_spp)
         return ra, Ja, rb, Jb
 
     def over_budget():
