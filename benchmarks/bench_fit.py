@@ -50,7 +50,7 @@ SCENES = os.path.join(common.ROOT, "scenes")
 # gets 90 s on one unknown: ≥ 3× LM's time to 2 % there (27 s CPU), so "3× sooner" can be seen
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             budget={1: (60, 90), 2: (90, 90), 4: (105, 150), 6: (180, None)},
-            fur_budget={2: 90, 4: 150}, fire_budget={1: 60, 2: 90, 3: 120},
+            fur_budget={2: 90, 4: 150}, fire_budget={1: 90, 2: 120, 3: 150},
             coverage_seeds=6,
             coverage_budget={2: 60, 4: 105}, views_budget={1: 120, 3: 240}, cost_spp=16,
             rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32)
