@@ -52,7 +52,7 @@ FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             budget={1: (60, 90), 2: (90, 90), 4: (105, 150), 6: (180, None)},
             fur_budget={2: 90, 4: 150}, fire_budget={1: 90, 2: 120, 3: 150},
             coverage_seeds=6,
-            coverage_budget={2: 60, 4: 105}, views_budget={1: 120, 3: 240}, cost_spp=16,
+            coverage_budget={2: 60, 4: 105}, views_budget={1: 300, 3: 480}, cost_spp=16,
             rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32)
 QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
              budget={1: (8, 8), 2: (8, 8), 4: (10, 10), 6: (10, None)},
