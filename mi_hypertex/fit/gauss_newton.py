@@ -304,6 +304,17 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     # trial residual renders per iteration (running mean)
     rate = {"jac": None, "res": None, "trials": 1.0}
 
+    # the first renders at an spp compile its kernels (measured: 40 s of CPU for the
+    # fireball's first Jacobian, 2 s after): rates are priced from renders at an spp
+    # already seen, else the error bars' reserve stopped the fit after one iteration
+    priced = {"jac": set(), "res": set()}
+
+    def price(kind, spent, spp_total, spps):
+        seen = priced[kind]
+        if spp_total and (spps <= seen or rate[kind] is None and len(seen) > 1):
+            rate[kind] = spent / spp_total
+        seen.update(spps)
+
     def split(total):
         K = int(pairs)
         return K if K >= 2 and total % K == 0 and total // K >= sub_spp else 1
@@ -335,22 +346,22 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         subs = []
         if carry is not None and carry.spp == s and K > 1:
             subs.append(((carry.specs(0), *carry.side(0)), (carry.specs(1), *carry.side(1))))
-        t, fresh = recorder.elapsed, 0
+        fresh = 0
         for k in range(len(subs), K):
             sa, sb = tea(seed, 2 * it), tea(seed, 2 * it + 1)
             if k:
                 sa, sb = tea(sa, k), tea(sb, k)
+            t = recorder.elapsed
             subs.append((render_side(theta, chain, [(sa, s)]),
                          render_side(theta, chain, [(sb, s)])))
+            price("jac", recorder.elapsed - t, 2.0 * s, {s})
             fresh += 2 * s
-        if fresh:
-            rate["jac"] = (recorder.elapsed - t) / fresh
         return _Pair(subs), fresh
 
     def residuals(theta, pair):
         t = recorder.elapsed
         out = residual_side(theta, pair.specs(0)), residual_side(theta, pair.specs(1))
-        rate["res"] = (recorder.elapsed - t) / (2.0 * pair.spp)
+        price("res", recorder.elapsed - t, 2.0 * pair.spp, {sp for _, sp in pair.specs(0)})
         return out
 
     def ahead(next_spp, carry_spp):
