@@ -311,9 +311,15 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
 
     def price(kind, spent, spp_total, spps):
         seen = priced[kind]
-        if spp_total and (spps <= seen or rate[kind] is None and len(seen) > 1):
+        if spp_total and (spps <= seen or rate[kind] is None):
             rate[kind] = spent / spp_total
         seen.update(spps)
+
+    def timed(kind, fn, *args, spp_total, spps):
+        t = recorder.elapsed
+        out = fn(*args)
+        price(kind, recorder.elapsed - t, spp_total, spps)
+        return out
 
     def split(total):
         K = int(pairs)
@@ -351,18 +357,16 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             sa, sb = tea(seed, 2 * it), tea(seed, 2 * it + 1)
             if k:
                 sa, sb = tea(sa, k), tea(sb, k)
-            t = recorder.elapsed
-            subs.append((render_side(theta, chain, [(sa, s)]),
-                         render_side(theta, chain, [(sb, s)])))
-            price("jac", recorder.elapsed - t, 2.0 * s, {s})
+            # each side priced alone: side a compiles a new spp's kernels, b does not
+            subs.append(tuple(timed("jac", render_side, theta, chain, [(sd, s)],
+                                    spp_total=float(s), spps={s}) for sd in (sa, sb)))
             fresh += 2 * s
         return _Pair(subs), fresh
 
     def residuals(theta, pair):
-        t = recorder.elapsed
-        out = residual_side(theta, pair.specs(0)), residual_side(theta, pair.specs(1))
-        price("res", recorder.elapsed - t, 2.0 * pair.spp, {sp for _, sp in pair.specs(0)})
-        return out
+        return tuple(timed("res", residual_side, theta, pair.specs(k),
+                           spp_total=float(pair.spp), spps={sp for _, sp in pair.specs(k)})
+                     for k in (0, 1))
 
     def ahead(next_spp, carry_spp):
         """Predicted budget-clock seconds of the next iteration and what must follow it."""
