@@ -60,6 +60,9 @@ def test_perlin_octave_enclosure_contains_samples_across_cell_borders():
     # small boxes: the enclosure is nearly the sampled range (first-order tight)
     small = np.max(hi - lo, axis=1) < 0.01
     assert np.mean((n_hi - n_lo)[small]) < 3.0 * np.mean((v_hi - v_lo)[small]) + 1e-3
+    # every size: the vertex form keeps it within 30 % of the sampled range on average
+    # (1.22 measured; the products of intervals it replaced gave 1.41)
+    assert np.mean((n_hi - n_lo)[ok]) < 1.3 * np.mean((v_hi - v_lo)[ok])
 
 
 @pytest.mark.parametrize("fractal, amplitude", [("none", 1.0), ("fbm", -1.2), ("fbm", 0.4),

@@ -21,11 +21,19 @@ Per octave, a proved enclosure of the normalised basis n_o:
    [1 − s(tb_i), 1 − s(ta_i)], so w_c = Π ω(c_i, t_i) ∈ [Π lower, Π upper] (all factors
    ≥ 0) and g_c·(t − c) ∈ g_c·(t_m − c) ± Σ|g_ci|·hw_i (t_m the centre, hw the half-widths).
    Then, intersected:
-   (a) naive interval arithmetic: n ∈ Σ_c [w_c]·[g_c·(t − c)] (products of intervals);
-   (b) mean-value form: n(t) = n(t_m) + ∇n(ξ)·(t − t_m) for some ξ in the piece, and
-       ∂_i n = Σ_c (w_c g_ci + (g_c·(t − c)) ∂_i w_c) with ∂_i w_c = ±s'(t_i) Π_{j≠i} ω(c_j, t_j),
+   (a) vertex form: n = M(s(t), t), M(s, t) = Σ_c w_c(s)·a_c(t), a_c(t) = g_c·(t − c), is
+       multilinear in s and affine in t; letting s range over its box independently of t
+       encloses n, and then M's extremes lie at the 8 vertices v of the s-box, each with
+       M(v, ·) affine in t: n ∈ ∪_v M(v, t_m) ± Σ_i |∂_t_i M(v)|·hw_i (tighter than the
+       products of intervals Σ_c [w_c]·[a_c], which let every w_c reach its extremes at
+       once);
+   (b) mean-value form: n(t) = n(t_m) + ∇n(ξ)·(t − t_m) for some ξ in the piece, with
+       ∂_i n = D_i(s) + s'(t_i)·E_i(s, t): D_i = Σ_c w_c(s)·g_ci (multilinear in s: its
+       exact range from the 8 vertices) and E_i = ∂M/∂s_i = the bilinear blend over the
+       other two axes of a_c's differences along i (affine in t: its range from the 4
+       vertices of (s_j, s_k), each minimised over t as above), and
        s'(t) = 30t²(1 − t)² ∈ [min(s'(ta), s'(tb)), max(s'(ta), s'(tb)) or 15/8 if ½ ∈ [ta, tb]]
-       (s' rises on [0, ½] and falls on [½, 1]); so with [∂_i n] the interval sum,
+       (s' rises on [0, ½] and falls on [½, 1]), [s']·[E_i] with s' ≥ 0; so
        n ∈ n(t_m) ± Σ_i max|[∂_i n]|·hw_i.  This one is tight to first order in the box
        size: at a peak of n (∇n ≈ 0) its width is O(hw²), where the Lipschitz bound
        pays the worst slope 53/8 of the whole noise.
@@ -171,51 +179,82 @@ def perlin_box(centre, half, key):
 
 def perlin_cell(base, ta, tb, key):
     """[n⁻, n⁺] of the normalised Perlin noise on the boxes base + [ta, tb] (0 ≤ ta ≤ tb
-    ≤ 1 per axis, one lattice cell): the interval and mean-value forms of the module
+    ≤ 1 per axis, one lattice cell): the vertex and mean-value forms of the module
     docstring, intersected."""
     cell = [dr.reinterpret_array(mi.UInt32, mi.Int32(base[i])) for i in range(3)]
     tm = 0.5 * (ta + tb)
     half = 0.5 * (tb - ta)
     s_m = [_fade(tm[i]) for i in range(3)]
-    s_a = [_fade(ta[i]) for i in range(3)]
-    s_b = [_fade(tb[i]) for i in range(3)]
+    s_e = [(_fade(ta[i]), _fade(tb[i])) for i in range(3)]     # the fade's range (rising)
     d_a = [_fade_derivative(ta[i]) for i in range(3)]
     d_b = [_fade_derivative(tb[i]) for i in range(3)]
     peak = [(ta[i] <= 0.5) & (tb[i] >= 0.5) for i in range(3)]
     ds_lo = [dr.minimum(d_a[i], d_b[i]) for i in range(3)]
     ds_hi = [dr.select(peak[i], 1.875, dr.maximum(d_a[i], d_b[i])) for i in range(3)]
 
-    value = mi.Float(0.0)
-    ia_lo, ia_hi = mi.Float(0.0), mi.Float(0.0)
-    g_lo = [mi.Float(0.0) for _ in range(3)]
-    g_hi = [mi.Float(0.0) for _ in range(3)]
+    # per corner c: g_c and a_c = g_c·(t_m − c), as (a, gx, gy, gz)
+    q = {}
     for corner, hsh in lattice_hashes(cell, (0, 1), key).items():
         g = unit_vector(hsh)
-        along = dr.dot(g, tm - mi.Vector3f(*corner))
-        reach = dr.abs(g.x) * half.x + dr.abs(g.y) * half.y + dr.abs(g.z) * half.z
-        al, ah = along - reach, along + reach
-        # per-axis weight factors at the centre and their ranges over the box (≥ 0)
-        w_m = [s_m[i] if corner[i] else 1.0 - s_m[i] for i in range(3)]
-        w_l = [s_a[i] if corner[i] else 1.0 - s_b[i] for i in range(3)]
-        w_h = [s_b[i] if corner[i] else 1.0 - s_a[i] for i in range(3)]
-        value += w_m[0] * w_m[1] * w_m[2] * along
-        wl, wh = w_l[0] * w_l[1] * w_l[2], w_h[0] * w_h[1] * w_h[2]
-        # (a) [w]·[along] with w ≥ 0
-        ia_lo += dr.minimum(wl * al, wh * al)
-        ia_hi += dr.maximum(wl * ah, wh * ah)
-        # (b) the gradient's interval, axis by axis
-        for i in range(3):
-            j, k = (i + 1) % 3, (i + 2) % 3
-            gi = g[i]
-            t1a, t1b = wl * gi, wh * gi
-            others_l, others_h = w_l[j] * w_l[k], w_h[j] * w_h[k]
-            p_lo, p_hi = ds_lo[i] * others_l, ds_hi[i] * others_h        # ≥ 0
-            if not corner[i]:                                            # ∂ω(0, t) = −s'
-                p_lo, p_hi = -p_hi, -p_lo
-            q1, q2, q3, q4 = al * p_lo, al * p_hi, ah * p_lo, ah * p_hi
-            g_lo[i] += dr.minimum(t1a, t1b) + dr.minimum(dr.minimum(q1, q2), dr.minimum(q3, q4))
-            g_hi[i] += dr.maximum(t1a, t1b) + dr.maximum(dr.maximum(q1, q2), dr.maximum(q3, q4))
+        q[corner] = (dr.dot(g, tm - mi.Vector3f(*corner)), g.x, g.y, g.z)
+
+    def lerp(u, v, w):
+        return tuple(dr.fma(w, b - a, a) for a, b in zip(u, v))
+
+    def reach(vals):          # Σᵢ |∂/∂tᵢ| hᵢ of a quantity linear in t (a, ∇ = vals[1:])
+        return dr.abs(vals[1]) * half[0] + dr.abs(vals[2]) * half[1] + dr.abs(vals[3]) * half[2]
+
+    # n = M(s(t), t), M multilinear in s and linear in t: M's extremes over the box of
+    # (s, t) are at the vertices of the s-box, each minimised over t in closed form
+    value = None
+    lo_a, hi_a = mi.Float(dr.inf), mi.Float(-dr.inf)
+    d_lo = [mi.Float(dr.inf)] * 3
+    d_hi = [mi.Float(-dr.inf)] * 3
+    for vx in (0, 1, None):
+        sx = s_m[0] if vx is None else s_e[0][vx]
+        x = {(j, k): lerp(q[0, j, k], q[1, j, k], sx) for j in (0, 1) for k in (0, 1)}
+        for vy in ((None,) if vx is None else (0, 1)):
+            sy = s_m[1] if vy is None else s_e[1][vy]
+            y = {k: lerp(x[0, k], x[1, k], sy) for k in (0, 1)}
+            for vz in ((None,) if vx is None else (0, 1)):
+                sz = s_m[2] if vz is None else s_e[2][vz]
+                m = lerp(y[0], y[1], sz)
+                if vx is None:                       # the centre: n(t_m)
+                    value = m[0]
+                    continue
+                r = reach(m)
+                lo_a = dr.minimum(lo_a, m[0] - r)
+                hi_a = dr.maximum(hi_a, m[0] + r)
+                for i in range(3):                   # ∂M/∂tᵢ = Dᵢ(s): its exact range
+                    d_lo[i] = dr.minimum(d_lo[i], m[1 + i])
+                    d_hi[i] = dr.maximum(d_hi[i], m[1 + i])
+
+    # ∂n/∂tᵢ = Dᵢ(s) + s'(tᵢ)·Eᵢ(s, t), Eᵢ = ∂M/∂sᵢ: the bilinear blend over the other two
+    # axes of a_c(t)'s differences along i, its range from the vertices of (s_j, s_k)
+    g_lo, g_hi = [], []
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+
+        def diff(cj, ck):
+            c1, c0 = [0, 0, 0], [0, 0, 0]
+            c1[i], c1[j], c1[k] = 1, cj, ck
+            c0[j], c0[k] = cj, ck
+            return tuple(b - a for a, b in zip(q[tuple(c0)], q[tuple(c1)]))
+        dq = {(cj, ck): diff(cj, ck) for cj in (0, 1) for ck in (0, 1)}
+        e_lo, e_hi = mi.Float(dr.inf), mi.Float(-dr.inf)
+        for vj in (0, 1):
+            row = {ck: lerp(dq[0, ck], dq[1, ck], s_e[j][vj]) for ck in (0, 1)}
+            for vk in (0, 1):
+                e = lerp(row[0], row[1], s_e[k][vk])
+                r = reach(e)
+                e_lo = dr.minimum(e_lo, e[0] - r)
+                e_hi = dr.maximum(e_hi, e[0] + r)
+        # [s'] ≥ 0 times [E]
+        p_lo = dr.minimum(ds_lo[i] * e_lo, ds_hi[i] * e_lo)
+        p_hi = dr.maximum(ds_lo[i] * e_hi, ds_hi[i] * e_hi)
+        g_lo.append(d_lo[i] + p_lo)
+        g_hi.append(d_hi[i] + p_hi)
     slope = sum(dr.maximum(dr.abs(g_lo[i]), dr.abs(g_hi[i])) * half[i] for i in range(3))
-    lo = dr.maximum(ia_lo, value - slope)
-    hi = dr.minimum(ia_hi, value + slope)
+    lo = dr.maximum(lo_a, value - slope)
+    hi = dr.minimum(hi_a, value + slope)
     return PERLIN_SCALE * lo, PERLIN_SCALE * hi
