@@ -159,13 +159,20 @@ def perlin_box(centre, half, key):
     fa, fb = dr.floor(a), dr.floor(b)
     ok = dr.all(fb - fa <= 1.0)
     # cells met per axis (1 or 2); a symbolic loop over each lane's own pieces, so most
-    # lanes of a coarse octave (no face inside the box) pay for one piece only
-    m = [mi.UInt32(dr.clip(fb[i] - fa[i], 0.0, 1.0)) + 1 for i in range(3)]
-    count = dr.select(ok, m[0] * m[1] * m[2], 0)
+    # lanes of a coarse octave (no face inside the box) pay for one piece only.  The
+    # piece's offsets are bits of j, without integer division: the LLVM backend divides
+    # on masked lanes too, and a NaN box's divisor of 0 trapped (SIGFPE)
+    two = [fb[i] > fa[i] for i in range(3)]
+    one, pair = mi.UInt32(1), mi.UInt32(2)
+    count = dr.select(ok, dr.select(two[0], pair, one) * dr.select(two[1], pair, one)
+                      * dr.select(two[2], pair, one), mi.UInt32(0))
 
     def body(j, lo, hi):
-        d = mi.Vector3f(mi.Float(j % m[0]), mi.Float((j // m[0]) % m[1]),
-                        mi.Float(j // (m[0] * m[1])))
+        jx = dr.select(two[0], j & 1, mi.UInt32(0))
+        r = dr.select(two[0], j >> 1, j)
+        jy = dr.select(two[1], r & 1, mi.UInt32(0))
+        jz = dr.select(two[1], r >> 1, r)
+        d = mi.Vector3f(mi.Float(jx), mi.Float(jy), mi.Float(jz))
         base = fa + d
         p_lo, p_hi = perlin_cell(base, dr.clip(a - base, 0.0, 1.0),
                                  dr.clip(b - base, 0.0, 1.0), key)
