@@ -71,6 +71,21 @@ def test_teapot_grid_sees_the_empty_space_around_the_mesh():
     assert check.tightness > 1.5 * global_fraction, (check.tightness, global_fraction)
 
 
+def test_refinement_clears_cells_and_stays_above_sigma_t():
+    """The branch and bound of the cells left positive with no witness (``_refine``):
+    never above the unrefined W⁺, more cells proved empty on the hard teapot, and dense
+    samples still never above the grid."""
+    from mi_hypertex.field.majorant._grid import build_w_upper
+    medium = mi.load_dict(teapot(profile="hard", alpha=0.6, density=80.0))
+    plain = np.array(build_w_upper(medium.field, 24, medium._noise_of, refine=0).w)
+    fine = build_w_upper(medium.field, 24, medium._noise_of)
+    w = np.array(fine.w)
+    assert np.all(w <= plain + 1e-6)
+    assert (w > 0).sum() < 0.97 * (plain > 0).sum(), ((w > 0).sum(), (plain > 0).sum())
+    check = verify_majorant(medium, fine.majorant(medium.density, "hard"), n=48, seed=3)
+    assert check.valid, check
+
+
 def test_lowered_grid_is_detected():
     medium = mi.load_dict(fur_ball())
     grid = grid_of(medium, 12)

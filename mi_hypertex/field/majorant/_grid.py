@@ -5,7 +5,8 @@ proved support of W > 0) is cut into cells, ``resolution`` along its longest axi
 cell into k³ sub-boxes (k from a fixed evaluation budget, so a coarse grid still bounds
 the noise finely); :func:`._bounds.w_upper` bounds W on every sub-box in one Dr.Jit
 kernel over all of them (after one kernel over the cells for a mesh boundary's outside
-test, :mod:`._outside`, or a texel skin's prism test, :mod:`._skin`), a block max gives the cell's W⁺ and, every profile being
+test, :mod:`._outside`, or a texel skin's prism test, :mod:`._skin`), a block max gives the cell's W⁺ (then, on the cells left positive with no point of W > 0 found, rounds of
+branch and bound: :func:`_refine`) and, every profile being
 non-decreasing in W, μ̄ = density·profile(W⁺) ≥ σt on the whole cell (a separate, cheap
 step: :class:`WUpperGrid`).  Outside the box σt = 0 and so is the grid.
 
@@ -31,6 +32,9 @@ from ._outside import MAX_CLUSTERS
 
 #: Sub-box evaluations one build may spend (cells × k³): about 0.1–0.4 s on 2 CPU cores.
 BUDGET = 1 << 22
+#: Rounds of :func:`_refine` (branch and bound on the cells the sub-boxes leave positive
+#: with no witness of W > 0 inside).
+REFINE_LEVELS = 2
 #: Most sub-boxes per cell axis.
 MAX_SUBDIVISION = 16
 #: Largest ``resolution`` accepted.
@@ -83,14 +87,15 @@ class WUpperGrid:
 
 
 def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET,
-                  ranges=None) -> WUpperGrid:
+                  ranges=None, refine: int = REFINE_LEVELS) -> WUpperGrid:
     """W⁺ of ``field`` on every cell: the bounds of :mod:`._bounds` on k³ sub-boxes per
     cell, all at once in one kernel, and their block maximum.
 
     ``ranges`` ({name: (low, high)}, names from :func:`._bounds.interval_params`): a grid
     proved for every value of those parameters in their intervals (a fit's box around
     its current values, :meth:`~mi_hypertex.plugins.medium.FieldMedium.majorant_grid`);
-    its cells span the support at the largest α of the interval."""
+    its cells span the support at the largest α of the interval.  ``refine``: levels of
+    :func:`_refine` (0: none)."""
     if isinstance(resolution, bool) or not isinstance(resolution, int) \
             or not 1 <= resolution <= MAX_RESOLUTION:
         raise ValueError(f"majorant grid: 'resolution' must be an integer in "
@@ -131,14 +136,106 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET,
                              mi.Float(iz * k + sz))
         lo_s = box_lo + corner * h
         pad = 1e-4 * h                       # sub-boxes overlap by rounding's width
-        w = w_upper(bounds, lo_s - pad, lo_s + h + pad, cell)
-        if k3 > 1:
-            w = dr.block_reduce(dr.ReduceOp.Max, w, k3)
-        dr.eval(w)
+        w_sub = w_upper(bounds, lo_s - pad, lo_s + h + pad, cell)
+        w = dr.block_reduce(dr.ReduceOp.Max, w_sub, k3) if k3 > 1 else mi.Float(w_sub)
+        dr.eval(w, w_sub)
+        if refine:
+            w = _refine(field, bounds, w, w_sub, n, k, lo, ext / (np.array(n) * k), budget,
+                        refine)
     grid = WUpperGrid(w, tuple(n), lo, hi, k)
     grid.ranges = None if not ranges else {k_: tuple(np.array(x, np.float64) for x in v)
                                            for k_, v in ranges.items()}
     return grid
+
+
+def _refine(field, bounds, w, w_sub, n, k, box_lo, h, budget, levels):
+    """W⁺ per cell after up to ``levels`` rounds of branch and bound on the cells
+    the sub-boxes left positive: a cell whose W⁺ > 0 and where W at no positive
+    sub-box's centre is > 0 (so it may be empty in fact: nothing witnesses σt > 0 there)
+    has each positive sub-box cut into 2³ children, bounded again (:func:`._bounds.w_upper`
+    is sound on any box, and a finer box bounds the noise, GP and the shrink certificate
+    more tightly); the cell's W⁺ is then the max over its sub-boxes of W⁺ ≤ 0 and the
+    children, and the smaller of that and the previous value (both bound W on the whole
+    cell).  A round is skipped when its children would exceed ``budget``.  Top level
+    (evaluates); index bookkeeping in numpy, the bounds in one kernel per round."""
+    nx, ny, _ = n
+    k3 = k ** 3
+    w_cell = np.array(w, dtype=np.float32)
+    ws = np.array(w_sub, dtype=np.float32)
+    # the positive sub-boxes: integer corner (in units of h) and cell
+    idx = np.nonzero(ws > 0)[0]
+    cell = idx // k3
+    sub = idx % k3
+    ix, rest = cell % nx, cell // nx
+    iy, iz = rest % ny, rest // ny
+    coord = np.stack([ix * k + sub % k, iy * k + (sub // k) % k, iz * k + sub // (k * k)], 1)
+    # the best W⁺ of each cell over what is not refined further: its sub-boxes' W⁺ ≤ 0
+    rest_max = np.full(len(w_cell), -np.inf, dtype=np.float32)
+    np.maximum.at(rest_max, np.arange(len(ws)) // k3, np.where(ws > 0, -np.inf, ws))
+    scale = np.asarray(h, dtype=np.float64)
+    per_box = any(b.outside_mode == "mesh" or b.skin is not None for b in bounds)
+    # (prepare() hands a mesh's shrink grid to the field's one-point outside test: the
+    # renders keep the cells' one, a finer grid only costs them memory traffic)
+    fields = [getattr(getattr(b, "inner", b), "field", None) for b in bounds]
+    kept = [(f, f.outside) for f in fields if hasattr(f, "outside")]
+    for _ in range(levels):
+        if len(cell) == 0:
+            break
+        # witnesses: W > 0 at a positive box's centre proves the cell not empty
+        centre = box_lo + (coord + 0.5) * scale
+        wc = np.array(field.w(_point3(centre)), dtype=np.float32)
+        witnessed = np.zeros(len(w_cell), dtype=bool)
+        witnessed[cell[wc > 0]] = True
+        keep = ~witnessed[cell]
+        cell, coord = cell[keep], coord[keep]
+        if len(cell) == 0 or 8 * len(cell) > budget:
+            break
+        # children: 2³ per positive box, half the edge
+        offs = np.array([[a, b, c] for c in (0, 1) for b in (0, 1) for a in (0, 1)])
+        coord = (2 * coord[:, None, :] + offs[None]).reshape(-1, 3)
+        cell = np.repeat(cell, 8)
+        scale = scale / 2
+        lo_c = box_lo + coord * scale
+        pad = 1e-4 * scale
+        b_lo, b_hi = _point3(lo_c - pad), _point3(lo_c + scale + pad)
+        with dr.suspend_grad():
+            if per_box:      # the per-cell work (outside test, prisms) on the children
+                clusters = int(np.clip((1 << 27) // len(cell), 64, MAX_CLUSTERS))
+                for b in bounds:
+                    b.prepare(b_lo, b_hi, clusters)
+                index = dr.arange(mi.UInt32, len(cell))
+            else:
+                index = _owned(mi.UInt32, cell.astype(np.uint32))
+            wk = np.array(w_upper(bounds, b_lo, b_hi, index), dtype=np.float32)
+        refined = np.unique(cell)
+        new = rest_max.copy()
+        np.maximum.at(new, cell, wk)
+        w_cell[refined] = np.minimum(w_cell[refined], new[refined])
+        # the children left positive carry on; the others join their cell's rest
+        np.maximum.at(rest_max, cell[wk <= 0], wk[wk <= 0])
+        cell, coord = cell[wk > 0], coord[wk > 0]
+    for f, outside in kept:
+        f.outside = outside
+    return _owned(mi.Float, w_cell)
+
+
+def _owned(cls, a):
+    """``cls`` (a JIT array type) holding numpy's ``a`` from a 64-byte aligned buffer:
+    Dr.Jit maps numpy's memory and compiles its alignment into the kernels that read it,
+    so arrays straight from numpy's allocator recompiled those kernels at random."""
+    a = np.ascontiguousarray(a)
+    buf = np.empty(a.size * a.itemsize + 64, dtype=np.uint8)
+    start = -buf.ctypes.data % 64
+    out = buf[start:start + a.size * a.itemsize].view(a.dtype)
+    out[:] = a
+    x = cls(out)
+    dr.eval(x)
+    return x
+
+
+def _point3(a):
+    a = np.asarray(a, dtype=np.float32)
+    return mi.Point3f(*(_owned(mi.Float, a[:, j]) for j in range(3)))
 
 
 class MajorantGrid:

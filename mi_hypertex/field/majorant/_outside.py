@@ -106,8 +106,10 @@ def _lattice_distance(boundary, centres, half_diagonal):
     H's padded box outside the grid; minus float32 slack."""
     h = float(np.max(np.array(half_diagonal)))
     p = np.array(centres, dtype=np.float64).reshape(3, -1).T
+    # (the grid's box grown by 2h: finer queries about the same boxes, the children of
+    # the majorant's refinement, find it cached)
     s, origin, edt, eps, slack = _distance_grid(boundary, VOXEL_SPACING * h,
-                                                p.min(axis=0), p.max(axis=0))
+                                                p.min(axis=0) - 2 * h, p.max(axis=0) + 2 * h)
     rel = (p - origin) / s
     idx = np.floor(rel).astype(np.int64)
     shape = np.array(edt.shape)
@@ -126,12 +128,19 @@ def _distance_grid(boundary, edge, q_lo, q_hi):
     """(voxel edge s, origin, EDT, ε, slack) of :func:`_build_distance_grid` over H's box
     and [q_lo, q_hi], cached per boundary (reused by any coarser or smaller query)."""
     cached = _DISTANCE_GRIDS.get(boundary)
-    if cached is not None and cached[0] <= edge and np.all(cached[1] <= q_lo) \
-            and np.all(cached[2] >= q_hi):
+    if cached is not None and _finest(cached[0], cached[3], edge) \
+            and np.all(cached[1] <= q_lo) and np.all(cached[2] >= q_hi):
         return cached[3:]
     out = _build_distance_grid(boundary, edge, q_lo, q_hi)
     _DISTANCE_GRIDS[boundary] = (edge, np.array(q_lo), np.array(q_hi)) + out
     return out
+
+
+def _finest(asked, s, edge):
+    """Whether a cached grid asked for voxels of edge ``asked`` (and given ``s``) serves a
+    query for ``edge``: as fine, or already at :data:`MAX_VOXELS` (s > asked), which a
+    finer query over no larger a box would meet again."""
+    return asked <= edge or s > asked * (1 + 1e-9)
 
 
 def _build_distance_grid(boundary, edge, q_lo, q_hi):
@@ -261,6 +270,7 @@ class ShrinkGrid:
         self.inv_s = dr.opaque(mi.Float, 1.0 / s)
         self.s = dr.opaque(mi.Float, s)
         self.shape = tuple(int(x) for x in shape)
+        self.edge = float(s)
 
     def ball_outside(self, q, r):
         """True where ball(q, r) provably lies outside H (q mi.Point3f, r mi.Float)."""
@@ -285,7 +295,7 @@ def shrink_grid(boundary, edge) -> ShrinkGrid:
     (evaluates); cached per boundary."""
     from scipy.ndimage import label
     cached = _SHRINK_GRIDS.get(boundary)
-    if cached is not None and cached[0] <= edge:
+    if cached is not None and _finest(cached[0], cached[1].edge, edge):
         return cached[1]
     v, _ = boundary.mesh_arrays()
     v_lo, v_hi = v.min(axis=0), v.max(axis=0)
