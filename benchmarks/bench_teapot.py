@@ -2,7 +2,7 @@
 at the paper's 400×300 and 9 spp in ``hypertexture_volpath``, before and after, and a
 block z-test showing that the image's expectation did not change.
 
-    python benchmarks/bench_teapot.py                  # before = f3d0018, writes RESULTS.md
+    python benchmarks/bench_teapot.py                  # before = 2f8257b, writes RESULTS.md
     python benchmarks/bench_teapot.py --before REV     # another baseline
     python benchmarks/bench_teapot.py --quick          # smoke run, prints only
     python benchmarks/bench_teapot.py --surface        # part 3 only (own section)
@@ -48,7 +48,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 SECTION = "bench_teapot"
 SURFACE_SECTION = "bench_teapot_surface"
-BEFORE = "f3d0018"
+BEFORE = "2f8257b"
 SCENE = os.path.join("scenes", "teapot_disintegration.xml")
 FULL = dict(speed=(400, 300, 9), images=(100, 75, 16, 8), block=5, surface=(64, 8, 64, 256))
 QUICK = dict(speed=(64, 48, 2), images=(32, 24, 2, 3), block=4, surface=(32, 2, 4, 64))
