@@ -1,4 +1,4 @@
-"""A hashed uniform grid over the texel prisms of a skin, built and queried in Dr.Jit.
+"""A uniform grid over the texel prisms of a skin, stored by blocks, built and queried in Dr.Jit.
 
 Each prism is cut into height slabs about one cell thick; every slab's bounding box (of
 its six corners, which contain it: see :mod:`.skin`) is binned into the cells it
@@ -11,14 +11,19 @@ bounded number of prism pieces however fine the mesh.
 
 The slabs' candidate cells are expanded :data:`CHUNK` at a time and culled at once, so
 only the kept entries take memory and count against :data:`MAX_ENTRIES` (a
-100k-triangle skin no longer outgrows it).  Only occupied cells cost memory: a cell
-(i, j, k) is stored in bucket hash(i, j, k) of a table about twice as large as the
-entries (a collision only adds candidates, whose solve then fails), so a far-away part
-of the mesh enlarges neither the table nor the cells.  Each bucket lists its faces
-deepest first at its cell's centre (the query stops at the first prism that holds its
-point deeply: :meth:`.skin.Skin._scan`), ties by face index: one 64-bit integer sort
-(bucket | depth rank | face), deterministic; ``bucket_start`` holds each bucket's
-first entry, the next word its end.  Origin, cell size, table mask and box are opaque
+100k-triangle skin no longer outgrows it).  Cells are stored by blocks of
+8³ (:data:`BLOCK_BITS`): a dense table over the box gives each occupied block its ordinal
+(or :data:`EMPTY`), the blocks are numbered along a Z-order curve and each holds its 512
+cells' slots in a row, so a cell's slot is block ordinal · 512 + its place in the block:
+no hash collisions (a query visits its own cell's prisms only) and neighbouring cells,
+their entries and (Z-ordered, :mod:`.skin`) faces lie near each other in memory, which
+a coherent stream of queries (a render) reads a cache line after the next.  Only
+occupied blocks hold slots; the block table costs 4 bytes per 8³ cells of the box (at
+most :data:`MAX_BLOCKS` of them, else the cell grows).  Each cell lists its faces
+deepest first at its centre (the query stops at the first prism that holds its point
+deeply: :meth:`.skin.Skin._scan`), ties by face index: one 64-bit integer sort (slot |
+depth rank | face), deterministic; ``bucket_start`` holds each slot's first entry, the
+next word its end.  Origin, cell size, block-table dimensions and box are opaque
 JIT variables, so a rebuilt grid (a new ``span``) does not recompile the kernels that
 read it.
 """
@@ -54,12 +59,14 @@ TALL = 2.0
 #: Entries (after the hull cull) allowed per face before the cell grows.
 ENTRIES_PER_FACE = 1024
 
-#: Entries per hash bucket, on average: a larger table has fewer collisions (each adds
-#: another cell's prisms as candidates) for 4 bytes a bucket.
-TABLE_LOAD = 0.5
+#: A block holds 2^BLOCK_BITS cells along each axis (8³ = 512 slots of 4 bytes).
+BLOCK_BITS = 3
 
-#: Spatial-hash multipliers (large primes).
-_PRIMES = (73856093, 19349663, 83492791)
+#: Most blocks of the box's dense block table (4 bytes each); beyond, the cell grows.
+MAX_BLOCKS = 1 << 22
+
+#: Block-table value of a block that holds no prism.
+EMPTY = 0xFFFFFFFF
 
 
 class PrismGrid:
@@ -84,16 +91,16 @@ class PrismGrid:
         while (built := self._build(faces, h_top, lo, cell)) is None:
             cell *= 1.5
         self.cell = cell                                    # cell edge (host)
-        self.entries, self.bucket_start, self.max_count = built
+        self.entries, self.bucket_start, self.max_count, self.blocks, dims = built
         self.origin = dr.opaque(mi.Point3f, [float(x) for x in lo])  # grid corner
         self.inv_cell = dr.opaque(mi.Float, 1.0 / cell)
-        self.mask = dr.opaque(mi.UInt32, dr.width(self.bucket_start) - 2)
+        self.dims = dr.opaque(mi.Vector3i, [int(x) for x in dims])   # blocks per axis
         self.box = (dr.opaque(mi.Point3f, [float(x) for x in lo]),
                     dr.opaque(mi.Point3f, [float(x) for x in hi]))
 
     def _build(self, faces, h_top, lo, cell):
-        """(entries, bucket_start, max_count), or None when the cell is too small for
-        the budgets (the caller grows it)."""
+        """(entries, bucket_start, max_count, block table, its dimensions), or None
+        when the cell is too small for the budgets (the caller grows it)."""
         nf = dr.width(faces[0])
         n_slabs = max(int(np.ceil(h_top / cell)), 1)        # height pieces per prism
         origin = dr.opaque(mi.Point3f, [float(x) for x in lo])
@@ -109,28 +116,49 @@ class PrismGrid:
         # against the budget, however loose the boxes
         counts = np.array(count, dtype=np.int64)
         ends = np.cumsum(counts)
-        keys, owners, depths, kept = [], [], [], 0
+        cells, owners, depths, kept = [], [], [], 0
         first = 0
         while first < len(counts):
             base = int(ends[first - 1]) if first else 0
             last = max(int(np.searchsorted(ends, base + CHUNK, side="right")), first + 1)
-            key, face, centre = _chunk(slabs, count, first, last, n_slabs, origin,
+            ijk, face, centre = _chunk(slabs, count, first, last, n_slabs, origin,
                                        cell_j)
-            kept += dr.width(key)
+            kept += dr.width(face)
             if kept > budget:
                 return None
             depth = self._depth(centre, face) if self._depth is not None and \
-                dr.width(key) else dr.zeros(mi.Float, dr.width(key))
-            keys.append(np.array(key))
+                dr.width(face) else dr.zeros(mi.Float, dr.width(face))
+            cells.append(np.array(ijk, dtype=np.int64).reshape(3, -1).T)
             owners.append(np.array(face))
             depths.append(np.array(depth))
             first = last
-        key, face, depth = (np.concatenate(x) for x in (keys, owners, depths))
-        # sorted into the buckets of a table ~ as large as the kept entries: by bucket,
-        # in each bucket deepest first (depth quantized), then by face: one 64-bit key
-        # (bucket | depth rank | face), so one integer sort, deterministic
-        size = 1 << max(int(np.ceil(np.log2(max(kept, 1) / TABLE_LOAD + 1))), 10)
-        bucket = (key & np.uint32(size - 1)).astype(np.uint64)
+        ijk, face, depth = (np.concatenate(x) for x in (cells, owners, depths))
+        # queries clip to the box, so no cell below 0 is ever asked for (the slabs'
+        # rounding slack can reach one)
+        keep = np.all(ijk >= 0, axis=1)
+        ijk, face, depth = ijk[keep], face[keep], depth[keep]
+        kept = len(face)
+        dims = (ijk.max(axis=0) >> BLOCK_BITS) + 1 if kept else np.ones(3, np.int64)
+        if int(np.prod(dims)) > MAX_BLOCKS:
+            return None
+        # occupied blocks numbered along a Z-order curve, each 512 slots in a row
+        block = ijk >> BLOCK_BITS
+        flat = block[:, 0] + dims[0] * (block[:, 1] + dims[1] * block[:, 2])
+        used, inverse = np.unique(flat, return_inverse=True)
+        order = np.argsort(_morton(np.stack(np.unravel_index(used, dims[::-1])[::-1], 1)),
+                           kind="stable")
+        ordinal = np.empty(len(used), np.int64)
+        ordinal[order] = np.arange(len(used))
+        table = np.full(int(np.prod(dims)), EMPTY, dtype=np.uint32)
+        table[used] = ordinal
+        side = (1 << BLOCK_BITS) - 1
+        local = (ijk[:, 0] & side) + ((ijk[:, 1] & side) << BLOCK_BITS) \
+            + ((ijk[:, 2] & side) << (2 * BLOCK_BITS))
+        slot = (ordinal[inverse.ravel()] << (3 * BLOCK_BITS)) + local
+        size = max(len(used), 1) << (3 * BLOCK_BITS)
+        # sorted into the slots: by slot, in each deepest first (depth quantized), then
+        # by face: one 64-bit key (slot | depth rank | face), one integer sort,
+        # deterministic
         face_bits = max(int(nf - 1).bit_length(), 1)
         depth_bits = 64 - (size - 1).bit_length() - face_bits
         if depth_bits < 8:      # (not with MAX_ENTRIES = 2^24: 26 + 24 bits at most)
@@ -138,39 +166,65 @@ class PrismGrid:
         levels = (1 << max(min(depth_bits, 20), 0)) - 1
         rank = np.rint((1.0 / 3.0 - np.clip(np.nan_to_num(depth, nan=-1.0), -1.0, 1.0 / 3.0))
                        * (0.75 * levels)).astype(np.uint64)
-        packed = np.sort((bucket << np.uint64(depth_bits + face_bits))
+        packed = np.sort((slot.astype(np.uint64) << np.uint64(depth_bits + face_bits))
                          | (rank << np.uint64(face_bits)) | face.astype(np.uint64))
-        counts = np.bincount(bucket.astype(np.int64), minlength=size)
+        counts = np.bincount(slot, minlength=size)
         start = np.zeros(size + 1, dtype=np.uint32)          # [size]: the end of the last
         np.cumsum(counts, out=start[1:])
         face = (packed & np.uint64((1 << face_bits) - 1)).astype(np.uint32)
-        entries = mi.UInt32(face if kept else np.zeros(1, dtype=np.uint32))
-        bucket_start = mi.UInt32(start)
-        dr.eval(entries, bucket_start)
-        max_count = int(counts.max())
-        return entries, bucket_start, max_count
+        entries = aligned(mi.UInt32, face if kept else np.zeros(1, dtype=np.uint32))
+        bucket_start = aligned(mi.UInt32, start)
+        blocks = aligned(mi.UInt32, table)
+        max_count = int(counts.max()) if kept else 0
+        return entries, bucket_start, max_count, blocks, dims
 
     def cell_range(self, p, active=True):
-        """(start, end) into :attr:`entries` of the bucket of ``p``'s cell; empty
-        outside the grid's box."""
+        """(start, end) into :attr:`entries` of ``p``'s cell; empty outside the grid's
+        box."""
         lo, hi = self.box
         inside = mi.Bool(active) & dr.all((p >= lo) & (p <= hi))
         ijk = mi.Vector3i(dr.floor((dr.clip(p, lo, hi) - self.origin) * self.inv_cell))
-        return self.bucket_range(_hash(ijk, self.mask), inside)
+        return self.ijk_range(ijk, inside)
 
-    def bucket_range(self, b, active=True):
-        """(start, end) into :attr:`entries` of buckets ``b`` (empty where not
-        ``active``): two neighbouring words of :attr:`bucket_start`."""
-        start = dr.gather(mi.UInt32, self.bucket_start, b, active)
-        end = dr.gather(mi.UInt32, self.bucket_start, b + 1, active)
+    def ijk_range(self, ijk, active=True):
+        """(start, end) into :attr:`entries` of the cells of integer coordinates
+        ``ijk`` (mi.Vector3i; empty where not ``active``, outside the block table or in
+        an empty block): the block table, then two neighbouring words of
+        :attr:`bucket_start`."""
+        block = ijk >> BLOCK_BITS
+        active = mi.Bool(active) & dr.all((ijk >= 0) & (block < self.dims))
+        b = mi.UInt32(block.x + self.dims.x * (block.y + self.dims.y * block.z))
+        ordinal = dr.gather(mi.UInt32, self.blocks, b, active)
+        active &= ordinal != EMPTY
+        side = (1 << BLOCK_BITS) - 1
+        local = mi.UInt32((ijk.x & side) | ((ijk.y & side) << BLOCK_BITS)
+                          | ((ijk.z & side) << (2 * BLOCK_BITS)))
+        slot = (ordinal << (3 * BLOCK_BITS)) | local
+        start = dr.gather(mi.UInt32, self.bucket_start, slot, active)
+        end = dr.gather(mi.UInt32, self.bucket_start, slot + 1, active)
         return start, dr.select(active, end, start)
 
     def stats(self) -> dict:
         counts = np.diff(np.array(self.bucket_start))
         nonempty = counts[counts > 0]
-        return {"buckets": len(counts), "cell": self.cell,
+        return {"buckets": len(counts), "blocks": int(dr.width(self.blocks)),
+                "cell": self.cell,
                 "entries": int(dr.width(self.entries)), "max_per_cell": self.max_count,
                 "mean_per_nonempty_cell": float(nonempty.mean()) if len(nonempty) else 0.0}
+
+
+def aligned(dtype, array):
+    """A Dr.Jit-owned, evaluated copy of the numpy ``array`` as ``dtype``.  An array
+    made from numpy shares numpy's memory, 16-byte aligned only: 8-float packet
+    gathers from it then straddle cache lines in every other process, which made the
+    same skin query 1.6× slower (71–77 ns a point against 119–123 on a 1k-triangle
+    torus, by the buffer's address mod 32).  Dr.Jit's own buffers are 64-byte
+    aligned."""
+    src = dtype(array)
+    out = dr.zeros(dtype, dr.width(src))
+    dr.scatter(out, src, dr.arange(mi.UInt32, dr.width(src)))
+    dr.eval(out)
+    return out
 
 
 def _slabs(faces, h_top, n_slabs, origin, cell):
@@ -223,7 +277,7 @@ def _slabs(faces, h_top, n_slabs, origin, cell):
 
 
 def _chunk(slabs, count, first, last, n_slabs, origin, cell):
-    """The kept (cell hash, face, cell centre) entries of items [first, last): every cell of each
+    """The kept (cell coordinates, face, cell centre) entries of items [first, last): every cell of each
     slab's box, less those a separating axis of the slab's hull misses, and a face kept
     once per cell (only its lowest slab that covers the cell)."""
     width = last - first
@@ -232,7 +286,7 @@ def _chunk(slabs, count, first, last, n_slabs, origin, cell):
     offset = dr.prefix_sum(cnt)                           # exclusive
     total = int(dr.sum(cnt)[0])
     if total == 0:
-        return dr.zeros(mi.UInt32, 0), dr.zeros(mi.UInt32, 0), dr.zeros(mi.Point3f, 0)
+        return dr.zeros(mi.Vector3i, 0), dr.zeros(mi.UInt32, 0), dr.zeros(mi.Point3f, 0)
     # owner item of every candidate: a 1 where each item's run starts, summed up
     marks = dr.zeros(mi.UInt32, total)
     # (every item has a candidate: n ≥ 1 on every axis, so the offsets are distinct)
@@ -272,16 +326,18 @@ def _chunk(slabs, count, first, last, n_slabs, origin, cell):
     slab_no = owner % dr.opaque(mi.UInt32, n_slabs)
     keep = covers(owner, True) & ~covers(owner - 1, slab_no > 0)
     idx = dr.compress(keep)
-    key = _hash(dr.gather(mi.Vector3i, ijk, idx), None)
+    ijk = dr.gather(mi.Vector3i, ijk, idx)
     face = dr.gather(mi.UInt32, slabs["face"], dr.gather(mi.UInt32, owner, idx))
     centre = mi.Point3f(*(dr.gather(mi.Float, c, idx) for c in centre))
-    dr.eval(key, face, centre)
-    return key, face, centre
+    dr.eval(ijk, face, centre)
+    return ijk, face, centre
 
 
-def _hash(ijk, mask):
-    """Bucket of integer cell coordinates (wrapping unsigned arithmetic); the full
-    32-bit hash when ``mask`` is None."""
-    x, y, z = (mi.UInt32(c) for c in ijk)
-    h = (x * _PRIMES[0]) ^ (y * _PRIMES[1]) ^ (z * _PRIMES[2])
-    return h if mask is None else h & mask
+def _morton(ijk):
+    """Z-order codes of non-negative integer coordinates (N, 3) below 2^21."""
+    code = np.zeros(len(ijk), dtype=np.uint64)
+    q = ijk.astype(np.uint64)
+    for bit in range(21):
+        for k in range(3):
+            code |= ((q[:, k] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + k)
+    return code

@@ -37,7 +37,6 @@ import drjit as dr
 import mitsuba as mi
 
 from ...geometry.skin import _packet0
-from ...geometry.skin_grid import _hash
 
 #: Height slabs per prism for h⁻ (1 would give the coarse occupancy bound only).
 SLABS = 8
@@ -102,7 +101,7 @@ def skin_cells(skin, lo, hi):
         ijk = i0 + mi.Vector3i(mi.Int32(j % mi.UInt32(n.x)),
                                mi.Int32((j // mi.UInt32(n.x)) % mi.UInt32(n.y)),
                                mi.Int32(j // mi.UInt32(n.x * n.y)))
-        start, end = grid.bucket_range(_hash(ijk, grid.mask))
+        start, end = grid.ijk_range(ijk)
 
         def cond_e(i, best):
             return i < end
