@@ -22,7 +22,8 @@ a render does is far steadier than the time it waits.
    (the native medium's own integrator), the scene otherwise as shipped.  The majorant
    grid and the bake are built before the timed renders.
 3. W of a skin (span 0.1, α 0.5, no perturbation) at 2¹⁹ points uniform in its prisms, in
-   random order, on icospheres and tori from about 1k to 100k triangles.
+   random order and the same points in Z-order (a coherent stream, as a render's
+   neighbouring lanes are), on icospheres and tori from about 1k to 100k triangles.
 
 Equal error: the procedural render is the unbiased estimator and the baked one has the
 grid's bias on top of the same Monte Carlo noise, so at equal spp the procedural error is
@@ -47,7 +48,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 SECTION = "bench_field_cost"
 BEFORE = "f3d0018"
-FULL = dict(ball=(128, 16, 3), scene=(96, 72, 8, 3), grid=256, points=1 << 19,
+FULL = dict(ball=(128, 16, 3), scene=(96, 72, 8, 5), grid=256, points=1 << 19,
             ico=(3, 6), torus=((32, 16), (320, 160)))
 QUICK = dict(ball=(32, 4, 1), scene=(24, 18, 2, 1), grid=32, points=1 << 14,
              ico=(2,), torus=((32, 16),))
@@ -251,13 +252,26 @@ def part_scaling(cfg):
         pts = (a[k] + u[:, None] * e1[k] + w[:, None] * e2[k]
                + hh[:, None] * (na[k] + u[:, None] * d1[k] + w[:, None] * d2[k]))
         pts = pts.astype(np.float32)
-        p = mi.Point3f(*(np.ascontiguousarray(pts[:, j]) for j in range(3)))
-        dr.eval(p)
-        field.w(p)
-        t = min(_cpu(lambda: field.w(p))[0] for _ in range(3))
-        rows.append(dict(mesh=kind, triangles=len(f), ns=1e9 * t / n))
+        row = dict(mesh=kind, triangles=len(f))
+        for key, q in (("ns", pts), ("ns_coherent", pts[_z_order(pts)])):
+            p = mi.Point3f(*(np.ascontiguousarray(q[:, j]) for j in range(3)))
+            dr.eval(p)
+            field.w(p)
+            row[key] = 1e9 * min(_cpu(lambda: field.w(p))[0] for _ in range(3)) / n
+        rows.append(row)
         print(rows[-1], flush=True)
     return rows
+
+
+def _z_order(pts):
+    """Permutation sorting points (N, 3) along a Z-order curve, 10 bits an axis."""
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    q = ((pts - lo) / np.maximum(hi - lo, 1e-30) * 1023).astype(np.uint64)
+    code = np.zeros(len(pts), dtype=np.uint64)
+    for bit in range(10):
+        for k in range(3):
+            code |= ((q[:, k] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + k)
+    return np.argsort(code, kind="stable")
 
 
 PARTS = {"ball": part_ball, "scenes": part_scenes, "scaling": part_scaling}
@@ -318,7 +332,8 @@ def report(results, cfg, info, before, common):
                      1e9 * a["baked"] / a["n_bake"], a["n_proc"], a["n_bake"]])
     scenes = [[a["scene"], b["ratio"], a["ratio"], b["proc"], a["proc"], a["baked"]]
               for b, a in zip(results["scenes"]["before"], results["scenes"]["after"])]
-    scale = [[a["mesh"], a["triangles"], b["ns"], a["ns"]]
+    scale = [[a["mesh"], a["triangles"], b["ns"], a["ns"], b["ns_coherent"],
+              a["ns_coherent"]]
              for b, a in zip(results["scaling"]["before"], results["scaling"]["after"])]
     lines = [
         "## Field cost inside renders: procedural vs baked-256 native, skins per sample "
@@ -347,10 +362,11 @@ def report(results, cfg, info, before, common):
                                "procedural s after", "baked s"], scenes),
         "",
         f"W of a skin (span 0.1, α 0.5, no perturbation) at {cfg['points']} points uniform "
-        "in its prisms, random order; CPU ns per sample, fastest of 3.",
+        "in its prisms, in random order and the same points in Z-order (coherent, as a "
+        "render's neighbouring lanes); CPU ns per sample, fastest of 3.",
         "",
-        common.markdown_table(["mesh", "triangles", "ns/sample before", "ns/sample after"],
-                              scale),
+        common.markdown_table(["mesh", "triangles", "ns/sample before", "ns/sample after",
+                               "coherent before", "coherent after"], scale),
     ]
     return "\n".join(lines)
 
