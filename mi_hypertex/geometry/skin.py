@@ -58,8 +58,15 @@ from .skin_grid import PrismGrid, aligned
 BARY_TOL = 1e-4
 
 #: Newton–bisection iterations of the cubic; the start is the regula falsi point of
-#: [0, h_top], from which Newton converges quadratically on a fold-free prism.
-ITERATIONS = 3
+#: the bracket of :func:`_bracket`, which is as narrow as the normals vary over the
+#: face, so the cubic is nearly linear there and one Newton step from it reaches
+#: float32 precision: over 2²⁰ points uniform in the skin's box of a 1280-triangle
+#: icosphere, a 102400-triangle torus, scenes/meshes/torus.ply (span 0.2) and
+#: ground.ply (span 0.1), α 1, W with 1 step differs from W with 3 by at most
+#: 1.2·10⁻⁷ and no point changes between found and missed; the residual check
+#: (:data:`RESIDUAL`) still makes an unconverged solve a miss.  (3 steps cost 5 %
+#: more of the cotton torus' render, 20 % more per sample on a 1k-triangle mesh.)
+ITERATIONS = 1
 
 #: A point whose smallest barycentric coordinate in a prism exceeds this lies "well
 #: inside" it: the overlap check refuses a skin where such a point is in another prism,
