@@ -65,6 +65,12 @@ BLOCK_BITS = 3
 #: Most blocks of the box's dense block table (4 bytes each); beyond, the cell grows.
 MAX_BLOCKS = 1 << 22
 
+#: Most cell slots (4 bytes each, 512 a block: occupied blocks only); beyond, the cell
+#: grows (fewer, fuller blocks).  A surface through a block fills at least one layer of
+#: its cells, so slots stay near the entries' count (245k slots for 645k entries on the
+#: cotton torus, 2.9M for 8.2M on a 100k-triangle torus).
+MAX_SLOTS = 1 << 25
+
 #: Block-table value of a block that holds no prism.
 EMPTY = 0xFFFFFFFF
 
@@ -156,12 +162,14 @@ class PrismGrid:
             + ((ijk[:, 2] & side) << (2 * BLOCK_BITS))
         slot = (ordinal[inverse.ravel()] << (3 * BLOCK_BITS)) + local
         size = max(len(used), 1) << (3 * BLOCK_BITS)
+        if size > MAX_SLOTS:
+            return None
         # sorted into the slots: by slot, in each deepest first (depth quantized), then
         # by face: one 64-bit key (slot | depth rank | face), one integer sort,
         # deterministic
         face_bits = max(int(nf - 1).bit_length(), 1)
         depth_bits = 64 - (size - 1).bit_length() - face_bits
-        if depth_bits < 8:      # (not with MAX_ENTRIES = 2^24: 26 + 24 bits at most)
+        if depth_bits < 8:      # (not with MAX_SLOTS = 2^25: 25 + 24 bits at most)
             return None         # a larger cell: fewer entries, a smaller table
         levels = (1 << max(min(depth_bits, 20), 0)) - 1
         rank = np.rint((1.0 / 3.0 - np.clip(np.nan_to_num(depth, nan=-1.0), -1.0, 1.0 / 3.0))
