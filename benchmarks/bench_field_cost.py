@@ -24,6 +24,8 @@ a render does is far steadier than the time it waits.
 3. W of a skin (span 0.1, α 0.5, no perturbation) at 2¹⁹ points uniform in its prisms, in
    random order and the same points in Z-order (a coherent stream, as a render's
    neighbouring lanes are), on icospheres and tori from about 1k to 100k triangles.
+4. The cotton torus of 2. with its torus remeshed from about 1k to 100k triangles: the
+   procedural render's own growth with the triangle count.
 
 Equal error: the procedural render is the unbiased estimator and the baked one has the
 grid's bias on top of the same Monte Carlo noise, so at equal spp the procedural error is
@@ -50,8 +52,10 @@ SECTION = "bench_field_cost"
 BEFORE = "f3d0018"
 FULL = dict(ball=(128, 16, 3), scene=(96, 72, 8, 5), grid=256, points=1 << 19,
             ico=(3, 6), torus=((32, 16), (320, 160)))
+FULL["remesh"] = ((32, 16), (96, 48), (320, 160))
 QUICK = dict(ball=(32, 4, 1), scene=(24, 18, 2, 1), grid=32, points=1 << 14,
              ico=(2,), torus=((32, 16),))
+QUICK["remesh"] = ((32, 16),)
 
 
 # -- measurements (run in the tree on PYTHONPATH) ---------------------------------------
@@ -263,6 +267,45 @@ def part_scaling(cfg):
     return rows
 
 
+def part_remesh(cfg):
+    """scenes/cotton_torus.xml with its torus (the skin's H and the opaque core) remeshed
+    as trimesh tori of the same radii, about 1k to 100k triangles: the render's own
+    growth with the triangle count (CPU s, fastest of the reps, interleaved)."""
+    import mitsuba as mi  # noqa: F401
+    import mi_hypertex
+    import trimesh
+    w, h, spp, reps = cfg["scene"]
+    kw = {"resx": str(w), "resy": str(h), "spp": str(spp)}
+    scenes = os.path.join(ROOT, "scenes")
+    rows, loaded = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for a, b in cfg["remesh"]:
+            m = trimesh.creation.torus(1.0, 0.35, major_sections=a, minor_sections=b)
+            # the shipped torus lies in the xz plane: turn trimesh's (in xy) about x
+            m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+            fn = os.path.join(tmp, f"torus_{len(m.faces)}.ply")
+            m.export(fn)
+            tree = ET.parse(os.path.join(scenes, "cotton_torus.xml"))
+            for el in tree.getroot().iter("string"):
+                if el.get("name") == "filename" and el.get("value") == "meshes/torus.ply":
+                    el.set("value", fn)
+            s = mi_hypertex.load_file(_absolute(tree, tmp, f"remesh_{a}.xml", scenes,
+                                                "hypertexture_volpath"), kw)
+            medium = [x.interior_medium() for x in s.shapes()
+                      if x.interior_medium() is not None][0]
+            medium.majorant_grid()
+            _render(s, 0)
+            loaded.append((len(m.faces), s))
+        times = [[] for _ in loaded]
+        for r in range(reps):
+            for i, (_, s) in enumerate(loaded):
+                times[i].append(_render(s, 1 + r)[0])
+    for (n, _), t in zip(loaded, times):
+        rows.append(dict(triangles=n, seconds=min(t)))
+        print(rows[-1], flush=True)
+    return rows
+
+
 def _z_order(pts):
     """Permutation sorting points (N, 3) along a Z-order curve, 10 bits an axis."""
     lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -274,7 +317,8 @@ def _z_order(pts):
     return np.argsort(code, kind="stable")
 
 
-PARTS = {"ball": part_ball, "scenes": part_scenes, "scaling": part_scaling}
+PARTS = {"ball": part_ball, "scenes": part_scenes, "scaling": part_scaling,
+         "remesh": part_remesh}
 
 
 # -- driver -----------------------------------------------------------------------------
@@ -335,6 +379,9 @@ def report(results, cfg, info, before, common):
     scale = [[a["mesh"], a["triangles"], b["ns"], a["ns"], b["ns_coherent"],
               a["ns_coherent"]]
              for b, a in zip(results["scaling"]["before"], results["scaling"]["after"])]
+    rb, ra = results["remesh"]["before"], results["remesh"]["after"]
+    remesh = [[a["triangles"], b["seconds"], a["seconds"], b["seconds"] / rb[0]["seconds"],
+               a["seconds"] / ra[0]["seconds"]] for b, a in zip(rb, ra)]
     lines = [
         "## Field cost inside renders: procedural vs baked-256 native, skins per sample "
         "(`bench_field_cost.py`)",
@@ -367,6 +414,13 @@ def report(results, cfg, info, before, common):
         "",
         common.markdown_table(["mesh", "triangles", "ns/sample before", "ns/sample after",
                                "coherent before", "coherent after"], scale),
+        "",
+        f"scenes/cotton_torus.xml at {w}×{h}, {sspp} spp with its torus (H and the opaque "
+        "core) remeshed as trimesh tori of the same radii: CPU s of the procedural render, "
+        f"fastest of {sreps}; growth: over the smallest mesh's time.",
+        "",
+        common.markdown_table(["triangles", "render s before", "render s after",
+                               "growth before", "growth after"], remesh),
     ]
     return "\n".join(lines)
 
