@@ -125,7 +125,7 @@ class Skin:
         arrays = [_vec(x) for x in self._face_np]
         arrays[0] = mi.Point3f(arrays[0])
         self.face_arrays = tuple(arrays)                            # Dr.Jit, width M
-        self.packed = aligned(mi.Float, pack_faces(*self._face_np))  # 24 floats a face
+        self.packed = aligned(mi.Float, pack_faces(*self._face_np))  # PACKED floats a face
         self.grid = None
         self.h_top = None
         self.rebuild(h_top)
@@ -224,13 +224,13 @@ class Skin:
 
         def body(i, best, score, best_h, best_u, best_v, hits, *kept):
             f = dr.gather(mi.UInt32, entries, i)
-            # first packet: a, k0 = e1 × e2 and the k-range (1 of 3 cache lines); a
-            # point below the face's plane or above its highest offset needs no more
-            a, k0, k_lo, k_hi = _packet0(packed, f)
+            # the whole face record in one 32-float packet gather (two cache lines,
+            # aligned); a point below the face's plane or above its highest offset is
+            # no candidate
+            a, k0, k_lo, k_hi, e1, e2, na, d1, d2 = _face(packed, f)
             q = p - a
             d = dr.dot(k0, q)
             plausible = (d >= 0) & (d <= k_hi * (h_top + pad))
-            e1, e2, na, d1, d2 = _packets12(packed, f, plausible)
             b_lo, b_hi = _bracket(d, k_lo, k_hi, h_top)
             h, ok, res = _root(_cubic(q, k0, e1, e2, na, d1, d2), b_lo, b_hi)
             u, v, n2 = _barycentric(q, e1, e2, na, d1, d2, h)
@@ -406,16 +406,22 @@ def _cubic(q, k0, e1, e2, na, d1, d2):
             dr.dot(k2, q) - dr.dot(k1, na), -dr.dot(k2, na))
 
 
-#: Floats per face in :attr:`Skin.packed`: three packets of 8 (one cache line or less
-#: each), gathered as whole packets.
-PACKED = 24
+#: Floats per face in :attr:`Skin.packed`: 23 used, padded to 32 (128 bytes: two whole
+#: cache lines of the 64-byte aligned buffer), read by the prism scan as one packet
+#: gather.  Against three 8-float packets of a 24-float record (the second and third
+#: only where the first made the point plausible), random order: 45–47 → 39–42 ns per
+#: sample on a 1280-triangle icosphere, 171–176 → 139–142 at 82k and 174–181 → 152–156 on
+#: a 100k torus (Z-order: unchanged within the noise); the cotton torus' render 3 % and
+#: the moss ground's 8 % faster (same process, toggled, fastest of 5, twice).
+PACKED = 32
 
 
 def pack_faces(a, e1, e2, na, d1, d2):
-    """The faces as one flat float32 array, 24 floats a face in three packets
-    [a, k0, k_lo, k_hi], [e1, e2, na.xy], [na.z, d1, d2, 0]: k0 = e1 × e2 and [k_lo,
-    k_hi] the range of k0·N(u, v) over the face (:func:`_bracket`), computed in float64
-    and widened for the barycentric tolerance and rounding."""
+    """The faces as one flat float32 array, :data:`PACKED` floats a face: [a, k0,
+    k_lo, k_hi] (the first 8-float packet, all the majorant reads), [e1, e2, na, d1,
+    d2], zeros: k0 = e1 × e2 and [k_lo, k_hi] the range of k0·N(u, v) over the face
+    (:func:`_bracket`), computed in float64 and widened for the barycentric tolerance
+    and rounding."""
     k0 = np.cross(e1, e2)
     ka = np.einsum("ij,ij->i", k0, na)
     kb, kc = ka + np.einsum("ij,ij->i", k0, d1), ka + np.einsum("ij,ij->i", k0, d2)
@@ -429,27 +435,20 @@ def pack_faces(a, e1, e2, na, d1, d2):
     return np.ascontiguousarray(out.astype(np.float32).ravel())
 
 
-def _packet(packed, f, k, active=True):
-    return dr.gather(mi.ArrayXf, packed, f * 3 + k, active, shape=(8, dr.width(f)))
-
-
 def _packet0(packed, f, active=True):
-    """(a, k0, k_lo, k_hi) of faces ``f``."""
-    x = _packet(packed, f, 0, active)
+    """(a, k0, k_lo, k_hi) of faces ``f``: the record's first 8 floats."""
+    x = dr.gather(mi.ArrayXf, packed, f * (PACKED // 8), active, shape=(8, dr.width(f)))
     return mi.Point3f(x[0], x[1], x[2]), mi.Vector3f(x[3], x[4], x[5]), x[6], x[7]
 
 
-def _packets12(packed, f, active=True):
-    """(e1, e2, na, d1, d2) of faces ``f``."""
-    y, z = _packet(packed, f, 1, active), _packet(packed, f, 2, active)
-    return (mi.Vector3f(y[0], y[1], y[2]), mi.Vector3f(y[3], y[4], y[5]),
-            mi.Vector3f(y[6], y[7], z[0]), mi.Vector3f(z[1], z[2], z[3]),
-            mi.Vector3f(z[4], z[5], z[6]))
-
-
 def _face(packed, f, active=True):
-    """(a, k0, k_lo, k_hi, e1, e2, na, d1, d2) of faces ``f``."""
-    return (*_packet0(packed, f, active), *_packets12(packed, f, active))
+    """(a, k0, k_lo, k_hi, e1, e2, na, d1, d2) of faces ``f``: the whole record, one
+    packet gather."""
+    x = dr.gather(mi.ArrayXf, packed, f, active, shape=(PACKED, dr.width(f)))
+    return (mi.Point3f(x[0], x[1], x[2]), mi.Vector3f(x[3], x[4], x[5]), x[6], x[7],
+            mi.Vector3f(x[8], x[9], x[10]), mi.Vector3f(x[11], x[12], x[13]),
+            mi.Vector3f(x[14], x[15], x[16]), mi.Vector3f(x[17], x[18], x[19]),
+            mi.Vector3f(x[20], x[21], x[22]))
 
 
 def _poly(c, h):
