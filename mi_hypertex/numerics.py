@@ -53,3 +53,19 @@ def opaque_vector(a):
     """Three numbers (any sequence or array) as an opaque ``mi.Vector3f`` of width 1."""
     import mitsuba as mi
     return dr.opaque(mi.Vector3f, [float(x) for x in a])
+
+
+def owned(cls, a):
+    """``cls`` (a 1-D JIT array type) holding an evaluated copy of the numpy array ``a``
+    in Dr.Jit's own (64-byte aligned) memory.  An array made straight from numpy shares
+    numpy's buffer, 16-byte aligned only, and Dr.Jit compiles a buffer's alignment into
+    the kernels that read it: the majorant grid's kernels recompiled at random (by the
+    buffer's address) and 8-float packet gathers from a skin's face records straddled
+    cache lines, the same query 1.6× slower in every other process."""
+    import numpy as np
+    src = cls(np.ascontiguousarray(a))
+    n = dr.width(src)
+    out = dr.zeros(cls, n)
+    dr.scatter(out, src, dr.arange(dr.uint32_array_t(cls), n))
+    dr.eval(out)
+    return out

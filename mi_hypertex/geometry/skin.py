@@ -50,8 +50,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..numerics import safe_div
-from .skin_grid import PrismGrid, aligned
+from ..numerics import owned, safe_div
+from .skin_grid import PrismGrid
 
 #: A point counts as inside a prism down to this (negative) smallest barycentric
 #: coordinate: float32 rounding on shared edges, never a visible extension.
@@ -125,7 +125,7 @@ class Skin:
         arrays = [_vec(x) for x in self._face_np]
         arrays[0] = mi.Point3f(arrays[0])
         self.face_arrays = tuple(arrays)                            # Dr.Jit, width M
-        self.packed = aligned(mi.Float, pack_faces(*self._face_np))  # PACKED floats a face
+        self.packed = owned(mi.Float, pack_faces(*self._face_np))  # PACKED floats a face
         self.grid = None
         self.h_top = None
         self.rebuild(h_top)

@@ -34,6 +34,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..numerics import owned
+
 #: Upper bound on the face references the grid may hold (cells grow past it).
 MAX_ENTRIES = 1 << 24
 
@@ -180,9 +182,9 @@ class PrismGrid:
         start = np.zeros(size + 1, dtype=np.uint32)          # [size]: the end of the last
         np.cumsum(counts, out=start[1:])
         face = (packed & np.uint64((1 << face_bits) - 1)).astype(np.uint32)
-        entries = aligned(mi.UInt32, face if kept else np.zeros(1, dtype=np.uint32))
-        bucket_start = aligned(mi.UInt32, start)
-        blocks = aligned(mi.UInt32, table)
+        entries = owned(mi.UInt32, face if kept else np.zeros(1, dtype=np.uint32))
+        bucket_start = owned(mi.UInt32, start)
+        blocks = owned(mi.UInt32, table)
         max_count = int(counts.max()) if kept else 0
         return entries, bucket_start, max_count, blocks, dims
 
@@ -219,20 +221,6 @@ class PrismGrid:
                 "cell": self.cell,
                 "entries": int(dr.width(self.entries)), "max_per_cell": self.max_count,
                 "mean_per_nonempty_cell": float(nonempty.mean()) if len(nonempty) else 0.0}
-
-
-def aligned(dtype, array):
-    """A Dr.Jit-owned, evaluated copy of the numpy ``array`` as ``dtype``.  An array
-    made from numpy shares numpy's memory, 16-byte aligned only: 8-float packet
-    gathers from it then straddle cache lines in every other process, which made the
-    same skin query 1.6× slower (71–77 ns a point against 119–123 on a 1k-triangle
-    torus, by the buffer's address mod 32).  Dr.Jit's own buffers are 64-byte
-    aligned."""
-    src = dtype(array)
-    out = dr.zeros(dtype, dr.width(src))
-    dr.scatter(out, src, dr.arange(mi.UInt32, dr.width(src)))
-    dr.eval(out)
-    return out
 
 
 def _slabs(faces, h_top, n_slabs, origin, cell):

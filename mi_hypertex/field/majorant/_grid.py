@@ -25,7 +25,7 @@ from drjit.dda import dda
 import mitsuba as mi
 import numpy as np
 
-from ...numerics import opaque_point, opaque_vector
+from ...numerics import opaque_point, opaque_vector, owned
 from ..profile import density_profile
 from ._bounds import bounds_for, w_upper
 from ._outside import MAX_CLUSTERS
@@ -205,7 +205,7 @@ def _refine(field, bounds, w, w_sub, n, k, box_lo, h, budget, levels):
                     b.prepare(b_lo, b_hi, clusters)
                 index = dr.arange(mi.UInt32, len(cell))
             else:
-                index = _owned(mi.UInt32, cell.astype(np.uint32))
+                index = owned(mi.UInt32, cell.astype(np.uint32))
             wk = np.array(w_upper(bounds, b_lo, b_hi, index), dtype=np.float32)
         refined = np.unique(cell)
         new = rest_max.copy()
@@ -216,26 +216,12 @@ def _refine(field, bounds, w, w_sub, n, k, box_lo, h, budget, levels):
         cell, coord = cell[wk > 0], coord[wk > 0]
     for f, outside in kept:
         f.outside = outside
-    return _owned(mi.Float, w_cell)
-
-
-def _owned(cls, a):
-    """``cls`` (a JIT array type) holding numpy's ``a`` from a 64-byte aligned buffer:
-    Dr.Jit maps numpy's memory and compiles its alignment into the kernels that read it,
-    so arrays straight from numpy's allocator recompiled those kernels at random."""
-    a = np.ascontiguousarray(a)
-    buf = np.empty(a.size * a.itemsize + 64, dtype=np.uint8)
-    start = -buf.ctypes.data % 64
-    out = buf[start:start + a.size * a.itemsize].view(a.dtype)
-    out[:] = a
-    x = cls(out)
-    dr.eval(x)
-    return x
+    return owned(mi.Float, w_cell)
 
 
 def _point3(a):
     a = np.asarray(a, dtype=np.float32)
-    return mi.Point3f(*(_owned(mi.Float, a[:, j]) for j in range(3)))
+    return mi.Point3f(*(owned(mi.Float, a[:, j]) for j in range(3)))
 
 
 class MajorantGrid:
