@@ -64,3 +64,31 @@ def test_the_reserve_is_not_priced_at_the_compile():
     # the budget still holds: the loop stopped (or converged) with room for the reserve
     # at the price of a compiled render (1 s per Jacobian, i.e. 1/spp per Jacobian·spp)
     assert clock.now + 8.0 <= 400.0 + 2.0, (clock.now, info.message)
+
+
+class _Capped(_Compiling):
+    """The same model with its Jacobians capped at 4 spp (as SplitSpp): a
+    residual_jacobian at s spp costs a residual at s (0.01 s per spp) plus a Jacobian at
+    min(s, 4) (1 s per spp)."""
+
+    jacobian_cap = 4
+
+    def residual(self, theta, seed):
+        self.clock.now += 0.01 * self.spp
+        return self.X @ theta + self._noise(seed)[0] - self.y
+
+    def residual_jacobian(self, theta, seed):
+        self.clock.now += 1.0 * min(self.spp, self.jacobian_cap) + 0.01 * self.spp
+        eps, E = self._noise(seed)
+        return self.X @ theta + eps - self.y, self.X + E
+
+
+def test_capped_jacobians_are_priced_at_their_own_spp():
+    """A 64-spp iteration of capped Jacobians costs ~9 s here; priced per nominal spp
+    (~1 s each) it was predicted at ~130 s and a 60 s budget stopped the fit at 16 spp."""
+    clock = _Clock()
+    obj = _Capped(clock)
+    u, info = run_gauss_newton(obj, np.array([1.2, 0.0]), [Bound(), Bound()], clock,
+                               iterations=30, spp=4, max_spp=64, seed=3, time_budget=60.0)
+    assert any(e["spp"] == 64 for e in info.log), (info.message, [e["spp"] for e in info.log])
+    assert clock.now <= 60.0 + 1.0, (clock.now, info.message)

@@ -308,9 +308,27 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     # fireball's first Jacobian, 2 s after): rates are priced from renders at an spp
     # already seen, else the error bars' reserve stopped the fit after one iteration
     priced = {"jac": set(), "res": set()}
+    # an objective whose Jacobians are capped at ``jacobian_cap`` spp (SplitSpp) renders
+    # a residual_jacobian at s spp as a residual at s (passes at the cap) plus a
+    # Jacobian at min(s, cap): "jac" is priced per Jacobian spp, the residual's part at
+    # the residual rate (pricing the whole per nominal spp predicted a 256-spp iteration
+    # at 4× its cost and stopped the fit before it)
+    cap = getattr(objective, "jacobian_cap", None)
+
+    def jac_spp(s):
+        return min(s, cap) if cap else s
+
+    def side_cost(s):
+        """Predicted budget-clock seconds of one residual_jacobian at s spp."""
+        res = rate["res"] if rate["res"] is not None else 0.1 * rate["jac"]
+        return rate["jac"] * jac_spp(s) + (res * s if cap else 0.0)
 
     def price(kind, spent, spp_total, spps):
         seen = priced[kind]
+        if kind == "jac" and cap:
+            spent -= (rate["res"] or 0.0) * spp_total
+            spp_total = float(jac_spp(int(spp_total)))
+            spent = max(spent, 0.0)
         if spp_total and (spps <= seen or rate[kind] is None):
             rate[kind] = spent / spp_total
         seen.update(spps)
@@ -359,13 +377,15 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 sa, sb = tea(sa, k), tea(sb, k)
             # each side priced alone: side a compiles a new spp's kernels, b does not
             subs.append(tuple(timed("jac", render_side, theta, chain, [(sd, s)],
-                                    spp_total=float(s), spps={s}) for sd in (sa, sb)))
+                                    spp_total=float(s), spps={jac_spp(s)})
+                              for sd in (sa, sb)))
             fresh += 2 * s
         return _Pair(subs), fresh
 
     def residuals(theta, pair):
         return tuple(timed("res", residual_side, theta, pair.specs(k),
-                           spp_total=float(pair.spp), spps={sp for _, sp in pair.specs(k)})
+                           spp_total=float(pair.spp),
+                           spps={jac_spp(sp) for _, sp in pair.specs(k)})
                      for k in (0, 1))
 
     def ahead(next_spp, carry_spp):
@@ -376,8 +396,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         if next_spp == 0:        # one more trial at this spp, then the final loss
             return 3 * cur_spp * res
         K = split(next_spp)
-        fresh = next_spp - (carry_spp if K > 1 and carry_spp == next_spp // K else 0)
-        cost = 2 * fresh * rate["jac"] + (2 * rate["trials"] + 1) * next_spp * res
+        s = next_spp // K
+        fresh = K - (1 if K > 1 and carry_spp == s else 0)      # sub-pairs to render
+        cost = 2 * fresh * side_cost(s) + (2 * rate["trials"] + 1) * next_spp * res
         if K == 1 and reserve is not None:
             cost += reserve(next_spp) * rate["jac"]
         return cost

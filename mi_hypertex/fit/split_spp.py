@@ -44,6 +44,11 @@ class SplitSpp:
     def spp(self) -> int:
         return self._spp
 
+    @property
+    def jacobian_cap(self) -> int:
+        """The Jacobians' spp cap (the fit's time budget prices renders by it)."""
+        return self._cap
+
     @spp.setter
     def spp(self, value):
         object.__setattr__(self, "_spp", int(value))
