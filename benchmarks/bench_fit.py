@@ -53,7 +53,11 @@ FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             fur_budget={2: 90, 4: 150}, fire_budget={1: 90, 2: 120, 3: 150},
             coverage_seeds=6,
             coverage_budget={2: 60, 4: 105}, views_budget={1: 300, 3: 480}, cost_spp=16,
-            rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32)
+            rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32,
+            fuzzy_lm={"jacobian_spp": 16, "max_spp": 256},       # see FUZZY_LM
+            # the adam part's Adam budgets: at least 3× LM's whole budget on 4 unknowns,
+            # so that "never within 2 %" still measures the ratio as > 3
+            adam_budget={1: 90, 2: 90, 4: 320})
 QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
              budget={1: (8, 8), 2: (8, 8), 4: (10, 10), 6: (10, None)},
              fur_budget=8, fire_budget=8, coverage_seeds=2,
@@ -186,7 +190,19 @@ def rmse_cell(r):
     return f"{np.sqrt(sq):.3g} ± {0.5 * se / np.sqrt(sq):.2g}"
 
 
+#: LM/GN's options on the fuzzy ball (every part of the full run): Jacobians capped at 16 spp, residuals
+#: on the schedule up to 256 (fit(jacobian_spp=16, max_spp=256)).  Near the optimum the
+#: step's noise is g's, which falls with the residual's spp (r̄ ≈ 0, so A's noise hardly
+#: moves the step), and a residual costs ~1/15 of a 4-column Jacobian per spp: the
+#: 256-spp iteration costs about what a 64-spp one did (4 sub-pairs of 16-spp Jacobians)
+#: and halved the density's standard error (0.36 → 0.20 at seed 1); FULL's fuzzy_lm
+FUZZY_LM = {"jacobian_spp": 16, "max_spp": 256}
+
+
 def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
+    if spec is FUZZY and optimizer != "adam":
+        for k, v in cfg.get("fuzzy_lm", {}).items():
+            kw.setdefault(k, v)
     target = target_of(spec, res, unknowns, cfg)
     scene = load_at(spec, res, unknowns, 3)
     names = [u[1] for u in unknowns]
@@ -1025,6 +1041,7 @@ def main():
         best_lr = lrs[0]
         for n in (1, 2, 4):
             b_lm, b_adam = cfg["budget"][n]
+            b_adam = cfg.get("adam_budget", {}).get(n, b_adam)
             if not args.adam_only:
                 arows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], "lm", b_lm, cfg,
                                  label="fuzzy"))

@@ -2,7 +2,7 @@
 
     mi-hypertex fit SCENE.xml [SCENE2.xml ...] --target IMG.exr [--target ...] --params alpha,density
         [--optimizer lm|gauss-newton|adam|bfgs|optx-lm|optx-gauss-newton] [--iterations N]
-        [--spp N] [--max-spp N] [--time-budget SECONDS] [--starts K [--ray]]
+        [--spp N] [--max-spp N] [--jacobian-spp N] [--time-budget SECONDS] [--starts K [--ray]]
         [--error-pairs K] [--error-spp N] [--polish]
         [--film-levels K] [--loss l2|l1|multiscale] [-D name=value ...] -o FITTED.xml
         --report fit.json
@@ -48,6 +48,10 @@ def add_parser(sub, common):
                    "render at the start (default 4)")
     p.add_argument("--max-spp", type=positive, default=None, help="lm/gn raise the spp "
                    "up to this as they reach the noise floor (default 16 x --spp)")
+    p.add_argument("--jacobian-spp", type=positive, default=None, metavar="N",
+                   help="lm/gn render the Jacobians at no more than N spp while the "
+                   "residuals follow the spp schedule up to --max-spp (default: both "
+                   "alike); e.g. --jacobian-spp 16 --max-spp 256 on the fuzzy ball")
     p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
                    help="stop after the iteration that passes this wall time")
     p.add_argument("--error-pairs", type=_pairs, default=4, metavar="K",
@@ -148,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
         reload=(lambda: [load_file(p, defaults) for p in args.scene]),
         loss=args.loss, optimizer=args.optimizer, iterations=args.iterations,
         spp=args.spp, max_spp=args.max_spp, time_budget=args.time_budget,
-        integrator=args.integrator, lr=args.lr, seed=args.seed,
+        jacobian_spp=args.jacobian_spp, integrator=args.integrator, lr=args.lr, seed=args.seed,
         coarse_to_fine=args.coarse_to_fine, progress=not args.quiet,
         error_bars=args.error_pairs if args.error_pairs else False,
         error_spp=args.error_spp, polish=args.polish)

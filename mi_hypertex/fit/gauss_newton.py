@@ -489,10 +489,15 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             trials += 1
             dL, se = loss_change(ra, rb, ra1, rb1, block)
             pred = float(-(ne.g @ delta + 0.5 * delta @ ne.curvature() @ delta))
-            recorder.record(ne.loss + dL, _theta(bounds, u_try), spp=cur_spp, kind="trial")
             # better at common random numbers, or both the change and the predicted
             # change lie within the noise (the noise floor: no test can tell)
-            if dL <= 0.0 or (dL < se and pred < 2.0 * se):
+            ok = dL <= 0.0 or (dL < se and pred < 2.0 * se)
+            # an accepted trial is where the fit stands from now on (recorded as such
+            # at once, not only after the next iteration's Jacobians: the curve's time
+            # to an error level counted those renders too)
+            recorder.record(ne.loss + dL, _theta(bounds, u_try), spp=cur_spp,
+                            kind="accepted" if ok else "trial")
+            if ok:
                 accepted = True
                 entry.update(dL=dL, se=se, pred=pred, accepted=True, lambda_step=lam)
                 lam_step = lam

@@ -135,7 +135,8 @@ class Recorder:
     def record(self, loss: float, theta, spp: int | None = None,
                kind: str = "iterate") -> None:
         """One curve entry; ``kind``: 'iterate' (a point the optimiser stands on),
-        'trial' (a tested step, maybe rejected) or 'final'."""
+        'accepted' (a tested step it took: it stands there from then on), 'trial' (a
+        tested step it rejected) or 'final'."""
         entry = {"iteration": self.iteration,
                  "seconds": time.perf_counter() - self.t0,
                  "cpu_seconds": time.process_time() - self.c0, "loss": float(loss),
