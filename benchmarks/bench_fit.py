@@ -552,9 +552,12 @@ def headline_markdown(rows, budget, clock, info, load0, total):
                      f"{fitted} | {eb} | {r['message'][:90]} |")
     ok = sum(r["worst"] <= 0.02 for r in rows if r["optimizer"] == "lm")
     n = sum(r["optimizer"] == "lm" for r in rows)
-    lines += ["", f"LM: all 4 within 2 % in **{ok} of {n}** seeds, the whole fit in at "
-              f"most {max(r['cpu'] for r in rows if r['optimizer'] == 'lm'):.1f} CPU s "
-              f"(budget {budget:g} s, {clock} clock).", ""]
+    top = max(r['cpu'] for r in rows if r['optimizer'] == 'lm')
+    lm_kw = ", ".join(f"{k}={v}" for k, v in FULL["fuzzy_lm"].items())
+    lines += ["", f"LM (`fit({lm_kw})`, otherwise the defaults): all 4 within 2 % in "
+              f"**{ok} of {n}** seeds, the whole fit in at most {top:.1f} CPU s (budget "
+              f"{budget:g} s, {clock} clock; quiet wall ≈ CPU / {CPU_PER_WALL:g} ≈ "
+              f"{top / CPU_PER_WALL:.0f} s).", ""]
     return "\n".join(lines)
 
 
@@ -622,8 +625,11 @@ def write_parts(new: dict):
                       "NAME` and states its own command, commit and load; the others keep "
                       "their last run (`benchmarks/fit_parts.json`).  Method: targets "
                       "rendered from the truth at 512 spp by `hypertexture_volpath`; fits "
-                      "start at 4 spp (LM/GN raise it ×4 up to 64 as they reach the noise "
-                      "floor) under the stated time budget. *worst*: max relative "
+                      "start at 4 spp (LM/GN raise it ×4 as they reach the noise floor: up "
+                      "to 64 where a part says nothing else; the fuzzy ball's LM rows since "
+                      "commit bdc19b6 up to 256 with their Jacobians capped at 16 spp, "
+                      "`fit(jacobian_spp=16, max_spp=256)`) under the stated time budget. "
+                      "*worst*: max relative "
                       "parameter error of the result; *to 2 %*: the time after which every "
                       "later iterate stays under 2 % (– never); *RMSE*: unbiased image "
                       "RMSE at the result (64 spp, the mean of the pairwise products of "
