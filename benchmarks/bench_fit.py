@@ -57,7 +57,9 @@ FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             fuzzy_lm={"jacobian_spp": 16, "max_spp": 256},       # see FUZZY_LM
             # the adam part's Adam budgets: at least 3× LM's whole budget on 4 unknowns,
             # so that "never within 2 %" still measures the ratio as > 3
-            adam_budget={1: 90, 2: 90, 4: 320})
+            adam_budget={1: 90, 2: 90, 4: 320},
+            # … and its most steps (400 ended the 4-unknown row at 185 of its 320 s)
+            adam_iterations={4: 1000})
 QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
              budget={1: (8, 8), 2: (8, 8), 4: (10, 10), 6: (10, None)},
              fur_budget=8, fire_budget=8, coverage_seeds=2,
@@ -210,8 +212,9 @@ def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
     t0, c0 = time.perf_counter(), time.process_time()
     kw.setdefault("error_bars", optimizer != "adam")
     kw.setdefault("budget_clock", CLOCK[0])
+    its = kw.pop("iterations", 30 if optimizer != "adam" else 400)
     r = fit(scene, target, names, optimizer=optimizer, spp=4, time_budget=budget,
-            seed=seed, iterations=30 if optimizer != "adam" else 400, **kw)
+            seed=seed, iterations=its, **kw)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     values = list(r.values.values())
     t2, curve, t2_cpu = time_to(r.curve, r.names, truths)
@@ -1055,7 +1058,8 @@ def main():
             # 2 %, else the smallest final error) for the others
             for lr in (lrs if n == 1 else (best_lr,)):
                 arows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], "adam", b_adam, cfg,
-                                 label="fuzzy", lr=lr))
+                                 label="fuzzy", lr=lr,
+                                 iterations=cfg.get("adam_iterations", {}).get(n, 400)))
                 arows[-1]["optimizer"] = "adam"
                 arows[-1]["lr"] = lr
             if n == 1:
@@ -1075,8 +1079,8 @@ def main():
                f"cosine step size from lr down to 0.1·lr over its budget (the budget's "
                f"fraction drives the schedule) and the mean of the last quarter's "
                f"iterates; lr tried {', '.join(map(str, lrs))} on one unknown, the best "
-               f"({best_lr:g}) used for 2 and 4.  LM: the defaults (error bars "
-               "included in its time)"
+               f"({best_lr:g}) used for 2 and 4.  LM: `fit(jacobian_spp=16, max_spp=256)`, "
+               "otherwise the defaults (error bars included in its time)"
                + (" — not in this run (`--adam-only`): LM's rows are in the other "
                   "parts" if args.adam_only else "") + ".", ""]
             + ratio_lines(chosen) + [run_note(info, time.perf_counter() - t0, "Run")])
