@@ -53,7 +53,13 @@ FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             fur_budget={2: 90, 4: 150}, fire_budget={1: 90, 2: 120, 3: 150},
             coverage_seeds=6,
             coverage_budget={2: 60, 4: 105}, views_budget={1: 300, 3: 480}, cost_spp=16,
-            rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32)
+            rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32,
+            fuzzy_lm={"jacobian_spp": 16, "max_spp": 256},       # see FUZZY_LM
+            # the adam part's Adam budgets: at least 3× LM's whole budget on 4 unknowns,
+            # so that "never within 2 %" still measures the ratio as > 3
+            adam_budget={1: 90, 2: 90, 4: 320},
+            # … and its most steps (400 ended the 4-unknown row at 185 of its 320 s)
+            adam_iterations={4: 1000})
 QUICK = dict(res=12, fur_res=12, fire_res=12, target_spp=32,
              budget={1: (8, 8), 2: (8, 8), 4: (10, 10), 6: (10, None)},
              fur_budget=8, fire_budget=8, coverage_seeds=2,
@@ -186,7 +192,19 @@ def rmse_cell(r):
     return f"{np.sqrt(sq):.3g} ± {0.5 * se / np.sqrt(sq):.2g}"
 
 
+#: LM/GN's options on the fuzzy ball (every part of the full run): Jacobians capped at 16 spp, residuals
+#: on the schedule up to 256 (fit(jacobian_spp=16, max_spp=256)).  Near the optimum the
+#: step's noise is g's, which falls with the residual's spp (r̄ ≈ 0, so A's noise hardly
+#: moves the step), and a residual costs ~1/15 of a 4-column Jacobian per spp: the
+#: 256-spp iteration costs about what a 64-spp one did (4 sub-pairs of 16-spp Jacobians)
+#: and halved the density's standard error (0.36 → 0.20 at seed 1); FULL's fuzzy_lm
+FUZZY_LM = {"jacobian_spp": 16, "max_spp": 256}
+
+
 def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
+    if spec is FUZZY and optimizer != "adam":
+        for k, v in cfg.get("fuzzy_lm", {}).items():
+            kw.setdefault(k, v)
     target = target_of(spec, res, unknowns, cfg)
     scene = load_at(spec, res, unknowns, 3)
     names = [u[1] for u in unknowns]
@@ -194,8 +212,9 @@ def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
     t0, c0 = time.perf_counter(), time.process_time()
     kw.setdefault("error_bars", optimizer != "adam")
     kw.setdefault("budget_clock", CLOCK[0])
+    its = kw.pop("iterations", 30 if optimizer != "adam" else 400)
     r = fit(scene, target, names, optimizer=optimizer, spp=4, time_budget=budget,
-            seed=seed, iterations=30 if optimizer != "adam" else 400, **kw)
+            seed=seed, iterations=its, **kw)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     values = list(r.values.values())
     t2, curve, t2_cpu = time_to(r.curve, r.names, truths)
@@ -536,9 +555,12 @@ def headline_markdown(rows, budget, clock, info, load0, total):
                      f"{fitted} | {eb} | {r['message'][:90]} |")
     ok = sum(r["worst"] <= 0.02 for r in rows if r["optimizer"] == "lm")
     n = sum(r["optimizer"] == "lm" for r in rows)
-    lines += ["", f"LM: all 4 within 2 % in **{ok} of {n}** seeds, the whole fit in at "
-              f"most {max(r['cpu'] for r in rows if r['optimizer'] == 'lm'):.1f} CPU s "
-              f"(budget {budget:g} s, {clock} clock).", ""]
+    top = max(r['cpu'] for r in rows if r['optimizer'] == 'lm')
+    lm_kw = ", ".join(f"{k}={v}" for k, v in FULL["fuzzy_lm"].items())
+    lines += ["", f"LM (`fit({lm_kw})`, otherwise the defaults): all 4 within 2 % in "
+              f"**{ok} of {n}** seeds, the whole fit in at most {top:.1f} CPU s (budget "
+              f"{budget:g} s, {clock} clock; quiet wall ≈ CPU / {CPU_PER_WALL:g} ≈ "
+              f"{top / CPU_PER_WALL:.0f} s).", ""]
     return "\n".join(lines)
 
 
@@ -606,8 +628,11 @@ def write_parts(new: dict):
                       "NAME` and states its own command, commit and load; the others keep "
                       "their last run (`benchmarks/fit_parts.json`).  Method: targets "
                       "rendered from the truth at 512 spp by `hypertexture_volpath`; fits "
-                      "start at 4 spp (LM/GN raise it ×4 up to 64 as they reach the noise "
-                      "floor) under the stated time budget. *worst*: max relative "
+                      "start at 4 spp (LM/GN raise it ×4 as they reach the noise floor: up "
+                      "to 64 where a part says nothing else; the fuzzy ball's LM rows since "
+                      "commit bdc19b6 up to 256 with their Jacobians capped at 16 spp, "
+                      "`fit(jacobian_spp=16, max_spp=256)`) under the stated time budget. "
+                      "*worst*: max relative "
                       "parameter error of the result; *to 2 %*: the time after which every "
                       "later iterate stays under 2 % (– never); *RMSE*: unbiased image "
                       "RMSE at the result (64 spp, the mean of the pairwise products of "
@@ -1025,6 +1050,7 @@ def main():
         best_lr = lrs[0]
         for n in (1, 2, 4):
             b_lm, b_adam = cfg["budget"][n]
+            b_adam = cfg.get("adam_budget", {}).get(n, b_adam)
             if not args.adam_only:
                 arows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], "lm", b_lm, cfg,
                                  label="fuzzy"))
@@ -1032,7 +1058,8 @@ def main():
             # 2 %, else the smallest final error) for the others
             for lr in (lrs if n == 1 else (best_lr,)):
                 arows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], "adam", b_adam, cfg,
-                                 label="fuzzy", lr=lr))
+                                 label="fuzzy", lr=lr,
+                                 iterations=cfg.get("adam_iterations", {}).get(n, 400)))
                 arows[-1]["optimizer"] = "adam"
                 arows[-1]["lr"] = lr
             if n == 1:
@@ -1052,8 +1079,8 @@ def main():
                f"cosine step size from lr down to 0.1·lr over its budget (the budget's "
                f"fraction drives the schedule) and the mean of the last quarter's "
                f"iterates; lr tried {', '.join(map(str, lrs))} on one unknown, the best "
-               f"({best_lr:g}) used for 2 and 4.  LM: the defaults (error bars "
-               "included in its time)"
+               f"({best_lr:g}) used for 2 and 4.  LM: `fit(jacobian_spp=16, max_spp=256)`, "
+               "otherwise the defaults (error bars included in its time)"
                + (" — not in this run (`--adam-only`): LM's rows are in the other "
                   "parts" if args.adam_only else "") + ".", ""]
             + ratio_lines(chosen) + [run_note(info, time.perf_counter() - t0, "Run")])
