@@ -439,3 +439,15 @@ FIT_SCENE_XML = """<?xml version="1.0"?>
   </shape>
 </scene>
 """
+
+
+def jacobian_pairs(objective, theta, seed: int, reps: int):
+    """``reps`` independent pairs of renders of a fit objective at ``theta`` (seeds as
+    the Gauss–Newton iterations draw them): per pair (ra, Ja, Jb, normal equations)."""
+    from mi_hypertex.fit.gauss_newton import normal_equations, tea
+    out = []
+    for k in range(reps):
+        ra, Ja = objective.residual_jacobian(theta, tea(seed, 2 * k))
+        rb, Jb = objective.residual_jacobian(theta, tea(seed, 2 * k + 1))
+        out.append((ra, Ja, Jb, normal_equations(ra, Ja, rb, Jb)))
+    return out

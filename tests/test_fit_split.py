@@ -16,9 +16,9 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import ortho_scene
+from helpers import jacobian_pairs, ortho_scene
 from mi_hypertex.fit import FitError, Objective, fit, l2, resolve
-from mi_hypertex.fit.gauss_newton import normal_equations, tea
+from mi_hypertex.fit.gauss_newton import tea
 from mi_hypertex.fit.split_spp import SplitSpp
 
 RES, HW, SIGMA, LE, SIGMA_TARGET = 16, 1.6, 0.2, 1.0, 0.4
@@ -92,11 +92,7 @@ def split_samples():
     obj = objective(spp=4)
     split = SplitSpp(obj, 1)
     out = []
-    for k in range(REPS):
-        sa, sb = tea(11, 2 * k), tea(11, 2 * k + 1)
-        ra, Ja = split.residual_jacobian(obj.start, sa)
-        rb, Jb = split.residual_jacobian(obj.start, sb)
-        ne = normal_equations(ra, Ja, rb, Jb)
+    for _, _, _, ne in jacobian_pairs(split, obj.start, 11, REPS):
         out.append((ne.A, -ne.g[0] / ne.A[0, 0]))
     return out
 

@@ -21,9 +21,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import ortho_scene
+from helpers import jacobian_pairs, ortho_scene
 from mi_hypertex.fit import Objective, l2, resolve
-from mi_hypertex.fit.gauss_newton import normal_equations, tea
 
 RES, HW, SIGMA, LE = 16, 1.6, 0.2, 1.0
 REPS = 16
@@ -51,14 +50,8 @@ def samples():
     params = mi.traverse(scene)
     both = Objective(scene, resolve(params, "sigma_t,radiance"),
                      [(scene.sensors()[0], target)], scene.integrator(), 1, l2())
-    one = Objective(scene, resolve(params, "sigma_t"), [(scene.sensors()[0], target)],
-                    scene.integrator(), 1, l2())
     out = []
-    for k in range(REPS):
-        sa, sb = tea(7, 2 * k), tea(7, 2 * k + 1)
-        ra, Ja = both.residual_jacobian(both.start, sa)
-        rb, Jb = both.residual_jacobian(both.start, sb)
-        ne = normal_equations(ra, Ja, rb, Jb)
+    for ra, Ja, _, ne in jacobian_pairs(both, both.start, 7, REPS):
         naive = Ja.T @ Ja
         # the 1-parameter step (σ): columns 0 of the same renders
         s_cross = -ne.g[0] / ne.A[0, 0]
