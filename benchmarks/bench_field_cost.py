@@ -232,6 +232,7 @@ def part_scaling(cfg):
     import trimesh
     from mi_hypertex.field.pseudo_implicit import Field
     from mi_hypertex.geometry.boundary import Boundary
+    from mi_hypertex.geometry.skin import morton_order
     meshes = [("icosphere", trimesh.creation.icosphere(subdivisions=s)) for s in cfg["ico"]]
     meshes += [("torus", trimesh.creation.torus(1.0, 0.35, major_sections=a,
                                                 minor_sections=b)) for a, b in cfg["torus"]]
@@ -257,7 +258,7 @@ def part_scaling(cfg):
                + hh[:, None] * (na[k] + u[:, None] * d1[k] + w[:, None] * d2[k]))
         pts = pts.astype(np.float32)
         row = dict(mesh=kind, triangles=len(f))
-        for key, q in (("ns", pts), ("ns_coherent", pts[_z_order(pts)])):
+        for key, q in (("ns", pts), ("ns_coherent", pts[morton_order(pts)])):
             p = mi.Point3f(*(np.ascontiguousarray(q[:, j]) for j in range(3)))
             dr.eval(p)
             field.w(p)
@@ -304,17 +305,6 @@ def part_remesh(cfg):
         rows.append(dict(triangles=n, seconds=min(t)))
         print(rows[-1], flush=True)
     return rows
-
-
-def _z_order(pts):
-    """Permutation sorting points (N, 3) along a Z-order curve, 10 bits an axis."""
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    q = ((pts - lo) / np.maximum(hi - lo, 1e-30) * 1023).astype(np.uint64)
-    code = np.zeros(len(pts), dtype=np.uint64)
-    for bit in range(10):
-        for k in range(3):
-            code |= ((q[:, k] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + k)
-    return np.argsort(code, kind="stable")
 
 
 PARTS = {"ball": part_ball, "scenes": part_scenes, "scaling": part_scaling,
