@@ -318,10 +318,13 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     def jac_spp(s):
         return min(s, cap) if cap else s
 
+    def res_rate():
+        """Seconds per spp of a residual: measured, else a tenth of a Jacobian's."""
+        return rate["res"] if rate["res"] is not None else 0.1 * rate["jac"]
+
     def side_cost(s):
         """Predicted budget-clock seconds of one residual_jacobian at s spp."""
-        res = rate["res"] if rate["res"] is not None else 0.1 * rate["jac"]
-        return rate["jac"] * jac_spp(s) + (res * s if cap else 0.0)
+        return rate["jac"] * jac_spp(s) + (res_rate() * s if cap else 0.0)
 
     def price(kind, spent, spp_total, spps):
         seen = priced[kind]
@@ -343,17 +346,11 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         K = int(pairs)
         return K if K >= 2 and total % K == 0 and total // K >= sub_spp else 1
 
-    def render_side(theta, chain, specs):
-        rs, Js = [], []
-        for sd, sp in specs:
-            objective.spp = sp
-            r, J = objective.residual_jacobian(theta, sd)
-            rs.append(r)
-            Js.append(J * chain[None, :])
-        w = np.array([sp for _, sp in specs], np.float64)
-        w /= w.sum()
-        return (list(specs), np.tensordot(w, np.array(rs), 1),
-                np.tensordot(w, np.array(Js), 1))
+    def render_side(theta, chain, sd, sp):
+        """One side of a fresh sub-pair: ([(seed, spp)], r, J in u)."""
+        objective.spp = sp
+        r, J = objective.residual_jacobian(theta, sd)
+        return [(sd, sp)], np.asarray(r, np.float64), J * chain[None, :]
 
     def residual_side(theta, specs):
         w = np.array([sp for _, sp in specs], np.float64)
@@ -376,7 +373,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             if k:
                 sa, sb = tea(sa, k), tea(sb, k)
             # each side priced alone: side a compiles a new spp's kernels, b does not
-            subs.append(tuple(timed("jac", render_side, theta, chain, [(sd, s)],
+            subs.append(tuple(timed("jac", render_side, theta, chain, sd, s,
                                     spp_total=float(s), spps={jac_spp(s)})
                               for sd in (sa, sb)))
             fresh += 2 * s
@@ -392,7 +389,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         """Predicted budget-clock seconds of the next iteration and what must follow it."""
         if rate["jac"] is None:
             return 0.0
-        res = rate["res"] if rate["res"] is not None else 0.1 * rate["jac"]
+        res = res_rate()
         if next_spp == 0:        # one more trial at this spp, then the final loss
             return 3 * cur_spp * res
         K = split(next_spp)
@@ -417,11 +414,12 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         return endpoint_covariance(ne, pair_estimate(subs).cov_g, lam_)
 
     carry, pair, ne, trials = None, None, None, 0
+    noise_step = False   # the last iteration grew the spp instead of taking its step
     for it in range(iterations):
         if it and over_budget(cur_spp, carry.spp if carry is not None else 0):
             message = (f"stopped by the time budget after {it} iterations (the next, at "
                        f"{cur_spp} spp, would end past it)")
-            if log and log[-1].get("event", "").startswith("step within"):
+            if noise_step:
                 # the last iteration grew the spp and did not step: its step is the
                 # estimate now (a noise-sized one; its covariance is the error bar)
                 u = _clip_u(u + _trust(solve_step(ne, 0.0), radius, scales), bounds)
@@ -430,6 +428,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             else:
                 cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0))
             break
+        noise_step = False
         theta = _theta(bounds, u)
         chain = _chain(bounds, u)
         pair, fresh = renders(theta, chain, it, carry)
@@ -474,7 +473,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             # to 15 % off, then cost an iteration at 16 spp to undo); this pair stays
             # one of the next iteration's sub-pairs
             cur_spp = min(max_spp, cur_spp * spp_growth)
-            carry = pair
+            carry, noise_step = pair, True
             entry["event"] = f"step within 3 SE of its noise: spp -> {cur_spp}, no step"
             log.append(entry)
             continue
