@@ -259,6 +259,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                 break
         objective.loss = loss
         theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
+        found = []          # the combinations the images do not determine, at the result
         if own is not None:
             # the last iteration's K sub-pairs measured the covariance of its step:
             # the error bars cost nothing more
@@ -266,30 +267,21 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
             error_cost = {"pairs": K, "spp": int(spp_e), "jacobians": 0,
                           "polished": False, "seconds": 0.0, "cpu_seconds": 0.0,
                           "own": True}
-            modes, at = last_modes
-            found = identifiability(modes, labels) if modes is not None else []
-            for item in found:
-                item["stage"] = f"result (last iteration, {at} spp)"
-            weak += found
-            for item in found:
-                recorder.note(item["message"] + " (measured at the result)")
+            found = _last_modes(last_modes, labels)
         elif n_pairs and supports_forward(integ) and loss.least_squares:
             K = int(n_pairs)
             spp_e = int(error_spp) if error_spp is not None else max(final_spp // K, 4)
             u, cov_u, found, error_cost = _error_bars(objective, u, bounds, seed, spp_e, K,
                                                       labels, polish)
-            modes, at = last_modes
-            if modes is not None and at >= 2 * spp_e:
+            if last_modes[0] is not None and last_modes[1] >= 2 * spp_e:
                 # the fit's own last curvature (one pair at the final spp) is measured
                 # better than the error bars' pairs (K at final spp / K): it decides
-                found = identifiability(modes, labels)
-                for item in found:
-                    item["stage"] = f"result (last iteration, {at} spp)"
-            weak += found
-            for item in found:
-                recorder.note(item["message"] + " (measured at the result)")
+                found = _last_modes(last_modes, labels)
         elif n_pairs:
             cov_u = None        # asked for, but no forward mode / not least squares
+        weak += found
+        for item in found:
+            recorder.note(item["message"] + " (measured at the result)")
         theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
         objective.spp = final_spp
         final = objective.value(theta, tea(seed, 99991))
@@ -461,6 +453,16 @@ def _raise_dead(mag, names, shorts, how):
 
 #: Independent pairs of Jacobians the error bars are measured from (``error_bars=True``).
 ERROR_PAIRS = 4
+
+
+def _last_modes(last_modes, labels):
+    """The identifiability report of the last iteration's curvature ``last_modes``
+    (modes, spp), as the result's."""
+    modes, at = last_modes
+    found = identifiability(modes, labels) if modes is not None else []
+    for item in found:
+        item["stage"] = f"result (last iteration, {at} spp)"
+    return found
 
 
 def _error_bars(objective, u, bounds, seed, spp, K, labels, polish):
