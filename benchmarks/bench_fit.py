@@ -46,6 +46,20 @@ CLOCK = ["process"]
 CPU_PER_WALL = 1.75
 SCENES = os.path.join(common.ROOT, "scenes")
 
+#: LM/GN's options on the fuzzy ball (every part of the full run): Jacobians capped at 16 spp, residuals
+#: on the schedule up to 256 (fit(jacobian_spp=16, max_spp=256)).  Near the optimum the
+#: step's noise is g's, which falls with the residual's spp (r̄ ≈ 0, so A's noise hardly
+#: moves the step), and a residual costs ~1/15 of a 4-column Jacobian per spp: the
+#: 256-spp iteration costs about what a 64-spp one did (4 sub-pairs of 16-spp Jacobians)
+#: and halved the density's standard error (0.36 → 0.20 at seed 1)
+FUZZY_LM = {"jacobian_spp": 16, "max_spp": 256}
+
+
+def lm_options() -> str:
+    """FUZZY_LM as the fit() arguments the tables name."""
+    return ", ".join(f"{k}={v}" for k, v in FUZZY_LM.items())
+
+
 # budgets (seconds on --clock) per number of unknowns: (LM, Adam); None: not run.  Adam
 # gets 90 s on one unknown: ≥ 3× LM's time to 2 % there (27 s CPU), so "3× sooner" can be seen
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
@@ -54,7 +68,7 @@ FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             coverage_seeds=6,
             coverage_budget={2: 60, 4: 105}, views_budget={1: 300, 3: 480}, cost_spp=16,
             rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32,
-            fuzzy_lm={"jacobian_spp": 16, "max_spp": 256},       # see FUZZY_LM
+            fuzzy_lm=FUZZY_LM,
             # the adam part's Adam budgets: at least 3× LM's whole budget on 4 unknowns,
             # so that "never within 2 %" still measures the ratio as > 3
             adam_budget={1: 90, 2: 90, 4: 320},
@@ -191,14 +205,6 @@ def rmse_cell(r):
         return f"< {np.sqrt(max(sq, 0.0) + 2.0 * se):.3g}"
     return f"{np.sqrt(sq):.3g} ± {0.5 * se / np.sqrt(sq):.2g}"
 
-
-#: LM/GN's options on the fuzzy ball (every part of the full run): Jacobians capped at 16 spp, residuals
-#: on the schedule up to 256 (fit(jacobian_spp=16, max_spp=256)).  Near the optimum the
-#: step's noise is g's, which falls with the residual's spp (r̄ ≈ 0, so A's noise hardly
-#: moves the step), and a residual costs ~1/15 of a 4-column Jacobian per spp: the
-#: 256-spp iteration costs about what a 64-spp one did (4 sub-pairs of 16-spp Jacobians)
-#: and halved the density's standard error (0.36 → 0.20 at seed 1); FULL's fuzzy_lm
-FUZZY_LM = {"jacobian_spp": 16, "max_spp": 256}
 
 
 def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
@@ -556,8 +562,7 @@ def headline_markdown(rows, budget, clock, info, load0, total):
     ok = sum(r["worst"] <= 0.02 for r in rows if r["optimizer"] == "lm")
     n = sum(r["optimizer"] == "lm" for r in rows)
     top = max(r['cpu'] for r in rows if r['optimizer'] == 'lm')
-    lm_kw = ", ".join(f"{k}={v}" for k, v in FULL["fuzzy_lm"].items())
-    lines += ["", f"LM (`fit({lm_kw})`, otherwise the defaults): all 4 within 2 % in "
+    lines += ["", f"LM (`fit({lm_options()})`, otherwise the defaults): all 4 within 2 % in "
               f"**{ok} of {n}** seeds, the whole fit in at most {top:.1f} CPU s (budget "
               f"{budget:g} s, {clock} clock; quiet wall ≈ CPU / {CPU_PER_WALL:g} ≈ "
               f"{top / CPU_PER_WALL:.0f} s).", ""]
@@ -1079,7 +1084,7 @@ def main():
                f"cosine step size from lr down to 0.1·lr over its budget (the budget's "
                f"fraction drives the schedule) and the mean of the last quarter's "
                f"iterates; lr tried {', '.join(map(str, lrs))} on one unknown, the best "
-               f"({best_lr:g}) used for 2 and 4.  LM: `fit(jacobian_spp=16, max_spp=256)`, "
+               f"({best_lr:g}) used for 2 and 4.  LM: `fit({lm_options()})`, "
                "otherwise the defaults (error bars included in its time)"
                + (" — not in this run (`--adam-only`): LM's rows are in the other "
                   "parts" if args.adam_only else "") + ".", ""]
