@@ -51,7 +51,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..numerics import owned, safe_div
-from .skin_grid import PrismGrid
+from .skin_grid import PrismGrid, morton_codes
 
 #: A point counts as inside a prism down to this (negative) smallest barycentric
 #: coordinate: float32 rounding on shared edges, never a visible extension.
@@ -375,11 +375,7 @@ def morton_order(points):
     faces near in space are near in memory (fewer cache misses per query)."""
     lo, hi = points.min(axis=0), points.max(axis=0)
     q = ((points - lo) / np.maximum(hi - lo, 1e-30) * 1023).astype(np.uint64)
-    code = np.zeros(len(points), dtype=np.uint64)
-    for bit in range(10):
-        for k in range(3):
-            code |= ((q[:, k] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + k)
-    return np.argsort(code, kind="stable")
+    return np.argsort(morton_codes(q, 10), kind="stable")
 
 
 def vertex_normals(v, f):
@@ -435,18 +431,22 @@ def pack_faces(a, e1, e2, na, d1, d2):
     return np.ascontiguousarray(out.astype(np.float32).ravel())
 
 
+def _head(x):
+    """(a, k0, k_lo, k_hi): the first 8 floats of gathered face records ``x``."""
+    return mi.Point3f(x[0], x[1], x[2]), mi.Vector3f(x[3], x[4], x[5]), x[6], x[7]
+
+
 def _packet0(packed, f, active=True):
     """(a, k0, k_lo, k_hi) of faces ``f``: the record's first 8 floats."""
-    x = dr.gather(mi.ArrayXf, packed, f * (PACKED // 8), active, shape=(8, dr.width(f)))
-    return mi.Point3f(x[0], x[1], x[2]), mi.Vector3f(x[3], x[4], x[5]), x[6], x[7]
+    return _head(dr.gather(mi.ArrayXf, packed, f * (PACKED // 8), active,
+                           shape=(8, dr.width(f))))
 
 
 def _face(packed, f, active=True):
     """(a, k0, k_lo, k_hi, e1, e2, na, d1, d2) of faces ``f``: the whole record, one
     packet gather."""
     x = dr.gather(mi.ArrayXf, packed, f, active, shape=(PACKED, dr.width(f)))
-    return (mi.Point3f(x[0], x[1], x[2]), mi.Vector3f(x[3], x[4], x[5]), x[6], x[7],
-            mi.Vector3f(x[8], x[9], x[10]), mi.Vector3f(x[11], x[12], x[13]),
+    return (*_head(x), mi.Vector3f(x[8], x[9], x[10]), mi.Vector3f(x[11], x[12], x[13]),
             mi.Vector3f(x[14], x[15], x[16]), mi.Vector3f(x[17], x[18], x[19]),
             mi.Vector3f(x[20], x[21], x[22]))
 

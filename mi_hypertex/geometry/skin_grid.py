@@ -151,18 +151,16 @@ class PrismGrid:
             return None
         # occupied blocks numbered along a Z-order curve, each 512 slots in a row
         block = ijk >> BLOCK_BITS
-        flat = block[:, 0] + dims[0] * (block[:, 1] + dims[1] * block[:, 2])
+        flat = _block_index(block[:, 0], block[:, 1], block[:, 2], dims)
         used, inverse = np.unique(flat, return_inverse=True)
-        order = np.argsort(_morton(np.stack(np.unravel_index(used, dims[::-1])[::-1], 1)),
+        order = np.argsort(morton_codes(np.stack(np.unravel_index(used, dims[::-1])[::-1], 1)),
                            kind="stable")
         ordinal = np.empty(len(used), np.int64)
         ordinal[order] = np.arange(len(used))
         table = np.full(int(np.prod(dims)), EMPTY, dtype=np.uint32)
         table[used] = ordinal
-        side = (1 << BLOCK_BITS) - 1
-        local = (ijk[:, 0] & side) + ((ijk[:, 1] & side) << BLOCK_BITS) \
-            + ((ijk[:, 2] & side) << (2 * BLOCK_BITS))
-        slot = (ordinal[inverse.ravel()] << (3 * BLOCK_BITS)) + local
+        slot = (ordinal[inverse.ravel()] << (3 * BLOCK_BITS)) \
+            + _in_block(ijk[:, 0], ijk[:, 1], ijk[:, 2])
         size = max(len(used), 1) << (3 * BLOCK_BITS)
         if size > MAX_SLOTS:
             return None
@@ -203,13 +201,10 @@ class PrismGrid:
         :attr:`bucket_start`."""
         block = ijk >> BLOCK_BITS
         active = mi.Bool(active) & dr.all((ijk >= 0) & (block < self.dims))
-        b = mi.UInt32(block.x + self.dims.x * (block.y + self.dims.y * block.z))
+        b = mi.UInt32(_block_index(block.x, block.y, block.z, self.dims))
         ordinal = dr.gather(mi.UInt32, self.blocks, b, active)
         active &= ordinal != EMPTY
-        side = (1 << BLOCK_BITS) - 1
-        local = mi.UInt32((ijk.x & side) | ((ijk.y & side) << BLOCK_BITS)
-                          | ((ijk.z & side) << (2 * BLOCK_BITS)))
-        slot = (ordinal << (3 * BLOCK_BITS)) | local
+        slot = (ordinal << (3 * BLOCK_BITS)) | mi.UInt32(_in_block(ijk.x, ijk.y, ijk.z))
         start = dr.gather(mi.UInt32, self.bucket_start, slot, active)
         end = dr.gather(mi.UInt32, self.bucket_start, slot + 1, active)
         return start, dr.select(active, end, start)
@@ -329,11 +324,25 @@ def _chunk(slabs, count, first, last, n_slabs, origin, cell):
     return ijk, face, centre
 
 
-def _morton(ijk):
-    """Z-order codes of non-negative integer coordinates (N, 3) below 2^21."""
+def _block_index(bx, by, bz, dims):
+    """Index into the dense block table of blocks (bx, by, bz) (numpy or Dr.Jit
+    integers; ``dims`` the blocks per axis): the build and the queries share it."""
+    return bx + dims[0] * (by + dims[1] * bz)
+
+
+def _in_block(x, y, z):
+    """A cell's place among its block's 2^(3·BLOCK_BITS) slots, from its integer
+    coordinates (numpy or Dr.Jit integers)."""
+    side = (1 << BLOCK_BITS) - 1
+    return (x & side) | ((y & side) << BLOCK_BITS) | ((z & side) << (2 * BLOCK_BITS))
+
+
+def morton_codes(ijk, bits: int = 21):
+    """Z-order codes of non-negative integer coordinates (N, 3) below 2^bits (bits ≤ 21:
+    the code's 3·bits fit 64)."""
     code = np.zeros(len(ijk), dtype=np.uint64)
     q = ijk.astype(np.uint64)
-    for bit in range(21):
+    for bit in range(bits):
         for k in range(3):
             code |= ((q[:, k] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + k)
     return code
