@@ -192,6 +192,49 @@ def test_sample_distance_matches_the_closed_form():
     assert miss[0] == 0
 
 
+def test_track_walk_that_keeps_its_cell_matches_chained_closed_forms():
+    """MajorantGrid.track keeps the cell of each collision in its loop state (no DDA
+    restart): its first four collisions per ray equal the closed-form walk restarted
+    at each collision (``reference_walk`` chained), depths τ_k = τ·(1 + 0.37k)."""
+    medium = mi.load_dict(fur_ball())
+    grid = grid_of(medium, 8)
+    lo, hi = grid.bbox_arrays
+    rng = np.random.default_rng(11)
+    o, d, mint, maxt, tau = random_rays(rng, 300, lo, hi)
+    tau = tau * 0.3
+    kmax = 4
+
+    def collide(state, t, mu, hit):
+        k, tau0, ts = state
+        for j in range(kmax):
+            ts[j] = dr.select(hit & (k == j), t, ts[j])
+        k = dr.select(hit, k + 1, k)
+        return (k, tau0, ts), tau0 * (1.0 + 0.37 * mi.Float(k)), k >= kmax
+
+    tau0 = mi.Float(tau.astype(np.float32))
+    state = (mi.UInt32(0), tau0, [mi.Float(np.nan) for _ in range(kmax)])
+    (k, _, ts), t_stop, stopped = grid.track(
+        points(o), mi.Vector3f(points(d)), mi.Float(mint.astype(np.float32)),
+        mi.Float(maxt.astype(np.float32)), tau0, collide, state)
+    k, ts, stopped = np.array(k), np.array([np.array(x) for x in ts]).T, np.array(stopped)
+    ref_t = np.full((len(o), kmax), np.nan)
+    for i in range(len(o)):
+        start = mint[i]
+        for j in range(kmax):
+            (_, t_hit), = reference_walk(grid, o[i:i + 1], d[i:i + 1], np.array([start]),
+                                         maxt[i:i + 1], np.array([tau[i] * (1 + 0.37 * j)]))
+            if t_hit is None:
+                break
+            ref_t[i, j] = start = t_hit
+    ref_k = np.sum(np.isfinite(ref_t), axis=1)
+    assert np.sum(ref_k >= 2) > 50 and np.sum(ref_k == 0) > 20
+    agree = k == ref_k
+    assert agree.mean() > 0.97                       # ties at a depth decided by rounding
+    both = np.isfinite(ref_t) & agree[:, None]
+    np.testing.assert_allclose(ts[both], ref_t[both], rtol=1e-4, atol=1e-4)
+    assert np.all(stopped == (k >= kmax))
+
+
 def test_lookup_is_zero_outside_the_box():
     medium = mi.load_dict(fur_ball())
     grid = grid_of(medium, 8)

@@ -305,24 +305,28 @@ class MajorantGrid:
         (state, t of the stop, stopped); t = ``maxt`` where it did not stop.  Gradients
         suspended; inside symbolic loops too.
 
-        One iteration per collision: a DDA walk (:meth:`sample_distance`) from the last
-        collision to the next, then ``collide`` — the field evaluation, the cost — on
-        every lane that found one, together.  (Calling ``collide`` from inside the walk's
-        per-cell visit, as a first version did, ran it in as many rounds as a SIMD
+        One iteration per collision: a walk over the cells from the last collision to
+        the next (:meth:`_advance`), then ``collide`` — the field evaluation, the cost —
+        on every lane that found one, together.  (Calling ``collide`` from inside the
+        walk's per-cell visit, as a first version did, ran it in as many rounds as a SIMD
         packet's lanes had collisions in *different* cells, each with few lanes active:
         the cotton torus rendered in 0.78 against 0.56 CPU s this way, the moss ground
-        in 0.66 against 0.51 s, issue 17 §1.)  The walk restarts at each collision, the
-        same estimator (the depths are memoryless)."""
+        in 0.66 against 0.51 s, issue 17 §1.)  The walk keeps its cell in the loop
+        state: the next walk starts in the cell of the collision (a ``drjit.dda`` walk
+        per collision, as :meth:`sample_distance` does, set the ray up in grid space
+        and found the start cell again each time); the same estimator (the depths are
+        memoryless, and the cells crossed are the same)."""
         with dr.suspend_grad():
             o, d = mi.Vector3f(dr.detach(o)), mi.Vector3f(dr.detach(d))
             mint, maxt = mi.Float(dr.detach(mint)), mi.Float(dr.detach(maxt))
-            active = mi.Bool(active) & (maxt > mint)
+            walk = _CellWalk(self, o, d, mint, maxt)
+            active = mi.Bool(active) & walk.valid
 
-            def cond(user, tau, t0, t_stop, stopped, count, lanes):
+            def cond(user, tau, t0, cell, t_stop, stopped, count, lanes):
                 return lanes
 
-            def body(user, tau, t0, t_stop, stopped, count, lanes):
-                t, mu, hit = self.sample_distance(o, d, t0, maxt, tau, lanes)
+            def body(user, tau, t0, cell, t_stop, stopped, count, lanes):
+                t, mu, hit, cell = walk.advance(cell, t0, tau, lanes)
                 hit &= lanes
                 user, tau_next, stop = collide(user, t, mu, hit)
                 stop = hit & stop
@@ -332,11 +336,13 @@ class MajorantGrid:
                 t0 = dr.select(going, t, t0)
                 tau = dr.select(going, tau_next, tau)
                 count += 1
-                return user, tau, t0, t_stop, stopped, count, going & (count < MAX_COLLISIONS)
+                return (user, tau, t0, cell, t_stop, stopped, count,
+                        going & (count < MAX_COLLISIONS))
 
-            state, _, _, t_stop, stopped, _, _ = dr.while_loop(
-                (state, mi.Float(dr.detach(tau)), mint, mi.Float(maxt), mi.Bool(False),
-                 mi.UInt32(0), mi.Bool(active)), cond, body, label="majorant_grid_track")
+            state, _, _, _, t_stop, stopped, _, _ = dr.while_loop(
+                (state, mi.Float(dr.detach(tau)), walk.t_start, walk.start_cell(),
+                 mi.Float(maxt), mi.Bool(False), mi.UInt32(0), mi.Bool(active)),
+                cond, body, label="majorant_grid_track")
             return state, t_stop, stopped
 
     # -- the DDA walk ----------------------------------------------------------------
@@ -396,3 +402,77 @@ class MajorantGrid:
         return (f"MajorantGrid[\n  resolution = {nx} x {ny} x {nz} (values[z, y, x]),\n"
                 f"  subdivision = {self.subdivision},\n  bbox = [{lo.tolist()}, "
                 f"{hi.tolist()}],\n  max = {self._max:g}\n]")
+
+
+class _CellWalk:
+    r"""The cells a ray segment crosses, walked in pieces that keep their place:
+    :meth:`advance` goes from (cell, t) to the first t' where ∫_t^{t'} μ̄ reaches τ and
+    returns the cell it stopped in, so the next piece starts there
+    (:meth:`MajorantGrid.track`).  Grid coordinates g = (p − lo)/cell size, ray
+    g(t) = g₀ + t·d_g; a cell's exit along axis i is where g_i reaches its upper
+    (d_g,i > 0) or lower face, computed from the cell index each time (no running sums
+    to drift); the segment is [max(mint, grid entry), min(maxt, grid exit)]."""
+
+    def __init__(self, grid, o, d, mint, maxt):
+        inv = grid._inv_cell
+        self.values, self.nx, self.ny = grid.values.array, grid._nx, grid._ny
+        self.res = mi.Vector3i(grid.resolution)
+        res_f = mi.Vector3f(grid.resolution)
+        self.g0 = (o - mi.Vector3f(grid.bbox_min)) * inv
+        self.dg = d * inv
+        self.norm_d = dr.norm(d)
+        flat = self.dg == 0.0
+        self.rcp = dr.rcp(dr.select(flat, 1.0, self.dg))
+        self.up = self.dg > 0.0
+        self.flat = flat
+        # the slab test of the grid's box, in grid coordinates [0, res]
+        t_a = (0.0 - self.g0) * self.rcp
+        t_b = (res_f - self.g0) * self.rcp
+        inside = (self.g0 >= 0.0) & (self.g0 <= res_f)
+        near = dr.select(flat, dr.select(inside, -dr.inf, dr.inf), dr.minimum(t_a, t_b))
+        far = dr.select(flat, dr.select(inside, dr.inf, -dr.inf), dr.maximum(t_a, t_b))
+        self.t_start = dr.maximum(mint, dr.max(near))
+        self.t_end = dr.minimum(maxt, dr.min(far))
+        self.valid = self.t_end > self.t_start
+
+    def start_cell(self):
+        g = dr.fma(self.dg, self.t_start, self.g0)
+        return dr.clip(mi.Vector3i(dr.floor(g)), 0, self.res - 1)
+
+    def advance(self, cell, t, tau, active):
+        """(t', μ̄ at t', collided, cell of t') from ``cell`` (Vector3i, XYZ) at ``t``:
+        t' where the optical depth since t reaches ``tau`` (collided), else the
+        segment's end (not collided)."""
+        g0, dg, rcp, up, flat = self.g0, self.dg, self.rcp, self.up, self.flat
+        res, values, nx, ny, t_end = self.res, self.values, self.nx, self.ny, self.t_end
+        norm_d = self.norm_d
+        tau = mi.Float(tau)
+
+        def cond(acc, t, cell, mu_hit, hit, act):
+            return act
+
+        def body(acc, t, cell, mu_hit, hit, act):
+            flat_i = mi.UInt32((cell.z * ny + cell.y) * nx + cell.x)
+            mu = dr.gather(mi.Float, values, flat_i, act)
+            face = mi.Vector3f(cell + dr.select(up, 1, 0))
+            t_face = dr.select(flat, dr.inf, (face - g0) * rcp)
+            t_next = dr.min(t_face)
+            t_out = dr.minimum(t_next, t_end)
+            depth = mu * dr.maximum(t_out - t, 0.0) * norm_d
+            new = act & (mu > 0.0) & (acc + depth >= tau)
+            t_hit = dr.minimum(t + (tau - acc) * dr.rcp(dr.select(new, mu, 1.0) * norm_d),
+                               t_out)
+            going = act & ~new
+            t_new = dr.select(new, dr.maximum(t_hit, t),
+                              dr.select(going, dr.maximum(t_out, t), t))
+            mu_hit = dr.select(new, mu, mu_hit)
+            acc = dr.select(going, acc + depth, acc)
+            cross = going & (t_face == t_next)
+            cell = dr.select(cross, cell + dr.select(up, 1, -1), cell)
+            inside = dr.all((cell >= 0) & (cell < res))
+            return acc, t_new, cell, mu_hit, hit | new, going & inside & (t_next < t_end)
+
+        _, t, cell, mu, hit, _ = dr.while_loop(
+            (mi.Float(0.0), mi.Float(t), mi.Vector3i(cell), mi.Float(0.0), mi.Bool(False),
+             mi.Bool(active)), cond, body, label="majorant_grid_cells")
+        return dr.select(hit, t, t_end), dr.select(hit, mu, 0.0), hit, cell
