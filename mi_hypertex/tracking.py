@@ -280,13 +280,18 @@ def _exp1(sampler, active):
     return -dr.log(dr.maximum(1.0 - sampler.next_1d(active), 1e-30))
 
 
+def _redraw(user, lanes):
+    """The next Exp(1) depth after a collision the grid proves null (σt = 0 there)."""
+    return user, _exp1(user[0], lanes)
+
+
 def _walk(medium, g, ray, mint, maxt, sampler, active, collide, user):
     """Every tentative collision of [mint, maxt] in one loop: through the majorant grid
     ``g`` (:meth:`MajorantGrid.track`), else against the global majorant.  ``user`` is
     the loop state ``collide`` reads and returns; its first entry the sampler."""
     if g is not None:
         user, t, stopped = g.track(ray.o, ray.d, mint, maxt, _exp1(sampler, active),
-                                   collide, user, active)
+                                   collide, user, active, redraw=_redraw)
         return user, t, stopped
     sigma_maj = dr.detach(mi.Float(medium.get_majorant(
         dr.zeros(mi.MediumInteraction3f), active)[0]))

@@ -119,3 +119,70 @@ def test_plain_render_agrees_with_the_per_collision_path():
     same = np.array(mi.render(scene, seed=5))[..., :3]
     assert np.allclose(same, np.array(base(integrator, scene, seed=5))[..., :3], atol=1e-6)
     assert not np.allclose(same, fast[0])
+
+
+def _empty_bits(grid):
+    words = np.array(grid.empty, dtype=np.uint32)
+    return np.unpackbits(words.view(np.uint8), bitorder="little").astype(bool)
+
+
+def _noisy_hard_ball(density=6.0, **kw):
+    return sphere_medium(profile="hard", density=density, alpha=0.6,
+                         perturbation={"type": "noise", "frequency": 3.0, "octaves": 3,
+                                       "amplitude": 1.6}, **kw)
+
+
+def test_sub_boxes_marked_empty_hold_no_density():
+    # MajorantGrid.empty: the sub-boxes (k³ per cell) where the build proved W ≤ 0
+    # (directly or through every child of the refinement); dense samples in them never
+    # find σt > 0, on the teapot's hard shell and on a noisy hard ball
+    rng = fresh_rng()
+    for d, res in ((teapot(perturbation={"type": "noise", "basis": "perlin",
+                                         "fractal": "fbm", "octaves": 3,
+                                         "frequency": 5.0, "amplitude": 1.6, "seed": 11},
+                           alpha=0.6, profile="hard", density=80.0), 16),
+                   (_noisy_hard_ball(), 8)):
+        medium = mi.load_dict(d)
+        grid = grid_of(medium, res)
+        k = grid.subdivision
+        nx, ny, nz = grid.resolution
+        values = np.array(grid.values.array)
+        bits = _empty_bits(grid)[:values.size * k ** 3].reshape(-1, k ** 3)
+        marked = bits & (values > 0)[:, None]              # inside cells with μ̄ > 0
+        assert marked.sum() > 20
+        cell, sub = np.nonzero(marked)
+        pick = rng.choice(len(cell), size=min(len(cell), 4000), replace=False)
+        cell, sub = cell[pick], sub[pick]
+        ijk = np.stack([cell % nx, (cell // nx) % ny, cell // (nx * ny)], 1) * k \
+            + np.stack([sub % k, (sub // k) % k, sub // (k * k)], 1)
+        lo, hi = grid.bbox_arrays
+        h = (hi - lo) / (np.array(grid.resolution) * k)
+        p = lo + (np.repeat(ijk, 16, axis=0) + rng.uniform(0, 1, (16 * len(ijk), 3))) * h
+        w = np.array(medium.field.eval(to_points(p)).w)
+        assert np.all(w <= 0), np.max(w)
+
+
+def test_tracking_past_empty_sub_boxes_keeps_the_estimates():
+    # the walk passes collisions in proved-empty sub-boxes by with a new depth: the same
+    # transmittance (ratio tracking) and real-collision probability (delta tracking)
+    # as the walk that calls the field there, independent samples on either side
+    medium = mi.load_dict(_noisy_hard_ball(density=1.0, majorant_resolution=8))
+    grid = medium.majorant_grid()
+    assert _empty_bits(grid).sum() > 0
+    n = 1 << 16
+    est = {}
+    for skip in (True, False):
+        grid.empty = grid.empty if skip else None
+        for b in (0.2, 0.75):
+            ray = _rays(n, b)
+            tr = np.array(track_transmittance(medium, ray, mi.Float(dr.inf), _sampler(n),
+                                              True, True)[0])
+            real = np.array(track_real(medium, ray, mi.Float(dr.inf), _sampler(n), True,
+                                       True)[2])
+            est[skip, b] = (tr, real.astype(np.float64))
+        if skip:
+            saved = grid.empty
+    grid.empty = saved
+    for b in (0.2, 0.75):
+        for j in range(2):
+            assert_mean_agrees(est[True, b][j], b=est[False, b][j], rel=0.0)

@@ -66,8 +66,9 @@ class WUpperGrid:
     and a medium is part of an integrator loop's state, so a dataclass here would make
     the per-cell array a loop variable (a loop of the grid's size)."""
 
-    def __init__(self, w, resolution, bbox_min, bbox_max, subdivision):
+    def __init__(self, w, resolution, bbox_min, bbox_max, subdivision, empty=None):
         self.w = w                      # mi.Float, W⁺ per cell, (iz·ny + iy)·nx + ix
+        self.empty = empty              # mi.UInt32 bits: sub-boxes proved W ≤ 0, or None
         self.resolution = resolution    # (nx, ny, nz)
         self.bbox_min = bbox_min
         self.bbox_max = bbox_max
@@ -83,7 +84,7 @@ class WUpperGrid:
             dr.eval(mu)
         nx, ny, nz = self.resolution
         return MajorantGrid(mi.TensorXf(mu, shape=(nz, ny, nx)), self.bbox_min,
-                            self.bbox_max, self.subdivision)
+                            self.bbox_max, self.subdivision, self.empty)
 
 
 def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET,
@@ -139,16 +140,17 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET,
         w_sub = w_upper(bounds, lo_s - pad, lo_s + h + pad, cell)
         w = dr.block_reduce(dr.ReduceOp.Max, w_sub, k3) if k3 > 1 else mi.Float(w_sub)
         dr.eval(w, w_sub)
+        empty = np.array(w_sub, dtype=np.float32) <= 0     # per sub-box, cell-major
         if refine:
             w = _refine(field, bounds, w, w_sub, n, k, lo, ext / (np.array(n) * k), budget,
-                        refine)
-    grid = WUpperGrid(w, tuple(n), lo, hi, k)
+                        refine, empty)
+    grid = WUpperGrid(w, tuple(n), lo, hi, k, _pack_bits(empty))
     grid.ranges = None if not ranges else {k_: tuple(np.array(x, np.float64) for x in v)
                                            for k_, v in ranges.items()}
     return grid
 
 
-def _refine(field, bounds, w, w_sub, n, k, box_lo, h, budget, levels):
+def _refine(field, bounds, w, w_sub, n, k, box_lo, h, budget, levels, empty=None):
     """W⁺ per cell after up to ``levels`` rounds of branch and bound on the cells
     the sub-boxes left positive: a cell whose W⁺ > 0 and where W at no positive
     sub-box's centre is > 0 (so it may be empty in fact: nothing witnesses σt > 0 there)
@@ -157,13 +159,17 @@ def _refine(field, bounds, w, w_sub, n, k, box_lo, h, budget, levels):
     more tightly); the cell's W⁺ is then the max over its sub-boxes of W⁺ ≤ 0 and the
     children, and the smaller of that and the previous value (both bound W on the whole
     cell).  A round is skipped when its children would exceed ``budget``.  Top level
-    (evaluates); index bookkeeping in numpy, the bounds in one kernel per round."""
+    (evaluates); index bookkeeping in numpy, the bounds in one kernel per round.
+    ``empty`` (bool per sub-box, cell-major, updated in place): a positive sub-box all of
+    whose descendants end up with W⁺ ≤ 0 is proved empty too."""
     nx, ny, _ = n
     k3 = k ** 3
     w_cell = np.array(w, dtype=np.float32)
     ws = np.array(w_sub, dtype=np.float32)
     # the positive sub-boxes: integer corner (in units of h) and cell
     idx = np.nonzero(ws > 0)[0]
+    root = idx                           # the sub-box each refined box descends from
+    open_roots = np.zeros(len(ws), dtype=bool)    # positive boxes left below a sub-box
     cell = idx // k3
     sub = idx % k3
     ix, rest = cell % nx, cell // nx
@@ -187,13 +193,15 @@ def _refine(field, bounds, w, w_sub, n, k, box_lo, h, budget, levels):
         witnessed = np.zeros(len(w_cell), dtype=bool)
         witnessed[cell[wc > 0]] = True
         keep = ~witnessed[cell]
-        cell, coord = cell[keep], coord[keep]
+        open_roots[root[~keep]] = True
+        cell, coord, root = cell[keep], coord[keep], root[keep]
         if len(cell) == 0 or 8 * len(cell) > budget:
             break
         # children: 2³ per positive box, half the edge
         offs = np.array([[a, b, c] for c in (0, 1) for b in (0, 1) for a in (0, 1)])
         coord = (2 * coord[:, None, :] + offs[None]).reshape(-1, 3)
         cell = np.repeat(cell, 8)
+        root = np.repeat(root, 8)
         scale = scale / 2
         lo_c = box_lo + coord * scale
         pad = 1e-4 * scale
@@ -213,10 +221,22 @@ def _refine(field, bounds, w, w_sub, n, k, box_lo, h, budget, levels):
         w_cell[refined] = np.minimum(w_cell[refined], new[refined])
         # the children left positive carry on; the others join their cell's rest
         np.maximum.at(rest_max, cell[wk <= 0], wk[wk <= 0])
-        cell, coord = cell[wk > 0], coord[wk > 0]
+        cell, coord, root = cell[wk > 0], coord[wk > 0], root[wk > 0]
+    open_roots[root] = True              # positive boxes left (or never refined)
+    if empty is not None:
+        empty[idx] = ~open_roots[idx]
     for f, outside in kept:
         f.outside = outside
     return owned(mi.Float, w_cell)
+
+
+def _pack_bits(flags):
+    """Bools as mi.UInt32 words, bit i of the array in word i >> 5 at bit i & 31."""
+    flags = np.asarray(flags, dtype=bool)
+    padded = np.zeros(-(-len(flags) // 32) * 32, dtype=np.uint64)
+    padded[:len(flags)] = flags
+    words = (padded.reshape(-1, 32) << np.arange(32, dtype=np.uint64)).sum(axis=1)
+    return owned(mi.UInt32, words.astype(np.uint32))
 
 
 def _point3(a):
@@ -247,8 +267,11 @@ class MajorantGrid:
     :mod:`mi_hypertex.tracking` is the integrator's.
     """
 
-    def __init__(self, values, bbox_min, bbox_max, subdivision=1):
+    def __init__(self, values, bbox_min, bbox_max, subdivision=1, empty=None):
         self.values = values                                   # TensorXf (nz, ny, nx)
+        # bits of the sub-boxes (k³ per cell, cell-major, x fastest in both) proved to
+        # hold W ≤ 0, so σt = 0 exactly: track() passes its collisions there by
+        self.empty = empty
         nz, ny, nx = values.shape
         self.resolution = (nx, ny, nz)                         # cells per axis, XYZ
         self.subdivision = subdivision                         # sub-boxes per cell axis
@@ -297,7 +320,7 @@ class MajorantGrid:
         """∫_mint^maxt μ̄(o + s·d)·|d| ds (mi.Float), e.g. for ratio-tracking weights."""
         return self._walk(o, d, mint, maxt, None, active, stop=False)[0]
 
-    def track(self, o, d, mint, maxt, tau, collide, state, active=True):
+    def track(self, o, d, mint, maxt, tau, collide, state, active=True, redraw=None):
         """Every tentative collision of [``mint``, ``maxt``] in one loop: where the
         optical depth ∫μ̄ since the last collision (or ``mint``) reaches ``tau``,
         ``collide(state, t, μ̄, lanes) -> (state, τ', stop)`` is called, and the
@@ -315,18 +338,25 @@ class MajorantGrid:
         state: the next walk starts in the cell of the collision (a ``drjit.dda`` walk
         per collision, as :meth:`sample_distance` does, set the ray up in grid space
         and found the start cell again each time); the same estimator (the depths are
-        memoryless, and the cells crossed are the same)."""
+        memoryless, and the cells crossed are the same).
+
+        ``redraw(state, lanes) -> (state, τ')``: the next depth after a tentative
+        collision that falls in a sub-box proved empty (:attr:`empty`: W⁺ ≤ 0 there, so
+        σt = 0 exactly and the collision is null for every profile), drawn inside the
+        walk instead of calling ``collide`` — no field evaluation, and no round of the
+        outer loop for the packet.  The same estimator: delta tracking continues after
+        a null collision with a fresh depth, ratio tracking multiplies by 1 − 0/μ̄ = 1."""
         with dr.suspend_grad():
             o, d = mi.Vector3f(dr.detach(o)), mi.Vector3f(dr.detach(d))
             mint, maxt = mi.Float(dr.detach(mint)), mi.Float(dr.detach(maxt))
-            walk = _CellWalk(self, o, d, mint, maxt)
+            walk = _CellWalk(self, o, d, mint, maxt, redraw)
             active = mi.Bool(active) & walk.valid
 
             def cond(user, tau, t0, cell, t_stop, stopped, count, lanes):
                 return lanes
 
             def body(user, tau, t0, cell, t_stop, stopped, count, lanes):
-                t, mu, hit, cell = walk.advance(cell, t0, tau, lanes)
+                t, mu, hit, cell, user = walk.advance(cell, t0, tau, lanes, user)
                 hit &= lanes
                 user, tau_next, stop = collide(user, t, mu, hit)
                 stop = hit & stop
@@ -413,8 +443,13 @@ class _CellWalk:
     (d_g,i > 0) or lower face, computed from the cell index each time (no running sums
     to drift); the segment is [max(mint, grid entry), min(maxt, grid exit)]."""
 
-    def __init__(self, grid, o, d, mint, maxt):
+    def __init__(self, grid, o, d, mint, maxt, redraw=None):
         inv = grid._inv_cell
+        self.o, self.d, self.lo = o, d, mi.Vector3f(grid.bbox_min)
+        # sub-boxes proved empty (MajorantGrid.empty), passed by with a new depth
+        self.redraw = redraw if grid.empty is not None else None
+        self.empty, self.k = grid.empty, grid.subdivision
+        self.inv_sub = inv * grid.subdivision
         self.values, self.nx, self.ny = grid.values.array, grid._nx, grid._ny
         self.res = mi.Vector3i(grid.resolution)
         res_f = mi.Vector3f(grid.resolution)
@@ -439,19 +474,22 @@ class _CellWalk:
         g = dr.fma(self.dg, self.t_start, self.g0)
         return dr.clip(mi.Vector3i(dr.floor(g)), 0, self.res - 1)
 
-    def advance(self, cell, t, tau, active):
-        """(t', μ̄ at t', collided, cell of t') from ``cell`` (Vector3i, XYZ) at ``t``:
-        t' where the optical depth since t reaches ``tau`` (collided), else the
-        segment's end (not collided)."""
-        g0, dg, rcp, up, flat = self.g0, self.dg, self.rcp, self.up, self.flat
+    def advance(self, cell, t, tau, active, user=None):
+        """(t', μ̄ at t', collided, cell of t', user) from ``cell`` (Vector3i, XYZ) at
+        ``t``: t' where the optical depth since t reaches ``tau`` (collided), else the
+        segment's end (not collided).  With ``redraw``, a collision in an empty sub-box
+        draws a new depth (``redraw(user, lanes)``) and the walk goes on from there."""
+        g0, rcp, up, flat = self.g0, self.rcp, self.up, self.flat
         res, values, nx, ny, t_end = self.res, self.values, self.nx, self.ny, self.t_end
         norm_d = self.norm_d
         tau = mi.Float(tau)
 
-        def cond(acc, t, cell, mu_hit, hit, act):
+        redraw = self.redraw
+
+        def cond(acc, t, cell, mu_hit, hit, act, tau, user):
             return act
 
-        def body(acc, t, cell, mu_hit, hit, act):
+        def body(acc, t, cell, mu_hit, hit, act, tau, user):
             flat_i = mi.UInt32((cell.z * ny + cell.y) * nx + cell.x)
             mu = dr.gather(mi.Float, values, flat_i, act)
             face = mi.Vector3f(cell + dr.select(up, 1, 0))
@@ -463,16 +501,38 @@ class _CellWalk:
             t_hit = dr.minimum(t + (tau - acc) * dr.rcp(dr.select(new, mu, 1.0) * norm_d),
                                t_out)
             going = act & ~new
-            t_new = dr.select(new, dr.maximum(t_hit, t),
-                              dr.select(going, dr.maximum(t_out, t), t))
+            t_hit = dr.maximum(t_hit, t)
+            skip = mi.Bool(False)
+            if redraw is not None:                 # σt = 0 there: a null collision
+                skip = new & self._in_empty(t_hit, new)
+                user, tau_new = redraw(user, skip)
+                tau = dr.select(skip, tau_new, tau)
+                new &= ~skip
+            t_new = dr.select(new | skip, t_hit, dr.select(going, dr.maximum(t_out, t), t))
             mu_hit = dr.select(new, mu, mu_hit)
-            acc = dr.select(going, acc + depth, acc)
+            acc = dr.select(going, acc + depth, dr.select(skip, 0.0, acc))
             cross = going & (t_face == t_next)
             cell = dr.select(cross, cell + dr.select(up, 1, -1), cell)
             inside = dr.all((cell >= 0) & (cell < res))
-            return acc, t_new, cell, mu_hit, hit | new, going & inside & (t_next < t_end)
+            return (acc, t_new, cell, mu_hit, hit | new,
+                    skip | (going & inside & (t_next < t_end)), tau, user)
 
-        _, t, cell, mu, hit, _ = dr.while_loop(
+        _, t, cell, mu, hit, _, _, user = dr.while_loop(
             (mi.Float(0.0), mi.Float(t), mi.Vector3i(cell), mi.Float(0.0), mi.Bool(False),
-             mi.Bool(active)), cond, body, label="majorant_grid_cells")
-        return dr.select(hit, t, t_end), dr.select(hit, mu, 0.0), hit, cell
+             mi.Bool(active), tau, user), cond, body, label="majorant_grid_cells")
+        return dr.select(hit, t, t_end), dr.select(hit, mu, 0.0), hit, cell, user
+
+    def _in_empty(self, t, active):
+        """Whether the world point o + t·d (as the field sees it) lies in a sub-box
+        proved empty; the sub-box from the point itself, not from the walk's cell (the
+        build padded each sub-box by 10⁻⁴ of its edge, above this rounding)."""
+        k = self.k
+        p = dr.fma(self.d, t, self.o)
+        gs = mi.Vector3i(dr.floor((p - self.lo) * self.inv_sub))
+        inside = mi.Bool(active) & dr.all((gs >= 0) & (gs < self.res * k))
+        c = gs // k
+        sub = gs - c * k
+        cell_i = (c.z * self.ny + c.y) * self.nx + c.x
+        bit = mi.UInt32(cell_i) * (k * k * k) + mi.UInt32((sub.z * k + sub.y) * k + sub.x)
+        word = dr.gather(mi.UInt32, self.empty, bit >> 5, inside)
+        return inside & (((word >> (bit & 31)) & 1) != 0)
