@@ -2,7 +2,7 @@
 at the paper's 400×300 and 9 spp in ``hypertexture_volpath``, before and after, and a
 block z-test showing that the image's expectation did not change.
 
-    python benchmarks/bench_teapot.py                  # before = 2f8257b, writes RESULTS.md
+    python benchmarks/bench_teapot.py                  # before = c1a34da, writes RESULTS.md
     python benchmarks/bench_teapot.py --before REV     # another baseline
     python benchmarks/bench_teapot.py --quick          # smoke run, prints only
     python benchmarks/bench_teapot.py --surface        # part 3 only (own section)
@@ -16,7 +16,9 @@ ratio of one run, not seconds across runs.
 1. Speed: the scene as shipped (its majorant grid at 64³), ``-D resx=400 resy=300
    spp=9``.  *First* = the first ``mi.render`` after loading (majorant grid build and
    kernel compilation included), *warm* = a second render (what every further frame of
-   an animation costs).
+   an animation costs).  ``--rounds`` processes per tree (default 2), alternating
+   before, after, before, after; the table gives each tree's smallest figures (the
+   others' load only adds) and every round's warm CPU time.
 2. Expectation: K independent renders (distinct seeds) per tree at a small size; per
    block of B×B pixels the mean over the K renders and its standard error;
    z = (after − before)/√(se²_after + se²_before) per block and channel.  Under an
@@ -48,7 +50,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 SECTION = "bench_teapot"
 SURFACE_SECTION = "bench_teapot_surface"
-BEFORE = "2f8257b"
+BEFORE = "c1a34da"
 SCENE = os.path.join("scenes", "teapot_disintegration.xml")
 FULL = dict(speed=(400, 300, 9), images=(100, 75, 16, 8), block=5, surface=(64, 8, 64, 256))
 QUICK = dict(speed=(64, 48, 2), images=(32, 24, 2, 3), block=4, surface=(32, 2, 4, 64))
@@ -218,6 +220,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--before", default=BEFORE, help="git revision of the baseline")
     ap.add_argument("--quick", action="store_true", help="smoke run, prints only")
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="speed processes per tree, alternating (default 2)")
     ap.add_argument("--surface", action="store_true", help="part 3 only (own section)")
     ap.add_argument("--part", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
@@ -253,11 +257,17 @@ def main(argv=None):
         subprocess.run(["tar", "-x", "-C", before], input=archive, check=True)
         trees = {"before": before, "after": ROOT}
         speed, images = {}, {}
-        for name, tree in trees.items():
-            out = os.path.join(tmp, f"speed_{name}.json")
-            run_in(tree, "speed", args.quick, out)
-            speed[name] = json.load(open(out))
-            print(name, speed[name], flush=True)
+        for r in range(max(1, args.rounds)):
+            for name, tree in trees.items():
+                out = os.path.join(tmp, f"speed_{name}_{r}.json")
+                run_in(tree, "speed", args.quick, out)
+                got = json.load(open(out))
+                print(name, got, flush=True)
+                if name not in speed:
+                    speed[name] = dict(got, runs=[])
+                speed[name] = {k: min(v, got[k]) if k != "runs" else v
+                               for k, v in speed[name].items()}
+                speed[name]["runs"].append(got["warm_cpu"])
         for i, (name, tree) in enumerate(trees.items()):
             out = os.path.join(tmp, f"images_{name}.npy")
             run_in(tree, "images", args.quick, out, seed0=1 + 100_000 * i)
@@ -281,7 +291,8 @@ def report(speed, z, cfg, before, total):
     w, h, spp = cfg["speed"]
     iw, ih, ispp, k = cfg["images"]
     rows = [f"| {name} | {s['first_cpu']:.1f} / {s['first_wall']:.1f} | "
-            f"{s['warm_cpu']:.1f} / {s['warm_wall']:.1f} |" for name, s in
+            f"{s['warm_cpu']:.1f} / {s['warm_wall']:.1f} | "
+            f"{', '.join(f'{x:.1f}' for x in s['runs'])} |" for name, s in
             ((f"before ({before})", b), ("after", a))]
     return "\n".join([
         "## The paper's teapot as a yardstick (`bench_teapot.py`)",
@@ -295,10 +306,12 @@ def report(speed, z, cfg, before, total):
         f"`scenes/teapot_disintegration.xml` as shipped at {w}×{h}, {spp} spp, "
         "`hypertexture_volpath` (majorant grid 64³). CPU seconds of the process / wall "
         "seconds; *first* render includes the majorant grid build and kernel compilation, "
-        "*warm* is the next frame.",
+        f"*warm* is the next frame; the smallest of {len(b['runs'])} processes per tree "
+        "(alternating), and each process's warm CPU seconds.",
         "",
-        "| tree | first render (CPU / wall s) | warm render (CPU / wall s) |",
-        "|---|---|---|",
+        "| tree | first render (CPU / wall s) | warm render (CPU / wall s) | warm CPU s, "
+        "each run |",
+        "|---|---|---|---|",
         *rows,
         "",
         f"Warm render **{b['warm_cpu'] / a['warm_cpu']:.2f}×** less CPU time "
