@@ -127,8 +127,11 @@ def real_probability(mei):
     used.)"""
     sigma_maj = mei.combined_extinction
     ok = sigma_maj > 0.0
-    return dr.detach(mi.Float(dr.mean(dr.select(ok, mei.sigma_t / dr.select(ok, sigma_maj,
-                                                                             1.0), 0.0))))
+    ratio = dr.select(ok, mei.sigma_t / dr.select(ok, sigma_maj, 1.0), 0.0)
+    # the channels' sum over their count: dr.mean (Dr.Jit 1.5) scales by the array's
+    # total size over its width, both literals, so every wavefront size (spp) compiled
+    # its own kernels
+    return dr.detach(mi.Float(dr.sum(ratio, axis=0) / len(ratio)))
 
 
 def channel_value(spectrum, channel):
