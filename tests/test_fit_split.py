@@ -63,11 +63,12 @@ def test_jacobian_at_the_cap_residual_at_the_schedule():
     split = SplitSpp(inner, 4)
     split.spp = 16                              # what the spp schedule does
     r, J = split.residual_jacobian(np.zeros(1), 7)
-    # the residual: 16 spp as 4 passes at the cap (one kernel), the Jacobian at the cap
-    assert [(k, spp) for k, spp, _ in inner.calls] == [("r", 4)] * 4 + [("J", 4)]
+    # the residual: one render at 16 spp (a new spp compiles no kernel:
+    # test_fit_spp_kernels.py), the Jacobian at the cap from a seed of its own
+    assert [(k, spp) for k, spp, _ in inner.calls] == [("r", 16), ("J", 4)]
     seeds = [seed for _, _, seed in inner.calls]
-    assert len(set(seeds)) == 5                 # independent passes, J its own seed
-    assert r.tolist() == [4.0] * 3 and J.ravel().tolist() == [4.0] * 3
+    assert seeds[0] == 7 and seeds[1] != 7
+    assert r.tolist() == [16.0] * 3 and J.ravel().tolist() == [4.0] * 3
     assert inner.spp == 16 and split.spp == 16
     inner.calls.clear()
     split.spp = 2                               # under the cap: one render each
@@ -82,7 +83,7 @@ def test_residual_is_the_objectives_at_the_same_seed():
     again = objective(spp=4).residual(obj.start, tea(3, 1))       # a fresh one
     assert np.array_equal(r, again)
     assert J.shape == (len(r), 2) and np.all(np.isfinite(J))
-    split = SplitSpp(obj, 1)                    # 4 passes of 1 spp: the same ones again
+    split = SplitSpp(obj, 1)                    # J at 1 spp, r the same render
     assert np.array_equal(split.residual_jacobian(obj.start, tea(3, 2))[0],
                           split.residual(obj.start, tea(3, 2)))
 

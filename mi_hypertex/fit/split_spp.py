@@ -7,11 +7,10 @@ scale) have R = ΣVar(J)/ΣJ̄² ≈ 0.002 at 64 spp, while the primal's emissio
 heavy-tailed (per-pixel kurtosis ≈ 35) and a residual costs a sixth of a 3-column
 Jacobian per spp (``benchmarks/bench_fit.py --parts fire``).  :class:`SplitSpp` renders
 the residual at the fit's current spp (the schedule of :mod:`.gauss_newton`) and the
-Jacobian at ``min(spp, jacobian_spp)`` from a seed derived from the residual's.  Above
-``jacobian_spp`` the residual is the mean of spp/jacobian_spp renders at that spp:
-Mitsuba compiles its kernels per spp (the wavefront size is a literal), which cost the
-fireball's 3-column Jacobian ≈ 40 s of CPU per new spp against ≈ 2 s to run at 16 spp,
-so a schedule 4 → 16 → 64 → 256 compiles only at 4 and 16.
+Jacobian at ``min(spp, jacobian_spp)`` from a seed derived from the residual's.  The
+residual is one render at the full spp: a new spp compiles no kernel
+(tests/test_fit_spp_kernels.py), and one 256-spp render of the fuzzy ball costs 2.3 CPU s
+against 3.0 for sixteen at 16 spp (the per-render tracing and launch overhead).
 
 Unbiasedness is kept: g pairs J_a with r_b, both from independent sample sets (J_a and
 r_a need not share paths; only the cross products are used), and A = ½(J_aᵀJ_b + J_bᵀJ_a)
@@ -27,8 +26,6 @@ __all__ = ["SplitSpp"]
 
 #: the salt that derives the Jacobian's seed from the residual's
 _SALT = 0x5A17
-#: … and the first of the residual's passes above the cap
-_PASS = 0x7A55
 
 
 class SplitSpp:
@@ -55,21 +52,9 @@ class SplitSpp:
         self._inner.spp = int(value)
 
     def residual(self, theta, seed):
-        """The residual at the current spp; above the cap, as the mean of ⌈spp/cap⌉
-        renders at the cap (seeds derived from ``seed``): the residual is linear in
-        the image, and no kernel is compiled for a new spp."""
-        from .gauss_newton import tea
-        passes = -(-self._spp // self._cap)        # at least spp samples
-        if passes == 1:
-            self._inner.spp = self._spp
-            return self._inner.residual(theta, seed)
-        self._inner.spp = self._cap
-        try:
-            total = sum(self._inner.residual(theta, tea(seed, _PASS + k))
-                        for k in range(passes))
-        finally:
-            self._inner.spp = self._spp
-        return total / passes
+        """The residual at the current spp (one render)."""
+        self._inner.spp = self._spp
+        return self._inner.residual(theta, seed)
 
     def residual_jacobian(self, theta, seed):
         from .gauss_newton import tea
