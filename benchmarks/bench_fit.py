@@ -291,6 +291,82 @@ def costs(cfg):
     return out
 
 
+#: the spps of the compile part (the fit's schedule 4 → 16 → 64)
+COMPILE_SPPS = (4, 16, 64)
+
+
+def compile_probe(res, spps=COMPILE_SPPS, reps=2):
+    """In this process (started on an empty Dr.Jit kernel cache by :func:`compile_costs`):
+    CPU s and kernels compiled of the fuzzy ball's first and second 4-column Jacobian at
+    each spp in turn, as a fit renders them (``hypertexture_volpath``, shared primal +
+    replayed columns, ``null_margin`` 0.2)."""
+    import drjit as dr
+    from mi_hypertex.fit.fit import FIT_NULL_MARGIN
+    scene = load_at(FUZZY, res, UNKNOWNS[4], 3)
+    integ = scene.integrator()
+    integ.null_margin = FIT_NULL_MARGIN
+    names = [u[1] for u in UNKNOWNS[4]]
+    obj = Objective(scene, resolve(mi.traverse(scene), names),
+                    [(scene.sensors()[0], np.zeros((res, res, 3)))], integ, spps[0], l2())
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    dr.kernel_history()
+    out = []
+    for spp in spps:
+        obj.spp = spp
+        for k in range(reps):
+            c = time.process_time()
+            obj.residual_jacobian(obj.start, 7 + k)
+            dr.sync_thread()
+            c = time.process_time() - c
+            jit = [e for e in dr.kernel_history() if e["type"] == dr.KernelType.JIT]
+            out.append(dict(spp=spp, rep=k, cpu=c, kernels=len(jit),
+                            compiled=sum(1 for e in jit if not e["cache_hit"]
+                                         and not e["cache_disk"]),
+                            from_disk=sum(1 for e in jit if e["cache_disk"])))
+    return out
+
+
+def compile_costs(cfg):
+    """:func:`compile_probe` in a child process whose DRJIT_CACHE_DIR is an empty
+    temporary directory (Dr.Jit 1.5 reads it at start; default ``$HOME/.drjit``), so
+    every kernel is compiled, none read from an earlier run's disk cache."""
+    import json
+    import subprocess
+    import tempfile
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, DRJIT_CACHE_DIR=cache)
+        run_ = subprocess.run([sys.executable, os.path.abspath(__file__),
+                               "--compile-probe", str(cfg["res"])], env=env,
+                              capture_output=True, text=True)
+    if run_.returncode != 0:
+        raise RuntimeError(f"compile probe failed:\n{run_.stderr[-2000:]}")
+    rows = json.loads(run_.stdout.strip().splitlines()[-1])
+    for r in rows:
+        print(f"  compile: {r}", flush=True)
+    return rows
+
+
+def compile_markdown(cfg, rows, info, total):
+    first = {r["spp"]: r for r in rows if r["rep"] == 0}
+    second = {r["spp"]: r for r in rows if r["rep"] == 1}
+    table = [[f"{spp} spp", f"{first[spp]['cpu']:.2f}", first[spp]["compiled"],
+              f"{second[spp]['cpu']:.2f}" if spp in second else "–",
+              second[spp]["compiled"] if spp in second else "–"] for spp in first]
+    return "\n".join([
+        f"### Kernels compiled per spp (fuzzy ball {cfg['res']}², 4-column Jacobian, one "
+        "process, empty kernel cache)", "",
+        common.markdown_table(["Jacobian at", "first: CPU s", "kernels compiled",
+                               "second: CPU s", "kernels compiled"], table), "",
+        "The Jacobians a fit renders at each spp of its schedule, in turn, in a child "
+        "process started on an empty `DRJIT_CACHE_DIR` (`compile_costs`); *kernels "
+        "compiled*: kernel-history entries neither in memory nor on disk.  A new spp "
+        "compiles nothing since `tracking.real_probability` stopped using `dr.mean` over "
+        "the channels (Dr.Jit 1.5 scales it by the wavefront size as a literal).  Before "
+        "that (commit c1a34da, the same probe): first Jacobian 7.75 / 8.41 / 13.75 CPU s "
+        "at 4 / 16 / 64 spp with 7 / 5 / 5 kernels compiled, second 0.93 / 2.35 / 7.58.",
+        "", run_note(info, total, "Run"), ""])
+
+
 #: (label, null_margin, derivative_nee) of the --variance table's columns
 VARIANCE_CONFIGS = (("null_margin 0", 0.0, False), ("0.2", 0.2, False),
                     ("0.2 + derivative_nee", 0.2, True))
@@ -616,8 +692,8 @@ def cover_markdown(cfg, cover, n):
 
 CACHE = os.path.join(common.HERE, "fit_parts.json")
 #: the order of the section's parts (each part's latest markdown is kept in CACHE)
-ORDER = ("fuzzy", "headline", "profile", "adam", "views", "costs", "cover", "cover4",
-         "variance", "fur", "fire")
+ORDER = ("fuzzy", "headline", "profile", "adam", "views", "costs", "compile", "cover",
+         "cover4", "variance", "fur", "fire")
 
 
 def write_parts(new: dict):
@@ -973,7 +1049,8 @@ def main():
                     help="the clock of the fits' time budgets (default: process CPU "
                     "time, reproducible on a shared machine)")
     ap.add_argument("--parts", default="costs,fuzzy,fur,fire,cover",
-                    help="comma-separated parts to run: costs, profile, fuzzy, views, cover "
+                    help="comma-separated parts to run: costs, compile, profile, fuzzy, "
+                    "views, cover "
                     "(α + albedo), cover4 (4 unknowns), fur, fire, basin, grid, jaccost; "
                     "each replaces its part of the RESULTS.md section")
     ap.add_argument("--fur-budget", type=float, default=None,
@@ -996,7 +1073,13 @@ def main():
     ap.add_argument("--max-spp", type=int, default=None,
                     help="with --parts views/fur/fire: LM's largest spp (fit's default "
                     "16 × 4 = 64)")
+    ap.add_argument("--compile-probe", type=int, default=None, metavar="RES",
+                    help=argparse.SUPPRESS)    # the compile part's child process
     args = ap.parse_args()
+    if args.compile_probe is not None:
+        import json
+        print(json.dumps(compile_probe(args.compile_probe)))
+        return
     CLOCK[0] = args.clock
     for name in ("fur_budget", "fire_budget"):
         value = getattr(args, name)
@@ -1037,6 +1120,10 @@ def main():
     if "costs" in parts:
         cost = costs(cfg)
         out["costs"] = costs_markdown(cfg, cost)
+    if "compile" in parts:
+        t1 = time.perf_counter()
+        crows = compile_costs(cfg)
+        out["compile"] = compile_markdown(cfg, crows, info, time.perf_counter() - t1)
     if "fuzzy" in parts:
         fuzzy = []
         for n in (1, 2, 4, 6):
