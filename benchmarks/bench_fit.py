@@ -226,6 +226,10 @@ def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
     t2, curve, t2_cpu = time_to(r.curve, r.names, truths)
     rmse, rmse_sq_se, rmse_sq = image_rmse(scene, target, names, cfg)
     se = [r.errors.get(n, float("nan")) for n in r.names]
+    # LM/GN: the result is the mean of the end points at max spp where there were
+    # several (run_gauss_newton's average_ends); the last one alone, for comparison
+    av = next((e["averaged"] for e in r.log[::-1] if "averaged" in e), None)
+    alone = worst(av["alone"], truths) if av else None
     row = dict(scene=label, unknowns=len(unknowns), optimizer=optimizer, seconds=wall,
                cpu=cpu, t2_cpu=t2_cpu,
                worst=worst(values, truths), t2=t2, rmse=rmse, rmse_sq=rmse_sq,
@@ -236,13 +240,17 @@ def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
                seed=seed,
                weak=[w["message"] for w in r.identifiability],
                weak_at=[w.get("stage", "") for w in r.identifiability],
-               error_cost=r.error_cost, notes_cpu=None)
+               error_cost=r.error_cost, notes_cpu=None,
+               end_points=av["end_points"] if av else 1, worst_alone=alone)
     print(f"  {label:10s} n={len(unknowns)} {optimizer:12s} {wall:6.1f} s wall "
           f"({cpu:.1f} s process CPU) worst {row['worst']:.4f} to 2 %: {t2:.1f} s wall "
           f"({t2_cpu:.1f} s CPU) "
           f"rmse {rmse:.4g} ({r.message})\n    values {np.round(values, 4).tolist()} "
           f"± {np.round(se, 4).tolist()} truth {truths}; error bars {r.error_cost}",
           flush=True)
+    if av:
+        print(f"    mean of {av['end_points']} end points; the last alone: worst "
+              f"{alone:.4f}", flush=True)
     for w in r.identifiability:
         print(f"    identifiability [{w.get('stage', '')}]: {w['message']}", flush=True)
     return row

@@ -96,6 +96,8 @@ class NormalEquations:
     se_eig: np.ndarray | None = None  # n, standard errors of A's eigenvalues (blocks)
     _M: np.ndarray | None = None      # the regularised curvature (cached)
     block_A: np.ndarray | None = None  # nb×n×n, the blocks' parts of A (sum: A)
+    H: np.ndarray | None = None       # nb×n, blocks of ½(J_aᵀr_b − J_bᵀr_a): g's noise
+    K: np.ndarray | None = None       # nb×n×n, blocks of ½(J_aᵀJ_b − J_bᵀJ_a): A·δ's
 
     def modes(self):
         """:func:`curvature_modes` of A, SEs from the pixel blocks' spread."""
@@ -147,6 +149,9 @@ def normal_equations(ra, Ja, rb, Jb, block: int = 3) -> NormalEquations:
     # render noise (the target's noise and the signal cancel in it)
     H = _block_sums(0.5 * (Ja * rb[:, None] - Jb * ra[:, None]), block)
     cov_render = H.T @ H
+    # … and of A·δ's noise: blocks of ½(J_a,i J_b,j − J_b,i J_a,j) (step_noise)
+    K = _block_sums(0.5 * (Ja[:, :, None] * Jb[:, None, :]
+                           - Jb[:, :, None] * Ja[:, None, :]), block)
     # the noise of A's diagonal, from the blocks' spread of J_a,ij·J_b,ij
     Ad = _block_sums(Ja * Jb, block)
     se_A = np.sqrt(nb * Ad.var(axis=0, ddof=1)) if nb > 1 else np.zeros(A.shape[0])
@@ -161,7 +166,7 @@ def normal_equations(ra, Ja, rb, Jb, block: int = 3) -> NormalEquations:
     block_A = _block_sums(0.5 * (Ja[:, :, None] * Jb[:, None, :]
                                  + Jb[:, :, None] * Ja[:, None, :]), block)
     return NormalEquations(A, g, D, cov_g, cov_render, float(ra @ rb), nb, se_A, se_eig,
-                           block_A=block_A)
+                           block_A=block_A, H=H, K=K)
 
 
 def loss_change(ra0, rb0, ra1, rb1, block: int = 3):
@@ -197,6 +202,49 @@ def solve_step(ne: NormalEquations, lam: float = 0.0) -> np.ndarray:
     """δ = −(A⁺ + λ·diag(D))⁻¹ g, A⁺ = A with its eigenvalues floored."""
     M = ne.curvature() + lam * np.diag(np.maximum(ne.D, 1e-300))
     return -np.linalg.solve(M, ne.g)
+
+
+def step_noise(ne: NormalEquations, delta) -> np.ndarray:
+    """Cov of the render noise of the Newton equation's residual A·δ + g at the step δ:
+    the step's error is −M⁻¹(dA·δ + dg) to first order, so this is the noise of δ seen
+    through M — the curvature's noise (dA·δ: a noisy off-diagonal of A turns a long,
+    well-measured step into a long one along a weak direction) as well as the
+    gradient's.  A·δ + g = ½(J_aᵀρ_b + J_bᵀρ_a) with ρ = r + Jδ, the linearised residual
+    at the step, so its noise is measured as Cov_render(g) is: from the blocks of the
+    antisymmetric ½(J_aᵀρ_b − J_bᵀρ_a), whose mean is zero."""
+    if ne.H is None:
+        return ne.cov_render
+    Hd = ne.H + ne.K @ np.asarray(delta, np.float64)
+    return Hd.T @ Hd
+
+
+def shrunk_step(ne: NormalEquations, lam: float = 0.0):
+    """(δ, factors): the step −(M + λD)⁻¹g with its components that lie within their own
+    noise shrunk.  In the directions w_k that make M_λ = M + λD and the step's noise
+    C = :func:`step_noise` diagonal at once (M_λ w = μ C w, wᵀCw = 1), the step is
+    Σ_k −(z_k/μ_k)·w_k with independent, unit-variance noise in each z_k (measured:
+    sd 1.02–1.04 over 200 seeds of tests/test_fit_step.py's model); each z_k is shrunk by
+    max(0, 1 − 1/z_k²) (positive-part James–Stein: E[z_k²] = z̄_k² + 1, the factor
+    estimates the part of z_k² that is signal), so a component within its noise
+    (|z_k| ≤ 1) is not stepped along at all, a 2σ one by three quarters, a clearly
+    measured one — every component far from the optimum — in full.
+
+    Why: at common random numbers ΔL ≈ 2gᵀδ + δᵀAδ *of the same renders*, so a step
+    along their noise lowers the very loss it is tested with and is accepted however
+    long it is — and where the curvature is small against its noise it is long.
+    Measured on the 6-unknown fuzzy ball, seed 1: the 4-spp steps along the
+    α–amplitude–frequency combination walked into another basin (114 % off)."""
+    n = len(ne.g)
+    Ml = ne.curvature() + lam * np.diag(np.maximum(ne.D, 1e-300))
+    full = -np.linalg.solve(Ml, ne.g)
+    C = step_noise(ne, full)
+    C = 0.5 * (C + C.T) + np.eye(n) * (1e-12 * max(float(np.trace(C)) / n, 1e-300))
+    L = np.linalg.cholesky(C)
+    Li_M = np.linalg.solve(L, Ml)
+    mu, U = np.linalg.eigh(np.linalg.solve(L, Li_M.T))      # L⁻¹ M_λ L⁻ᵀ
+    z = U.T @ np.linalg.solve(L, ne.g)
+    f = np.maximum(0.0, 1.0 - 1.0 / np.maximum(z * z, 1e-300))
+    return -np.linalg.solve(Ml, L @ (U @ (f * z))), f
 
 
 def covariance(ne: NormalEquations) -> np.ndarray:
@@ -253,7 +301,8 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                      spp_growth: int = 4, seed: int = 1, time_budget: float | None = None,
                      max_step: float = 1.5, first_step: float = 0.5, block: int = 3,
                      check_columns=None, names=None, notify=None, reserve=None,
-                     pairs: int = 0, sub_spp: int = 4, precision: float | None = None):
+                     pairs: int = 0, sub_spp: int = 4, precision: float | None = None,
+                     average_ends: bool = True):
     """Levenberg–Marquardt (``damped``) or Gauss–Newton on the unbiased normal equations;
     returns (u, :class:`GNInfo`).  The steps are kept inside a trust radius in u that
     starts at ``first_step`` (a log parameter changes by at most e^0.5 = 1.65×), doubles
@@ -280,6 +329,13 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     loss, and ``reserve(spp)`` Jacobian·spp units of error-bar renders where this
     iteration gives none of its own); an iteration that would end past ``time_budget``
     is not started.
+
+    **The mean of the end points** (``average_ends``, with sub-pairs): every iteration at
+    ``max_spp`` whose undamped step lies inside the trust radius gives an end point
+    u − M⁻¹g, in the linear regime u* plus that iteration's own render noise (fresh
+    renders) plus the target's (common to all); with two or more, the result is their
+    mean and its covariance :func:`mean_end_point`'s (the common target noise and the
+    carried error of consecutive end points included as cross terms).
 
     **Precise enough** (``precision``): after a step from an iteration with sub-pairs,
     the fit stops when every unknown's standard error at the step's end point is at
@@ -414,6 +470,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         return endpoint_covariance(ne, pair_estimate(subs).cov_g, lam_)
 
     carry, pair, ne, trials = None, None, None, 0
+    ends = []            # (end point u, pair, ne) of the iterations at max spp
     noise_step = False   # the last iteration grew the spp instead of taking its step
     for it in range(iterations):
         if it and over_budget(cur_spp, carry.spp if carry is not None else 0):
@@ -455,6 +512,13 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         entry = {"iteration": it, "spp": cur_spp, "loss": ne.loss, "z2": z2, "lambda": lam,
                  "theta": theta.tolist(), "subpairs": len(pair.subs),
                  "rendered_spp": fresh}
+        if average_ends and cur_spp >= max_spp and len(pair.subs) >= 2:
+            # this iteration's undamped end point u − M⁻¹g: in the linear regime (the
+            # step inside the trust radius) u* + its own render noise (+ the target's)
+            full = solve_step(ne, 0.0)
+            if float(np.linalg.norm(full / scales)) <= radius:
+                ends.append((_clip_u(u + full, bounds), pair, ne))
+                entry["end_point"] = _theta(bounds, ends[-1][0]).tolist()
         if z2 < noise_level(n) and cur_spp >= max_spp:
             # at the noise floor of the largest spp: the last (noise-sized) GN step
             # is the estimate; its sandwich covariance is the error bar
@@ -477,12 +541,13 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             entry["event"] = f"step within 3 SE of its noise: spp -> {cur_spp}, no step"
             log.append(entry)
             continue
-        # trial steps at common random numbers, inside a trust radius in u
+        # trial steps at common random numbers, inside a trust radius in u, along the
+        # step's measured part (its components within their noise shrunk: shrunk_step)
         accepted, trials = False, 0
         for _ in range(6):
             if trials and over_budget(0, 0):
                 break           # one more trial and the final loss would not fit
-            delta = _trust(solve_step(ne, lam), radius, scales)
+            delta = _trust(shrunk_step(ne, lam)[0], radius, scales)
             u_try = _clip_u(u + delta, bounds)
             ra1, rb1 = residuals(_theta(bounds, u_try), pair)
             trials += 1
@@ -530,6 +595,14 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         message = f"stopped after {iterations} iterations (not converged)"
         if iterations:
             cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0))
+    if len(ends) >= 2:
+        # the mean of the iterations' end points at max spp (each u* + independent
+        # render noise): the result, with the covariance of that mean
+        alone = _theta(bounds, u).tolist()
+        u, cov_u = mean_end_point(ends, block)
+        used = (len(ends[-1][1].subs), ends[-1][1].spp // len(ends[-1][1].subs))
+        log[-1]["averaged"] = {"end_points": len(ends), "alone": alone}
+        message += f"; the mean of {len(ends)} end points at {max_spp} spp"
     last = ne.modes() if iterations else None
     # the spp of the last renders (not the next, grown one): the fit's final spp
     at = pair.spp if pair is not None else cur_spp
@@ -547,6 +620,43 @@ def endpoint_covariance(ne: NormalEquations, cov_g: np.ndarray, lam: float = 0.0
     S = Mi @ cov_g @ Mi
     P = np.eye(len(ne.g)) - Mi @ ne.A
     return S + P @ S @ P.T
+
+
+def mean_end_point(ends, block: int = 3):
+    """(ū, Cov(ū)): the mean of k end points e_i = u_i − M_i⁻¹g_i of iterations at one
+    spp, each with its K sub-pairs (``ends``: [(e_i, _Pair, NormalEquations)]).
+    Linearised about u*, e_i − u* = −M_i⁻¹η_i + P_i(u_i − u*), P_i = I − M_i⁻¹A_i, with
+    η_i = ρ_i + τ: ρ_i the iteration's render noise (fresh renders: independent across
+    iterations), τ the target's noise (the same in every iteration).  So
+    Cov(ē) = (1/k²) Σ_ij C_ij with C_ii = S_i + P_i S_i P_iᵀ (S_i = M_i⁻¹(R_i + T)M_i⁻¹,
+    the point's own error taken as one step's noise, as :func:`endpoint_covariance`),
+    C_ij = M_i⁻¹ T M_j⁻¹ for i ≠ j (the common target noise), and, since an iteration
+    starts about where the last one ended (u_{i+1} ≈ e_i), C_{i+1,i} += P_{i+1} S_i.
+    R_i (render noise of the mean of K sub-pairs) and T (target) as :func:`pair_estimate`
+    separates them."""
+    k = len(ends)
+    es = np.array([e for e, _, _ in ends])
+    Mi, R, T, P = [], [], [], []
+    for _, pair, ne in ends:
+        subs = [normal_equations(a[1], a[2], b[1], b[2], block) for a, b in pair.subs]
+        pe = pair_estimate(subs)
+        m = np.linalg.inv(ne.curvature())
+        Mi.append(m)
+        R.append(pe.cov_render)
+        T.append(pe.cov_target)
+        P.append(np.eye(len(ne.g)) - m @ ne.A)
+    Tm = np.mean(T, axis=0)
+    S = [m @ (r + Tm) @ m.T for m, r in zip(Mi, R)]
+    C = np.zeros((len(es[0]), len(es[0])))
+    for i in range(k):
+        C += S[i] + P[i] @ S[i] @ P[i].T
+        for j in range(k):
+            if j != i:
+                C += Mi[i] @ Tm @ Mi[j].T
+        if i:
+            X = P[i] @ S[i - 1]
+            C += X + X.T
+    return es.mean(axis=0), C / (k * k)
 
 
 def _trust(delta, radius, scales=None):
@@ -589,6 +699,8 @@ class PairEstimate:
     M: np.ndarray            # the curvature used: A, damped in unmeasured directions
     modes: list              # [(λ, SE, v)] of the scaled curvature, weakest first
     pairs: int
+    cov_render: np.ndarray | None = None  # cov_g's render part (of the mean of K pairs)
+    cov_target: np.ndarray | None = None  # … and the target's own noise
 
     def step(self) -> np.ndarray:
         return -np.linalg.solve(self.M, self.g)
@@ -641,7 +753,7 @@ def pair_estimate(nes: list[NormalEquations], threshold: float = 3.0) -> PairEst
     w = np.where(w > threshold * se, w, np.maximum(w, 0.0) + se)
     w = np.maximum(w, max(1e-6 * float(w.max()), 1e-300))
     M = (V * w) @ V.T
-    return PairEstimate(A, g, cov_g, M, modes, K)
+    return PairEstimate(A, g, cov_g, M, modes, K, render / K, target)
 
 
 def _larger(B, P):
