@@ -29,6 +29,12 @@ standard errors (from the blocks' spread) is damped by its SE, the others are ke
 seeds a, b; ΔL = L̂(θ') − L̂(θ) then cancels most of the noise, and its standard error is
 measured from the pixel blocks' spread.  A step is rejected only when it made the loss
 significantly worse (ΔL > 2·SE); LM raises its damping then, Gauss–Newton halves the step.
+That test cannot see a step along the renders' own noise — ΔL at common random numbers
+falls along −g of the *same* renders, so such a step always looks like progress — and
+where the curvature is small against its noise that step is long: the trial step's
+components that lie within their own noise are shrunk first (:func:`shrunk_step`,
+positive-part James–Stein on the step's independent noise components), so the fit does
+not wander along a direction the images do not yet determine.
 
 **Noise floor, spp schedule, stop.**  z² = gᵀ C⁻¹ g measures the step against its own
 render noise; C is estimated from the blocks of ½(J_aᵀr_b − J_bᵀr_a), whose two terms
