@@ -112,8 +112,8 @@ def test_a_measured_step_is_not_shrunk():
 
 @pytest.mark.parametrize("seed", [3])
 def test_the_mean_of_end_points_and_its_error_bars(seed):
-    """With sub-pairs (``pairs`` = 4) the iterations at max spp each give an end point;
-    the result is their mean, its standard errors cover the truth (within 3 SE on each
+    """With sub-pairs (``pairs`` = 4) and ``average_ends`` the iterations at max spp each
+    give an end point; the result is their mean, its standard errors cover the truth (within 3 SE on each
     of 30 seeds, about 2 of 3 within 1 SE or more: the cross terms make them
     conservative, never too small), and over the seeds it is no farther from the
     truth than the last end point alone."""
@@ -122,7 +122,8 @@ def test_the_mean_of_end_points_and_its_error_bars(seed):
         clock = _Clock()
         model = _Model(clock, weak=0.1, jn=0.3, rn=0.3, jn0=0.3)
         u, info = run_gauss_newton(model, np.array([2.0, 0.0]), [Bound(), Bound()], clock,
-                                   iterations=30, spp=4, max_spp=16, seed=s, pairs=4)
+                                   iterations=30, spp=4, max_spp=16, seed=s, pairs=4,
+                                   average_ends=True)
         av = info.log[-1].get("averaged")
         if av is None:
             continue

@@ -308,7 +308,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                      max_step: float = 1.5, first_step: float = 0.5, block: int = 3,
                      check_columns=None, names=None, notify=None, reserve=None,
                      pairs: int = 0, sub_spp: int = 4, precision: float | None = None,
-                     average_ends: bool = True):
+                     average_ends: bool = False):
     """Levenberg–Marquardt (``damped``) or Gauss–Newton on the unbiased normal equations;
     returns (u, :class:`GNInfo`).  The steps are kept inside a trust radius in u that
     starts at ``first_step`` (a log parameter changes by at most e^0.5 = 1.65×), doubles
@@ -336,7 +336,10 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     iteration gives none of its own); an iteration that would end past ``time_budget``
     is not started.
 
-    **The mean of the end points** (``average_ends``, with sub-pairs): every iteration at
+    **The mean of the end points** (``average_ends``, with sub-pairs; off by default: in
+    the fuzzy ball's benchmark fits of 2026-12-25 no fit had two iterations at max spp, so
+    its gain there is not measured; on tests/test_fit_step.py's model it cut the weak
+    unknown's rms error 0.057 → 0.039 with error bars that cover): every iteration at
     ``max_spp`` whose undamped step lies inside the trust radius gives an end point
     u − M⁻¹g, in the linear regime u* plus that iteration's own render noise (fresh
     renders) plus the target's (common to all); with two or more, the result is their
