@@ -369,12 +369,13 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     # trial residual renders per iteration (running mean)
     rate = {"jac": None, "res": None, "trials": 1.0}
 
-    # the first renders at an spp compile its kernels (measured: 40 s of CPU for the
-    # fireball's first Jacobian, 2 s after): rates are priced from renders at an spp
-    # already seen, else the error bars' reserve stopped the fit after one iteration
+    # the first renders compile the kernels (measured: 40 s of CPU for the fireball's
+    # first Jacobian, 2 s after; until 6872a6d every new spp compiled them again, since
+    # then only the first does): rates are priced from renders at an spp already seen
+    # (cautious now), else the error bars' reserve stopped the fit after one iteration
     priced = {"jac": set(), "res": set()}
     # an objective whose Jacobians are capped at ``jacobian_cap`` spp (SplitSpp) renders
-    # a residual_jacobian at s spp as a residual at s (passes at the cap) plus a
+    # a residual_jacobian at s spp as a residual at s (one render) plus a
     # Jacobian at min(s, cap): "jac" is priced per Jacobian spp, the residual's part at
     # the residual rate (pricing the whole per nominal spp predicted a 256-spp iteration
     # at 4× its cost and stopped the fit before it)
@@ -437,7 +438,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             sa, sb = tea(seed, 2 * it), tea(seed, 2 * it + 1)
             if k:
                 sa, sb = tea(sa, k), tea(sb, k)
-            # each side priced alone: side a compiles a new spp's kernels, b does not
+            # each side priced alone: side a may compile (a process's first renders), b not
             subs.append(tuple(timed("jac", render_side, theta, chain, sd, s,
                                     spp_total=float(s), spps={jac_spp(s)})
                               for sd in (sa, sb)))
