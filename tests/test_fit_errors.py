@@ -255,3 +255,23 @@ def test_precision_stops_once_every_error_bar_is_small_enough():
     assert np.all(se <= 0.1 * np.abs(u)) and info.pairs is not None
     assert cost < runs[None][2], (cost, runs[None][2])
     assert runs[None][1].log[-1]["event"].startswith("converged")
+    assert info.converged and runs[None][1].converged
+
+
+def test_a_fit_stopped_by_its_budget_says_it_did_not_converge():
+    # stopped early, its error bars are the last step's noise: the result says so
+    rng = np.random.default_rng(7)
+    X, y, truth = _problem(rng)
+    obj = _CountedRenders(X, y, base_seed=3)
+    u, info = run_gauss_newton(obj, truth + np.array([0.5, 0.4]), [Bound(), Bound()],
+                               _CostClock(obj), iterations=30, spp=4, max_spp=64, seed=3,
+                               pairs=4, time_budget=150)
+    assert info.message.startswith("stopped by the time budget"), info.message
+    assert info.converged is False
+    from mi_hypertex.fit.result import FitResult
+    res = FitResult(optimizer="lm", integrator="x", loss_name="l2", spp=4, names=["a"],
+                    start={"a": 0.0}, values={"a": 1.0}, loss=0.0, iterations=3,
+                    evaluations=3, seconds=1.0, errors={"a": 0.1}, converged=False)
+    assert "not converged" in res.table()[-1]
+    res.converged = True
+    assert all("not converged" not in line for line in res.table())

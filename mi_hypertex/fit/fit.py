@@ -215,6 +215,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                               else max(cur_spp // n_pairs, 4))
     weak, error_cost = [], {}
     messages, stage_log, cov_u, gn_log, final_spp = [], [], None, [], spp
+    converged = None      # LM/GN's own verdict (GNInfo.converged); None for the others
     own = None
     try:
         per_stage = [iterations // stages + (k < iterations % stages) for k in range(stages)]
@@ -243,6 +244,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                 messages.append(f"{optimizer}: {info.message}")
                 if last:
                     last_modes = (info.modes, info.modes_spp)
+                    converged = info.converged
                 cov_u, gn_log, final_spp = info.cov_u, gn_log + info.log, info.spp
                 own = info.pairs if last else None
             else:
@@ -303,7 +305,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         seconds=recorder.seconds, message="; ".join(messages), curve=recorder.curve,
         stages=stage_log, errors=errors,
         covariance=None if cov_theta is None else cov_theta.tolist(), short_names=shorts,
-        log=gn_log, final_spp=final_spp, identifiability=weak, error_cost=error_cost)
+        log=gn_log, final_spp=final_spp, identifiability=weak, error_cost=error_cost,
+        converged=converged)
 
 
 #: ``majorant_grid`` values :func:`fit` accepts (besides True/False).

@@ -279,6 +279,10 @@ class GNInfo:
     #: (K, spp of each) when ``cov_u`` comes from the last iteration's own K sub-pairs
     #: (:func:`endpoint_covariance`): the error bars need no more renders
     pairs: tuple | None = None
+    #: True when the fit stopped at its noise floor (the step within its own noise at
+    #: max spp) or by ``precision``; False when the budget or the iteration count
+    #: stopped it, where the error bars measure the last step's render noise only
+    converged: bool = False
 
 
 class _Pair:
@@ -482,6 +486,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     carry, pair, ne, trials = None, None, None, 0
     ends = []            # (end point u, pair, ne) of the iterations at max spp
     noise_step = False   # the last iteration grew the spp instead of taking its step
+    converged = False
     for it in range(iterations):
         if it and over_budget(cur_spp, carry.spp if carry is not None else 0):
             message = (f"stopped by the time budget after {it} iterations (the next, at "
@@ -539,6 +544,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             message = (f"converged after {it + 1} iterations: the step is within its "
                        f"own noise at {cur_spp} spp (z² = {z2:.3g} < "
                        f"{noise_level(n):.3g})")
+            converged = True
             break
         if z2 < 9.0 * n and cur_spp < max_spp:
             # the step is within ~3 of its standard errors: noise, not the distance to
@@ -594,6 +600,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 log.append(entry)
                 message = (f"precise enough after {it + 1} iterations: every standard "
                            f"error is below {precision:g} of its value ({cur_spp} spp)")
+                converged = True
                 break
         if not accepted:
             entry["event"] = "no step accepted"
@@ -616,7 +623,8 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     last = ne.modes() if iterations else None
     # the spp of the last renders (not the next, grown one): the fit's final spp
     at = pair.spp if pair is not None else cur_spp
-    return u, GNInfo(message, cov_u, at, it + 1, rejected, log, weak, last, at, used)
+    return u, GNInfo(message, cov_u, at, it + 1, rejected, log, weak, last, at, used,
+                     converged)
 
 
 def endpoint_covariance(ne: NormalEquations, cov_g: np.ndarray, lam: float = 0.0):

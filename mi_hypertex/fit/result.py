@@ -51,6 +51,11 @@ class FitResult:
     identifiability: list[dict] = field(default_factory=list)
     #: what the error bars cost: pairs, spp, Jacobians, seconds, cpu_seconds, polished
     error_cost: dict = field(default_factory=dict)
+    #: LM/GN: True when the fit stopped at its noise floor or by ``precision``, False
+    #: when its time budget or iteration count stopped it (its standard errors then
+    #: measure the last step's render noise, not the distance to the optimum); None for
+    #: the other optimisers, which have no such test
+    converged: bool | None = None
 
     def table(self) -> list[str]:
         """One line per unknown: start -> fitted ± standard error."""
@@ -60,6 +65,9 @@ class FitResult:
             err = f" ± {se:.3g}" if se is not None and se == se else ""
             out.append(f"{self.short_names.get(n, n)}: {self.start[n]:.6g} -> "
                        f"{self.values[n]:.6g}{err}")
+        if self.converged is False and self.errors:
+            out.append("not converged (see the message): the ± are the last step's "
+                       "render noise, not its distance to the optimum")
         return out
 
     def to_dict(self) -> dict:
