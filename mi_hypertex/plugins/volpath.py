@@ -541,11 +541,18 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 segment_start(scene, ray, max_dist, travelled, si_s, needs_intersection,
                               events, active, medium)
 
+            # a segment that ends on an opaque surface (null transmission 0) has
+            # transmittance 0 whatever its media give: not tracked (the same value,
+            # exactly; the NEE contribution and its derivatives are 0 either way)
+            bsdf = si_s.bsdf(ray)
+            tracked = in_medium & ~(si_s.is_valid() & dr.all(
+                bsdf.eval_null_transmission(si_s, in_medium & si_s.is_valid()) == 0.0))
+
             # ratio tracking: ∏ σn/σ̄ (homogeneous media: their exact transmittance)
             mei_s, w, homog, _ = self._medium_step(
-                medium, ray, si_s, sampler.next_1d(in_medium), channel, in_medium,
+                medium, ray, si_s, sampler.next_1d(tracked), channel, tracked,
                 inner="transmittance" if primal and self._plain else None, sampler=sampler)
-            collided = in_medium & mei_s.is_valid()
+            collided = tracked & mei_s.is_valid()
             multiplier = dr.select(collided, w * mei_s.sigma_n, w)
             if dr.hint(self._homogeneous, mode="scalar"):
                 multiplier[homog] = self._homogeneous_transmittance(
@@ -554,7 +561,6 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             escaped = in_medium & ~collided
             on_surf |= escaped
             on_surf &= si_s.is_valid()
-            bsdf = si_s.bsdf(ray)
             multiplier[on_surf] *= bsdf.eval_null_transmission(si_s, on_surf)
             if dr.hint(not primal and dr.grad_enabled(multiplier), mode="scalar"):
                 lanes = (on_surf | collided | escaped) & (multiplier > 0.0)
