@@ -27,9 +27,11 @@ a render does is far steadier than the time it waits.
 4. The cotton torus of 2. with its torus remeshed from about 1k to 100k triangles: the
    procedural render's own growth with the triangle count.
 
-Equal error: the procedural render is the unbiased estimator and the baked one has the
-grid's bias on top of the same Monte Carlo noise, so at equal spp the procedural error is
-the lower one: the time ratio at equal spp bounds the ratio at equal error from above.
+Equal error (part 2): the two integrators do not have the same Monte Carlo noise at equal
+spp (an earlier text here assumed they had).  The part also reports the pixel variance
+between the timed renders of different seeds, procedural / baked, and the ratio at equal
+error, time × variance (the spp, hence the time, needed for a given variance is ∝ the
+variance at one spp).  The bake's bias is left out (in the baked render's favour).
 """
 
 from __future__ import annotations
@@ -216,13 +218,26 @@ def part_scenes(cfg):
                 _baked_xml(path, bake_medium(medium, cfg["grid"]), tmp, scenes), kw)
             for s in (s_proc, s_bake):
                 _render(s, 0)
-            tp, tb = [], []
+            tp, tb, ip, ib = [], [], [], []
             for r in range(reps):
-                tp.append(_render(s_proc, 1 + r)[0])
-                tb.append(_render(s_bake, 1 + r)[0])
-        rows.append(dict(scene=name, proc=min(tp), baked=min(tb), ratio=min(tp) / min(tb)))
+                for s, t, i in ((s_proc, tp, ip), (s_bake, tb, ib)):
+                    dt, img = _render(s, 1 + r)
+                    t.append(dt)
+                    i.append(np.array(img)[..., :3])
+        var_p, var_b = _pixel_variance(ip), _pixel_variance(ib)
+        rows.append(dict(scene=name, proc=min(tp), baked=min(tb), ratio=min(tp) / min(tb),
+                         variance=var_p / var_b,
+                         equal_error=min(tp) * var_p / (min(tb) * var_b)))
         print(rows[-1], flush=True)
     return rows
+
+
+def _pixel_variance(images):
+    """Mean over the pixels of the variance between renders of different seeds: the
+    Monte Carlo error of one render (the time to a given error ∝ time × variance)."""
+    if len(images) < 2:
+        return float("nan")
+    return float(np.mean(np.var(np.stack(images), axis=0, ddof=1)))
 
 
 def part_scaling(cfg):
@@ -364,7 +379,8 @@ def report(results, cfg, info, before, common):
         ball.append([a["integrator"], b["ratio"], a["ratio"],
                      1e9 * b["proc"] / b["n_proc"], 1e9 * a["proc"] / a["n_proc"],
                      1e9 * a["baked"] / a["n_bake"], a["n_proc"], a["n_bake"]])
-    scenes = [[a["scene"], b["ratio"], a["ratio"], b["proc"], a["proc"], a["baked"]]
+    scenes = [[a["scene"], b["ratio"], a["ratio"], b["variance"], a["variance"],
+               b["equal_error"], a["equal_error"], b["proc"], a["proc"], a["baked"]]
               for b, a in zip(results["scenes"]["before"], results["scenes"]["after"])]
     scale = [[a["mesh"], a["triangles"], b["ns"], a["ns"], b["ns_coherent"],
               a["ns_coherent"]]
@@ -392,11 +408,15 @@ def report(results, cfg, info, before, common):
         "",
         f"Texel-skin scenes at {w}×{h}, {sspp} spp, fastest of {sreps}: procedural in "
         f"`hypertexture_volpath` (majorant grid, built before timing) / baked-{cfg['grid']} "
-        "in `volpath`. At equal spp the procedural (unbiased) render has the lower error, "
-        "so these ratios bound the ratio at equal error from above.",
+        "in `volpath`: the time ratio at equal spp; the variance ratio (pixel variance "
+        f"between the {sreps} seeds' renders, procedural / baked); and the ratio at equal "
+        "error, time × variance (the time to a given Monte Carlo error is ∝ time × "
+        "variance; the bake's own bias is not counted, in its favour).",
         "",
-        common.markdown_table(["scene", "ratio before", "ratio after", "procedural s before",
-                               "procedural s after", "baked s"], scenes),
+        common.markdown_table(["scene", "ratio before", "ratio after", "variance before",
+                               "variance after", "equal error before", "equal error after",
+                               "procedural s before", "procedural s after", "baked s"],
+                              scenes),
         "",
         f"W of a skin (span 0.1, α 0.5, no perturbation) at {cfg['points']} points uniform "
         "in its prisms, in random order and the same points in Z-order (coherent, as a "
