@@ -108,7 +108,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
       render (``mi.render``; not in path replay) a non-emissive field medium takes all
       its null collisions inside one tracking loop through its grid
       (``tracking.track_real``, and ``track_transmittance`` for shadow rays): the same
-      estimator, without a loop iteration of the integrator per null collision.
+      estimator, without a loop iteration of the integrator per null collision; the
+      shadow rays' ratio tracking plays Russian roulette once T < 0.05
+      (``tracking.ROULETTE``: unbiased, a variance of at most T·(0.05 − T) added).
     - *Medium emission*: the source term σa·Le (σa = σt − σs) is collected at *every*
       tentative collision, real or null, with weight β·σa·Le/σ̄: the collision estimator
       of ∫ T̄(t) σa Le dt, unbiased for any majorant (as pbrt-v4).  An optically thick
@@ -123,7 +125,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
       emission point against the free flight's own collection (:meth:`_mis`).
     - *Next-event estimation* at surfaces (smooth BSDFs) and at real medium collisions,
       with ratio tracking (∏ σn/σ̄) through every medium and null surface, combined
-      with BSDF/phase sampling by the power heuristic, as ``volpath`` does.
+      with BSDF/phase sampling by the power heuristic, as ``volpath`` does.  A shadow
+      segment that ends on an opaque surface (null transmission 0) is not tracked
+      through its media: its transmittance is 0 either way.
     - Surfaces with any BSDF and area/point/environment emitters; media are entered and
       left through shapes' ``interior``/``exterior``; the sensor's ``medium`` is used.
 
