@@ -395,10 +395,13 @@ def track_transmittance(medium, ray, si_t, sampler, active, grid=True, roulette=
 #: than 2e-22 · Le), as the integrator's shadow rays do.
 OPAQUE = 1.9e-22
 
-#: Transmittance below which :func:`track_transmittance` plays Russian roulette (a
-#: shadow ray that has come down to 5 % goes on with probability T/0.05, as pbrt-v4's
-#: transmittance loops do below 0.05).
+#: Transmittance below which :func:`track_transmittance` plays Russian roulette: a
+#: shadow ray that has come down to 5 % goes on with probability T/0.05 (pbrt-v4 also
+#: roulettes its transmittance below 0.05).  0.2 rendered the cotton torus about 4 %
+#: faster at the same measured variance, but adds more noise where T ≈ 0.1–0.2 is typical
+#: (thin haze): not the default.
 ROULETTE = 0.05
+
 
 def visible_share(parts, blocks: int = 8) -> float:
     """The share of the point strategy's mass that a vertex outside can see: per medium
