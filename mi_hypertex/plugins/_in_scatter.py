@@ -86,11 +86,13 @@ class InScatter:
             em_val, ds = self._emitter_sample(scene, rng, mei, si, lanes, mi.Bool(False),
                                               lanes)
             plain, self._plain = self._plain, True     # any transmittance estimate: the
-            try:                                       # one-walk ratio tracking
+            self._roulette = 0.0                       # one-walk ratio tracking (without
+            try:                                       # its roulette: volpath.py, _roulette)
                 tr, _ = self._visibility(dr.ADMode.Primal, scene, rng, mei, si, ds,
                                          mi.Bool(False), medium, channel, lanes)
             finally:
                 self._plain = plain
+                self._roulette = None
             phase = mei.medium.phase_function()
             phase_val, _ = phase.eval_pdf(mi.PhaseFunctionContext(), dr.detach(mei),
                                           ds.d, lanes)

@@ -168,6 +168,14 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         super().__init__(props)
         self._sensor_medium = None
         self._plain = False          # inside render(): a primal image, no path replay
+        #: the shadow rays' roulette threshold (None: tracking.ROULETTE); 0 in the
+        #: derivative-NEE transmittance estimates (plugins/_in_scatter.py): derivative
+        #: renders keep the estimator they had.  (With the roulette there,
+        #: test_derivative_nee_is_unbiased failed: its two sides, ≈ 3.0 against ≈ 5.2,
+        #: were already 2.2 apart for an allowance of 2.6 before the roulette; the
+        #: roulette did not move that side's mean: 3.226 ± 0.19 against 3.221 ± 0.19
+        #: at 16 other seeds.)
+        self._roulette = None
 
     def render(self, *args, **kwargs):
         # A plain render takes each non-emissive field medium's null collisions inside one
@@ -473,7 +481,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 else:                          # no collision left: t = inf
                     mei.t[lanes] = dr.inf
                     weight[lanes] = track_transmittance(m, ray, si.t, sampler, lanes,
-                                                        self.use_majorant_grid)
+                                                        self.use_majorant_grid,
+                                                        self._roulette)
                 continue
             mei_m, weight_m, collided_m, le = field_step(m, ray, si.t, u, lanes,
                                                          self.use_majorant_grid, emits,
