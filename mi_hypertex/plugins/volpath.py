@@ -108,7 +108,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
       render (``mi.render``; not in path replay) a non-emissive field medium takes all
       its null collisions inside one tracking loop through its grid
       (``tracking.track_real``, and ``track_transmittance`` for shadow rays): the same
-      estimator, without a loop iteration of the integrator per null collision.
+      estimator, without a loop iteration of the integrator per null collision; the
+      shadow rays' ratio tracking plays Russian roulette once T < 0.05
+      (``tracking.ROULETTE``: unbiased, a variance of at most T·(0.05 − T) added).
     - *Medium emission*: the source term σa·Le (σa = σt − σs) is collected at *every*
       tentative collision, real or null, with weight β·σa·Le/σ̄: the collision estimator
       of ∫ T̄(t) σa Le dt, unbiased for any majorant (as pbrt-v4).  An optically thick
@@ -123,7 +125,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
       emission point against the free flight's own collection (:meth:`_mis`).
     - *Next-event estimation* at surfaces (smooth BSDFs) and at real medium collisions,
       with ratio tracking (∏ σn/σ̄) through every medium and null surface, combined
-      with BSDF/phase sampling by the power heuristic, as ``volpath`` does.
+      with BSDF/phase sampling by the power heuristic, as ``volpath`` does.  A shadow
+      segment that ends on an opaque surface (null transmission 0) is not tracked
+      through its media: its transmittance is 0 either way.
     - Surfaces with any BSDF and area/point/environment emitters; media are entered and
       left through shapes' ``interior``/``exterior``; the sensor's ``medium`` is used.
 
@@ -164,6 +168,14 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         super().__init__(props)
         self._sensor_medium = None
         self._plain = False          # inside render(): a primal image, no path replay
+        #: the shadow rays' roulette threshold (None: tracking.ROULETTE); 0 in the
+        #: derivative-NEE transmittance estimates (plugins/_in_scatter.py): derivative
+        #: renders keep the estimator they had.  (With the roulette there,
+        #: test_derivative_nee_is_unbiased failed: its two sides, ≈ 3.0 against ≈ 5.2,
+        #: were already 2.2 apart for an allowance of 2.6 before the roulette; the
+        #: roulette did not move that side's mean: 3.226 ± 0.19 against 3.221 ± 0.19
+        #: at 16 other seeds.)
+        self._roulette = None
 
     def render(self, *args, **kwargs):
         # A plain render takes each non-emissive field medium's null collisions inside one
@@ -469,7 +481,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 else:                          # no collision left: t = inf
                     mei.t[lanes] = dr.inf
                     weight[lanes] = track_transmittance(m, ray, si.t, sampler, lanes,
-                                                        self.use_majorant_grid)
+                                                        self.use_majorant_grid,
+                                                        self._roulette)
                 continue
             mei_m, weight_m, collided_m, le = field_step(m, ray, si.t, u, lanes,
                                                          self.use_majorant_grid, emits,
@@ -541,11 +554,18 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 segment_start(scene, ray, max_dist, travelled, si_s, needs_intersection,
                               events, active, medium)
 
+            # a segment that ends on an opaque surface (null transmission 0) has
+            # transmittance 0 whatever its media give: not tracked (the same value,
+            # exactly; the NEE contribution and its derivatives are 0 either way)
+            bsdf = si_s.bsdf(ray)
+            tracked = in_medium & ~(si_s.is_valid() & dr.all(
+                bsdf.eval_null_transmission(si_s, in_medium & si_s.is_valid()) == 0.0))
+
             # ratio tracking: ∏ σn/σ̄ (homogeneous media: their exact transmittance)
             mei_s, w, homog, _ = self._medium_step(
-                medium, ray, si_s, sampler.next_1d(in_medium), channel, in_medium,
+                medium, ray, si_s, sampler.next_1d(tracked), channel, tracked,
                 inner="transmittance" if primal and self._plain else None, sampler=sampler)
-            collided = in_medium & mei_s.is_valid()
+            collided = tracked & mei_s.is_valid()
             multiplier = dr.select(collided, w * mei_s.sigma_n, w)
             if dr.hint(self._homogeneous, mode="scalar"):
                 multiplier[homog] = self._homogeneous_transmittance(
@@ -554,7 +574,6 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             escaped = in_medium & ~collided
             on_surf |= escaped
             on_surf &= si_s.is_valid()
-            bsdf = si_s.bsdf(ray)
             multiplier[on_surf] *= bsdf.eval_null_transmission(si_s, on_surf)
             if dr.hint(not primal and dr.grad_enabled(multiplier), mode="scalar"):
                 lanes = (on_surf | collided | escaped) & (multiplier > 0.0)
