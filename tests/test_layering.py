@@ -19,7 +19,7 @@ PKG = Path(__file__).resolve().parents[1] / "mi_hypertex"
 FLOORS: tuple[tuple[str, ...], ...] = (
     # helpers without the paper's maths or Mitsuba plugins
     ("_env", "numerics", "atomic", "validation", "guard", "scene_params", "images",
-     "extras", "resources"),
+     "extras", "resources", "splat"),
     ("noise", "geometry", "tracking"),          # N, skeletons/skins/meshes, free paths
     ("field",),                                 # H, S, Φ, W, σ, bounds, majorants
     ("deform", "surface", "bake", "export"),    # Ω, extracted surfaces, baked volumes

@@ -24,6 +24,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .. import splat
 from ..validation import check_traversed
 from .losses import Loss
 from .params import FitError, Unknown, placements
@@ -218,8 +219,11 @@ class Objective:
         if walk is not None:
             self.integrator.one_walk = False
         try:
-            img = np.asarray(self.integrator.render(self.scene, sensor, seed=int(seed),
-                                                    spp=self.spp), np.float64)
+            if _replayable(self.integrator):
+                img = _primal_image(self, sensor, int(seed))
+            else:
+                img = np.asarray(self.integrator.render(self.scene, sensor, seed=int(seed),
+                                                        spp=self.spp), np.float64)
         finally:
             if walk is not None:
                 self.integrator.one_walk = walk
@@ -394,15 +398,26 @@ def _replay_columns(obj, theta, sensor, seed: int):
     return primal, out
 
 
+def _primal_image(obj, sensor, seed: int) -> np.ndarray:
+    """``integrator.render`` of a path-replay integrator (Mitsuba's ``ADIntegrator.render``:
+    the same rays, samples and estimator) with the film filled in a fixed summation order
+    (:func:`mi_hypertex.splat.develop`): bitwise the same image for the same seed, where
+    ``ImageBlock.put``'s atomics made the fur ball's residuals differ by ~1 ulp from run
+    to run and LM's accept/stop decisions with them (issue 12)."""
+    integ, scene = obj.integrator, obj.scene
+    with dr.suspend_grad():
+        sampler, spp = integ.prepare(sensor, seed, obj.spp, integ.aov_names())
+        ray, weight, pos = integ.sample_rays(scene, sensor, sampler)
+        L, valid, aovs, _ = integ.sample(
+            mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray,
+            depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None, active=mi.Bool(True))
+        return _develop(sensor.film(), pos, L * weight, valid, aovs, ray, spp)
+
+
 def _develop(film, pos, value, valid, aovs, ray, spp) -> np.ndarray:
-    block = film.create_block()
-    block.set_coalesce(block.coalesce() and spp >= 4)
-    mi.ad.integrators.common.ADIntegrator._splat_to_block(
-        block, film, pos, value=value, weight=1.0,
-        alpha=dr.select(valid, mi.Float(1), mi.Float(0)), aovs=aovs,
-        wavelengths=ray.wavelengths)
-    film.put_block(block)
-    return np.asarray(film.develop(), np.float64)
+    # summed in a fixed order (mi_hypertex.splat): ImageBlock.put's atomics are not
+    return np.asarray(splat.develop(film, pos, value, valid, aovs, ray.wavelengths, spp),
+                      np.float64)
 
 
 def _film_channels(sensor) -> int:
