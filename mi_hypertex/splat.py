@@ -54,28 +54,11 @@ def deterministic_block(block, film, pos, values, spp: int):
         raise ValueError(f"deterministic_block: {N} samples for a {gw}×{gh} grid at "
                          f"{spp} spp")
 
-    # per sample: its footprint's top-left pixel (block-local) and its filter weights
-    f = mi.Point2i(dr.floor(pos))
-    corner = f - n
-    local = corner + mi.Point2i(border - offset[0], border - offset[1])
-    if box:
-        wx = [mi.Float(1.0)]
-        wy = [mi.Float(1.0)]
-    else:
-        rel = mi.Point2f(corner) + 0.5 - pos
-        wx, wy = [], []
-        for _ in range(count):
-            wx.append(rf.eval(rel.x))
-            wy.append(rf.eval(rel.y))
-            rel = rel + 1.0
-    lx, ly = mi.Int32(local.x), mi.Int32(local.y)
-    WX = dr.zeros(mi.Float, N * count)
-    WY = dr.zeros(mi.Float, N * count)
-    base = dr.arange(mi.UInt32, N) * count
-    for i in range(count):
-        dr.scatter(WX, wx[i], base + i)
-        dr.scatter(WY, wy[i], base + i)
-    dr.eval(WX, WY, lx, ly, *values)
+    # nothing per sample is stored but its position and values (the footprint and the
+    # weights are recomputed where a pixel gathers the sample: 4·(2 + C) bytes a sample)
+    px, py = mi.Float(pos.x), mi.Float(pos.y)
+    dr.eval(px, py, *values)
+    geo = (rf, box, n, count, border - offset[0], border - offset[1], px, py)
 
     # per block pixel t: the samples whose footprint covers it.  A sample of grid pixel
     # q has floor(pos) ∈ {q, q + 1} per axis (pos = q + u, u < 1, may round up), so its
@@ -94,32 +77,45 @@ def deterministic_block(block, film, pos, values, spp: int):
             qy = ty + n - dy - shift[1]
             ok = (qx >= 0) & (qx < gw) & (qy >= 0) & (qy < gh)
             first = mi.UInt32(dr.select(ok, qy * gw + qx, 0)) * n_spp
-            acc = _loop_samples(acc, first, ok, tx, ty, lx, ly, WX, WY, values, count,
-                                n_spp)
+            acc = _loop_samples(acc, first, ok, tx, ty, geo, values, n_spp)
     tensor = mi.TensorXf(dr.ravel(_interleave(acc)), shape=(bh, bw, C)) if C else \
         mi.TensorXf(dr.zeros(mi.Float, 0), shape=(bh, bw, 0))
     return mi.ImageBlock(tensor, block.offset(), rf, border > 0, block.normalize(),
                          block.coalesce(), block.warn_negative(), block.warn_invalid())
 
 
-def _add_sample(acc, s, ok, tx, ty, lx, ly, WX, WY, values, count):
+def _axis(rf, box, n, count, shift, p, t):
+    """(offset of pixel t in the footprint along one axis, its filter weight) for a
+    sample at p: Mitsuba's coalesced put (footprint from floor(p) − n, the weight
+    rfilter.eval((floor(p) − n + ½ − p) + 1 + … + 1))."""
+    corner = mi.Int32(dr.floor(p)) - n
+    i = t - (corner + shift)
+    if box:
+        return i, mi.Float(1.0)
+    r = mi.Float(corner) + 0.5 - p
+    rel = mi.Float(r)
+    for k in range(1, count):
+        r = r + 1.0
+        rel = dr.select(i == k, r, rel)
+    return i, rf.eval(rel)
+
+
+def _add_sample(acc, s, ok, tx, ty, geo, values):
     """acc + sample s's contribution to pixel (tx, ty), where its footprint covers it."""
-    xs = tx - dr.gather(mi.Int32, lx, s, ok)
-    ys = ty - dr.gather(mi.Int32, ly, s, ok)
+    rf, box, n, count, sx, sy, px, py = geo
+    xs, wx = _axis(rf, box, n, count, sx, dr.gather(mi.Float, px, s, ok), tx)
+    ys, wy = _axis(rf, box, n, count, sy, dr.gather(mi.Float, py, s, ok), ty)
     hit = ok & (xs >= 0) & (xs < count) & (ys >= 0) & (ys < count)
-    k = mi.UInt32(s) * count
-    w = dr.gather(mi.Float, WY, k + mi.UInt32(ys), hit) * \
-        dr.gather(mi.Float, WX, k + mi.UInt32(xs), hit)
+    w = wy * wx
     return [a + dr.select(hit, dr.gather(mi.Float, v, s, hit) * w, 0.0)
             for a, v in zip(acc, values)]
 
 
-def _loop_samples(acc, first, ok, tx, ty, lx, ly, WX, WY, values, count, spp):
+def _loop_samples(acc, first, ok, tx, ty, geo, values, spp):
     """:func:`_add_sample` over samples first … first + spp − 1 in order (one symbolic
     loop)."""
     def body(j, *acc):
-        return (j + 1, *_add_sample(list(acc), first + j, ok, tx, ty, lx, ly, WX, WY,
-                                    values, count))
+        return (j + 1, *_add_sample(list(acc), first + j, ok, tx, ty, geo, values))
     out = dr.while_loop((mi.UInt32(0), *acc), lambda j, *a: j < spp, body)
     return list(out[1:])
 
