@@ -110,3 +110,28 @@ def test_plain_renders_of_the_fur_ball_repeat_bitwise():
     for img in imgs[1:]:
         assert np.array_equal(img, imgs[0]), \
             f"renders differ by up to {np.abs(img - imgs[0]).max():.3g}"
+
+
+@pytest.mark.parametrize("rfilter", ["gaussian", "box"])
+@pytest.mark.parametrize("sample_border", [False, True])
+def test_block_of_a_cropped_film_equals_imageblock_put(rfilter, sample_border):
+    film = mi.load_dict({"type": "hdrfilm", "width": 16, "height": 12, "crop_offset_x": 3,
+                         "crop_offset_y": 2, "crop_width": 9, "crop_height": 7,
+                         "sample_border": sample_border, "rfilter": {"type": rfilter},
+                         "pixel_format": "rgba"})
+    film.prepare([])
+    origin, (gw, gh) = splat._sample_grid(film)
+    spp, rng = 4, np.random.default_rng(1)
+    pix = np.repeat(np.arange(gw * gh), spp)
+    u = rng.random((gw * gh * spp, 2)).astype(np.float32)
+    pos = mi.Point2f((pix % gw + origin[0] + u[:, 0]).astype(np.float32),
+                     (pix // gw + origin[1] + u[:, 1]).astype(np.float32))
+    vals = [mi.Float(rng.normal(size=gw * gh * spp).astype(np.float32)) for _ in range(4)]
+    vals.append(mi.Float(np.ones(gw * gh * spp, np.float32)))
+    ref = film.create_block()
+    ref.put(pos, vals)
+    want = np.array(ref.tensor())
+    got = np.array(splat.deterministic_block(film.create_block(), film, pos, vals,
+                                             spp).tensor())
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=0, atol=4e-6 * np.abs(want).max())
