@@ -36,19 +36,6 @@ def _sample_grid(film):
     return origin, size
 
 
-#: Largest per-sample store (positions and channel values, bytes) a plain render fills
-#: in the fixed order: above it ``hypertexture_volpath.render`` keeps Mitsuba's fused
-#: film (no per-sample memory, last bits thread-dependent with a non-box filter), so
-#: that e.g. 1920×1080 at 1024 spp (~60 GB of samples) still renders.
-MAX_SAMPLE_BYTES = 1 << 30
-
-
-def sample_bytes(film, spp: int) -> int:
-    """Bytes :func:`develop` stores for a render of ``film`` at ``spp``."""
-    _, (gw, gh) = _sample_grid(film)
-    return gw * gh * int(spp) * 4 * (2 + int(film.create_block().channel_count()))
-
-
 def deterministic_block(block, film, pos, values, spp: int):
     """A new ``mi.ImageBlock`` like ``block`` (size, offset, border, filter) holding
     ``values`` (one ``mi.Float`` per channel, as ``ImageBlock.put`` takes them) splatted

@@ -112,23 +112,6 @@ def test_plain_renders_of_the_fur_ball_repeat_bitwise():
             f"renders differ by up to {np.abs(img - imgs[0]).max():.3g}"
 
 
-def test_a_render_too_large_to_store_its_samples_uses_mitsubas_film(monkeypatch):
-    """Above splat.MAX_SAMPLE_BYTES the plain render keeps Mitsuba's fused film (no
-    per-sample memory): the same samples, so the same image up to the order of the
-    additions."""
-    obj = _fur_objective(res=16)
-    obj.set(obj.start)
-    integrator = obj.integrator
-    ours = np.array(integrator.render(obj.scene, seed=7, spp=4))
-    stored = []
-    monkeypatch.setattr(splat, "MAX_SAMPLE_BYTES", 0)
-    monkeypatch.setattr(splat, "deterministic_block",
-                        lambda *a, **k: stored.append(1) or pytest.fail("stored"))
-    theirs = np.array(integrator.render(obj.scene, seed=7, spp=4))
-    assert not stored
-    assert np.allclose(ours, theirs, rtol=1e-5, atol=1e-6 * np.abs(ours).max())
-
-
 @pytest.mark.parametrize("rfilter", ["gaussian", "box"])
 @pytest.mark.parametrize("sample_border", [False, True])
 def test_block_of_a_cropped_film_equals_imageblock_put(rfilter, sample_border):

@@ -199,11 +199,6 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             raise Exception("develop=True must be specified when invoking AD integrators")
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
-        if splat.sample_bytes(sensor.film(), spp or sensor.sampler().sample_count()) > \
-                splat.MAX_SAMPLE_BYTES:
-            # too many samples to keep: Mitsuba's fused film (splat.MAX_SAMPLE_BYTES)
-            return super().render(scene, sensor, seed=seed, spp=spp, develop=develop,
-                                  evaluate=evaluate)
         with dr.suspend_grad():
             sampler, spp = self.prepare(sensor=sensor, seed=seed, spp=spp,
                                         aovs=self.aov_names())
