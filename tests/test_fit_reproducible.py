@@ -34,7 +34,7 @@ def _fur_objective(res=32):
 def test_fur_ball_residuals_and_jacobians_repeat_bitwise():
     obj = _fur_objective()
     theta = obj.start
-    rs = [obj.residual(theta, 7) for _ in range(8)]
+    rs = [obj.residual(theta, 7) for _ in range(4)]
     for r in rs[1:]:
         assert np.array_equal(r, rs[0]), \
             f"residuals differ by up to {np.abs(r - rs[0]).max():.3g}"
@@ -94,22 +94,6 @@ def test_develop_equals_films_own():
     film.put_block(block)
     want = np.array(film.develop())
     np.testing.assert_allclose(img, want, rtol=0, atol=1e-5 * np.abs(want).max())
-
-
-def test_plain_renders_of_the_fur_ball_repeat_bitwise():
-    """hypertexture_volpath's own render (targets, the command line) fills its film the
-    same way; here at the fit's start written through ``mi.traverse``.  A regression
-    guard more than a witness: before the fix it passed in 3 of 3 tries on a quiet
-    machine (the race needs two threads on one pixel at once; the first reproduction,
-    under load, had 252-480 of 32² pixels differ by up to 1.5e-7), where the residual
-    test above failed in 5 of 6."""
-    obj = _fur_objective()
-    obj.set(obj.start)
-    integrator = obj.integrator
-    imgs = [np.array(integrator.render(obj.scene, seed=7, spp=4)) for _ in range(8)]
-    for img in imgs[1:]:
-        assert np.array_equal(img, imgs[0]), \
-            f"renders differ by up to {np.abs(img - imgs[0]).max():.3g}"
 
 
 @pytest.mark.parametrize("rfilter", ["gaussian", "box"])

@@ -6,7 +6,6 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .. import splat
 from ..tracking import (EmissionPoints, channel_value, field_step, real_probability,
                         track_real, track_transmittance)
 from ..validation import read
@@ -186,29 +185,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         # tentative collision, which its primal pass must reproduce.
         self._plain = self.one_walk
         try:
-            return self._render(*args, **kwargs)
+            return super().render(*args, **kwargs)
         finally:
             self._plain = False
-
-    def _render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
-        """Mitsuba's ``ADIntegrator.render`` (the same rays, samples and estimator) with
-        the film filled in a fixed summation order (:func:`mi_hypertex.splat.develop`):
-        ``ImageBlock.put``'s float atomics made a Gaussian-filtered image (the fur ball)
-        differ in its last bits from one render to the next at one seed (issue 12)."""
-        if not develop:
-            raise Exception("develop=True must be specified when invoking AD integrators")
-        if isinstance(sensor, int):
-            sensor = scene.sensors()[sensor]
-        with dr.suspend_grad():
-            sampler, spp = self.prepare(sensor=sensor, seed=seed, spp=spp,
-                                        aovs=self.aov_names())
-            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
-            L, valid, aovs, _ = self.sample(
-                mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray,
-                depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None,
-                active=mi.Bool(True))
-            return splat.develop(sensor.film(), pos, L * weight, valid, aovs,
-                                 ray.wavelengths, spp)
 
     # -- Mitsuba interface -----------------------------------------------------------
     def sample_rays(self, scene, sensor, sampler):
