@@ -451,3 +451,31 @@ def jacobian_pairs(objective, theta, seed: int, reps: int):
         rb, Jb = objective.residual_jacobian(theta, tea(seed, 2 * k + 1))
         out.append((ra, Ja, Jb, normal_equations(ra, Ja, rb, Jb)))
     return out
+
+
+def axis_rays(n, b):
+    """n rays along −z at impact parameter b from the centre of the unit sphere."""
+    o = mi.Point3f(dr.full(mi.Float, b, n), dr.zeros(mi.Float, n), dr.full(mi.Float, 3.0, n))
+    return mi.Ray3f(o, mi.Vector3f(0.0, 0.0, -1.0))
+
+
+def seeded_sampler(n):
+    """An independent sampler seeded from fresh_rng() for a wavefront of n."""
+    s = mi.load_dict({"type": "independent"})
+    s.seed(int(fresh_rng().integers(1 << 30)), n)
+    return s
+
+
+def counted_clock(names=("a", "b"), iterations=30):
+    """A fit Recorder whose clock only moves when a test advances its ``now`` (a fit's
+    time budget on a counted cost instead of the machine's clock)."""
+    from mi_hypertex.fit.result import Recorder
+
+    class CountedClock(Recorder):
+        now = 0.0
+
+        @property
+        def elapsed(self):
+            return self.now
+
+    return CountedClock(list(names), iterations)

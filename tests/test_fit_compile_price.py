@@ -12,19 +12,10 @@ import numpy as np
 
 from mi_hypertex.fit.gauss_newton import run_gauss_newton
 from mi_hypertex.fit.params import Bound
-from mi_hypertex.fit.result import Recorder
+
+from helpers import counted_clock
 
 M = 300
-
-
-class _Clock(Recorder):
-    def __init__(self):
-        super().__init__(["a", "b"], 30)
-        self.now = 0.0
-
-    @property
-    def elapsed(self):
-        return self.now
 
 
 class _Compiling:
@@ -54,7 +45,7 @@ class _Compiling:
 
 
 def test_the_reserve_is_not_priced_at_the_compile():
-    clock = _Clock()
+    clock = counted_clock()
     obj = _Compiling(clock)
     u, info = run_gauss_newton(obj, np.array([1.2, 0.0]), [Bound(), Bound()], clock,
                                iterations=30, spp=4, max_spp=16, seed=3, time_budget=400.0,
@@ -86,7 +77,7 @@ class _Capped(_Compiling):
 def test_capped_jacobians_are_priced_at_their_own_spp():
     """A 64-spp iteration of capped Jacobians costs ~9 s here; priced per nominal spp
     (~1 s each) it was predicted at ~130 s and a 60 s budget stopped the fit at 16 spp."""
-    clock = _Clock()
+    clock = counted_clock()
     obj = _Capped(clock)
     u, info = run_gauss_newton(obj, np.array([1.2, 0.0]), [Bound(), Bound()], clock,
                                iterations=30, spp=4, max_spp=64, seed=3, time_budget=60.0)

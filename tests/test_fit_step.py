@@ -18,20 +18,11 @@ import pytest
 from mi_hypertex.fit.gauss_newton import (normal_equations, run_gauss_newton, shrunk_step,
                                           solve_step, step_noise)
 from mi_hypertex.fit.params import Bound
-from mi_hypertex.fit.result import Recorder
+
+from helpers import counted_clock
 
 M = 300
 TRUTH = np.array([0.7, -0.4])
-
-
-class _Clock(Recorder):
-    def __init__(self):
-        super().__init__(["a", "b"], 30)
-        self.now = 0.0
-
-    @property
-    def elapsed(self):
-        return self.now
 
 
 class _Model:
@@ -62,7 +53,7 @@ class _Model:
 
 
 def _fit(seed, start=(2.0, 0.0), **model):
-    clock = _Clock()
+    clock = counted_clock()
     return run_gauss_newton(_Model(clock, **model), np.array(start), [Bound(), Bound()],
                             clock, iterations=30, spp=4, max_spp=64, seed=seed)
 
@@ -87,7 +78,7 @@ def test_the_step_noise_is_calibrated():
     for cfg, theta in (({}, [0.7, 0.0]), ({"jn": 0.3, "jn0": 0.3, "weak": 0.1}, [1.5, 0.0])):
         z = []
         for s in range(200):
-            model = _Model(_Clock(), **cfg)
+            model = _Model(counted_clock(), **cfg)
             ra, Ja = model.residual_jacobian(np.array(theta), 2 * s)
             rb, Jb = model.residual_jacobian(np.array(theta), 2 * s + 1)
             ne = normal_equations(ra, Ja, rb, Jb)
@@ -100,7 +91,7 @@ def test_the_step_noise_is_calibrated():
 def test_a_measured_step_is_not_shrunk():
     """Far from the optimum of a problem whose both unknowns are measured, the step is
     the Newton step (the shrinkage costs the well-posed fits nothing)."""
-    model = _Model(_Clock(), weak=0.1, jn=0.003, rn=0.03)
+    model = _Model(counted_clock(), weak=0.1, jn=0.003, rn=0.03)
     theta = np.array([2.0, 1.0])
     ra, Ja = model.residual_jacobian(theta, 11)
     rb, Jb = model.residual_jacobian(theta, 12)
@@ -119,7 +110,7 @@ def test_the_mean_of_end_points_and_its_error_bars(seed):
     truth than the last end point alone."""
     z, err_mean, err_alone = [], [], []
     for s in range(seed, seed + 30):
-        clock = _Clock()
+        clock = counted_clock()
         model = _Model(clock, weak=0.1, jn=0.3, rn=0.3, jn0=0.3)
         u, info = run_gauss_newton(model, np.array([2.0, 0.0]), [Bound(), Bound()], clock,
                                    iterations=30, spp=4, max_spp=16, seed=s, pairs=4,

@@ -10,22 +10,11 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from helpers import (assert_mean_agrees, block_z, check_z, fresh_rng, linear_ball_depth,
-                     seeds, sphere_medium)
+from helpers import (assert_mean_agrees, axis_rays, block_z, check_z, linear_ball_depth,
+                     seeded_sampler, seeds, sphere_medium)
 from mi_hypertex.tracking import ROULETTE, track_transmittance
 
 T = mi.ScalarTransform4f
-
-
-def _rays(n, b):
-    o = mi.Point3f(dr.full(mi.Float, b, n), dr.zeros(mi.Float, n), dr.full(mi.Float, 3.0, n))
-    return mi.Ray3f(o, mi.Vector3f(0.0, 0.0, -1.0))
-
-
-def _sampler(n):
-    s = mi.load_dict({"type": "independent"})
-    s.seed(int(fresh_rng().integers(1 << 30)), n)
-    return s
 
 
 def test_roulette_keeps_the_linear_ball_transmittance():
@@ -40,8 +29,8 @@ def test_roulette_keeps_the_linear_ball_transmittance():
     medium.majorant_grid()
     for roulette in (0.0, ROULETTE, 0.5):
         for grid in (True, False):
-            tr = np.array(track_transmittance(medium, _rays(n, b), mi.Float(dr.inf),
-                                              _sampler(n), True, grid, roulette)[0])
+            tr = np.array(track_transmittance(medium, axis_rays(n, b), mi.Float(dr.inf),
+                                              seeded_sampler(n), True, grid, roulette)[0])
             assert_mean_agrees(tr, np.exp(-tau), rel=0.0)
             if roulette > 0:
                 assert np.mean(tr == 0.0) > 0.5

@@ -11,8 +11,9 @@ import mitsuba as mi
 import numpy as np
 import trimesh
 
-from helpers import (assert_mean_agrees, block_z, check_z, fresh_rng, grid_of,
-                     linear_ball_depth, make_mesh, ortho_scene, sphere_medium, teapot)
+from helpers import (assert_mean_agrees, axis_rays, block_z, check_z, fresh_rng, grid_of,
+                     linear_ball_depth, make_mesh, ortho_scene, seeded_sampler,
+                     sphere_medium, teapot)
 from mi_hypertex.field.majorant import verify_majorant
 from mi_hypertex.field.majorant._outside import MAX_CLUSTERS, VOXEL_SPACING, _lattice_distance
 from mi_hypertex.geometry.boundary import Boundary, to_points
@@ -61,18 +62,6 @@ def test_teapot_hard_shell_grid_stays_an_upper_bound_and_is_tighter():
     assert np.mean(values > 0) < 0.5
 
 
-def _rays(n, b):
-    """n rays along −z at impact parameter b from the centre of the unit sphere."""
-    o = mi.Point3f(dr.full(mi.Float, b, n), dr.zeros(mi.Float, n), dr.full(mi.Float, 3.0, n))
-    return mi.Ray3f(o, mi.Vector3f(0.0, 0.0, -1.0))
-
-
-def _sampler(n):
-    s = mi.load_dict({"type": "independent"})
-    s.seed(int(fresh_rng().integers(1 << 30)), n)
-    return s
-
-
 def test_one_walk_tracking_matches_the_linear_ball_closed_form():
     # σt = density·(1 − r): T = exp(−τ(b)); a real collision happens with probability
     # 1 − T, and before the chord's middle with probability 1 − exp(−τ(b)/2); both with
@@ -83,11 +72,11 @@ def test_one_walk_tracking_matches_the_linear_ball_closed_form():
                                         majorant_resolution=8))
     medium.majorant_grid()
     for grid in (True, False):
-        ray = _rays(n, b)
-        tr = np.array(track_transmittance(medium, ray, mi.Float(dr.inf), _sampler(n),
+        ray = axis_rays(n, b)
+        tr = np.array(track_transmittance(medium, ray, mi.Float(dr.inf), seeded_sampler(n),
                                           True, grid)[0])
         assert_mean_agrees(tr, np.exp(-tau), rel=0.0)
-        mei, weight, real = track_real(medium, ray, mi.Float(dr.inf), _sampler(n), True, grid)
+        mei, weight, real = track_real(medium, ray, mi.Float(dr.inf), seeded_sampler(n), True, grid)
         real = np.array(real)
         assert_mean_agrees(real, 1.0 - np.exp(-tau), rel=0.0)
         first_half = real & (np.array(mei.t) < 3.0)
@@ -174,10 +163,10 @@ def test_tracking_past_empty_sub_boxes_keeps_the_estimates():
     for skip in (True, False):
         grid.empty = grid.empty if skip else None
         for b in (0.2, 0.75):
-            ray = _rays(n, b)
-            tr = np.array(track_transmittance(medium, ray, mi.Float(dr.inf), _sampler(n),
+            ray = axis_rays(n, b)
+            tr = np.array(track_transmittance(medium, ray, mi.Float(dr.inf), seeded_sampler(n),
                                               True, True)[0])
-            real = np.array(track_real(medium, ray, mi.Float(dr.inf), _sampler(n), True,
+            real = np.array(track_real(medium, ray, mi.Float(dr.inf), seeded_sampler(n), True,
                                        True)[2])
             est[skip, b] = (tr, real.astype(np.float64))
         if skip:
