@@ -370,11 +370,8 @@ def _replay_columns(obj, theta, sensor, seed: int):
     integ, scene = obj.integrator, obj.scene
     film = sensor.film()
     with dr.suspend_grad():
-        sampler, spp = integ.prepare(sensor, seed, obj.spp, integ.aov_names())
-        ray, weight, pos = integ.sample_rays(scene, sensor, sampler)
-        L, valid, aovs, state = integ.sample(
-            mode=dr.ADMode.Primal, scene=scene, sampler=sampler.clone(), ray=ray,
-            depth=mi.UInt32(0), δL=None, state_in=None, active=mi.Bool(True))
+        sampler, spp, ray, weight, pos, L, valid, aovs, state = \
+            _primal_pass(obj, sensor, seed)
         # one kernel for the image and the replay's state: evaluated apart, the second
         # eval re-ran the whole primal path loop (a second primal pass per Jacobian)
         dr.eval(L, valid, aovs, state, sampler, ray, pos, weight)
@@ -404,14 +401,22 @@ def _primal_image(obj, sensor, seed: int) -> np.ndarray:
     (:func:`mi_hypertex.splat.develop`): bitwise the same image for the same seed, where
     ``ImageBlock.put``'s atomics made the fur ball's residuals differ by ~1 ulp from run
     to run and LM's accept/stop decisions with them (issue 12)."""
-    integ, scene = obj.integrator, obj.scene
     with dr.suspend_grad():
-        sampler, spp = integ.prepare(sensor, seed, obj.spp, integ.aov_names())
-        ray, weight, pos = integ.sample_rays(scene, sensor, sampler)
-        L, valid, aovs, _ = integ.sample(
-            mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray,
-            depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None, active=mi.Bool(True))
+        _, spp, ray, weight, pos, L, valid, aovs, _ = _primal_pass(obj, sensor, seed)
         return _develop(sensor.film(), pos, L * weight, valid, aovs, ray, spp)
+
+
+def _primal_pass(obj, sensor, seed: int):
+    """Mitsuba's ``ADIntegrator`` primal pass of one sensor at one seed (unevaluated):
+    (sampler, spp, ray, weight, pos, L, valid, aovs, state).  The pass draws from a
+    clone, so the sampler is left where a replay of the same paths starts."""
+    integ, scene = obj.integrator, obj.scene
+    sampler, spp = integ.prepare(sensor, seed, obj.spp, integ.aov_names())
+    ray, weight, pos = integ.sample_rays(scene, sensor, sampler)
+    L, valid, aovs, state = integ.sample(
+        mode=dr.ADMode.Primal, scene=scene, sampler=sampler.clone(), ray=ray,
+        depth=mi.UInt32(0), δL=None, state_in=None, active=mi.Bool(True))
+    return sampler, spp, ray, weight, pos, L, valid, aovs, state
 
 
 def _develop(film, pos, value, valid, aovs, ray, spp) -> np.ndarray:
