@@ -556,10 +556,12 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
 
             # a segment that ends on an opaque surface (null transmission 0) has
             # transmittance 0 whatever its media give: not tracked (the same value,
-            # exactly; the NEE contribution and its derivatives are 0 either way)
+            # exactly; the NEE contribution and its derivatives are 0 either way).  One
+            # BSDF call for this and the surface's factor below (on_surf ⊆ its lanes)
             bsdf = si_s.bsdf(ray)
-            tracked = in_medium & ~(si_s.is_valid() & dr.all(
-                bsdf.eval_null_transmission(si_s, in_medium & si_s.is_valid()) == 0.0))
+            null_tr = bsdf.eval_null_transmission(si_s, (in_medium | on_surf) &
+                                                  si_s.is_valid())
+            tracked = in_medium & ~(si_s.is_valid() & dr.all(null_tr == 0.0))
 
             # ratio tracking: ∏ σn/σ̄ (homogeneous media: their exact transmittance)
             mei_s, w, homog, _ = self._medium_step(
@@ -574,7 +576,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
             escaped = in_medium & ~collided
             on_surf |= escaped
             on_surf &= si_s.is_valid()
-            multiplier[on_surf] *= bsdf.eval_null_transmission(si_s, on_surf)
+            multiplier[on_surf] *= null_tr
             if dr.hint(not primal and dr.grad_enabled(multiplier), mode="scalar"):
                 lanes = (on_surf | collided | escaped) & (multiplier > 0.0)
                 x = multiplier * dr.detach(dr.select(lanes, adjoint / multiplier, 0.0))
