@@ -232,11 +232,9 @@ def _refine(field, bounds, w, w_sub, n, k, box_lo, h, budget, levels, empty=None
 
 def _pack_bits(flags):
     """Bools as mi.UInt32 words, bit i of the array in word i >> 5 at bit i & 31."""
-    flags = np.asarray(flags, dtype=bool)
-    padded = np.zeros(-(-len(flags) // 32) * 32, dtype=np.uint64)
-    padded[:len(flags)] = flags
-    words = (padded.reshape(-1, 32) << np.arange(32, dtype=np.uint64)).sum(axis=1)
-    return owned(mi.UInt32, words.astype(np.uint32))
+    packed = np.packbits(np.asarray(flags, dtype=bool), bitorder="little")
+    packed = np.concatenate([packed, np.zeros(-len(packed) % 4, dtype=np.uint8)])
+    return owned(mi.UInt32, packed.view("<u4"))
 
 
 def _point3(a):
