@@ -9,6 +9,8 @@ without it did not, and a deliberately loosened ladder misses that mark."""
 
 from __future__ import annotations
 
+import functools
+
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -18,6 +20,7 @@ from helpers import fresh_rng, grid_of, make_mesh
 from mi_hypertex.field.majorant import _bounds, verify_majorant
 from mi_hypertex.field.majorant._outside import shrink_grid
 from mi_hypertex.geometry.boundary import Boundary, to_points
+from mi_hypertex.plugins import medium as medium_plugin
 
 PERLIN = {"type": "noise", "basis": "perlin", "fractal": "fbm", "octaves": 2,
           "frequency": 1.0, "amplitude": 1.6, "seed": 3}
@@ -48,6 +51,11 @@ def _sphere_medium():
 def _grid(make, monkeypatch, exponents=None):
     """A fresh medium's grid; ``exponents`` replaces the certificate's λ-ladder (None:
     as shipped, (): the certificate off)."""
+    # without the grid's refinement (its branch and bound proves cells by itself, which
+    # left the sphere's sampled-empty cells all proved before the certificate in ~1 of
+    # 20 runs): the certificate against the other bounds alone
+    monkeypatch.setattr(medium_plugin, "build_w_upper",
+                        functools.partial(medium_plugin.build_w_upper, refine=0))
     if exponents is not None:
         monkeypatch.setattr(_bounds.FieldBound, "SHRINK_EXPONENTS", tuple(exponents))
         if not exponents:
