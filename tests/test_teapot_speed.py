@@ -175,3 +175,44 @@ def test_tracking_past_empty_sub_boxes_keeps_the_estimates():
     for b in (0.2, 0.75):
         for j in range(2):
             assert_mean_agrees(est[True, b][j], b=est[False, b][j], rel=0.0)
+
+
+def _closest_in_loop(prims, p):
+    """prims.closest(p) inside a one-iteration symbolic loop (where it visits clusters)."""
+    def body(i, g, gp):
+        g, gp = prims.closest(p)
+        return i + 1, g, gp
+    _, g, gp = dr.while_loop((mi.UInt32(0), mi.Point3f(0.0), mi.Float(0.0)),
+                             lambda i, g, gp: i < 1, body)
+    return np.array(g), np.array(gp)
+
+
+def test_clustered_closest_point_is_the_plain_fold_bit_for_bit():
+    # Primitives.closest inside a symbolic loop skips clusters of primitives whose ball
+    # is farther than a bound of GP: G and GP equal the plain fold's (top level) bit for
+    # bit, on a skeleton of points, segments and triangles (12 clusters of 4), with
+    # points near and far, packets mixed (shuffled) and coherent (sorted)
+    from mi_hypertex.field import projection as proj
+    from mi_hypertex.geometry.skeleton import parse_skeleton
+    rng = fresh_rng()
+    parts = [f"point {x:.4f} {y:.4f} {z:.4f}" for x, y, z in rng.uniform(-1, 1, (6, 3))]
+    a = rng.uniform(-1, 1, (30, 3))
+    b = a + rng.normal(scale=0.3, size=(30, 3))
+    parts += [f"segment {' '.join(f'{v:.4f}' for v in (*p, *q))}" for p, q in zip(a, b)]
+    t = rng.uniform(-1, 1, (12, 3, 3))
+    parts += [f"triangle {' '.join(f'{v:.4f}' for v in tri.ravel())}" for tri in t]
+    prims = proj.Primitives(parse_skeleton("; ".join(parts)))
+    assert prims.clusters is not None and len(prims.clusters) == 12
+    q = rng.uniform(-2.5, 2.5, (1 << 16, 3))
+    q = np.concatenate([q, q[np.argsort(q[:, 0] + 0.01 * q[:, 1])]])
+    p = to_points(q)
+    g0, gp0 = prims.closest(p)
+    g0, gp0 = np.array(g0), np.array(gp0)
+    g1, gp1 = _closest_in_loop(prims, p)
+    assert np.array_equal(g0, g1) and np.array_equal(gp0, gp1)
+    # the clusters do decide: balls made too small skip clusters that hold the
+    # closest point, and GP comes out wrong
+    for c in prims.clusters:
+        c.radius = dr.opaque(mi.Float, 0.0)
+    _, gp2 = _closest_in_loop(prims, p)
+    assert np.mean(gp2 > gp0 * (1 + 1e-4)) > 0.01

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from ..geometry.boundary import to_points
 from ..geometry.closest import closest_on_segment, closest_on_triangle
@@ -72,6 +73,7 @@ class Primitives:
                     for prim in a]
             else:
                 self.verts[kind] = tuple(to_points(a[:, k]) for k in range(a.shape[1]))
+        self.clusters = _clusters(arrays, self.counts) if not self.verts else None
 
     def fold(self, p, state: tuple, body) -> tuple:
         """state ← body(state, Gᵢ) for every primitive i, with Gᵢ the projection of p.
@@ -101,14 +103,50 @@ class Primitives:
         return state
 
     def closest(self, p):
-        """(G, GP): the closest point of the whole skeleton and its distance."""
+        """(G, GP): the closest point of the whole skeleton and its distance.
+
+        Inside a symbolic loop (and off the AD graph) the unrolled primitives are
+        visited in clusters (:func:`_clusters`), each behind a ``dr.if_stmt`` that the
+        LLVM backend branches per SIMD packet: a cluster is skipped where every point
+        of its bounding ball is farther from P than an upper bound of GP (the distance
+        to a vertex of S, or the closest point found so far), so it holds no closest
+        point.  The visit order and the arithmetic of the visited primitives are those
+        of the plain fold, so G and GP are the same bit for bit (the fold keeps the
+        first primitive at the smallest distance; a skipped one is strictly farther)."""
         def body(s, g):
             best_d2, best_g = s
             d2 = dr.squared_norm(p - g)
             closer = d2 < best_d2
             return dr.select(closer, d2, best_d2), dr.select(closer, g, best_g)
 
-        d2, g = self.fold(p, (mi.Float(dr.inf), mi.Point3f(p)), body)
+        start = (mi.Float(dr.inf), mi.Point3f(p))
+        if (self.clusters is None or len(self.clusters) < 2
+                or not dr.flag(dr.JitFlag.SymbolicScope) or dr.grad_enabled(p)):
+            d2, g = self.fold(p, start, body)
+            return g, dr.safe_sqrt(d2)
+        # an upper bound of GP²: the nearest of the clusters' first vertices (on S)
+        u2 = mi.Float(dr.inf)
+        for cluster in self.clusters:
+            u2 = dr.minimum(u2, dr.squared_norm(p - cluster.vertex))
+        u = dr.sqrt(u2)
+        state = start
+        for i, cluster in enumerate(self.clusters):
+            def visit(best_d2, best_g, prims=cluster.prims):
+                s = (best_d2, best_g)
+                for kind, prim in prims:
+                    s = tuple(body(s, _PROJECT[kind](p, *prim)))
+                return s
+            if i == 0:                   # nothing found yet: always visited
+                state = visit(*state)
+                continue
+            # farther than GP's bound everywhere on the ball (margins above rounding)
+            bound = dr.minimum(u, dr.sqrt(state[0]))
+            reach = dr.fma(bound, 1.0 + 1e-4, cluster.radius + 1e-6)
+            needed = dr.squared_norm(p - cluster.centre) <= reach * reach
+            state = dr.if_stmt(args=state, cond=needed, true_fn=visit,
+                               false_fn=lambda d2, g: (d2, g),
+                               label="hypertexture_closest_cluster")
+        d2, g = state
         return g, dr.safe_sqrt(d2)
 
 
@@ -120,6 +158,38 @@ def project_closest(prims: Primitives, boundary, p, active=True, exit_distance=N
     direction = safe_normalize(p - g, mi.Vector3f(*_FALLBACK))
     gr = (exit_distance or boundary.exit_distance)(g, direction, active)
     return Projection(gp, gr, dr.fma(direction, dr.select(dr.isfinite(gr), gr, 0.0), g))
+
+
+#: Consecutive unrolled primitives per cluster of :meth:`Primitives.closest`.
+CLUSTER = 4
+
+
+class _Cluster:
+    """Consecutive primitives of the fold and a ball holding them all (opaque)."""
+
+    def __init__(self, prims, vertices):
+        lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+        centre = 0.5 * (lo + hi)
+        radius = float(np.max(np.linalg.norm(vertices - centre, axis=1)))
+        self.prims = prims                      # [(kind, tuple of opaque vertices)]
+        self.centre = opaque_point(centre)
+        self.radius = dr.opaque(mi.Float, radius * (1 + 1e-6) + 1e-7)
+        self.vertex = opaque_point(vertices[0])   # a point of S
+
+
+def _clusters(arrays, counts):
+    """The unrolled primitives in the fold's order (kinds in ``counts`` order), cut
+    into runs of :data:`CLUSTER`; a primitive lies in the convex hull of its vertices,
+    so the ball around a run's vertices holds the run."""
+    flat = [(kind, prim) for kind in counts for prim in arrays[kind]]
+    out = []
+    for i in range(0, len(flat), CLUSTER):
+        run = flat[i:i + CLUSTER]
+        verts = np.concatenate([np.asarray(prim, np.float64).reshape(-1, 3)
+                                for _, prim in run])
+        out.append(_Cluster([(kind, tuple(opaque_point(v) for v in prim))
+                             for kind, prim in run], verts))
+    return out
 
 
 def smoothing_kernel(x):
