@@ -190,7 +190,7 @@ def _closest_in_loop(prims, p):
 def test_clustered_closest_point_is_the_plain_fold_bit_for_bit():
     # Primitives.closest inside a symbolic loop skips clusters of primitives whose ball
     # is farther than a bound of GP: G and GP equal the plain fold's (top level) bit for
-    # bit, on a skeleton of points, segments and triangles (12 clusters of 4), with
+    # bit, on a skeleton of points, segments and triangles (8 clusters of 6), with
     # points near and far, packets mixed (shuffled) and coherent (sorted)
     from mi_hypertex.field import projection as proj
     from mi_hypertex.geometry.skeleton import parse_skeleton
@@ -202,7 +202,7 @@ def test_clustered_closest_point_is_the_plain_fold_bit_for_bit():
     t = rng.uniform(-1, 1, (12, 3, 3))
     parts += [f"triangle {' '.join(f'{v:.4f}' for v in tri.ravel())}" for tri in t]
     prims = proj.Primitives(parse_skeleton("; ".join(parts)))
-    assert prims.clusters is not None and len(prims.clusters) == 12
+    assert prims.clusters is not None and len(prims.clusters) == 8
     q = rng.uniform(-2.5, 2.5, (1 << 16, 3))
     q = np.concatenate([q, q[np.argsort(q[:, 0] + 0.01 * q[:, 1])]])
     p = to_points(q)

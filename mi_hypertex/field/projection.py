@@ -161,7 +161,7 @@ def project_closest(prims: Primitives, boundary, p, active=True, exit_distance=N
 
 
 #: Consecutive unrolled primitives per cluster of :meth:`Primitives.closest`.
-CLUSTER = 4
+CLUSTER = 6
 
 
 class _Cluster:
