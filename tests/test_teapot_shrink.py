@@ -201,3 +201,51 @@ def test_render_is_the_same_image_with_or_without_the_shortcut():
     inner.field.outside = keep
     assert np.mean(a) > 0.01
     assert np.allclose(a, b, atol=1e-5)
+
+
+def test_sigma_first_eval_skips_more_ray_casts_with_positive_w_exact(monkeypatch):
+    # Field.eval(need='positive') proves W ≤ 0 at the point's own σ (Q = G + (P − G)/σ
+    # outside H) before the ray cast: W the same bit for bit wherever it is > 0, ≤ 0
+    # elsewhere, at top level and inside a symbolic loop (Φ behind its dr.if_stmt
+    # there); and it skips the ray cast on more lanes than the σ_max test alone
+    import drjit as dr
+    medium, _ = _grid(_torus_medium, monkeypatch)
+    field = medium.field
+    lo, hi = field.bbox()
+    p = to_points(fresh_rng().uniform(lo, hi, size=(1 << 16, 3)))
+    exact = field.eval(p, need="value")
+    w_exact, gr_exact = np.array(exact.w), np.array(exact.gr)
+    first = field.eval(p, need="positive")
+    sign = field.eval(p, need="sign")            # the σ_max shortcut alone
+
+    def body(i, w):
+        return i + 1, field.eval(p, need="positive").w
+    _, w_loop = dr.while_loop((mi.UInt32(0), mi.Float(0.0)), lambda i, w: i < 1, body)
+    pos = w_exact > 0
+    assert 0.05 < np.mean(pos) < 0.95
+    for w in (np.array(first.w), np.array(w_loop)):
+        assert np.array_equal(w[pos], w_exact[pos])
+        assert np.all(w[~pos] <= 0)
+    skipped = np.mean(np.array(first.gr) != gr_exact)       # GR reported, not cast
+    skipped_smax = np.mean(np.array(sign.gr) != gr_exact)
+    assert skipped > skipped_smax + 0.02, (skipped, skipped_smax)
+
+
+def test_render_with_an_albedo_ramp_is_the_same_image_with_or_without_the_shortcut():
+    # the ramp makes the medium ask for need='positive' (the σ-first path)
+    from helpers import ortho_scene
+    medium = _torus_medium()
+    medium["albedo_skeleton"] = {"type": "rgb", "value": [0.9, 0.3, 0.2]}
+    medium["albedo_boundary"] = {"type": "rgb", "value": [0.2, 0.5, 0.9]}
+    scene = ortho_scene(medium, res=16, spp=4, integrator="hypertexture_volpath",
+                        max_depth=4, half_width=2.0)
+    inner = scene.shapes()[0].interior_medium()
+    assert inner._need == "positive"
+    inner.majorant_grid()
+    assert inner.field.outside is not None
+    a = np.array(mi.render(scene, seed=3))
+    keep, inner.field.outside = inner.field.outside, None
+    b = np.array(mi.render(scene, seed=3))
+    inner.field.outside = keep
+    assert np.mean(a) > 0.01
+    assert np.allclose(a, b, atol=1e-5)
