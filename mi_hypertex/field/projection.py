@@ -168,12 +168,16 @@ class _Cluster:
     """Consecutive primitives of the fold and a ball holding them all (opaque)."""
 
     def __init__(self, prims, vertices):
+        # the float32 vertices the primitives use, and the float32 centre the test
+        # uses; the radius grown by the rounding of coordinates of that magnitude
+        vertices = np.asarray(vertices, np.float32).astype(np.float64)
         lo, hi = vertices.min(axis=0), vertices.max(axis=0)
-        centre = 0.5 * (lo + hi)
+        centre = (0.5 * (lo + hi)).astype(np.float32).astype(np.float64)
         radius = float(np.max(np.linalg.norm(vertices - centre, axis=1)))
+        scale = 1.0 + float(np.max(np.abs(vertices)))
         self.prims = prims                      # [(kind, tuple of opaque vertices)]
         self.centre = opaque_point(centre)
-        self.radius = dr.opaque(mi.Float, radius * (1 + 1e-6) + 1e-7)
+        self.radius = dr.opaque(mi.Float, radius * (1 + 1e-6) + 1e-6 * scale)
         self.vertex = opaque_point(vertices[0])   # a point of S
 
 
