@@ -528,3 +528,31 @@ def test_located_g_and_n_are_those_of_the_found_prism():
         assert np.array_equal(np.array(plain)[found], np.array(dr.detach(with_grad))[found])
     assert np.array_equal(vec(loc.g), vec(dr.detach(ad.g)))
     assert np.array_equal(vec(loc.n), vec(dr.detach(ad.n)))
+
+
+def test_hinted_order_and_precomputed_record_give_the_same_w(monkeypatch):
+    # The scan tries the candidate its octant's hint names first, the buckets are ranked
+    # by octant votes, and the face record carries k1, k2 and their dot products with nₐ
+    # (float64, rounded once): only the order of the visits and float rounding change,
+    # so W at random points (in the prisms and anywhere in the box, misses included)
+    # equals the old scan's (centre-depth order, hint-free, k's computed in float32).
+    import mi_hypertex.geometry.skin as skin_mod
+    import mi_hypertex.geometry.skin_grid as skin_grid
+    v, f = torus().vertices, torus().faces
+    new = skin_field(v, f, 0.35, alpha=0.5)
+    hints = np.array(new.skin.grid.hints)
+    assert (hints != 0).mean() > 0.2          # the hints do reorder the visits
+    rng = fresh_rng()
+    x, _ = prism_points(new.skin, rng, 20000)
+    lo, hi = (np.asarray(t) for t in new.bbox())
+    box = lo + (hi - lo) * rng.uniform(size=(20000, 3))
+    p = points(np.concatenate([x, box]))
+    w_new = np.array(new.w(p))
+    monkeypatch.setattr(skin_grid, "VOTES", 0)
+    monkeypatch.setattr(skin_mod, "PRECOMPUTED", False)
+    old = skin_field(v, f, 0.35, alpha=0.5)
+    old.skin.grid.hints = dr.zeros(mi.UInt32, dr.width(old.skin.grid.hints))
+    w_old = np.array(old.w(p))
+    hit = w_old != W_MISS
+    assert hit[:20000].all() and np.array_equal(hit, w_new != W_MISS)
+    assert np.abs(w_new[hit] - w_old[hit]).max() < 1e-5

@@ -176,11 +176,12 @@ class Skin:
             g0, n0 = frame
             return SkinLocation(found, face, u0, v0, h0, dr.select(found, g0, 0.0),
                                 dr.select(found, n0, 0.0))
-        a, k0, _, _, e1, e2, na, d1, d2 = _face(self.packed, face, found)
+        a, k0, _, _, e1, e2, na, d1, d2, pre = _face(self.packed, face, found, pre=True)
         q = p - a
-        f, df = _poly(_cubic(q, k0, e1, e2, na, d1, d2), h0)
+        f, df = _poly(_cubic(q, k0, e1, e2, na, d1, d2, pre), h0)
         h = h0 - safe_div(f - dr.detach(f), dr.detach(df))
-        u, v = _barycentric(q, e1, e2, na, d1, d2, h)[:2]
+        u, v = _barycentric(q, e1, e2, na, d1, d2, h,
+                            None if pre is None else (k0, pre[0], pre[1]))[:2]
         g = mi.Point3f(a + e1 * u + e2 * v)
         n = mi.Vector3f(na + d1 * u + d2 * v)
         return SkinLocation(found, face, u, v, h, g, n)
@@ -190,11 +191,12 @@ class Skin:
         barycentric coordinate at the height the solve finds, verified or not (it
         orders the grid's buckets; nothing relies on it)."""
         with dr.suspend_grad():
-            a, k0, k_lo, k_hi, e1, e2, na, d1, d2 = _face(self.packed, face)
+            a, k0, k_lo, k_hi, e1, e2, na, d1, d2, pre = _face(self.packed, face, pre=True)
             q = p - a
             lo, hi = _bracket(dr.dot(k0, q), k_lo, k_hi, h_top)
-            h = _root(_cubic(q, k0, e1, e2, na, d1, d2), lo, hi)[0]
-            u, v, _ = _barycentric(q, e1, e2, na, d1, d2, h)
+            h = _root(_cubic(q, k0, e1, e2, na, d1, d2, pre), lo, hi)[0]
+            u, v, _ = _barycentric(q, e1, e2, na, d1, d2, h,
+                                   None if pre is None else (k0, pre[0], pre[1]))
             s = dr.minimum(dr.minimum(u, v), 1.0 - u - v)
             s = dr.select(dr.isfinite(s), s, -dr.inf)
             dr.eval(s)
@@ -205,14 +207,16 @@ class Skin:
         barycentric coordinate is largest (ties on shared edges agree on h), as (face,
         that coordinate, h, u, v).  A lane stops at the first prism that holds p deeper
         than :data:`DEEP`: prisms meet only along their shared sides (the overlap check
-        tests the same depth), so no other prism holds p better; the buckets put the
-        prism deepest at the cell's centre first, so most queries stop at their first
-        candidate (a SIMD packet runs as long as its slowest lane).  With
+        tests the same depth), so no other prism holds p better; a lane tries first the
+        prism its octant of the cell hints at (:class:`.skin_grid.PrismGrid`), then
+        the bucket's others in order, so most queries stop at their first candidate (a
+        SIMD packet runs as long as its slowest lane).  Every candidate is still
+        visited unless a deep one is found, so the order changes no W.  With
         ``exclude`` (face ids) count instead the prisms other than it holding p well
         inside (the overlap check), over every candidate.  ``frame``: also the best
         prism's G = A(u, v) and N(u, v), kept as the loop goes (no second read of its
         face after the loop)."""
-        start, end = self.grid.cell_range(p, active)
+        start, end, first = self.grid.cell_query(p, active)
         h_top = self.h_top
         packed, entries = self.packed, self.grid.entries
         pad = 1e-6 * h_top
@@ -223,17 +227,21 @@ class Skin:
             return (i < end) & (score <= DEEP)
 
         def body(i, best, score, best_h, best_u, best_v, hits, *kept):
-            f = dr.gather(mi.UInt32, entries, i)
+            # the octant's hinted candidate first, then the bucket's others in order
+            k = i - start
+            f = dr.gather(mi.UInt32, entries,
+                          start + dr.select(k == 0, first, dr.select(k <= first, k - 1, k)))
             # the whole face record in one 32-float packet gather (two cache lines,
             # aligned); a point below the face's plane or above its highest offset is
             # no candidate
-            a, k0, k_lo, k_hi, e1, e2, na, d1, d2 = _face(packed, f)
+            a, k0, k_lo, k_hi, e1, e2, na, d1, d2, pre = _face(packed, f, pre=True)
             q = p - a
             d = dr.dot(k0, q)
             plausible = (d >= 0) & (d <= k_hi * (h_top + pad))
             b_lo, b_hi = _bracket(d, k_lo, k_hi, h_top)
-            h, ok, res = _root(_cubic(q, k0, e1, e2, na, d1, d2), b_lo, b_hi)
-            u, v, n2 = _barycentric(q, e1, e2, na, d1, d2, h)
+            h, ok, res = _root(_cubic(q, k0, e1, e2, na, d1, d2, pre), b_lo, b_hi)
+            u, v, n2 = _barycentric(q, e1, e2, na, d1, d2, h,
+                                    None if pre is None else (k0, pre[0], pre[1]))
             # accepted only as a verified preimage: P within RESIDUAL·√|n(h)| of the
             # plane of T(h) (|f|/|n| is that distance), so X(u, v, h) = P to that
             ok &= plausible & (res * res <= (RESIDUAL * RESIDUAL) * n2 * dr.sqrt(n2))
@@ -393,13 +401,16 @@ def vertex_normals(v, f):
 
 
 # -- the local solve (Dr.Jit, branch-free) -------------------------------------------
-def _cubic(q, k0, e1, e2, na, d1, d2):
+def _cubic(q, k0, e1, e2, na, d1, d2, pre=None):
     """Coefficients of f(h) = det(e1 + h·d1, e2 + h·d2, q − h·na), q = P − a, given
-    k0 = e1 × e2 (twice the area times the face's unit normal)."""
-    k1 = dr.cross(d1, e2) + dr.cross(e1, d2)
-    k2 = dr.cross(d1, d2)
-    return (dr.dot(k0, q), dr.dot(k1, q) - dr.dot(k0, na),
-            dr.dot(k2, q) - dr.dot(k1, na), -dr.dot(k2, na))
+    k0 = e1 × e2 (twice the area times the face's unit normal); ``pre``: (k1, k2,
+    k0·na, k1·na, k2·na) of the face record (:func:`pack_faces`), else computed."""
+    if pre is None:
+        k1 = dr.cross(d1, e2) + dr.cross(e1, d2)
+        k2 = dr.cross(d1, d2)
+        pre = (k1, k2, dr.dot(k0, na), dr.dot(k1, na), dr.dot(k2, na))
+    k1, k2, n0, n1, n2 = pre
+    return (dr.dot(k0, q), dr.dot(k1, q) - n0, dr.dot(k2, q) - n1, -n2)
 
 
 #: Floats per face in :attr:`Skin.packed`: 23 used, padded to 32 (128 bytes: two whole
@@ -411,23 +422,39 @@ def _cubic(q, k0, e1, e2, na, d1, d2):
 #: the moss ground's 8 % faster (same process, toggled, fastest of 5, twice).
 PACKED = 32
 
+#: The record's last 9 floats hold k1, k2 and their dot products with nₐ
+#: (:func:`pack_faces`), which the scan then reads instead of computing (three cross
+#: and three dot products of every candidate, and the cross product of the
+#: barycentric solve).
+PRECOMPUTED = True
+
 
 def pack_faces(a, e1, e2, na, d1, d2):
     """The faces as one flat float32 array, :data:`PACKED` floats a face: [a, k0,
     k_lo, k_hi] (the first 8-float packet, all the majorant reads), [e1, e2, na, d1,
-    d2], zeros: k0 = e1 × e2 and [k_lo, k_hi] the range of k0·N(u, v) over the face
-    (:func:`_bracket`), computed in float64 and widened for the barycentric tolerance
-    and rounding."""
+    d2], [k1, k2, k0·na, k1·na, k2·na]: k0 = e1 × e2 and [k_lo, k_hi] the range of
+    k0·N(u, v) over the face (:func:`_bracket`), widened for the barycentric tolerance
+    and rounding; k1 = d1 × e2 + e1 × d2 and k2 = d1 × d2, so that the offset
+    triangle's normal is e1(h) × e2(h) = k0 + h·k1 + h²·k2 and the cubic's
+    coefficients (:func:`_cubic`) are four dot products.  All computed in float64 and
+    rounded once (with :data:`PRECOMPUTED` off the last 9 are zeros and the scan
+    computes them in float32, as before)."""
     k0 = np.cross(e1, e2)
     ka = np.einsum("ij,ij->i", k0, na)
     kb, kc = ka + np.einsum("ij,ij->i", k0, d1), ka + np.einsum("ij,ij->i", k0, d2)
     k_min = np.minimum(np.minimum(ka, kb), kc)
     k_max = np.maximum(np.maximum(ka, kb), kc)
     slack = 4.0 * BARY_TOL * (k_max - k_min) + 1e-5 * np.abs(k_max)
+    k1 = np.cross(d1, e2) + np.cross(e1, d2)
+    k2 = np.cross(d1, d2)
     out = np.zeros((len(a), PACKED))
     out[:, 0:3], out[:, 3:6], out[:, 6], out[:, 7] = a, k0, k_min - slack, k_max + slack
     out[:, 8:11], out[:, 11:14], out[:, 14:17] = e1, e2, na
     out[:, 17:20], out[:, 20:23] = d1, d2
+    if PRECOMPUTED:
+        out[:, 23:26], out[:, 26:29] = k1, k2
+        out[:, 29], out[:, 30], out[:, 31] = (np.einsum("ij,ij->i", k, na)
+                                              for k in (k0, k1, k2))
     return np.ascontiguousarray(out.astype(np.float32).ravel())
 
 
@@ -442,13 +469,18 @@ def _packet0(packed, f, active=True):
                            shape=(8, dr.width(f))))
 
 
-def _face(packed, f, active=True):
+def _face(packed, f, active=True, pre=False):
     """(a, k0, k_lo, k_hi, e1, e2, na, d1, d2) of faces ``f``: the whole record, one
-    packet gather."""
+    packet gather; with ``pre`` also the record's (k1, k2, k0·na, k1·na, k2·na) for
+    :func:`_cubic` (None where :data:`PRECOMPUTED` is off)."""
     x = dr.gather(mi.ArrayXf, packed, f, active, shape=(PACKED, dr.width(f)))
-    return (*_head(x), mi.Vector3f(x[8], x[9], x[10]), mi.Vector3f(x[11], x[12], x[13]),
-            mi.Vector3f(x[14], x[15], x[16]), mi.Vector3f(x[17], x[18], x[19]),
-            mi.Vector3f(x[20], x[21], x[22]))
+    out = (*_head(x), mi.Vector3f(x[8], x[9], x[10]), mi.Vector3f(x[11], x[12], x[13]),
+           mi.Vector3f(x[14], x[15], x[16]), mi.Vector3f(x[17], x[18], x[19]),
+           mi.Vector3f(x[20], x[21], x[22]))
+    if not pre:
+        return out
+    return (*out, (mi.Vector3f(x[23], x[24], x[25]), mi.Vector3f(x[26], x[27], x[28]),
+                   x[29], x[30], x[31]) if PRECOMPUTED else None)
 
 
 def _poly(c, h):
@@ -503,11 +535,14 @@ def _root(c, lo, hi):
     return best, ok, best_f
 
 
-def _barycentric(q, e1, e2, na, d1, d2, h):
+def _barycentric(q, e1, e2, na, d1, d2, h, k=None):
     """(u, v, |n|²) of the point q (relative to a) in the offset triangle T(h), n its
-    normal e1(h) × e2(h)."""
+    normal e1(h) × e2(h) (= k0 + h·k1 + h²·k2 given ``k`` = (k0, k1, k2))."""
     e1h, e2h, qh = dr.fma(d1, h, e1), dr.fma(d2, h, e2), q - na * h
-    n = dr.cross(e1h, e2h)
+    if k is None:
+        n = dr.cross(e1h, e2h)
+    else:
+        n = dr.fma(dr.fma(k[2], h, k[1]), h, k[0])
     n2 = dr.squared_norm(n)
     inv = safe_div(1.0, n2)
     return dr.dot(dr.cross(qh, e2h), n) * inv, dr.dot(dr.cross(e1h, qh), n) * inv, n2

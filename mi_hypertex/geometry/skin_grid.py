@@ -20,10 +20,14 @@ their entries and (Z-ordered, :mod:`.skin`) faces lie near each other in memory,
 a coherent stream of queries (a render) reads a cache line after the next.  Only
 occupied blocks hold slots; the block table costs 4 bytes per 8³ cells of the box (at
 most :data:`MAX_BLOCKS` of them, else the cell grows).  Each cell lists its faces
-deepest first at its centre (the query stops at the first prism that holds its point
-deeply: :meth:`.skin.Skin._scan`), ties by face index: one 64-bit integer sort (slot |
-depth rank | face), deterministic; ``bucket_start`` holds each slot's first entry, the
-next word its end.  Origin, cell size, block-table dimensions and box are opaque
+first by how many of its 8 octant centres each prism holds, then deepest at its
+centre (:data:`VOTES`), ties by face index: one 64-bit integer sort (slot | rank |
+face), deterministic; ``bucket_start`` holds each slot's first entry, the next word its
+end, and ``hints`` per slot 8 nibbles, one per octant: the place in the bucket of the
+prism deepest at the octant's centre, which the query tries first (it stops at the
+first prism that holds its point deeply: :meth:`.skin.Skin._scan`; the hint lifts
+the first candidate's hit rate from 57 % to 76 % of the points in a 100k-triangle
+torus' skin, 69 % to 83 % on a 1k one).  Origin, cell size, block-table dimensions and box are opaque
 JIT variables, so a rebuilt grid (a new ``span``) does not recompile the kernels that
 read it.
 """
@@ -73,6 +77,13 @@ MAX_BLOCKS = 1 << 22
 #: cotton torus, 2.9M for 8.2M on a 100k-triangle torus).
 MAX_SLOTS = 1 << 25
 
+#: Bucket order: 8 ranks a cell's prisms first by how many of its 8 octant centres each
+#: holds (about the share of the cell it covers, so the likeliest prism of a query point
+#: is tried first), then by depth at the cell's centre; 0 by the centre's depth alone.
+#: Only the order changes (the scan stops at the first prism holding its point deeply,
+#: which is unique): W is the same.
+VOTES = 8
+
 #: Block-table value of a block that holds no prism.
 EMPTY = 0xFFFFFFFF
 
@@ -99,7 +110,8 @@ class PrismGrid:
         while (built := self._build(faces, h_top, lo, cell)) is None:
             cell *= 1.5
         self.cell = cell                                    # cell edge (host)
-        self.entries, self.bucket_start, self.max_count, self.blocks, dims = built
+        self.entries, self.bucket_start, self.max_count, self.blocks, dims, \
+            self.hints = built
         self.origin = dr.opaque(mi.Point3f, [float(x) for x in lo])  # grid corner
         self.inv_cell = dr.opaque(mi.Float, 1.0 / cell)
         self.dims = dr.opaque(mi.Vector3i, [int(x) for x in dims])   # blocks per axis
@@ -124,7 +136,7 @@ class PrismGrid:
         # against the budget, however loose the boxes
         counts = np.array(count, dtype=np.int64)
         ends = np.cumsum(counts)
-        cells, owners, depths, kept = [], [], [], 0
+        cells, owners, depths, octants, kept = [], [], [], [], 0
         first = 0
         while first < len(counts):
             base = int(ends[first - 1]) if first else 0
@@ -134,17 +146,18 @@ class PrismGrid:
             kept += dr.width(face)
             if kept > budget:
                 return None
-            depth = self._depth(centre, face) if self._depth is not None and \
-                dr.width(face) else dr.zeros(mi.Float, dr.width(face))
+            depth, octant = self._order(centre, face, cell)
             cells.append(np.array(ijk, dtype=np.int64).reshape(3, -1).T)
             owners.append(np.array(face))
-            depths.append(np.array(depth))
+            depths.append(depth)
+            octants.append(octant)
             first = last
-        ijk, face, depth = (np.concatenate(x) for x in (cells, owners, depths))
+        ijk, face, depth, octant = (np.concatenate(x)
+                                    for x in (cells, owners, depths, octants))
         # queries clip to the box, so no cell below 0 is ever asked for (the slabs'
         # rounding slack can reach one)
         keep = np.all(ijk >= 0, axis=1)
-        ijk, face, depth = ijk[keep], face[keep], depth[keep]
+        ijk, face, depth, octant = ijk[keep], face[keep], depth[keep], octant[keep]
         kept = len(face)
         dims = (ijk.max(axis=0) >> BLOCK_BITS) + 1 if kept else np.ones(3, np.int64)
         if int(np.prod(dims)) > MAX_BLOCKS:
@@ -172,33 +185,79 @@ class PrismGrid:
         if depth_bits < 8:      # (not with MAX_SLOTS = 2^25: 25 + 24 bits at most)
             return None         # a larger cell: fewer entries, a smaller table
         levels = (1 << max(min(depth_bits, 20), 0)) - 1
-        rank = np.rint((1.0 / 3.0 - np.clip(np.nan_to_num(depth, nan=-1.0), -1.0, 1.0 / 3.0))
-                       * (0.75 * levels)).astype(np.uint64)
-        packed = np.sort((slot.astype(np.uint64) << np.uint64(depth_bits + face_bits))
-                         | (rank << np.uint64(face_bits)) | face.astype(np.uint64))
+        rank = np.rint((1.0 - depth / (VOTES + 1.0)) * levels).astype(np.uint64)
+        key = ((slot.astype(np.uint64) << np.uint64(depth_bits + face_bits))
+               | (rank << np.uint64(face_bits)) | face.astype(np.uint64))
+        perm = np.argsort(key, kind="stable")               # (keys are distinct)
         counts = np.bincount(slot, minlength=size)
         start = np.zeros(size + 1, dtype=np.uint32)          # [size]: the end of the last
         np.cumsum(counts, out=start[1:])
-        face = (packed & np.uint64((1 << face_bits) - 1)).astype(np.uint32)
+        face, slot, octant = face[perm], slot[perm], octant[perm]
+        hints = _hints(slot, octant, start, size)
         entries = owned(mi.UInt32, face if kept else np.zeros(1, dtype=np.uint32))
         bucket_start = owned(mi.UInt32, start)
         blocks = owned(mi.UInt32, table)
         max_count = int(counts.max()) if kept else 0
-        return entries, bucket_start, max_count, blocks, dims
+        return entries, bucket_start, max_count, blocks, dims, owned(mi.UInt32, hints)
+
+    def _order(self, centre, face, cell):
+        """(order key, octant depths) of entries (cell centre, face), numpy.  The key,
+        larger first, in [0, VOTES + 1): the number of the cell's 8 octant centres the
+        face's prism holds (depth ≥ 0) where :data:`VOTES`, plus its depth at the
+        cell's centre mapped into [0, 1) (the tie-break).  The depths at the octant
+        centres (N, 8), float16, choose each octant's first candidate (:func:`_hints`):
+        octant k is the one whose centre is offset by +cell/4 along the axes of k's set
+        bits (x = bit 0), −cell/4 along the others."""
+        n = dr.width(face)
+        if self._depth is None or not n:
+            return np.zeros(n), np.zeros((n, 8), np.float16)
+
+        def unit(points):
+            d = np.nan_to_num(np.array(self._depth(points, face)), nan=-1.0)
+            return np.clip(d, -1.0, 1.0 / 3.0)
+
+        key = (unit(centre) + 1.0) * (0.75 * 0.999)       # [0, 0.999]
+        q = 0.25 * cell
+        octant = np.empty((n, 8), np.float16)
+        for k in range(8):
+            off = [q if (k >> j) & 1 else -q for j in range(3)]
+            octant[:, k] = unit(centre + mi.Vector3f(*off))
+            if VOTES:
+                key += octant[:, k] >= 0.0
+        return key, octant
 
     def cell_range(self, p, active=True):
         """(start, end) into :attr:`entries` of ``p``'s cell; empty outside the grid's
         box."""
+        return self.cell_query(p, active)[:2]
+
+    def cell_query(self, p, active=True):
+        """(start, end, first): ``p``'s cell's range of :attr:`entries` (empty outside
+        the grid's box) and the place in it (0 ≤ first < end − start where not empty)
+        of the candidate to try first, the one deepest at the centre of ``p``'s octant
+        of the cell (:attr:`hints`)."""
         lo, hi = self.box
         inside = mi.Bool(active) & dr.all((p >= lo) & (p <= hi))
-        ijk = mi.Vector3i(dr.floor((dr.clip(p, lo, hi) - self.origin) * self.inv_cell))
-        return self.ijk_range(ijk, inside)
+        t = (dr.clip(p, lo, hi) - self.origin) * self.inv_cell
+        cell = dr.floor(t)
+        ijk = mi.Vector3i(cell)
+        start, end, slot, ok = self._slot(ijk, inside)
+        upper = (t - cell) >= 0.5
+        # octant k = x | 2y | 4z (its upper halves), its nibble at bit 4k
+        shift = (dr.select(upper.x, mi.UInt32(4), 0) + dr.select(upper.y, mi.UInt32(8), 0)
+                 + dr.select(upper.z, mi.UInt32(16), 0))
+        word = dr.gather(mi.UInt32, self.hints, slot, ok)
+        return start, end, (word >> shift) & 15
 
     def ijk_range(self, ijk, active=True):
         """(start, end) into :attr:`entries` of the cells of integer coordinates
         ``ijk`` (mi.Vector3i; empty where not ``active``, outside the block table or in
         an empty block): the block table, then two neighbouring words of
         :attr:`bucket_start`."""
+        return self._slot(ijk, active)[:2]
+
+    def _slot(self, ijk, active):
+        """(start, end, slot, occupied block) of cells ``ijk``."""
         block = ijk >> BLOCK_BITS
         active = mi.Bool(active) & dr.all((ijk >= 0) & (block < self.dims))
         b = mi.UInt32(_block_index(block.x, block.y, block.z, self.dims))
@@ -207,7 +266,7 @@ class PrismGrid:
         slot = (ordinal << (3 * BLOCK_BITS)) | mi.UInt32(_in_block(ijk.x, ijk.y, ijk.z))
         start = dr.gather(mi.UInt32, self.bucket_start, slot, active)
         end = dr.gather(mi.UInt32, self.bucket_start, slot + 1, active)
-        return start, dr.select(active, end, start)
+        return start, dr.select(active, end, start), slot, active
 
     def stats(self) -> dict:
         counts = np.diff(np.array(self.bucket_start))
@@ -216,6 +275,28 @@ class PrismGrid:
                 "cell": self.cell,
                 "entries": int(dr.width(self.entries)), "max_per_cell": self.max_count,
                 "mean_per_nonempty_cell": float(nonempty.mean()) if len(nonempty) else 0.0}
+
+
+def _hints(slot, octant, start, size):
+    """Per slot a 32-bit word of 8 nibbles: for octant k (bits 4k..4k+3) the place in
+    the slot's sorted bucket (capped at 15) of its entry deepest at the octant's centre
+    (first on ties).  ``slot``, ``octant`` (N, 8): the entries in bucket order."""
+    words = np.zeros(size, dtype=np.uint32)
+    if not len(slot):
+        return words
+    place = np.arange(len(slot)) - start[slot].astype(np.int64)
+    first = np.unique(slot, return_index=True)[1]          # each bucket's first entry
+    occupied = slot[first]
+    for k in range(8):
+        d = octant[:, k].astype(np.float32)
+        best = np.maximum.reduceat(d, first)               # per bucket (sorted runs)
+        # the first entry of each bucket reaching its best: the smallest place among
+        # those equal to it
+        is_best = d == np.repeat(best, np.diff(np.append(first, len(slot))))
+        cand = np.where(is_best, place, np.iinfo(np.int64).max)
+        pick = np.minimum.reduceat(cand, first)
+        words[occupied] |= (np.minimum(pick, 15).astype(np.uint32) << np.uint32(4 * k))
+    return words
 
 
 def _slabs(faces, h_top, n_slabs, origin, cell):
