@@ -5,6 +5,7 @@ procedural medium against the same field baked into a 256³ grid for Mitsuba's n
     python benchmarks/bench_field_cost.py                  # before = f3d0018, writes RESULTS.md
     python benchmarks/bench_field_cost.py --before REV     # another baseline
     python benchmarks/bench_field_cost.py --quick          # smoke run, prints only
+    python benchmarks/bench_field_cost.py --parts scenes   # some parts, prints only
 
 *Before* is the tree of git revision REV (``git archive`` into a temporary folder), run by
 this same script in a subprocess; *after* is this checkout.  Both in the same run,
@@ -17,7 +18,8 @@ a render does is far steadier than the time it waits.
    in Mitsuba's ``volpath`` and ``prbvolpath``: procedural against baked-256.  Samples:
    the lanes of every ``get_scattering_coefficients`` call (a counting wrapper medium),
    so ns per sample = CPU time / samples.
-2. scenes/cotton_torus.xml and scenes/skin_ground.xml (texel skins) at 96×72, 8 spp:
+2. scenes/cotton_torus.xml and scenes/skin_ground.xml (texel skins) at 96×72, 8 spp, and
+   at the issue's own 96×96, 16 spp:
    procedural in ``hypertexture_volpath`` (majorant grid) against baked-256 in ``volpath``
    (the native medium's own integrator), the scene otherwise as shipped.  The majorant
    grid and the bake are built before the timed renders.
@@ -54,10 +56,14 @@ SECTION = "bench_field_cost"
 BEFORE = "f3d0018"
 FULL = dict(ball=(128, 16, 3), scene=(96, 72, 8, 5), grid=256, points=1 << 19,
             ico=(3, 6), torus=((32, 16), (320, 160)))
+# the issue's own setting (issue 17: 96×96, 16 spp), where the per-render overhead
+# (Python tracing of the field, ~12 % of a 96×72×8 render) weighs less
+FULL["scene_issue"] = (96, 96, 16, 3)
 FULL["remesh"] = ((32, 16), (96, 48), (320, 160))
 QUICK = dict(ball=(32, 4, 1), scene=(24, 18, 2, 1), grid=32, points=1 << 14,
              ico=(2,), torus=((32, 16),))
 QUICK["remesh"] = ((32, 16),)
+QUICK["scene_issue"] = (24, 24, 4, 1)
 
 
 # -- measurements (run in the tree on PYTHONPATH) ---------------------------------------
@@ -201,11 +207,11 @@ def part_scenes(cfg):
     import mitsuba as mi  # noqa: F401
     import mi_hypertex
     from mi_hypertex.bake import bake_medium
-    w, h, spp, reps = cfg["scene"]
-    kw = {"resx": str(w), "resy": str(h), "spp": str(spp)}
     scenes = os.path.join(ROOT, "scenes")       # the same scene files for both trees
     rows = []
-    for name in ("cotton_torus", "skin_ground"):
+    for (w, h, spp, reps), name in [(c, n) for c in (cfg["scene"], cfg["scene_issue"])
+                                    for n in ("cotton_torus", "skin_ground")]:
+        kw = {"resx": str(w), "resy": str(h), "spp": str(spp)}
         path = os.path.join(scenes, name + ".xml")
         with tempfile.TemporaryDirectory() as tmp:
             proc_path = _absolute(ET.parse(path), tmp, "proc.xml", scenes,
@@ -225,7 +231,8 @@ def part_scenes(cfg):
                     t.append(dt)
                     i.append(np.array(img)[..., :3])
         var_p, var_b = _pixel_variance(ip), _pixel_variance(ib)
-        rows.append(dict(scene=name, proc=min(tp), baked=min(tb), ratio=min(tp) / min(tb),
+        rows.append(dict(scene=name, setting=f"{w}×{h}, {spp} spp, fastest of {reps}",
+                         proc=min(tp), baked=min(tb), ratio=min(tp) / min(tb),
                          variance=var_p / var_b,
                          equal_error=min(tp) * var_p / (min(tb) * var_b)))
         print(rows[-1], flush=True)
@@ -344,6 +351,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--before", default=BEFORE, help="git revision of the baseline")
     ap.add_argument("--part", choices=sorted(PARTS), help=argparse.SUPPRESS)
+    ap.add_argument("--parts", help="comma-separated parts to run (before and after), "
+                    "printed only, RESULTS.md untouched; default: all")
     args = ap.parse_args(argv)
     cfg = QUICK if args.quick else FULL
     if args.part:                       # child process: measure in the current tree
@@ -362,9 +371,12 @@ def main(argv=None):
         archive = subprocess.run(["git", "archive", args.before], cwd=ROOT,
                                  capture_output=True, check=True).stdout
         subprocess.run(["tar", "-x", "-C", before], input=archive, check=True)
-        for part in PARTS:
+        for part in (args.parts.split(",") if args.parts else PARTS):
             results[part] = {"before": run_in(before, part, args.quick),
                              "after": run_in(ROOT, part, args.quick)}
+    if args.parts:
+        print(json.dumps(results, indent=1))
+        return
     body = report(results, cfg, info, args.before, common)
     print(body)
     if not args.quick:
@@ -379,7 +391,7 @@ def report(results, cfg, info, before, common):
         ball.append([a["integrator"], b["ratio"], a["ratio"],
                      1e9 * b["proc"] / b["n_proc"], 1e9 * a["proc"] / a["n_proc"],
                      1e9 * a["baked"] / a["n_bake"], a["n_proc"], a["n_bake"]])
-    scenes = [[a["scene"], b["ratio"], a["ratio"], b["variance"], a["variance"],
+    scenes = [[a["scene"], a["setting"], b["ratio"], a["ratio"], b["variance"], a["variance"],
                b["equal_error"], a["equal_error"], b["proc"], a["proc"], a["baked"]]
               for b, a in zip(results["scenes"]["before"], results["scenes"]["after"])]
     scale = [[a["mesh"], a["triangles"], b["ns"], a["ns"], b["ns_coherent"],
@@ -406,14 +418,17 @@ def report(results, cfg, info, before, common):
                                "ns/sample before", "ns/sample after",
                                "ns/sample baked", "samples", "samples baked"], ball),
         "",
-        f"Texel-skin scenes at {w}×{h}, {sspp} spp, fastest of {sreps}: procedural in "
+        f"Texel-skin scenes at {w}×{h}, {sspp} spp, fastest of {sreps}, and at the issue's "
+        "own setting (96×96, 16 spp, where the fixed per-render overhead weighs less): "
+        "procedural in "
         f"`hypertexture_volpath` (majorant grid, built before timing) / baked-{cfg['grid']} "
         "in `volpath`: the time ratio at equal spp; the variance ratio (pixel variance "
-        f"between the {sreps} seeds' renders, procedural / baked); and the ratio at equal "
+        "between the timed seeds' renders, procedural / baked); and the ratio at equal "
         "error, time × variance (the time to a given Monte Carlo error is ∝ time × "
         "variance; the bake's own bias is not counted, in its favour).",
         "",
-        common.markdown_table(["scene", "ratio before", "ratio after", "variance before",
+        common.markdown_table(["scene", "setting", "ratio before", "ratio after",
+                               "variance before",
                                "variance after", "equal error before", "equal error after",
                                "procedural s before", "procedural s after", "baked s"],
                               scenes),

@@ -15,7 +15,12 @@ skeleton projection on the same torus.
    build time, its size and the mean number of candidate prisms in a query point's cell;
    and, for the small meshes only, the same solve over *all* triangles (the grid forced
    to one cell: a linear scan), to show what the grid saves.
-2. Render time of scenes/cotton_torus.xml (skin, at a small size) against the same
+2. Where the 100k-triangle torus' extra cost per sample goes: the same W at as many
+   points, drawn in the prisms of only the first K faces (the faces are Z-ordered, so
+   a compact patch of the surface), K from 1024 to all, in random order and Z-ordered:
+   the cost of the grid's and the faces' memory once it no longer fits the caches
+   (the grid's entries, slots and face records, in bytes per face).
+3. Render time of scenes/cotton_torus.xml (skin, at a small size) against the same
    scene with the foundation's ``closest`` projection: H = the torus thickened by the
    span (tube radius r + span), S = its core circle as 64 segments.  Same camera, lights,
    noise, density, α and container; the two fields are not identical (the skeleton
@@ -49,9 +54,10 @@ SECTION = "bench_skin"
 SCENE = os.path.join(common.ROOT, "scenes", "cotton_torus.xml")
 
 FULL = dict(points=1 << 20, ico=(3, 4, 5, 6), torus=((32, 16), (64, 32), (128, 64),
-            (256, 128), (320, 160)), scan_max=2000, render=(96, 72, 8))
+            (256, 128), (320, 160)), scan_max=2000, render=(96, 72, 8),
+            touched=((320, 160), (1024, 8192, 32768)))
 QUICK = dict(points=1 << 16, ico=(2, 3), torus=((32, 16),), scan_max=2000,
-             render=(24, 18, 2))
+             render=(24, 18, 2), touched=((32, 16), (64, 256)))
 
 
 def make_mesh(v, f):
@@ -138,6 +144,45 @@ def scaling(cfg):
     return rows
 
 
+def touched(cfg):
+    """ns per sample of W at points in the prisms of the first K (Z-ordered) faces of
+    the largest torus, random and Z-ordered, and the grid's bytes per face."""
+    import trimesh
+    from mi_hypertex.geometry.skin import PACKED, morton_order
+    (a, b), ks = cfg["touched"]
+    m = trimesh.creation.torus(1.0, 0.35, major_sections=a, minor_sections=b)
+    field = Field(Boundary(make_mesh(m.vertices, m.faces)), None, "skin", alpha=0.5,
+                  span=0.1, perturbation=None)
+    skin, n = field.skin, cfg["points"]
+    a0, e1, e2, na, d1, d2 = skin._face_np
+    nf = len(a0)
+    grid = skin.grid
+    per_face = [4 * dr.width(grid.entries) / nf,
+                4 * (dr.width(grid.bucket_start) + dr.width(grid.hints)) / nf,
+                4 * PACKED]
+    rows = []
+    rng = np.random.default_rng(0)
+    for k in (*ks, nf):
+        f = rng.integers(0, k, n)
+        u, v = rng.uniform(size=(2, n))
+        flip = u + v > 1
+        u, v = np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)
+        h = rng.uniform(0, 0.1, n)
+        pts = (a0[f] + u[:, None] * e1[f] + v[:, None] * e2[f]
+               + h[:, None] * (na[f] + u[:, None] * d1[f] + v[:, None] * d2[f]))
+        row = [nf, k]
+        for q in (pts, pts[morton_order(pts)]):
+            q = q.astype(np.float32)
+            p = mi.Point3f(*(np.ascontiguousarray(q[:, j]) for j in range(3)))
+            dr.eval(p)
+            field.w(p)
+            row.append(1e9 * float(np.median([cpu_seconds(field.w, p)
+                                              for _ in range(3)])) / n)
+        rows.append(row)
+        print(rows[-1], flush=True)
+    return rows, per_face
+
+
 def skeleton_variant(tmp):
     """scenes/cotton_torus.xml with the closest projection: H = the torus thickened by
     the span, S = its core circle (64 segments), written into ``tmp``."""
@@ -190,6 +235,7 @@ def main(argv=None):
     cfg = QUICK if args.quick else FULL
     info = common.machine_info()
     scale = scaling(cfg)
+    touch, per_face = touched(cfg)
     renders = render_times(cfg)
     body = [
         "## Texel skins: cost per sample against triangle count, skin vs skeleton render",
@@ -209,6 +255,15 @@ def main(argv=None):
              "ns / sample in skin, scan", "build s", "grid entries",
              "prisms per non-empty bucket", "candidates per point in skin",
              "max per bucket"], scale),
+        "",
+        f"Where the largest torus' time goes: W at {cfg['points']} points in the prisms of "
+        "only the first K faces (Z-ordered: a compact patch), in random order and "
+        "Z-ordered; ns per sample, median of 3. Grid and faces, bytes per face: entries "
+        f"{per_face[0]:.0f}, slots (bucket starts and hints) {per_face[1]:.0f}, face "
+        f"record {per_face[2]}.",
+        "",
+        common.markdown_table(["triangles", "faces touched", "ns / sample, random",
+                               "ns / sample, Z-ordered"], touch),
         "",
         "Render of scenes/cotton_torus.xml (volpath, its defaults otherwise) with the skin "
         "and with the `closest` projection on the same torus (H thickened by the span, a "
