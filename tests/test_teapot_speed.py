@@ -9,6 +9,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+import pytest
 import trimesh
 
 from helpers import (assert_mean_agrees, axis_rays, block_z, check_z, fresh_rng, grid_of,
@@ -161,7 +162,7 @@ def test_tracking_past_empty_sub_boxes_keeps_the_estimates():
     n = 1 << 16
     est = {}
     for skip in (True, False):
-        grid.empty = grid.empty if skip else None
+        grid.skip_empty = skip          # whatever the share rule chose for this ball
         for b in (0.2, 0.75):
             ray = axis_rays(n, b)
             tr = np.array(track_transmittance(medium, ray, mi.Float(dr.inf), seeded_sampler(n),
@@ -169,12 +170,33 @@ def test_tracking_past_empty_sub_boxes_keeps_the_estimates():
             real = np.array(track_real(medium, ray, mi.Float(dr.inf), seeded_sampler(n), True,
                                        True)[2])
             est[skip, b] = (tr, real.astype(np.float64))
-        if skip:
-            saved = grid.empty
-    grid.empty = saved
     for b in (0.2, 0.75):
         for j in range(2):
             assert_mean_agrees(est[True, b][j], b=est[False, b][j], rel=0.0)
+
+
+def test_empty_sub_boxes_tested_where_their_share_pays():
+    # the walk tests the proved-empty sub-boxes only where they hold a share of the
+    # μ̄-weighted volume of at least EMPTY_MIN_SHARE (measured: the teapot's 0.17 pays,
+    # the cotton torus's 0.047 does not); the share is Σ μ̄·marked / Σ μ̄ of the bits
+    from mi_hypertex.field.majorant import _grid
+    medium = mi.load_dict(_noisy_hard_ball(density=1.0, majorant_resolution=8))
+    grid = medium.majorant_grid()
+    k3 = grid.subdivision ** 3
+    values = np.array(grid.values.array, np.float64)
+    bits = _empty_bits(grid)[:values.size * k3].reshape(-1, k3)
+    share = float(np.sum(values * bits.mean(axis=1)) / np.sum(values))
+    assert 0 < share < 1
+    assert grid.empty_share == pytest.approx(share, rel=1e-4)
+    assert grid.skip_empty == (share >= _grid.EMPTY_MIN_SHARE)
+    w = medium._majorant_w[1]
+    for limit, expect in ((share * 0.5, True), (share * 2.0, False)):
+        old = _grid.EMPTY_MIN_SHARE
+        _grid.EMPTY_MIN_SHARE = limit
+        try:
+            assert w.majorant(1.0, "hard").skip_empty is expect
+        finally:
+            _grid.EMPTY_MIN_SHARE = old
 
 
 def _closest_in_loop(prims, p):

@@ -45,6 +45,15 @@ MAX_RESOLUTION = 256
 MAX_COLLISIONS = 10_000_000
 #: Relative margin on μ̄ (rounding of the profile, e.g. exp(e·log W) of ``power``).
 REL_MARGIN = 1e-4
+#: The share of tentative collisions that must fall in sub-boxes proved empty (μ̄-weighted
+#: share of the marked sub-boxes, :meth:`WUpperGrid.empty_share`) for
+#: :meth:`MajorantGrid.track` to test them (:attr:`MajorantGrid.skip_empty`).  The test
+#: adds loop state and a masked draw to every cell step of the walk, and pays only where
+#: it saves enough field evaluations: measured (issue 17) on the paper's teapot, share
+#: 0.17, the bits made the warm render 1.14–1.16× faster; on the cotton torus, share
+#: 0.047, they made it 15–25 % slower (96×96, 16 spp, five alternating pairs).  The other
+#: shipped scenes' shares: moss ground 0.062, fur ball 0.030, fuzzy ball 0.001.
+EMPTY_MIN_SHARE = 0.1
 
 
 def build_majorant_grid(field, resolution: int, density, profile: str, exponent=None,
@@ -74,17 +83,32 @@ class WUpperGrid:
         self.bbox_max = bbox_max
         self.subdivision = subdivision  # k
         self.ranges = None              # {name: (low, high)} it was proved over, or None
+        self.marked = None              # mi.Float per cell: its share of marked sub-boxes
+
+    def empty_share(self, mu) -> float:
+        """The μ̄-weighted share of the sub-boxes proved empty, Σ μ̄·marked / Σ μ̄ over
+        the cells: the share of a walk's tentative collisions that fall in them, for
+        rays that cross the cells alike (0 without bits)."""
+        if self.empty is None or self.marked is None:
+            return 0.0
+        total = float(dr.sum(mu)[0]) if dr.width(mu) else 0.0
+        return float(dr.sum(mu * self.marked)[0]) / total if total > 0 else 0.0
 
     def majorant(self, density, profile: str, exponent=None) -> "MajorantGrid":
-        """μ̄ = density·profile(W⁺) (profiles are non-decreasing in W)."""
+        """μ̄ = density·profile(W⁺) (profiles are non-decreasing in W); the walk tests
+        the empty sub-boxes where their share reaches :data:`EMPTY_MIN_SHARE`."""
         with dr.suspend_grad():
             e = dr.detach(exponent) if exponent is not None else None
             mu = mi.Float(dr.detach(density)) * density_profile(profile, self.w, e)
             mu = dr.maximum(mu * (1.0 + REL_MARGIN), 0.0)
             dr.eval(mu)
+            share = self.empty_share(mu)
         nx, ny, nz = self.resolution
-        return MajorantGrid(mi.TensorXf(mu, shape=(nz, ny, nx)), self.bbox_min,
+        grid = MajorantGrid(mi.TensorXf(mu, shape=(nz, ny, nx)), self.bbox_min,
                             self.bbox_max, self.subdivision, self.empty)
+        grid.empty_share = share
+        grid.skip_empty = share >= EMPTY_MIN_SHARE
+        return grid
 
 
 def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET,
@@ -145,6 +169,7 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET,
             w = _refine(field, bounds, w, w_sub, n, k, lo, ext / (np.array(n) * k), budget,
                         refine, empty)
     grid = WUpperGrid(w, tuple(n), lo, hi, k, _pack_bits(empty))
+    grid.marked = owned(mi.Float, empty.reshape(cells, k3).mean(axis=1).astype(np.float32))
     grid.ranges = None if not ranges else {k_: tuple(np.array(x, np.float64) for x in v)
                                            for k_, v in ranges.items()}
     return grid
@@ -268,8 +293,11 @@ class MajorantGrid:
     def __init__(self, values, bbox_min, bbox_max, subdivision=1, empty=None):
         self.values = values                                   # TensorXf (nz, ny, nx)
         # bits of the sub-boxes (k³ per cell, cell-major, x fastest in both) proved to
-        # hold W ≤ 0, so σt = 0 exactly: track() passes its collisions there by
+        # hold W ≤ 0, so σt = 0 exactly: track() passes its collisions there by, where
+        # skip_empty (WUpperGrid.majorant: where they are a large enough share)
         self.empty = empty
+        self.skip_empty = empty is not None
+        self.empty_share = None            # μ̄-weighted share of the bits (majorant())
         nz, ny, nx = values.shape
         self.resolution = (nx, ny, nz)                         # cells per axis, XYZ
         self.subdivision = subdivision                         # sub-boxes per cell axis
@@ -445,7 +473,7 @@ class _CellWalk:
         inv = grid._inv_cell
         self.o, self.d, self.lo = o, d, mi.Vector3f(grid.bbox_min)
         # sub-boxes proved empty (MajorantGrid.empty), passed by with a new depth
-        self.redraw = redraw if grid.empty is not None else None
+        self.redraw = redraw if grid.empty is not None and grid.skip_empty else None
         self.empty, self.k = grid.empty, grid.subdivision
         self.inv_sub = inv * grid.subdivision
         self.values, self.nx, self.ny = grid.values.array, grid._nx, grid._ny
