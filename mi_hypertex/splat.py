@@ -36,10 +36,17 @@ def _sample_grid(film):
     return origin, size
 
 
-def deterministic_block(block, film, pos, values, spp: int):
+def deterministic_block(block, film, pos, values, spp: int, group: int = 0,
+                        groups: int = 1):
     """A new ``mi.ImageBlock`` like ``block`` (size, offset, border, filter) holding
     ``values`` (one ``mi.Float`` per channel, as ``ImageBlock.put`` takes them) splatted
-    at ``pos`` (film coordinates), summed in an order that does not depend on threads."""
+    at ``pos`` (film coordinates), summed in an order that does not depend on threads.
+
+    ``groups`` > 1: only sample group ``group`` of each pixel — its samples
+    group·spp/groups … (group + 1)·spp/groups − 1 — is splatted (``spp`` divisible by
+    ``groups``): one wavefront at spp developed as ``groups`` images at spp/groups, each
+    the image a render of its samples alone gives (with an independent sampler, the
+    groups are independent renders)."""
     rf = block.rfilter()
     box = rf is None or rf.is_box_filter()
     n = 0 if box else int(dr.ceil(rf.radius() - 0.5))
@@ -53,6 +60,8 @@ def deterministic_block(block, film, pos, values, spp: int):
     if N != gw * gh * spp:
         raise ValueError(f"deterministic_block: {N} samples for a {gw}×{gh} grid at "
                          f"{spp} spp")
+    if groups < 1 or spp % groups or not 0 <= group < groups:
+        raise ValueError(f"deterministic_block: group {group} of {groups} at {spp} spp")
 
     # nothing per sample is stored but its position and values (the footprint and the
     # weights are recomputed where a pixel gathers the sample: 4·(2 + C) bytes a sample)
@@ -69,6 +78,8 @@ def deterministic_block(block, film, pos, values, spp: int):
     acc = [mi.Float(0.0) for _ in range(C)]
     # opaque: one kernel for every spp of a fit's schedule (tests/test_fit_spp_kernels.py)
     n_spp = dr.opaque(mi.UInt32, spp)
+    n_group = dr.opaque(mi.UInt32, spp // groups)          # samples of the group
+    start = dr.opaque(mi.UInt32, group * (spp // groups))  # its first, per pixel
     shift = [origin[0] + border - offset[0], origin[1] + border - offset[1]]
     for dy in range(count + 1):
         for dx in range(count + 1):
@@ -76,8 +87,8 @@ def deterministic_block(block, film, pos, values, spp: int):
             qx = tx + n - dx - shift[0]
             qy = ty + n - dy - shift[1]
             ok = (qx >= 0) & (qx < gw) & (qy >= 0) & (qy < gh)
-            first = mi.UInt32(dr.select(ok, qy * gw + qx, 0)) * n_spp
-            acc = _loop_samples(acc, first, ok, tx, ty, geo, values, n_spp)
+            first = mi.UInt32(dr.select(ok, qy * gw + qx, 0)) * n_spp + start
+            acc = _loop_samples(acc, first, ok, tx, ty, geo, values, n_group)
     tensor = mi.TensorXf(dr.ravel(_interleave(acc)), shape=(bh, bw, C)) if C else \
         mi.TensorXf(dr.zeros(mi.Float, 0), shape=(bh, bw, 0))
     return mi.ImageBlock(tensor, block.offset(), rf, border > 0, block.normalize(),
@@ -150,20 +161,31 @@ def channel_values(film, block, value, weight, alpha, aovs, wavelengths):
     return [rgb.x, rgb.y, rgb.z, w] + list(aovs)
 
 
-def develop(film, pos, value, valid, aovs, wavelengths, spp: int):
+def develop(film, pos, value, valid, aovs, wavelengths, spp: int, groups: int = 1):
     """``film.develop()`` of the samples (value = L · weight), its block filled by
-    :func:`deterministic_block`; Mitsuba's ``ImageBlock.put`` for a ``Special`` film."""
+    :func:`deterministic_block`; Mitsuba's ``ImageBlock.put`` for a ``Special`` film.
+    ``groups`` > 1: the list of the ``groups`` sample groups' developed images (the film
+    cleared before each), their channel values evaluated once — by the same kernel as
+    one image's, so that grouping compiles nothing new (tests/test_fit_spp_kernels.py)."""
     block = film.create_block()
     alpha = dr.select(valid, mi.Float(1), mi.Float(0))
     vals = channel_values(film, block, value, 1.0, alpha, aovs, wavelengths)
     if vals is None:
+        if groups != 1:
+            raise ValueError("develop: sample groups need a film without the Special flag")
         block.set_coalesce(block.coalesce() and spp >= 4)
         mi.ad.integrators.common.ADIntegrator._splat_to_block(
             block, film, pos, value=value, weight=1.0, alpha=alpha, aovs=aovs,
             wavelengths=wavelengths)
-    else:
-        zero = dr.zeros(mi.Float, dr.width(pos))
-        vals = [mi.Float(v) + zero for v in vals]
-        block = deterministic_block(block, film, pos, vals, spp)
-    film.put_block(block)
-    return film.develop()
+        film.put_block(block)
+        return film.develop()
+    zero = dr.zeros(mi.Float, dr.width(pos))
+    vals = [mi.Float(v) + zero for v in vals]
+    out = []
+    for k in range(groups):
+        if k:
+            film.clear()
+            block = film.create_block()
+        film.put_block(deterministic_block(block, film, pos, vals, spp, k, groups))
+        out.append(film.develop())
+    return out if groups > 1 else out[0]

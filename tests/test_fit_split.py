@@ -71,10 +71,9 @@ def test_jacobian_at_the_cap_residual_at_the_schedule():
     assert r.tolist() == [16.0] * 3 and J.ravel().tolist() == [4.0] * 3
     assert inner.spp == 16 and split.spp == 16
     inner.calls.clear()
-    split.spp = 2                               # under the cap: one render each
+    split.spp = 2              # under the cap: the Jacobian's own primal is the residual
     split.residual_jacobian(np.zeros(1), 8)
-    assert [(k, spp) for k, spp, _ in inner.calls] == [("r", 2), ("J", 2)]
-    assert inner.calls[0][2] == 8 and inner.calls[1][2] != 8
+    assert inner.calls == [("J", 2, 8)]
 
 
 def test_residual_is_the_objectives_at_the_same_seed():
@@ -86,6 +85,10 @@ def test_residual_is_the_objectives_at_the_same_seed():
     split = SplitSpp(obj, 1)                    # J at 1 spp, r the same render
     assert np.array_equal(split.residual_jacobian(obj.start, tea(3, 2))[0],
                           split.residual(obj.start, tea(3, 2)))
+    split = SplitSpp(obj, 8)                    # under the cap: one render, the same r
+    r8, J8 = split.residual_jacobian(obj.start, tea(3, 4))
+    assert np.array_equal(r8, split.residual(obj.start, tea(3, 4)))
+    assert np.array_equal(J8, obj.residual_jacobian(obj.start, tea(3, 4))[1])
 
 
 @pytest.fixture(scope="module")

@@ -63,3 +63,18 @@ def test_a_new_spp_compiles_no_kernel():
             f"the Jacobian at {spp} spp compiled new kernels"
         assert _missed(lambda: obj.residual(theta, 4)) == [], \
             f"the residual at {spp} spp compiled new kernels"
+
+
+def test_sample_groups_compile_no_kernel():
+    """One wavefront developed as several sample groups (the Gauss–Newton sides'
+    sub-pairs, Objective.residual_jacobian_groups) launches the kernels of one image."""
+    obj = _objective()
+    theta = obj.start
+    for seed in (1, 2):
+        obj.residual_jacobian(theta, seed)
+        obj.residual(theta, seed)
+    obj.spp = 16
+    assert _missed(lambda: obj.residual_jacobian_groups(theta, 3, 4)) == [], \
+        "the Jacobian's sample groups compiled new kernels"
+    assert _missed(lambda: obj.residual_groups(theta, 4, 4)) == [], \
+        "the residual's sample groups compiled new kernels"

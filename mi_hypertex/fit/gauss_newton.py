@@ -291,11 +291,13 @@ class _Pair:
     the previous iteration's pair at the same θ (see :func:`run_gauss_newton`)."""
 
     def __init__(self, subs):
-        self.subs = subs          # [((specs_a, ra, Ja), (specs_b, rb, Jb))], equal spp
+        # [((specs_a, ra, Ja), (specs_b, rb, Jb))], equal spp; a spec is (seed, spp) of
+        # a render, or (seed, spp, group, groups): one sample group of a render at spp
+        self.subs = subs
 
     @property
     def spp(self) -> int:
-        return sum(sp for _, sp in self.subs[0][0][0]) * len(self.subs)
+        return sum(_spec_spp(sp) for sp in self.subs[0][0][0]) * len(self.subs)
 
     def side(self, k):
         r = np.mean([sub[k][1] for sub in self.subs], axis=0)
@@ -304,6 +306,11 @@ class _Pair:
 
     def specs(self, k):
         return [spec for sub in self.subs for spec in sub[k][0]]
+
+
+def _spec_spp(spec) -> int:
+    """The samples per pixel a spec of :class:`_Pair` stands for."""
+    return spec[1] // spec[3] if len(spec) == 4 else spec[1]
 
 
 def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
@@ -422,12 +429,39 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         r, J = objective.residual_jacobian(theta, sd)
         return [(sd, sp)], np.asarray(r, np.float64), J * chain[None, :]
 
+    # K fresh sub-pairs of one side as the K sample groups of one render (one trace of
+    # the primal and of each replay, where K renders paid K): objectives that can
+    # (Objective.groupable: path replay, an independent sampler)
+    grouped = callable(getattr(objective, "residual_jacobian_groups", None)) and \
+        bool(getattr(objective, "groupable", lambda: False)())
+
+    def group_side(theta, chain, sd, s, F):
+        """F sides of fresh sub-pairs at s spp: one render at F·s, by sample group."""
+        objective.spp = F * s
+        t = recorder.elapsed
+        out = objective.residual_jacobian_groups(theta, sd, F)
+        # priced per sub-pair side, as ahead() predicts them (side_cost)
+        price("jac", (recorder.elapsed - t) / F, float(s), {jac_spp(s)})
+        return [([(sd, F * s, k, F)], np.asarray(r, np.float64), J * chain[None, :])
+                for k, (r, J) in enumerate(out)]
+
     def residual_side(theta, specs):
-        w = np.array([sp for _, sp in specs], np.float64)
-        out = 0.0
-        for (sd, sp), wk in zip(specs, w / w.sum()):
-            objective.spp = sp
-            out = out + wk * objective.residual(theta, sd)
+        # a spec's residual: a render's, or its sample group's (one render for all the
+        # groups of one render: cached), weighted by the samples it stands for
+        w = np.array([_spec_spp(sp) for sp in specs], np.float64)
+        out, groups = 0.0, {}
+        for spec, wk in zip(specs, w / w.sum()):
+            if len(spec) == 4:
+                sd, sp, k, F = spec
+                if (sd, sp) not in groups:
+                    objective.spp = sp
+                    groups[(sd, sp)] = objective.residual_groups(theta, sd, F)
+                r = groups[(sd, sp)][k]
+            else:
+                sd, sp = spec
+                objective.spp = sp
+                r = objective.residual(theta, sd)
+            out = out + wk * r
         return out
 
     def renders(theta, chain, it, carry):
@@ -438,6 +472,12 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         if carry is not None and carry.spp == s and K > 1:
             subs.append(((carry.specs(0), *carry.side(0)), (carry.specs(1), *carry.side(1))))
         fresh = 0
+        F = K - len(subs)
+        if grouped and F >= 2:
+            sa, sb = tea(seed, 2 * it), tea(seed, 2 * it + 1)
+            sides = [group_side(theta, chain, sd, s, F) for sd in (sa, sb)]
+            subs += list(zip(*sides))
+            return _Pair(subs), 2 * s * F
         for k in range(len(subs), K):
             sa, sb = tea(seed, 2 * it), tea(seed, 2 * it + 1)
             if k:
@@ -452,7 +492,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     def residuals(theta, pair):
         return tuple(timed("res", residual_side, theta, pair.specs(k),
                            spp_total=float(pair.spp),
-                           spps={jac_spp(sp) for _, sp in pair.specs(k)})
+                           spps={jac_spp(_spec_spp(sp)) for sp in pair.specs(k)})
                      for k in (0, 1))
 
     def ahead(next_spp, carry_spp):

@@ -211,8 +211,12 @@ class Objective:
         self.params[place.key] = mi.Transform4f(place.matrix(values))
 
     # -- primal ----------------------------------------------------------------------
-    def render(self, seed: int, sensor, full: bool = False):
-        """The image (H×W×3; ``full``: every channel the film writes)."""
+    def render(self, seed: int, sensor, full: bool = False, groups: int = 1):
+        """The image (H×W×3; ``full``: every channel the film writes); ``groups`` > 1
+        (:meth:`groupable` objectives): the list of the images of the one wavefront's
+        ``groups`` sample groups, each at spp/groups."""
+        if groups > 1:
+            self._need_groups(groups)
         # hypertexture_volpath's one-walk tracking draws other random numbers than its
         # path replay: off, so that L(θ; seed) and its derivative passes share them
         walk = getattr(self.integrator, "one_walk", None)
@@ -220,7 +224,9 @@ class Objective:
             self.integrator.one_walk = False
         try:
             if _replayable(self.integrator):
-                img = _primal_image(self, sensor, int(seed))
+                img = _primal_image(self, sensor, int(seed), groups)
+                if groups > 1:
+                    return [i if full else i[..., :3] for i in img]
             else:
                 img = np.asarray(self.integrator.render(self.scene, sensor, seed=int(seed),
                                                         spp=self.spp), np.float64)
@@ -261,6 +267,70 @@ class Objective:
         g = np.array([float(dr.grad(v)[0]) for v in variables])
         self._release(variables)
         return total, _finite_grad(g)
+
+    # -- one wavefront as several independent renders ----------------------------------
+    def groupable(self) -> bool:
+        """Whether one render at spp can stand for ``groups`` independent renders at
+        spp/groups (:meth:`residual_groups`, :meth:`residual_jacobian_groups`): a
+        path-replay integrator (its film filled by mi_hypertex.splat) and every target
+        sensor's sampler ``independent`` (each sample its own random stream; a
+        stratified or low-discrepancy sampler correlates a pixel's samples) and no film
+        with the ``Special`` flag."""
+        if not _replayable(self.integrator):
+            return False
+        for sensor, _ in self.targets:
+            film = sensor.film()
+            if not str(sensor.sampler()).startswith("IndependentSampler") or \
+                    dr.all(mi.has_flag(film.flags(), mi.FilmFlags.Special)):
+                return False
+        return True
+
+    def _need_groups(self, groups: int):
+        if not self.groupable():
+            raise FitError("fit: sample groups need a path-replay integrator and an "
+                           "independent sampler")
+        if self.spp % int(groups):
+            raise FitError(f"fit: {self.spp} spp do not split into {groups} groups")
+
+    def residual_groups(self, theta, seed: int, groups: int) -> list[np.ndarray]:
+        """The residuals of ``groups`` independent renders at spp/groups (the sample
+        groups of one render at spp, seed ``seed``): their mean is ``residual(θ, seed)``
+        up to rounding, each is distributed as a render at spp/groups is."""
+        self._need_squares()
+        self._need_groups(groups)
+        self.set(theta)
+        with dr.suspend_grad():
+            imgs = [self.render(seed, s, groups=groups) for s, _ in self.targets]
+        if groups == 1:
+            imgs = [[i] for i in imgs]
+        self.evaluations += 1
+        T = len(self.targets)
+        return [np.concatenate([self.loss.residual(i[k] - t) for i, (_, t) in
+                                zip(imgs, self.targets)]) / np.sqrt(T)
+                for k in range(groups)]
+
+    def residual_jacobian_groups(self, theta, seed: int, groups: int) -> list:
+        """[(r, J)] of ``groups`` independent renders at spp/groups: one primal pass and
+        n replays at spp (seed ``seed``), developed per sample group — as
+        :meth:`residual_jacobian` at spp/groups from ``groups`` seeds, for the cost of
+        one call at spp (the per-render tracing and launches paid once)."""
+        self._need_squares()
+        self._need_groups(groups)
+        T = len(self.targets)
+        self.set(theta)
+        per = [([], [[] for _ in range(self.n)]) for _ in range(groups)]
+        for sensor, target in self.targets:
+            got = _replay_columns(self, theta, sensor, int(seed), groups)
+            for k, (img, tangents) in enumerate(got if groups > 1 else [got]):
+                per[k][0].append(self.loss.residual(img[..., :3] - target))
+                for j, d in enumerate(tangents):
+                    per[k][1][j].append(self.loss.residual(d[..., :3]))
+        self.evaluations += 1
+        out = []
+        for rs, cols in per:
+            J = np.stack([np.concatenate(c) / np.sqrt(T) for c in cols], axis=1)
+            out.append((np.concatenate(rs) / np.sqrt(T), np.where(np.isfinite(J), J, 0.0)))
+        return out
 
     # -- forward mode ------------------------------------------------------------------
     def residual(self, theta, seed: int) -> np.ndarray:
@@ -362,11 +432,13 @@ def _replayable(integrator) -> bool:
         "PRBVolpath" not in type(integrator).__name__
 
 
-def _replay_columns(obj, theta, sensor, seed: int):
+def _replay_columns(obj, theta, sensor, seed: int, groups: int = 1):
     """(primal image, [tangent image per unknown]) of one sensor at one seed: Mitsuba's
     ``RBIntegrator.render_forward`` split so that the primal pass runs once and its
     radiance is replayed with each unknown's tangent (the sampler cloned at the same
-    state every time, so every column sees the primal's paths)."""
+    state every time, so every column sees the primal's paths).  ``groups`` > 1: lists
+    of ``groups`` such images, one per sample group of the one wavefront
+    (:func:`mi_hypertex.splat.develop`)."""
     integ, scene = obj.integrator, obj.scene
     film = sensor.film()
     with dr.suspend_grad():
@@ -375,7 +447,7 @@ def _replay_columns(obj, theta, sensor, seed: int):
         # one kernel for the image and the replay's state: evaluated apart, the second
         # eval re-ran the whole primal path loop (a second primal pass per Jacobian)
         dr.eval(L, valid, aovs, state, sampler, ray, pos, weight)
-        primal = _develop(film, pos, L * weight, valid, aovs, ray, spp)
+        primal = _develop(film, pos, L * weight, valid, aovs, ray, spp, groups)
     out = []
     for j in range(obj.n):
         variables = obj.set(theta, grad=True)
@@ -389,13 +461,15 @@ def _replay_columns(obj, theta, sensor, seed: int):
                 active=mi.Bool(True))
             film.prepare(integ.aov_names())
             out.append(_develop(film, pos, δL * weight, valid_2,
-                                [a * weight for a in δaovs], ray, spp))
+                                [a * weight for a in δaovs], ray, spp, groups))
         obj._release(variables)
     obj.set(theta)
+    if groups > 1:             # per group: (primal, [tangent per unknown])
+        return [(primal[k], [d[k] for d in out]) for k in range(groups)]
     return primal, out
 
 
-def _primal_image(obj, sensor, seed: int) -> np.ndarray:
+def _primal_image(obj, sensor, seed: int, groups: int = 1):
     """``integrator.render`` of a path-replay integrator (Mitsuba's ``ADIntegrator.render``:
     the same rays, samples and estimator) with the film filled in a fixed summation order
     (:func:`mi_hypertex.splat.develop`): bitwise the same image for the same seed, where
@@ -403,7 +477,7 @@ def _primal_image(obj, sensor, seed: int) -> np.ndarray:
     to run and LM's accept/stop decisions with them (issue 12)."""
     with dr.suspend_grad():
         _, spp, ray, weight, pos, L, valid, aovs, _ = _primal_pass(obj, sensor, seed)
-        return _develop(sensor.film(), pos, L * weight, valid, aovs, ray, spp)
+        return _develop(sensor.film(), pos, L * weight, valid, aovs, ray, spp, groups)
 
 
 def _primal_pass(obj, sensor, seed: int):
@@ -419,10 +493,13 @@ def _primal_pass(obj, sensor, seed: int):
     return sampler, spp, ray, weight, pos, L, valid, aovs, state
 
 
-def _develop(film, pos, value, valid, aovs, ray, spp) -> np.ndarray:
-    # summed in a fixed order (mi_hypertex.splat): ImageBlock.put's atomics are not
-    return np.asarray(splat.develop(film, pos, value, valid, aovs, ray.wavelengths, spp),
-                      np.float64)
+def _develop(film, pos, value, valid, aovs, ray, spp, groups: int = 1):
+    """The developed image (``groups`` > 1: the list of the sample groups' images),
+    summed in a fixed order (mi_hypertex.splat): ImageBlock.put's atomics are not."""
+    img = splat.develop(film, pos, value, valid, aovs, ray.wavelengths, spp, groups)
+    if groups > 1:
+        return [np.asarray(i, np.float64) for i in img]
+    return np.asarray(img, np.float64)
 
 
 def _film_channels(sensor) -> int:
@@ -523,6 +600,21 @@ class MultiObjective:
         out = [p.residual_jacobian(theta, seed) for p in self.parts]
         return (np.concatenate([o[0] * s for o in out]),
                 np.concatenate([o[1] * s for o in out], axis=0))
+
+    def groupable(self):
+        return all(p.groupable() for p in self.parts)
+
+    def residual_groups(self, theta, seed, groups):
+        s = np.sqrt(self._w())
+        out = [p.residual_groups(theta, seed, groups) for p in self.parts]
+        return [np.concatenate([o[k] * s for o in out]) for k in range(groups)]
+
+    def residual_jacobian_groups(self, theta, seed, groups):
+        s = np.sqrt(self._w())
+        out = [p.residual_jacobian_groups(theta, seed, groups) for p in self.parts]
+        return [(np.concatenate([o[k][0] * s for o in out]),
+                 np.concatenate([o[k][1] * s for o in out], axis=0))
+                for k in range(groups)]
 
     def probe(self, theta, seed, spp=1):
         return sum(p.probe(theta, seed, spp) for p in self.parts)

@@ -58,6 +58,13 @@ class SplitSpp:
 
     def residual_jacobian(self, theta, seed):
         from .gauss_newton import tea
+        if self._spp <= self._cap:
+            # under the cap the Jacobian's own primal is the residual: one render (its
+            # residual is ``residual(θ, seed)``, the trials' common random numbers), not
+            # a residual and a Jacobian from two seeds — only the cross products J_aᵀr_b
+            # of independent sides are used, so r and J of one side may share paths
+            self._inner.spp = self._spp
+            return self._inner.residual_jacobian(theta, seed)
         r = self.residual(theta, seed)
         self._inner.spp = min(self._spp, self._cap)
         try:
@@ -65,6 +72,33 @@ class SplitSpp:
         finally:
             self._inner.spp = self._spp
         return r, J
+
+    def groupable(self) -> bool:
+        return self._inner.groupable() if hasattr(self._inner, "groupable") else False
+
+    def residual_groups(self, theta, seed, groups):
+        """The residuals of ``groups`` sample groups of one render at the current spp."""
+        self._inner.spp = self._spp
+        return self._inner.residual_groups(theta, seed, groups)
+
+    def residual_jacobian_groups(self, theta, seed, groups):
+        """:meth:`residual_jacobian` of ``groups`` independent renders at spp/groups as
+        sample groups of one wavefront: at or under the cap one Jacobian render at spp;
+        above it one residual render at spp and one Jacobian render at groups·cap
+        (each group's Jacobian at the cap, from the Jacobian's own seed)."""
+        from .gauss_newton import tea
+        s = self._spp // int(groups)
+        if s <= self._cap:
+            self._inner.spp = self._spp
+            return self._inner.residual_jacobian_groups(theta, seed, groups)
+        rs = self.residual_groups(theta, seed, groups)
+        self._inner.spp = int(groups) * self._cap
+        try:
+            Js = [J for _, J in self._inner.residual_jacobian_groups(
+                theta, tea(seed, _SALT), groups)]
+        finally:
+            self._inner.spp = self._spp
+        return list(zip(rs, Js))
 
     def __getattr__(self, name):
         return getattr(self._inner, name)
