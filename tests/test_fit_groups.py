@@ -7,7 +7,7 @@ Objective.residual_groups / residual_jacobian_groups, the Gauss–Newton sides' 
 * an objective's groups: one group is ``residual_jacobian`` itself (bitwise), K groups'
   mean is the render at K·spp (box filter), and the groups are independent renders at
   spp/K: their noises are uncorrelated and each has K times the whole render's variance;
-* a fit at K sub-pairs renders each side once (counted), not K times.
+* a fit at K sub-pairs renders both sides' Jacobians as one render (counted), not 2K.
 """
 
 from __future__ import annotations
@@ -135,8 +135,9 @@ def test_a_fit_renders_each_side_once():
                 iterations=1, seed=2, error_bars=True, check_dependence=False)
     finally:
         Objective.residual_jacobian_groups = orig
-    # 16 spp as 4 sub-pairs of 4: each side one render at 16 spp in 4 groups
-    assert (16, 4) in calls and r.error_cost.get("pairs") == 4
+    # 16 spp as 4 sub-pairs of 4: both sides one render at 32 spp in 8 groups, and no
+    # other Jacobian render at that iteration
+    assert calls.count((32, 8)) == 1 and r.error_cost.get("pairs") == 4
 
 
 def test_split_spp_groups_cap_the_jacobian():

@@ -308,6 +308,12 @@ class _Pair:
         return [spec for sub in self.subs for spec in sub[k][0]]
 
 
+#: run_gauss_newton's ``noise_steps`` default: whether an iteration whose step is within
+#: ~3 of its standard errors below max spp still tries its shrunk step (besides growing
+#: the spp)
+NOISE_STEPS = False
+
+
 def _spec_spp(spec) -> int:
     """The samples per pixel a spec of :class:`_Pair` stands for."""
     return spec[1] // spec[3] if len(spec) == 4 else spec[1]
@@ -319,7 +325,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                      max_step: float = 1.5, first_step: float = 0.5, block: int = 3,
                      check_columns=None, names=None, notify=None, reserve=None,
                      pairs: int = 0, sub_spp: int = 4, precision: float | None = None,
-                     average_ends: bool = False):
+                     average_ends: bool = False, noise_steps: bool | None = None):
     """Levenberg–Marquardt (``damped``) or Gauss–Newton on the unbiased normal equations;
     returns (u, :class:`GNInfo`).  The steps are kept inside a trust radius in u that
     starts at ``first_step`` (a log parameter changes by at most e^0.5 = 1.65×), doubles
@@ -429,27 +435,32 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         r, J = objective.residual_jacobian(theta, sd)
         return [(sd, sp)], np.asarray(r, np.float64), J * chain[None, :]
 
-    # K fresh sub-pairs of one side as the K sample groups of one render (one trace of
-    # the primal and of each replay, where K renders paid K): objectives that can
-    # (Objective.groupable: path replay, an independent sampler)
+    # an iteration's fresh sub-pairs, both sides, as the 2F sample groups of one render
+    # (one trace of the primal and of each replay, where 2F renders paid 2F; sides a and
+    # b are groups 2k and 2k + 1): objectives that can (Objective.groupable: path
+    # replay, an independent sampler)
     grouped = callable(getattr(objective, "residual_jacobian_groups", None)) and \
         bool(getattr(objective, "groupable", lambda: False)())
 
-    def group_side(theta, chain, sd, s, F):
-        """F sides of fresh sub-pairs at s spp: one render at F·s, by sample group."""
-        objective.spp = F * s
+    def group_pairs(theta, chain, sd, s, F):
+        """F fresh sub-pairs at s spp: one render at 2F·s, by sample group."""
+        G = 2 * F
+        objective.spp = G * s
         t = recorder.elapsed
-        out = objective.residual_jacobian_groups(theta, sd, F)
+        out = objective.residual_jacobian_groups(theta, sd, G)
         # priced per sub-pair side, as ahead() predicts them (side_cost)
-        price("jac", (recorder.elapsed - t) / F, float(s), {jac_spp(s)})
-        return [([(sd, F * s, k, F)], np.asarray(r, np.float64), J * chain[None, :])
-                for k, (r, J) in enumerate(out)]
+        price("jac", (recorder.elapsed - t) / G, float(s), {jac_spp(s)})
+        sides = [([(sd, G * s, k, G)], np.asarray(r, np.float64), J * chain[None, :])
+                 for k, (r, J) in enumerate(out)]
+        return [(sides[2 * f], sides[2 * f + 1]) for f in range(F)]
 
-    def residual_side(theta, specs):
+    def residual_side(theta, specs, groups=None):
         # a spec's residual: a render's, or its sample group's (one render for all the
-        # groups of one render: cached), weighted by the samples it stands for
+        # groups of one render: cached in ``groups``, which both sides of a pair share),
+        # weighted by the samples it stands for
         w = np.array([_spec_spp(sp) for sp in specs], np.float64)
-        out, groups = 0.0, {}
+        out = 0.0
+        groups = {} if groups is None else groups
         for spec, wk in zip(specs, w / w.sum()):
             if len(spec) == 4:
                 sd, sp, k, F = spec
@@ -473,10 +484,8 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             subs.append(((carry.specs(0), *carry.side(0)), (carry.specs(1), *carry.side(1))))
         fresh = 0
         F = K - len(subs)
-        if grouped and F >= 2:
-            sa, sb = tea(seed, 2 * it), tea(seed, 2 * it + 1)
-            sides = [group_side(theta, chain, sd, s, F) for sd in (sa, sb)]
-            subs += list(zip(*sides))
+        if grouped and F >= 1:
+            subs += group_pairs(theta, chain, tea(seed, 2 * it), s, F)
             return _Pair(subs), 2 * s * F
         for k in range(len(subs), K):
             sa, sb = tea(seed, 2 * it), tea(seed, 2 * it + 1)
@@ -490,10 +499,13 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         return _Pair(subs), fresh
 
     def residuals(theta, pair):
-        return tuple(timed("res", residual_side, theta, pair.specs(k),
-                           spp_total=float(pair.spp),
-                           spps={jac_spp(_spec_spp(sp)) for sp in pair.specs(k)})
-                     for k in (0, 1))
+        # both sides timed together: where they are groups of one render, side a's call
+        # renders both
+        cache = {}
+        return timed("res", lambda: tuple(residual_side(theta, pair.specs(k), cache)
+                                          for k in (0, 1)),
+                     spp_total=2.0 * pair.spp,
+                     spps={jac_spp(_spec_spp(sp)) for sp in pair.specs(0)})
 
     def ahead(next_spp, carry_spp):
         """Predicted budget-clock seconds of the next iteration and what must follow it."""
@@ -586,12 +598,15 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                        f"{noise_level(n):.3g})")
             converged = True
             break
-        if z2 < 9.0 * n and cur_spp < max_spp:
+        grow = z2 < 9.0 * n and cur_spp < max_spp
+        step_anyway = NOISE_STEPS if noise_steps is None else noise_steps
+        if grow and (not step_anyway or not np.any(shrunk_step(ne, lam)[1] > 0.0)):
             # the step is within ~3 of its standard errors: noise, not the distance to
             # the optimum, limits the next iterate — more samples from here on, and no
             # step on this noise (measured: such steps at 4 spp sent density from 7 %
             # to 15 % off, then cost an iteration at 16 spp to undo); this pair stays
-            # one of the next iteration's sub-pairs
+            # one of the next iteration's sub-pairs.  ``noise_steps``: its shrunk step
+            # (shrunk_step) is tried all the same where any component survives
             cur_spp = min(max_spp, cur_spp * spp_growth)
             carry, noise_step = pair, True
             entry["event"] = f"step within 3 SE of its noise: spp -> {cur_spp}, no step"
@@ -642,7 +657,13 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                            f"error is below {precision:g} of its value ({cur_spp} spp)")
                 converged = True
                 break
-        if not accepted:
+        if grow:
+            cur_spp = min(max_spp, cur_spp * spp_growth)
+            entry["event"] = (f"step within 3 SE of its noise: spp -> {cur_spp}, its "
+                              f"shrunk step {'taken' if accepted else 'rejected'}")
+            if not accepted:
+                carry, noise_step = pair, True
+        elif not accepted:
             entry["event"] = "no step accepted"
             if cur_spp < max_spp:
                 cur_spp = min(max_spp, cur_spp * spp_growth)
