@@ -601,6 +601,44 @@ def ratio_lines(rows):
     return lines + [""]
 
 
+#: the adam2 part's Adam step size: the adam part's best on one unknown (0.05 < 0.1 on
+#: 2 unknowns too: 20.0 / 59.1 / 20.7 against 90.1 / 76.1 / 56.4 CPU s, seeds 1–3)
+ADAM2_LR = 0.05
+
+
+def adam2_markdown(cfg, seeds, info, t0):
+    """The 2-unknown LM-against-Adam rows per seed, each seed's LM and Adam fits run one
+    after the other (LM first, then Adam, seed after seed: the load alike for both)."""
+    n = 2
+    b_lm, b_adam = cfg["budget"][n]
+    b_adam = cfg.get("adam_budget", {}).get(n, b_adam)
+    lines = ["### LM against Adam, 2 unknowns (α, albedo), per seed",
+             "", "| seed | LM to 2 % (CPU s) | LM worst | Adam to 2 % (CPU s) | Adam worst "
+             "| Adam / LM |", "|---|---|---|---|---|---|"]
+    ratios = []
+    for seed in seeds:
+        lm = run(FUZZY, cfg["res"], UNKNOWNS[n], "lm", b_lm, cfg, seed=seed, label="fuzzy")
+        ad = run(FUZZY, cfg["res"], UNKNOWNS[n], "adam", b_adam, cfg, seed=seed,
+                 label="fuzzy", lr=ADAM2_LR,
+                 iterations=cfg.get("adam_iterations", {}).get(n, 400))
+        reached = ad["t2_cpu"] == ad["t2_cpu"]
+        ta = ad["t2_cpu"] if reached else ad["cpu"]
+        ratio = ta / lm["t2_cpu"] if lm["t2_cpu"] == lm["t2_cpu"] else float("nan")
+        ratios.append(ratio)
+        lines.append(f"| {seed} | {_f(lm['t2_cpu'])} | {100 * lm['worst']:.2f} % | "
+                     f"{_f(ad['t2_cpu']) if reached else '– (' + _f(ad['cpu']) + ')'} | "
+                     f"{100 * ad['worst']:.2f} % | {'' if reached else '> '}"
+                     f"**{_f(ratio)}** |")
+    met = sum(r >= 3 for r in ratios)
+    lines += ["", f"Ratio ≥ 3 on {met} of {len(ratios)} seeds (goal: every seed).  LM: "
+              f"`fit({lm_options()})`, budget {b_lm} s; Adam: lr {ADAM2_LR:g}, budget "
+              f"{b_adam} s, otherwise as the part above.  Fuzzy ball {cfg['res']}², "
+              "α 0.6 from 0.45, albedo 0.7 from 0.55; *to 2 %*: process CPU seconds "
+              "from the fit's start until every later iterate is within 2 %.",
+              run_note(info, time.perf_counter() - t0, "Run"), ""]
+    return "\n".join(lines)
+
+
 def costs_markdown(cfg, cost):
     n = cost["n"]
     return "\n".join([
@@ -700,7 +738,7 @@ def cover_markdown(cfg, cover, n):
 
 CACHE = os.path.join(common.HERE, "fit_parts.json")
 #: the order of the section's parts (each part's latest markdown is kept in CACHE)
-ORDER = ("fuzzy", "headline", "profile", "adam", "views", "costs", "compile", "cover",
+ORDER = ("fuzzy", "headline", "profile", "adam", "adam2", "views", "costs", "compile", "cover",
          "cover4", "variance", "fur", "fire")
 
 
@@ -1049,7 +1087,8 @@ def main():
                     help="the adam part without its LM rows (LM's from other parts)")
     ap.add_argument("--seed", type=int, default=1, help="with --headline: the fit's seed")
     ap.add_argument("--seeds", default=None, metavar="a,b,...",
-                    help="with --headline: several seeds, one row each (default: --seed)")
+                    help="with --headline: several seeds, one row each (default: --seed); "
+                    "with --parts adam2: its seeds (default 1,2,3)")
     ap.add_argument("--budget", type=float, default=None,
                     help="with --headline: LM's time budget on --clock (default 60 s "
                     "wall, or 60 × 1.75 = 105 s of process CPU; Adam: 3×)")
@@ -1058,6 +1097,7 @@ def main():
                     "time, reproducible on a shared machine)")
     ap.add_argument("--parts", default="costs,fuzzy,fur,fire,cover",
                     help="comma-separated parts to run: costs, compile, profile, fuzzy, "
+                    "adam, adam2 (2 unknowns per --seeds, LM and Adam alternating), "
                     "views, cover "
                     "(α + albedo), cover4 (4 unknowns), fur, fire, basin, grid, jaccost; "
                     "each replaces its part of the RESULTS.md section")
@@ -1184,6 +1224,9 @@ def main():
                + (" — not in this run (`--adam-only`): LM's rows are in the other "
                   "parts" if args.adam_only else "") + ".", ""]
             + ratio_lines(chosen) + [run_note(info, time.perf_counter() - t0, "Run")])
+    if "adam2" in parts:
+        seeds = [int(x) for x in (args.seeds or "1,2,3").split(",")]
+        out["adam2"] = adam2_markdown(cfg, seeds, info, t0)
     lm_kw = {k: v for k, v in (("jacobian_spp", args.jacobian_spp),
                                ("max_spp", args.max_spp)) if v is not None}
     if "views" in parts:

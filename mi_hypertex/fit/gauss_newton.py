@@ -308,12 +308,6 @@ class _Pair:
         return [spec for sub in self.subs for spec in sub[k][0]]
 
 
-#: run_gauss_newton's ``noise_steps`` default: whether an iteration whose step is within
-#: ~3 of its standard errors below max spp still tries its shrunk step (besides growing
-#: the spp)
-NOISE_STEPS = False
-
-
 def _spec_spp(spec) -> int:
     """The samples per pixel a spec of :class:`_Pair` stands for."""
     return spec[1] // spec[3] if len(spec) == 4 else spec[1]
@@ -325,7 +319,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                      max_step: float = 1.5, first_step: float = 0.5, block: int = 3,
                      check_columns=None, names=None, notify=None, reserve=None,
                      pairs: int = 0, sub_spp: int = 4, precision: float | None = None,
-                     average_ends: bool = False, noise_steps: bool | None = None):
+                     average_ends: bool = False):
     """Levenberg–Marquardt (``damped``) or Gauss–Newton on the unbiased normal equations;
     returns (u, :class:`GNInfo`).  The steps are kept inside a trust radius in u that
     starts at ``first_step`` (a log parameter changes by at most e^0.5 = 1.65×), doubles
@@ -598,15 +592,14 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                        f"{noise_level(n):.3g})")
             converged = True
             break
-        grow = z2 < 9.0 * n and cur_spp < max_spp
-        step_anyway = NOISE_STEPS if noise_steps is None else noise_steps
-        if grow and (not step_anyway or not np.any(shrunk_step(ne, lam)[1] > 0.0)):
+        if z2 < 9.0 * n and cur_spp < max_spp:
             # the step is within ~3 of its standard errors: noise, not the distance to
             # the optimum, limits the next iterate — more samples from here on, and no
             # step on this noise (measured: such steps at 4 spp sent density from 7 %
             # to 15 % off, then cost an iteration at 16 spp to undo); this pair stays
-            # one of the next iteration's sub-pairs.  ``noise_steps``: its shrunk step
-            # (shrunk_step) is tried all the same where any component survives
+            # one of the next iteration's sub-pairs (trying its shrunk step all the same
+            # was measured worse on the 2-unknown fuzzy ball, seed 1: 22.3 against 17.1
+            # CPU s to 2 % — the small step lost the carried pair)
             cur_spp = min(max_spp, cur_spp * spp_growth)
             carry, noise_step = pair, True
             entry["event"] = f"step within 3 SE of its noise: spp -> {cur_spp}, no step"
@@ -657,13 +650,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                            f"error is below {precision:g} of its value ({cur_spp} spp)")
                 converged = True
                 break
-        if grow:
-            cur_spp = min(max_spp, cur_spp * spp_growth)
-            entry["event"] = (f"step within 3 SE of its noise: spp -> {cur_spp}, its "
-                              f"shrunk step {'taken' if accepted else 'rejected'}")
-            if not accepted:
-                carry, noise_step = pair, True
-        elif not accepted:
+        if not accepted:
             entry["event"] = "no step accepted"
             if cur_spp < max_spp:
                 cur_spp = min(max_spp, cur_spp * spp_growth)
