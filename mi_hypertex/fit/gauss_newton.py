@@ -45,7 +45,10 @@ up to ``max_spp``.  When z² is within the χ²ₙ range of pure noise at ``max_
 iterate sits within its noise of the optimum: the fit takes that last step and stops.
 The result's covariance is the sandwich M⁻¹ Cov(g) M⁻¹ of that last step in the
 unconstrained coordinates u (mapped to θ by dθ/du).  With ``pairs`` = K, an iteration at
-K·``sub_spp`` spp or more renders each side as K independent renders at spp/K: their
+K·``sub_spp`` spp or more renders each side as K independent renders at spp/K (for
+objectives that can, ``Objective.groupable``, all the iteration's fresh sub-renders of
+both sides are the sample groups of one render: one trace of the integrator's passes
+instead of 2K, 1.9× less CPU for a 16-spp iteration's Jacobians on the fuzzy ball): their
 means are the iteration's J_a, J_b (the same estimator, the same samples' cost), and
 their K sub-pairs measure Cov(g) as :func:`pair_estimate` does (the larger of the pixel
 blocks' and the sub-pairs' spread, render noise / K, the target's noise kept) — the

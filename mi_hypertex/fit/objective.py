@@ -8,7 +8,11 @@ values; the reparameterisation u ↦ θ lives in the optimisers):
   target (reverse mode, any differentiable integrator);
 * :meth:`residual_jacobian` — r and J = ∂r/∂θ (m × n) by n ``render_forward`` passes per
   target, one per unknown (forward mode; ``prbvolpath`` has none, see
-  :class:`ForwardModeError`).
+  :class:`ForwardModeError`);
+* :meth:`residual_groups`, :meth:`residual_jacobian_groups` — the same for K independent
+  renders at spp/K, as the K sample groups of one render at spp (an independent sampler:
+  every sample its own random stream), developed apart (mi_hypertex.splat): the tracing
+  and launches of one render, not K (:meth:`groupable` says where it applies).
 
 Both use Mitsuba's standard integrator API (``render``, ``render_forward``,
 ``render_backward``) with an explicit seed, so with the same seed for the primal and the

@@ -7,7 +7,9 @@ scale) have R = ΣVar(J)/ΣJ̄² ≈ 0.002 at 64 spp, while the primal's emissio
 heavy-tailed (per-pixel kurtosis ≈ 35) and a residual costs a sixth of a 3-column
 Jacobian per spp (``benchmarks/bench_fit.py --parts fire``).  :class:`SplitSpp` renders
 the residual at the fit's current spp (the schedule of :mod:`.gauss_newton`) and the
-Jacobian at ``min(spp, jacobian_spp)`` from a seed derived from the residual's.  The
+Jacobian at ``min(spp, jacobian_spp)`` from a seed derived from the residual's; at or
+under the cap the Jacobian's own primal is the residual (one render, not a residual and a
+Jacobian at two seeds: about a fifth of a 4-spp LM iteration on the fuzzy ball).  The
 residual is one render at the full spp: a new spp compiles no kernel
 (tests/test_fit_spp_kernels.py), and one 256-spp render of the fuzzy ball costs 2.3 CPU s
 against 3.0 for sixteen at 16 spp (the per-render tracing and launch overhead).
