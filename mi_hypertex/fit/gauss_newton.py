@@ -45,7 +45,10 @@ up to ``max_spp``.  When z² is within the χ²ₙ range of pure noise at ``max_
 iterate sits within its noise of the optimum: the fit takes that last step and stops.
 The result's covariance is the sandwich M⁻¹ Cov(g) M⁻¹ of that last step in the
 unconstrained coordinates u (mapped to θ by dθ/du).  With ``pairs`` = K, an iteration at
-K·``sub_spp`` spp or more renders each side as K independent renders at spp/K: their
+K·``sub_spp`` spp or more renders each side as K independent renders at spp/K (for
+objectives that can, ``Objective.groupable``, all the iteration's fresh sub-renders of
+both sides are the sample groups of one render: one trace of the integrator's passes
+instead of 2K, 1.9× less CPU for a 16-spp iteration's Jacobians on the fuzzy ball): their
 means are the iteration's J_a, J_b (the same estimator, the same samples' cost), and
 their K sub-pairs measure Cov(g) as :func:`pair_estimate` does (the larger of the pixel
 blocks' and the sub-pairs' spread, render noise / K, the target's noise kept) — the
@@ -291,11 +294,13 @@ class _Pair:
     the previous iteration's pair at the same θ (see :func:`run_gauss_newton`)."""
 
     def __init__(self, subs):
-        self.subs = subs          # [((specs_a, ra, Ja), (specs_b, rb, Jb))], equal spp
+        # [((specs_a, ra, Ja), (specs_b, rb, Jb))], equal spp; a spec is (seed, spp) of
+        # a render, or (seed, spp, group, groups): one sample group of a render at spp
+        self.subs = subs
 
     @property
     def spp(self) -> int:
-        return sum(sp for _, sp in self.subs[0][0][0]) * len(self.subs)
+        return sum(_spec_spp(sp) for sp in self.subs[0][0][0]) * len(self.subs)
 
     def side(self, k):
         r = np.mean([sub[k][1] for sub in self.subs], axis=0)
@@ -304,6 +309,11 @@ class _Pair:
 
     def specs(self, k):
         return [spec for sub in self.subs for spec in sub[k][0]]
+
+
+def _spec_spp(spec) -> int:
+    """The samples per pixel a spec of :class:`_Pair` stands for."""
+    return spec[1] // spec[3] if len(spec) == 4 else spec[1]
 
 
 def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
@@ -422,12 +432,44 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         r, J = objective.residual_jacobian(theta, sd)
         return [(sd, sp)], np.asarray(r, np.float64), J * chain[None, :]
 
-    def residual_side(theta, specs):
-        w = np.array([sp for _, sp in specs], np.float64)
+    # an iteration's fresh sub-pairs, both sides, as the 2F sample groups of one render
+    # (one trace of the primal and of each replay, where 2F renders paid 2F; sides a and
+    # b are groups 2k and 2k + 1): objectives that can (Objective.groupable: path
+    # replay, an independent sampler)
+    grouped = callable(getattr(objective, "residual_jacobian_groups", None)) and \
+        bool(getattr(objective, "groupable", lambda: False)())
+
+    def group_pairs(theta, chain, sd, s, F):
+        """F fresh sub-pairs at s spp: one render at 2F·s, by sample group."""
+        G = 2 * F
+        objective.spp = G * s
+        t = recorder.elapsed
+        out = objective.residual_jacobian_groups(theta, sd, G)
+        # priced per sub-pair side, as ahead() predicts them (side_cost)
+        price("jac", (recorder.elapsed - t) / G, float(s), {jac_spp(s)})
+        sides = [([(sd, G * s, k, G)], np.asarray(r, np.float64), J * chain[None, :])
+                 for k, (r, J) in enumerate(out)]
+        return [(sides[2 * f], sides[2 * f + 1]) for f in range(F)]
+
+    def residual_side(theta, specs, groups=None):
+        # a spec's residual: a render's, or its sample group's (one render for all the
+        # groups of one render: cached in ``groups``, which both sides of a pair share),
+        # weighted by the samples it stands for
+        w = np.array([_spec_spp(sp) for sp in specs], np.float64)
         out = 0.0
-        for (sd, sp), wk in zip(specs, w / w.sum()):
-            objective.spp = sp
-            out = out + wk * objective.residual(theta, sd)
+        groups = {} if groups is None else groups
+        for spec, wk in zip(specs, w / w.sum()):
+            if len(spec) == 4:
+                sd, sp, k, F = spec
+                if (sd, sp) not in groups:
+                    objective.spp = sp
+                    groups[(sd, sp)] = objective.residual_groups(theta, sd, F)
+                r = groups[(sd, sp)][k]
+            else:
+                sd, sp = spec
+                objective.spp = sp
+                r = objective.residual(theta, sd)
+            out = out + wk * r
         return out
 
     def renders(theta, chain, it, carry):
@@ -438,6 +480,10 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         if carry is not None and carry.spp == s and K > 1:
             subs.append(((carry.specs(0), *carry.side(0)), (carry.specs(1), *carry.side(1))))
         fresh = 0
+        F = K - len(subs)
+        if grouped and F >= 1:
+            subs += group_pairs(theta, chain, tea(seed, 2 * it), s, F)
+            return _Pair(subs), 2 * s * F
         for k in range(len(subs), K):
             sa, sb = tea(seed, 2 * it), tea(seed, 2 * it + 1)
             if k:
@@ -450,10 +496,13 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         return _Pair(subs), fresh
 
     def residuals(theta, pair):
-        return tuple(timed("res", residual_side, theta, pair.specs(k),
-                           spp_total=float(pair.spp),
-                           spps={jac_spp(sp) for _, sp in pair.specs(k)})
-                     for k in (0, 1))
+        # both sides timed together: where they are groups of one render, side a's call
+        # renders both
+        cache = {}
+        return timed("res", lambda: tuple(residual_side(theta, pair.specs(k), cache)
+                                          for k in (0, 1)),
+                     spp_total=2.0 * pair.spp,
+                     spps={jac_spp(_spec_spp(sp)) for sp in pair.specs(0)})
 
     def ahead(next_spp, carry_spp):
         """Predicted budget-clock seconds of the next iteration and what must follow it."""
@@ -551,7 +600,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             # the optimum, limits the next iterate — more samples from here on, and no
             # step on this noise (measured: such steps at 4 spp sent density from 7 %
             # to 15 % off, then cost an iteration at 16 spp to undo); this pair stays
-            # one of the next iteration's sub-pairs
+            # one of the next iteration's sub-pairs (trying its shrunk step all the same
+            # was measured worse on the 2-unknown fuzzy ball, seed 1: 22.3 against 17.1
+            # CPU s to 2 % — the small step lost the carried pair)
             cur_spp = min(max_spp, cur_spp * spp_growth)
             carry, noise_step = pair, True
             entry["event"] = f"step within 3 SE of its noise: spp -> {cur_spp}, no step"
