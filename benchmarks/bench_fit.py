@@ -46,13 +46,13 @@ CLOCK = ["process"]
 CPU_PER_WALL = 1.75
 SCENES = os.path.join(common.ROOT, "scenes")
 
-#: LM/GN's options on the fuzzy ball (every part of the full run): Jacobians capped at 16 spp, residuals
-#: on the schedule up to 256 (fit(jacobian_spp=16, max_spp=256)).  Near the optimum the
-#: step's noise is g's, which falls with the residual's spp (r̄ ≈ 0, so A's noise hardly
-#: moves the step), and a residual costs ~1/15 of a 4-column Jacobian per spp: the
-#: 256-spp iteration costs about what a 64-spp one did (4 sub-pairs of 16-spp Jacobians)
-#: and halved the density's standard error (0.36 → 0.20 at seed 1)
-FUZZY_LM = {"jacobian_spp": 16, "max_spp": 256}
+#: LM/GN's options on the fuzzy ball (every part of the full run): none — fit()'s
+#: defaults, which choose max_spp and the Jacobians' spp cap from one pair's measured
+#: noise at the start (mi_hypertex.fit.fit.plan_spp).  Until 2026-12-25 the fuzzy ball
+#: ran fit(jacobian_spp=16, max_spp=256), better than the defaults of then (max_spp
+#: 64, Jacobians at the residual's spp); the plan chooses max_spp 256 and a cap of 4 or
+#: 8 there from the measured noise
+FUZZY_LM = {}
 
 
 def lm_options() -> str:
@@ -646,7 +646,7 @@ def headline_markdown(rows, budget, clock, info, load0, total):
     ok = sum(r["worst"] <= 0.02 for r in rows if r["optimizer"] == "lm")
     n = sum(r["optimizer"] == "lm" for r in rows)
     top = max(r['cpu'] for r in rows if r['optimizer'] == 'lm')
-    lines += ["", f"LM (`fit({lm_options()})`, otherwise the defaults): all 4 within 2 % in "
+    lines += ["", f"LM (`fit({lm_options()})`{'' if FUZZY_LM else ': the defaults'}): all 4 within 2 % in "
               f"**{ok} of {n}** seeds, the whole fit in at most {top:.1f} CPU s (budget "
               f"{budget:g} s, {clock} clock; quiet wall ≈ CPU / {CPU_PER_WALL:g} ≈ "
               f"{top / CPU_PER_WALL:.0f} s).", ""]

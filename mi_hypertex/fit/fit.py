@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
+
 import mitsuba as mi
 import numpy as np
 
@@ -126,9 +128,16 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     iterations = int(iterations)
     if not (isinstance(spp, (int, np.integer)) and spp >= 1):
         raise FitError(f"fit: 'spp' must be a positive integer, got {spp!r}")
-    max_spp = 16 * int(spp) if max_spp is None else int(max_spp)
-    if max_spp < spp:
-        raise FitError(f"fit: 'max_spp' ({max_spp}) must be >= 'spp' ({spp})")
+    if max_spp is not None:
+        if not (isinstance(max_spp, (int, np.integer)) and max_spp >= 1):
+            raise FitError(f"fit: 'max_spp' must be a positive integer or None (chosen "
+                           f"from the measured noise), got {max_spp!r}")
+        if max_spp < spp:
+            raise FitError(f"fit: 'max_spp' ({max_spp}) must be >= 'spp' ({spp})")
+    if jacobian_spp is not None and not (isinstance(jacobian_spp, (int, np.integer))
+                                         and jacobian_spp >= 1):
+        raise FitError(f"fit: 'jacobian_spp' must be a positive integer or None (chosen "
+                       f"from the measured noise), got {jacobian_spp!r}")
     n_pairs = ERROR_PAIRS if error_bars is True else (0 if error_bars is False else error_bars)
     if not (isinstance(n_pairs, (int, np.integer)) and (n_pairs == 0 or n_pairs >= 2)):
         raise FitError(f"fit: 'error_bars' must be True, False or a number of pairs >= 2, "
@@ -170,12 +179,6 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
             raise forward_mode_error(integ)
         parts.append(Objective(sc, unknowns, pairs, integ, spp, loss))
     objective = parts[0] if len(parts) == 1 else MultiObjective(parts)
-    if jacobian_spp is not None:
-        if not (isinstance(jacobian_spp, (int, np.integer)) and jacobian_spp >= 1):
-            raise FitError(f"fit: 'jacobian_spp' must be a positive integer, got "
-                           f"{jacobian_spp!r}")
-        from .split_spp import SplitSpp
-        objective = SplitSpp(objective, jacobian_spp)
     unknowns = parts[0].unknowns
     bounds = [u.bound for u in unknowns]
     names = [u.label for u in unknowns]
@@ -197,6 +200,21 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
             _raise_dead(mag, names, shorts, "the first Jacobians' columns are zero")
     elif check_dependence:
         _check_dependence(objective, theta0, names, shorts, seed)
+    plan = None
+    if optimizer in ("lm", "gauss-newton") and (max_spp is None or jacobian_spp is None):
+        # the defaults: max_spp and the Jacobians' spp cap from one pair's measured
+        # noise at the start (plan_spp; the dependence check on its columns)
+        plan = plan_spp(objective, theta0, bounds, spp, seed,
+                        ERROR_PAIRS if error_bars is True else int(n_pairs or 1),
+                        len(names), precision or PLAN_PRECISION, max_spp, jacobian_spp,
+                        check=columns_check)
+        max_spp, jacobian_spp = plan.max_spp, plan.jacobian_spp
+    if max_spp is None:
+        max_spp = 16 * int(spp)
+    if jacobian_spp is not None and jacobian_spp < max_spp:
+        from .split_spp import SplitSpp
+        objective = SplitSpp(objective, int(jacobian_spp))
+    objective.spp = int(spp)
     u = np.array([b.to_u(x, n) for b, x, n in zip(bounds, theta0, names)])
     recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts,
                         clock=budget_clock)
@@ -260,6 +278,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                 messages.append(f"time budget {time_budget:g} s reached")
                 break
         objective.loss = loss
+        if plan is not None:
+            messages.append(plan.describe())
         theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
         found = []          # the combinations the images do not determine, at the result
         if own is not None:
@@ -306,7 +326,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         stages=stage_log, errors=errors,
         covariance=None if cov_theta is None else cov_theta.tolist(), short_names=shorts,
         log=gn_log, final_spp=final_spp, identifiability=weak, error_cost=error_cost,
-        converged=converged)
+        converged=converged, spp_plan=None if plan is None else asdict(plan))
 
 
 #: ``majorant_grid`` values :func:`fit` accepts (besides True/False).
@@ -527,3 +547,143 @@ def _targets(scene, targets) -> list:
             image = read_target(image, size)
         pairs.append((sensor, image.astype(np.float64)))
     return pairs
+
+
+# -- the spp plan of lm/gn's defaults (max_spp, jacobian_spp chosen from measured noise) ---
+#: The relative standard error (SE/|θ|, every unknown) the default ``max_spp`` is chosen
+#: to reach: the smallest max_spp of the schedule (spp·4^k, from :data:`PLAN_MIN` to
+#: :data:`PLAN_MAX` times spp) whose predicted SEs (:func:`plan_spp`) are all below it.
+PLAN_PRECISION = 0.01
+#: max_spp is at least this times spp (the old default) and at most …
+PLAN_MIN = 16
+#: … this times spp
+PLAN_MAX = 256
+
+
+@dataclass
+class SppPlan:
+    """What :func:`plan_spp` measured and chose (``FitResult.spp_plan``)."""
+
+    max_spp: int
+    jacobian_spp: int | None         # None: Jacobians at the residual's spp
+    spp: int                         # the probe pair's spp
+    R: list                          # per unknown: ΣVar(J)/ΣJ̄² at one spp (R₁)
+    predicted_se: list               # per unknown: relative SE predicted at max_spp
+    precision: float
+    cost_ratio: float                # c_r/c_J: a residual's cost per spp over a Jacobian's
+    cpu_seconds: float = 0.0
+
+    def describe(self) -> str:
+        cap = "uncapped" if self.jacobian_spp is None else f"capped at {self.jacobian_spp}"
+        return (f"spp plan: max_spp {self.max_spp}, Jacobians {cap} (R₁ "
+                + ", ".join(f"{r:.3g}" for r in self.R) + "; predicted relative SE at "
+                f"max_spp ≤ {max(self.predicted_se):.2g}, aiming at {self.precision:g})")
+
+
+def _plan_terms(ra, Ja, rb, Jb, rc, rd, block=3):
+    """(R₁ per column, C₀, M) from one pair of independent renders at s₀ spp (J in u)
+    and two more residuals (r_c, r_d) at independent seeds:
+    R₁ = s₀·Σ½(J_a − J_b)² / ΣJ_aJ_b per column (the Jacobian's per-pixel variance
+    against its signal, at one spp: numerator and denominator unbiased); C₀ = the
+    covariance, at s₀, of the gradient's noise *at the optimum* (r̄ = 0, g's noise
+    J̄ᵀε̄): with d = ½(r_c − r_d) (zero mean, the noise of a pair's mean residual in
+    distribution), the blocks' cross product of J_a⊙d and J_b⊙d, symmetrised — unbiased
+    for J̄ᵀCov(d)J̄ whatever the Jacobians' own noise (J_a, J_b, d independent; d from
+    the pair's own residuals was not: a tangent's noise correlates with its primal's,
+    which made the estimate negative for the fuzzy ball's α at 4 spp); far from the
+    optimum the blocks of g
+    itself carry the signal's spread and the Jacobian noise times r̄, which vanish
+    there.  M: the pair's regularised curvature (:meth:`NormalEquations.curvature`)."""
+    from .gauss_newton import _block_sums, _psd_part
+    ra, rb = np.asarray(ra, np.float64), np.asarray(rb, np.float64)
+    Ja, Jb = np.asarray(Ja, np.float64), np.asarray(Jb, np.float64)
+    var = 0.5 * np.square(Ja - Jb).sum(axis=0)
+    sig = (Ja * Jb).sum(axis=0)
+    R = np.where(sig > 0.0, var / np.maximum(sig, 1e-300), np.inf)
+    d = 0.5 * (np.asarray(rc, np.float64) - np.asarray(rd, np.float64))
+    Ga = _block_sums(Ja * d[:, None], block)
+    Gb = _block_sums(Jb * d[:, None], block)
+    C0 = _psd_part(0.5 * (Ga.T @ Gb + Gb.T @ Ga))
+    M = normal_equations(ra, Ja, rb, Jb, block).curvature()
+    return R, C0, M
+
+
+def plan_choice(R1, C0, A, s0, spp, rel_chain, K, n, precision=PLAN_PRECISION,
+                lo=PLAN_MIN, hi=PLAN_MAX, cost_ratio=None):
+    """(max_spp, jacobian cap or None, predicted relative SEs at max_spp) from the
+    measured noise (:func:`_plan_terms`; ``rel_chain`` = |dθ/du|/|θ| per unknown at the
+    start, ``K`` the sub-pairs an iteration at max spp is split into, ``n`` unknowns).
+
+    Near the optimum, with the residuals of a side at S spp in all and its Jacobians at
+    S_J, g = ½(J_aᵀr_b + J_bᵀr_a) has the noise J̄ᵀε̄ (∝ 1/S) plus ½(E_aᵀε_b + E_bᵀε_a),
+    the Jacobians' noise times the residuals', which adds R₁/S_J of it:
+    Cov(g) ≈ C₀·(s₀/S)·(1 + R₁/S_J), and the end point's covariance is
+    A⁻¹Cov(g)A⁻¹.  A side costs c_r·S + c_J·S_J; at a given S the product of variance
+    and cost is smallest at S_J = √(R₁·S·c_r/c_J), the cap chosen (per render: /K,
+    a power of two, at least ``spp``; none where that reaches S/K).  c_r/c_J — a
+    residual's cost per spp over an n-column Jacobian's — is modelled as 1/(2(n + 1))
+    (one primal and n replays, each about twice a primal's cost: measured 1/11 on the
+    fuzzy ball's 4 columns, 1/6 on the fireball's 3).  max_spp: the smallest spp·4^k in
+    [lo, hi]·spp whose predicted relative SEs are all below ``precision``
+    (``hi``·spp where none is)."""
+    R1 = np.asarray(R1, np.float64)
+    rho = 1.0 / (2.0 * (n + 1)) if cost_ratio is None else float(cost_ratio)
+    Rmax = float(np.max(R1)) if np.all(np.isfinite(R1)) else np.inf
+    Ai = np.linalg.inv(A)
+    S0 = Ai @ C0 @ Ai
+    cand, s = [], int(spp * lo)
+    while s <= int(spp * hi):
+        cand.append(s)
+        s *= 4
+    if not cand:
+        cand = [int(spp * hi)]
+    best = None
+    for S in cand:
+        k = K if K >= 2 and S % K == 0 and S // K >= 4 else 1
+        per = S // k
+        if np.isfinite(Rmax):
+            want = np.sqrt(Rmax * S * rho) / k
+            cap = max(int(spp), 1 << max(0, int(round(np.log2(max(want, 1.0))))))
+        else:
+            cap = per
+        cap = None if cap >= per else cap
+        SJ = S if cap is None else k * cap
+        infl = 1.0 + (Rmax / SJ if np.isfinite(Rmax) else 1.0)
+        se = np.sqrt(np.maximum(np.diag(S0), 0.0) * (s0 / S) * infl) * rel_chain
+        best = (S, cap, se)
+        if np.all(se <= precision):
+            break
+    return best
+
+
+def plan_spp(objective, theta, bounds, spp, seed, K, n, precision=PLAN_PRECISION,
+             max_spp=None, jacobian_spp=None, check=None) -> SppPlan:
+    """Render one pair of Jacobians at the start (``spp`` each, seeds from ``seed``: the
+    plan is reproducible from it) and choose lm/gn's ``max_spp`` and Jacobian cap from
+    their measured noise (:func:`plan_choice`); a given ``max_spp`` / ``jacobian_spp``
+    is kept."""
+    import time
+    from .gauss_newton import tea
+    c0 = time.process_time()
+    u = np.array([b.to_u(x) for b, x in zip(bounds, theta)])
+    chain = np.array([float(b.dtheta_du(x)) for b, x in zip(bounds, u)])
+    objective.spp = int(spp)
+    ra, Ja = objective.residual_jacobian(theta, tea(seed, 515151))
+    rb, Jb = objective.residual_jacobian(theta, tea(seed, 515152))
+    if check is not None:
+        check(Ja * chain, Jb * chain)
+    rc = objective.residual(theta, tea(seed, 515153))
+    rd = objective.residual(theta, tea(seed, 515154))
+    R, C0, A = _plan_terms(ra, Ja * chain, rb, Jb * chain, rc, rd)
+    R1 = R * spp
+    rel = np.abs(chain) / np.maximum(np.abs(np.asarray(theta, np.float64)), 1e-12)
+    rel = np.where(np.abs(theta) > 0, rel, np.abs(chain))
+    lo, hi = (PLAN_MIN, PLAN_MAX) if max_spp is None else (max_spp / spp, max_spp / spp)
+    S, cap, se = plan_choice(R1, C0, A, spp, spp, rel, K, n, precision, lo, hi)
+    if max_spp is not None:
+        S = int(max_spp)
+    if jacobian_spp is not None:
+        cap = int(jacobian_spp)
+    return SppPlan(int(S), None if cap is None else int(cap), int(spp),
+                   [float(x) for x in R1], [float(x) for x in se], float(precision),
+                   1.0 / (2.0 * (n + 1)), time.process_time() - c0)

@@ -56,6 +56,10 @@ class FitResult:
     #: measure the last step's render noise, not the distance to the optimum); None for
     #: the other optimisers, which have no such test
     converged: bool | None = None
+    #: LM/GN at the default max_spp / jacobian_spp: what one pair at the start measured
+    #: and the plan chosen from it (:class:`mi_hypertex.fit.fit.SppPlan`: max_spp,
+    #: jacobian_spp, R, predicted_se, …); None when both were given
+    spp_plan: dict | None = None
 
     def table(self) -> list[str]:
         """One line per unknown: start -> fitted ± standard error."""
