@@ -193,11 +193,12 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     # lm/gn check their first pair of Jacobians (before any step: no extra render);
     # the others a reverse-mode probe (its backward kernels would be a compile that
     # forward-mode fits never use otherwise)
+    def dead_columns(Ja, Jb):
+        mag = np.abs(Ja).sum(axis=0) + np.abs(Jb).sum(axis=0)
+        _raise_dead(mag, names, shorts, "the first Jacobians' columns are zero")
     columns_check = None
     if check_dependence and optimizer in ("lm", "gauss-newton"):
-        def columns_check(Ja, Jb):
-            mag = np.abs(Ja).sum(axis=0) + np.abs(Jb).sum(axis=0)
-            _raise_dead(mag, names, shorts, "the first Jacobians' columns are zero")
+        columns_check = dead_columns
     elif check_dependence:
         _check_dependence(objective, theta0, names, shorts, seed)
     plan = None

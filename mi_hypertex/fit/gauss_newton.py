@@ -224,8 +224,8 @@ def step_noise(ne: NormalEquations, delta) -> np.ndarray:
     return Hd.T @ Hd
 
 
-def shrunk_step(ne: NormalEquations, lam: float = 0.0):
-    """(δ, factors): the step −(M + λD)⁻¹g with its components that lie within their own
+def shrunk_step(ne: NormalEquations, lam: float = 0.0, matrix: bool = False):
+    """(δ, factors), with ``matrix`` (δ, factors, W): the step −(M + λD)⁻¹g with its components that lie within their own
     noise shrunk.  In the directions w_k that make M_λ = M + λD and the step's noise
     C = :func:`step_noise` diagonal at once (M_λ w = μ C w, wᵀCw = 1), the step is
     Σ_k −(z_k/μ_k)·w_k with independent, unit-variance noise in each z_k (measured:
@@ -250,7 +250,12 @@ def shrunk_step(ne: NormalEquations, lam: float = 0.0):
     mu, U = np.linalg.eigh(np.linalg.solve(L, Li_M.T))      # L⁻¹ M_λ L⁻ᵀ
     z = U.T @ np.linalg.solve(L, ne.g)
     f = np.maximum(0.0, 1.0 - 1.0 / np.maximum(z * z, 1e-300))
-    return -np.linalg.solve(Ml, L @ (U @ (f * z))), f
+    step = -np.linalg.solve(Ml, L @ (U @ (f * z)))
+    if not matrix:
+        return step, f
+    # δ = −W·g with the factors held: W = M_λ⁻¹ L U diag(f) Uᵀ L⁻¹ (= M_λ⁻¹ when f = 1)
+    W = np.linalg.solve(Ml, L @ (U * f) @ U.T) @ np.linalg.inv(L)
+    return step, f, W
 
 
 def covariance(ne: NormalEquations) -> np.ndarray:
@@ -474,18 +479,23 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         return time_budget is not None and \
             recorder.elapsed + ahead(next_spp, carry_spp) > time_budget
 
-    def pair_cov(pair, ne, lam_):
+    def pair_cov(pair, ne, lam_, W=None):
+        """The covariance of the point the last step (δ = −W·g) reached from this pair:
+        :func:`endpoint_covariance` with :func:`end_noise`."""
         nonlocal used
         if len(pair.subs) < 2:
             used = None
-            return covariance(ne)
+            if W is None and not lam_:
+                return covariance(ne)
+            return endpoint_covariance(ne, ne.cov_g, lam_, W)
         subs = [normal_equations(a[1], a[2], b[1], b[2], block) for a, b in pair.subs]
         used = (len(subs), pair.spp // len(subs))
-        return endpoint_covariance(ne, pair_estimate(subs).cov_g, lam_)
+        return endpoint_covariance(ne, end_noise(ne, subs), lam_, W)
 
     carry, pair, ne, trials = None, None, None, 0
     ends = []            # (end point u, pair, ne) of the iterations at max spp
     noise_step = False   # the last iteration grew the spp instead of taking its step
+    W_step = None        # the last step's −∂δ/∂g (endpoint_covariance)
     converged = False
     for it in range(iterations):
         if it and over_budget(cur_spp, carry.spp if carry is not None else 0):
@@ -498,7 +508,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 log[-1]["event"] += "; stepped at the budget's end"
                 cov_u = pair_cov(pair, ne, 0.0)
             else:
-                cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0))
+                cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0), W_step)
             break
         noise_step = False
         theta = _theta(bounds, u)
@@ -560,10 +570,12 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         # trial steps at common random numbers, inside a trust radius in u, along the
         # step's measured part (its components within their noise shrunk: shrunk_step)
         accepted, trials = False, 0
+        W_step = np.zeros((n, n))      # the step's −∂δ/∂g (none taken: 0)
         for _ in range(6):
             if trials and over_budget(0, 0):
                 break           # one more trial and the final loss would not fit
-            delta = _trust(shrunk_step(ne, lam)[0], radius, scales)
+            step, _, W_try = shrunk_step(ne, lam, matrix=True)
+            delta = _trust(step, radius, scales)
             u_try = _clip_u(u + delta, bounds)
             ra1, rb1 = residuals(_theta(bounds, u_try), pair)
             trials += 1
@@ -581,6 +593,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 accepted = True
                 entry.update(dL=dL, se=se, pred=pred, accepted=True, lambda_step=lam)
                 lam_step = lam
+                # the trust radius scales the whole step: so does it −∂δ/∂g
+                sn = float(np.linalg.norm(step))
+                W_step = W_try * (float(np.linalg.norm(delta)) / sn if sn > 0 else 1.0)
                 if dL < 0.0 and -dL > 0.25 * pred:
                     radius = min(2.0 * radius, max_step)
                     lam = max(lam / 3.0, 1e-7) if damped else 0.0
@@ -592,7 +607,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 lam = max(lam * 4.0, 1e-3)
         rate["trials"] = 0.5 * (rate["trials"] + trials)
         if accepted and precision is not None and len(pair.subs) >= 2:
-            cov_end = pair_cov(pair, ne, lam_step)
+            cov_end = pair_cov(pair, ne, lam_step, W_step)
             se_theta = np.sqrt(np.maximum(np.diag(cov_end), 0.0)) * np.abs(_chain(bounds, u))
             if np.all(se_theta <= precision * np.abs(_theta(bounds, u))):
                 cov_u = cov_end
@@ -611,7 +626,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     else:
         message = f"stopped after {iterations} iterations (not converged)"
         if iterations:
-            cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0))
+            # the last iteration grew the spp and took no step: W = 0
+            cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0),
+                             np.zeros((n, n)) if noise_step else W_step)
     if len(ends) >= 2:
         # the mean of the iterations' end points at max spp (each u* + independent
         # render noise): the result, with the covariance of that mean
@@ -627,17 +644,62 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                      converged)
 
 
-def endpoint_covariance(ne: NormalEquations, cov_g: np.ndarray, lam: float = 0.0):
-    """Covariance of the end point of the step −(M + λD)⁻¹g taken from ``ne``, with
-    Cov(g) measured from independent sub-pairs (:func:`pair_estimate`).  Linearised
-    about the optimum u*, g = A(u − u*) + noise, so the end point's error is
-    −(M + λD)⁻¹·noise + (I − (M + λD)⁻¹A)(u − u*): the first term's covariance S, the
-    second (left where the step is damped: by λ, or in a direction whose curvature is
-    noise) taken as one step's noise S as well and added, not assumed away."""
-    Mi = np.linalg.inv(ne.curvature() + lam * np.diag(np.maximum(ne.D, 1e-300)))
+def endpoint_covariance(ne: NormalEquations, cov_g: np.ndarray, lam: float = 0.0,
+                        W: np.ndarray | None = None):
+    """Covariance of the end point of the step δ = −W·g taken from ``ne`` at u (W =
+    (M + λD)⁻¹ for the plain damped step, :func:`shrunk_step`'s matrix for a shrunk
+    one, 0 where no step was taken), with ``cov_g`` the covariance of g's noise η
+    (:func:`end_noise`).  Linearised about the optimum u*, g = A(u − u*) + η, so the
+    end point's error is (I − W·A)(u − u*) − W·η: the second term's covariance W·C·Wᵀ,
+    the first — what the step leaves of the start's own error: a damped or shrunk
+    direction, the whole of it where no step was taken — with u − u* taken as one
+    full step's noise S = M⁻¹CM⁻¹ of this spp (the fit came to u by such steps),
+    independent of η (fresh renders).  For the full undamped step this is S."""
+    n = len(ne.g)
+    Ml = ne.curvature() + lam * np.diag(np.maximum(ne.D, 1e-300))
+    Mi = np.linalg.inv(ne.curvature())
     S = Mi @ cov_g @ Mi
-    P = np.eye(len(ne.g)) - Mi @ ne.A
-    return S + P @ S @ P.T
+    W = np.linalg.inv(Ml) if W is None else np.asarray(W, np.float64)
+    P = np.eye(n) - W @ ne.A
+    out = W @ cov_g @ W.T + P @ S @ P.T
+    return 0.5 * (out + out.T)
+
+
+def end_noise(ne: NormalEquations, subs: list[NormalEquations]) -> np.ndarray:
+    """Cov of the noise of the full pair's gradient g (``ne``: the mean of K sub-pairs'
+    renders per side) for its end point's error bar.
+
+    The render part is the full pair's own blocks' (``ne.cov_render``, many degrees of
+    freedom): it has the products of two noises (J's times r's) at the level of the full
+    pair — averaged over K² sub-pair combinations, where the sub-pairs' covariance / K
+    counts them at K (measured on tests/test_fit_errors.py's model: error / SE had an
+    rms of 0.6 with that, 0.9 with this).  What pixel blocks miss — noise correlated
+    across blocks — the sub-pairs' spread measures: the ratio ρ = tr(V·P)/tr(V·R̄) of
+    their gradients' sample covariance P to their blocks' render covariance R̄ (in the
+    end point's metric V = M⁻²) scales the render part where it is above 1 by more than
+    two of its standard deviations (√(2·tr((VR̄)²)/(K − 1))/tr(VR̄) were the blocks
+    exact: a noisy ρ taken wherever it is above 1 made the error bars 10–20 % too
+    large on that model).  The
+    target's own noise (the same in every render, so absent from P) is the full pair's
+    blocks' total less their render part."""
+    render = 0.5 * (ne.cov_render + ne.cov_render.T)
+    target = _psd_part(ne.cov_g - ne.cov_render)
+    if len(subs) >= 2:
+        n = len(ne.g)
+        G = np.array([x.g for x in subs])
+        P = np.cov(G.T, ddof=1).reshape(n, n)
+        Rbar = np.mean([x.cov_render for x in subs], axis=0)
+        Mi = np.linalg.inv(ne.curvature())
+        V = Mi @ Mi
+        X = V @ Rbar
+        den = float(np.trace(X))
+        rho = float(np.trace(V @ P)) / den if den > 0 else 1.0
+        # ρ's spread if the blocks missed nothing (P Wishart with K − 1 dof about R̄)
+        sd = math.sqrt(2.0 * max(float(np.trace(X @ X)), 0.0) / (len(subs) - 1)) / den \
+            if den > 0 else 0.0
+        if rho > 1.0 + 2.0 * sd:
+            render = render * rho
+    return render + target
 
 
 def mean_end_point(ends, block: int = 3):
