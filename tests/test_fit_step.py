@@ -128,3 +128,31 @@ def test_the_mean_of_end_points_and_its_error_bars(seed):
     assert np.mean(z < 1.0) > 0.6, np.mean(z < 1.0)
     rms = lambda e: np.sqrt(np.mean(np.square(e), axis=0))     # noqa: E731
     assert np.all(rms(err_mean) <= 1.05 * rms(err_alone)), (rms(err_mean), rms(err_alone))
+
+
+@pytest.mark.parametrize("budget", [None, 20.0])
+def test_the_error_bars_of_the_returned_point_match_the_spread_of_the_end_points(budget):
+    """Oracle: over 60 seeds of a linear problem with known noise (Jacobian noise as
+    large as the residual's, so that g's products of two noises matter), the reported
+    standard errors of the point the fit returns match the spread of its errors —
+    Σ(error/SE)² over 120 values is a χ²₁₂₀ for exact SEs (mean 1 ± 0.13): bounds
+    [0.5, 1.6] fail SEs 1.4× too large or 1.25× too small.  At convergence (no budget)
+    and stopped by a budget after a shrunk step (``budget`` = 20 units: 3–5 iterations).
+    Before the point's own covariance (2026-12-25: the unshrunk step's end point, g's
+    noise from the sub-pairs' covariance / K) the mean of z² was 0.37 and 0.32."""
+    z, stops = [], set()
+    for s in range(1, 61):
+        clock = counted_clock()
+        model = _Model(clock, weak=0.1, jn=0.3, rn=0.3, jn0=0.3)
+        u, info = run_gauss_newton(model, np.array([2.0, 0.0]), [Bound(), Bound()], clock,
+                                   iterations=30, spp=4, max_spp=64, seed=s, pairs=4,
+                                   time_budget=budget)
+        stops.add(info.message.split(" after")[0])
+        se = np.sqrt(np.diag(info.cov_u))
+        assert np.all(se > 0) and np.all(np.isfinite(se))
+        z.append((u - TRUTH) / se)
+    z = np.array(z)
+    assert stops == ({"converged"} if budget is None else {"stopped by the time budget"}), stops
+    m = float(np.mean(z ** 2))
+    assert 0.5 <= m <= 1.6, m
+    assert 0.55 <= float(np.mean(np.abs(z) < 1.0)) <= 0.9, np.mean(np.abs(z) < 1.0)

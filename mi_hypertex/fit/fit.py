@@ -555,6 +555,14 @@ def _targets(scene, targets) -> list:
 #: to reach: the smallest max_spp of the schedule (spp·4^k, from :data:`PLAN_MIN` to
 #: :data:`PLAN_MAX` times spp) whose predicted SEs (:func:`plan_spp`) are all below it.
 PLAN_PRECISION = 0.01
+#: The Jacobians' relative noise R = ΣVar(J)/ΣJ̄² (the worst column's) at which they are
+#: capped: the cap is the power of two nearest (in log) to R₁/(K·PLAN_R) — the K
+#: sub-renders' R₁/(K·cap) about this (g's noise then ≈ 1.25× what uncapped Jacobians
+#: give; the curvature's relative noise small).  The variance × cost optimum of g alone,
+#: √(R₁·S·c_r/c_J) (cap 4 on the fuzzy ball's 4 unknowns), was measured too noisy:
+#: headline seed 2 ended 3.9 % off (density ± 6.6 %), since A's noise in the α–density
+#: valley, which it ignores, then dominates the end point's error.
+PLAN_R = 0.25
 #: max_spp is at least this times spp (the old default) and at most …
 PLAN_MIN = 16
 #: … this times spp
@@ -620,11 +628,12 @@ def plan_choice(R1, C0, A, s0, spp, rel_chain, K, n, precision=PLAN_PRECISION,
     the Jacobians' noise times the residuals', which adds R₁/S_J of it:
     Cov(g) ≈ C₀·(s₀/S)·(1 + R₁/S_J), and the end point's covariance is
     A⁻¹Cov(g)A⁻¹.  A side costs c_r·S + c_J·S_J; at a given S the product of variance
-    and cost is smallest at S_J = √(R₁·S·c_r/c_J), the cap chosen (per render: /K,
-    a power of two, at least ``spp``; none where that reaches S/K).  c_r/c_J — a
-    residual's cost per spp over an n-column Jacobian's — is modelled as 1/(2(n + 1))
-    (one primal and n replays, each about twice a primal's cost: measured 1/11 on the
-    fuzzy ball's 4 columns, 1/6 on the fireball's 3).  max_spp: the smallest spp·4^k in
+    and cost would be smallest at S_J = √(R₁·S·c_r/c_J) (c_r/c_J, a residual's cost per
+    spp over an n-column Jacobian's, ≈ 1/(2(n + 1)): measured 1/11 on the fuzzy ball's 4
+    columns, 1/6 on the fireball's 3), but that ignores the curvature's noise and was
+    measured too low (:data:`PLAN_R`): the cap makes R₁/S_J about :data:`PLAN_R`
+    (per render: /K, the nearest power of two, at least ``spp``; none where that
+    reaches S/K).  max_spp: the smallest spp·4^k in
     [lo, hi]·spp whose predicted relative SEs are all below ``precision``
     (``hi``·spp where none is)."""
     R1 = np.asarray(R1, np.float64)
@@ -643,7 +652,7 @@ def plan_choice(R1, C0, A, s0, spp, rel_chain, K, n, precision=PLAN_PRECISION,
         k = K if K >= 2 and S % K == 0 and S // K >= 4 else 1
         per = S // k
         if np.isfinite(Rmax):
-            want = np.sqrt(Rmax * S * rho) / k
+            want = Rmax / PLAN_R / k
             cap = max(int(spp), 1 << max(0, int(round(np.log2(max(want, 1.0))))))
         else:
             cap = per
