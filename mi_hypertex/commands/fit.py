@@ -47,11 +47,14 @@ def add_parser(sub, common):
     p.add_argument("--spp", type=positive, default=4, help="samples per pixel per "
                    "render at the start (default 4)")
     p.add_argument("--max-spp", type=positive, default=None, help="lm/gn raise the spp "
-                   "up to this as they reach the noise floor (default 16 x --spp)")
+                   "up to this as they reach the noise floor (default: chosen from one "
+                   "pair's measured noise at the start, 16, 64 or 256 x --spp, so that "
+                   "the predicted standard errors fall below 1 %% of the values)")
     p.add_argument("--jacobian-spp", type=positive, default=None, metavar="N",
                    help="lm/gn render the Jacobians at no more than N spp while the "
-                   "residuals follow the spp schedule up to --max-spp (default: both "
-                   "alike); e.g. --jacobian-spp 16 --max-spp 256 on the fuzzy ball")
+                   "residuals follow the spp schedule up to --max-spp (default: chosen "
+                   "from the Jacobians' measured noise R = sum Var(J) / sum mean(J)^2 at the "
+                   "start, a cap where R is small; N >= --max-spp: both alike)")
     p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
                    help="stop after the iteration that passes this wall time")
     p.add_argument("--error-pairs", type=_pairs, default=4, metavar="K",

@@ -60,7 +60,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     * ``loss``: 'l2', 'l1', 'multiscale' or a :class:`~mi_hypertex.fit.losses.Loss`;
     * ``optimizer``: 'lm' (default) or 'gauss-newton' on unbiased normal equations from
       two independent renders per iteration, steps accepted at common random numbers,
-      spp from ``spp`` up to ``max_spp`` (default 16·spp) as the fit reaches the noise
+      spp from ``spp`` up to ``max_spp`` as the fit reaches the noise
       floor, stop at the noise floor of ``max_spp`` (:mod:`.gauss_newton`); 'adam'
       (Dr.Jit, re-seeded every step, step size ``lr`` in the unconstrained
       coordinates); optimistix's 'bfgs' (reverse mode) and fixed-seed 'optx-lm',
@@ -113,7 +113,16 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       (``bench_fit.py --parts grid``);
     * ``jacobian_spp``: lm/gn render the Jacobians at no more than this spp while the
       residuals follow the spp schedule (:mod:`.split_spp`: for scenes whose derivatives
-      are far less noisy than their primal, e.g. emission); default None: both alike.
+      are far less noisy than their primal, e.g. emission); ≥ ``max_spp``: both alike;
+    * ``max_spp`` and ``jacobian_spp`` default (None) to a plan from one pair of
+      Jacobians and two residuals rendered at the start at ``spp`` (:func:`plan_spp`,
+      reproducible from ``seed``; ``result.spp_plan`` says what it measured): the
+      Jacobians' relative noise R = ΣVar(J)/ΣJ̄² sets their cap where it is small
+      (:data:`PLAN_R`), and max_spp is the smallest of 16, 64, 256·spp at which the
+      predicted standard errors are all below ``precision`` or :data:`PLAN_PRECISION`
+      of the values (measured on the fuzzy ball: 1–2 unknowns 64, 4 unknowns 256 with
+      Jacobians capped at 16, 6 unknowns 1024; the fireball 256, capped at 4; the fur
+      ball 256, uncapped);
 
     Returns a :class:`~mi_hypertex.fit.result.FitResult`.
     """
@@ -579,7 +588,6 @@ class SppPlan:
     R: list                          # per unknown: ΣVar(J)/ΣJ̄² at one spp (R₁)
     predicted_se: list               # per unknown: relative SE predicted at max_spp
     precision: float
-    cost_ratio: float                # c_r/c_J: a residual's cost per spp over a Jacobian's
     cpu_seconds: float = 0.0
 
     def describe(self) -> str:
@@ -618,7 +626,7 @@ def _plan_terms(ra, Ja, rb, Jb, rc, rd, block=3):
 
 
 def plan_choice(R1, C0, A, s0, spp, rel_chain, K, n, precision=PLAN_PRECISION,
-                lo=PLAN_MIN, hi=PLAN_MAX, cost_ratio=None):
+                lo=PLAN_MIN, hi=PLAN_MAX):
     """(max_spp, jacobian cap or None, predicted relative SEs at max_spp) from the
     measured noise (:func:`_plan_terms`; ``rel_chain`` = |dθ/du|/|θ| per unknown at the
     start, ``K`` the sub-pairs an iteration at max spp is split into, ``n`` unknowns).
@@ -637,7 +645,6 @@ def plan_choice(R1, C0, A, s0, spp, rel_chain, K, n, precision=PLAN_PRECISION,
     [lo, hi]·spp whose predicted relative SEs are all below ``precision``
     (``hi``·spp where none is)."""
     R1 = np.asarray(R1, np.float64)
-    rho = 1.0 / (2.0 * (n + 1)) if cost_ratio is None else float(cost_ratio)
     Rmax = float(np.max(R1)) if np.all(np.isfinite(R1)) else np.inf
     Ai = np.linalg.inv(A)
     S0 = Ai @ C0 @ Ai
@@ -696,4 +703,4 @@ def plan_spp(objective, theta, bounds, spp, seed, K, n, precision=PLAN_PRECISION
         cap = int(jacobian_spp)
     return SppPlan(int(S), None if cap is None else int(cap), int(spp),
                    [float(x) for x in R1], [float(x) for x in se], float(precision),
-                   1.0 / (2.0 * (n + 1)), time.process_time() - c0)
+                   time.process_time() - c0)
