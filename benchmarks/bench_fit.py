@@ -677,6 +677,10 @@ def cover_markdown(cfg, cover, n):
         if all(vs for vs, _ in raw) and cost[0].get("polished") else ""
     mean = lambda k: float(np.mean([c.get(k, float("nan")) for c in cost]))  # noqa: E731
     names = ", ".join(cover[0]["names"])
+    z = [(v - t) / e for r in cover for v, t, e in zip(r["values"], r["truths"], r["se"])
+         if e == e and e > 0]
+    rms = (f"  RMS of (θ − θ*)/SE over the {len(z)}: **{np.sqrt(np.mean(np.square(z))):.2f}** "
+           "(≈ 1 for calibrated SEs; < 1 conservative).") if z else ""
     return "\n".join([
         f"### Do the standard errors cover the true error? ({len(cover)} seeds, fuzzy ball, "
         f"{names}, LM, {cfg['coverage_budget'][n]} s budget each)", "",
@@ -693,7 +697,8 @@ def cover_markdown(cfg, cover, n):
            f"each{', the result polished by their mean step' if cost[0].get('polished') else ''}"
            ")") + f": on average "
         f"{mean('cpu_seconds'):.1f} CPU s ({mean('seconds'):.1f} s wall) per fit.  "
-        "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + "." + raw_note, "",
+        "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + "." + rms + raw_note,
+        "",
         "Stops: " + "; ".join(f"seed {r['seed']}: {r['iterations']} iterations, "
                               f"{r['message'][:60]}" for r in cover) + ".", ""])
 
