@@ -38,8 +38,10 @@ class FitResult:
     message: str = ""
     curve: list[dict] = field(default_factory=list)
     stages: list[dict] = field(default_factory=list)
-    #: standard error of each fitted value (Gauss–Newton sandwich covariance of the
-    #: last step, from the measured render noise; None where not computed)
+    #: standard error of each fitted value: LM/GN with their own sub-pairs, the
+    #: covariance of the point returned (the last step's end, shrunk or damped as it
+    #: was taken: gauss_newton.endpoint_covariance), else the sandwich of K pairs at the
+    #: result; from the measured render and target noise (empty where not computed)
     errors: dict = field(default_factory=dict)
     covariance: list | None = None           # n×n, in θ, order of ``names``
     short_names: dict = field(default_factory=dict)   # key -> the shortest unique name
