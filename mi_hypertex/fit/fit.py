@@ -610,7 +610,8 @@ def _plan_terms(ra, Ja, rb, Jb, rc, rd, block=3):
     which made the estimate negative for the fuzzy ball's α at 4 spp); far from the
     optimum the blocks of g
     itself carry the signal's spread and the Jacobian noise times r̄, which vanish
-    there.  M: the pair's regularised curvature (:meth:`NormalEquations.curvature`)."""
+    there.  M: the pair's curvature at its lower confidence bound (eigenvalues less two
+    standard errors).""" 
     from .gauss_newton import _block_sums, _psd_part
     ra, rb = np.asarray(ra, np.float64), np.asarray(rb, np.float64)
     Ja, Jb = np.asarray(Ja, np.float64), np.asarray(Jb, np.float64)
@@ -621,7 +622,16 @@ def _plan_terms(ra, Ja, rb, Jb, rc, rd, block=3):
     Ga = _block_sums(Ja * d[:, None], block)
     Gb = _block_sums(Jb * d[:, None], block)
     C0 = _psd_part(0.5 * (Ga.T @ Gb + Gb.T @ Ga))
-    M = normal_equations(ra, Ja, rb, Jb, block).curvature()
+    # the curvature's lower confidence bound: each eigenvalue less two of its standard
+    # errors (the blocks' spread), floored at 1e-4 of the largest — a direction the
+    # start's pair cannot measure predicts a large SE (its regularised curvature, which
+    # adds the SE, predicted the fuzzy ball's density SE 6× too small: seed 3 then
+    # chose max_spp 64 and ended 3.6 % off)
+    ne = normal_equations(ra, Ja, rb, Jb, block)
+    w, V = np.linalg.eigh(0.5 * (ne.A + ne.A.T))
+    se = ne.se_eig if ne.se_eig is not None else np.zeros_like(w)
+    low = np.maximum(w - 2.0 * se, 1e-4 * max(float(w.max()), 1e-300))
+    M = (V * low) @ V.T
     return R, C0, M
 
 
