@@ -19,6 +19,7 @@ import pytest
 
 from mi_hypertex.fit import FitError, fit
 from mi_hypertex.fit.fit import PLAN_R, _plan_terms, plan_choice, plan_spp
+from mi_hypertex.fit.gauss_newton import normal_equations
 from mi_hypertex.fit.params import Bound
 
 M = 3000
@@ -137,3 +138,25 @@ def test_plan_spp_is_reproducible_and_keeps_given_values():
 def test_bad_spp_options_are_refused_by_name(kw, match):
     with pytest.raises(FitError, match=match):
         fit(None, None, "alpha", **kw)
+
+
+def test_a_direction_the_start_cannot_measure_predicts_a_large_error():
+    """Two nearly collinear columns and noisy Jacobians: the pair's curvature at its lower
+    confidence bound has, in the weak direction, no more than the exact curvature (in 19
+    of 20 seeds or more), so the plan does not promise a precision it cannot see (the
+    regularised curvature, which adds the eigenvalue's SE, promised 6× too much on the
+    fuzzy ball's α–density valley)."""
+    model = _Linear(jn=(3.0, 3.0))
+    model.X[:, 1] = model.X[:, 0] * (1.0 + 0.2 * np.linspace(-1, 1, M))
+    exact = np.linalg.eigvalsh(model.X.T @ model.X)[0]
+    theta = np.array([1.5, 0.3])
+    ok = old = 0
+    for s in range(20):
+        ra, Ja = model.residual_jacobian(theta, 4 * s)
+        rb, Jb = model.residual_jacobian(theta, 4 * s + 1)
+        rc, rd = model.residual(theta, 4 * s + 2), model.residual(theta, 4 * s + 3)
+        _, _, Mlow = _plan_terms(ra, Ja, rb, Jb, rc, rd)
+        ok += np.linalg.eigvalsh(Mlow)[0] <= exact
+        old += np.linalg.eigvalsh(normal_equations(ra, Ja, rb, Jb).curvature())[0] <= exact
+    assert ok >= 19, ok
+    assert old <= 2, old          # the regularised curvature: what failed
