@@ -120,9 +120,9 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       Jacobians' relative noise R = ΣVar(J)/ΣJ̄² sets their cap where it is small
       (:data:`PLAN_R`), and max_spp is the smallest of 16, 64, 256·spp at which the
       predicted standard errors are all below ``precision`` or :data:`PLAN_PRECISION`
-      of the values (measured on the fuzzy ball: 1–2 unknowns 64, 4 unknowns 256 with
-      Jacobians capped at 16, 6 unknowns 1024; the fireball 256, capped at 4; the fur
-      ball 256, uncapped);
+      of the values (measured at the benchmark's starts: the fuzzy ball's 1–2 unknowns
+      64, 4 and 6 unknowns 1024 with the Jacobians capped at 8–32; the fireball 256,
+      capped at 4; the fur ball 1024, capped at 64);
 
     Returns a :class:`~mi_hypertex.fit.result.FitResult`.
     """
