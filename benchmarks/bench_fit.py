@@ -46,13 +46,13 @@ CLOCK = ["process"]
 CPU_PER_WALL = 1.75
 SCENES = os.path.join(common.ROOT, "scenes")
 
-#: LM/GN's options on the fuzzy ball (every part of the full run): Jacobians capped at 16 spp, residuals
-#: on the schedule up to 256 (fit(jacobian_spp=16, max_spp=256)).  Near the optimum the
-#: step's noise is g's, which falls with the residual's spp (r̄ ≈ 0, so A's noise hardly
-#: moves the step), and a residual costs ~1/15 of a 4-column Jacobian per spp: the
-#: 256-spp iteration costs about what a 64-spp one did (4 sub-pairs of 16-spp Jacobians)
-#: and halved the density's standard error (0.36 → 0.20 at seed 1)
-FUZZY_LM = {"jacobian_spp": 16, "max_spp": 256}
+#: LM/GN's options on the fuzzy ball (every part of the full run): none — fit()'s
+#: defaults, which choose max_spp and the Jacobians' spp cap from one pair's measured
+#: noise at the start (mi_hypertex.fit.fit.plan_spp).  Until 2026-12-25 the fuzzy ball
+#: ran fit(jacobian_spp=16, max_spp=256), better than the defaults of then (max_spp
+#: 64, Jacobians at the residual's spp); the plan chooses max_spp 256 and a cap of 4 or
+#: 8 there from the measured noise
+FUZZY_LM = {}
 
 
 def lm_options() -> str:
@@ -684,7 +684,7 @@ def headline_markdown(rows, budget, clock, info, load0, total):
     ok = sum(r["worst"] <= 0.02 for r in rows if r["optimizer"] == "lm")
     n = sum(r["optimizer"] == "lm" for r in rows)
     top = max(r['cpu'] for r in rows if r['optimizer'] == 'lm')
-    lines += ["", f"LM (`fit({lm_options()})`, otherwise the defaults): all 4 within 2 % in "
+    lines += ["", f"LM (`fit({lm_options()})`{'' if FUZZY_LM else ': the defaults'}): all 4 within 2 % in "
               f"**{ok} of {n}** seeds, the whole fit in at most {top:.1f} CPU s (budget "
               f"{budget:g} s, {clock} clock; quiet wall ≈ CPU / {CPU_PER_WALL:g} ≈ "
               f"{top / CPU_PER_WALL:.0f} s).", ""]
@@ -715,6 +715,10 @@ def cover_markdown(cfg, cover, n):
         if all(vs for vs, _ in raw) and cost[0].get("polished") else ""
     mean = lambda k: float(np.mean([c.get(k, float("nan")) for c in cost]))  # noqa: E731
     names = ", ".join(cover[0]["names"])
+    z = [(v - t) / e for r in cover for v, t, e in zip(r["values"], r["truths"], r["se"])
+         if e == e and e > 0]
+    rms = (f"  RMS of (θ − θ*)/SE over the {len(z)}: **{np.sqrt(np.mean(np.square(z))):.2f}** "
+           "(≈ 1 for calibrated SEs; < 1 conservative).") if z else ""
     return "\n".join([
         f"### Do the standard errors cover the true error? ({len(cover)} seeds, fuzzy ball, "
         f"{names}, LM, {cfg['coverage_budget'][n]} s budget each)", "",
@@ -731,7 +735,8 @@ def cover_markdown(cfg, cover, n):
            f"each{', the result polished by their mean step' if cost[0].get('polished') else ''}"
            ")") + f": on average "
         f"{mean('cpu_seconds'):.1f} CPU s ({mean('seconds'):.1f} s wall) per fit.  "
-        "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + "." + raw_note, "",
+        "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + "." + rms + raw_note,
+        "",
         "Stops: " + "; ".join(f"seed {r['seed']}: {r['iterations']} iterations, "
                               f"{r['message'][:60]}" for r in cover) + ".", ""])
 
@@ -756,8 +761,10 @@ def write_parts(new: dict):
                       "their last run (`benchmarks/fit_parts.json`).  Method: targets "
                       "rendered from the truth at 512 spp by `hypertexture_volpath`; fits "
                       "start at 4 spp (LM/GN raise it ×4 as they reach the noise floor: up "
-                      "to 64 where a part says nothing else; the fuzzy ball's LM rows since "
-                      "commit bdc19b6 up to 256 with their Jacobians capped at 16 spp, "
+                      "to max_spp: since 2026-12-25 (commit d136dc8) fit()'s defaults, "
+                      "max_spp and the Jacobians' spp cap chosen from one pair's measured "
+                      "noise at the start, `plan_spp`, printed in each row's stop message; "
+                      "before, 64, and the fuzzy ball's LM rows from commit bdc19b6 "
                       "`fit(jacobian_spp=16, max_spp=256)`) under the stated time budget. "
                       "*worst*: max relative "
                       "parameter error of the result; *to 2 %*: the time after which every "

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
+
 import mitsuba as mi
 import numpy as np
 
@@ -58,7 +60,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     * ``loss``: 'l2', 'l1', 'multiscale' or a :class:`~mi_hypertex.fit.losses.Loss`;
     * ``optimizer``: 'lm' (default) or 'gauss-newton' on unbiased normal equations from
       two independent renders per iteration, steps accepted at common random numbers,
-      spp from ``spp`` up to ``max_spp`` (default 16·spp) as the fit reaches the noise
+      spp from ``spp`` up to ``max_spp`` as the fit reaches the noise
       floor, stop at the noise floor of ``max_spp`` (:mod:`.gauss_newton`); 'adam'
       (Dr.Jit, re-seeded every step, step size ``lr`` in the unconstrained
       coordinates); optimistix's 'bfgs' (reverse mode) and fixed-seed 'optx-lm',
@@ -111,7 +113,16 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       (``bench_fit.py --parts grid``);
     * ``jacobian_spp``: lm/gn render the Jacobians at no more than this spp while the
       residuals follow the spp schedule (:mod:`.split_spp`: for scenes whose derivatives
-      are far less noisy than their primal, e.g. emission); default None: both alike.
+      are far less noisy than their primal, e.g. emission); ≥ ``max_spp``: both alike;
+    * ``max_spp`` and ``jacobian_spp`` default (None) to a plan from one pair of
+      Jacobians and two residuals rendered at the start at ``spp`` (:func:`plan_spp`,
+      reproducible from ``seed``; ``result.spp_plan`` says what it measured): the
+      Jacobians' relative noise R = ΣVar(J)/ΣJ̄² sets their cap where it is small
+      (:data:`PLAN_R`), and max_spp is the smallest of 16, 64, 256·spp at which the
+      predicted standard errors are all below ``precision`` or :data:`PLAN_PRECISION`
+      of the values (measured at the benchmark's starts: the fuzzy ball's 1–2 unknowns
+      64, 4 and 6 unknowns 1024 with the Jacobians capped at 8–32; the fireball 256,
+      capped at 4; the fur ball 1024, capped at 64);
 
     Returns a :class:`~mi_hypertex.fit.result.FitResult`.
     """
@@ -126,9 +137,16 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     iterations = int(iterations)
     if not (isinstance(spp, (int, np.integer)) and spp >= 1):
         raise FitError(f"fit: 'spp' must be a positive integer, got {spp!r}")
-    max_spp = 16 * int(spp) if max_spp is None else int(max_spp)
-    if max_spp < spp:
-        raise FitError(f"fit: 'max_spp' ({max_spp}) must be >= 'spp' ({spp})")
+    if max_spp is not None:
+        if not (isinstance(max_spp, (int, np.integer)) and max_spp >= 1):
+            raise FitError(f"fit: 'max_spp' must be a positive integer or None (chosen "
+                           f"from the measured noise), got {max_spp!r}")
+        if max_spp < spp:
+            raise FitError(f"fit: 'max_spp' ({max_spp}) must be >= 'spp' ({spp})")
+    if jacobian_spp is not None and not (isinstance(jacobian_spp, (int, np.integer))
+                                         and jacobian_spp >= 1):
+        raise FitError(f"fit: 'jacobian_spp' must be a positive integer or None (chosen "
+                       f"from the measured noise), got {jacobian_spp!r}")
     n_pairs = ERROR_PAIRS if error_bars is True else (0 if error_bars is False else error_bars)
     if not (isinstance(n_pairs, (int, np.integer)) and (n_pairs == 0 or n_pairs >= 2)):
         raise FitError(f"fit: 'error_bars' must be True, False or a number of pairs >= 2, "
@@ -170,12 +188,6 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
             raise forward_mode_error(integ)
         parts.append(Objective(sc, unknowns, pairs, integ, spp, loss))
     objective = parts[0] if len(parts) == 1 else MultiObjective(parts)
-    if jacobian_spp is not None:
-        if not (isinstance(jacobian_spp, (int, np.integer)) and jacobian_spp >= 1):
-            raise FitError(f"fit: 'jacobian_spp' must be a positive integer, got "
-                           f"{jacobian_spp!r}")
-        from .split_spp import SplitSpp
-        objective = SplitSpp(objective, jacobian_spp)
     unknowns = parts[0].unknowns
     bounds = [u.bound for u in unknowns]
     names = [u.label for u in unknowns]
@@ -190,13 +202,29 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     # lm/gn check their first pair of Jacobians (before any step: no extra render);
     # the others a reverse-mode probe (its backward kernels would be a compile that
     # forward-mode fits never use otherwise)
+    def dead_columns(Ja, Jb):
+        mag = np.abs(Ja).sum(axis=0) + np.abs(Jb).sum(axis=0)
+        _raise_dead(mag, names, shorts, "the first Jacobians' columns are zero")
     columns_check = None
     if check_dependence and optimizer in ("lm", "gauss-newton"):
-        def columns_check(Ja, Jb):
-            mag = np.abs(Ja).sum(axis=0) + np.abs(Jb).sum(axis=0)
-            _raise_dead(mag, names, shorts, "the first Jacobians' columns are zero")
+        columns_check = dead_columns
     elif check_dependence:
         _check_dependence(objective, theta0, names, shorts, seed)
+    plan = None
+    if optimizer in ("lm", "gauss-newton") and (max_spp is None or jacobian_spp is None):
+        # the defaults: max_spp and the Jacobians' spp cap from one pair's measured
+        # noise at the start (plan_spp; the dependence check on its columns)
+        plan = plan_spp(objective, theta0, bounds, spp, seed,
+                        ERROR_PAIRS if error_bars is True else int(n_pairs or 1),
+                        len(names), precision or PLAN_PRECISION, max_spp, jacobian_spp,
+                        check=columns_check)
+        max_spp, jacobian_spp = plan.max_spp, plan.jacobian_spp
+    if max_spp is None:
+        max_spp = 16 * int(spp)
+    if jacobian_spp is not None and jacobian_spp < max_spp:
+        from .split_spp import SplitSpp
+        objective = SplitSpp(objective, int(jacobian_spp))
+    objective.spp = int(spp)
     u = np.array([b.to_u(x, n) for b, x, n in zip(bounds, theta0, names)])
     recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts,
                         clock=budget_clock)
@@ -260,6 +288,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                 messages.append(f"time budget {time_budget:g} s reached")
                 break
         objective.loss = loss
+        if plan is not None:
+            messages.append(plan.describe())
         theta = np.array([float(b.to_theta(x)) for b, x in zip(bounds, u)])
         found = []          # the combinations the images do not determine, at the result
         if own is not None:
@@ -306,7 +336,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         stages=stage_log, errors=errors,
         covariance=None if cov_theta is None else cov_theta.tolist(), short_names=shorts,
         log=gn_log, final_spp=final_spp, identifiability=weak, error_cost=error_cost,
-        converged=converged)
+        converged=converged, spp_plan=None if plan is None else asdict(plan))
 
 
 #: ``majorant_grid`` values :func:`fit` accepts (besides True/False).
@@ -527,3 +557,160 @@ def _targets(scene, targets) -> list:
             image = read_target(image, size)
         pairs.append((sensor, image.astype(np.float64)))
     return pairs
+
+
+# -- the spp plan of lm/gn's defaults (max_spp, jacobian_spp chosen from measured noise) ---
+#: The relative standard error (SE/|θ|, every unknown) the default ``max_spp`` is chosen
+#: to reach: the smallest max_spp of the schedule (spp·4^k, from :data:`PLAN_MIN` to
+#: :data:`PLAN_MAX` times spp) whose predicted SEs (:func:`plan_spp`) are all below it.
+PLAN_PRECISION = 0.01
+#: The Jacobians' relative noise R = ΣVar(J)/ΣJ̄² (the worst column's) at which they are
+#: capped: the cap is the power of two nearest (in log) to R₁/(K·PLAN_R) — the K
+#: sub-renders' R₁/(K·cap) about this (g's noise then ≈ 1.25× what uncapped Jacobians
+#: give; the curvature's relative noise small).  The variance × cost optimum of g alone,
+#: √(R₁·S·c_r/c_J) (cap 4 on the fuzzy ball's 4 unknowns), was measured too noisy:
+#: headline seed 2 ended 3.9 % off (density ± 6.6 %), since A's noise in the α–density
+#: valley, which it ignores, then dominates the end point's error.
+PLAN_R = 0.25
+#: max_spp is at least this times spp (the old default) and at most …
+PLAN_MIN = 16
+#: … this times spp
+PLAN_MAX = 256
+
+
+@dataclass
+class SppPlan:
+    """What :func:`plan_spp` measured and chose (``FitResult.spp_plan``)."""
+
+    max_spp: int
+    jacobian_spp: int | None         # None: Jacobians at the residual's spp
+    spp: int                         # the probe pair's spp
+    R: list                          # per unknown: ΣVar(J)/ΣJ̄² at one spp (R₁)
+    predicted_se: list               # per unknown: relative SE predicted at max_spp
+    precision: float
+    cpu_seconds: float = 0.0
+
+    def describe(self) -> str:
+        cap = "uncapped" if self.jacobian_spp is None else f"capped at {self.jacobian_spp}"
+        return (f"spp plan: max_spp {self.max_spp}, Jacobians {cap} (R₁ "
+                + ", ".join(f"{r:.3g}" for r in self.R) + "; predicted relative SE at "
+                f"max_spp ≤ {max(self.predicted_se):.2g}, aiming at {self.precision:g})")
+
+
+def _plan_terms(ra, Ja, rb, Jb, rc, rd, block=3):
+    """(R₁ per column, C₀, M) from one pair of independent renders at s₀ spp (J in u)
+    and two more residuals (r_c, r_d) at independent seeds:
+    R₁ = s₀·Σ½(J_a − J_b)² / ΣJ_aJ_b per column (the Jacobian's per-pixel variance
+    against its signal, at one spp: numerator and denominator unbiased); C₀ = the
+    covariance, at s₀, of the gradient's noise *at the optimum* (r̄ = 0, g's noise
+    J̄ᵀε̄): with d = ½(r_c − r_d) (zero mean, the noise of a pair's mean residual in
+    distribution), the blocks' cross product of J_a⊙d and J_b⊙d, symmetrised — unbiased
+    for J̄ᵀCov(d)J̄ whatever the Jacobians' own noise (J_a, J_b, d independent; d from
+    the pair's own residuals was not: a tangent's noise correlates with its primal's,
+    which made the estimate negative for the fuzzy ball's α at 4 spp); far from the
+    optimum the blocks of g
+    itself carry the signal's spread and the Jacobian noise times r̄, which vanish
+    there.  M: the pair's curvature at its lower confidence bound (eigenvalues less two
+    standard errors).""" 
+    from .gauss_newton import _block_sums, _psd_part
+    ra, rb = np.asarray(ra, np.float64), np.asarray(rb, np.float64)
+    Ja, Jb = np.asarray(Ja, np.float64), np.asarray(Jb, np.float64)
+    var = 0.5 * np.square(Ja - Jb).sum(axis=0)
+    sig = (Ja * Jb).sum(axis=0)
+    R = np.where(sig > 0.0, var / np.maximum(sig, 1e-300), np.inf)
+    d = 0.5 * (np.asarray(rc, np.float64) - np.asarray(rd, np.float64))
+    Ga = _block_sums(Ja * d[:, None], block)
+    Gb = _block_sums(Jb * d[:, None], block)
+    C0 = _psd_part(0.5 * (Ga.T @ Gb + Gb.T @ Ga))
+    # the curvature's lower confidence bound: each eigenvalue less two of its standard
+    # errors (the blocks' spread), floored at 1e-4 of the largest — a direction the
+    # start's pair cannot measure predicts a large SE (its regularised curvature, which
+    # adds the SE, predicted the fuzzy ball's density SE 6× too small: seed 3 then
+    # chose max_spp 64 and ended 3.6 % off)
+    ne = normal_equations(ra, Ja, rb, Jb, block)
+    w, V = np.linalg.eigh(0.5 * (ne.A + ne.A.T))
+    se = ne.se_eig if ne.se_eig is not None else np.zeros_like(w)
+    low = np.maximum(w - 2.0 * se, 1e-4 * max(float(w.max()), 1e-300))
+    M = (V * low) @ V.T
+    return R, C0, M
+
+
+def plan_choice(R1, C0, A, s0, spp, rel_chain, K, n, precision=PLAN_PRECISION,
+                lo=PLAN_MIN, hi=PLAN_MAX):
+    """(max_spp, jacobian cap or None, predicted relative SEs at max_spp) from the
+    measured noise (:func:`_plan_terms`; ``rel_chain`` = |dθ/du|/|θ| per unknown at the
+    start, ``K`` the sub-pairs an iteration at max spp is split into, ``n`` unknowns).
+
+    Near the optimum, with the residuals of a side at S spp in all and its Jacobians at
+    S_J, g = ½(J_aᵀr_b + J_bᵀr_a) has the noise J̄ᵀε̄ (∝ 1/S) plus ½(E_aᵀε_b + E_bᵀε_a),
+    the Jacobians' noise times the residuals', which adds R₁/S_J of it:
+    Cov(g) ≈ C₀·(s₀/S)·(1 + R₁/S_J), and the end point's covariance is
+    A⁻¹Cov(g)A⁻¹.  A side costs c_r·S + c_J·S_J; at a given S the product of variance
+    and cost would be smallest at S_J = √(R₁·S·c_r/c_J) (c_r/c_J, a residual's cost per
+    spp over an n-column Jacobian's, ≈ 1/(2(n + 1)): measured 1/11 on the fuzzy ball's 4
+    columns, 1/6 on the fireball's 3), but that ignores the curvature's noise and was
+    measured too low (:data:`PLAN_R`): the cap makes R₁/S_J about :data:`PLAN_R`
+    (per render: /K, the nearest power of two, at least ``spp``; none where that
+    reaches S/K).  max_spp: the smallest spp·4^k in
+    [lo, hi]·spp whose predicted relative SEs are all below ``precision``
+    (``hi``·spp where none is)."""
+    R1 = np.asarray(R1, np.float64)
+    Rmax = float(np.max(R1)) if np.all(np.isfinite(R1)) else np.inf
+    Ai = np.linalg.inv(A)
+    S0 = Ai @ C0 @ Ai
+    cand, s = [], int(spp * lo)
+    while s <= int(spp * hi):
+        cand.append(s)
+        s *= 4
+    if not cand:
+        cand = [int(spp * hi)]
+    best = None
+    for S in cand:
+        k = K if K >= 2 and S % K == 0 and S // K >= 4 else 1
+        per = S // k
+        if np.isfinite(Rmax):
+            want = Rmax / PLAN_R / k
+            cap = max(int(spp), 1 << max(0, int(round(np.log2(max(want, 1.0))))))
+        else:
+            cap = per
+        cap = None if cap >= per else cap
+        SJ = S if cap is None else k * cap
+        infl = 1.0 + (Rmax / SJ if np.isfinite(Rmax) else 1.0)
+        se = np.sqrt(np.maximum(np.diag(S0), 0.0) * (s0 / S) * infl) * rel_chain
+        best = (S, cap, se)
+        if np.all(se <= precision):
+            break
+    return best
+
+
+def plan_spp(objective, theta, bounds, spp, seed, K, n, precision=PLAN_PRECISION,
+             max_spp=None, jacobian_spp=None, check=None) -> SppPlan:
+    """Render one pair of Jacobians at the start (``spp`` each, seeds from ``seed``: the
+    plan is reproducible from it) and choose lm/gn's ``max_spp`` and Jacobian cap from
+    their measured noise (:func:`plan_choice`); a given ``max_spp`` / ``jacobian_spp``
+    is kept."""
+    import time
+    from .gauss_newton import tea
+    c0 = time.process_time()
+    u = np.array([b.to_u(x) for b, x in zip(bounds, theta)])
+    chain = np.array([float(b.dtheta_du(x)) for b, x in zip(bounds, u)])
+    objective.spp = int(spp)
+    ra, Ja = objective.residual_jacobian(theta, tea(seed, 515151))
+    rb, Jb = objective.residual_jacobian(theta, tea(seed, 515152))
+    if check is not None:
+        check(Ja * chain, Jb * chain)
+    rc = objective.residual(theta, tea(seed, 515153))
+    rd = objective.residual(theta, tea(seed, 515154))
+    R, C0, A = _plan_terms(ra, Ja * chain, rb, Jb * chain, rc, rd)
+    R1 = R * spp
+    rel = np.abs(chain) / np.maximum(np.abs(np.asarray(theta, np.float64)), 1e-12)
+    rel = np.where(np.abs(theta) > 0, rel, np.abs(chain))
+    lo, hi = (PLAN_MIN, PLAN_MAX) if max_spp is None else (max_spp / spp, max_spp / spp)
+    S, cap, se = plan_choice(R1, C0, A, spp, spp, rel, K, n, precision, lo, hi)
+    if max_spp is not None:
+        S = int(max_spp)
+    if jacobian_spp is not None:
+        cap = int(jacobian_spp)
+    return SppPlan(int(S), None if cap is None else int(cap), int(spp),
+                   [float(x) for x in R1], [float(x) for x in se], float(precision),
+                   time.process_time() - c0)
