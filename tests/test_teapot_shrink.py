@@ -187,12 +187,20 @@ def test_field_eval_skips_the_ray_cast_only_where_w_is_not_positive(monkeypatch)
 
 
 def test_render_is_the_same_image_with_or_without_the_shortcut():
-    from helpers import ortho_scene
     medium = _torus_medium()
     medium["albedo"] = {"type": "rgb", "value": [0.8, 0.6, 0.4]}
+    _same_image_with_or_without_the_shortcut(medium)
+
+
+def _same_image_with_or_without_the_shortcut(medium, need=None):
+    """A 16² render of ``medium`` with its proved outside test and without it (the
+    shortcut off): the same image."""
+    from helpers import ortho_scene
     scene = ortho_scene(medium, res=16, spp=4, integrator="hypertexture_volpath",
                         max_depth=4, half_width=2.0)
     inner = scene.shapes()[0].interior_medium()
+    if need is not None:
+        assert inner._need == need
     inner.majorant_grid()
     assert inner.field.outside is not None
     a = np.array(mi.render(scene, seed=3))
@@ -233,19 +241,7 @@ def test_sigma_first_eval_skips_more_ray_casts_with_positive_w_exact(monkeypatch
 
 def test_render_with_an_albedo_ramp_is_the_same_image_with_or_without_the_shortcut():
     # the ramp makes the medium ask for need='positive' (the σ-first path)
-    from helpers import ortho_scene
     medium = _torus_medium()
     medium["albedo_skeleton"] = {"type": "rgb", "value": [0.9, 0.3, 0.2]}
     medium["albedo_boundary"] = {"type": "rgb", "value": [0.2, 0.5, 0.9]}
-    scene = ortho_scene(medium, res=16, spp=4, integrator="hypertexture_volpath",
-                        max_depth=4, half_width=2.0)
-    inner = scene.shapes()[0].interior_medium()
-    assert inner._need == "positive"
-    inner.majorant_grid()
-    assert inner.field.outside is not None
-    a = np.array(mi.render(scene, seed=3))
-    keep, inner.field.outside = inner.field.outside, None
-    b = np.array(mi.render(scene, seed=3))
-    inner.field.outside = keep
-    assert np.mean(a) > 0.01
-    assert np.allclose(a, b, atol=1e-5)
+    _same_image_with_or_without_the_shortcut(medium, need="positive")
