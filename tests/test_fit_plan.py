@@ -160,3 +160,41 @@ def test_a_direction_the_start_cannot_measure_predicts_a_large_error():
         old += np.linalg.eigvalsh(normal_equations(ra, Ja, rb, Jb).curvature())[0] <= exact
     assert ok >= 19, ok
     assert old <= 2, old          # the regularised curvature: what failed
+
+
+def test_the_plans_renders_count_in_the_time_budget_and_the_curve(monkeypatch):
+    # the plan is part of the fit: its time is on the budget's clock (started after it,
+    # a 105 s headline fit ended 4 % past its budget) — a plan made 1.5 CPU s slower
+    # shows in the first iterate's time and leaves a 1.2 s budget no room for a step
+    import importlib
+    import time
+
+    from helpers import ortho_scene, sphere_medium
+    fit_module = importlib.import_module("mi_hypertex.fit.fit")
+
+    real = fit_module.plan_spp
+
+    def slow_plan(*a, **kw):
+        plan = real(*a, **kw)
+        c0 = time.process_time()
+        while time.process_time() - c0 < 1.5:
+            pass
+        return plan
+
+    monkeypatch.setattr(fit_module, "plan_spp", slow_plan)
+
+    def scene(alpha):
+        medium = sphere_medium(profile="linear", density=6.0, albedo=0.7, alpha=alpha,
+                               perturbation={"type": "noise", "frequency": 1.5,
+                                             "fractal": "fbm", "octaves": 2, "seed": 5})
+        return ortho_scene(medium, res=8, spp=4, integrator="hypertexture_volpath",
+                           max_depth=2, emitter=0.8)
+
+    s = scene(0.6)
+    target = np.array(s.integrator().render(s, seed=5, spp=64))[..., :3]
+    r = fit(scene(0.45), target, "alpha", budget_clock="process", iterations=3)
+    assert r.spp_plan is not None
+    assert r.curve[0]["cpu_seconds"] >= 1.5, r.curve[0]
+    r = fit(scene(0.45), target, "alpha", budget_clock="process", time_budget=1.2,
+            iterations=3)
+    assert "budget" in r.message and r.converged is False, r.message

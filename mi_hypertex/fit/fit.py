@@ -210,6 +210,10 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         columns_check = dead_columns
     elif check_dependence:
         _check_dependence(objective, theta0, names, shorts, seed)
+    # the clock of the time budget and of the curve starts here: the plan's renders are
+    # part of the fit (started after them, a 105 s headline fit ended 4 % past its budget)
+    recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts,
+                        clock=budget_clock)
     plan = None
     if optimizer in ("lm", "gauss-newton") and (max_spp is None or jacobian_spp is None):
         # the defaults: max_spp and the Jacobians' spp cap from one pair's measured
@@ -226,8 +230,6 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         objective = SplitSpp(objective, int(jacobian_spp))
     objective.spp = int(spp)
     u = np.array([b.to_u(x, n) for b, x, n in zip(bounds, theta0, names)])
-    recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts,
-                        clock=budget_clock)
     labels = [shorts.get(nm, nm) for nm in names]
     last_modes = (None, 0)
 
