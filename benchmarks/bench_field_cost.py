@@ -255,6 +255,8 @@ def part_scaling(cfg):
     from mi_hypertex.field.pseudo_implicit import Field
     from mi_hypertex.geometry.boundary import Boundary
     from mi_hypertex.geometry.skin import morton_order
+
+    import common
     meshes = [("icosphere", trimesh.creation.icosphere(subdivisions=s)) for s in cfg["ico"]]
     meshes += [("torus", trimesh.creation.torus(1.0, 0.35, major_sections=a,
                                                 minor_sections=b)) for a, b in cfg["torus"]]
@@ -267,17 +269,8 @@ def part_scaling(cfg):
         params["faces"] = f.ravel()
         params.update()
         field = Field(Boundary(mesh), None, "skin", alpha=0.5, span=0.1, perturbation=None)
-        a, e1, e2, na, d1, d2 = field.skin._face_np
-        rng = np.random.default_rng(0)
         n = cfg["points"]
-        area = np.linalg.norm(np.cross(e1, e2), axis=1)
-        k = rng.choice(len(a), size=n, p=area / area.sum())
-        u, w = rng.uniform(size=(2, n))
-        flip = u + w > 1
-        u, w = np.where(flip, 1 - u, u), np.where(flip, 1 - w, w)
-        hh = rng.uniform(0, 0.1, n)
-        pts = (a[k] + u[:, None] * e1[k] + w[:, None] * e2[k]
-               + hh[:, None] * (na[k] + u[:, None] * d1[k] + w[:, None] * d2[k]))
+        pts = common.prism_points(field.skin, 0.1, n, np.random.default_rng(0))
         pts = pts.astype(np.float32)
         row = dict(mesh=kind, triangles=len(f))
         for key, q in (("ns", pts), ("ns_coherent", pts[morton_order(pts)])):

@@ -88,7 +88,7 @@ def cost_per_sample(v, f, span, n_points, scan=False):
     rng = np.random.default_rng(0)
     lo, hi = field.bbox()
     in_box = lo + (hi - lo) * rng.uniform(size=(n_points, 3))
-    in_skin = prism_points(field.skin, span * field.sigma_max(), n_points, rng)
+    in_skin = common.prism_points(field.skin, span * field.sigma_max(), n_points, rng)
     out = []
     for pts in (in_box, in_skin):
         pts = pts.astype(np.float32)
@@ -110,19 +110,6 @@ def cpu_seconds(fn, *args):
     dr.eval(fn(*args))
     common.sync()
     return time.process_time() - t0
-
-
-def prism_points(skin, h_top, n, rng):
-    """Points uniform in (face by area, barycentric, height): inside the prisms."""
-    a, e1, e2, na, d1, d2 = skin._face_np
-    area = np.linalg.norm(np.cross(e1, e2), axis=1)
-    k = rng.choice(len(a), size=n, p=area / area.sum())
-    u, v = rng.uniform(size=(2, n))
-    flip = u + v > 1
-    u, v = np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)
-    h = rng.uniform(0, h_top, n)
-    g = a[k] + u[:, None] * e1[k] + v[:, None] * e2[k]
-    return g + h[:, None] * (na[k] + u[:, None] * d1[k] + v[:, None] * d2[k])
 
 
 def scaling(cfg):
@@ -163,13 +150,7 @@ def touched(cfg):
     rows = []
     rng = np.random.default_rng(0)
     for k in (*ks, nf):
-        f = rng.integers(0, k, n)
-        u, v = rng.uniform(size=(2, n))
-        flip = u + v > 1
-        u, v = np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)
-        h = rng.uniform(0, 0.1, n)
-        pts = (a0[f] + u[:, None] * e1[f] + v[:, None] * e2[f]
-               + h[:, None] * (na[f] + u[:, None] * d1[f] + v[:, None] * d2[f]))
+        pts = common.prism_points(skin, 0.1, n, rng, faces=k)
         row = [nf, k]
         for q in (pts, pts[morton_order(pts)]):
             q = q.astype(np.float32)

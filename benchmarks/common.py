@@ -205,6 +205,24 @@ def reset_peak_rss() -> bool:
 
 
 # -- errors ----------------------------------------------------------------------------
+def prism_points(skin, h_top, n, rng, faces=None):
+    """``n`` points inside a texel skin's prisms, uniform in (face, barycentric, height
+    in [0, h_top]): the face drawn by area, or (``faces`` = K) uniformly among the first
+    K faces."""
+    a, e1, e2, na, d1, d2 = skin._face_np
+    if faces is None:
+        area = np.linalg.norm(np.cross(e1, e2), axis=1)
+        k = rng.choice(len(a), size=n, p=area / area.sum())
+    else:
+        k = rng.integers(0, faces, n)
+    u, v = rng.uniform(size=(2, n))
+    flip = u + v > 1
+    u, v = np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)
+    h = rng.uniform(0, h_top, n)
+    g = a[k] + u[:, None] * e1[k] + v[:, None] * e2[k]
+    return g + h[:, None] * (na[k] + u[:, None] * d1[k] + v[:, None] * d2[k])
+
+
 def rmse(img: np.ndarray, ref: np.ndarray) -> float:
     return float(np.sqrt(np.mean((np.asarray(img) - np.asarray(ref)) ** 2)))
 
