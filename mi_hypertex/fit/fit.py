@@ -692,10 +692,9 @@ def plan_spp(objective, theta, bounds, spp, seed, K, n, precision=PLAN_PRECISION
     their measured noise (:func:`plan_choice`); a given ``max_spp`` / ``jacobian_spp``
     is kept."""
     import time
-    from .gauss_newton import tea
+    from .gauss_newton import _chain, tea
     c0 = time.process_time()
-    u = np.array([b.to_u(x) for b, x in zip(bounds, theta)])
-    chain = np.array([float(b.dtheta_du(x)) for b, x in zip(bounds, u)])
+    chain = _chain(bounds, [b.to_u(x) for b, x in zip(bounds, theta)])
     objective.spp = int(spp)
     ra, Ja = objective.residual_jacobian(theta, tea(seed, 515151))
     rb, Jb = objective.residual_jacobian(theta, tea(seed, 515152))
