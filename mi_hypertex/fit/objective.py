@@ -453,20 +453,30 @@ def _replay_columns(obj, theta, sensor, seed: int, groups: int = 1):
         dr.eval(L, valid, aovs, state, sampler, ray, pos, weight)
         primal = _develop(film, pos, L * weight, valid, aovs, ray, spp, groups)
     out = []
-    for j in range(obj.n):
-        variables = obj.set(theta, grad=True)
-        dr.set_grad(variables[j], 1.0)
-        dr.enqueue(dr.ADMode.Forward, *variables)
-        dr.traverse(dr.ADMode.Forward, dr.ADFlag.ClearEdges)
-        with dr.suspend_grad():
-            δL, valid_2, δaovs, _ = integ.sample(
-                mode=dr.ADMode.Forward, scene=scene, sampler=sampler.clone(), ray=ray,
-                depth=mi.UInt32(0), δL=None, δaovs=None, state_in=state,
-                active=mi.Bool(True))
-            film.prepare(integ.aov_names())
-            out.append(_develop(film, pos, δL * weight, valid_2,
-                                [a * weight for a in δaovs], ray, spp, groups))
-        obj._release(variables)
+    # hypertexture_volpath: the columns' replays share their derivative-NEE estimates
+    # (the same detached values in every column: plugins/_in_scatter.py, DirectCache)
+    keep = getattr(integ, "keep_direct_light", None)
+    cache = keep(dr.width(ray)) if callable(keep) else None
+    try:
+        for j in range(obj.n):
+            variables = obj.set(theta, grad=True)
+            dr.set_grad(variables[j], 1.0)
+            dr.enqueue(dr.ADMode.Forward, *variables)
+            dr.traverse(dr.ADMode.Forward, dr.ADFlag.ClearEdges)
+            with dr.suspend_grad():
+                δL, valid_2, δaovs, _ = integ.sample(
+                    mode=dr.ADMode.Forward, scene=scene, sampler=sampler.clone(), ray=ray,
+                    depth=mi.UInt32(0), δL=None, δaovs=None, state_in=state,
+                    active=mi.Bool(True))
+                if cache is not None:
+                    cache.seal()
+                film.prepare(integ.aov_names())
+                out.append(_develop(film, pos, δL * weight, valid_2,
+                                    [a * weight for a in δaovs], ray, spp, groups))
+            obj._release(variables)
+    finally:
+        if cache is not None:
+            integ.drop_direct_light()
     obj.set(theta)
     if groups > 1:             # per group: (primal, [tangent per unknown])
         return [(primal[k], [d[k] for d in out]) for k in range(groups)]

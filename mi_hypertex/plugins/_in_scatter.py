@@ -55,6 +55,36 @@ class ScoreRng:
         return mi.Point2f(self.pcg.next_float32(active), self.pcg.next_float32(active))
 
 
+class DirectCache:
+    """The derivative-NEE estimates D̂ of one primal pass's tentative collisions, kept
+    between the replays of its Jacobian columns.  D̂ is detached and drawn from the
+    ScoreRng, whose numbers do not depend on the column: every column's replay of one
+    primal traces the same collisions with the same D̂, so the first column whose σs
+    depends on its parameter computes them (and writes them, with the ScoreRng's state
+    after each, here), the later ones read them (``slots`` per lane; a lane's later
+    collisions are computed again from the stored state: the same numbers).  Filled by
+    the kernel of the column that wrote it; ``seal`` after each replay's trace."""
+
+    #: the most D̂ kept per lane, and the most words (4 bytes) the cache may take
+    SLOTS = 32
+    WORDS = 1 << 25
+
+    def __init__(self, width: int):
+        self.channels = dr.size_v(mi.Spectrum)
+        self.slots = max(1, min(self.SLOTS, self.WORDS // max(1, width *
+                                                              (self.channels + 2))))
+        n = width * self.slots
+        self.values = dr.zeros(mi.Float, n * self.channels)
+        self.state = dr.zeros(mi.UInt64, n)
+        dr.eval(self.values, self.state)
+        self.k = dr.opaque(mi.UInt32, self.slots)   # opaque: one kernel for every spp
+        self.written = False      # a replay traced so far writes it
+        self.filled = False       # later replays read it
+
+    def seal(self):
+        self.filled = self.filled or self.written
+
+
 class InScatter:
     """The methods of :class:`HypertextureVolpath` for ``derivative_nee``, bound into its
     class body (a nanobind-derived class cannot take a second base)."""
@@ -76,31 +106,72 @@ class InScatter:
             lanes |= medium == mi.MediumPtr(m)
         return mi.Bool(active) & lanes
 
+    def keep_direct_light(self, width: int):
+        """Share the derivative-NEE estimates between the replays of one primal pass
+        of ``width`` lanes (mi_hypertex.fit.objective's Jacobian columns) until
+        :meth:`drop_direct_light`: the :class:`DirectCache`, or None where
+        ``derivative_nee`` is off."""
+        self._direct_cache = DirectCache(width) if self.derivative_nee else None
+        return self._direct_cache
+
+    def drop_direct_light(self):
+        self._direct_cache = None
+
     def _in_scatter_direct(self, mode, scene, rng, mei, si, medium, channel, β, w,
-                           collided, depth, δL):
+                           collided, depth, δL, lane, slot):
         """At every tentative collision of a field medium: β·w·∂σs·D̂ with D̂ the
-        emitter-sampled direct light at the collision (derivative only: no radiance)."""
+        emitter-sampled direct light at the collision (derivative only: no radiance);
+        D̂ from the :class:`DirectCache` where one is kept and filled.  Returns (δL,
+        the lane's next cache slot)."""
+        if not dr.grad_enabled(mei.sigma_s):    # σs does not depend on the parameters
+            return δL, slot
         lanes = self._field_lanes(medium, collided) & (depth + 1 < self.max_depth) \
             & dr.any(dr.detach(mei.sigma_s) > 0.0)
+        cache = self._direct_cache
         with dr.suspend_grad():
-            em_val, ds = self._emitter_sample(scene, rng, mei, si, lanes, mi.Bool(False),
-                                              lanes)
-            plain, self._plain = self._plain, True     # any transmittance estimate: the
-            self._roulette = 0.0                       # one-walk ratio tracking (without
-            try:                                       # its roulette: volpath.py, _roulette)
-                tr, _ = self._visibility(dr.ADMode.Primal, scene, rng, mei, si, ds,
-                                         mi.Bool(False), medium, channel, lanes)
-            finally:
-                self._plain = plain
-                self._roulette = None
-            phase = mei.medium.phase_function()
-            phase_val, _ = phase.eval_pdf(mi.PhaseFunctionContext(), dr.detach(mei),
-                                          ds.d, lanes)
-            direct = dr.detach(β * w) * phase_val * em_val * tr
+            if cache is None:
+                direct = self._direct_light(scene, rng, mei, si, medium, channel, β, w,
+                                            lanes)
+            else:
+                kept = lanes & (slot < cache.k)
+                at = lane * cache.k + slot
+                C = cache.channels
+                if cache.filled:
+                    direct = mi.Spectrum(0.0)
+                    for c in range(C):
+                        direct[c] = dr.gather(mi.Float, cache.values, at * C + c, kept)
+                    rng.pcg.state[kept] = dr.gather(mi.UInt64, cache.state, at, kept)
+                    more = lanes & ~kept
+                    direct[more] = self._direct_light(scene, rng, mei, si, medium,
+                                                      channel, β, w, more)
+                else:
+                    direct = self._direct_light(scene, rng, mei, si, medium, channel, β,
+                                                w, lanes)
+                    for c in range(C):
+                        dr.scatter(cache.values, direct[c], at * C + c, kept)
+                    dr.scatter(cache.state, rng.pcg.state, at, kept)
+                    cache.written = True
+                slot = dr.select(lanes, slot + 1, slot)
         x = (mei.sigma_s - dr.detach(mei.sigma_s)) * direct
-        if not dr.grad_enabled(x):              # σs does not depend on the parameters
-            return δL
-        return _propagate_keeping_edges(mode, δL, dr.select(lanes, x, 0.0))
+        return _propagate_keeping_edges(mode, δL, dr.select(lanes, x, 0.0)), slot
+
+    def _direct_light(self, scene, rng, mei, si, medium, channel, β, w, lanes):
+        """β·w·D̂ (detached) on ``lanes``: D̂ the emitter-sampled direct light at the
+        collision, its transmittance ratio-tracked, drawn from ``rng``."""
+        em_val, ds = self._emitter_sample(scene, rng, mei, si, lanes, mi.Bool(False),
+                                          lanes)
+        plain, self._plain = self._plain, True     # any transmittance estimate: the
+        self._roulette = 0.0                       # one-walk ratio tracking (without
+        try:                                       # its roulette: volpath.py, _roulette)
+            tr, _ = self._visibility(dr.ADMode.Primal, scene, rng, mei, si, ds,
+                                     mi.Bool(False), medium, channel, lanes)
+        finally:
+            self._plain = plain
+            self._roulette = None
+        phase = mei.medium.phase_function()
+        phase_val, _ = phase.eval_pdf(mi.PhaseFunctionContext(), dr.detach(mei), ds.d,
+                                      lanes)
+        return dr.detach(β * w) * phase_val * em_val * tr
 
     def _drop_direct(self, mode, δL, score, contrib, lanes):
         """Take the score off a direct-light contribution ``contrib`` of the vertex."""

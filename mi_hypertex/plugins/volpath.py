@@ -93,8 +93,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
          paths are unchanged) and take it off the real collisions' score ∂σs/σs,
          whose variance diverges at the thin edge of a profile
          (:mod:`mi_hypertex.plugins._in_scatter`; fuzzy ball: 9.8× less variance for
-         α, 12× for noise amplitude, for 1.5× the CPU per Jacobian).  Plain renders do
-         not trace it.
+         α, 12× for noise amplitude).  The columns of a fit's Jacobian share these
+         estimates (computed by the first column whose σs depends on its parameter:
+         ``_in_scatter.DirectCache``).  Plain renders do not trace it.
          (Default: true)
 
     Estimators.
@@ -176,6 +177,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         #: roulette did not move that side's mean: 3.226 ± 0.19 against 3.221 ± 0.19
         #: at 16 other seeds.)
         self._roulette = None
+        #: the derivative-NEE estimates of one primal pass, shared by its replays
+        #: (plugins/_in_scatter.py, DirectCache; set by mi_hypertex.fit.objective)
+        self._direct_cache = None
 
     def render(self, *args, **kwargs):
         # A plain render takes each non-emissive field medium's null collisions inside one
@@ -227,6 +231,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         direct = not primal and self.derivative_nee and len(self._field) > 0
         score_rng = self._score_rng(sampler, dr.width(ray)) if direct else None
         prev_field = dr.zeros(mi.MediumPtr) if direct else None
+        # the derivative-NEE estimates kept between one primal's replays (DirectCache)
+        direct_slot = mi.UInt32(0) if direct else None
+        lane = dr.arange(mi.UInt32, dr.width(ray)) if direct else None
 
         events = mi.UInt32(0)
         while dr.hint(active, label=f"{NAME} ({mode.name})"):
@@ -256,8 +263,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 collided = in_medium & mei.is_valid()
                 escaped = in_medium & ~collided
                 if dr.hint(direct, mode="scalar"):
-                    δL = self._in_scatter_direct(mode, scene, score_rng, mei, si, medium,
-                                                 channel, β, w, collided, depth, δL)
+                    δL, direct_slot = self._in_scatter_direct(
+                        mode, scene, score_rng, mei, si, medium, channel, β, w, collided,
+                        depth, δL, lane, direct_slot)
 
                 # ---------------------- medium emission σa·Le -------------------------
                 if dr.hint(emissive, mode="scalar"):
@@ -330,13 +338,21 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 specular_chain &= ~real
                 specular_chain |= real & ~nee_medium
                 nee = nee_surface | nee_medium
-                nee_sampler = sampler if primal else sampler.clone()
+                forward = mode == dr.ADMode.Forward
+                nee_sampler = sampler if primal or forward else sampler.clone()
                 em_val, ds = self._emitter_sample(scene, sampler, mei, si, nee_medium,
                                                   nee_surface, nee)
-                with dr.suspend_grad():        # visibility: detached, replayed below
-                    tr, _ = self._visibility(
-                        dr.ADMode.Primal, scene, sampler, mei, si, ds, nee_surface, medium,
-                        channel, nee)
+                if dr.hint(forward, mode="scalar"):
+                    # forward mode: one shadow ray gives the transmittance and the sum
+                    # of its factors' log-derivatives (the tangent is contrib · Σ ∂m/m)
+                    tr, tr_score = self._visibility(
+                        mode, scene, sampler, mei, si, ds, nee_surface, medium, channel,
+                        nee, adjoint=mi.Spectrum(1.0))
+                else:
+                    with dr.suspend_grad():    # visibility: detached, replayed below
+                        tr, _ = self._visibility(
+                            dr.ADMode.Primal, scene, sampler, mei, si, ds, nee_surface,
+                            medium, channel, nee)
                 em_val *= tr
                 bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), nee_surface)
                 phase_val, phase_pdf = phase.eval_pdf(phase_ctx, mei, ds.d, nee_medium)
@@ -347,12 +363,15 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 if dr.hint(direct, mode="scalar"):     # this vertex's direct light
                     score = self._vertex_score(prev_field, prev_event, nee_medium)
                     δL = self._drop_direct(mode, δL, score, contrib, nee_medium)
+                if dr.hint(forward, mode="scalar"):
+                    δL += dr.detach(dr.select(nee, contrib, 0.0)) * tr_score
                 if dr.hint(not primal, mode="scalar"):
-                    nee_sampler.next_2d(nee)    # the emitter sample, replayed as is
-                    _, δ_tr = self._visibility(
-                        mode, scene, nee_sampler, mei, si, ds, nee_surface, medium,
-                        channel, nee, adjoint=dr.detach(contrib), δL=δL)
-                    δL += δ_tr
+                    if dr.hint(not forward, mode="scalar"):    # adjoint: a second ray
+                        nee_sampler.next_2d(nee)    # the emitter sample, replayed as is
+                        _, δ_tr = self._visibility(
+                            mode, scene, nee_sampler, mei, si, ds, nee_surface, medium,
+                            channel, nee, adjoint=dr.detach(contrib), δL=δL)
+                        δL += δ_tr
                     if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
                         δL = self._propagate(mode, δL, dr.select(nee, contrib, 0.0))
 
