@@ -162,7 +162,10 @@ def noise(seeds=8, res=48, spp=16, nee=True):
     R = {n: float(var[:, j].sum() / max((mean[:, j] ** 2).sum() - var[:, j].sum() / seeds,
                                         1e-30)) for j, n in enumerate(NAMES)}
     print(f"  4-unknown Jacobian at {spp} spp: {cpu:.2f} CPU s; R "
-          + ", ".join(f"{n} {v:.3g}" for n, v in R.items()), flush=True)
+          + ", ".join(f"{n} {v:.3g}" for n, v in R.items())
+          + "; ΣVar " + ", ".join(f"{n} {var[:, j].sum():.3g}" for j, n in enumerate(NAMES))
+          + "; ΣJ̄² " + ", ".join(f"{n} {(mean[:, j] ** 2).sum():.3g}"
+                                  for j, n in enumerate(NAMES)), flush=True)
     return cpu, R, mean, var
 
 
@@ -183,11 +186,15 @@ def main():
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--noise", type=int, default=0, help="seeds of the noise part (0: off)")
     ap.add_argument("--no-table", action="store_true")
+    ap.add_argument("--nee", default="on", choices=("on", "off", "both"),
+                    help="the noise part with derivative_nee on, off or both")
     args = ap.parse_args()
     if not args.no_table:
         print(markdown(table(args.reps, args.res, args.spp)))
-    if args.noise:
-        noise(args.noise, args.res, args.spp)
+    for nee in {"on": [True], "off": [False], "both": [False, True]}[args.nee]:
+        if args.noise:
+            print(f"  derivative_nee {nee}:")
+            noise(args.noise, args.res, args.spp, nee)
 
 
 if __name__ == "__main__":
