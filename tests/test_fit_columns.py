@@ -3,7 +3,9 @@
 hypertexture_volpath's forward replay takes one shadow ray per next-event vertex for the
 transmittance and its tangent (contrib · Σ ∂m/m), where the adjoint replay traces the
 ray twice (the transmittance first, then its derivative against the known
-contribution); and the Jacobian's columns (mi_hypertex.fit.objective._replay_columns)
+contribution), and keeps a real vertex's score ∂σs/σs as a value from the collision
+(the adjoint evaluates σs there again for each direct-light drop); and the Jacobian's
+columns (mi_hypertex.fit.objective._replay_columns)
 share their derivative-NEE estimates (plugins/_in_scatter.py, DirectCache).
 
 Oracles: the adjoint replay (render_backward, still the two-ray code and no cache) of

@@ -174,11 +174,25 @@ class InScatter:
         return dr.detach(β * w) * phase_val * em_val * tr
 
     def _drop_direct(self, mode, δL, score, contrib, lanes):
-        """Take the score off a direct-light contribution ``contrib`` of the vertex."""
+        """Take the score off a direct-light contribution ``contrib`` of the vertex
+        (forward mode: ``score`` is the score's value, :meth:`_collision_score`)."""
+        if mode == dr.ADMode.Forward:
+            return δL - dr.select(lanes, score * dr.detach(contrib), 0.0)
         x = -score * dr.detach(contrib)
         if not dr.grad_enabled(x):
             return δL
         return self._propagate(mode, δL, dr.select(lanes, x, 0.0))
+
+    def _collision_score(self, mei, lanes):
+        """Forward mode: the tangent of ∂σs/σs at a real collision (a value, kept as the
+        vertex's score for :meth:`_drop_direct`), read from the collision's own σs
+        without consuming its graph (the real weight propagates it next)."""
+        if not dr.grad_enabled(mei.sigma_s):
+            return mi.Spectrum(0.0)
+        s = dr.detach(mei.sigma_s)
+        d = dr.forward_to(mei.sigma_s - s, flags=dr.ADFlag.ClearInterior)
+        ok = mi.Bool(lanes) & (s > 0.0)
+        return dr.select(ok, d / dr.select(ok, s, 1.0), 0.0)
 
     def _vertex_score(self, prev_medium, prev_event, lanes):
         """∂σs/σs at the last real vertex (``prev_event``, a collision in the field

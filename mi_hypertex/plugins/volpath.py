@@ -231,6 +231,10 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         direct = not primal and self.derivative_nee and len(self._field) > 0
         score_rng = self._score_rng(sampler, dr.width(ray)) if direct else None
         prev_field = dr.zeros(mi.MediumPtr) if direct else None
+        # forward mode: that vertex's score ∂σs/σs as a value, taken at the collision
+        # (the adjoint replay evaluates σs there again: _vertex_score)
+        forward = mode == dr.ADMode.Forward
+        prev_score = mi.Spectrum(0.0) if direct and forward else None
         # the derivative-NEE estimates kept between one primal's replays (DirectCache)
         direct_slot = mi.UInt32(0) if direct else None
         lane = dr.arange(mi.UInt32, dr.width(ray)) if direct else None
@@ -292,6 +296,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 if dr.hint(direct, mode="scalar"):
                     prev_field[real] = dr.select(self._field_lanes(medium, real),
                                                  mei.medium, dr.zeros(mi.MediumPtr))
+                    if dr.hint(forward, mode="scalar"):
+                        prev_score[real] = self._collision_score(
+                            mei, self._field_lanes(medium, real))
                 β *= dr.detach(w)
                 if dr.hint(not primal and dr.grad_enabled(w), mode="scalar"):
                     Lo = dr.detach(dr.select(in_medium, L / dr.maximum(1e-8, w), 0.0))
@@ -325,7 +332,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                     δL = self._propagate(mode, δL, dr.select(active_e, contrib, 0.0))
                 if dr.hint(direct, mode="scalar"):     # the last real vertex's direct light
                     hit = active_e & (prev_field != None)
-                    score = self._vertex_score(prev_field, prev_event, hit)
+                    score = prev_score if forward else \
+                        self._vertex_score(prev_field, prev_event, hit)
                     δL = self._drop_direct(mode, δL, score, contrib, hit)
 
                 on_surface &= si.is_valid()
@@ -338,7 +346,6 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 specular_chain &= ~real
                 specular_chain |= real & ~nee_medium
                 nee = nee_surface | nee_medium
-                forward = mode == dr.ADMode.Forward
                 nee_sampler = sampler if primal or forward else sampler.clone()
                 em_val, ds = self._emitter_sample(scene, sampler, mei, si, nee_medium,
                                                   nee_surface, nee)
@@ -361,7 +368,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 contrib = β * nee_weight * _mis_weight(ds.pdf, nee_pdf) * em_val
                 L[nee] += dr.detach(contrib if primal else -contrib)
                 if dr.hint(direct, mode="scalar"):     # this vertex's direct light
-                    score = self._vertex_score(prev_field, prev_event, nee_medium)
+                    score = prev_score if forward else \
+                        self._vertex_score(prev_field, prev_event, nee_medium)
                     δL = self._drop_direct(mode, δL, score, contrib, nee_medium)
                 if dr.hint(forward, mode="scalar"):
                     δL += dr.detach(dr.select(nee, contrib, 0.0)) * tr_score
