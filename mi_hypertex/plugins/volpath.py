@@ -93,8 +93,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
          paths are unchanged) and take it off the real collisions' score ∂σs/σs,
          whose variance diverges at the thin edge of a profile
          (:mod:`mi_hypertex.plugins._in_scatter`; fuzzy ball: 9.8× less variance for
-         α, 12× for noise amplitude, for 1.5× the CPU per Jacobian).  Plain renders do
-         not trace it.
+         α, 12× for noise amplitude).  The columns of a fit's Jacobian share these
+         estimates (computed by the first column whose σs depends on its parameter:
+         ``_in_scatter.DirectCache``).  Plain renders do not trace it.
          (Default: true)
 
     Estimators.
@@ -176,6 +177,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         #: roulette did not move that side's mean: 3.226 ± 0.19 against 3.221 ± 0.19
         #: at 16 other seeds.)
         self._roulette = None
+        #: the derivative-NEE estimates of one primal pass, shared by its replays
+        #: (plugins/_in_scatter.py, DirectCache; set by mi_hypertex.fit.objective)
+        self._direct_cache = None
 
     def render(self, *args, **kwargs):
         # A plain render takes each non-emissive field medium's null collisions inside one
@@ -227,6 +231,13 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         direct = not primal and self.derivative_nee and len(self._field) > 0
         score_rng = self._score_rng(sampler, dr.width(ray)) if direct else None
         prev_field = dr.zeros(mi.MediumPtr) if direct else None
+        # forward mode: that vertex's score ∂σs/σs as a value, taken at the collision
+        # (the adjoint replay evaluates σs there again: _vertex_score)
+        forward = mode == dr.ADMode.Forward
+        prev_score = mi.Spectrum(0.0) if direct and forward else None
+        # the derivative-NEE estimates kept between one primal's replays (DirectCache)
+        direct_slot = mi.UInt32(0) if direct else None
+        lane = dr.arange(mi.UInt32, dr.width(ray)) if direct else None
 
         events = mi.UInt32(0)
         while dr.hint(active, label=f"{NAME} ({mode.name})"):
@@ -256,8 +267,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 collided = in_medium & mei.is_valid()
                 escaped = in_medium & ~collided
                 if dr.hint(direct, mode="scalar"):
-                    δL = self._in_scatter_direct(mode, scene, score_rng, mei, si, medium,
-                                                 channel, β, w, collided, depth, δL)
+                    δL, direct_slot = self._in_scatter_direct(
+                        mode, scene, score_rng, mei, si, medium, channel, β, w, collided,
+                        depth, δL, lane, direct_slot)
 
                 # ---------------------- medium emission σa·Le -------------------------
                 if dr.hint(emissive, mode="scalar"):
@@ -284,6 +296,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 if dr.hint(direct, mode="scalar"):
                     prev_field[real] = dr.select(self._field_lanes(medium, real),
                                                  mei.medium, dr.zeros(mi.MediumPtr))
+                    if dr.hint(forward, mode="scalar"):
+                        prev_score[real] = self._collision_score(
+                            mei, self._field_lanes(medium, real))
                 β *= dr.detach(w)
                 if dr.hint(not primal and dr.grad_enabled(w), mode="scalar"):
                     Lo = dr.detach(dr.select(in_medium, L / dr.maximum(1e-8, w), 0.0))
@@ -317,7 +332,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                     δL = self._propagate(mode, δL, dr.select(active_e, contrib, 0.0))
                 if dr.hint(direct, mode="scalar"):     # the last real vertex's direct light
                     hit = active_e & (prev_field != None)
-                    score = self._vertex_score(prev_field, prev_event, hit)
+                    score = prev_score if forward else \
+                        self._vertex_score(prev_field, prev_event, hit)
                     δL = self._drop_direct(mode, δL, score, contrib, hit)
 
                 on_surface &= si.is_valid()
@@ -330,13 +346,20 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 specular_chain &= ~real
                 specular_chain |= real & ~nee_medium
                 nee = nee_surface | nee_medium
-                nee_sampler = sampler if primal else sampler.clone()
+                nee_sampler = sampler if primal or forward else sampler.clone()
                 em_val, ds = self._emitter_sample(scene, sampler, mei, si, nee_medium,
                                                   nee_surface, nee)
-                with dr.suspend_grad():        # visibility: detached, replayed below
-                    tr, _ = self._visibility(
-                        dr.ADMode.Primal, scene, sampler, mei, si, ds, nee_surface, medium,
-                        channel, nee)
+                if dr.hint(forward, mode="scalar"):
+                    # forward mode: one shadow ray gives the transmittance and the sum
+                    # of its factors' log-derivatives (the tangent is contrib · Σ ∂m/m)
+                    tr, tr_score = self._visibility(
+                        mode, scene, sampler, mei, si, ds, nee_surface, medium, channel,
+                        nee, adjoint=mi.Spectrum(1.0))
+                else:
+                    with dr.suspend_grad():    # visibility: detached, replayed below
+                        tr, _ = self._visibility(
+                            dr.ADMode.Primal, scene, sampler, mei, si, ds, nee_surface,
+                            medium, channel, nee)
                 em_val *= tr
                 bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), nee_surface)
                 phase_val, phase_pdf = phase.eval_pdf(phase_ctx, mei, ds.d, nee_medium)
@@ -345,14 +368,18 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
                 contrib = β * nee_weight * _mis_weight(ds.pdf, nee_pdf) * em_val
                 L[nee] += dr.detach(contrib if primal else -contrib)
                 if dr.hint(direct, mode="scalar"):     # this vertex's direct light
-                    score = self._vertex_score(prev_field, prev_event, nee_medium)
+                    score = prev_score if forward else \
+                        self._vertex_score(prev_field, prev_event, nee_medium)
                     δL = self._drop_direct(mode, δL, score, contrib, nee_medium)
+                if dr.hint(forward, mode="scalar"):
+                    δL += dr.detach(dr.select(nee, contrib, 0.0)) * tr_score
                 if dr.hint(not primal, mode="scalar"):
-                    nee_sampler.next_2d(nee)    # the emitter sample, replayed as is
-                    _, δ_tr = self._visibility(
-                        mode, scene, nee_sampler, mei, si, ds, nee_surface, medium,
-                        channel, nee, adjoint=dr.detach(contrib), δL=δL)
-                    δL += δ_tr
+                    if dr.hint(not forward, mode="scalar"):    # adjoint: a second ray
+                        nee_sampler.next_2d(nee)    # the emitter sample, replayed as is
+                        _, δ_tr = self._visibility(
+                            mode, scene, nee_sampler, mei, si, ds, nee_surface, medium,
+                            channel, nee, adjoint=dr.detach(contrib), δL=δL)
+                        δL += δ_tr
                     if dr.hint(dr.grad_enabled(contrib), mode="scalar"):
                         δL = self._propagate(mode, δL, dr.select(nee, contrib, 0.0))
 
