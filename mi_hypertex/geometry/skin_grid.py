@@ -427,3 +427,286 @@ def morton_codes(ijk, bits: int = 21):
         for k in range(3):
             code |= ((q[:, k] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + k)
     return code
+
+
+# -- the two-level index: coarse cells, each a 2-D grid of columns along its normal ----
+#: Coarse cell edge, at least this many mean edges of H …
+COARSE_EDGES = 2.5
+#: … and at least h_top / COARSE_LAYERS: a prism meets about COARSE_LAYERS + 1 coarse
+#: cells along its height, whatever h_top / edge (the 3-D grid's cells: h_top / cell).
+COARSE_LAYERS = 3.0
+#: Column (2-D cell) edge, in mean edges of H.
+COLUMN_EDGES = 0.6
+#: Floats per coarse-cell record: t1, t2 (the plane's axes), u0, v0, then the column
+#: grid's width, height and first slot (integers, bit-cast), padded to a 64-byte line.
+COARSE_RECORD = 16
+
+
+class PrismColumns:
+    """A two-level index of the prisms whose size per face does not grow with
+    h_top / edge: a dense table of coarse cubes of edge ``coarse`` (about h_top /
+    :data:`COARSE_LAYERS`, at least :data:`COARSE_EDGES` edges), and in each occupied
+    cube a 2-D grid of columns of edge ``column`` on the plane ⟂ the cube's principal
+    normal n (of its prisms' face normals, area-weighted).  Within a cube a thin skin is
+    near-planar, so a prism's part in it projects along n onto a footprint about an edge
+    wide: it is listed in the columns of that footprint only (a 3-D grid of cells of an
+    edge lists it in every cell of its height).
+
+    Conservative by construction: a prism's part in a cube (cut into height slabs; each
+    slab in the hull of its six corners, see :mod:`.skin`) is listed in the cube unless a
+    separating axis of the slab's hull (the face normal, the three side axes, as in
+    :class:`PrismGrid`) misses the cube, and then in every column its corners' projected
+    bounding rectangle (widened for the barycentric tolerance and float32 rounding)
+    meets.  Buckets list their faces deepest first (smallest barycentric of the column's
+    centre in the slab's projected mid-height triangle), ties by face index; the query
+    (:meth:`cell_query`) scans them in that order, so W is that of any complete
+    candidate list (the scan stops only at a prism holding its point deeply)."""
+
+    def __init__(self, face_np, h_top: float, lo: np.ndarray, hi: np.ndarray,
+                 edge: float):
+        a, e1, e2, na, d1, d2 = (np.asarray(x, np.float64) for x in face_np)
+        self.column = COLUMN_EDGES * float(edge)
+        extent = np.maximum(hi - lo, 1e-9)
+        coarse = max(float(h_top) / COARSE_LAYERS, COARSE_EDGES * float(edge),
+                     float(np.max(extent)) * 2.0 ** -20)
+        while (built := self._build(a, e1, e2, na, d1, d2, float(h_top), lo, hi,
+                                    coarse)) is None:
+            coarse *= 1.5
+        self.coarse = coarse
+        self.entries, self.slots, self.max_count, table, dims, records = built
+        self.table = owned(mi.UInt32, table)
+        self.records = owned(mi.Float, records)
+        self.origin = dr.opaque(mi.Point3f, [float(x) for x in lo])
+        self.inv_coarse = dr.opaque(mi.Float, 1.0 / coarse)
+        self.inv_column = dr.opaque(mi.Float, 1.0 / self.column)
+        self.dims = dr.opaque(mi.Vector3i, [int(x) for x in dims])
+        self.box = (dr.opaque(mi.Point3f, [float(x) for x in lo]),
+                    dr.opaque(mi.Point3f, [float(x) for x in hi]))
+
+    def _build(self, a, e1, e2, na, d1, d2, h_top, lo, hi, coarse):
+        nf = len(a)
+        dims = np.maximum(np.ceil((hi - lo) / coarse).astype(np.int64), 1)
+        if int(np.prod(dims)) > MAX_BLOCKS:
+            return None
+        n_slabs = max(int(np.ceil(h_top / coarse)), 1)
+        dh = h_top / n_slabs
+        verts = ((a, na), (a + e1, na + d1), (a + e2, na + d2))
+        h0 = np.arange(n_slabs) * dh                                # (S,)
+        # corners (F, S, 6, 3): each vertex at the slab's two heights
+        corners = np.stack([p[:, None, :] + n[:, None, :] * h[None, :, None]
+                            for p, n in verts for h in (h0, h0 + dh)], axis=2)
+        bmin, bmax = corners.min(axis=2), corners.max(axis=2)      # (F, S, 3)
+        i0 = np.clip(np.floor((bmin - lo) / coarse - 1e-4).astype(np.int64), 0, dims - 1)
+        i1 = np.clip(np.floor((bmax - lo) / coarse + 1e-4).astype(np.int64), 0, dims - 1)
+        cnt = np.prod(i1 - i0 + 1, axis=2).ravel()                 # per (face, slab)
+        if int(cnt.sum()) > PRE_CULL_WORK // 4:
+            return None
+        item = np.repeat(np.arange(nf * n_slabs), cnt)
+        local = np.arange(len(item)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        span = (i1 - i0 + 1).reshape(-1, 3)[item]
+        ijk = i0.reshape(-1, 3)[item] + np.stack(
+            [local % span[:, 0], (local // span[:, 0]) % span[:, 1],
+             local // (span[:, 0] * span[:, 1])], 1)
+        face = item // n_slabs
+        cc = corners.reshape(-1, 6, 3)[item]                       # (K, 6, 3)
+        centre = lo + (ijk + 0.5) * coarse
+        half = 0.5 * coarse * (1 + 1e-4) + 1e-4 * coarse
+        # separating axes of the slab's hull against the cube: the face normal (both
+        # sides) and each edge's outward axis (its bound raised by 1e-3 of the spread)
+        fn = np.cross(e1, e2)
+        fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+        axes = [(fn, True)]
+        for k in range(3):
+            (pi, ni), (pj, nj), (pk, _) = verts[(k + 1) % 3], verts[(k + 2) % 3], verts[k]
+            m = np.cross(pj - pi, ni + nj)
+            m = np.where((np.einsum("ij,ij->i", m, pk - pi) > 0)[:, None], -m, m)
+            m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
+            axes.append((m, False))
+        keep = np.ones(len(item), bool)
+        for m, both in axes:
+            mk = m[face]
+            s = np.einsum("kcj,kj->kc", cc, mk)
+            s_lo, s_hi = s.min(axis=1), s.max(axis=1)
+            c = np.einsum("kj,kj->k", centre, mk)
+            r = half * np.abs(mk).sum(axis=1)
+            top = s_hi + 1e-3 * (s_hi - s_lo)
+            keep &= c - r <= top
+            if both:
+                keep &= c + r >= s_lo - 1e-3 * (s_hi - s_lo)
+        ijk, face, cc, item = ijk[keep], face[keep], cc[keep], item[keep]
+        if not len(face):
+            return (owned(mi.UInt32, np.zeros(1, np.uint32)),
+                    owned(mi.UInt32, np.zeros(4, np.uint32)), 0,
+                    np.full(int(np.prod(dims)), EMPTY, np.uint32), dims,
+                    np.zeros(COARSE_RECORD, np.float32))
+        flat = ijk[:, 0] + dims[0] * (ijk[:, 1] + dims[1] * ijk[:, 2])
+        used, cell = np.unique(flat, return_inverse=True)
+        cell = cell.ravel()
+        ncell = len(used)
+        # each cube's plane: ⟂ the principal axis of its slabs' face normals, weighted
+        # by area (a sheet and its two sides give the same axis)
+        area = np.linalg.norm(np.cross(e1, e2), axis=1)[face]
+        f3 = fn[face]
+        cov = np.zeros((ncell, 3, 3))
+        for i in range(3):
+            for j in range(3):
+                cov[:, i, j] = np.bincount(cell, area * f3[:, i] * f3[:, j], ncell)
+        normal = np.linalg.eigh(cov)[1][:, :, 2]
+        pick = np.argmin(np.abs(normal), axis=1)
+        t1 = np.cross(normal, np.eye(3)[pick])
+        t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+        t2 = np.cross(normal, t1)
+        # the slabs' corners projected on the plane, bounding rectangles widened by
+        # 1e-3 of their spread (the barycentric tolerance) and rounding, clipped to
+        # the cube's own projection
+        scale = float(max(np.max(np.abs(lo)), np.max(np.abs(hi)), coarse))
+        cube = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1)
+                         for z in (-1, 1)], np.float64) * half
+        rect = []
+        for t in (t1, t2):
+            tk = t[cell]
+            s = np.einsum("kcj,kj->kc", cc, tk)
+            s_lo, s_hi = s.min(axis=1), s.max(axis=1)
+            slack = 1e-3 * (s_hi - s_lo) + 1e-4 * self.column + 1e-6 * scale
+            c = np.einsum("kj,kj->k", lo + (ijk + 0.5) * coarse, tk)
+            r = np.abs(cube @ t.T).max(axis=0)[cell]             # cube's half extent on t
+            rect.append((np.maximum(s_lo - slack, c - r), np.minimum(s_hi + slack, c + r),
+                         s))
+        (ulo, uhi, su), (vlo, vhi, sv) = rect
+        u0 = np.full(ncell, np.inf)
+        v0 = np.full(ncell, np.inf)
+        np.minimum.at(u0, cell, ulo)
+        np.minimum.at(v0, cell, vlo)
+        inv = 1.0 / self.column
+        ia = np.floor((ulo - u0[cell]) * inv).astype(np.int64)
+        ib = np.floor((uhi - u0[cell]) * inv).astype(np.int64)
+        ja = np.floor((vlo - v0[cell]) * inv).astype(np.int64)
+        jb = np.floor((vhi - v0[cell]) * inv).astype(np.int64)
+        nu = np.zeros(ncell, np.int64)
+        nv = np.zeros(ncell, np.int64)
+        np.maximum.at(nu, cell, ib + 1)
+        np.maximum.at(nv, cell, jb + 1)
+        size = nu * nv
+        base = np.cumsum(size) - size
+        total_slots = int(size.sum())
+        if total_slots > MAX_SLOTS:
+            return None
+        # every (cube, slab) pair → its columns
+        cu, cv = np.maximum(ib - ia + 1, 0), np.maximum(jb - ja + 1, 0)
+        n_col = cu * cv
+        budget = min(MAX_ENTRIES, ENTRIES_PER_FACE * nf)
+        if int(n_col.sum()) > 4 * budget:
+            return None
+        pair = np.repeat(np.arange(len(face)), n_col)
+        local = np.arange(len(pair)) - np.repeat(np.cumsum(n_col) - n_col, n_col)
+        ci = ia[pair] + local % np.maximum(cu[pair], 1)
+        cj = ja[pair] + local // np.maximum(cu[pair], 1)
+        slot = base[cell[pair]] + cj * nu[cell[pair]] + ci
+        # order key: the smallest barycentric coordinate of the column's centre and of
+        # its four quarter centres in the slab's projected mid-height triangle (corners
+        # 0/1, 2/3, 4/5 are a vertex at the slab's bounds)
+        mu = 0.5 * (su[:, 0::2] + su[:, 1::2])                   # (K, 3)
+        mv = 0.5 * (sv[:, 0::2] + sv[:, 1::2])
+        ax, ay = mu[pair, 0], mv[pair, 0]
+        bx, by = mu[pair, 1] - ax, mv[pair, 1] - ay
+        cx, cy = mu[pair, 2] - ax, mv[pair, 2] - ay
+        det = bx * cy - by * cx
+        det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+
+        def depth_at(du, dv):
+            qx = u0[cell[pair]] + (ci + 0.5 + du) * self.column - ax
+            qy = v0[cell[pair]] + (cj + 0.5 + dv) * self.column - ay
+            bu = (qx * cy - qy * cx) / det
+            bv = (bx * qy - by * qx) / det
+            return np.minimum(np.minimum(bu, bv), 1.0 - bu - bv)
+
+        depth = depth_at(0.0, 0.0)
+        quarter = np.stack([depth_at(0.25 if q & 1 else -0.25, 0.25 if q & 2 else -0.25)
+                            for q in range(4)], 1)                 # (E, 4)
+        f = face[pair]
+        # one entry per (column, face): the largest depths over its slabs
+        order = np.lexsort((f, slot))
+        slot, f, depth, quarter = slot[order], f[order], depth[order], quarter[order]
+        first = np.ones(len(f), bool)
+        first[1:] = (slot[1:] != slot[:-1]) | (f[1:] != f[:-1])
+        at = np.nonzero(first)[0]
+        depth = np.maximum.reduceat(depth, at)
+        quarter = np.maximum.reduceat(quarter, at, axis=0)
+        slot, f = slot[at], f[at]
+        if len(f) > budget:
+            return None
+        # ranked by the quarter centres it holds, then by depth at the centre, then face
+        key = (quarter >= 0).sum(axis=1) + (np.clip(depth, -1.0, 1.0 / 3.0) + 1.0) * 0.7
+        order = np.lexsort((f, -key, slot))
+        slot, f, quarter = slot[order], f[order], quarter[order]
+        counts = np.bincount(slot, minlength=total_slots)
+        start = np.zeros(total_slots + 1, np.int64)
+        np.cumsum(counts, out=start[1:])
+        # per column a hint byte per quarter: the place in the bucket of the entry
+        # deepest at the quarter's centre (the first on ties), which the scan tries first
+        hints = np.zeros(total_slots + 1, np.uint32)
+        place = np.arange(len(f)) - start[slot]
+        heads = start[:-1][counts > 0]
+        occupied = np.nonzero(counts)[0]
+        for q in range(4):
+            best = np.maximum.reduceat(quarter[:, q], heads)
+            is_best = quarter[:, q] == np.repeat(best, counts[occupied])
+            cand = np.where(is_best, place, np.iinfo(np.int64).max)
+            pick = np.minimum(np.minimum.reduceat(cand, heads), 255)
+            hints[occupied] |= pick.astype(np.uint32) << np.uint32(8 * q)
+        # the slots interleaved (first entry, hints): one cache line per query
+        pairs = np.stack([start.astype(np.uint32), hints], 1).ravel()
+        table = np.full(int(np.prod(dims)), EMPTY, np.uint32)
+        table[used] = np.arange(ncell, dtype=np.uint32)
+        rec = np.zeros((ncell, COARSE_RECORD), np.float32)
+        rec[:, 0:3], rec[:, 3:6] = t1, t2
+        rec[:, 6], rec[:, 7] = u0, v0
+        ints = np.stack([nu, nv, base], 1).astype(np.uint32)
+        rec[:, 8:11] = ints.view(np.float32)
+        return (owned(mi.UInt32, f.astype(np.uint32)), owned(mi.UInt32, pairs),
+                int(counts.max()), table, dims, np.ascontiguousarray(rec.ravel()))
+
+    def cell_range(self, p, active=True):
+        """(start, end) into :attr:`entries` of ``p``'s column; empty outside the box."""
+        return self.cell_query(p, active)[:2]
+
+    def cell_query(self, p, active=True):
+        """(start, end, first) of ``p``'s column (``first`` = 0: the bucket's order)."""
+        lo, hi = self.box
+        ok = mi.Bool(active) & dr.all((p >= lo) & (p <= hi))
+        ijk = dr.minimum(mi.Vector3i(dr.floor((dr.clip(p, lo, hi) - self.origin)
+                                              * self.inv_coarse)), self.dims - 1)
+        b = mi.UInt32(ijk.x + self.dims.x * (ijk.y + self.dims.y * ijk.z))
+        cell = dr.gather(mi.UInt32, self.table, b, ok)
+        ok &= cell != EMPTY
+        x = dr.gather(mi.ArrayXf, self.records, cell, ok, shape=(COARSE_RECORD,
+                                                                 dr.width(cell)))
+        u = dr.fma(p.x, x[0], dr.fma(p.y, x[1], p.z * x[2])) - x[6]
+        v = dr.fma(p.x, x[3], dr.fma(p.y, x[4], p.z * x[5])) - x[7]
+        i = mi.Int32(dr.floor(u * self.inv_column))
+        j = mi.Int32(dr.floor(v * self.inv_column))
+        nu = dr.reinterpret_array(mi.Int32, x[8])
+        nv = dr.reinterpret_array(mi.Int32, x[9])
+        ok &= (i >= 0) & (i < nu) & (j >= 0) & (j < nv)
+        slot = dr.reinterpret_array(mi.UInt32, x[10]) + mi.UInt32(j * nu + i)
+        start = dr.gather(mi.UInt32, self.slots, 2 * slot, ok)
+        word = dr.gather(mi.UInt32, self.slots, 2 * slot + 1, ok)
+        end = dr.gather(mi.UInt32, self.slots, 2 * slot + 2, ok)
+        # the quarter of the column: the hint's byte
+        shift = (dr.select(u * self.inv_column - mi.Float(i) >= 0.5, mi.UInt32(8), 0)
+                 + dr.select(v * self.inv_column - mi.Float(j) >= 0.5, mi.UInt32(16), 0))
+        return start, dr.select(ok, end, start), (word >> shift) & 255
+
+    def stats(self) -> dict:
+        counts = np.diff(np.array(self.slots)[0::2])
+        nonempty = counts[counts > 0]
+        return {"buckets": len(counts), "blocks": int(dr.width(self.table)),
+                "cell": self.coarse, "column": self.column,
+                "entries": int(dr.width(self.entries)), "max_per_cell": self.max_count,
+                "mean_per_nonempty_cell": float(nonempty.mean()) if len(nonempty) else 0.0}
+
+    def nbytes(self) -> dict:
+        """Bytes of the index's arrays (entries, slots, coarse table and records)."""
+        return {"entries": 4 * dr.width(self.entries),
+                "slots": 4 * dr.width(self.slots),
+                "coarse": 4 * (dr.width(self.table) + dr.width(self.records))}
