@@ -431,12 +431,12 @@ def morton_codes(ijk, bits: int = 21):
 
 # -- the two-level index: coarse cells, each a 2-D grid of columns along its normal ----
 #: Coarse cell edge, at least this many mean edges of H …
-COARSE_EDGES = 2.5
+COARSE_EDGES = 1.0
 #: … and at least h_top / COARSE_LAYERS: a prism meets about COARSE_LAYERS + 1 coarse
 #: cells along its height, whatever h_top / edge (the 3-D grid's cells: h_top / cell).
 COARSE_LAYERS = 3.0
 #: Column (2-D cell) edge, in mean edges of H.
-COLUMN_EDGES = 0.6
+COLUMN_EDGES = 0.4
 #: Floats per coarse-cell record: t1, t2 (the plane's axes), u0, v0, then the column
 #: grid's width, height and first slot (integers, bit-cast), padded to a 64-byte line.
 COARSE_RECORD = 16
