@@ -469,9 +469,12 @@ class PrismColumns:
         extent = np.maximum(hi - lo, 1e-9)
         coarse = max(float(h_top) / COARSE_LAYERS, COARSE_EDGES * float(edge),
                      float(np.max(extent)) * 2.0 ** -20)
+        # over a budget both grow (prisms much taller than their edges fan out: their
+        # footprints, not the cubes, hold the entries)
         while (built := self._build(a, e1, e2, na, d1, d2, float(h_top), lo, hi,
                                     coarse)) is None:
             coarse *= 1.5
+            self.column *= 1.5
         self.coarse = coarse
         self.entries, self.slots, self.max_count, table, dims, records = built
         self.table = owned(mi.UInt32, table)
