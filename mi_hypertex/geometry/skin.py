@@ -91,6 +91,14 @@ RESIDUAL = 1e-3
 INDEX = "grid"
 
 
+#: After the hinted candidate the scan tries the face across the edge of the hinted
+#: prism its point lies beyond (the most negative barycentric coordinate at the solved
+#: height), then the bucket's others (the neighbour may be visited twice: only order
+#: changes, and a neighbour outside the bucket cannot hold the point).
+WALK = True
+WALK_SKIP = False
+
+
 class SkinFoldError(ValueError):
     """A span too large for the mesh's curvature: the skin self-intersects."""
 
@@ -138,6 +146,8 @@ class Skin:
         arrays[0] = mi.Point3f(arrays[0])
         self.face_arrays = tuple(arrays)                            # Dr.Jit, width M
         self.packed = owned(mi.Float, pack_faces(*self._face_np))  # PACKED floats a face
+        # per face the face across the edge opposite each vertex (itself where none)
+        self.neighbours = owned(mi.UInt32, face_neighbours(self.faces).ravel())
         self.grid = None
         self.h_top = None
         self.rebuild(h_top)
@@ -236,17 +246,25 @@ class Skin:
         h_top = self.h_top
         packed, entries = self.packed, self.index.entries
         pad = 1e-6 * h_top
+        walk = WALK and exclude is None
+        # with the walk one visit more: the hinted candidate, its neighbour across the
+        # edge its point lies beyond, then the bucket's others
+        stop = dr.select(end > start, end + 1, start) if walk else end
 
         def cond(i, best, score, *state):
             if exclude is not None:
                 return i < end
-            return (i < end) & (score <= DEEP)
+            return (i < stop) & (score <= DEEP)
 
-        def body(i, best, score, best_h, best_u, best_v, hits, *kept):
+        def body(i, best, score, best_h, best_u, best_v, hits, nxt, *kept):
             # the octant's hinted candidate first, then the bucket's others in order
             k = i - start
+            if walk:
+                k = dr.select(k >= 2, k - 1, k)
             f = dr.gather(mi.UInt32, entries,
                           start + dr.select(k == 0, first, dr.select(k <= first, k - 1, k)))
+            if walk:
+                f = dr.select(i == start + 1, nxt, f)
             # the whole face record in one 32-float packet gather (two cache lines,
             # aligned); a point below the face's plane or above its highest offset is
             # no candidate
@@ -265,22 +283,36 @@ class Skin:
             if exclude is not None:
                 deep = (s > DEEP) & (h > 1e-3 * h_top) & (h < (1.0 - 1e-3) * h_top)
                 hits += dr.select(deep & (f != exclude), mi.UInt32(1), mi.UInt32(0))
+            if walk:   # after the first visit: the face across its most negative edge
+                w0 = 1.0 - u - v
+                j = dr.select((u < v) & (u < w0), mi.UInt32(1),
+                              dr.select(v < w0, mi.UInt32(2), mi.UInt32(0)))
+                j = dr.select(dr.isfinite(u) & dr.isfinite(v), j, 0)
+                at = i == start
+                nxt = dr.select(at, dr.gather(mi.UInt32, self.neighbours, f * 3 + j,
+                                              at & ok), nxt)
+                # no walk where the first candidate gave no height in range (the
+                # point is mostly off the skin then) or has no neighbour there
+                step = dr.select(at & (~ok | (nxt == f)), mi.UInt32(2), mi.UInt32(1)) \
+                    if WALK_SKIP else mi.UInt32(1)
+            else:
+                step = mi.UInt32(1)
             better = s > score
             if frame:
                 g, n = kept
                 kept = (dr.select(better, mi.Point3f(a + e1 * u + e2 * v), g),
                         dr.select(better, mi.Vector3f(na + d1 * u + d2 * v), n))
-            return (i + 1, dr.select(better, f, best), dr.select(better, s, score),
+            return (i + step, dr.select(better, f, best), dr.select(better, s, score),
                     dr.select(better, h, best_h), dr.select(better, u, best_u),
-                    dr.select(better, v, best_v), hits, *kept)
+                    dr.select(better, v, best_v), hits, nxt, *kept)
 
         zero = mi.Float(0.0)
         state = (mi.UInt32(start), mi.UInt32(0), mi.Float(-dr.inf), zero, zero, zero,
-                 mi.UInt32(0))
+                 mi.UInt32(0), mi.UInt32(0))
         if frame:
             state += (dr.zeros(mi.Point3f), dr.zeros(mi.Vector3f))
-        _, best, score, h, u, v, hits, *kept = dr.while_loop(state, cond, body,
-                                                             label="skin_prisms")
+        _, best, score, h, u, v, hits, _, *kept = dr.while_loop(state, cond, body,
+                                                                label="skin_prisms")
         if exclude is not None:
             return hits
         return (best, score, h, u, v, *kept)
@@ -347,6 +379,27 @@ class Skin:
         with dr.suspend_grad():  # the prism holding it best (it may be its own)
             other = self._scan(_vec(pts[k:k + 1]), True)[0]
         return int(own[k]), int(np.array(other)[0]), float(hs[k]), pts[k]
+
+
+def face_neighbours(faces):
+    """(M, 3) uint32: for each face and vertex j the face across the edge opposite j
+    (one of them on a non-manifold edge), the face itself where there is none."""
+    m = len(faces)
+    own = np.repeat(np.arange(m), 3)
+    corner = np.tile(np.arange(3), m)
+    a = faces[own, (corner + 1) % 3]
+    b = faces[own, (corner + 2) % 3]
+    key = np.minimum(a, b).astype(np.int64) * (int(faces.max()) + 1) + np.maximum(a, b)
+    order = np.lexsort((own, key))
+    key, own_s = key[order], own[order]
+    out = own.copy()                      # none: itself
+    same_next = np.zeros(len(key), bool)
+    same_next[:-1] = key[1:] == key[:-1]
+    # a pair of consecutive half-edges on one edge: each the other's neighbour
+    i = np.nonzero(same_next)[0]
+    out[order[i]] = own_s[i + 1]
+    out[order[i + 1]] = own_s[i]
+    return out.reshape(m, 3).astype(np.uint32)
 
 
 def fold_heights(a, e1, e2, na, d1, d2):
