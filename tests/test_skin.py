@@ -591,3 +591,35 @@ def test_column_index_gives_the_same_w(monkeypatch):
     assert np.all(first[end > start] < (end - start)[end > start])
     # the majorant grid still reads the 3-D grid, whose candidates are the same
     assert dr.width(grid.skin.grid.entries) == dr.width(cols.skin.grid.entries)
+
+
+def test_walk_to_the_neighbour_gives_the_same_w(monkeypatch):
+    # After the hinted candidate the scan tries the face across the edge its point lies
+    # beyond, then all of the bucket: only the order of the visits changes, so W (and
+    # which points are found) equals the scan without the walk, at points in the prisms
+    # and anywhere in the box; and the neighbour table names, for each face and vertex
+    # j, a face holding the edge opposite j.
+    import mi_hypertex.geometry.skin as skin_mod
+    from mi_hypertex.geometry.skin import face_neighbours
+    m = trimesh.creation.torus(1.0, 0.35, major_sections=48, minor_sections=24)
+    field = skin_field(m.vertices, m.faces, 0.1, alpha=0.5)
+    faces = field.skin.faces
+    nb = face_neighbours(faces)
+    for j in range(3):
+        edge = np.sort(faces[:, [(j + 1) % 3, (j + 2) % 3]], axis=1)
+        other = np.sort(faces[nb[:, j]], axis=1)
+        holds = [(other[:, a] == edge[:, 0]) & (other[:, b] == edge[:, 1])
+                 for a, b in ((0, 1), (0, 2), (1, 2))]
+        assert np.all(holds[0] | holds[1] | holds[2]) and np.all(nb[:, j] != np.arange(len(faces)))
+    rng = fresh_rng()
+    x, _ = prism_points(field.skin, rng, 20000)
+    lo, hi = (np.asarray(t) for t in field.bbox())
+    box = lo + (hi - lo) * rng.uniform(size=(20000, 3))
+    p = points(np.concatenate([x, box]))
+    monkeypatch.setattr(skin_mod, "WALK", True)
+    w_walk = np.array(field.w(p))
+    monkeypatch.setattr(skin_mod, "WALK", False)
+    w_scan = np.array(field.w(p))
+    hit = w_scan != W_MISS
+    assert hit[:20000].all() and np.array_equal(hit, w_walk != W_MISS)
+    assert np.abs(w_walk[hit] - w_scan[hit]).max() < 1e-5
