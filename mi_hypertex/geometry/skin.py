@@ -94,8 +94,15 @@ INDEX = "grid"
 #: After the hinted candidate the scan tries the face across the edge of the hinted
 #: prism its point lies beyond (the most negative barycentric coordinate at the solved
 #: height), then the bucket's others (the neighbour may be visited twice: only order
-#: changes, and a neighbour outside the bucket cannot hold the point).
+#: changes, and a neighbour outside the bucket cannot hold the point).  Torus, 2²⁰
+#: points in the prisms, CPU ns per sample, one process, toggled (issue 17 §1, seventh
+#: round): 9k triangles 82 → 68 random, 41 → 36 Z-order; 100k 150 → 134, 77 → 63; 1k
+#: unchanged; points outside the prisms in occupied cells pay the extra visit (box
+#: points +8–18 %); the cotton torus' and moss ground's renders unchanged (±5 %).
 WALK = True
+
+#: Skip the walk where the first candidate gave no verified height (the point is then
+#: mostly off the skin): measured between the two on both kinds of points; off.
 WALK_SKIP = False
 
 
@@ -236,7 +243,9 @@ class Skin:
         tests the same depth), so no other prism holds p better; a lane tries first the
         prism its octant of the cell hints at (:class:`.skin_grid.PrismGrid`), then
         the bucket's others in order, so most queries stop at their first candidate (a
-        SIMD packet runs as long as its slowest lane).  Every candidate is still
+        SIMD packet runs as long as its slowest lane).  With :data:`WALK` the second
+        visit is the first candidate's neighbour across the edge its point lies beyond
+        (a lane that missed its hint is mostly near that edge), then the whole bucket.  Every candidate is still
         visited unless a deep one is found, so the order changes no W.  With
         ``exclude`` (face ids) count instead the prisms other than it holding p well
         inside (the overlap check), over every candidate.  ``frame``: also the best
