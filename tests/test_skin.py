@@ -593,7 +593,8 @@ def test_column_index_gives_the_same_w(monkeypatch):
     assert dr.width(grid.skin.grid.entries) == dr.width(cols.skin.grid.entries)
 
 
-def test_walk_to_the_neighbour_gives_the_same_w(monkeypatch):
+@pytest.mark.parametrize("steps", [1, 2])
+def test_walk_to_the_neighbour_gives_the_same_w(monkeypatch, steps):
     # After the hinted candidate the scan tries the face across the edge its point lies
     # beyond, then all of the bucket: only the order of the visits changes, so W (and
     # which points are found) equals the scan without the walk, at points in the prisms
@@ -616,9 +617,9 @@ def test_walk_to_the_neighbour_gives_the_same_w(monkeypatch):
     lo, hi = (np.asarray(t) for t in field.bbox())
     box = lo + (hi - lo) * rng.uniform(size=(20000, 3))
     p = points(np.concatenate([x, box]))
-    monkeypatch.setattr(skin_mod, "WALK", True)
+    monkeypatch.setattr(skin_mod, "WALK", steps)
     w_walk = np.array(field.w(p))
-    monkeypatch.setattr(skin_mod, "WALK", False)
+    monkeypatch.setattr(skin_mod, "WALK", 0)
     w_scan = np.array(field.w(p))
     hit = w_scan != W_MISS
     assert hit[:20000].all() and np.array_equal(hit, w_walk != W_MISS)

@@ -99,11 +99,8 @@ INDEX = "grid"
 #: round): 9k triangles 82 → 68 random, 41 → 36 Z-order; 100k 150 → 134, 77 → 63; 1k
 #: unchanged; points outside the prisms in occupied cells pay the extra visit (box
 #: points +8–18 %); the cotton torus' and moss ground's renders unchanged (±5 %).
-WALK = True
-
-#: Skip the walk where the first candidate gave no verified height (the point is then
-#: mostly off the skin): measured between the two on both kinds of points; off.
-WALK_SKIP = False
+#: The number of walk visits (0: none).
+WALK = 1
 
 
 class SkinFoldError(ValueError):
@@ -243,9 +240,10 @@ class Skin:
         tests the same depth), so no other prism holds p better; a lane tries first the
         prism its octant of the cell hints at (:class:`.skin_grid.PrismGrid`), then
         the bucket's others in order, so most queries stop at their first candidate (a
-        SIMD packet runs as long as its slowest lane).  With :data:`WALK` the second
-        visit is the first candidate's neighbour across the edge its point lies beyond
-        (a lane that missed its hint is mostly near that edge), then the whole bucket.  Every candidate is still
+        SIMD packet runs as long as its slowest lane).  With :data:`WALK` the next
+        visits are the previous candidate's neighbour across the edge its point lies
+        beyond (a lane that missed its hint is mostly near that edge), then the whole
+        bucket.  Every candidate is still
         visited unless a deep one is found, so the order changes no W.  With
         ``exclude`` (face ids) count instead the prisms other than it holding p well
         inside (the overlap check), over every candidate.  ``frame``: also the best
@@ -255,10 +253,10 @@ class Skin:
         h_top = self.h_top
         packed, entries = self.packed, self.index.entries
         pad = 1e-6 * h_top
-        walk = WALK and exclude is None
-        # with the walk one visit more: the hinted candidate, its neighbour across the
-        # edge its point lies beyond, then the bucket's others
-        stop = dr.select(end > start, end + 1, start) if walk else end
+        steps = WALK if exclude is None else 0
+        # with the walk WALK visits more: the hinted candidate, its neighbour across the
+        # edge its point lies beyond (and so on), then the bucket's others
+        stop = dr.select(end > start, end + steps, start) if steps else end
 
         def cond(i, best, score, *state):
             if exclude is not None:
@@ -268,12 +266,13 @@ class Skin:
         def body(i, best, score, best_h, best_u, best_v, hits, nxt, *kept):
             # the octant's hinted candidate first, then the bucket's others in order
             k = i - start
-            if walk:
-                k = dr.select(k >= 2, k - 1, k)
+            if steps:
+                walked = (k >= 1) & (k <= steps)
+                k = dr.select(k > steps, k - steps, 0)
             f = dr.gather(mi.UInt32, entries,
                           start + dr.select(k == 0, first, dr.select(k <= first, k - 1, k)))
-            if walk:
-                f = dr.select(i == start + 1, nxt, f)
+            if steps:
+                f = dr.select(walked, nxt, f)
             # the whole face record in one 32-float packet gather (two cache lines,
             # aligned); a point below the face's plane or above its highest offset is
             # no candidate
@@ -292,26 +291,20 @@ class Skin:
             if exclude is not None:
                 deep = (s > DEEP) & (h > 1e-3 * h_top) & (h < (1.0 - 1e-3) * h_top)
                 hits += dr.select(deep & (f != exclude), mi.UInt32(1), mi.UInt32(0))
-            if walk:   # after the first visit: the face across its most negative edge
+            if steps:  # the next walk visit: the face across the most negative edge
                 w0 = 1.0 - u - v
                 j = dr.select((u < v) & (u < w0), mi.UInt32(1),
                               dr.select(v < w0, mi.UInt32(2), mi.UInt32(0)))
                 j = dr.select(dr.isfinite(u) & dr.isfinite(v), j, 0)
-                at = i == start
-                nxt = dr.select(at, dr.gather(mi.UInt32, self.neighbours, f * 3 + j,
-                                              at & ok), nxt)
-                # no walk where the first candidate gave no height in range (the
-                # point is mostly off the skin then) or has no neighbour there
-                step = dr.select(at & (~ok | (nxt == f)), mi.UInt32(2), mi.UInt32(1)) \
-                    if WALK_SKIP else mi.UInt32(1)
-            else:
-                step = mi.UInt32(1)
+                at = (i - start) < steps
+                nxt = dr.select(at, dr.gather(mi.UInt32, self.neighbours, f * 3 + j, at),
+                                nxt)
             better = s > score
             if frame:
                 g, n = kept
                 kept = (dr.select(better, mi.Point3f(a + e1 * u + e2 * v), g),
                         dr.select(better, mi.Vector3f(na + d1 * u + d2 * v), n))
-            return (i + step, dr.select(better, f, best), dr.select(better, s, score),
+            return (i + 1, dr.select(better, f, best), dr.select(better, s, score),
                     dr.select(better, h, best_h), dr.select(better, u, best_u),
                     dr.select(better, v, best_v), hits, nxt, *kept)
 
