@@ -81,9 +81,10 @@ RESIDUAL = 1e-3
 
 #: The index the prism scan queries: "grid" (the 3-D :class:`.skin_grid.PrismGrid`,
 #: octant hints) or "columns" (:class:`.skin_grid.PrismColumns`: coarse cubes, each a
-#: 2-D grid of columns along its normal; on a 100k-triangle torus 406 instead of 547
-#: bytes of index a face, 1.30 instead of 1.45 visits a point, but no faster per sample
-#: under load, and slower at points outside the prisms: issue 17 §1, seventh round).
+#: 2-D grid of columns along its normal; on a 100k-triangle torus 583 instead of 547
+#: bytes of index a face (406 with cubes of at least 2.5 edges: 1.30 instead of 1.45
+#: visits a point), no faster per sample, slower at points outside the prisms and
+#: 2.5–3.5× the build: issue 17 §1, seventh round, bench_skin).
 #: Both list every prism that can hold a point, so W is the same.  The 3-D grid is
 #: built either way: the majorant bounds (:mod:`...field.majorant._skin`) read its
 #: cells; with "columns" its buckets are not ranked (no octant solves: the bounds take
