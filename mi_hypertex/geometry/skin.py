@@ -97,10 +97,10 @@ INDEX = "grid"
 #: height), then the bucket's others (the neighbour may be visited twice: only order
 #: changes, and a neighbour outside the bucket cannot hold the point).  Torus, 2²⁰
 #: points in the prisms, CPU ns per sample, one process, toggled (issue 17 §1, seventh
-#: round): 9k triangles 82 → 68 random, 41 → 36 Z-order; 100k 150 → 134, 77 → 63; 1k
-#: unchanged; points outside the prisms in occupied cells pay the extra visit (box
-#: points +8–18 %); the cotton torus' and moss ground's renders unchanged (±5 %).
-#: The number of walk visits (0: none).
+#: round): 1k triangles 38 → 31 random order, 30.5 → 30.5 Z-order; 9k 71 → 66, 40 → 36;
+#: 100k 141 → 131, 79 → 67 (two steps: no better); points outside the prisms in
+#: occupied cells pay the extra visit (box points +4–17 %); the cotton torus' and moss
+#: ground's renders unchanged (±5 %).  The number of walk visits (0: none).
 WALK = 1
 
 
