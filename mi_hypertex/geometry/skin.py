@@ -51,7 +51,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..numerics import owned, safe_div
-from .skin_grid import PrismGrid, morton_codes
+from .skin_grid import PrismColumns, PrismGrid, morton_codes
 
 #: A point counts as inside a prism down to this (negative) smallest barycentric
 #: coordinate: float32 rounding on shared edges, never a visible extension.
@@ -77,6 +77,31 @@ DEEP = 1e-3
 #: an edge of the offset triangle T(h)) of T(h)'s plane: an unconverged solve is a miss,
 #: never a wrong height.
 RESIDUAL = 1e-3
+
+
+#: The index the prism scan queries: "grid" (the 3-D :class:`.skin_grid.PrismGrid`,
+#: octant hints) or "columns" (:class:`.skin_grid.PrismColumns`: coarse cubes, each a
+#: 2-D grid of columns along its normal; on a 100k-triangle torus 583 instead of 547
+#: bytes of index a face (406 with cubes of at least 2.5 edges: 1.30 instead of 1.45
+#: visits a point), no faster per sample, slower at points outside the prisms and
+#: 2.5–3.5× the build: issue 17 §1, seventh round, bench_skin).
+#: Both list every prism that can hold a point, so W is the same.  The 3-D grid is
+#: built either way: the majorant bounds (:mod:`...field.majorant._skin`) read its
+#: cells; with "columns" its buckets are not ranked (no octant solves: the bounds take
+#: every candidate, in any order).
+INDEX = "grid"
+
+
+#: After the hinted candidate the scan tries the face across the edge of the hinted
+#: prism its point lies beyond (the most negative barycentric coordinate at the solved
+#: height), then the bucket's others (the neighbour may be visited twice: only order
+#: changes, and a neighbour outside the bucket cannot hold the point).  Torus, 2²⁰
+#: points in the prisms, CPU ns per sample, one process, toggled (issue 17 §1, seventh
+#: round): 1k triangles 38 → 31 random order, 30.5 → 30.5 Z-order; 9k 71 → 66, 40 → 36;
+#: 100k 141 → 131, 79 → 67 (two steps: no better); points outside the prisms in
+#: occupied cells pay the extra visit (box points +4–17 %); the cotton torus' and moss
+#: ground's renders unchanged (±5 %).  The number of walk visits (0: none).
+WALK = 1
 
 
 class SkinFoldError(ValueError):
@@ -126,6 +151,8 @@ class Skin:
         arrays[0] = mi.Point3f(arrays[0])
         self.face_arrays = tuple(arrays)                            # Dr.Jit, width M
         self.packed = owned(mi.Float, pack_faces(*self._face_np))  # PACKED floats a face
+        # per face the face across the edge opposite each vertex (itself where none)
+        self.neighbours = owned(mi.UInt32, face_neighbours(self.faces).ravel())
         self.grid = None
         self.h_top = None
         self.rebuild(h_top)
@@ -142,8 +169,12 @@ class Skin:
         lo, hi = self.bbox(h_top)
         pad = 1e-4 * max(float(np.max(hi - lo)), 1e-9)
         top = dr.opaque(mi.Float, h_top)
+        columns = INDEX == "columns"
         self.grid = PrismGrid(self.face_arrays, h_top, lo - pad, hi + pad, self.edge,
-                              lambda p, face: self._depth(p, face, top))
+                              None if columns else
+                              (lambda p, face: self._depth(p, face, top)))
+        self.index = (PrismColumns(self._face_np, h_top, lo - pad, hi + pad, self.edge)
+                      if columns else self.grid)          # what the scan queries
         self.box = (lo - pad, hi + pad)     # no point outside it is ever located
         self.h_top = dr.opaque(mi.Float, h_top)                     # JIT variable
         return True
@@ -210,27 +241,39 @@ class Skin:
         tests the same depth), so no other prism holds p better; a lane tries first the
         prism its octant of the cell hints at (:class:`.skin_grid.PrismGrid`), then
         the bucket's others in order, so most queries stop at their first candidate (a
-        SIMD packet runs as long as its slowest lane).  Every candidate is still
+        SIMD packet runs as long as its slowest lane).  With :data:`WALK` the next
+        visits are the previous candidate's neighbour across the edge its point lies
+        beyond (a lane that missed its hint is mostly near that edge), then the whole
+        bucket.  Every candidate is still
         visited unless a deep one is found, so the order changes no W.  With
         ``exclude`` (face ids) count instead the prisms other than it holding p well
         inside (the overlap check), over every candidate.  ``frame``: also the best
         prism's G = A(u, v) and N(u, v), kept as the loop goes (no second read of its
         face after the loop)."""
-        start, end, first = self.grid.cell_query(p, active)
+        start, end, first = self.index.cell_query(p, active)
         h_top = self.h_top
-        packed, entries = self.packed, self.grid.entries
+        packed, entries = self.packed, self.index.entries
         pad = 1e-6 * h_top
+        steps = WALK if exclude is None else 0
+        # with the walk WALK visits more: the hinted candidate, its neighbour across the
+        # edge its point lies beyond (and so on), then the bucket's others
+        stop = dr.select(end > start, end + steps, start) if steps else end
 
         def cond(i, best, score, *state):
             if exclude is not None:
                 return i < end
-            return (i < end) & (score <= DEEP)
+            return (i < stop) & (score <= DEEP)
 
-        def body(i, best, score, best_h, best_u, best_v, hits, *kept):
+        def body(i, best, score, best_h, best_u, best_v, hits, nxt, *kept):
             # the octant's hinted candidate first, then the bucket's others in order
             k = i - start
+            if steps:
+                walked = (k >= 1) & (k <= steps)
+                k = dr.select(k > steps, k - steps, 0)
             f = dr.gather(mi.UInt32, entries,
                           start + dr.select(k == 0, first, dr.select(k <= first, k - 1, k)))
+            if steps:
+                f = dr.select(walked, nxt, f)
             # the whole face record in one 32-float packet gather (two cache lines,
             # aligned); a point below the face's plane or above its highest offset is
             # no candidate
@@ -249,6 +292,14 @@ class Skin:
             if exclude is not None:
                 deep = (s > DEEP) & (h > 1e-3 * h_top) & (h < (1.0 - 1e-3) * h_top)
                 hits += dr.select(deep & (f != exclude), mi.UInt32(1), mi.UInt32(0))
+            if steps:  # the next walk visit: the face across the most negative edge
+                w0 = 1.0 - u - v
+                j = dr.select((u < v) & (u < w0), mi.UInt32(1),
+                              dr.select(v < w0, mi.UInt32(2), mi.UInt32(0)))
+                j = dr.select(dr.isfinite(u) & dr.isfinite(v), j, 0)
+                at = (i - start) < steps
+                nxt = dr.select(at, dr.gather(mi.UInt32, self.neighbours, f * 3 + j, at),
+                                nxt)
             better = s > score
             if frame:
                 g, n = kept
@@ -256,15 +307,15 @@ class Skin:
                         dr.select(better, mi.Vector3f(na + d1 * u + d2 * v), n))
             return (i + 1, dr.select(better, f, best), dr.select(better, s, score),
                     dr.select(better, h, best_h), dr.select(better, u, best_u),
-                    dr.select(better, v, best_v), hits, *kept)
+                    dr.select(better, v, best_v), hits, nxt, *kept)
 
         zero = mi.Float(0.0)
         state = (mi.UInt32(start), mi.UInt32(0), mi.Float(-dr.inf), zero, zero, zero,
-                 mi.UInt32(0))
+                 mi.UInt32(0), mi.UInt32(0))
         if frame:
             state += (dr.zeros(mi.Point3f), dr.zeros(mi.Vector3f))
-        _, best, score, h, u, v, hits, *kept = dr.while_loop(state, cond, body,
-                                                             label="skin_prisms")
+        _, best, score, h, u, v, hits, _, *kept = dr.while_loop(state, cond, body,
+                                                                label="skin_prisms")
         if exclude is not None:
             return hits
         return (best, score, h, u, v, *kept)
@@ -331,6 +382,27 @@ class Skin:
         with dr.suspend_grad():  # the prism holding it best (it may be its own)
             other = self._scan(_vec(pts[k:k + 1]), True)[0]
         return int(own[k]), int(np.array(other)[0]), float(hs[k]), pts[k]
+
+
+def face_neighbours(faces):
+    """(M, 3) uint32: for each face and vertex j the face across the edge opposite j
+    (one of them on a non-manifold edge), the face itself where there is none."""
+    m = len(faces)
+    own = np.repeat(np.arange(m), 3)
+    corner = np.tile(np.arange(3), m)
+    a = faces[own, (corner + 1) % 3]
+    b = faces[own, (corner + 2) % 3]
+    key = np.minimum(a, b).astype(np.int64) * (int(faces.max()) + 1) + np.maximum(a, b)
+    order = np.lexsort((own, key))
+    key, own_s = key[order], own[order]
+    out = own.copy()                      # none: itself
+    same_next = np.zeros(len(key), bool)
+    same_next[:-1] = key[1:] == key[:-1]
+    # a pair of consecutive half-edges on one edge: each the other's neighbour
+    i = np.nonzero(same_next)[0]
+    out[order[i]] = own_s[i + 1]
+    out[order[i + 1]] = own_s[i]
+    return out.reshape(m, 3).astype(np.uint32)
 
 
 def fold_heights(a, e1, e2, na, d1, d2):
