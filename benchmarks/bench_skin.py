@@ -46,7 +46,6 @@ import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
 
 import mi_hypertex  # noqa: E402,F401  (variant + plugins)
-import mi_hypertex.geometry.skin as skin_mod  # noqa: E402
 import mi_hypertex.geometry.skin_grid as skin_grid  # noqa: E402
 from mi_hypertex.geometry.skin import morton_order  # noqa: E402
 from mi_hypertex.field.pseudo_implicit import Field  # noqa: E402
@@ -72,13 +71,12 @@ def make_mesh(v, f):
     return mesh
 
 
-def build_field(v, f, span, index="grid", scan=False):
-    """(field, build CPU s) of the skin over mesh (v, f) with prism index ``index``
-    (:data:`mi_hypertex.geometry.skin.INDEX`); ``scan``: one cell holding every prism."""
-    old, old_index = skin_grid.CELL_FACTOR, skin_mod.INDEX
+def build_field(v, f, span, scan=False):
+    """(field, build CPU s) of the skin over mesh (v, f); ``scan``: one cell holding
+    every prism."""
+    old = skin_grid.CELL_FACTOR
     if scan:  # one cell holding every prism: the same solve over all triangles
         skin_grid.CELL_FACTOR = 1e9
-    skin_mod.INDEX = index
     try:
         t0 = time.process_time()
         field = Field(Boundary(make_mesh(v, f)), None, "skin", alpha=0.5, span=span,
@@ -86,7 +84,7 @@ def build_field(v, f, span, index="grid", scan=False):
         common.sync()
         return field, time.process_time() - t0
     finally:
-        skin_grid.CELL_FACTOR, skin_mod.INDEX = old, old_index
+        skin_grid.CELL_FACTOR = old
 
 
 def as_points(pts):
@@ -96,41 +94,32 @@ def as_points(pts):
     return p
 
 
-def cost_per_sample(v, f, span, n_points, indexes=("grid",), scan=False):
-    """Per index: ns per sample at points uniform in the skin's box, uniform in the
-    prisms (random order) and the same Z-ordered; build seconds, index stats and bytes
-    per face, mean candidates per point in the prisms.  With several indexes their
-    timed runs alternate (the same points, one process)."""
-    fields = {i: build_field(v, f, span, i, scan) for i in indexes}
-    first = fields[indexes[0]][0]
+def cost_per_sample(v, f, span, n_points, scan=False):
+    """ns per sample at points uniform in the skin's box, uniform in the prisms (random
+    order) and the same Z-ordered; build seconds, grid stats and bytes per face, mean
+    candidates per point in the prisms."""
+    field, build = build_field(v, f, span, scan)
+    first = field
     rng = np.random.default_rng(0)
     lo, hi = first.bbox()
     in_box = lo + (hi - lo) * rng.uniform(size=(n_points, 3))
     in_skin = common.prism_points(first.skin, span * first.sigma_max(), n_points, rng)
     sets = [as_points(x) for x in (in_box, in_skin, in_skin[morton_order(in_skin)])]
-    times = {i: [[] for _ in sets] for i in indexes}
+    times = [[] for _ in sets]
     for k, p in enumerate(sets):
-        for i in indexes:
-            fields[i][0].w(p)          # warm-up (compiles once per process and index)
+        field.w(p)                     # warm-up (compiles once per process)
         for _ in range(3):
-            for i in indexes:
-                times[i][k].append(cpu_seconds(fields[i][0].w, p))
-    out = {}
-    for i, (field, build) in fields.items():
-        index = field.skin.index
-        start, end = index.cell_range(sets[1])
-        cands = float(np.mean(np.array(end - start)))
-        nf = field.skin.face_count
-        out[i] = ([1e9 * float(np.median(t)) / n_points for t in times[i]], build,
-                  index.stats(), cands, index_bytes(index) / nf)
-    return out
+            times[k].append(cpu_seconds(field.w, p))
+    grid = field.skin.grid
+    start, end = grid.cell_range(sets[1])
+    cands = float(np.mean(np.array(end - start)))
+    nf = field.skin.face_count
+    return ([1e9 * float(np.median(t)) / n_points for t in times], build,
+            grid.stats(), cands, index_bytes(grid) / nf)
 
 
 def index_bytes(index):
-    """Bytes of a prism index's arrays (entries, slots and hints, block or cube table
-    and records)."""
-    if hasattr(index, "nbytes"):
-        return sum(index.nbytes().values())
+    """Bytes of the prism grid's arrays (entries, slots and hints, block table)."""
     return 4 * (dr.width(index.entries) + dr.width(index.bucket_start)
                 + dr.width(index.hints) + dr.width(index.blocks))
 
@@ -145,7 +134,7 @@ def cpu_seconds(fn, *args):
     return time.process_time() - t0
 
 
-def scaling(cfg, indexes):
+def scaling(cfg):
     import trimesh
     rows = []
     meshes = [("icosphere", trimesh.creation.icosphere(subdivisions=s, radius=1.0))
@@ -153,17 +142,16 @@ def scaling(cfg, indexes):
     meshes += [("torus", trimesh.creation.torus(1.0, 0.35, major_sections=a,
                                                 minor_sections=b)) for a, b in cfg["torus"]]
     for kind, m in meshes:
-        res = cost_per_sample(m.vertices, m.faces, 0.1, cfg["points"], indexes)
+        (box, skin, z), build, stats, cands, per_face = cost_per_sample(
+            m.vertices, m.faces, 0.1, cfg["points"])
         scan = float("nan")
         if len(m.faces) <= cfg["scan_max"]:
             scan = cost_per_sample(m.vertices, m.faces, 0.1, cfg["points"] // 16,
-                                   scan=True)["grid"][0][1]
-        for i, ((box, skin, z), build, stats, cands, per_face) in res.items():
-            rows.append([kind, len(m.faces), i, box, skin, z,
-                         scan if i == "grid" else float("nan"), build, stats["entries"],
-                         per_face, stats["mean_per_nonempty_cell"], cands,
-                         stats["max_per_cell"]])
-            print(rows[-1], flush=True)
+                                   scan=True)[0][1]
+        rows.append([kind, len(m.faces), box, skin, z, scan, build, stats["entries"],
+                     per_face, stats["mean_per_nonempty_cell"], cands,
+                     stats["max_per_cell"]])
+        print(rows[-1], flush=True)
     return rows
 
 
@@ -247,14 +235,10 @@ def render_times(cfg):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--index", choices=("grid", "columns", "both"), default="both",
-                    help="prism index(es) of the cost-per-sample table (both: their "
-                    "timed runs alternate in one process)")
     args = ap.parse_args(argv)
     cfg = QUICK if args.quick else FULL
     info = common.machine_info()
-    indexes = ("grid", "columns") if args.index == "both" else (args.index,)
-    scale = scaling(cfg, indexes)
+    scale = scaling(cfg)
     touch, per_face = touched(cfg)
     renders = render_times(cfg)
     body = [
@@ -267,14 +251,12 @@ def main(argv=None):
         "points uniform in the skin's box (most in empty cells) and as many uniform in "
         "the prisms (face by area, barycentric, height in [0, 1.5·span]: every query "
         "solves its cell's candidates), in random order and Z-ordered; CPU ns per sample (process time, all threads), median of 3 runs; build: CPU s of the skin's construction (weld, normals, index, fold and overlap checks; the first one compiles). "
-        "*index*: `grid` the 3-D prism grid (the default), `columns` the two-level column "
-        "index (`mi_hypertex.geometry.skin.INDEX = 'columns'`; same W); the two's timed "
-        "runs alternate on the same points. *scan*: the "
+        "*scan*: the "
         "same solve over all triangles (the grid forced to one cell), small meshes only, "
         "1/16 of the points.",
         "",
         common.markdown_table(
-            ["mesh", "triangles", "index", "ns / sample, box", "ns / sample, in skin",
+            ["mesh", "triangles", "ns / sample, box", "ns / sample, in skin",
              "ns / sample, in skin, Z-order", "ns / sample in skin, scan", "build s",
              "entries", "index bytes / face",
              "prisms per non-empty bucket", "candidates per point in skin",

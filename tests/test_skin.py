@@ -453,17 +453,12 @@ def test_skin_over_flat_and_ruled_analytic_shapes(kind):
     assert np.max(np.abs(w - (1 - d / S))) < tol
 
 
-@pytest.mark.parametrize("index", ["grid", "columns"])
 @pytest.mark.parametrize("mesh,span", [("torus", 0.35), ("ico1", 10.0), ("plane", 0.3),
                                        ("fine", 0.1)])
-def test_grid_lists_every_prism_at_its_points(mesh, span, index, monkeypatch):
+def test_grid_lists_every_prism_at_its_points(mesh, span):
     # The prism grid's cull (face normal and three side axes per height slab) is
     # conservative: every point of a prism, on its edges, corners, base and top included,
     # finds that prism among its cell's candidates.  This is what makes a cull exact.
-    # The same for the column index (its cubes' cull and the columns of each slab's
-    # projected corners): it fails when a bucket drops a candidate.
-    import mi_hypertex.geometry.skin as skin_mod
-    monkeypatch.setattr(skin_mod, "INDEX", index)
     fine = trimesh.creation.torus(1.0, 0.35, major_sections=96, minor_sections=48)
     v, f = {"fine": (fine.vertices, fine.faces),"ico1": (trimesh.creation.icosphere(1).vertices,
                      trimesh.creation.icosphere(1).faces),
@@ -485,8 +480,8 @@ def test_grid_lists_every_prism_at_its_points(mesh, span, index, monkeypatch):
     h[n // 10: n // 5] = float(skin.h_top[0])
     x = (a[face] + u[:, None] * e1[face] + w[:, None] * e2[face]
          + h[:, None] * (na[face] + u[:, None] * d1[face] + w[:, None] * d2[face]))
-    start, end = (np.array(t) for t in skin.index.cell_range(points(x)))
-    entries = np.array(skin.index.entries)
+    start, end = (np.array(t) for t in skin.grid.cell_range(points(x)))
+    entries = np.array(skin.grid.entries)
     listed = np.zeros(n, dtype=bool)
     for k in range(int((end - start).max())):
         at = np.minimum(start + k, len(entries) - 1)
@@ -563,34 +558,6 @@ def test_hinted_order_and_precomputed_record_give_the_same_w(monkeypatch):
     hit = w_old != W_MISS
     assert hit[:20000].all() and np.array_equal(hit, w_new != W_MISS)
     assert np.abs(w_new[hit] - w_old[hit]).max() < 1e-5
-
-
-def test_column_index_gives_the_same_w(monkeypatch):
-    # The column index (coarse cubes, a 2-D grid of columns along each cube's normal,
-    # buckets ranked by their quarter centres, a hint per quarter) lists every prism
-    # that can hold a point, as the 3-D grid does; the scan stops only at a prism
-    # holding its point deeply: W at points in the prisms and anywhere in the box
-    # (misses included) is the grid's; its hints do reorder the visits.
-    import mi_hypertex.geometry.skin as skin_mod
-    m = trimesh.creation.torus(1.0, 0.35, major_sections=96, minor_sections=48)
-    grid = skin_field(m.vertices, m.faces, 0.1, alpha=0.5)
-    monkeypatch.setattr(skin_mod, "INDEX", "columns")
-    cols = skin_field(m.vertices, m.faces, 0.1, alpha=0.5)
-    assert type(cols.skin.index).__name__ == "PrismColumns"
-    rng = fresh_rng()
-    x, _ = prism_points(cols.skin, rng, 20000)
-    lo, hi = (np.asarray(t) for t in cols.bbox())
-    box = lo + (hi - lo) * rng.uniform(size=(20000, 3))
-    p = points(np.concatenate([x, box]))
-    w_grid, w_cols = np.array(grid.w(p)), np.array(cols.w(p))
-    hit = w_grid != W_MISS
-    assert hit[:20000].all() and np.array_equal(hit, w_cols != W_MISS)
-    assert np.abs(w_cols[hit] - w_grid[hit]).max() < 1e-5
-    start, end, first = (np.array(t) for t in cols.skin.index.cell_query(p))
-    assert (first[:20000] > 0).mean() > 0.2
-    assert np.all(first[end > start] < (end - start)[end > start])
-    # the majorant grid still reads the 3-D grid, whose candidates are the same
-    assert dr.width(grid.skin.grid.entries) == dr.width(cols.skin.grid.entries)
 
 
 @pytest.mark.parametrize("steps", [1, 2])

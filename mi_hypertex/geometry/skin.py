@@ -51,7 +51,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..numerics import owned, safe_div
-from .skin_grid import PrismColumns, PrismGrid, morton_codes
+from .skin_grid import PrismGrid, morton_codes
 
 #: A point counts as inside a prism down to this (negative) smallest barycentric
 #: coordinate: float32 rounding on shared edges, never a visible extension.
@@ -77,19 +77,6 @@ DEEP = 1e-3
 #: an edge of the offset triangle T(h)) of T(h)'s plane: an unconverged solve is a miss,
 #: never a wrong height.
 RESIDUAL = 1e-3
-
-
-#: The index the prism scan queries: "grid" (the 3-D :class:`.skin_grid.PrismGrid`,
-#: octant hints) or "columns" (:class:`.skin_grid.PrismColumns`: coarse cubes, each a
-#: 2-D grid of columns along its normal; on a 100k-triangle torus 583 instead of 547
-#: bytes of index a face (406 with cubes of at least 2.5 edges: 1.30 instead of 1.45
-#: visits a point), no faster per sample, slower at points outside the prisms and
-#: 2.5–3.5× the build: issue 17 §1, seventh round, bench_skin).
-#: Both list every prism that can hold a point, so W is the same.  The 3-D grid is
-#: built either way: the majorant bounds (:mod:`...field.majorant._skin`) read its
-#: cells; with "columns" its buckets are not ranked (no octant solves: the bounds take
-#: every candidate, in any order).
-INDEX = "grid"
 
 
 #: After the hinted candidate the scan tries the face across the edge of the hinted
@@ -169,12 +156,8 @@ class Skin:
         lo, hi = self.bbox(h_top)
         pad = 1e-4 * max(float(np.max(hi - lo)), 1e-9)
         top = dr.opaque(mi.Float, h_top)
-        columns = INDEX == "columns"
         self.grid = PrismGrid(self.face_arrays, h_top, lo - pad, hi + pad, self.edge,
-                              None if columns else
-                              (lambda p, face: self._depth(p, face, top)))
-        self.index = (PrismColumns(self._face_np, h_top, lo - pad, hi + pad, self.edge)
-                      if columns else self.grid)          # what the scan queries
+                              lambda p, face: self._depth(p, face, top))
         self.box = (lo - pad, hi + pad)     # no point outside it is ever located
         self.h_top = dr.opaque(mi.Float, h_top)                     # JIT variable
         return True
@@ -250,9 +233,9 @@ class Skin:
         inside (the overlap check), over every candidate.  ``frame``: also the best
         prism's G = A(u, v) and N(u, v), kept as the loop goes (no second read of its
         face after the loop)."""
-        start, end, first = self.index.cell_query(p, active)
+        start, end, first = self.grid.cell_query(p, active)
         h_top = self.h_top
-        packed, entries = self.packed, self.index.entries
+        packed, entries = self.packed, self.grid.entries
         pad = 1e-6 * h_top
         steps = WALK if exclude is None else 0
         # with the walk WALK visits more: the hinted candidate, its neighbour across the
