@@ -86,6 +86,36 @@ def test_refinement_clears_cells_and_stays_above_sigma_t():
     assert check.valid, check
 
 
+@pytest.mark.parametrize("name", ["teapot_phi_at_boundary_hard", "cube_two_points_hard",
+                                  "smooth_two_segments"])
+def test_cell_screen_keeps_the_sub_box_grid_where_it_cuts_and_stays_a_bound(name):
+    """``build_w_upper(screen=True)`` bounds each whole cell first and cuts into sub-boxes
+    only the cells left positive: there W⁺ and the sub-boxes' empty bits are those of the
+    unscreened build exactly, elsewhere W⁺ ≤ 0 with every sub-box marked empty (W⁺ of a
+    cell bounds its sub-boxes); the grid stays above dense samples of σt."""
+    from mi_hypertex.field.majorant._grid import _pack_bits, build_w_upper
+    d, res = CASES[name]
+    medium = mi.load_dict(d)
+    plain = build_w_upper(medium.field, res, medium._noise_of, refine=0, screen=False)
+    cut = build_w_upper(medium.field, res, medium._noise_of, refine=0)
+    wp, wc = np.array(plain.w), np.array(cut.w)
+    kept = wc > 0
+    assert 0 < kept.sum() < len(wc)                 # the screen decides some cells
+    np.testing.assert_array_equal(wc[kept], wp[kept])
+    assert np.all(wc[~kept] <= 0)
+    k3 = cut.subdivision ** 3
+    bits = np.unpackbits(np.array(cut.empty).view(np.uint8), bitorder="little")
+    bits = bits[:len(wc) * k3].reshape(-1, k3).astype(bool)
+    plain_bits = np.unpackbits(np.array(plain.empty).view(np.uint8), bitorder="little")
+    plain_bits = plain_bits[:len(wc) * k3].reshape(-1, k3).astype(bool)
+    np.testing.assert_array_equal(bits[kept], plain_bits[kept])
+    assert bits[~kept].all()
+    assert np.array_equal(np.array(_pack_bits(bits.ravel())), np.array(cut.empty))
+    check = verify_majorant(medium, cut.majorant(medium.density, medium.profile,
+                                                 medium.exponent), n=48, seed=2)
+    assert check.valid, check
+
+
 def test_lowered_grid_is_detected():
     medium = mi.load_dict(fur_ball())
     grid = grid_of(medium, 12)

@@ -5,7 +5,8 @@ proved support of W > 0) is cut into cells, ``resolution`` along its longest axi
 cell into k³ sub-boxes (k from a fixed evaluation budget, so a coarse grid still bounds
 the noise finely); :func:`._bounds.w_upper` bounds W on every sub-box in one Dr.Jit
 kernel over all of them (after one kernel over the cells for a mesh boundary's outside
-test, :mod:`._outside`, or a texel skin's prism test, :mod:`._skin`), a block max gives the cell's W⁺ (then, on the cells left positive with no point of W > 0 found, rounds of
+test, :mod:`._outside`, or a texel skin's prism test, :mod:`._skin`, and one over the
+whole cells: only those it leaves positive are cut into sub-boxes), a block max gives the cell's W⁺ (then, on the cells left positive with no point of W > 0 found, rounds of
 branch and bound: :func:`_refine`) and, every profile being
 non-decreasing in W, μ̄ = density·profile(W⁺) ≥ σt on the whole cell (a separate, cheap
 step: :class:`WUpperGrid`).  Outside the box σt = 0 and so is the grid.
@@ -30,7 +31,9 @@ from ..profile import density_profile
 from ._bounds import bounds_for, w_upper
 from ._outside import MAX_CLUSTERS
 
-#: Sub-box evaluations one build may spend (cells × k³): about 0.1–0.4 s on 2 CPU cores.
+#: Sub-box evaluations one build may spend (cells × k³), counted over all cells (k does
+#: not depend on how many the cell screen keeps): about 2 s on 2 CPU cores for the
+#: teapot's Perlin bounds, unscreened.
 BUDGET = 1 << 22
 #: Rounds of :func:`_refine` (branch and bound on the cells the sub-boxes leave positive
 #: with no witness of W > 0 inside).
@@ -112,7 +115,8 @@ class WUpperGrid:
 
 
 def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET,
-                  ranges=None, refine: int = REFINE_LEVELS) -> WUpperGrid:
+                  ranges=None, refine: int = REFINE_LEVELS,
+                  screen: bool = True) -> WUpperGrid:
     """W⁺ of ``field`` on every cell: the bounds of :mod:`._bounds` on k³ sub-boxes per
     cell, all at once in one kernel, and their block maximum.
 
@@ -120,7 +124,9 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET,
     proved for every value of those parameters in their intervals (a fit's box around
     its current values, :meth:`~mi_hypertex.plugins.medium.FieldMedium.majorant_grid`);
     its cells span the support at the largest α of the interval.  ``refine``: levels of
-    :func:`_refine` (0: none)."""
+    :func:`_refine` (0: none).  ``screen``: bound each whole cell first and evaluate the
+    sub-boxes of the cells left positive only (:func:`_sub_boxes`; on the paper's teapot
+    7977 of 63 488 cells, the sub-box kernel 2.0 → 0.3 s)."""
     if isinstance(resolution, bool) or not isinstance(resolution, int) \
             or not 1 <= resolution <= MAX_RESOLUTION:
         raise ValueError(f"majorant grid: 'resolution' must be an integer in "
@@ -142,16 +148,45 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET,
     bounds = bounds_for(field, noise_of, ranges)
     box_lo = opaque_point(lo)
     with dr.suspend_grad():
+        j = dr.arange(mi.UInt32, cells)
+        size = opaque_vector(ext / np.array(n))
+        c_lo = box_lo + mi.Vector3f(mi.Float(j % n[0]), mi.Float((j // n[0]) % n[1]),
+                                    mi.Float(j // (n[0] * n[1]))) * size
+        c_lo, c_hi = c_lo - 1e-4 * size, c_lo + size * (1 + 1e-4)
         if any(b.outside_mode == "mesh" or b.skin is not None for b in bounds):
-            j = dr.arange(mi.UInt32, cells)
-            size = opaque_vector(ext / np.array(n))
-            c_lo = box_lo + mi.Vector3f(mi.Float(j % n[0]), mi.Float((j // n[0]) % n[1]),
-                                        mi.Float(j // (n[0] * n[1]))) * size
             clusters = int(np.clip((1 << 27) // cells, 64, MAX_CLUSTERS))
             for b in bounds:
-                b.prepare(c_lo - 1e-4 * size, c_lo + size * (1 + 1e-4), clusters)
-        i = dr.arange(mi.UInt32, cells * k3)
-        cell, sub = i // k3, i % k3
+                b.prepare(c_lo, c_hi, clusters)
+        w_cell = np.array(w_upper(bounds, c_lo, c_hi, j), dtype=np.float32)
+        w, w_sub = _sub_boxes(bounds, w_cell, n, k, box_lo, ext, screen)
+        empty = w_sub <= 0                                  # per sub-box, cell-major
+        if refine:
+            w = _refine(field, bounds, w, w_sub, n, k, lo, ext / (np.array(n) * k), budget,
+                        refine, empty)
+    w = w if refine else owned(mi.Float, w)
+    grid = WUpperGrid(w, tuple(n), lo, hi, k, _pack_bits(empty))
+    grid.marked = owned(mi.Float, empty.reshape(cells, k3).mean(axis=1).astype(np.float32))
+    grid.ranges = None if not ranges else {k_: tuple(np.array(x, np.float64) for x in v)
+                                           for k_, v in ranges.items()}
+    return grid
+
+
+def _sub_boxes(bounds, w_cell, n, k, box_lo, ext, screen=True):
+    """(W⁺ per cell, W⁺ per sub-box), numpy float32, the sub-boxes cell-major: the bounds
+    on the k³ sub-boxes of every cell, in one kernel, and their block maximum.
+    ``screen``: only cells whose own bound ``w_cell`` (the same bounds on the whole
+    cell) is > 0 are cut into sub-boxes; a cell with W⁺ ≤ 0 keeps that value, on it and
+    on each of its sub-boxes (they lie inside it, so it bounds them too).  Where a cell
+    is cut, its values are those the unscreened kernel gives (the same lanes' arithmetic,
+    gathered by cell index)."""
+    cells, k3 = len(w_cell), k ** 3
+    kept = np.nonzero(w_cell > 0)[0] if screen else np.arange(cells)
+    w = w_cell.copy()
+    w_sub = np.repeat(w_cell, k3)
+    if len(kept):
+        i = dr.arange(mi.UInt32, len(kept) * k3)
+        cell = dr.gather(mi.UInt32, owned(mi.UInt32, kept.astype(np.uint32)), i // k3)
+        sub = i % k3
         nx, ny = dr.opaque(mi.UInt32, n[0]), dr.opaque(mi.UInt32, n[1])
         ix, rest = cell % nx, cell // nx
         iy, iz = rest % ny, rest // ny
@@ -161,18 +196,12 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET,
                              mi.Float(iz * k + sz))
         lo_s = box_lo + corner * h
         pad = 1e-4 * h                       # sub-boxes overlap by rounding's width
-        w_sub = w_upper(bounds, lo_s - pad, lo_s + h + pad, cell)
-        w = dr.block_reduce(dr.ReduceOp.Max, w_sub, k3) if k3 > 1 else mi.Float(w_sub)
-        dr.eval(w, w_sub)
-        empty = np.array(w_sub, dtype=np.float32) <= 0     # per sub-box, cell-major
-        if refine:
-            w = _refine(field, bounds, w, w_sub, n, k, lo, ext / (np.array(n) * k), budget,
-                        refine, empty)
-    grid = WUpperGrid(w, tuple(n), lo, hi, k, _pack_bits(empty))
-    grid.marked = owned(mi.Float, empty.reshape(cells, k3).mean(axis=1).astype(np.float32))
-    grid.ranges = None if not ranges else {k_: tuple(np.array(x, np.float64) for x in v)
-                                           for k_, v in ranges.items()}
-    return grid
+        ws = w_upper(bounds, lo_s - pad, lo_s + h + pad, cell)
+        wk = dr.block_reduce(dr.ReduceOp.Max, ws, k3) if k3 > 1 else mi.Float(ws)
+        dr.eval(wk, ws)
+        w[kept] = np.array(wk, dtype=np.float32)
+        w_sub.reshape(cells, k3)[kept] = np.array(ws, dtype=np.float32).reshape(-1, k3)
+    return w, w_sub
 
 
 def _refine(field, bounds, w, w_sub, n, k, box_lo, h, budget, levels, empty=None):
