@@ -201,9 +201,10 @@ class FieldBound:
         self.spread = NoiseSpread(noise) if noise is not None else None
         self.noise = noise
 
-    def prepare(self, cell_lo, cell_hi, clusters):
+    def prepare(self, cell_lo, cell_hi, clusters, max_voxels=None):
         """Per-cell work done once before the sub-box kernel (a mesh's outside test, a
-        skin's prism test)."""
+        skin's prism test).  ``max_voxels``: the most voxels of a mesh's distance grids
+        (default :data:`._outside.MAX_VOXELS`)."""
         if self.shift is not None:
             cell_lo, cell_hi = cell_lo + self.shift[0], cell_hi + self.shift[1]
         if self.skin is not None:
@@ -212,9 +213,10 @@ class FieldBound:
             c = 0.5 * (cell_lo + cell_hi)
             half = 0.5 * dr.norm(cell_hi - cell_lo)
             edge = SHRINK_SPACING * float(np.max(np.array(half)))
-            self.shrink = shrink_grid(self.field.boundary, edge)
+            self.shrink = shrink_grid(self.field.boundary, edge, max_voxels)
             self.field.outside = self.shrink     # the same test at one point (Field.eval)
-            self.cells = mesh_cell_outside(self.field.boundary, c, half, clusters)
+            self.cells = mesh_cell_outside(self.field.boundary, c, half, clusters,
+                                           max_voxels)
 
     def w_upper(self, lo, hi, cell=None):
         """W⁺ over the boxes [lo, hi] (mi.Point3f per lane), ``cell`` the index of the
@@ -380,8 +382,8 @@ class MovedBound:
         pad = 1e-5 * el + 1e-6 * mag         # ≫ the few ulps a 3×3 map and a shift round
         return cl - el - pad, cl + el + pad
 
-    def prepare(self, cell_lo, cell_hi, clusters):
-        self.inner.prepare(*self.local_box(cell_lo, cell_hi), clusters)
+    def prepare(self, cell_lo, cell_hi, clusters, max_voxels=None):
+        self.inner.prepare(*self.local_box(cell_lo, cell_hi), clusters, max_voxels)
 
     def w_upper(self, lo, hi, cell=None):
         return self.inner.w_upper(*self.local_box(lo, hi), cell)

@@ -38,6 +38,21 @@ BUDGET = 1 << 22
 #: Rounds of :func:`_refine` (branch and bound on the cells the sub-boxes leave positive
 #: with no witness of W > 0 inside).
 REFINE_LEVELS = 2
+#: Most children (boxes bounded) one round of :func:`_refine` may have: a round past it
+#: is skipped.  On the paper's teapot (64³) round 1 has 0.79 M children and takes
+#: positive cells 7977 → 7138 (the warm render 7.0 → 5.4 CPU s, loaded machine); round 2
+#: would have 2.1 M, for 7138 → 6771 cells (Σμ̄ −5 %, the render ~0.2 s faster) at
+#: +2.4 CPU s of build, which a still frame or an animation rebuilding its grid every
+#: frame does not earn back.
+REFINE_BUDGET = 1 << 20
+#: Most voxels of a mesh's distance grids (:mod:`._outside`) asked for by the refinement
+#: (the cells' own may have :data:`._outside.MAX_VOXELS`): the grids at the children's
+#: scale took the paper's teapot's 16 M-voxel transforms, 3.4 of its build's 6.5 CPU s,
+#: for 6771 → 6521 positive cells; at 2 M the cells' grids (3.5 and 4.1 M voxels) serve,
+#: and at 4 M a 2.3 M-voxel lattice grid was built for 3 more cells proved empty (7138 →
+#: 7135).  A coarse grid (24³ on the teapot) still gets finer grids: 745 → 631 positive
+#: cells after two rounds (569 with 16 M voxels).
+REFINE_VOXELS = 1 << 21
 #: Most sub-boxes per cell axis.
 MAX_SUBDIVISION = 16
 #: Largest ``resolution`` accepted.
@@ -161,7 +176,8 @@ def build_w_upper(field, resolution: int, noise_of=None, budget: int = BUDGET,
         w, w_sub = _sub_boxes(bounds, w_cell, n, k, box_lo, ext, screen)
         empty = w_sub <= 0                                  # per sub-box, cell-major
         if refine:
-            w = _refine(field, bounds, w, w_sub, n, k, lo, ext / (np.array(n) * k), budget,
+            w = _refine(field, bounds, w, w_sub, n, k, lo, ext / (np.array(n) * k),
+                        min(budget, REFINE_BUDGET),
                         refine, empty)
     w = w if refine else owned(mi.Float, w)
     grid = WUpperGrid(w, tuple(n), lo, hi, k, _pack_bits(empty))
@@ -215,7 +231,10 @@ def _refine(field, bounds, w, w_sub, n, k, box_lo, h, budget, levels, empty=None
     cell).  A round is skipped when its children would exceed ``budget``.  Top level
     (evaluates); index bookkeeping in numpy, the bounds in one kernel per round.
     ``empty`` (bool per sub-box, cell-major, updated in place): a positive sub-box all of
-    whose descendants end up with W⁺ ≤ 0 is proved empty too."""
+    whose descendants end up with W⁺ ≤ 0 is proved empty too.  A mesh's distance grids are
+    asked at the children's scale but within :data:`REFINE_VOXELS` (:mod:`._outside`:
+    a grid at most one step coarser than asked serves, so the cells' grids do where the
+    cap binds)."""
     nx, ny, _ = n
     k3 = k ** 3
     w_cell = np.array(w, dtype=np.float32)
@@ -264,7 +283,7 @@ def _refine(field, bounds, w, w_sub, n, k, box_lo, h, budget, levels, empty=None
             if per_box:      # the per-cell work (outside test, prisms) on the children
                 clusters = int(np.clip((1 << 27) // len(cell), 64, MAX_CLUSTERS))
                 for b in bounds:
-                    b.prepare(b_lo, b_hi, clusters)
+                    b.prepare(b_lo, b_hi, clusters, REFINE_VOXELS)
                 index = dr.arange(mi.UInt32, len(cell))
             else:
                 index = owned(mi.UInt32, cell.astype(np.uint32))

@@ -59,9 +59,10 @@ def sphere_box_outside(centre, rho, lo, hi):
     return d > 0, dr.maximum(d, 0.0)
 
 
-def mesh_cell_outside(boundary, centres, half_diagonal, count):
+def mesh_cell_outside(boundary, centres, half_diagonal, count, max_voxels=None):
     """(outside, D⁻) per cell of a mesh boundary; ``centres`` mi.Point3f per cell,
-    ``half_diagonal`` an mi.Float; top level (evaluates)."""
+    ``half_diagonal`` an mi.Float; ``max_voxels`` caps the lattice's distance grid
+    (default :data:`MAX_VOXELS`); top level (evaluates)."""
     kind, arrays, outward = _clusters(boundary, count)
     if kind == "triangles":               # exact distance to every triangle
         n = dr.width(arrays[0])
@@ -78,7 +79,7 @@ def mesh_cell_outside(boundary, centres, half_diagonal, count):
                               label="majorant_mesh_distance")
         d = dr.safe_sqrt(d2) * (1 - 1e-5) - arrays[-1]
     else:                                 # the lattice's bound (module docstring)
-        d = _lattice_distance(boundary, centres, half_diagonal)
+        d = _lattice_distance(boundary, centres, half_diagonal, max_voxels)
     d_lo = dr.maximum(d - half_diagonal, 0.0)
     votes = mi.UInt32(0)
     for direction in _DIRECTIONS:
@@ -100,7 +101,7 @@ MAX_VOXELS = 1 << 24
 _DISTANCE_GRIDS = weakref.WeakKeyDictionary()   # Boundary -> (edge, box, grid, …)
 
 
-def _lattice_distance(boundary, centres, half_diagonal):
+def _lattice_distance(boundary, centres, half_diagonal, max_voxels=None):
     """A lower bound of the distance from ``centres`` (mi.Point3f) to the mesh H (module
     docstring): EDT(c_v) − |P − c_v| − (√3/2)·s − ε in the voxel v of P, the distance to
     H's padded box outside the grid; minus float32 slack."""
@@ -109,7 +110,8 @@ def _lattice_distance(boundary, centres, half_diagonal):
     # (the grid's box grown by 2h: finer queries about the same boxes, the children of
     # the majorant's refinement, find it cached)
     s, origin, edt, eps, slack = _distance_grid(boundary, VOXEL_SPACING * h,
-                                                p.min(axis=0) - 2 * h, p.max(axis=0) + 2 * h)
+                                                p.min(axis=0) - 2 * h, p.max(axis=0) + 2 * h,
+                                                max_voxels)
     rel = (p - origin) / s
     idx = np.floor(rel).astype(np.int64)
     shape = np.array(edt.shape)
@@ -124,26 +126,43 @@ def _lattice_distance(boundary, centres, half_diagonal):
     return mi.Float(np.asarray(d * (1 - 1e-6) - slack, dtype=np.float32))
 
 
-def _distance_grid(boundary, edge, q_lo, q_hi):
+def _distance_grid(boundary, edge, q_lo, q_hi, max_voxels=None):
     """(voxel edge s, origin, EDT, ε, slack) of :func:`_build_distance_grid` over H's box
-    and [q_lo, q_hi], cached per boundary (reused by any coarser or smaller query)."""
+    and [q_lo, q_hi], cached per boundary (reused by any query it serves:
+    :func:`_serves`, over a box inside the cached one)."""
     cached = _DISTANCE_GRIDS.get(boundary)
-    if cached is not None and _finest(cached[0], cached[3], edge) \
-            and np.all(cached[1] <= q_lo) and np.all(cached[2] >= q_hi):
-        return cached[3:]
-    out = _build_distance_grid(boundary, edge, q_lo, q_hi)
+    if cached is not None and np.all(cached[1] <= q_lo) and np.all(cached[2] >= q_hi):
+        v, _ = boundary.mesh_arrays()
+        lo = np.minimum(v.min(axis=0), q_lo)
+        hi = np.maximum(v.max(axis=0), q_hi)
+        if _serves(cached[0], cached[3], _voxel_edge(edge, lo, hi, max_voxels)):
+            return cached[3:]
+    out = _build_distance_grid(boundary, edge, q_lo, q_hi, max_voxels)
     _DISTANCE_GRIDS[boundary] = (edge, np.array(q_lo), np.array(q_hi)) + out
     return out
 
 
-def _finest(asked, s, edge):
+def _voxel_edge(edge, lo, hi, max_voxels=None):
+    """The voxel edge a grid over [lo, hi] asked at ``edge`` gets: coarser by steps of
+    1.25 until it has at most ``max_voxels`` (default :data:`MAX_VOXELS`, a box padded by
+    two voxels each side)."""
+    cap = MAX_VOXELS if max_voxels is None else max_voxels
+    s = edge
+    while np.prod(np.ceil((hi - lo) / s) + 4) > cap:
+        s *= 1.25
+    return s
+
+
+def _serves(asked, s, wanted):
     """Whether a cached grid asked for voxels of edge ``asked`` (and given ``s``) serves a
-    query for ``edge``: as fine, or already at :data:`MAX_VOXELS` (s > asked), which a
-    finer query over no larger a box would meet again."""
-    return asked <= edge or s > asked * (1 + 1e-9)
+    query whose own grid would get edge ``wanted`` (:func:`_voxel_edge`): no coarser
+    than one capping step above it, s ≤ 1.25·wanted (the bounds hold at any edge; a
+    finer grid is only tighter, and one step is what a capped query over a slightly
+    smaller box would gain)."""
+    return s <= 1.25 * wanted * (1 + 1e-9) or asked <= wanted
 
 
-def _build_distance_grid(boundary, edge, q_lo, q_hi):
+def _build_distance_grid(boundary, edge, q_lo, q_hi, max_voxels=None):
     """(voxel edge s, origin, EDT, ε, slack): voxels of edge ≈ ``edge`` (coarser where
     :data:`MAX_VOXELS` asks) over H's box and the queried points' box [q_lo, q_hi] (padded by two voxels), marked where a lattice point of H falls (every point of H within
     ε = s/2 of one); EDT = the distance from each voxel centre to the nearest marked
@@ -152,9 +171,7 @@ def _build_distance_grid(boundary, edge, q_lo, q_hi):
     v, f = boundary.mesh_arrays()
     lo = np.minimum(v.min(axis=0), q_lo)
     hi = np.maximum(v.max(axis=0), q_hi)
-    s = edge
-    while np.prod(np.ceil((hi - lo) / s) + 4) > MAX_VOXELS:
-        s *= 1.25
+    s = _voxel_edge(edge, lo, hi, max_voxels)
     origin = lo - 2 * s
     shape = (np.ceil((hi - lo) / s) + 4).astype(np.int64)
     tri = v[f]                                              # (T, 3, 3)
@@ -289,19 +306,21 @@ class ShrinkGrid:
 _SHRINK_GRIDS = weakref.WeakKeyDictionary()     # Boundary -> (edge, lo, hi, ShrinkGrid)
 
 
-def shrink_grid(boundary, edge) -> ShrinkGrid:
+def shrink_grid(boundary, edge, max_voxels=None) -> ShrinkGrid:
     """The :class:`ShrinkGrid` of a mesh boundary, voxels of edge ≈ ``edge`` over H's box
-    grown by a tenth of its size (beyond, the distance to H's box serves); top level
-    (evaluates); cached per boundary."""
+    grown by a tenth of its size (beyond, the distance to H's box serves), at most
+    ``max_voxels`` (default :data:`MAX_VOXELS`); top level (evaluates); cached per
+    boundary (reused by any query it serves, :func:`_serves`)."""
     from scipy.ndimage import label
-    cached = _SHRINK_GRIDS.get(boundary)
-    if cached is not None and _finest(cached[0], cached[1].edge, edge):
-        return cached[1]
     v, _ = boundary.mesh_arrays()
     v_lo, v_hi = v.min(axis=0), v.max(axis=0)
     grow = max(4 * edge, 0.1 * float(np.max(v_hi - v_lo)))   # balls beside H's box
+    cached = _SHRINK_GRIDS.get(boundary)
+    if cached is not None and _serves(cached[0], cached[1].edge, _voxel_edge(
+            edge, np.minimum(v_lo, v_lo - grow), np.maximum(v_hi, v_hi + grow), max_voxels)):
+        return cached[1]
     s, origin, edt, eps, slack = _build_distance_grid(boundary, edge, v_lo - grow,
-                                                      v_hi + grow)
+                                                      v_hi + grow, max_voxels)
     half = 0.5 * np.sqrt(3.0) * s
     d_centre = edt - half - eps - slack                  # D(c_v) ≥ this (docstring above)
     clear = d_centre > half * (1 + 1e-6)
