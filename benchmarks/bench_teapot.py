@@ -6,6 +6,7 @@ block z-test showing that the image's expectation did not change.
     python benchmarks/bench_teapot.py --before REV     # another baseline
     python benchmarks/bench_teapot.py --quick          # smoke run, prints only
     python benchmarks/bench_teapot.py --surface        # part 3 only (own section)
+    python benchmarks/bench_teapot.py --end-to-end --before 512b396   # part 4 (own section)
 
 *Before* is the tree of git revision REV (``git archive`` into a temporary folder), run by
 this same script in a subprocess; *after* is this checkout; the parts alternate between
@@ -32,6 +33,16 @@ ratio of one run, not seconds across runs.
    squared error in pixels near a jump of the closest projection (G moves by more than 3×
    the offset within 2 cells) and in pixels whose interpolated shading normal is more than
    2°/5° from −∇W at the reference's hit.
+4. ``--end-to-end``: what a user runs, ``mi-hypertex render
+   scenes/teapot_disintegration.xml --res 400x300 --spp 9 -o OUT.exr -q`` in a fresh
+   process (``python -m mi_hypertex.cli``): its wall seconds and CPU seconds (user + sys
+   of the child, ``resource.getrusage``), and in another fresh process the same steps
+   timed one by one (CPU / wall): Python imports, scene load, the majorant grid build
+   (called before the render, as the integrator's first pass would), each render pass as
+   the command splits them (:func:`mi_hypertex.guard.pass_counts`), writing EXR + PNG; and
+   the JIT kernels launched (count, cache hits, codegen and backend seconds: a miss
+   compiles).  ``--rounds`` rounds per tree, alternating; the table gives each tree's
+   smallest figures.
 """
 
 from __future__ import annotations
@@ -50,6 +61,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 SECTION = "bench_teapot"
 SURFACE_SECTION = "bench_teapot_surface"
+E2E_SECTION = "bench_teapot_end_to_end"
 BEFORE = "c1a34da"
 SCENE = os.path.join("scenes", "teapot_disintegration.xml")
 FULL = dict(speed=(400, 300, 9), images=(100, 75, 16, 8), block=5, surface=(64, 8, 64, 256))
@@ -91,6 +103,71 @@ def part_images(cfg, out, seed0):
     scene = mi.load_file(SCENE, resx=w, resy=h, spp=spp)
     imgs = [_render(mi, scene, spp, seed0 + 7919 * i)[0][..., :3] for i in range(k)]
     np.save(out, np.stack(imgs))
+
+
+def part_cli(cfg, out):
+    """Part 4a: the command in a fresh child process, its wall and CPU seconds."""
+    import resource
+    w, h, spp = cfg["speed"]
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "mi_hypertex.cli", "render", SCENE, "--res",
+               f"{w}x{h}", "--spp", str(spp), "-o", os.path.join(tmp, "tp.exr"), "-q"]
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if done.returncode != 0:
+        raise RuntimeError(done.stderr[-2000:])
+    json.dump(dict(wall=wall, user=r1.ru_utime - r0.ru_utime, sys=r1.ru_stime - r0.ru_stime,
+                   said=done.stdout.strip().splitlines()[-1]), open(out, "w"))
+
+
+def part_split(cfg, out):
+    """Part 4b: the command's steps one by one in a fresh process (CPU / wall s)."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    steps = {}
+
+    def stamp(name, _at=[c0, w0]):
+        c, w = time.process_time(), time.perf_counter()
+        steps[name] = (c - _at[0], w - _at[1])
+        _at[0], _at[1] = c, w
+    import drjit as dr
+    import mitsuba as mi
+    mi.set_variant("llvm_ad_rgb")
+    from mi_hypertex.guard import pass_counts     # (importing the package registers it)
+    from mi_hypertex.images import Image, film_image, write_render
+    from mi_hypertex.scene import load_scene
+    stamp("import")
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    w, h, spp = cfg["speed"]
+    scene, sensor, size = load_scene(SCENE, {}, (w, h), 0)
+    dr.sync_thread()
+    stamp("load")
+    for shape in scene.shapes():
+        medium = shape.interior_medium()
+        if medium is not None and hasattr(medium, "majorant_grid"):
+            medium.majorant_grid()
+    dr.sync_thread()
+    stamp("majorant grid")
+    counts = pass_counts(spp, size[0] * size[1])
+    acc = None
+    for k, n in enumerate(counts):
+        mi.render(scene, sensor=sensor, spp=n, seed=k << 16)
+        dr.sync_thread()
+        img = film_image(sensor.film())
+        acc = img.pixels.astype(np.float64) * n if acc is None else acc + img.pixels * n
+        stamp(f"render pass {k + 1} ({n} spp)")
+    with tempfile.TemporaryDirectory() as tmp:
+        write_render(os.path.join(tmp, "tp.exr"),
+                     Image((acc / spp).astype(np.float32), img.channels))
+    stamp("write EXR + PNG")
+    jit = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+    kernels = dict(count=len(jit), hits=sum(1 for k in jit if k.get("cache_hit")),
+                   codegen=sum(k.get("codegen_time", 0) for k in jit) / 1000,
+                   backend=sum(k.get("backend_time", 0) for k in jit) / 1000,
+                   execution=sum(k.get("execution_time", 0) for k in jit) / 1000)
+    json.dump(dict(steps=steps, kernels=kernels, passes=len(counts)), open(out, "w"))
 
 
 def part_surface(cfg, out):
@@ -223,6 +300,8 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=2,
                     help="speed processes per tree, alternating (default 2)")
     ap.add_argument("--surface", action="store_true", help="part 3 only (own section)")
+    ap.add_argument("--end-to-end", action="store_true",
+                    help="part 4 only, the render command (own section)")
     ap.add_argument("--part", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     ap.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
@@ -234,6 +313,8 @@ def main(argv=None):
         return part_images(cfg, args.out, args.seed)
     if args.part == "surface":
         return part_surface(cfg, args.out)
+    if args.part in ("cli", "split"):
+        return (part_cli if args.part == "cli" else part_split)(cfg, args.out)
     if args.surface:
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as tmp:
@@ -256,6 +337,8 @@ def main(argv=None):
                                  capture_output=True, check=True).stdout
         subprocess.run(["tar", "-x", "-C", before], input=archive, check=True)
         trees = {"before": before, "after": ROOT}
+        if args.end_to_end:
+            return end_to_end(trees, args, cfg, tmp, t0)
         speed, images = {}, {}
         for r in range(max(1, args.rounds)):
             for name, tree in trees.items():
@@ -281,6 +364,93 @@ def main(argv=None):
         sys.path.insert(0, HERE)
         from common import write_section
         write_section(SECTION, body)
+
+
+def end_to_end(trees, args, cfg, tmp, t0):
+    """Part 4 (module docstring): rounds of (before, after) × (command, split)."""
+    cli, split = {}, {}
+    for r in range(max(1, args.rounds)):
+        for name, tree in trees.items():
+            for part, into in (("cli", cli), ("split", split)):
+                out = os.path.join(tmp, f"{part}_{name}_{r}.json")
+                run_in(tree, part, args.quick, out)
+                got = json.load(open(out))
+                print(name, part, got, flush=True)
+                into.setdefault(name, []).append(got)
+    body = report_end_to_end(cli, split, cfg, args.before, time.perf_counter() - t0)
+    print(body)
+    if not args.quick:
+        sys.path.insert(0, HERE)
+        from common import write_section
+        write_section(E2E_SECTION, body)
+
+
+def report_end_to_end(cli, split, cfg, before, total):
+    sys.path.insert(0, HERE)
+    _setup()
+    from common import machine_info, machine_markdown
+    w, h, spp = cfg["speed"]
+    names = (("before", f"before ({before})"), ("after", "after"))
+    best = {n: min(cli[n], key=lambda g: g["wall"]) for n, _ in names}
+    rows = [f"| {label} | {best[n]['wall']:.1f} | {best[n]['user'] + best[n]['sys']:.1f} | "
+            + ", ".join(f"{g['wall']:.1f} / {g['user'] + g['sys']:.1f}" for g in cli[n]) + " |"
+            for n, label in names]
+    steps = list(split["after"][0]["steps"])
+    for n, _ in names:
+        steps += [s for s in split[n][0]["steps"] if s not in steps]
+
+    def step(n, s):
+        vals = [g["steps"][s] for g in split[n] if s in g["steps"]]
+        if not vals:
+            return "–"
+        return f"{min(v[0] for v in vals):.2f} / {min(v[1] for v in vals):.2f}"
+    srows = [f"| {s} | {step('before', s)} | {step('after', s)} |" for s in steps]
+    total_row = "| sum of the steps | " + " | ".join(
+        f"{min(sum(v[0] for v in g['steps'].values()) for g in split[n]):.2f} / "
+        f"{min(sum(v[1] for v in g['steps'].values()) for g in split[n]):.2f}"
+        for n, _ in names) + " |"
+    krows = [f"| {label} | {split[n][0]['passes']} | {split[n][0]['kernels']['count']} | "
+             f"{split[n][0]['kernels']['hits']} | {split[n][0]['kernels']['codegen']:.2f} | "
+             f"{split[n][0]['kernels']['backend']:.2f} | "
+             f"{split[n][0]['kernels']['execution']:.2f} |" for n, label in names]
+    return "\n".join([
+        "## The teapot end to end: the render command (`bench_teapot.py --end-to-end`)",
+        "",
+        f"Generated by `python benchmarks/bench_teapot.py --end-to-end --before {before}` "
+        f"(before = `git archive {before}`, after = this checkout, alternating; total "
+        f"{total:.0f} s).",
+        "",
+        machine_markdown(machine_info()),
+        "The machine may have been shared with other jobs: compare ratios within one table.",
+        "",
+        f"`mi-hypertex render scenes/teapot_disintegration.xml --res {w}x{h} --spp {spp} "
+        "-o OUT.exr -q` in a fresh process: wall seconds and CPU seconds (user + sys); the "
+        f"fastest of {len(cli['after'])} runs per tree, then every run (wall / CPU).",
+        "",
+        "| tree | wall s | CPU s | each run (wall / CPU s) |",
+        "|---|---|---|---|",
+        *rows,
+        "",
+        f"**{best['before']['wall'] / best['after']['wall']:.2f}×** less wall time, "
+        f"{(best['before']['user'] + best['before']['sys']) / (best['after']['user'] + best['after']['sys']):.2f}× "
+        "less CPU time.",
+        "",
+        "The same steps timed one by one in another fresh process (CPU / wall s, the "
+        "smallest over the runs; the majorant grid is built before the first pass here, "
+        "inside it in the command):",
+        "",
+        "| step | before | after |",
+        "|---|---|---|",
+        *srows,
+        total_row,
+        "",
+        "JIT kernels launched in that process (a cache hit, in memory or on disk, does "
+        "not compile):",
+        "",
+        "| tree | passes | kernels | cache hits | codegen s | backend s | execution s |",
+        "|---|---|---|---|---|---|---|",
+        *krows,
+    ])
 
 
 def report(speed, z, cfg, before, total):
