@@ -4,7 +4,6 @@ a PNG/JPEG, with Mitsuba's own command-line habits (several scenes, ``-s`` senso
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from pathlib import Path
