@@ -63,6 +63,31 @@ def test_teapot_hard_shell_grid_stays_an_upper_bound_and_is_tighter():
     assert np.mean(values > 0) < 0.5
 
 
+def test_prefetched_lattice_grid_is_the_one_built_in_place(monkeypatch):
+    """``prefetch_lattice`` builds the lattice's distance grid in a worker thread; the
+    next ``mesh_cell_outside`` with the same boxes takes it (it builds nothing itself) and
+    gives the same (outside, D⁻) as a build in place on a fresh boundary."""
+    from mi_hypertex.field.majorant import _outside
+    ico = trimesh.creation.icosphere(subdivisions=4)          # the lattice path
+    rng = fresh_rng()
+    p = to_points(rng.uniform(-1.6, 1.6, size=(3000, 3)))
+    half = mi.Float(np.full(3000, 0.05, dtype=np.float32))
+    plain = Boundary(make_mesh(ico.vertices, ico.faces))
+    out0, d0 = _outside.mesh_cell_outside(plain, p, half, 64)
+    ahead = Boundary(make_mesh(ico.vertices, ico.faces))
+    _outside.prefetch_lattice(ahead, p, half, 64)
+    assert ahead in _outside._PENDING
+
+    def no_build(*a, **k):
+        raise AssertionError("built again in place")
+    monkeypatch.setattr(_outside, "_build_distance_grid", no_build)
+    out1, d1 = _outside.mesh_cell_outside(ahead, p, half, 64)
+    assert ahead not in _outside._PENDING
+    np.testing.assert_array_equal(np.array(d1), np.array(d0))
+    np.testing.assert_array_equal(np.array(out1), np.array(out0))
+    assert np.array(out0).any() and not np.array(out0).all()
+
+
 def test_one_walk_tracking_matches_the_linear_ball_closed_form():
     # σt = density·(1 − r): T = exp(−τ(b)); a real collision happens with probability
     # 1 − T, and before the chord's middle with probability 1 − exp(−τ(b)/2); both with

@@ -105,8 +105,8 @@ from ..transform import TransformedField
 from ...noise import NOISE_INTERVAL_PARAMS, PERLIN_LIPSCHITZ, WORLEY_LIPSCHITZ, box_interval
 from ...numerics import opaque_point, opaque_vector, safe_div, safe_normalize
 from ..pseudo_implicit import W_MISS
-from ._outside import (SHRINK_SPACING, SphereShrink, mesh_cell_outside, shrink_grid,
-                       sphere_box_outside)
+from ._outside import (SHRINK_SPACING, SphereShrink, mesh_cell_outside, prefetch_lattice,
+                       shrink_grid, sphere_box_outside)
 from ._skin import skin_cells
 
 #: Absolute margin added to W⁺ (W ∈ (−∞, 1]; covers float32 rounding of W's terms).
@@ -213,6 +213,8 @@ class FieldBound:
             c = 0.5 * (cell_lo + cell_hi)
             half = 0.5 * dr.norm(cell_hi - cell_lo)
             edge = SHRINK_SPACING * float(np.max(np.array(half)))
+            # the lattice's distance transform runs beside the shrink grid's
+            prefetch_lattice(self.field.boundary, c, half, clusters, max_voxels)
             self.shrink = shrink_grid(self.field.boundary, edge, max_voxels)
             self.field.outside = self.shrink     # the same test at one point (Field.eval)
             self.cells = mesh_cell_outside(self.field.boundary, c, half, clusters,

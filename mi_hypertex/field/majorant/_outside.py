@@ -105,13 +105,8 @@ def _lattice_distance(boundary, centres, half_diagonal, max_voxels=None):
     """A lower bound of the distance from ``centres`` (mi.Point3f) to the mesh H (module
     docstring): EDT(c_v) − |P − c_v| − (√3/2)·s − ε in the voxel v of P, the distance to
     H's padded box outside the grid; minus float32 slack."""
-    h = float(np.max(np.array(half_diagonal)))
-    p = np.array(centres, dtype=np.float64).reshape(3, -1).T
-    # (the grid's box grown by 2h: finer queries about the same boxes, the children of
-    # the majorant's refinement, find it cached)
-    s, origin, edt, eps, slack = _distance_grid(boundary, VOXEL_SPACING * h,
-                                                p.min(axis=0) - 2 * h, p.max(axis=0) + 2 * h,
-                                                max_voxels)
+    p, edge, q_lo, q_hi = _lattice_query(centres, half_diagonal)
+    s, origin, edt, eps, slack = _distance_grid(boundary, edge, q_lo, q_hi, max_voxels)
     rel = (p - origin) / s
     idx = np.floor(rel).astype(np.int64)
     shape = np.array(edt.shape)
@@ -126,10 +121,42 @@ def _lattice_distance(boundary, centres, half_diagonal, max_voxels=None):
     return mi.Float(np.asarray(d * (1 - 1e-6) - slack, dtype=np.float32))
 
 
-def _distance_grid(boundary, edge, q_lo, q_hi, max_voxels=None):
-    """(voxel edge s, origin, EDT, ε, slack) of :func:`_build_distance_grid` over H's box
-    and [q_lo, q_hi], cached per boundary (reused by any query it serves:
-    :func:`_serves`, over a box inside the cached one)."""
+def _lattice_query(centres, half_diagonal):
+    """(points (N, 3), voxel edge, box) of :func:`_lattice_distance`'s distance grid: the
+    points' box grown by 2h (finer queries about the same boxes, the children of the
+    majorant's refinement, find it cached)."""
+    h = float(np.max(np.array(half_diagonal)))
+    p = np.array(centres, dtype=np.float64).reshape(3, -1).T
+    return p, VOXEL_SPACING * h, p.min(axis=0) - 2 * h, p.max(axis=0) + 2 * h
+
+
+_PENDING = weakref.WeakKeyDictionary()   # Boundary -> (edge, q_lo, q_hi, max_voxels, Future)
+_EXECUTOR = []
+
+
+def prefetch_lattice(boundary, centres, half_diagonal, count, max_voxels=None):
+    """Start, in a worker thread, the distance grid that
+    ``mesh_cell_outside(boundary, centres, half_diagonal, count, max_voxels)`` will ask
+    for, unless the exact distances or a cached grid serve it: numpy's and scipy's
+    distance transform release the GIL, so it overlaps the caller's next top-level work
+    (the majorant build's shrink grid, a transform of the same size).  The same
+    function, the same arrays; :func:`_distance_grid` takes the result.  Top level."""
+    if _clusters(boundary, count)[0] != "lattice":
+        return
+    _, edge, q_lo, q_hi = _lattice_query(centres, half_diagonal)
+    if _cached_grid(boundary, edge, q_lo, q_hi, max_voxels) is not None:
+        return
+    if not _EXECUTOR:
+        from concurrent.futures import ThreadPoolExecutor
+        _EXECUTOR.append(ThreadPoolExecutor(max_workers=1,
+                                            thread_name_prefix="mi_hypertex_edt"))
+    v, f = boundary.mesh_arrays()
+    _PENDING[boundary] = (edge, q_lo, q_hi, max_voxels, _EXECUTOR[0].submit(
+        _distance_arrays, v, f, edge, q_lo, q_hi, max_voxels))
+
+
+def _cached_grid(boundary, edge, q_lo, q_hi, max_voxels=None):
+    """The cached distance grid's (s, origin, EDT, ε, slack) if it serves the query."""
     cached = _DISTANCE_GRIDS.get(boundary)
     if cached is not None and np.all(cached[1] <= q_lo) and np.all(cached[2] >= q_hi):
         v, _ = boundary.mesh_arrays()
@@ -137,6 +164,23 @@ def _distance_grid(boundary, edge, q_lo, q_hi, max_voxels=None):
         hi = np.maximum(v.max(axis=0), q_hi)
         if _serves(cached[0], cached[3], _voxel_edge(edge, lo, hi, max_voxels)):
             return cached[3:]
+    return None
+
+
+def _distance_grid(boundary, edge, q_lo, q_hi, max_voxels=None):
+    """(voxel edge s, origin, EDT, ε, slack) of :func:`_build_distance_grid` over H's box
+    and [q_lo, q_hi], cached per boundary (reused by any query it serves:
+    :func:`_serves`, over a box inside the cached one)."""
+    pending = _PENDING.pop(boundary, None)
+    if pending is not None:
+        out = pending[-1].result()           # (waited for also when it is not this one)
+        if pending[0] == edge and pending[3] == max_voxels and \
+                np.array_equal(pending[1], q_lo) and np.array_equal(pending[2], q_hi):
+            _DISTANCE_GRIDS[boundary] = (edge, np.array(q_lo), np.array(q_hi)) + out
+            return out
+    cached = _cached_grid(boundary, edge, q_lo, q_hi, max_voxels)
+    if cached is not None:
+        return cached
     out = _build_distance_grid(boundary, edge, q_lo, q_hi, max_voxels)
     _DISTANCE_GRIDS[boundary] = (edge, np.array(q_lo), np.array(q_hi)) + out
     return out
@@ -167,8 +211,14 @@ def _build_distance_grid(boundary, edge, q_lo, q_hi, max_voxels=None):
     :data:`MAX_VOXELS` asks) over H's box and the queried points' box [q_lo, q_hi] (padded by two voxels), marked where a lattice point of H falls (every point of H within
     ε = s/2 of one); EDT = the distance from each voxel centre to the nearest marked
     voxel's centre (scipy.ndimage), so D(c_v) ≥ EDT(c_v) − (√3/2)·s − ε."""
-    from scipy.ndimage import distance_transform_edt
     v, f = boundary.mesh_arrays()
+    return _distance_arrays(v, f, edge, q_lo, q_hi, max_voxels)
+
+
+def _distance_arrays(v, f, edge, q_lo, q_hi, max_voxels=None):
+    """:func:`_build_distance_grid` on the mesh arrays: numpy and scipy only (no Dr.Jit),
+    so that it can run in a worker thread (:func:`prefetch_lattice`)."""
+    from scipy.ndimage import distance_transform_edt
     lo = np.minimum(v.min(axis=0), q_lo)
     hi = np.maximum(v.max(axis=0), q_hi)
     s = _voxel_edge(edge, lo, hi, max_voxels)
