@@ -36,32 +36,6 @@ def _serialized(method):
     return wrapper
 
 
-def closed_orientable(v, f) -> tuple[bool, bool]:
-    """(watertight, consistently wound) of the triangle mesh (vertices ``v`` (N, 3), faces
-    ``f`` (M, 3)), trimesh's ``is_watertight`` / ``is_winding_consistent`` of
-    ``Trimesh(v, f, process=True)`` without importing trimesh (0.4 s of every load):
-    vertices welded by position first (loaders split them at UV/normal seams; rounded
-    to 10⁻⁸ as trimesh merges), then every undirected edge must be shared by exactly
-    two faces, and each edge so shared used once in each direction."""
-    f = np.asarray(f, dtype=np.int64).reshape(-1, 3)
-    if len(f) == 0:
-        return False, False
-    key = np.round(np.asarray(v, dtype=np.float64) * 1e8).astype(np.int64)
-    _, weld = np.unique(key, axis=0, return_inverse=True)
-    f = weld.reshape(-1)[f]
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])     # directed edges
-    s = np.sort(e, axis=1)
-    order = np.lexsort((s[:, 1], s[:, 0]))
-    s, e = s[order], e[order]
-    start = np.ones(len(s), dtype=bool)
-    start[1:] = np.any(s[1:] != s[:-1], axis=1)
-    first = np.nonzero(start)[0]
-    counts = np.diff(np.append(first, len(s)))
-    pairs = first[counts == 2]
-    consistent = np.all((e[pairs, 0] == e[pairs + 1, 1]) & (e[pairs, 1] == e[pairs + 1, 0]))
-    return bool(np.all(counts == 2)), bool(consistent)
-
-
 class BoundaryError(ValueError):
     """A boundary that is not a closed, orientable surface."""
 
@@ -143,11 +117,14 @@ class Boundary:
                     f"{self.owner}: 'boundary' {self.describe()} does not enclose a volume; "
                     f"use a closed mesh or one of {', '.join(CLOSED_ANALYTIC)}")
             return
-        watertight, consistent = closed_orientable(*arrays)
+        import trimesh
+        v, f = arrays
+        # Loaders split vertices at UV/normal seams: weld by position first.
+        mesh = trimesh.Trimesh(v, f, process=True, validate=False)
         problems = []
-        if not watertight:
+        if not mesh.is_watertight:
             problems.append("it has open edges (not watertight)")
-        if not consistent:
+        if not mesh.is_winding_consistent:
             problems.append("its faces are not consistently oriented")
         if problems:
             raise BoundaryError(
