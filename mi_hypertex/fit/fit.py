@@ -44,7 +44,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         error_bars: bool | int = True, error_spp: int | None = None, polish: bool = False,
         check_dependence: bool = True, majorant_grid="auto",
         budget_clock: str = "wall", precision: float | None = None,
-        jacobian_spp: int | None = None) -> FitResult:
+        jacobian_spp: int | None = None, end_polish: bool = True) -> FitResult:
     """Fit ``params`` of ``scene`` so that its renders match ``targets``.
 
     * ``scene``: an ``mi.Scene`` (changed in place: it ends at the fitted values), or a
@@ -114,6 +114,16 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     * ``jacobian_spp``: lm/gn render the Jacobians at no more than this spp while the
       residuals follow the spp schedule (:mod:`.split_spp`: for scenes whose derivatives
       are far less noisy than their primal, e.g. emission); ≥ ``max_spp``: both alike;
+    * ``end_polish`` (lm/gn): the time a budget stop leaves (the next iteration would
+      not fit), or a fit that reached its noise floor at the largest spp allowed with a
+      measured standard error above ``precision`` (or :data:`PLAN_PRECISION` where
+      max_spp is planned), goes to one residual render at the largest spp that fits and
+      a final step with the last Jacobian held, kept where it stays in the trust radius
+      and lowers the measured covariance, which is then the result's
+      (:func:`.gauss_newton.polish_step`; ``result.log[-1]['polish']`` says what it did).
+      Where max_spp is planned, the noise floor of the planned max_spp stops the fit
+      only if the measured standard errors are within that precision; otherwise max_spp
+      grows (up to :data:`PLAN_MAX`·spp) while the budget allows;
     * ``max_spp`` and ``jacobian_spp`` default (None) to a plan from one pair of
       Jacobians and two residuals rendered at the start at ``spp`` (:func:`plan_spp`,
       reproducible from ``seed``; ``result.spp_plan`` says what it measured): the
@@ -215,6 +225,11 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     recorder = Recorder(names, iterations, progress, f"fit {optimizer}", callback, shorts,
                         clock=budget_clock)
     plan = None
+    # the measured SEs' aim and how far max_spp may grow towards it (re-planned from
+    # the fit's own renders where max_spp is the plan's)
+    aim = precision if precision is not None else (PLAN_PRECISION if max_spp is None
+                                                   else None)
+    spp_limit = PLAN_MAX * int(spp) if max_spp is None else max_spp
     if optimizer in ("lm", "gauss-newton") and (max_spp is None or jacobian_spp is None):
         # the defaults: max_spp and the Jacobians' spp cap from one pair's measured
         # noise at the start (plan_spp; the dependence check on its columns)
@@ -269,7 +284,9 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                     check_columns=columns_check if k == 0 else None,
                     names=labels if k == 0 else None, notify=recorder.note,
                     reserve=reserve if last else None, pairs=own_pairs if last else 0,
-                    precision=precision if last and own_pairs else None)
+                    precision=precision if last and own_pairs else None,
+                    end_polish=bool(end_polish) and last, aim=aim if last else None,
+                    spp_limit=max(int(spp_limit), int(max_spp)) if last else None)
                 weak += info.identifiability or []
                 messages.append(f"{optimizer}: {info.message}")
                 if last:

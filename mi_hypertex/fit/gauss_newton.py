@@ -81,7 +81,7 @@ from .params import FitError
 
 __all__ = ["NormalEquations", "normal_equations", "solve_step", "run_gauss_newton",
            "covariance", "tea", "PairEstimate", "pair_estimate", "curvature_modes",
-           "identifiability"]
+           "identifiability", "Polish", "polish_step", "combine_polish"]
 
 
 def tea(a: int, b: int) -> int:
@@ -291,6 +291,19 @@ class GNInfo:
     #: max spp) or by ``precision``; False when the budget or the iteration count
     #: stopped it, where the error bars measure the last step's render noise only
     converged: bool = False
+    #: the polishing step (``end_polish``): spp, groups, accepted, why, its traces
+    polish: dict | None = None
+
+
+#: Sample groups the polishing step's residual render is developed as (its covariance
+#: from their spread: G − 1 degrees of freedom besides the pixel blocks')
+POLISH_GROUPS = 8
+#: The most spp of one polishing render (larger: several renders at other seeds) and of
+#: the whole step
+POLISH_CHUNK = 2048
+POLISH_MAX_SPP = 16384
+#: Without a time budget, the polishing step's spp over the last iteration's
+POLISH_GROWTH = 4
 
 
 class _Pair:
@@ -327,7 +340,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                      max_step: float = 1.5, first_step: float = 0.5, block: int = 3,
                      check_columns=None, names=None, notify=None, reserve=None,
                      pairs: int = 0, sub_spp: int = 4, precision: float | None = None,
-                     average_ends: bool = False):
+                     average_ends: bool = False, end_polish: bool = False,
+                     aim: float | None = None, spp_limit: int | None = None,
+                     polish_average: bool = False):
     """Levenberg–Marquardt (``damped``) or Gauss–Newton on the unbiased normal equations;
     returns (u, :class:`GNInfo`).  The steps are kept inside a trust radius in u that
     starts at ``first_step`` (a log parameter changes by at most e^0.5 = 1.65×), doubles
@@ -369,7 +384,29 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     the fit stops when every unknown's standard error at the step's end point is at
     most ``precision``·|θ| — more samples would only refine what is already known to
     that relative precision (an unknown at θ = 0 never passes: the noise floor of
-    ``max_spp`` stops the fit then)."""
+    ``max_spp`` stops the fit then).
+
+    **Re-planned from the fit's own noise** (``aim``, ``spp_limit``): at the noise floor
+    of ``max_spp`` the fit converges only where the end point's *measured* standard
+    errors (:func:`endpoint_covariance` from this iteration's renders) are all within
+    ``aim``·|θ|; otherwise, while ``max_spp`` < ``spp_limit`` and the grown iteration
+    fits the budget, ``max_spp`` grows by ``spp_growth`` and the fit goes on (the plan's
+    max_spp is a prediction from the start point: on the fuzzy ball's 4 unknowns, seed
+    4, it predicted density's SE 5× too small and the fit "converged" at 256 spp with
+    40 of its 105 s left, 5.1 % off).
+
+    **The budget used to the end** (``end_polish``): where the budget stops the fit (the
+    next iteration would end past it), at the iteration cap, or where it converged at
+    ``spp_limit`` (or could not grow within the budget) with a measured SE above
+    ``aim``, the time left (less the final loss's render) goes to one residual render
+    at the largest spp it pays for — priced by the residuals' measured cost per spp,
+    developed as its sample groups — and the chord step with the last iteration's
+    Jacobian held (:func:`polish_step`: unbiased to first order, the Jacobian's noise
+    enters at second order).  It is taken only where it stays inside the trust radius
+    and its covariance (measured from that render's own groups) has a smaller relative
+    trace than the current point's; the result's covariance is then the polished
+    point's (``polish_average``: the best linear combination of the two points,
+    :func:`combine_polish`)."""
     u = np.asarray(u0, np.float64).copy()
     n = len(u)
     # the trust radius is measured in u scaled per unknown: 1 for log/logistic ones
@@ -541,6 +578,98 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         used = (len(subs), pair.spp // len(subs))
         return endpoint_covariance(ne, end_noise(ne, subs), lam_, W)
 
+    def rel_se(cov, at_u):
+        """Each unknown's standard error at ``at_u`` over |θ| (over 1 where θ = 0)."""
+        th = np.abs(_theta(bounds, at_u))
+        se = np.sqrt(np.maximum(np.diag(cov), 0.0)) * np.abs(_chain(bounds, at_u))
+        return se / np.where(th > 0, th, 1.0)
+
+    polished = {}
+
+    def finish(u_, cov_, why):
+        """(u, covariance) after the polishing step (``end_polish``: the docstring)."""
+        if not end_polish or pair is None or ne is None or cov_ is None or \
+                rate["jac"] is None:
+            return u_, cov_
+        at, res, G = pair.spp, res_rate(), POLISH_GROUPS
+        unit = G * int(sub_spp)
+
+        def left():
+            # the time left, less the final loss's render at the fit's final spp
+            return time_budget - recorder.elapsed - 1.2 * res * at
+
+        if time_budget is not None:
+            S = int(left() / (1.1 * res)) if res > 0 else 0
+        else:
+            S = POLISH_GROWTH * at
+        S = min(S, POLISH_MAX_SPP)
+        polished.update(reason=why, spp=int(max(S, 0)), accepted=False)
+        if S - S % unit < max(at, unit):
+            polished["event"] = f"no polishing step: the time left pays for {max(S, 0)} spp"
+            return u_, cov_
+        # renders of `per` spp each, as many as fit: with a budget the first is a third
+        # of what the priced rate pays for, the others as many as its own measured cost
+        # per spp pays for (the rate, priced at the fit's smaller renders, carries their
+        # per-render overhead: 2× too dear on tests/test_fit_polish.py's model)
+        per = min(POLISH_CHUNK, S if time_budget is None else max(S // 3, unit))
+        per -= per % unit
+        chunks = -(-S // per) if time_budget is None else None
+        theta = _theta(bounds, u_)
+        t0 = recorder.elapsed
+        rs, c = [], 0
+        while True:
+            t1 = recorder.elapsed
+            sd = tea(seed, 700001 + c)
+            if grouped:
+                objective.spp = per
+                rs += [np.asarray(r, np.float64)
+                       for r in objective.residual_groups(theta, sd, G)]
+            else:
+                objective.spp = per // G
+                rs += [np.asarray(objective.residual(theta, tea(sd, k)), np.float64)
+                       for k in range(G)]
+            c += 1
+            cost = recorder.elapsed - t1
+            if chunks is not None:
+                if c >= chunks:
+                    break
+            elif (c + 1) * per > POLISH_MAX_SPP or 1.1 * cost > left():
+                break
+        objective.spp = at
+        price("res", recorder.elapsed - t0, float(per * c), {jac_spp(per // G)})
+        S = per * c
+        Ja_, Jb_ = pair.side(0)[1], pair.side(1)[1]
+        pol = polish_step(0.5 * (Ja_ + Jb_), ne, rs, cov_, block)
+        wrel = (np.abs(_chain(bounds, u_)) /
+                np.where(np.abs(theta) > 0, np.abs(theta), 1.0)) ** 2
+        tr_cur = float(np.sum(np.diag(cov_) * wrel))
+        tr_pol = float(np.sum(np.diag(pol.cov) * wrel))
+        length = float(np.linalg.norm(pol.delta / scales))
+        ok = bool(np.all(np.isfinite(pol.delta)) and np.all(np.isfinite(pol.cov))
+                  and length <= radius and tr_pol < tr_cur)
+        polished.update(spp=int(S), groups=len(rs), length=length,
+                        radius=float(radius), trace_before=tr_cur, trace_after=tr_pol,
+                        rho=pol.rho, accepted=ok, theta_before=theta.tolist(),
+                        cov_before=np.asarray(cov_, np.float64).tolist())
+        if not ok:
+            why_not = ("outside the trust radius" if length > radius else
+                       "its covariance is not smaller" if np.isfinite(tr_pol) else
+                       "not finite")
+            polished["event"] = f"polishing step at {S} spp rejected: {why_not}"
+            recorder.record(pol.loss, _theta(bounds, _clip_u(u_ + np.nan_to_num(
+                pol.delta), bounds)), spp=S, kind="trial")
+            return u_, cov_
+        if polish_average:
+            Lam, cov_new = combine_polish(cov_, pol, ne)
+            u_new = _clip_u(u_ + Lam @ pol.delta, bounds)
+        else:
+            u_new, cov_new = _clip_u(u_ + pol.delta, bounds), pol.cov
+        polished["event"] = (f"polished: residuals at {S} spp ({c} render(s), "
+                             f"{len(rs)} groups), the last Jacobian held")
+        recorder.record(pol.loss, _theta(bounds, u_new), spp=S,
+                        kind="accepted")
+        return u_new, cov_new
+
     carry, pair, ne, trials = None, None, None, 0
     ends = []            # (end point u, pair, ne) of the iterations at max spp
     noise_step = False   # the last iteration grew the spp instead of taking its step
@@ -558,6 +687,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 cov_u = pair_cov(pair, ne, 0.0)
             else:
                 cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0), W_step)
+            u, cov_u = finish(u, cov_u, "budget")
             break
         noise_step = False
         theta = _theta(bounds, u)
@@ -596,14 +726,29 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         if z2 < noise_level(n) and cur_spp >= max_spp:
             # at the noise floor of the largest spp: the last (noise-sized) GN step
             # is the estimate; its sandwich covariance is the error bar
-            u = _clip_u(u + _trust(solve_step(ne, 0.0), radius, scales), bounds)
-            cov_u = pair_cov(pair, ne, 0.0)
+            u_end = _clip_u(u + _trust(solve_step(ne, 0.0), radius, scales), bounds)
+            cov_end = pair_cov(pair, ne, 0.0)
+            worst_se = float(np.max(rel_se(cov_end, u_end))) if aim is not None else 0.0
+            imprecise = aim is not None and not worst_se <= aim
+            grow = min(int(spp_limit or 0), cur_spp * spp_growth)
+            if imprecise and grow > cur_spp and not over_budget(grow, pair.spp):
+                # the measured SEs, not the plan's prediction, decide: more samples
+                max_spp = cur_spp = grow
+                carry, noise_step = pair, True
+                entry["event"] = (f"at the noise floor but the measured relative SE "
+                                  f"{worst_se:.3g} > {aim:g}: max spp -> {cur_spp}, "
+                                  "no step")
+                log.append(entry)
+                continue
+            u, cov_u = u_end, cov_end
             entry["event"] = "converged: step within its noise at max spp"
             log.append(entry)
             message = (f"converged after {it + 1} iterations: the step is within its "
                        f"own noise at {cur_spp} spp (z² = {z2:.3g} < "
                        f"{noise_level(n):.3g})")
             converged = True
+            if imprecise:
+                u, cov_u = finish(u, cov_u, f"measured relative SE {worst_se:.3g} > {aim:g}")
             break
         if z2 < 9.0 * n and cur_spp < max_spp:
             # the step is within ~3 of its standard errors: noise, not the distance to
@@ -680,6 +825,11 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             # the last iteration grew the spp and took no step: W = 0
             cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0),
                              np.zeros((n, n)) if noise_step else W_step)
+            u, cov_u = finish(u, cov_u, "iterations")
+    if polished.get("event"):
+        log[-1]["event"] = log[-1].get("event", "") + "; " + polished["event"]
+        log[-1]["polish"] = dict(polished)
+        message += "; " + polished["event"]
     if len(ends) >= 2:
         # the mean of the iterations' end points at max spp (each u* + independent
         # render noise): the result, with the covariance of that mean
@@ -692,7 +842,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     # the spp of the last renders (not the next, grown one): the fit's final spp
     at = pair.spp if pair is not None else cur_spp
     return u, GNInfo(message, cov_u, at, it + 1, rejected, log, weak, last, at, used,
-                     converged)
+                     converged, dict(polished) or None)
 
 
 def endpoint_covariance(ne: NormalEquations, cov_g: np.ndarray, lam: float = 0.0,
@@ -751,6 +901,99 @@ def end_noise(ne: NormalEquations, subs: list[NormalEquations]) -> np.ndarray:
         if rho > 1.0 + 2.0 * sd:
             render = render * rho
     return render + target
+
+
+@dataclass
+class Polish:
+    """A final step with the Jacobian held (:func:`polish_step`)."""
+
+    delta: np.ndarray        # the step in u
+    cov: np.ndarray          # covariance of u + δ
+    cov_g: np.ndarray        # covariance of the held-Jacobian gradient (render + target)
+    rho: float               # the groups' spread over the blocks' (1: blocks trusted)
+    loss: float              # unbiased |r̄|² from the groups' cross products
+    groups: int
+    target: np.ndarray | None = None   # cov_g's target part
+
+
+def polish_step(Jh, ne: NormalEquations, rs, cov_cur, block: int = 3) -> Polish:
+    """The chord (Gauss–Newton with a held Jacobian) step from u with fresh residuals
+    ``rs`` at u — G ≥ 2 independent renders (a render's sample groups) — and the
+    Jacobian ``Jh`` (m×n, in u) and curvature ``ne`` of the fit's last iteration:
+    δ = −M⁻¹Jhᵀr̄, M = ``ne.curvature()``.
+
+    Linearised about the optimum u*, r̄ = J̄(u − u*) + ε + τ (ε: the fresh render noise,
+    τ: the target's), so the end point's error is (I − M⁻¹JhᵀJ̄)(u − u*) − M⁻¹Jhᵀ(ε + τ).
+    Jh's own noise enters only through JhᵀJ̄ − A, times the distance u − u*: second
+    order near the optimum, so the step needs no new Jacobian — only residuals, a
+    fraction of a Jacobian's cost per spp — and is unbiased to first order.  Its
+    covariance: M⁻¹(R + T)M⁻¹ + P·C·Pᵀ with P = I − M⁻¹A (what a damped direction's
+    step leaves of the current point's error, C = ``cov_cur``), R the render part of
+    Jhᵀε̄'s covariance given Jh — from the blocks of the groups' deviations from
+    their mean, Σ_b Σ_k d_bk d_bkᵀ/(G(G − 1)) (many degrees of freedom; the target and
+    the signal cancel in them), scaled by ρ = tr(V·P_G)/tr(V·R) of the groups' own
+    gradients' sample covariance P_G where that is above 1 by more than two of its
+    standard deviations (noise correlated across blocks) — and T the target's part:
+    the blocks' centred spread of Jh⊙r̄ (render and target noise) less R."""
+    Jh = np.asarray(Jh, np.float64)
+    R_ = np.array([np.asarray(r, np.float64) for r in rs])
+    G = len(R_)
+    if G < 2:
+        raise FitError("fit: a polishing step needs at least 2 independent residuals")
+    n = Jh.shape[1]
+    rbar = R_.mean(axis=0)
+    g = Jh.T @ rbar
+    M = ne.curvature()
+    Mi = np.linalg.inv(M)
+    delta = -Mi @ g
+    D = np.array([_block_sums(Jh * (r - rbar)[:, None], block) for r in R_])  # G×nb×n
+    render = np.einsum("kbi,kbj->ij", D, D) / (G * (G - 1))
+    Gk = R_ @ Jh                                                     # G×n: g_k
+    PG = np.cov(Gk.T, ddof=1).reshape(n, n) / G
+    V = Mi @ Mi
+    den = float(np.trace(V @ render))
+    rho = 1.0
+    if den > 0:
+        rho_m = float(np.trace(V @ PG)) / den
+        X = V @ render
+        sd = math.sqrt(2.0 * max(float(np.trace(X @ X)), 0.0) / (G - 1)) / den
+        if rho_m > 1.0 + 2.0 * sd:
+            rho = rho_m
+    # the target's part: the blocks' centred spread of Jh⊙r̄ (render + target noise,
+    # the render's small at this spp) less the render part — the last pair's own
+    # estimate, psd(Cov(g) − Cov_render(g)), is the difference of two noisy matrices
+    # at its lower spp (measured 1.5× too large on tests/test_fit_polish.py's model)
+    Bt = _block_sums(Jh * rbar[:, None], block)
+    nb = Bt.shape[0]
+    Bc = Bt - g / nb
+    total = Bc.T @ Bc * (nb / max(nb - 1, 1))
+    render = rho * 0.5 * (render + render.T)
+    target = _psd_part(total - render)
+    cov_g = render + target
+    P = np.eye(n) - Mi @ ne.A
+    cov = Mi @ cov_g @ Mi + P @ np.asarray(cov_cur, np.float64) @ P.T
+    tot = R_.sum(axis=0)
+    loss = float((tot @ tot - np.einsum("ki,ki->", R_, R_)) / (G * (G - 1)))
+    return Polish(delta, 0.5 * (cov + cov.T), cov_g, rho, loss, G, target)
+
+
+def combine_polish(cov_cur, pol: Polish, ne: NormalEquations):
+    """(Λ, Cov) of the best linear combination u + Λ·δ of the current point (error
+    e_c, covariance C = ``cov_cur``) and the polished one (e_p = P·e_c − M⁻¹Jhᵀ(ε + τ),
+    covariance D = ``pol.cov``): Cov(e_c, e_p) = C·Pᵀ + M⁻¹T·M⁻¹ (the target's noise τ
+    is in both: the current point's part of it taken as M⁻¹TM⁻¹), d = e_p − e_c,
+    Λ = −Cov(e_c, d)·Cov(d)⁻¹, Cov = C − Λ·Cov(d)·Λᵀ."""
+    C = np.asarray(cov_cur, np.float64)
+    n = C.shape[0]
+    Mi = np.linalg.inv(ne.curvature())
+    P = np.eye(n) - Mi @ ne.A
+    T = pol.target
+    X = C @ P.T + Mi @ T @ Mi
+    Cd = C + pol.cov - X - X.T
+    Ced = X - C
+    Lam = -Ced @ np.linalg.pinv(0.5 * (Cd + Cd.T), rcond=1e-10)
+    cov = C - Lam @ Cd @ Lam.T
+    return Lam, 0.5 * (cov + cov.T)
 
 
 def mean_end_point(ends, block: int = 3):
