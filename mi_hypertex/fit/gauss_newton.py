@@ -925,7 +925,9 @@ def polish_step(Jh, ne: NormalEquations, rs, cov_cur, block: int = 3) -> Polish:
     Linearised about the optimum u*, r̄ = J̄(u − u*) + ε + τ (ε: the fresh render noise,
     τ: the target's), so the end point's error is (I − M⁻¹JhᵀJ̄)(u − u*) − M⁻¹Jhᵀ(ε + τ).
     Jh's own noise enters only through JhᵀJ̄ − A, times the distance u − u*: second
-    order near the optimum, so the step needs no new Jacobian — only residuals, a
+    order near the optimum (its part through M, M⁻¹·dA·δ, is added to the covariance
+    from the last pair's blocks, as :func:`step_noise` measures it), so the step needs
+    no new Jacobian — only residuals, a
     fraction of a Jacobian's cost per spp — and is unbiased to first order.  Its
     covariance: M⁻¹(R + T)M⁻¹ + P·C·Pᵀ with P = I − M⁻¹A (what a damped direction's
     step leaves of the current point's error, C = ``cov_cur``), R the render part of
@@ -972,6 +974,12 @@ def polish_step(Jh, ne: NormalEquations, rs, cov_cur, block: int = 3) -> Polish:
     cov_g = render + target
     P = np.eye(n) - Mi @ ne.A
     cov = Mi @ cov_g @ Mi + P @ np.asarray(cov_cur, np.float64) @ P.T
+    if ne.K is not None:
+        # the held curvature's noise times the step, M⁻¹·dA·δ: second order near the
+        # optimum, not where the step is long along a direction A hardly measures
+        # (from the last pair's blocks of ½(J_a,i J_b,j − J_b,i J_a,j), as step_noise)
+        Kd = ne.K @ delta
+        cov = cov + Mi @ (Kd.T @ Kd) @ Mi
     tot = R_.sum(axis=0)
     loss = float((tot @ tot - np.einsum("ki,ki->", R_, R_)) / (G * (G - 1)))
     return Polish(delta, 0.5 * (cov + cov.T), cov_g, rho, loss, G, target)
