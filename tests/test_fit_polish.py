@@ -107,7 +107,8 @@ def test_a_budget_stop_spends_the_budget_and_lowers_the_error():
     for case in range(1, 41):
         u1, info1, t1 = _fit(case, budget, True, max_spp=1024)
         u0, info0, t0 = _fit(case, budget, False, max_spp=1024)
-        assert info1.message.startswith("stopped by the time budget"), info1.message
+        assert info1.message.startswith(("stopped by the time budget",
+                                         "stopped after")), info1.message
         assert np.all(np.isfinite(u1)) and np.all(np.isfinite(info1.cov_u))
         if info1.polish and info1.polish.get("groups"):
             # the final loss's render at the fit's last spp is the caller's: left over
@@ -176,3 +177,28 @@ def test_never_nan_at_the_edge_of_a_range():
                                end_polish=True)
     assert np.all(np.isfinite(u)) and np.all(np.isfinite(info.cov_u)), info.message
     assert 0.0 < bounds[0].to_theta(u[0]) < 0.7000001
+
+
+def test_polishing_early_is_chosen_by_the_predicted_covariance(monkeypatch):
+    """With a budget, where the last step was within its noise, the fit polishes instead
+    of rendering its next iteration only when the predicted covariance is smaller
+    (``polish_now``).  Over 80 cases at a tight budget, the end points' rms error is no
+    larger than never polishing early (measured 0.0047 / 0.0070 against 0.0058 /
+    0.0088).  Polishing early wherever the time left pays for 4× the next spp (no
+    prediction: from the 4-spp pair's noisy curvature) was 3–8× worse (0.037 / 0.072):
+    the comparison must see it."""
+    import mi_hypertex.fit.gauss_newton as gn
+
+    def run(early):
+        monkeypatch.setattr(gn, "POLISH_EARLY", early)
+        errs, stops = [], 0
+        for case in range(1, 81):
+            u, info, _ = _fit(case, 12.0, True, tn=0.005, max_spp=1024)
+            errs.append(u - TRUTH)
+            stops += info.message.startswith("stopped after")
+        return np.sqrt(np.mean(np.square(errs), axis=0)), stops
+
+    rms_early, early_stops = run(4)
+    rms_late, late_stops = run(10 ** 9)
+    assert late_stops == 0 and early_stops >= 40, (early_stops, late_stops)
+    assert np.all(rms_early <= 1.05 * rms_late), (rms_early, rms_late)

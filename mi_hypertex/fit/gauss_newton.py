@@ -304,6 +304,11 @@ POLISH_CHUNK = 2048
 POLISH_MAX_SPP = 16384
 #: Without a time budget, the polishing step's spp over the last iteration's
 POLISH_GROWTH = 4
+#: With one, the fit may polish instead of rendering its next iteration (at s spp)
+#: where the last step was within its noise, the time left pays for at least this × s
+#: spp of residual, and the predicted covariance is smaller (:func:`run_gauss_newton`'s
+#: ``polish_now``)
+POLISH_EARLY = 4
 
 
 class _Pair:
@@ -670,15 +675,57 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                         kind="accepted")
         return u_new, cov_new
 
+    def polish_now():
+        """Whether to polish now rather than render the next iteration (``end_polish``
+        with a budget), where the last iteration found its step within its noise (z² <
+        9n: it grew the spp and took no step): by the predicted trace (relative to θ)
+        of the end point's covariance, its render part M⁻¹RM⁻¹ (R = the last pair's
+        Cov_render(g), as of 2·its spp of residual samples) scaled to the polish's
+        residual spp, plus the held curvature's part M⁻¹·Cov(dA·δ)·M⁻¹ (δ the pending
+        step), against the next iteration's — its pair's residual samples or the
+        polish it leaves time for, whichever is larger, and its curvature noise scaled
+        by the Jacobians' spp (capped or not).  The target's noise is common to both."""
+        if not (end_polish and time_budget is not None and noise_step and
+                pair is not None and ne is not None and rate["jac"] is not None
+                and ne.K is not None):
+            return False
+        res = res_rate()
+        if not res > 0:
+            return False
+        left = time_budget - recorder.elapsed - 1.2 * res * pair.spp
+        S_now = left / (1.1 * res)
+        if S_now < POLISH_EARLY * cur_spp:
+            return False
+        S_next = max(left - ahead(cur_spp, pair.spp), 0.0) / (1.1 * res)
+        Mi = np.linalg.inv(ne.curvature())
+        th = _theta(bounds, u)
+        w = (_chain(bounds, u) / np.where(np.abs(th) > 0, th, 1.0)) ** 2
+        tr_R = float(np.sum(w * np.diag(Mi @ ne.cov_render @ Mi)))
+        Kd = ne.K @ solve_step(ne, 0.0)
+        tr_A = float(np.sum(w * np.diag(Mi @ (Kd.T @ Kd) @ Mi)))
+
+        def jac_total(sp):
+            k = split(sp)
+            return k * jac_spp(sp // k)
+
+        jr = jac_total(pair.spp) / max(jac_total(cur_spp), 1)
+        now = 2.0 * pair.spp / S_now * tr_R + tr_A
+        nxt = 2.0 * pair.spp / max(S_next, 2.0 * cur_spp) * tr_R + jr * tr_A
+        return now < nxt
+
     carry, pair, ne, trials = None, None, None, 0
     ends = []            # (end point u, pair, ne) of the iterations at max spp
     noise_step = False   # the last iteration grew the spp instead of taking its step
     W_step = None        # the last step's −∂δ/∂g (endpoint_covariance)
     converged = False
     for it in range(iterations):
-        if it and over_budget(cur_spp, carry.spp if carry is not None else 0):
+        early = bool(it) and polish_now()
+        if it and (early or over_budget(cur_spp, carry.spp if carry is not None else 0)):
             message = (f"stopped by the time budget after {it} iterations (the next, at "
-                       f"{cur_spp} spp, would end past it)")
+                       f"{cur_spp} spp, would end past it)") if not early else (
+                f"stopped after {it} iterations to polish: the last step was within "
+                f"its noise, and a residual with the time left is predicted to give a "
+                f"smaller covariance than the next iteration at {cur_spp} spp")
             if noise_step:
                 # the last iteration grew the spp and did not step: its step is the
                 # estimate now (a noise-sized one; its covariance is the error bar)
