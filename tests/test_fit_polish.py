@@ -25,25 +25,33 @@ RES, JAC, OVER = 0.002, 0.01, 0.01
 
 
 class _Model:
-    def __init__(self, clock, case, rn=0.3, jn=0.3, tn=0.02):
+    """``cap``: the Jacobians' spp cap (as SplitSpp's ``jacobian_cap``): a residual at
+    spp, its Jacobian's noise and cost at min(spp, cap)."""
+
+    def __init__(self, clock, case, rn=0.3, jn=0.3, tn=0.02, cap=None):
         x = np.linspace(-1, 1, M)
         self.X = np.stack([0.1 * (1.0 + 0.5 * x), 0.1 * np.cos(3 * x)], axis=1)
         self.tau = tn * np.random.default_rng([case, 99]).normal(size=M)
         self.y = self.X @ TRUTH + self.tau
         self.clock, self.spp = clock, 4
         self.rn, self.jn = rn, jn
+        if cap is not None:
+            self.jacobian_cap = int(cap)
 
     def _noise(self, seed):
         rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, self.spp])
         s = 1.0 / np.sqrt(self.spp)
-        return self.rn * s * rng.normal(size=M), self.jn * s * rng.normal(size=self.X.shape)
+        sj = 1.0 / np.sqrt(min(self.spp, getattr(self, "jacobian_cap", self.spp)))
+        return self.rn * s * rng.normal(size=M), self.jn * sj * rng.normal(size=self.X.shape)
 
     def residual(self, theta, seed):
         self.clock.now += OVER + RES * self.spp
         return self.X @ theta + self._noise(seed)[0] - self.y
 
     def residual_jacobian(self, theta, seed):
-        self.clock.now += OVER + JAC * self.spp
+        cap = getattr(self, "jacobian_cap", None)
+        self.clock.now += OVER + (JAC * self.spp if cap is None else
+                                  RES * self.spp + JAC * min(self.spp, cap))
         eps, E = self._noise(seed)
         return self.X @ theta + eps - self.y, self.X + E
 
@@ -52,9 +60,9 @@ class _Model:
         return np.linalg.lstsq(self.X, self.y, rcond=None)[0]
 
 
-def _fit(case, budget, polish, tn=0.02, **kw):
+def _fit(case, budget, polish, tn=0.02, cap=None, **kw):
     clock = counted_clock()
-    model = _Model(clock, case, tn=tn)
+    model = _Model(clock, case, tn=tn, cap=cap)
     u, info = run_gauss_newton(model, np.array([2.0, 0.0]), [Bound(), Bound()], clock,
                                iterations=30, spp=4, max_spp=kw.pop("max_spp", 64),
                                seed=case, pairs=4, time_budget=budget, end_polish=polish,
@@ -180,25 +188,29 @@ def test_never_nan_at_the_edge_of_a_range():
 
 
 def test_polishing_early_is_chosen_by_the_predicted_covariance(monkeypatch):
-    """With a budget, where the last step was within its noise, the fit polishes instead
-    of rendering its next iteration only when the predicted covariance is smaller
-    (``polish_now``).  Over 80 cases at a tight budget, the end points' rms error is no
-    larger than never polishing early (measured 0.0047 / 0.0070 against 0.0058 /
-    0.0088).  Polishing early wherever the time left pays for 4× the next spp (no
-    prediction: from the 4-spp pair's noisy curvature) was 3–8× worse (0.037 / 0.072):
-    the comparison must see it."""
+    """With a budget, where the last step was within its noise and the Jacobians' spp
+    cap binds already (the next iteration's would be no more precise), the fit polishes
+    instead of rendering its next iteration when the predicted covariance is smaller
+    (``polish_now``).  Jacobians capped at 8 spp, 80 cases at a tight budget: the end
+    points' rms error is below never polishing early's (measured 0.0037 / 0.0057
+    against 0.0053 / 0.0075).  Uncapped Jacobians (each iteration's more precise):
+    never early — polishing from the 4-spp pair's curvature there was 3–8× worse.
+    (Not covered: Jacobians capped at 4 spp, R/S_J ≈ 2, where early polishing was
+    worse, 0.0117 against 0.0074 for the second unknown.)"""
     import mi_hypertex.fit.gauss_newton as gn
 
-    def run(early):
+    def run(early, cap):
         monkeypatch.setattr(gn, "POLISH_EARLY", early)
         errs, stops = [], 0
         for case in range(1, 81):
-            u, info, _ = _fit(case, 12.0, True, tn=0.005, max_spp=1024)
+            u, info, _ = _fit(case, 12.0, True, tn=0.005, cap=cap, max_spp=1024)
             errs.append(u - TRUTH)
             stops += info.message.startswith("stopped after")
         return np.sqrt(np.mean(np.square(errs), axis=0)), stops
 
-    rms_early, early_stops = run(4)
-    rms_late, late_stops = run(10 ** 9)
+    rms_early, early_stops = run(4, 8)
+    rms_late, late_stops = run(10 ** 9, 8)
     assert late_stops == 0 and early_stops >= 40, (early_stops, late_stops)
-    assert np.all(rms_early <= 1.05 * rms_late), (rms_early, rms_late)
+    assert np.all(rms_early <= 0.9 * rms_late), (rms_early, rms_late)
+    _, uncapped_stops = run(4, None)
+    assert uncapped_stops == 0, uncapped_stops

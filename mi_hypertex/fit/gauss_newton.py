@@ -678,7 +678,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     def polish_now():
         """Whether to polish now rather than render the next iteration (``end_polish``
         with a budget), where the last iteration found its step within its noise (z² <
-        9n: it grew the spp and took no step): by the predicted trace (relative to θ)
+        9n: it grew the spp and took no step) and the next iteration's Jacobians would
+        be no more precise than the last (their spp cap binds already): by the
+        predicted trace (relative to θ)
         of the end point's covariance, its render part M⁻¹RM⁻¹ (R = the last pair's
         Cov_render(g), as of 2·its spp of residual samples) scaled to the polish's
         residual spp, plus the held curvature's part M⁻¹·Cov(dA·δ)·M⁻¹ (δ the pending
@@ -709,6 +711,13 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             return k * jac_spp(sp // k)
 
         jr = jac_total(pair.spp) / max(jac_total(cur_spp), 1)
+        if jr < 1.0:
+            # the next iteration's Jacobians would be more precise (not yet at their
+            # cap): its curvature and the distance it covers are worth more than a
+            # residual's samples (measured: the fuzzy ball's 2 unknowns polished from a
+            # 4-spp pair ended 3.4 % off, from a 16-spp pair reached 2 % at 77 CPU s
+            # instead of 15.6)
+            return False
         now = 2.0 * pair.spp / S_now * tr_R + tr_A
         nxt = 2.0 * pair.spp / max(S_next, 2.0 * cur_spp) * tr_R + jr * tr_A
         return now < nxt
