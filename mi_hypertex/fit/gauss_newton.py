@@ -678,9 +678,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     def polish_now():
         """Whether to polish now rather than render the next iteration (``end_polish``
         with a budget), where the last iteration found its step within its noise (z² <
-        9n: it grew the spp and took no step) and the next iteration's Jacobians would
-        be no more precise than the last (their spp cap binds already): by the
-        predicted trace (relative to θ)
+        9n: it grew the spp and took no step), the next iteration's Jacobians would
+        be no more precise than the last (their spp cap binds already) and it would be
+        the last that fits the budget: by the predicted trace (relative to θ)
         of the end point's covariance, its render part M⁻¹RM⁻¹ (R = the last pair's
         Cov_render(g), as of 2·its spp of residual samples) scaled to the polish's
         residual spp, plus the held curvature's part M⁻¹·Cov(dA·δ)·M⁻¹ (δ the pending
@@ -697,6 +697,11 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         left = time_budget - recorder.elapsed - 1.2 * res * pair.spp
         S_now = left / (1.1 * res)
         if S_now < POLISH_EARLY * cur_spp:
+            return False
+        if left > ahead(cur_spp, pair.spp) + ahead(cur_spp, 0):
+            # only the last iteration the budget leaves room for is replaced: while two
+            # more fit, the iterations go on (the fuzzy ball's 2 unknowns, seed 2,
+            # polished from 16 spp at 8 CPU s reached 2 % at 68 CPU s instead of 10.6)
             return False
         S_next = max(left - ahead(cur_spp, pair.spp), 0.0) / (1.1 * res)
         Mi = np.linalg.inv(ne.curvature())
