@@ -214,3 +214,65 @@ def test_polishing_early_is_chosen_by_the_predicted_covariance(monkeypatch):
     assert np.all(rms_early <= 0.9 * rms_late), (rms_early, rms_late)
     _, uncapped_stops = run(4, None)
     assert uncapped_stops == 0, uncapped_stops
+
+
+def test_a_second_chord_step_cuts_what_a_noisy_held_curvature_leaves():
+    """Oracle for the staged polish (``POLISH_STAGES``): on an ill-conditioned problem
+    (two nearly collinear columns, as the fuzzy ball's α–density valley) from a point
+    far along the weak direction, with a held Jacobian pair at 4 spp, one chord step
+    leaves part of the distance (I − M⁻¹JhᵀJ̄ is not 0 where M's weak eigenvalue is
+    noisy); a first step from a third of the residual samples and a second from the
+    other two thirds at its end point land closer to the optimum over 200 cases (rms
+    error of the weak combination). Fails if the second step restarted from the first
+    point or if a single step already removed the offset."""
+    x = np.linspace(-1, 1, M)
+    X = np.stack([0.1 * (1.0 + 0.5 * x), 0.1 * (1.0 + 0.2 * x) + 0.05 * np.cos(3 * x)],
+                 axis=1)
+    weak = np.linalg.svd(X)[2][-1]
+    one, two = [], []
+    for case in range(200):
+        rng = np.random.default_rng([case, 11])
+        y = X @ TRUTH
+        opt = np.linalg.lstsq(X, y, rcond=None)[0]
+        u = opt + 0.3 * weak
+
+        def residual(at, spp):
+            return X @ at + 0.3 / np.sqrt(spp) * rng.normal(size=M) - y
+
+        sj = 0.3 / np.sqrt(4)
+        Ja, Jb = X + sj * rng.normal(size=X.shape), X + sj * rng.normal(size=X.shape)
+        ne = normal_equations(residual(u, 4), Ja, residual(u, 4), Jb)
+        Jh = 0.5 * (Ja + Jb)
+        C = np.outer(weak, weak) * 0.09
+        single = polish_step(Jh, ne, [residual(u, 96) for _ in range(8)], C)
+        first = polish_step(Jh, ne, [residual(u, 32) for _ in range(8)], C)
+        u1 = u + first.delta
+        second = polish_step(Jh, ne, [residual(u1, 64) for _ in range(8)], first.cov)
+        one.append(float(weak @ (u + single.delta - opt)))
+        two.append(float(weak @ (u1 + second.delta - opt)))
+    rms = lambda e: float(np.sqrt(np.mean(np.square(e))))     # noqa: E731
+    # measured 0.151 against 0.199 (a single step with noise-free residuals: 0.193 —
+    # the held curvature, shrunk where its noise is large, leaves most of the offset)
+    assert rms(two) < 0.85 * rms(one), (rms(two), rms(one))
+    assert rms(one) > 0.15, rms(one)
+
+
+def test_a_budget_stop_polishes_in_stages(monkeypatch):
+    """With a time budget the polish takes its first chord step from its first render
+    and the last from the renders of the time then left (``POLISH_STAGES`` = 2): a
+    budget-stopped fit reports both steps, ends within its budget, finite; with one
+    stage, one step."""
+    import mi_hypertex.fit.gauss_newton as gn
+    for stages in (2, 1):
+        monkeypatch.setattr(gn, "POLISH_STAGES", stages)
+        seen = 0
+        for case in range(1, 11):
+            u, info, t = _fit(case, 30.0, True, max_spp=1024)
+            assert np.all(np.isfinite(u)) and t <= 30.0
+            if info.polish and info.polish.get("accepted"):
+                assert info.polish["stages"] <= stages, info.polish
+                staged = "a chord step from" in info.polish["event"]
+                assert staged or stages == 1 or info.polish["stages"] <= 1
+                assert not (staged and stages == 1), info.polish["event"]
+                seen += staged if stages == 2 else info.polish["stages"] == 1
+        assert seen >= 5, (stages, seen)

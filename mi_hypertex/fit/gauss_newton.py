@@ -304,6 +304,9 @@ POLISH_CHUNK = 2048
 POLISH_MAX_SPP = 16384
 #: Without a time budget, the polishing step's spp over the last iteration's
 POLISH_GROWTH = 4
+#: Chord steps of a polish with a time budget: the first from its first render (a third
+#: of the spp the time left pays for), the last from the renders of the time then left
+POLISH_STAGES = 2
 #: With one, the fit may polish instead of rendering its next iteration (at s spp)
 #: where the last step was within its noise, the time left pays for at least this × s
 #: spp of residual, and the predicted covariance is smaller (:func:`run_gauss_newton`'s
@@ -621,7 +624,37 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         chunks = -(-S // per) if time_budget is None else None
         theta = _theta(bounds, u_)
         t0 = recorder.elapsed
-        rs, c = [], 0
+        Ja_, Jb_ = pair.side(0)[1], pair.side(1)[1]
+        Jh = 0.5 * (Ja_ + Jb_)
+
+        def step(rs_, u0_, cov0_, theta0):
+            """(ok, pol, u, cov, …) of the chord step from u0_ with the residuals rs_."""
+            pol = polish_step(Jh, ne, rs_, cov0_, block)
+            wrel = (np.abs(_chain(bounds, u0_)) /
+                    np.where(np.abs(theta0) > 0, np.abs(theta0), 1.0)) ** 2
+            tr_cur = float(np.sum(np.diag(cov0_) * wrel))
+            tr_pol = float(np.sum(np.diag(pol.cov) * wrel))
+            length = float(np.linalg.norm(pol.delta / scales))
+            ok = bool(np.all(np.isfinite(pol.delta)) and np.all(np.isfinite(pol.cov))
+                      and length <= radius and tr_pol < tr_cur)
+            if not ok:
+                return ok, pol, u0_, cov0_, tr_cur, tr_pol, length
+            if polish_average:
+                Lam, cov_new = combine_polish(cov0_, pol, ne)
+                return ok, pol, _clip_u(u0_ + Lam @ pol.delta, bounds), cov_new, \
+                    tr_cur, tr_pol, length
+            return ok, pol, _clip_u(u0_ + pol.delta, bounds), pol.cov, tr_cur, tr_pol, \
+                length
+
+        # with a budget the polish is staged (POLISH_STAGES): the first render's chord
+        # step is taken before the rest of the time is rendered at its end point — the
+        # held curvature's noise leaves part of the distance to the optimum after one
+        # step (its contraction I − M⁻¹JhᵀJ̄), which a second step from fresh residuals
+        # cuts again (the fuzzy ball's 4 unknowns, seed 4: a step of 7.6 % along the
+        # α–density valley from a curvature capped at 8 spp)
+        staged = time_budget is not None and POLISH_STAGES > 1
+        rs, c, stages, S_stage = [], 0, 0, 0
+        first = None            # (spp, trace before, after) of an earlier stage's step
         while True:
             t1 = recorder.elapsed
             sd = tea(seed, 700001 + c)
@@ -634,44 +667,47 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 rs += [np.asarray(objective.residual(theta, tea(sd, k)), np.float64)
                        for k in range(G)]
             c += 1
+            S_stage += per
             cost = recorder.elapsed - t1
             if chunks is not None:
                 if c >= chunks:
                     break
             elif (c + 1) * per > POLISH_MAX_SPP or 1.1 * cost > left():
                 break
+            if staged and stages < POLISH_STAGES - 1:
+                ok, pol, u_s, cov_s, tr_a, tr_b, _ = step(rs, u_, cov_, theta)
+                if not ok:
+                    staged = False      # go on rendering at u_: one step at the end
+                    continue
+                recorder.record(pol.loss, _theta(bounds, u_s), spp=S_stage,
+                                kind="accepted")
+                first = (S_stage, tr_a, tr_b) if first is None else first
+                u_, cov_, theta = u_s, cov_s, _theta(bounds, u_s)
+                rs, S_stage, stages = [], 0, stages + 1
         objective.spp = at
         price("res", recorder.elapsed - t0, float(per * c), {jac_spp(per // G)})
         S = per * c
-        Ja_, Jb_ = pair.side(0)[1], pair.side(1)[1]
-        pol = polish_step(0.5 * (Ja_ + Jb_), ne, rs, cov_, block)
-        wrel = (np.abs(_chain(bounds, u_)) /
-                np.where(np.abs(theta) > 0, np.abs(theta), 1.0)) ** 2
-        tr_cur = float(np.sum(np.diag(cov_) * wrel))
-        tr_pol = float(np.sum(np.diag(pol.cov) * wrel))
-        length = float(np.linalg.norm(pol.delta / scales))
-        ok = bool(np.all(np.isfinite(pol.delta)) and np.all(np.isfinite(pol.cov))
-                  and length <= radius and tr_pol < tr_cur)
+        ok, pol, u_new, cov_new, tr_cur, tr_pol, length = step(rs, u_, cov_, theta)
         polished.update(spp=int(S), groups=len(rs), length=length,
                         radius=float(radius), trace_before=tr_cur, trace_after=tr_pol,
-                        rho=pol.rho, accepted=ok, theta_before=theta.tolist(),
+                        rho=pol.rho, accepted=ok or first is not None,
+                        theta_before=theta.tolist(), stages=stages + int(ok),
                         cov_before=np.asarray(cov_, np.float64).tolist())
+        earlier = (f"a chord step from {first[0]} spp, then " if first is not None
+                   else "")
         if not ok:
             why_not = ("outside the trust radius" if length > radius else
                        "its covariance is not smaller" if np.isfinite(tr_pol) else
                        "not finite")
-            polished["event"] = f"polishing step at {S} spp rejected: {why_not}"
+            polished["event"] = (f"polishing: {earlier}the step at {S_stage} spp "
+                                 f"rejected: {why_not}")
             recorder.record(pol.loss, _theta(bounds, _clip_u(u_ + np.nan_to_num(
-                pol.delta), bounds)), spp=S, kind="trial")
+                pol.delta), bounds)), spp=S_stage, kind="trial")
             return u_, cov_
-        if polish_average:
-            Lam, cov_new = combine_polish(cov_, pol, ne)
-            u_new = _clip_u(u_ + Lam @ pol.delta, bounds)
-        else:
-            u_new, cov_new = _clip_u(u_ + pol.delta, bounds), pol.cov
-        polished["event"] = (f"polished: residuals at {S} spp ({c} render(s), "
-                             f"{len(rs)} groups), the last Jacobian held")
-        recorder.record(pol.loss, _theta(bounds, u_new), spp=S,
+        polished["event"] = (f"polished: {earlier}residuals at {S_stage} spp "
+                             f"({c} render(s) in all, {len(rs)} groups), the last "
+                             "Jacobian held")
+        recorder.record(pol.loss, _theta(bounds, u_new), spp=S_stage,
                         kind="accepted")
         return u_new, cov_new
 
