@@ -164,7 +164,8 @@ def test_a_clearly_negative_curvature_is_noise_not_a_degeneracy():
                                        ({"error_spp": 0}, "error_spp"),
                                        ({"budget_clock": "cpu"}, "budget_clock"),
                                        ({"precision": 0}, "precision"),
-                                       ({"precision": 1.5}, "precision")])
+                                       ({"precision": 1.5}, "precision"),
+                                       ({"end_polish": "no"}, "end_polish")])
 def test_new_options_are_validated(kw, match):
     with pytest.raises(FitError, match=match):
         fit(None, None, "alpha", **kw)

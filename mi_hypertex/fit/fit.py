@@ -164,6 +164,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     if error_spp is not None and not (isinstance(error_spp, (int, np.integer))
                                       and error_spp >= 1):
         raise FitError(f"fit: 'error_spp' must be a positive integer, got {error_spp!r}")
+    if not isinstance(end_polish, (bool, np.bool_)):
+        raise FitError(f"fit: 'end_polish' must be True or False, got {end_polish!r}")
     if budget_clock not in ("wall", "process"):
         raise FitError(f"fit: 'budget_clock' must be 'wall' or 'process', got "
                        f"{budget_clock!r}")
