@@ -572,7 +572,7 @@ def test_walk_to_the_neighbour_gives_the_same_w(monkeypatch, steps):
     m = trimesh.creation.torus(1.0, 0.35, major_sections=48, minor_sections=24)
     field = skin_field(m.vertices, m.faces, 0.1, alpha=0.5)
     faces = field.skin.faces
-    nb = face_neighbours(faces)
+    nb = face_neighbours(field.skin.vertices, faces)
     for j in range(3):
         edge = np.sort(faces[:, [(j + 1) % 3, (j + 2) % 3]], axis=1)
         other = np.sort(faces[nb[:, j]], axis=1)

@@ -139,7 +139,7 @@ class Skin:
         self.face_arrays = tuple(arrays)                            # Dr.Jit, width M
         self.packed = owned(mi.Float, pack_faces(*self._face_np))  # PACKED floats a face
         # per face the face across the edge opposite each vertex (itself where none)
-        self.neighbours = owned(mi.UInt32, face_neighbours(self.faces).ravel())
+        self.neighbours = owned(mi.UInt32, face_neighbours(self.vertices, self.faces).ravel())
         self.grid = None
         self.h_top = None
         self.rebuild(h_top)
@@ -367,25 +367,21 @@ class Skin:
         return int(own[k]), int(np.array(other)[0]), float(hs[k]), pts[k]
 
 
-def face_neighbours(faces):
-    """(M, 3) uint32: for each face and vertex j the face across the edge opposite j
-    (one of them on a non-manifold edge), the face itself where there is none."""
-    m = len(faces)
-    own = np.repeat(np.arange(m), 3)
-    corner = np.tile(np.arange(3), m)
-    a = faces[own, (corner + 1) % 3]
-    b = faces[own, (corner + 2) % 3]
-    key = np.minimum(a, b).astype(np.int64) * (int(faces.max()) + 1) + np.maximum(a, b)
-    order = np.lexsort((own, key))
-    key, own_s = key[order], own[order]
-    out = own.copy()                      # none: itself
-    same_next = np.zeros(len(key), bool)
-    same_next[:-1] = key[1:] == key[:-1]
-    # a pair of consecutive half-edges on one edge: each the other's neighbour
-    i = np.nonzero(same_next)[0]
-    out[order[i]] = own_s[i + 1]
-    out[order[i + 1]] = own_s[i]
-    return out.reshape(m, 3).astype(np.uint32)
+def face_neighbours(vertices, faces):
+    """(M, 3) uint32: for each face and vertex j the face across the edge opposite j,
+    the face itself where there is none (a boundary or non-manifold edge): trimesh's
+    face adjacency, each pair's shared edge giving the corner opposite it."""
+    import trimesh
+    faces = np.asarray(faces)
+    mesh = trimesh.Trimesh(vertices, faces, process=False, validate=False)
+    pairs, edges = mesh.face_adjacency, mesh.face_adjacency_edges
+    out = np.repeat(np.arange(len(faces))[:, None], 3, axis=1)
+    for this, other in ((0, 1), (1, 0)):
+        f = pairs[:, this]
+        opposite = np.argmax((faces[f] != edges[:, :1]) & (faces[f] != edges[:, 1:]),
+                             axis=1)
+        out[f, opposite] = pairs[:, other]
+    return out.astype(np.uint32)
 
 
 def fold_heights(a, e1, e2, na, d1, d2):
