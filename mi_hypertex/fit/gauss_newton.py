@@ -586,11 +586,15 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         used = (len(subs), pair.spp // len(subs))
         return endpoint_covariance(ne, end_noise(ne, subs), lam_, W)
 
+    def rel_weights(at_u):
+        """(dθ/du / θ)² per unknown at ``at_u`` (θ taken as 1 where it is 0): a
+        covariance in u times these is relative to θ."""
+        th = np.abs(_theta(bounds, at_u))
+        return (_chain(bounds, at_u) / np.where(th > 0, th, 1.0)) ** 2
+
     def rel_se(cov, at_u):
         """Each unknown's standard error at ``at_u`` over |θ| (over 1 where θ = 0)."""
-        th = np.abs(_theta(bounds, at_u))
-        se = np.sqrt(np.maximum(np.diag(cov), 0.0)) * np.abs(_chain(bounds, at_u))
-        return se / np.where(th > 0, th, 1.0)
+        return np.sqrt(np.maximum(np.diag(cov), 0.0) * rel_weights(at_u))
 
     polished = {}
 
@@ -627,11 +631,10 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         Ja_, Jb_ = pair.side(0)[1], pair.side(1)[1]
         Jh = 0.5 * (Ja_ + Jb_)
 
-        def step(rs_, u0_, cov0_, theta0):
+        def step(rs_, u0_, cov0_):
             """(ok, pol, u, cov, …) of the chord step from u0_ with the residuals rs_."""
             pol = polish_step(Jh, ne, rs_, cov0_, block)
-            wrel = (np.abs(_chain(bounds, u0_)) /
-                    np.where(np.abs(theta0) > 0, np.abs(theta0), 1.0)) ** 2
+            wrel = rel_weights(u0_)
             tr_cur = float(np.sum(np.diag(cov0_) * wrel))
             tr_pol = float(np.sum(np.diag(pol.cov) * wrel))
             length = float(np.linalg.norm(pol.delta / scales))
@@ -654,7 +657,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         # α–density valley from a curvature capped at 8 spp)
         staged = time_budget is not None and POLISH_STAGES > 1
         rs, c, stages, S_stage = [], 0, 0, 0
-        first = None            # (spp, trace before, after) of an earlier stage's step
+        first = None            # the spp of an earlier stage's step
         while True:
             t1 = recorder.elapsed
             sd = tea(seed, 700001 + c)
@@ -675,25 +678,25 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             elif (c + 1) * per > POLISH_MAX_SPP or 1.1 * cost > left():
                 break
             if staged and stages < POLISH_STAGES - 1:
-                ok, pol, u_s, cov_s, tr_a, tr_b, _ = step(rs, u_, cov_, theta)
+                ok, pol, u_s, cov_s, *_ = step(rs, u_, cov_)
                 if not ok:
                     staged = False      # go on rendering at u_: one step at the end
                     continue
                 recorder.record(pol.loss, _theta(bounds, u_s), spp=S_stage,
                                 kind="accepted")
-                first = (S_stage, tr_a, tr_b) if first is None else first
+                first = S_stage if first is None else first
                 u_, cov_, theta = u_s, cov_s, _theta(bounds, u_s)
                 rs, S_stage, stages = [], 0, stages + 1
         objective.spp = at
         price("res", recorder.elapsed - t0, float(per * c), {jac_spp(per // G)})
         S = per * c
-        ok, pol, u_new, cov_new, tr_cur, tr_pol, length = step(rs, u_, cov_, theta)
+        ok, pol, u_new, cov_new, tr_cur, tr_pol, length = step(rs, u_, cov_)
         polished.update(spp=int(S), groups=len(rs), length=length,
                         radius=float(radius), trace_before=tr_cur, trace_after=tr_pol,
                         rho=pol.rho, accepted=ok or first is not None,
                         theta_before=theta.tolist(), stages=stages + int(ok),
                         cov_before=np.asarray(cov_, np.float64).tolist())
-        earlier = (f"a chord step from {first[0]} spp, then " if first is not None
+        earlier = (f"a chord step from {first} spp, then " if first is not None
                    else "")
         if not ok:
             why_not = ("outside the trust radius" if length > radius else
@@ -741,8 +744,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             return False
         S_next = max(left - ahead(cur_spp, pair.spp), 0.0) / (1.1 * res)
         Mi = np.linalg.inv(ne.curvature())
-        th = _theta(bounds, u)
-        w = (_chain(bounds, u) / np.where(np.abs(th) > 0, th, 1.0)) ** 2
+        w = rel_weights(u)
         tr_R = float(np.sum(w * np.diag(Mi @ ne.cov_render @ Mi)))
         Kd = ne.K @ solve_step(ne, 0.0)
         tr_A = float(np.sum(w * np.diag(Mi @ (Kd.T @ Kd) @ Mi)))

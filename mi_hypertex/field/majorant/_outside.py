@@ -367,7 +367,7 @@ def shrink_grid(boundary, edge, max_voxels=None) -> ShrinkGrid:
     grow = max(4 * edge, 0.1 * float(np.max(v_hi - v_lo)))   # balls beside H's box
     cached = _SHRINK_GRIDS.get(boundary)
     if cached is not None and _serves(cached[0], cached[1].edge, _voxel_edge(
-            edge, np.minimum(v_lo, v_lo - grow), np.maximum(v_hi, v_hi + grow), max_voxels)):
+            edge, v_lo - grow, v_hi + grow, max_voxels)):
         return cached[1]
     s, origin, edt, eps, slack = _build_distance_grid(boundary, edge, v_lo - grow,
                                                       v_hi + grow, max_voxels)
