@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import common  # noqa: E402,F401
+import common  # noqa: E402
 
 import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
@@ -47,14 +47,6 @@ def objective(res=48, spp=16, names=NAMES, nee=True):
     integ.derivative_nee = bool(nee)
     return Objective(s, resolve(mi.traverse(s), list(names)),
                      [(s.sensors()[0], np.zeros((res, res, 3)))], integ, spp, l2())
-
-
-def _kernels():
-    """(codegen s, execution s, kernels, cache misses) of the kernels since the last call."""
-    h = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
-    return (sum(k.get("codegen_time", 0.0) for k in h) / 1e3,
-            sum(k.get("execution_time", 0.0) for k in h) / 1e3, len(h),
-            sum(not k.get("cache_hit", False) for k in h))
 
 
 def _replay(obj, sampler, spp, ray, weight, pos, state, column, cache=None):
@@ -99,36 +91,39 @@ def phases(obj, seed, column=None, shared=False):
     try:
         if shared:
             _replay(obj, sampler, spp, ray, weight, pos, state, 0, cache)
-        _kernels()
-        t_set, t_trace, t_dev = _replay(obj, sampler, spp, ray, weight, pos, state, column,
-                                        cache)
+        with common.KernelLog() as log:
+            t_set, t_trace, t_dev = _replay(obj, sampler, spp, ray, weight, pos, state,
+                                            column, cache)
     finally:
         integ.drop_direct_light()
-    codegen, execution, n, miss = _kernels()
-    return dict(set=t_set, trace=t_trace, develop=t_dev, codegen=codegen, run=execution,
-                kernels=n, misses=miss, total=t_set + t_trace + t_dev)
+    return dict(set=t_set, trace=t_trace, develop=t_dev, **_kernel_columns(log),
+                total=t_set + t_trace + t_dev)
+
+
+def _kernel_columns(log):
+    """The table's kernel columns from a :class:`common.KernelLog`."""
+    return dict(codegen=log.codegen_s, run=log.execution_s, kernels=len(log.kernels),
+                misses=log.compiled)
 
 
 def primal_phases(obj, seed):
     sensor = obj.targets[0][0]
     obj.set(obj.start)
-    _kernels()
-    c0 = time.process_time()
-    with dr.suspend_grad():
-        sampler, spp, ray, weight, pos, L, valid, aovs, state = \
-            O._primal_pass(obj, sensor, seed)
-        c1 = time.process_time()
-        dr.eval(L, valid, aovs, state, sampler, ray, pos, weight)
-        O._develop(sensor.film(), pos, L * weight, valid, aovs, ray, spp)
-        dr.sync_thread()
-    c2 = time.process_time()
-    codegen, execution, n, miss = _kernels()
-    return dict(set=0.0, trace=c1 - c0, develop=c2 - c1, codegen=codegen, run=execution,
-                kernels=n, misses=miss, total=c2 - c0)
+    with common.KernelLog() as log:
+        c0 = time.process_time()
+        with dr.suspend_grad():
+            sampler, spp, ray, weight, pos, L, valid, aovs, state = \
+                O._primal_pass(obj, sensor, seed)
+            c1 = time.process_time()
+            dr.eval(L, valid, aovs, state, sampler, ray, pos, weight)
+            O._develop(sensor.film(), pos, L * weight, valid, aovs, ray, spp)
+            dr.sync_thread()
+        c2 = time.process_time()
+    return dict(set=0.0, trace=c1 - c0, develop=c2 - c1, **_kernel_columns(log),
+                total=c2 - c0)
 
 
 def table(reps=3, res=48, spp=16):
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
     rows = []
     for nee in (False, True):
         obj = objective(res, spp, nee=nee)
@@ -171,12 +166,10 @@ def noise(seeds=8, res=48, spp=16, nee=True):
 
 def markdown(rows):
     keys = ("set", "trace", "develop", "codegen", "run", "total")
-    out = ["| pass | " + " | ".join(keys) + " | kernels (misses) |",
-           "|---|" + "---|" * (len(keys) + 1)]
-    for label, r in rows:
-        out.append(f"| {label} | " + " | ".join(f"{r[k]:.3f}" for k in keys)
-                   + f" | {r['kernels']:.0f} ({r['misses']:.0f}) |")
-    return "\n".join(out)
+    return common.markdown_table(
+        ["pass", *keys, "kernels (misses)"],
+        [[label, *(r[k] for k in keys), f"{r['kernels']:.0f} ({r['misses']:.0f})"]
+         for label, r in rows])
 
 
 def main():
