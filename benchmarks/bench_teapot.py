@@ -139,34 +139,33 @@ def part_split(cfg, out):
     from mi_hypertex.images import Image, film_image, write_render
     from mi_hypertex.scene import load_scene
     stamp("import")
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    w, h, spp = cfg["speed"]
-    scene, sensor, size = load_scene(SCENE, {}, (w, h), 0)
-    dr.sync_thread()
-    stamp("load")
-    for shape in scene.shapes():
-        medium = shape.interior_medium()
-        if medium is not None and hasattr(medium, "majorant_grid"):
-            medium.majorant_grid()
-    dr.sync_thread()
-    stamp("majorant grid")
-    counts = pass_counts(spp, size[0] * size[1])
-    acc = None
-    for k, n in enumerate(counts):
-        mi.render(scene, sensor=sensor, spp=n, seed=k << 16)
+    sys.path.insert(0, HERE)
+    import common
+    with common.KernelLog() as log:
+        w, h, spp = cfg["speed"]
+        scene, sensor, size = load_scene(SCENE, {}, (w, h), 0)
         dr.sync_thread()
-        img = film_image(sensor.film())
-        acc = img.pixels.astype(np.float64) * n if acc is None else acc + img.pixels * n
-        stamp(f"render pass {k + 1} ({n} spp)")
-    with tempfile.TemporaryDirectory() as tmp:
-        write_render(os.path.join(tmp, "tp.exr"),
-                     Image((acc / spp).astype(np.float32), img.channels))
-    stamp("write EXR + PNG")
-    jit = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
-    kernels = dict(count=len(jit), hits=sum(1 for k in jit if k.get("cache_hit")),
-                   codegen=sum(k.get("codegen_time", 0) for k in jit) / 1000,
-                   backend=sum(k.get("backend_time", 0) for k in jit) / 1000,
-                   execution=sum(k.get("execution_time", 0) for k in jit) / 1000)
+        stamp("load")
+        for shape in scene.shapes():
+            medium = shape.interior_medium()
+            if medium is not None and hasattr(medium, "majorant_grid"):
+                medium.majorant_grid()
+        dr.sync_thread()
+        stamp("majorant grid")
+        counts = pass_counts(spp, size[0] * size[1])
+        acc = None
+        for k, n in enumerate(counts):
+            mi.render(scene, sensor=sensor, spp=n, seed=k << 16)
+            dr.sync_thread()
+            img = film_image(sensor.film())
+            acc = img.pixels.astype(np.float64) * n if acc is None else acc + img.pixels * n
+            stamp(f"render pass {k + 1} ({n} spp)")
+        with tempfile.TemporaryDirectory() as tmp:
+            write_render(os.path.join(tmp, "tp.exr"),
+                         Image((acc / spp).astype(np.float32), img.channels))
+        stamp("write EXR + PNG")
+    kernels = dict(count=len(log.kernels), hits=log.hits, codegen=log.frontend_s,
+                   backend=log.backend_s, execution=log.execution_s)
     json.dump(dict(steps=steps, kernels=kernels, passes=len(counts)), open(out, "w"))
 
 

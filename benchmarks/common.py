@@ -124,14 +124,29 @@ class KernelLog:
         dr.set_flag(dr.JitFlag.KernelHistory, self._was)
         return False
 
+    def _seconds(self, key: str) -> float:   # ms in the history
+        return sum(k.get(key, 0.0) for k in self.kernels) / 1000.0
+
     @property
-    def codegen_s(self) -> float:        # ms in the history
-        return sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0)
-                   for k in self.kernels) / 1000.0
+    def codegen_s(self) -> float:
+        """Compile time: Dr.Jit's code generation and the backend's (LLVM / NVRTC)."""
+        return self.frontend_s + self.backend_s
+
+    @property
+    def frontend_s(self) -> float:
+        return self._seconds("codegen_time")
+
+    @property
+    def backend_s(self) -> float:
+        return self._seconds("backend_time")
+
+    @property
+    def hits(self) -> int:
+        return len(self.kernels) - self.compiled
 
     @property
     def execution_s(self) -> float:
-        return sum(k.get("execution_time", 0.0) for k in self.kernels) / 1000.0
+        return self._seconds("execution_time")
 
     @property
     def compiled(self) -> int:
