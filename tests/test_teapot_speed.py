@@ -88,6 +88,31 @@ def test_prefetched_lattice_grid_is_the_one_built_in_place(monkeypatch):
     assert np.array(out0).any() and not np.array(out0).all()
 
 
+def test_prefetched_grid_over_a_larger_box_serves_a_smaller_query(monkeypatch):
+    """A prefetch whose boxes differ from the query's is cached like a grid built in
+    place: a query inside its box takes it (no second build), with the same bounds as a
+    build over that larger box."""
+    from mi_hypertex.field.majorant import _outside
+    ico = trimesh.creation.icosphere(subdivisions=4)          # the lattice path
+    rng = fresh_rng()
+    wide = rng.uniform(-1.6, 1.6, size=(3000, 3))
+    inner = wide[np.all(np.abs(wide) < 1.0, axis=1)]
+    half = lambda n: mi.Float(np.full(n, 0.05, dtype=np.float32))   # noqa: E731
+    ahead = Boundary(make_mesh(ico.vertices, ico.faces))
+    _outside.prefetch_lattice(ahead, to_points(wide), half(len(wide)), 64)
+    plain = Boundary(make_mesh(ico.vertices, ico.faces))
+    _outside.mesh_cell_outside(plain, to_points(wide), half(len(wide)), 64)
+    out0, d0 = _outside.mesh_cell_outside(plain, to_points(inner), half(len(inner)), 64)
+
+    def no_build(*a, **k):
+        raise AssertionError("built again in place")
+    monkeypatch.setattr(_outside, "_build_distance_grid", no_build)
+    out1, d1 = _outside.mesh_cell_outside(ahead, to_points(inner), half(len(inner)), 64)
+    assert ahead not in _outside._PENDING
+    np.testing.assert_array_equal(np.array(d1), np.array(d0))
+    np.testing.assert_array_equal(np.array(out1), np.array(out0))
+
+
 def test_one_walk_tracking_matches_the_linear_ball_closed_form():
     # σt = density·(1 − r): T = exp(−τ(b)); a real collision happens with probability
     # 1 − T, and before the chord's middle with probability 1 − exp(−τ(b)/2); both with

@@ -172,12 +172,10 @@ def _distance_grid(boundary, edge, q_lo, q_hi, max_voxels=None):
     and [q_lo, q_hi], cached per boundary (reused by any query it serves:
     :func:`_serves`, over a box inside the cached one)."""
     pending = _PENDING.pop(boundary, None)
-    if pending is not None:
-        out = pending[-1].result()           # (waited for also when it is not this one)
-        if pending[0] == edge and pending[3] == max_voxels and \
-                np.array_equal(pending[1], q_lo) and np.array_equal(pending[2], q_hi):
-            _DISTANCE_GRIDS[boundary] = (edge, np.array(q_lo), np.array(q_hi)) + out
-            return out
+    if pending is not None:                  # cached like a grid built here: it serves
+        out = pending[-1].result()           # this query if it covers it (_cached_grid)
+        _DISTANCE_GRIDS[boundary] = (pending[0], np.array(pending[1]),
+                                     np.array(pending[2])) + out
     cached = _cached_grid(boundary, edge, q_lo, q_hi, max_voxels)
     if cached is not None:
         return cached
