@@ -551,6 +551,7 @@ def test_hinted_order_and_precomputed_record_give_the_same_w(monkeypatch):
     p = points(np.concatenate([x, box]))
     w_new = np.array(new.w(p))
     monkeypatch.setattr(skin_grid, "VOTES", 0)
+    monkeypatch.setattr(skin_grid, "INLINE", 0)     # (hints in their own array)
     monkeypatch.setattr(skin_mod, "PRECOMPUTED", False)
     old = skin_field(v, f, 0.35, alpha=0.5)
     old.skin.grid.hints = dr.zeros(mi.UInt32, dr.width(old.skin.grid.hints))
@@ -591,3 +592,47 @@ def test_walk_to_the_neighbour_gives_the_same_w(monkeypatch, steps):
     hit = w_scan != W_MISS
     assert hit[:20000].all() and np.array_equal(hit, w_walk != W_MISS)
     assert np.abs(w_walk[hit] - w_scan[hit]).max() < 1e-5
+
+
+def test_slot_records_z_ordered_slots_and_early_stop_give_the_same_w(monkeypatch):
+    # The slot records (start, hints and the bucket's first INLINE faces in one record),
+    # the cells' Z-order within a block and the scan's stop at STOP (not DEEP) change
+    # where things lie in memory and when a lane stops, never which prism a point takes
+    # beyond rounding: W and the found set equal the old layout's (separate arrays, x-
+    # fastest cells, stop at DEEP) at points in the prisms and anywhere in the box.  The
+    # record's face is the entry its hint names, and its starts are the old starts in
+    # the new slot order.
+    import mi_hypertex.geometry.skin as skin_mod
+    import mi_hypertex.geometry.skin_grid as skin_grid
+    m = trimesh.creation.torus(1.0, 0.35, major_sections=48, minor_sections=24)
+    new = skin_field(m.vertices, m.faces, 0.1, alpha=0.5)
+    grid = new.skin.grid
+    assert grid.inline == skin_grid.INLINE > 0 and grid.zorder and skin_mod.STOP < skin_mod.DEEP
+    rng = fresh_rng()
+    x, _ = prism_points(new.skin, rng, 20000)
+    lo, hi = (np.asarray(t) for t in new.bbox())
+    box = lo + (hi - lo) * rng.uniform(size=(20000, 3))
+    p = points(np.concatenate([x, box]))
+    start, end, first, face = (np.array(t) for t in grid.cell_query(p))
+    entries = np.array(grid.entries)
+    held = (end > start) & (first < grid.inline)
+    assert held.mean() > 0.5 and np.all(first[end > start] < (end - start)[end > start])
+    assert np.array_equal(face[held], entries[(start + first)[held]])
+    w_new = np.array(new.w(p))
+    monkeypatch.setattr(skin_grid, "INLINE", 0)
+    monkeypatch.setattr(skin_grid, "ZORDER_SLOTS", False)
+    monkeypatch.setattr(skin_mod, "STOP", skin_mod.DEEP)
+    old = skin_field(m.vertices, m.faces, 0.1, alpha=0.5)
+    w_old = np.array(old.w(p))
+    hit = w_old != W_MISS
+    assert hit[:20000].all() and np.array_equal(hit, w_new != W_MISS)
+    assert np.abs(w_new[hit] - w_old[hit]).max() < 1e-6
+    # the same buckets, slot by slot (the slots renumbered within each block)
+    ijk = np.stack(np.meshgrid(*[np.arange(8)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    place = skin_grid._in_block(ijk[:, 0], ijk[:, 1], ijk[:, 2], True)
+    assert np.array_equal(np.sort(place), np.arange(512))
+    s_new, s_old = np.array(grid.bucket_start), np.array(old.skin.grid.bucket_start)
+    assert len(s_new) == len(s_old)
+    n_new, n_old = np.diff(s_new).reshape(-1, 512), np.diff(s_old).reshape(-1, 512)
+    old_place = skin_grid._in_block(ijk[:, 0], ijk[:, 1], ijk[:, 2], False)
+    assert np.array_equal(n_new[:, place], n_old[:, old_place])

@@ -69,9 +69,22 @@ BARY_TOL = 1e-4
 ITERATIONS = 1
 
 #: A point whose smallest barycentric coordinate in a prism exceeds this lies "well
-#: inside" it: the overlap check refuses a skin where such a point is in another prism,
-#: and the query stops at the first prism holding its point that deep.
+#: inside" it: the overlap check refuses a skin where such a point is in another prism
+#: (the query stops earlier, :data:`STOP`).
 DEEP = 1e-3
+
+#: The scan stops at the first prism holding its point deeper than this (smallest
+#: barycentric coordinate).  Prisms meet only along their shared sides, so a point
+#: inside one by more than float rounding lies in no other: W is that of the prism it
+#: lies deepest in, to rounding, on a skin without overlaps (where prisms overlap by
+#: less than the overlap check's :data:`DEEP` a point takes the first prism it lies in
+#: deeper than this, a verified value of that prism).  It was DEEP (1e-3): the points
+#: within 1e-3 of an edge (0.6 % of the points in a skin, so a few % of 16-lane
+#: packets) scanned their whole bucket; 1e-5: torus, 2²⁰ points in the prisms, CPU ns
+#: per sample, one process, toggled, medians of 9: 1k 30.5 → 23.1 random order, 9k
+#: 45.8 → 38.5, 100k 106 → 99 (Z-order 61 → 54); W bitwise identical at all of them
+#: (issue 17 §1, eighth round).
+STOP = 1e-5
 
 #: A root is accepted only if P lies within this fraction of √|e1(h) × e2(h)| (about
 #: an edge of the offset triangle T(h)) of T(h)'s plane: an unconverged solve is a miss,
@@ -89,6 +102,10 @@ RESIDUAL = 1e-3
 #: occupied cells pay the extra visit (box points +4–17 %); the cotton torus' and moss
 #: ground's renders unchanged (±5 %).  The number of walk visits (0: none).
 WALK = 1
+
+#: A dict to receive each query's visit count (``"visits"``, per lane) from
+#: :meth:`Skin._scan`, for the benchmarks; None: nothing kept.
+STATS = None
 
 
 class SkinFoldError(ValueError):
@@ -220,20 +237,24 @@ class Skin:
         """Best prism over the candidates of p's cell: the one where p's smallest
         barycentric coordinate is largest (ties on shared edges agree on h), as (face,
         that coordinate, h, u, v).  A lane stops at the first prism that holds p deeper
-        than :data:`DEEP`: prisms meet only along their shared sides (the overlap check
-        tests the same depth), so no other prism holds p better; a lane tries first the
+        than :data:`STOP`: prisms meet only along their shared sides (the overlap check
+        refuses overlaps deeper than :data:`DEEP`), so no other prism holds p better
+        (beyond rounding); a lane tries first the
         prism its octant of the cell hints at (:class:`.skin_grid.PrismGrid`), then
         the bucket's others in order, so most queries stop at their first candidate (a
         SIMD packet runs as long as its slowest lane).  With :data:`WALK` the next
         visits are the previous candidate's neighbour across the edge its point lies
         beyond (a lane that missed its hint is mostly near that edge), then the whole
         bucket.  Every candidate is still
-        visited unless a deep one is found, so the order changes no W.  With
+        visited unless one holds p deeper than :data:`STOP`, so the order changes no W
+        (with :data:`.skin_grid.INLINE` the hinted face comes from the cell's slot
+        record, not the entries).  With
         ``exclude`` (face ids) count instead the prisms other than it holding p well
         inside (the overlap check), over every candidate.  ``frame``: also the best
         prism's G = A(u, v) and N(u, v), kept as the loop goes (no second read of its
         face after the loop)."""
-        start, end, first = self.grid.cell_query(p, active)
+        start, end, first, *inline = self.grid.cell_query(p, active)
+        inline = inline[0] if inline else None
         h_top = self.h_top
         packed, entries = self.packed, self.grid.entries
         pad = 1e-6 * h_top
@@ -245,7 +266,7 @@ class Skin:
         def cond(i, best, score, *state):
             if exclude is not None:
                 return i < end
-            return (i < stop) & (score <= DEEP)
+            return (i < stop) & (score <= STOP)
 
         def body(i, best, score, best_h, best_u, best_v, hits, nxt, *kept):
             # the octant's hinted candidate first, then the bucket's others in order
@@ -253,8 +274,16 @@ class Skin:
             if steps:
                 walked = (k >= 1) & (k <= steps)
                 k = dr.select(k > steps, k - steps, 0)
-            f = dr.gather(mi.UInt32, entries,
-                          start + dr.select(k == 0, first, dr.select(k <= first, k - 1, k)))
+            if inline is None:
+                f = dr.gather(mi.UInt32, entries,
+                              start + dr.select(k == 0, first,
+                                                dr.select(k <= first, k - 1, k)))
+            else:  # the hinted face from the slot record where it holds it
+                given = (k == 0) & (first < self.grid.inline)
+                f = dr.gather(mi.UInt32, entries,
+                              start + dr.select(k == 0, first,
+                                                dr.select(k <= first, k - 1, k)), ~given)
+                f = dr.select(given, inline, f)
             if steps:
                 f = dr.select(walked, nxt, f)
             # the whole face record in one 32-float packet gather (two cache lines,
@@ -297,8 +326,10 @@ class Skin:
                  mi.UInt32(0), mi.UInt32(0))
         if frame:
             state += (dr.zeros(mi.Point3f), dr.zeros(mi.Vector3f))
-        _, best, score, h, u, v, hits, _, *kept = dr.while_loop(state, cond, body,
+        i, best, score, h, u, v, hits, _, *kept = dr.while_loop(state, cond, body,
                                                                 label="skin_prisms")
+        if STATS is not None:       # (benchmarks: the prisms each lane visited)
+            STATS["visits"] = i - start
         if exclude is not None:
             return hits
         return (best, score, h, u, v, *kept)

@@ -14,7 +14,8 @@ only the kept entries take memory and count against :data:`MAX_ENTRIES` (a
 100k-triangle skin no longer outgrows it).  Cells are stored by blocks of
 8³ (:data:`BLOCK_BITS`): a dense table over the box gives each occupied block its ordinal
 (or :data:`EMPTY`), the blocks are numbered along a Z-order curve and each holds its 512
-cells' slots in a row, so a cell's slot is block ordinal · 512 + its place in the block:
+cells' slots in a row (along a Z-order curve, :data:`ZORDER_SLOTS`), so a cell's slot
+is block ordinal · 512 + its place in the block:
 no hash collisions (a query visits its own cell's prisms only) and neighbouring cells,
 their entries and (Z-ordered, :mod:`.skin`) faces lie near each other in memory, which
 a coherent stream of queries (a render) reads a cache line after the next.  Only
@@ -84,8 +85,29 @@ MAX_SLOTS = 1 << 25
 #: which is unique): W is the same.
 VOTES = 8
 
+#: Cells in a block along a Z-order curve (else x fastest, then y, z), so that queries
+#: near in space read neighbouring slot records (and bucket entries): a 100k-triangle
+#: torus' skin has ~2 cells per point of a 2²⁰-point query, so a Z-ordered stream meets
+#: a new cell at almost every point.  100k torus, Z-ordered points in the prisms:
+#: 61.3 → 57.5 ns per sample (one process, alternating, medians of 9; random order and
+#: 1k / 9k within the noise).  Only the layout changes: W identical.
+ZORDER_SLOTS = True
+
 #: Block-table value of a block that holds no prism.
 EMPTY = 0xFFFFFFFF
+
+#: Faces stored in each cell's slot record besides its bucket start and octant hints
+#: (:attr:`PrismGrid.slots`, INLINE + 2 words a slot): the bucket's first INLINE
+#: entries, so a query whose octant hints at one of them (90 % of the queries in a 100k
+#: torus' skin, 96 % in a 1k one) reads its face id from the slot (block table → slot
+#: record → face record) and the entries array only on the fallback; 0: separate
+#: ``bucket_start`` and ``hints`` arrays, the first face read from the entries (one
+#: dependent read more).  Torus, 2²⁰ points in the prisms, CPU ns per sample, one process,
+#: toggled, medians (issue 17 §1, eighth round): 100k triangles 125 → 122 random order,
+#: 67 → 62 Z-order (other runs 117 → 106, 129 → 124; Z 72 → 64, 60 → 61); 1k and 9k
+#: within the noise; the slots take 16 bytes instead of 8.  INLINE + 2 must be a power
+#: of 2 (one packet gather).
+INLINE = 2
 
 
 class PrismGrid:
@@ -101,6 +123,7 @@ class PrismGrid:
         query that stops at the first prism holding it deeply then mostly stops at
         the first candidate); None keeps the faces in any order."""
         self._depth = depth
+        self.zorder = ZORDER_SLOTS      # the cells' order in a block (:func:`_in_block`)
         extent = np.maximum(hi - lo, 1e-9)
         # tall prisms (h_top over TALL edges) pass through h_top/cell cells each: the
         # cell grows as the cube root of their height, which bounds the entries per face
@@ -110,8 +133,9 @@ class PrismGrid:
         while (built := self._build(faces, h_top, lo, cell)) is None:
             cell *= 1.5
         self.cell = cell                                    # cell edge (host)
-        self.entries, self.bucket_start, self.max_count, self.blocks, dims, \
-            self.hints = built
+        self.entries, self._start, self.max_count, self.blocks, dims, \
+            self._hints, self.slots = built
+        self.inline = INLINE            # faces a slot record holds (0: no records)
         self.origin = dr.opaque(mi.Point3f, [float(x) for x in lo])  # grid corner
         self.inv_cell = dr.opaque(mi.Float, 1.0 / cell)
         self.dims = dr.opaque(mi.Vector3i, [int(x) for x in dims])   # blocks per axis
@@ -173,7 +197,7 @@ class PrismGrid:
         table = np.full(int(np.prod(dims)), EMPTY, dtype=np.uint32)
         table[used] = ordinal
         slot = (ordinal[inverse.ravel()] << (3 * BLOCK_BITS)) \
-            + _in_block(ijk[:, 0], ijk[:, 1], ijk[:, 2])
+            + _in_block(ijk[:, 0], ijk[:, 1], ijk[:, 2], self.zorder)
         size = max(len(used), 1) << (3 * BLOCK_BITS)
         if size > MAX_SLOTS:
             return None
@@ -195,10 +219,38 @@ class PrismGrid:
         face, slot, octant = face[perm], slot[perm], octant[perm]
         hints = _hints(slot, octant, start, size)
         entries = owned(mi.UInt32, face if kept else np.zeros(1, dtype=np.uint32))
-        bucket_start = owned(mi.UInt32, start)
         blocks = owned(mi.UInt32, table)
         max_count = int(counts.max()) if kept else 0
-        return entries, bucket_start, max_count, blocks, dims, owned(mi.UInt32, hints)
+        if INLINE:  # the slot records hold the starts and hints
+            slots = owned(mi.UInt32, _slot_records(start, hints, face if kept else face[:0],
+                                                   counts, INLINE))
+            return entries, None, max_count, blocks, dims, None, slots
+        return (entries, owned(mi.UInt32, start), max_count, blocks, dims,
+                owned(mi.UInt32, hints), None)
+
+    @property
+    def bucket_start(self):
+        """Each slot's first entry, then the end of the last (width slots + 1)."""
+        if not self.inline:
+            return self._start
+        width = self.inline + 2
+        return dr.gather(mi.UInt32, self.slots,
+                         dr.arange(mi.UInt32, dr.width(self.slots) // width) * width)
+
+    @property
+    def hints(self):
+        """Per slot the 8 octant nibbles (:func:`_hints`)."""
+        if not self.inline:
+            return self._hints
+        width = self.inline + 2
+        return dr.gather(mi.UInt32, self.slots,
+                         dr.arange(mi.UInt32, dr.width(self.slots) // width - 1) * width + 1)
+
+    @hints.setter
+    def hints(self, value):
+        if self.inline:
+            raise AttributeError("the hints live in the slot records (INLINE)")
+        self._hints = value
 
     def _order(self, centre, face, cell):
         """(order key, octant depths) of entries (cell centre, face), numpy.  The key,
@@ -232,22 +284,33 @@ class PrismGrid:
         return self.cell_query(p, active)[:2]
 
     def cell_query(self, p, active=True):
-        """(start, end, first): ``p``'s cell's range of :attr:`entries` (empty outside
-        the grid's box) and the place in it (0 ≤ first < end − start where not empty)
-        of the candidate to try first, the one deepest at the centre of ``p``'s octant
-        of the cell (:attr:`hints`)."""
+        """(start, end, first[, face]): ``p``'s cell's range of :attr:`entries` (empty
+        outside the grid's box) and the place in it (0 ≤ first < end − start where not
+        empty) of the candidate to try first, the one deepest at the centre of ``p``'s
+        octant of the cell (:attr:`hints`); with :data:`INLINE` also that candidate's
+        face where first < INLINE (read from the slot record: one gather of the record
+        and one of the next record's start, no read of :attr:`entries`)."""
         lo, hi = self.box
         inside = mi.Bool(active) & dr.all((p >= lo) & (p <= hi))
         t = (dr.clip(p, lo, hi) - self.origin) * self.inv_cell
         cell = dr.floor(t)
         ijk = mi.Vector3i(cell)
-        start, end, slot, ok = self._slot(ijk, inside)
+        start, end, slot, ok = self._slot(ijk, inside, starts=not self.inline)
         upper = (t - cell) >= 0.5
         # octant k = x | 2y | 4z (its upper halves), its nibble at bit 4k
         shift = (dr.select(upper.x, mi.UInt32(4), 0) + dr.select(upper.y, mi.UInt32(8), 0)
                  + dr.select(upper.z, mi.UInt32(16), 0))
-        word = dr.gather(mi.UInt32, self.hints, slot, ok)
-        return start, end, (word >> shift) & 15
+        if not self.inline:
+            word = dr.gather(mi.UInt32, self.hints, slot, ok)
+            return start, end, (word >> shift) & 15
+        width = self.inline + 2
+        rec = dr.gather(mi.ArrayXu, self.slots, slot, ok, shape=(width, dr.width(slot)))
+        end = dr.gather(mi.UInt32, self.slots, (slot + 1) * width, ok)
+        first = (rec[1] >> shift) & 15
+        face = rec[2]
+        for j in range(1, self.inline):
+            face = dr.select(first == j, rec[2 + j], face)
+        return rec[0], dr.select(ok, end, rec[0]), first, face
 
     def ijk_range(self, ijk, active=True):
         """(start, end) into :attr:`entries` of the cells of integer coordinates
@@ -256,16 +319,25 @@ class PrismGrid:
         :attr:`bucket_start`."""
         return self._slot(ijk, active)[:2]
 
-    def _slot(self, ijk, active):
-        """(start, end, slot, occupied block) of cells ``ijk``."""
+    def _slot(self, ijk, active, starts=True):
+        """(start, end, slot, occupied block) of cells ``ijk`` (``starts``: else no
+        bucket_start read, start = end = None)."""
         block = ijk >> BLOCK_BITS
         active = mi.Bool(active) & dr.all((ijk >= 0) & (block < self.dims))
         b = mi.UInt32(_block_index(block.x, block.y, block.z, self.dims))
         ordinal = dr.gather(mi.UInt32, self.blocks, b, active)
         active &= ordinal != EMPTY
-        slot = (ordinal << (3 * BLOCK_BITS)) | mi.UInt32(_in_block(ijk.x, ijk.y, ijk.z))
-        start = dr.gather(mi.UInt32, self.bucket_start, slot, active)
-        end = dr.gather(mi.UInt32, self.bucket_start, slot + 1, active)
+        slot = (ordinal << (3 * BLOCK_BITS)) | mi.UInt32(_in_block(ijk.x, ijk.y, ijk.z,
+                                                                   self.zorder))
+        if not starts:
+            return None, None, slot, active
+        if self.inline:
+            width = self.inline + 2
+            start = dr.gather(mi.UInt32, self.slots, slot * width, active)
+            end = dr.gather(mi.UInt32, self.slots, (slot + 1) * width, active)
+        else:
+            start = dr.gather(mi.UInt32, self._start, slot, active)
+            end = dr.gather(mi.UInt32, self._start, slot + 1, active)
         return start, dr.select(active, end, start), slot, active
 
     def stats(self) -> dict:
@@ -297,6 +369,22 @@ def _hints(slot, octant, start, size):
         pick = np.minimum.reduceat(cand, first)
         words[occupied] |= (np.minimum(pick, 15).astype(np.uint32) << np.uint32(4 * k))
     return words
+
+
+def _slot_records(start, hints, face, counts, inline):
+    """Per slot (and one past the last) ``inline`` + 2 words: [bucket start, octant
+    hints, the bucket's first ``inline`` faces (repeating its last one where shorter;
+    0 where empty)]; the record after a slot's starts with its end."""
+    size = len(hints)
+    width = inline + 2
+    out = np.zeros((size + 1, width), dtype=np.uint32)
+    out[:, 0] = start
+    out[:size, 1] = hints
+    if len(face):
+        for j in range(inline):
+            at = start[:size].astype(np.int64) + np.minimum(j, np.maximum(counts, 1) - 1)
+            out[:size, 2 + j] = np.where(counts > 0, face[np.minimum(at, len(face) - 1)], 0)
+    return out.ravel()
 
 
 def _slabs(faces, h_top, n_slabs, origin, cell):
@@ -411,11 +499,19 @@ def _block_index(bx, by, bz, dims):
     return bx + dims[0] * (by + dims[1] * bz)
 
 
-def _in_block(x, y, z):
+def _in_block(x, y, z, zorder=None):
     """A cell's place among its block's 2^(3·BLOCK_BITS) slots, from its integer
-    coordinates (numpy or Dr.Jit integers)."""
+    coordinates (numpy or Dr.Jit integers): along a Z-order curve (bit b of x, y, z
+    at 3b, 3b + 1, 3b + 2) where ``zorder`` (default :data:`ZORDER_SLOTS`), else x
+    fastest."""
     side = (1 << BLOCK_BITS) - 1
-    return (x & side) | ((y & side) << BLOCK_BITS) | ((z & side) << (2 * BLOCK_BITS))
+    if not (ZORDER_SLOTS if zorder is None else zorder):
+        return (x & side) | ((y & side) << BLOCK_BITS) | ((z & side) << (2 * BLOCK_BITS))
+    out = 0
+    for b in range(BLOCK_BITS):
+        for k, c in enumerate((x, y, z)):
+            out = out | (((c >> b) & 1) << (3 * b + k))
+    return out
 
 
 def morton_codes(ijk, bits: int = 21):
