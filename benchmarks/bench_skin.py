@@ -56,9 +56,12 @@ SCENE = os.path.join(common.ROOT, "scenes", "cotton_torus.xml")
 
 FULL = dict(points=1 << 20, ico=(3, 4, 5, 6), torus=((32, 16), (64, 32), (128, 64),
             (256, 128), (320, 160)), scan_max=2000, render=(96, 72, 8),
-            touched=((320, 160), (1024, 8192, 32768)))
+            touched=((320, 160), (1024, 8192, 32768)),
+            visits=((32, 16), (96, 48), (320, 160)), remesh=((32, 16), (96, 48), (320, 160)),
+            remesh_render=(96, 72, 8, 5))
 QUICK = dict(points=1 << 16, ico=(2, 3), torus=((32, 16),), scan_max=2000,
-             render=(24, 18, 2), touched=((32, 16), (64, 256)))
+             render=(24, 18, 2), touched=((32, 16), (64, 256)), visits=((32, 16),),
+             remesh=((32, 16),), remesh_render=(24, 18, 2, 1))
 
 
 def make_mesh(v, f):
@@ -119,9 +122,16 @@ def cost_per_sample(v, f, span, n_points, scan=False):
 
 
 def index_bytes(index):
-    """Bytes of the prism grid's arrays (entries, slots and hints, block table)."""
-    return 4 * (dr.width(index.entries) + dr.width(index.bucket_start)
-                + dr.width(index.hints) + dr.width(index.blocks))
+    """Bytes of the prism grid's arrays (entries, slots and hints or the slot records,
+    block table)."""
+    return 4 * (dr.width(index.entries) + slot_words(index) + dr.width(index.blocks))
+
+
+def slot_words(index):
+    """4-byte words of the slots: the slot records, or bucket starts and hints."""
+    if getattr(index, "slots", None) is not None:
+        return dr.width(index.slots)
+    return dr.width(index.bucket_start) + dr.width(index.hints)
 
 
 def cpu_seconds(fn, *args):
@@ -168,7 +178,7 @@ def touched(cfg):
     nf = len(a0)
     grid = skin.grid
     per_face = [4 * dr.width(grid.entries) / nf,
-                4 * (dr.width(grid.bucket_start) + dr.width(grid.hints)) / nf,
+                4 * slot_words(grid) / nf,
                 4 * PACKED]
     rows = []
     rng = np.random.default_rng(0)
@@ -185,6 +195,134 @@ def touched(cfg):
         rows.append(row)
         print(rows[-1], flush=True)
     return rows, per_face
+
+
+class _KnownPrism:
+    """An index that hands each query the prism that holds it (one visit): the cost of
+    the face record and the solve alone."""
+
+    inline = 0
+
+    def __init__(self, nf):
+        self.entries = dr.arange(mi.UInt32, nf)
+        self.face = None
+
+    def cell_query(self, p, active=True):
+        return self.face, self.face + 1, mi.UInt32(0)
+
+
+class _FirstOnly:
+    """The real index with each bucket cut to its hinted candidate (one visit): the
+    index's chain of reads and one face record."""
+
+    def __init__(self, grid):
+        self.grid, self.entries, self.inline = grid, grid.entries, grid.inline
+
+    def cell_query(self, p, active=True):
+        start, end, first, *rest = self.grid.cell_query(p, active)
+        return (start, dr.select(end > start, start + 1, start), first, *rest)
+
+
+def visits(cfg):
+    """Where a sample goes, torus by torus: at points uniform in the prisms (random order
+    and Z-ordered) the prisms each query visits (mean, and the mean over 16-lane
+    packets of their slowest lane: a packet runs as long as that), the share found at
+    the first visit and at the walk's, and ns per sample of W with the index as it is,
+    with the bucket cut to the hinted candidate, and with the right prism given (an
+    oracle), alternating, median of 5."""
+    import trimesh
+    import mi_hypertex.geometry.skin as skin_mod
+    rows = []
+    for a, b in cfg["visits"]:
+        m = trimesh.creation.torus(1.0, 0.35, major_sections=a, minor_sections=b)
+        field = build_field(m.vertices, m.faces, 0.1)[0]
+        skin, n = field.skin, cfg["points"]
+        grid = skin.grid
+        pts = common.prism_points(skin, 0.1 * field.sigma_max(), n, np.random.default_rng(0))
+        for order, q in (("random", pts), ("Z-order", pts[morton_order(pts)])):
+            p = as_points(q)
+            skin_mod.STATS = {}
+            try:
+                loc = skin.locate(p)
+                dr.eval(loc.face)
+                seen = np.array(skin_mod.STATS["visits"])
+            finally:
+                skin_mod.STATS = None
+            packets = seen[: n // 16 * 16].reshape(-1, 16).max(axis=1)
+            known = _KnownPrism(skin.face_count)
+            known.face = mi.UInt32(np.array(loc.face))
+            first = _FirstOnly(grid)
+            walk, ns = skin_mod.WALK, {"index": [], "first": [], "known": []}
+            try:
+                for r in range(5):
+                    for key in (ns if r % 2 == 0 else list(ns)[::-1]):
+                        skin.grid = {"index": grid, "first": first, "known": known}[key]
+                        skin_mod.WALK = 0 if key == "first" else walk
+                        field.w(p)
+                        ns[key].append(1e9 * cpu_seconds(field.w, p) / n)
+            finally:
+                skin.grid, skin_mod.WALK = grid, walk
+            rows.append([len(m.faces), order, float(np.mean(seen)), float(np.mean(packets)),
+                         float(np.mean(seen == 1)), float(np.mean(seen <= 1 + walk)),
+                         *(float(np.median(ns[k])) for k in ("index", "first", "known"))])
+            print(rows[-1], flush=True)
+    return rows
+
+
+def remesh_renders(cfg):
+    """scenes/cotton_torus.xml (its own integrator, hypertexture_volpath) with its torus
+    (the skin's H and the opaque core) remeshed as trimesh tori of the same radii: the
+    same surface, so the same picture up to the tessellation; render CPU s (fastest of
+    the reps, interleaved, after a warm-up), the field evaluations (skin queries) of
+    one render, counted in a separate render, and CPU ns of the render per evaluation."""
+    import trimesh
+    import xml.etree.ElementTree as ET
+    import mi_hypertex.geometry.skin as skin_mod
+    w, h, spp, reps = cfg["remesh_render"]
+    kw = {"resx": str(w), "resy": str(h), "spp": str(spp)}
+    meshes = os.path.join(common.ROOT, "scenes", "meshes")
+    loaded, rows = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for a, b in cfg["remesh"]:
+            m = trimesh.creation.torus(1.0, 0.35, major_sections=a, minor_sections=b)
+            # the shipped torus lies in the xz plane: turn trimesh's (in xy) about x
+            m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+            fn = os.path.join(tmp, f"torus_{len(m.faces)}.ply")
+            m.export(fn)
+            tree = ET.parse(SCENE)
+            for el in tree.getroot().iter("string"):
+                if el.get("name") == "filename" and el.get("value", "").startswith("meshes/"):
+                    value = el.get("value")
+                    el.set("value", fn if value == "meshes/torus.ply"
+                           else os.path.join(meshes, value[len("meshes/"):]))
+            path = os.path.join(tmp, f"remesh_{len(m.faces)}.xml")
+            tree.write(path)
+            t0 = time.process_time()
+            scene = mi_hypertex.load_file(path, kw)
+            medium = [x.interior_medium() for x in scene.shapes()
+                      if x.interior_medium() is not None][0]
+            medium.majorant_grid()
+            load = time.process_time() - t0
+            skin_mod.STATS = {"count": dr.zeros(mi.UInt32, 1)}
+            try:
+                common.render(scene, spp, 10_000)
+                count = int(skin_mod.STATS["count"][0])
+            finally:
+                skin_mod.STATS = None
+            common.render(scene, spp, 10_001)              # warm-up: compiles
+            loaded.append((len(m.faces), scene, count, load))
+        times = [[] for _ in loaded]
+        for r in range(reps):
+            for i, (_, scene, _, _) in enumerate(loaded):
+                times[i].append(cpu_seconds(common.render, scene, spp, 1 + r))
+    for (nf, _, count, load), t in zip(loaded, times):
+        rows.append([nf, f"{w}×{h}", spp, min(t), float(np.median(t)), count,
+                     1e9 * min(t) / count, load])
+        print(rows[-1], flush=True)
+    base = rows[0][3]
+    for row in rows:
+        row.insert(5, row[3] / base)
+    return rows
 
 
 def skeleton_variant(tmp):
@@ -240,6 +378,8 @@ def main(argv=None):
     info = common.machine_info()
     scale = scaling(cfg)
     touch, per_face = touched(cfg)
+    where = visits(cfg)
+    remesh = remesh_renders(cfg)
     renders = render_times(cfg)
     body = [
         "## Texel skins: cost per sample against triangle count, skin vs skeleton render",
@@ -265,11 +405,39 @@ def main(argv=None):
         f"Where the largest torus' time goes: W at {cfg['points']} points in the prisms of "
         "only the first K faces (Z-ordered: a compact patch), in random order and "
         "Z-ordered; ns per sample, median of 3. Grid and faces, bytes per face: entries "
-        f"{per_face[0]:.0f}, slots (bucket starts and hints) {per_face[1]:.0f}, face "
+        f"{per_face[0]:.0f}, slots (records of bucket start, octant hints and the bucket's "
+        f"first faces: skin_grid.INLINE) {per_face[1]:.0f}, face "
         f"record {per_face[2]}.",
         "",
         common.markdown_table(["triangles", "faces touched", "ns / sample, random",
                                "ns / sample, Z-ordered"], touch),
+        "",
+        "Where a sample goes (tori; the walk on): at as many points uniform in the "
+        "prisms, the prisms a query visits (mean; mean over 16-lane packets of the "
+        "packet's slowest lane), the share found at the first visit and by the walk's "
+        "visit, and CPU ns per sample of W with the index, with each bucket cut to its "
+        "hinted candidate (the index's reads and one face record), and with the right "
+        "prism given outright (the face record and the solve only), alternating, "
+        "median of 5.",
+        "",
+        common.markdown_table(["triangles", "order", "visits / point",
+                               "16-lane packet max", "found at 1st visit",
+                               "found by the walk's", "ns, index", "ns, hinted only",
+                               "ns, right prism given"], where),
+        "",
+        "What a user sees: scenes/cotton_torus.xml (hypertexture_volpath, its own "
+        "settings otherwise) with its torus (the skin's H and the opaque core) remeshed "
+        "as trimesh tori of the same radii, at a fixed image size and spp: the same "
+        "surface, so the same expected picture. Render CPU s (fastest and median of "
+        f"{cfg['remesh_render'][3]}, the meshes interleaved, after a warm-up), growth "
+        "over the smallest mesh (fastest), the skin queries (field evaluations) of one "
+        "render (counted in a separate render) and render CPU ns per evaluation "
+        "(fastest / count); load: CPU s of loading the scene and building the majorant "
+        "grid.",
+        "",
+        common.markdown_table(["triangles", "image", "spp", "render CPU s, fastest",
+                               "median", "growth", "field evaluations",
+                               "ns / evaluation", "load s"], remesh),
         "",
         "Render of scenes/cotton_torus.xml (volpath, its defaults otherwise) with the skin "
         "and with the `closest` projection on the same torus (H thickened by the span, a "

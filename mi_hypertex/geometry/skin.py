@@ -103,8 +103,10 @@ RESIDUAL = 1e-3
 #: ground's renders unchanged (±5 %).  The number of walk visits (0: none).
 WALK = 1
 
-#: A dict to receive each query's visit count (``"visits"``, per lane) from
-#: :meth:`Skin._scan`, for the benchmarks; None: nothing kept.
+#: For the benchmarks: a dict that receives each query's visit count (``"visits"``,
+#: per lane) from :meth:`Skin._scan`, and where it holds ``"count"`` (a 1-wide
+#: mi.UInt32) adds the number of active lanes of every query to it; None: nothing kept
+#: (the kernels are traced without either).
 STATS = None
 
 
@@ -253,6 +255,9 @@ class Skin:
         inside (the overlap check), over every candidate.  ``frame``: also the best
         prism's G = A(u, v) and N(u, v), kept as the loop goes (no second read of its
         face after the loop)."""
+        if STATS is not None and "count" in STATS:     # (benchmarks: queries made)
+            dr.scatter_reduce(dr.ReduceOp.Add, STATS["count"], mi.UInt32(1), mi.UInt32(0),
+                              mi.Bool(active))
         start, end, first, *inline = self.grid.cell_query(p, active)
         inline = inline[0] if inline else None
         h_top = self.h_top
