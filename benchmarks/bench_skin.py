@@ -61,7 +61,7 @@ FULL = dict(points=1 << 20, ico=(3, 4, 5, 6), torus=((32, 16), (64, 32), (128, 6
             remesh_render=(96, 72, 8, 5))
 QUICK = dict(points=1 << 16, ico=(2, 3), torus=((32, 16),), scan_max=2000,
              render=(24, 18, 2), touched=((32, 16), (64, 256)), visits=((32, 16),),
-             remesh=((32, 16),), remesh_render=(24, 18, 2, 1))
+             remesh=((32, 16), (40, 20)), remesh_render=(24, 18, 2, 1))
 
 
 def make_mesh(v, f):
@@ -282,20 +282,34 @@ def remesh_renders(cfg):
     kw = {"resx": str(w), "resy": str(h), "spp": str(spp)}
     meshes = os.path.join(common.ROOT, "scenes", "meshes")
     loaded, rows = [], []
+    sizes = list(cfg["remesh"])
+    # every mesh for both the skin and the core, then the largest skin on the smallest
+    # core: the skin's own share of the growth
+    pairs = [(x, x) for x in sizes] + ([(sizes[-1], sizes[0])] if len(sizes) > 1 else [])
     with tempfile.TemporaryDirectory() as tmp:
-        for a, b in cfg["remesh"]:
+        files = {}
+        for a, b in sizes:
             m = trimesh.creation.torus(1.0, 0.35, major_sections=a, minor_sections=b)
             # the shipped torus lies in the xz plane: turn trimesh's (in xy) about x
             m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
-            fn = os.path.join(tmp, f"torus_{len(m.faces)}.ply")
-            m.export(fn)
+            files[(a, b)] = (os.path.join(tmp, f"torus_{len(m.faces)}.ply"), len(m.faces))
+            m.export(files[(a, b)][0])
+        for skin_mesh, core_mesh in pairs:
             tree = ET.parse(SCENE)
-            for el in tree.getroot().iter("string"):
-                if el.get("name") == "filename" and el.get("value", "").startswith("meshes/"):
-                    value = el.get("value")
-                    el.set("value", fn if value == "meshes/torus.ply"
-                           else os.path.join(meshes, value[len("meshes/"):]))
-            path = os.path.join(tmp, f"remesh_{len(m.faces)}.xml")
+            for parent in tree.getroot().iter():
+                for el in parent:
+                    value = el.get("value", "")
+                    if el.tag != "string" or el.get("name") != "filename" \
+                            or not value.startswith("meshes/"):
+                        continue
+                    if value == "meshes/torus.ply":   # H (the boundary) or the core
+                        mesh = skin_mesh if parent.get("name") == "boundary" else core_mesh
+                        el.set("value", files[mesh][0])
+                    else:
+                        el.set("value", os.path.join(meshes, value[len("meshes/"):]))
+            nf, core = files[skin_mesh][1], files[core_mesh][1]
+            label = nf if core == nf else f"{nf} (core {core})"
+            path = os.path.join(tmp, f"remesh_{nf}_{core}.xml")
             tree.write(path)
             t0 = time.process_time()
             scene = mi_hypertex.load_file(path, kw)
@@ -310,7 +324,11 @@ def remesh_renders(cfg):
             finally:
                 skin_mod.STATS = None
             common.render(scene, spp, 10_001)              # warm-up: compiles
-            loaded.append((len(m.faces), scene, count, load))
+            loaded.append((label, scene, count, load))
+        # once more each after all are loaded (the first render after the loads
+        # recompiles: 1.3 s instead of 0.08 at 24×18, 2 spp)
+        for _, scene, _, _ in loaded:
+            common.render(scene, spp, 10_002)
         times = [[] for _ in loaded]
         for r in range(reps):
             for i, (_, scene, _, _) in enumerate(loaded):
@@ -430,7 +448,8 @@ def main(argv=None):
         "as trimesh tori of the same radii, at a fixed image size and spp: the same "
         "surface, so the same expected picture. Render CPU s (fastest and median of "
         f"{cfg['remesh_render'][3]}, the meshes interleaved, after a warm-up), growth "
-        "over the smallest mesh (fastest), the skin queries (field evaluations) of one "
+        "over the smallest mesh (fastest; the last row: the largest skin on the "
+        "smallest core mesh, the skin's own share), the skin queries (field evaluations) of one "
         "render (counted in a separate render) and render CPU ns per evaluation "
         "(fastest / count); load: CPU s of loading the scene and building the majorant "
         "grid.",
