@@ -636,3 +636,21 @@ def test_slot_records_z_ordered_slots_and_early_stop_give_the_same_w(monkeypatch
     n_new, n_old = np.diff(s_new).reshape(-1, 512), np.diff(s_old).reshape(-1, 512)
     old_place = skin_grid._in_block(ijk[:, 0], ijk[:, 1], ijk[:, 2], False)
     assert np.array_equal(n_new[:, place], n_old[:, old_place])
+
+
+def test_benchmark_query_counter_counts_every_lane(monkeypatch):
+    # skin.STATS["count"] (bench_skin's field evaluations a render) adds one per active
+    # lane of each query, also where the query is made without a mask (a plain True),
+    # and the visit counts are one per lane, at least 1 where the cell has candidates.
+    import mi_hypertex.geometry.skin as skin_mod
+    field = skin_field(torus().vertices, torus().faces, 0.35)
+    lo, hi = (np.asarray(t) for t in field.bbox())
+    p = points(lo + (hi - lo) * fresh_rng().uniform(size=(3000, 3)))
+    monkeypatch.setattr(skin_mod, "STATS", {"count": dr.zeros(mi.UInt32, 1)})
+    dr.eval(field.w(p))
+    assert int(skin_mod.STATS["count"][0]) == 3000
+    start, end = (np.array(t) for t in field.skin.grid.cell_range(p))
+    dr.eval(field.skin.locate(p, mi.Bool(np.arange(3000) % 3 != 0)).found)
+    assert int(skin_mod.STATS["count"][0]) == 3000 + 2000
+    visits = np.array(skin_mod.STATS["visits"])
+    assert len(visits) == 3000 and np.all(visits[(end > start) & (np.arange(3000) % 3 != 0)] >= 1)

@@ -256,8 +256,11 @@ class Skin:
         prism's G = A(u, v) and N(u, v), kept as the loop goes (no second read of its
         face after the loop)."""
         if STATS is not None and "count" in STATS:     # (benchmarks: queries made)
+            # (a mask as wide as p: with a plain True every operand would be 1 wide and
+            # the scatter would run once, not once per lane)
+            lanes = mi.Bool(active) & dr.full(mi.Bool, True, dr.width(p))
             dr.scatter_reduce(dr.ReduceOp.Add, STATS["count"], mi.UInt32(1), mi.UInt32(0),
-                              mi.Bool(active))
+                              lanes)
         start, end, first, *inline = self.grid.cell_query(p, active)
         inline = inline[0] if inline else None
         h_top = self.h_top
