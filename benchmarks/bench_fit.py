@@ -64,7 +64,7 @@ def lm_options() -> str:
 # gets 90 s on one unknown: ≥ 3× LM's time to 2 % there (27 s CPU), so "3× sooner" can be seen
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             budget={1: (60, 90), 2: (90, 90), 4: (105, 150), 6: (180, None)},
-            fur_budget={2: 90, 4: 150}, fire_budget={1: 90, 2: 120, 3: 150},
+            fur_budget={1: 60, 2: 150, 4: 180}, fire_budget={1: 90, 2: 120, 3: 150},
             coverage_seeds=6,
             coverage_budget={2: 60, 4: 105}, views_budget={1: 300, 3: 480}, cost_spp=16,
             rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32,
@@ -95,13 +95,19 @@ UNKNOWNS = {
 # is written through mi.traverse, the truth is the scene file's value)
 _FUR_ALL = [("alpha", "alpha", 0.9, 0.7), ("density", "density", 30.0, 24.0),
             (None, "albedo_boundary[1]", 0.8, 0.7), (None, "amplitude", 2.5, 2.2)]
+# target_scale: the target at this many times cfg's target_spp (the fur ball's density
+# at 512 spp: a relative SE of 1.5 % from the target's noise alone, measured at the
+# truth; 4096: 0.5 %); truths_are_defaults: every row's truths are the scene's values
+# (-D defaults below), so one target per film serves all rows
 FUR = dict(path="fur_ball.xml", defaults={"integrator": "hypertexture_volpath"},
-           unknowns=_FUR_ALL[:2], rows={2: _FUR_ALL[:2], 4: _FUR_ALL})
+           unknowns=_FUR_ALL[:2], rows={1: _FUR_ALL[:1], 2: _FUR_ALL[:2], 4: _FUR_ALL},
+           target_scale=8, truths_are_defaults=True)
 _FIRE_ALL = [("t_core", "temperature_skeleton", 3400.0, 3000.0),
              ("t_rim", "temperature_boundary", 1000.0, 1150.0),
              ("brightness", "emission_scale", 0.9, 0.7)]
-FIRE = dict(path="fireball.xml", defaults={}, unknowns=_FIRE_ALL,
-            rows={1: _FIRE_ALL[:1], 2: _FIRE_ALL[:2], 3: _FIRE_ALL})
+FIRE = dict(path="fireball.xml", defaults={u[0]: u[2] for u in _FIRE_ALL},
+            unknowns=_FIRE_ALL, rows={1: _FIRE_ALL[:1], 2: _FIRE_ALL[:2], 3: _FIRE_ALL},
+            target_scale=2, truths_are_defaults=True)
 
 
 #: camera origins of the several-view fuzzy ball (front: the scene's own; side; above)
@@ -149,12 +155,20 @@ def target_of(spec, res, unknowns, cfg):
     """The target (cached: the unknowns' truths are the scene's defaults, so one image
     per scene and film)."""
     key = (spec.get("file", spec["path"]), res, tuple((u[0], u[2]) for u in unknowns))
+    if spec.get("truths_are_defaults"):      # the fur/fire rows: one target per film
+        key = key[:2]
     if key not in _TARGETS:
         scene = load_at(spec, res, unknowns, 2)
         _TARGETS[key] = [np.array(scene.integrator().render(
-            scene, sensor, seed=12345 + k, spp=cfg["target_spp"]))[..., :3]
+            scene, sensor, seed=12345 + k, spp=target_spp(spec, cfg)))[..., :3]
             for k, sensor in enumerate(scene.sensors())]
     return _TARGETS[key]
+
+
+def target_spp(spec, cfg):
+    """The target's spp: the run's, times the scene's ``target_scale`` (the fur ball's
+    512-spp target alone left density a relative SE of 1.5 % at the truth)."""
+    return int(cfg["target_spp"] * spec.get("target_scale", 1))
 
 
 def worst(values, truths):
@@ -1051,6 +1065,27 @@ def _kw_note(kw):
     return "".join(f"{k} {v}; " for k, v in sorted(kw.items()))
 
 
+def row_ratio_lines(rows):
+    """Per number of unknowns of a fur/fire section: LM's and Adam's CPU s to 2 % and
+    their ratio (a lower bound where Adam never got there)."""
+    lines = []
+    by = {(r["unknowns"], r["optimizer"]): r for r in rows}
+    for n in sorted({r["unknowns"] for r in rows}):
+        lm, ad = by.get((n, "lm")), by.get((n, "adam"))
+        if not (lm and ad):
+            continue
+        t_lm, t_ad = lm["t2_cpu"], ad["t2_cpu"]
+        if t_lm != t_lm:
+            ratio = "– (LM never reached 2 %)"
+        elif t_ad != t_ad:
+            ratio = f"> {ad['cpu'] / t_lm:.3g} (Adam never reached 2 %)"
+        else:
+            ratio = f"{t_ad / t_lm:.3g}"
+        lines.append(f"* {lm['scene']}, {n} unknown(s): CPU s to 2 %: LM {_f(t_lm)}, "
+                     f"Adam {_f(t_ad)}; Adam / LM **{ratio}**.")
+    return lines + ([""] if lines else [])
+
+
 def row_section_markdown(cfg, rows, info, total, label):
     f = lambda x: "–" if x != x else f"{x:.3g}"  # noqa: E731
     header = ["scene", "film", "unknowns (truth ← start)", "optimizer", "wall s", "CPU s",
@@ -1063,7 +1098,9 @@ def row_section_markdown(cfg, rows, info, total, label):
                       r.get("cpu", float("nan")),
                       f"{f(r['t2'])} ({f(r.get('t2_cpu', float('nan')))})",
                       f"{100 * r['worst']:.2f} %", rmse_cell(r), fitted,
-                      f"{r.get('budget', float('nan')):g} s", r["message"][:120]])
+                      f"{r.get('budget', float('nan')):g} s",
+                      (f"{r['iterations']} steps taken; " if r["optimizer"] == "adam"
+                       else "") + r["message"][:120]])
     weak = [f"* {r['scene']}, {r['unknowns']} unknowns, {r['optimizer']} — "
             f"identifiability [{at}]: {w}" for r in rows
             for w, at in zip(r.get("weak", []), r.get("weak_at", []))]
@@ -1074,10 +1111,14 @@ def row_section_markdown(cfg, rows, info, total, label):
         f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
         f"{os.getloadavg()[0]:.1f} on 2 cores at the end: five sessions share the machine, "
         "so *CPU s*, this process's CPU time, is the better guide to a quiet machine). "
-        f"Targets at {cfg['target_spp']} spp, fits from 4 spp, the same method and columns "
+        f"Targets at {rows[0].get('target_spp', cfg['target_spp'])} spp, fits from 4 spp, "
+        "the same method and columns "
         f"as the table above; *budget*: each fit's time budget on the {CLOCK[0]} clock "
-        "(the error bars included).", "",
-        common.markdown_table(header, table), ""] + weak + ([""] if weak else []))
+        "(the error bars included).  LM: fit()'s defaults; Adam: lr 0.05, 400 steps, "
+        "cosine decay to 0.1·lr over the budget, the mean of the last quarter's "
+        "iterates (as the fuzzy part).", "",
+        common.markdown_table(header, table), ""] + row_ratio_lines(rows)
+        + weak + ([""] if weak else []))
 
 
 def main():
@@ -1272,6 +1313,7 @@ def main():
                     prow[-1]["message"] = _kw_note(lm_kw) + prow[-1]["message"]
                 prow[-1]["film"] = f"{res}²"
                 prow[-1]["budget"] = b
+                prow[-1]["target_spp"] = target_spp(spec, cfg)
         rows += prow
         out[part] = "\n".join(rows_markdown(prow, f"### {label}")
                                + [run_note(info, time.perf_counter() - t0, "Run")])
