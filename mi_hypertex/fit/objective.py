@@ -34,6 +34,7 @@ from .losses import Loss
 from .params import FitError, Unknown, placements
 
 __all__ = ["Objective", "ForwardModeError", "choose_integrator", "supports_forward",
+           "floor_covariance", "precision_floor",
            "FORWARD_INTEGRATOR"]
 
 #: Our volumetric path tracer with forward mode (preferred for media when registered).
@@ -632,3 +633,71 @@ class MultiObjective:
 
     def probe(self, theta, seed, spp=1):
         return sum(p.probe(theta, seed, spp) for p in self.parts)
+
+
+# -- the precision a target's and a fit's render noise allow ------------------------------
+def floor_covariance(rs, Js, spp: int, total_spp: float) -> np.ndarray:
+    """The covariance (in θ) that a render's noise at ``total_spp`` leaves the
+    least-squares optimum θ* = argmin |E[r](θ)|², linearised (r ≈ J(θ − θ*) + ε):
+    A⁻¹ Jᵀ Cov(ε) J A⁻¹ with A = JᵀJ, from K independent renders at θ* at ``spp`` each —
+    ``Js`` (K×m×n) their Jacobians, ``rs`` (K'×m) residuals from renders independent of
+    the Jacobians' (the per-pixel variance of one spp, v = spp·Var_k(r), per pixel
+    independent: ε's covariance v/total_spp).
+
+    Estimated without the bias of the Jacobians' own noise: with J̄ their mean and
+    S = Σ_k (J_k − J̄)ᵀ(J_k − J̄)/(K − 1), J̄ᵀJ̄ − S/K is unbiased for JᵀJ, and
+    J̄ᵀdiag(v)J̄ − Σ_k (J_k − J̄)ᵀdiag(v)(J_k − J̄)/(K(K − 1)) for Jᵀdiag(v)J (v from
+    other renders than J̄).  The plain J̄ sandwich overstates the curvature by S/K and
+    understates the covariance where the Jacobians are noisy (the fur ball's density:
+    R₁ ≈ 140, :func:`precision_floor`).
+
+    For a target at T spp: ``total_spp`` = T; for the render part of a fit's last pair
+    of sides at S spp each (g ≈ J̄ᵀ(ε_a + ε_b)/2): 2·S."""
+    rs = np.asarray(rs, np.float64)
+    Js = np.asarray(Js, np.float64)
+    K = Js.shape[0]
+    if K < 2 or rs.shape[0] < 2:
+        raise FitError("floor_covariance: needs at least 2 Jacobians and 2 residuals")
+    Jm = Js.mean(axis=0)
+    D = Js - Jm
+    v = float(spp) * rs.var(axis=0, ddof=1)
+    S = np.einsum("kmi,kmj->ij", D, D) / (K - 1)
+    A = Jm.T @ Jm - S / K
+    B = (Jm.T * v) @ Jm - np.einsum("kmi,m,kmj->ij", D, v, D) / (K * (K - 1))
+    Ai = np.linalg.inv(0.5 * (A + A.T))
+    C = Ai @ (0.5 * (B + B.T)) @ Ai / float(total_spp)
+    return 0.5 * (C + C.T)
+
+
+def precision_floor(objective, theta, renders: int = 16, spp: int | None = None,
+                    target_spp: int = 512, fit_spp=(), seed: int = 1) -> dict:
+    """How precisely the targets and a fit can determine the unknowns at ``theta`` (the
+    truth, for a benchmark): ``renders`` independent Jacobians and as many independent
+    residuals at ``theta`` at ``spp`` (default: the objective's) give
+    :func:`floor_covariance`'s relative standard errors (SE/|θ|, per unknown) for a
+    target rendered at ``target_spp`` — a floor no fit against that target goes under —
+    and for the render part of a fit whose last pair of sides is at each S of
+    ``fit_spp`` (``'fit'``: {S: relative SEs}); ``'R1'``: per column ΣVar(J)/ΣJ̄² at one
+    spp.  Only the render noise is counted: a target from another renderer, or with
+    noise of its own (a photograph), has its own."""
+    from .gauss_newton import tea
+    if spp is not None:
+        objective.spp = int(spp)
+    s = int(objective.spp)
+    theta = np.asarray(theta, np.float64)
+    Js = np.array([objective.residual_jacobian(theta, tea(seed, 9100 + k))[1]
+                   for k in range(int(renders))])
+    rs = np.array([objective.residual(theta, tea(seed, 9300 + k))
+                   for k in range(int(renders))])
+    scale = np.where(np.abs(theta) > 0, np.abs(theta), 1.0)
+
+    def rel(total):
+        C = floor_covariance(rs, Js, s, total)
+        return (np.sqrt(np.maximum(np.diag(C), 0.0)) / scale).tolist()
+    Jm = Js.mean(axis=0)
+    var = Js.var(axis=0, ddof=1).sum(axis=0)
+    sig = (Jm ** 2).sum(axis=0) - var / len(Js)
+    R1 = np.where(sig > 0, s * var / np.maximum(sig, 1e-300), np.inf)
+    return {"target": rel(target_spp), "target_spp": int(target_spp),
+            "fit": {int(S): rel(2 * int(S)) for S in fit_spp}, "R1": R1.tolist(),
+            "spp": s, "renders": int(renders)}
