@@ -1065,6 +1065,50 @@ def _kw_note(kw):
     return "".join(f"{k} {v}; " for k, v in sorted(kw.items()))
 
 
+def floor_table(spec, res, cfg, renders=16, spp=32, fit_spp=(64, 256, 1024), seed=1):
+    """The precision floor of each row of a fur/fire scene at its truth
+    (:func:`mi_hypertex.fit.objective.floor_covariance`): ``renders`` Jacobians of the
+    largest row's unknowns and as many residuals at ``spp``; a smaller row is the same
+    columns' subset (its other unknowns held at the truth).  Returns the markdown lines:
+    per row and unknown the relative SE the target's noise alone leaves (at 512 spp and
+    at this scene's target spp) and the render part of a fit's last pair at S spp."""
+    from mi_hypertex.fit.objective import floor_covariance
+    big = spec["rows"][max(spec["rows"])]
+    scene = load_at(spec, res, big, 2)
+    names = [u[1] for u in big]
+    obj = Objective(scene, resolve(mi.traverse(scene), names),
+                    [(scene.sensors()[0], np.zeros((res, res, 3)))], scene.integrator(),
+                    spp, l2())
+    theta = np.asarray(obj.start, np.float64)
+    c0 = time.process_time()
+    Js = np.array([obj.residual_jacobian(theta, tea(seed, 9100 + k))[1]
+                   for k in range(renders)])
+    rs = np.array([obj.residual(theta, tea(seed, 9300 + k)) for k in range(renders)])
+    cpu = time.process_time() - c0
+    T = target_spp(spec, cfg)
+    Jm, var = Js.mean(axis=0), Js.var(axis=0, ddof=1).sum(axis=0)
+    R1 = spp * var / np.maximum((Jm ** 2).sum(axis=0) - var / renders, 1e-300)
+    header = ["unknowns", "unknown", "R₁", "target 512 spp", f"target {T} spp"] + \
+        [f"fit's last pair at {S} spp" for S in fit_spp]
+    table = []
+    for n, unk in sorted(spec["rows"].items()):
+        idx = [names.index(u[1]) for u in unk]
+        rel = lambda total: np.sqrt(np.diag(floor_covariance(  # noqa: E731
+            rs, Js[:, :, idx], spp, total))) / np.abs(theta[idx])
+        cols = [rel(512), rel(T)] + [rel(2 * S) for S in fit_spp]
+        for j, i in enumerate(idx):
+            table.append([n, big[i][0] or big[i][1], f"{R1[i]:.3g}"]
+                         + ["–" if c[j] != c[j] else f"{100 * c[j]:.2f} %"
+                            for c in cols])
+    return [f"Precision floor at the truth ({res}², {renders} Jacobians and {renders} "
+            f"residuals at {spp} spp, {cpu:.0f} CPU s; `python benchmarks/bench_fit.py "
+            f"--floor`): relative SE per unknown that the target's noise alone leaves, "
+            "and the render part of a fit whose last pair of sides is at S spp each "
+            "(fit.objective.floor_covariance; –: the renders' noise hides the "
+            "curvature); R₁: ΣVar(J)/ΣJ̄² at one spp.", "",
+            common.markdown_table(header, table), ""]
+
+
 def row_ratio_lines(rows):
     """Per number of unknowns of a fur/fire section: LM's and Adam's CPU s to 2 % and
     their ratio (a lower bound where Adam never got there)."""
@@ -1128,6 +1172,9 @@ def main():
                     help="only the derivative-variance table (null_margin 0 / 0.2 / 0.2 + "
                          "derivative_nee), "
                          "printed")
+    ap.add_argument("--floor", default=None, metavar="fur,fire",
+                    help="only the precision floors of the fur/fire rows at the truth "
+                    "(printed)")
     ap.add_argument("--headline", action="store_true",
                     help="only the goal row: fuzzy ball 48², 4 unknowns, LM (printed)")
     ap.add_argument("--adam", action="store_true", help="with --headline: Adam too")
@@ -1196,6 +1243,14 @@ def main():
             write_parts({"headline": headline_markdown(hrows, budget, args.clock, info,
                                                        load0, time.perf_counter() - t0)})
             print(f"wrote {common.RESULTS}")
+        return
+    if args.floor:
+        cfg = dict(QUICK if args.quick else FULL)
+        for part in args.floor.split(","):
+            spec, res = (FUR, cfg["fur_res"]) if part == "fur" else (FIRE, cfg["fire_res"])
+            print("\n".join([f"### {part}", ""] + floor_table(
+                spec, res, cfg, renders=4 if args.quick else 16,
+                spp=4 if args.quick else 32)), flush=True)
         return
     if args.variance:
         print(variance_markdown(derivative_variance(seeds=3 if args.quick else 12,

@@ -71,3 +71,10 @@ def test_fit_part_is_the_floor_of_twice_its_spp_and_errors_are_named():
     assert len(out["R1"]) == 2 and all(r > 0 for r in out["R1"])
     with pytest.raises(FitError):
         floor_covariance(np.zeros((1, 4)), np.zeros((1, 4, 2)), 4, 512)
+
+
+def test_a_curvature_hidden_by_noise_gives_nan_not_a_number_that_looks_precise():
+    # two Jacobians far noisier than their signal: J̄ᵀJ̄ − S/K is not positive definite
+    model = LinearRenders(tau=40.0)
+    out = precision_floor(model, model.theta, renders=2, target_spp=512, seed=5)
+    assert all(x != x for x in out["target"])

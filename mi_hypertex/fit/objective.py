@@ -652,7 +652,9 @@ def floor_covariance(rs, Js, spp: int, total_spp: float) -> np.ndarray:
     R₁ ≈ 140, :func:`precision_floor`).
 
     For a target at T spp: ``total_spp`` = T; for the render part of a fit's last pair
-    of sides at S spp each (g ≈ J̄ᵀ(ε_a + ε_b)/2): 2·S."""
+    of sides at S spp each (g ≈ J̄ᵀ(ε_a + ε_b)/2): 2·S.  NaN where the estimate of
+    JᵀJ is not positive definite (the renders' noise hides the curvature: more renders
+    or spp), and for a variance estimated ≤ 0."""
     rs = np.asarray(rs, np.float64)
     Js = np.asarray(Js, np.float64)
     K = Js.shape[0]
@@ -664,9 +666,16 @@ def floor_covariance(rs, Js, spp: int, total_spp: float) -> np.ndarray:
     S = np.einsum("kmi,kmj->ij", D, D) / (K - 1)
     A = Jm.T @ Jm - S / K
     B = (Jm.T * v) @ Jm - np.einsum("kmi,m,kmj->ij", D, v, D) / (K * (K - 1))
-    Ai = np.linalg.inv(0.5 * (A + A.T))
+    A = 0.5 * (A + A.T)
+    if not np.all(np.linalg.eigvalsh(A) > 0.0):
+        # the renders' noise hides the curvature (too few, or too noisy): no estimate
+        return np.full(A.shape, np.nan)
+    Ai = np.linalg.inv(A)
     C = Ai @ (0.5 * (B + B.T)) @ Ai / float(total_spp)
-    return 0.5 * (C + C.T)
+    C = 0.5 * (C + C.T)
+    d = np.diag(C).copy()
+    C[np.diag_indices_from(C)] = np.where(d > 0.0, d, np.nan)
+    return C
 
 
 def precision_floor(objective, theta, renders: int = 16, spp: int | None = None,
@@ -693,7 +702,7 @@ def precision_floor(objective, theta, renders: int = 16, spp: int | None = None,
 
     def rel(total):
         C = floor_covariance(rs, Js, s, total)
-        return (np.sqrt(np.maximum(np.diag(C), 0.0)) / scale).tolist()
+        return (np.sqrt(np.diag(C)) / scale).tolist()
     Jm = Js.mean(axis=0)
     var = Js.var(axis=0, ddof=1).sum(axis=0)
     sig = (Jm ** 2).sum(axis=0) - var / len(Js)
