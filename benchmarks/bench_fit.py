@@ -96,9 +96,10 @@ UNKNOWNS = {
 _FUR_ALL = [("alpha", "alpha", 0.9, 0.7), ("density", "density", 30.0, 24.0),
             (None, "albedo_boundary[1]", 0.8, 0.7), (None, "amplitude", 2.5, 2.2)]
 # target_scale: the target at this many times cfg's target_spp (the fur ball's density
-# at 512 spp: a relative SE of 1.5 % from the target's noise alone, measured at the
-# truth; 4096: 0.5 %); truths_are_defaults: every row's truths are the scene's values
-# (-D defaults below), so one target per film serves all rows
+# at 512 spp: a relative SE of 0.64 % on 2 unknowns and 1.0 % on 4 (amplitude 1.8 %) from
+# the target's noise alone, at 4096 0.23 / 0.36 / 0.63 %: `bench_fit.py --floor fur`);
+# truths_are_defaults: every row's truths are the scene's values (-D defaults below),
+# so one target per film serves all rows
 FUR = dict(path="fur_ball.xml", defaults={"integrator": "hypertexture_volpath"},
            unknowns=_FUR_ALL[:2], rows={1: _FUR_ALL[:1], 2: _FUR_ALL[:2], 4: _FUR_ALL},
            target_scale=8, truths_are_defaults=True)
@@ -166,8 +167,9 @@ def target_of(spec, res, unknowns, cfg):
 
 
 def target_spp(spec, cfg):
-    """The target's spp: the run's, times the scene's ``target_scale`` (the fur ball's
-    512-spp target alone left density a relative SE of 1.5 % at the truth)."""
+    """The target's spp: the run's, times the scene's ``target_scale`` (a 512-spp
+    target alone leaves the fur ball's density a relative SE of 0.64–1.0 % at the
+    truth, amplitude 1.8 %: ``--floor fur``)."""
     return int(cfg["target_spp"] * spec.get("target_scale", 1))
 
 

@@ -649,7 +649,13 @@ def floor_covariance(rs, Js, spp: int, total_spp: float) -> np.ndarray:
     J̄ᵀdiag(v)J̄ − Σ_k (J_k − J̄)ᵀdiag(v)(J_k − J̄)/(K(K − 1)) for Jᵀdiag(v)J (v from
     other renders than J̄).  The plain J̄ sandwich overstates the curvature by S/K and
     understates the covariance where the Jacobians are noisy (the fur ball's density:
-    R₁ ≈ 140, :func:`precision_floor`).
+    R₁ ≈ 120, ``benchmarks/bench_fit.py --floor fur``); a first estimate that corrected
+    only A's diagonal put its 512-spp target floor at 1.5 % instead of 0.64 %: the
+    columns' noise is correlated, and the valley's curvature is in the off-diagonal.
+
+    Only the residual's noise is counted: in a fit the Jacobians' own noise adds about
+    R₁/S_J of it to the gradient's variance (S_J the Jacobians' spp), and the
+    curvature's noise more — a fit's reported SE is larger than this floor.
 
     For a target at T spp: ``total_spp`` = T; for the render part of a fit's last pair
     of sides at S spp each (g ≈ J̄ᵀ(ε_a + ε_b)/2): 2·S.  NaN where the estimate of
