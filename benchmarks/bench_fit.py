@@ -9,6 +9,8 @@ standard errors cover the true error.
     python benchmarks/bench_fit.py --headline # only the goal row (fuzzy ball 48², 4
                                               # unknowns, LM, 60 s budget), prints only
     python benchmarks/bench_fit.py --headline --adam   # the same row for Adam too
+    python benchmarks/bench_fit.py --floor fur,fire    # the fur/fire rows' precision
+                                              # floors at the truth, printed
 
 Targets are rendered from the truth at ``target_spp``; every fit starts from the stated
 offsets.  *worst error* = max over the unknowns of |θ − θ*|/θ*; *to 2 %*: the wall time
