@@ -9,6 +9,8 @@ standard errors cover the true error.
     python benchmarks/bench_fit.py --headline # only the goal row (fuzzy ball 48², 4
                                               # unknowns, LM, 60 s budget), prints only
     python benchmarks/bench_fit.py --headline --adam   # the same row for Adam too
+    python benchmarks/bench_fit.py --floor fur,fire    # the fur/fire rows' precision
+                                              # floors at the truth, printed
 
 Targets are rendered from the truth at ``target_spp``; every fit starts from the stated
 offsets.  *worst error* = max over the unknowns of |θ − θ*|/θ*; *to 2 %*: the wall time
@@ -64,7 +66,7 @@ def lm_options() -> str:
 # gets 90 s on one unknown: ≥ 3× LM's time to 2 % there (27 s CPU), so "3× sooner" can be seen
 FULL = dict(res=48, fur_res=32, fire_res=32, target_spp=512,
             budget={1: (60, 90), 2: (90, 90), 4: (105, 150), 6: (180, None)},
-            fur_budget={2: 90, 4: 150}, fire_budget={1: 90, 2: 120, 3: 150},
+            fur_budget={1: 60, 2: 150, 4: 180}, fire_budget={1: 90, 2: 120, 3: 150},
             coverage_seeds=6,
             coverage_budget={2: 60, 4: 105}, views_budget={1: 300, 3: 480}, cost_spp=16,
             rmse_spp=64, basin_res=16, basin_iterations=12, grid_res=32,
@@ -95,13 +97,20 @@ UNKNOWNS = {
 # is written through mi.traverse, the truth is the scene file's value)
 _FUR_ALL = [("alpha", "alpha", 0.9, 0.7), ("density", "density", 30.0, 24.0),
             (None, "albedo_boundary[1]", 0.8, 0.7), (None, "amplitude", 2.5, 2.2)]
+# target_scale: the target at this many times cfg's target_spp (the fur ball's density
+# at 512 spp: a relative SE of 0.64 % on 2 unknowns and 1.0 % on 4 (amplitude 1.8 %) from
+# the target's noise alone, at 4096 0.23 / 0.36 / 0.63 %: `bench_fit.py --floor fur`);
+# truths_are_defaults: every row's truths are the scene's values (-D defaults below),
+# so one target per film serves all rows
 FUR = dict(path="fur_ball.xml", defaults={"integrator": "hypertexture_volpath"},
-           unknowns=_FUR_ALL[:2], rows={2: _FUR_ALL[:2], 4: _FUR_ALL})
+           unknowns=_FUR_ALL[:2], rows={1: _FUR_ALL[:1], 2: _FUR_ALL[:2], 4: _FUR_ALL},
+           target_scale=8, truths_are_defaults=True)
 _FIRE_ALL = [("t_core", "temperature_skeleton", 3400.0, 3000.0),
              ("t_rim", "temperature_boundary", 1000.0, 1150.0),
              ("brightness", "emission_scale", 0.9, 0.7)]
-FIRE = dict(path="fireball.xml", defaults={}, unknowns=_FIRE_ALL,
-            rows={1: _FIRE_ALL[:1], 2: _FIRE_ALL[:2], 3: _FIRE_ALL})
+FIRE = dict(path="fireball.xml", defaults={u[0]: u[2] for u in _FIRE_ALL},
+            unknowns=_FIRE_ALL, rows={1: _FIRE_ALL[:1], 2: _FIRE_ALL[:2], 3: _FIRE_ALL},
+            target_scale=2, truths_are_defaults=True)
 
 
 #: camera origins of the several-view fuzzy ball (front: the scene's own; side; above)
@@ -149,12 +158,21 @@ def target_of(spec, res, unknowns, cfg):
     """The target (cached: the unknowns' truths are the scene's defaults, so one image
     per scene and film)."""
     key = (spec.get("file", spec["path"]), res, tuple((u[0], u[2]) for u in unknowns))
+    if spec.get("truths_are_defaults"):      # the fur/fire rows: one target per film
+        key = key[:2]
     if key not in _TARGETS:
         scene = load_at(spec, res, unknowns, 2)
         _TARGETS[key] = [np.array(scene.integrator().render(
-            scene, sensor, seed=12345 + k, spp=cfg["target_spp"]))[..., :3]
+            scene, sensor, seed=12345 + k, spp=target_spp(spec, cfg)))[..., :3]
             for k, sensor in enumerate(scene.sensors())]
     return _TARGETS[key]
+
+
+def target_spp(spec, cfg):
+    """The target's spp: the run's, times the scene's ``target_scale`` (a 512-spp
+    target alone leaves the fur ball's density a relative SE of 0.64–1.0 % at the
+    truth, amplitude 1.8 %: ``--floor fur``)."""
+    return int(cfg["target_spp"] * spec.get("target_scale", 1))
 
 
 def worst(values, truths):
@@ -1051,6 +1069,71 @@ def _kw_note(kw):
     return "".join(f"{k} {v}; " for k, v in sorted(kw.items()))
 
 
+def floor_table(spec, res, cfg, renders=16, spp=32, fit_spp=(64, 256, 1024), seed=1):
+    """The precision floor of each row of a fur/fire scene at its truth
+    (:func:`mi_hypertex.fit.objective.floor_covariance`): ``renders`` Jacobians of the
+    largest row's unknowns and as many residuals at ``spp``; a smaller row is the same
+    columns' subset (its other unknowns held at the truth).  Returns the markdown lines:
+    per row and unknown the relative SE the target's noise alone leaves (at 512 spp and
+    at this scene's target spp) and the render part of a fit's last pair at S spp."""
+    from mi_hypertex.fit.objective import floor_covariance
+    big = spec["rows"][max(spec["rows"])]
+    scene = load_at(spec, res, big, 2)
+    names = [u[1] for u in big]
+    obj = Objective(scene, resolve(mi.traverse(scene), names),
+                    [(scene.sensors()[0], np.zeros((res, res, 3)))], scene.integrator(),
+                    spp, l2())
+    theta = np.asarray(obj.start, np.float64)
+    c0 = time.process_time()
+    Js = np.array([obj.residual_jacobian(theta, tea(seed, 9100 + k))[1]
+                   for k in range(renders)])
+    rs = np.array([obj.residual(theta, tea(seed, 9300 + k)) for k in range(renders)])
+    cpu = time.process_time() - c0
+    T = target_spp(spec, cfg)
+    Jm, var = Js.mean(axis=0), Js.var(axis=0, ddof=1).sum(axis=0)
+    R1 = spp * var / np.maximum((Jm ** 2).sum(axis=0) - var / renders, 1e-300)
+    header = ["unknowns", "unknown", "R₁", "target 512 spp", f"target {T} spp"] + \
+        [f"fit's last pair at {S} spp" for S in fit_spp]
+    table = []
+    for n, unk in sorted(spec["rows"].items()):
+        idx = [names.index(u[1]) for u in unk]
+        rel = lambda total: np.sqrt(np.diag(floor_covariance(  # noqa: E731
+            rs, Js[:, :, idx], spp, total))) / np.abs(theta[idx])
+        cols = [rel(512), rel(T)] + [rel(2 * S) for S in fit_spp]
+        for j, i in enumerate(idx):
+            table.append([n, big[i][0] or big[i][1], f"{R1[i]:.3g}"]
+                         + ["–" if c[j] != c[j] else f"{100 * c[j]:.2f} %"
+                            for c in cols])
+    return [f"Precision floor at the truth ({res}², {renders} Jacobians and {renders} "
+            f"residuals at {spp} spp, {cpu:.0f} CPU s; `python benchmarks/bench_fit.py "
+            f"--floor`): relative SE per unknown that the target's noise alone leaves, "
+            "and the render part of a fit whose last pair of sides is at S spp each "
+            "(fit.objective.floor_covariance; –: the renders' noise hides the "
+            "curvature); R₁: ΣVar(J)/ΣJ̄² at one spp.", "",
+            common.markdown_table(header, table), ""]
+
+
+def row_ratio_lines(rows):
+    """Per number of unknowns of a fur/fire section: LM's and Adam's CPU s to 2 % and
+    their ratio (a lower bound where Adam never got there)."""
+    lines = []
+    by = {(r["unknowns"], r["optimizer"]): r for r in rows}
+    for n in sorted({r["unknowns"] for r in rows}):
+        lm, ad = by.get((n, "lm")), by.get((n, "adam"))
+        if not (lm and ad):
+            continue
+        t_lm, t_ad = lm["t2_cpu"], ad["t2_cpu"]
+        if t_lm != t_lm:
+            ratio = "– (LM never reached 2 %)"
+        elif t_ad != t_ad:
+            ratio = f"> {ad['cpu'] / t_lm:.3g} (Adam never reached 2 %)"
+        else:
+            ratio = f"{t_ad / t_lm:.3g}"
+        lines.append(f"* {lm['scene']}, {n} unknown(s): CPU s to 2 %: LM {_f(t_lm)}, "
+                     f"Adam {_f(t_ad)}; Adam / LM **{ratio}**.")
+    return lines + ([""] if lines else [])
+
+
 def row_section_markdown(cfg, rows, info, total, label):
     f = lambda x: "–" if x != x else f"{x:.3g}"  # noqa: E731
     header = ["scene", "film", "unknowns (truth ← start)", "optimizer", "wall s", "CPU s",
@@ -1063,7 +1146,9 @@ def row_section_markdown(cfg, rows, info, total, label):
                       r.get("cpu", float("nan")),
                       f"{f(r['t2'])} ({f(r.get('t2_cpu', float('nan')))})",
                       f"{100 * r['worst']:.2f} %", rmse_cell(r), fitted,
-                      f"{r.get('budget', float('nan')):g} s", r["message"][:120]])
+                      f"{r.get('budget', float('nan')):g} s",
+                      (f"{r['iterations']} steps taken; " if r["optimizer"] == "adam"
+                       else "") + r["message"][:120]])
     weak = [f"* {r['scene']}, {r['unknowns']} unknowns, {r['optimizer']} — "
             f"identifiability [{at}]: {w}" for r in rows
             for w, at in zip(r.get("weak", []), r.get("weak_at", []))]
@@ -1074,10 +1159,14 @@ def row_section_markdown(cfg, rows, info, total, label):
         f"Command: `{common.command_line()}` (total {total:.0f} s; load average "
         f"{os.getloadavg()[0]:.1f} on 2 cores at the end: five sessions share the machine, "
         "so *CPU s*, this process's CPU time, is the better guide to a quiet machine). "
-        f"Targets at {cfg['target_spp']} spp, fits from 4 spp, the same method and columns "
+        f"Targets at {rows[0].get('target_spp', cfg['target_spp'])} spp, fits from 4 spp, "
+        "the same method and columns "
         f"as the table above; *budget*: each fit's time budget on the {CLOCK[0]} clock "
-        "(the error bars included).", "",
-        common.markdown_table(header, table), ""] + weak + ([""] if weak else []))
+        "(the error bars included).  LM: fit()'s defaults; Adam: lr 0.05, 400 steps, "
+        "cosine decay to 0.1·lr over the budget, the mean of the last quarter's "
+        "iterates (as the fuzzy part).", "",
+        common.markdown_table(header, table), ""] + row_ratio_lines(rows)
+        + weak + ([""] if weak else []))
 
 
 def main():
@@ -1087,6 +1176,9 @@ def main():
                     help="only the derivative-variance table (null_margin 0 / 0.2 / 0.2 + "
                          "derivative_nee), "
                          "printed")
+    ap.add_argument("--floor", default=None, metavar="fur,fire",
+                    help="only the precision floors of the fur/fire rows at the truth "
+                    "(printed)")
     ap.add_argument("--headline", action="store_true",
                     help="only the goal row: fuzzy ball 48², 4 unknowns, LM (printed)")
     ap.add_argument("--adam", action="store_true", help="with --headline: Adam too")
@@ -1155,6 +1247,14 @@ def main():
             write_parts({"headline": headline_markdown(hrows, budget, args.clock, info,
                                                        load0, time.perf_counter() - t0)})
             print(f"wrote {common.RESULTS}")
+        return
+    if args.floor:
+        cfg = dict(QUICK if args.quick else FULL)
+        for part in args.floor.split(","):
+            spec, res = (FUR, cfg["fur_res"]) if part == "fur" else (FIRE, cfg["fire_res"])
+            print("\n".join([f"### {part}", ""] + floor_table(
+                spec, res, cfg, renders=4 if args.quick else 16,
+                spp=4 if args.quick else 32)), flush=True)
         return
     if args.variance:
         print(variance_markdown(derivative_variance(seeds=3 if args.quick else 12,
@@ -1272,6 +1372,7 @@ def main():
                     prow[-1]["message"] = _kw_note(lm_kw) + prow[-1]["message"]
                 prow[-1]["film"] = f"{res}²"
                 prow[-1]["budget"] = b
+                prow[-1]["target_spp"] = target_spp(spec, cfg)
         rows += prow
         out[part] = "\n".join(rows_markdown(prow, f"### {label}")
                                + [run_note(info, time.perf_counter() - t0, "Run")])
