@@ -94,9 +94,12 @@ UNKNOWNS = {
         ("amplitude", "amplitude", 1.0, 0.85), ("frequency", "frequency", 2.0, 1.85)],
 }
 # the fur ball's and fireball's rows by number of unknowns (a -D name None: the start
-# is written through mi.traverse, the truth is the scene file's value)
+# is written through mi.traverse, the truth is the scene file's value).  The fur ball's
+# fourth unknown is the sky (the constant emitter's green radiance): with the noise
+# amplitude there, α and amplitude are determined only as a combination (the fit names
+# them), which measures the identifiability check, not the recovery.
 _FUR_ALL = [("alpha", "alpha", 0.9, 0.7), ("density", "density", 30.0, 24.0),
-            (None, "albedo_boundary[1]", 0.8, 0.7), (None, "amplitude", 2.5, 2.2)]
+            (None, "albedo_boundary[1]", 0.8, 0.7), (None, "radiance[1]", 0.28, 0.24)]
 # target_scale: the target at this many times cfg's target_spp (the fur ball's density
 # at 512 spp: a relative SE of 0.64 % on 2 unknowns and 1.0 % on 4 (amplitude 1.8 %) from
 # the target's noise alone, at 4096 0.23 / 0.36 / 0.63 %: `bench_fit.py --floor fur`);
