@@ -144,7 +144,7 @@ def test_the_error_bars_are_those_of_the_returned_point():
         z.append((u - TRUTH) / se)
         if info.polish and info.polish.get("accepted"):
             taken += 1
-            before = np.sqrt(np.diag(np.array(info.polish["cov_before"])))
+            before = np.sqrt(np.diag(np.array(info.polish["cov_start"])))
             z_old.append((u - TRUTH) / before)
     m = float(np.mean(np.square(z)))
     assert 0.6 <= m <= 1.5, m
@@ -271,7 +271,7 @@ def test_a_budget_stop_polishes_in_stages(monkeypatch):
             assert np.all(np.isfinite(u)) and t <= 30.0
             if info.polish and info.polish.get("accepted"):
                 assert info.polish["stages"] <= stages, info.polish
-                staged = "a chord step from" in info.polish["event"]
+                staged = "chord steps from" in info.polish["event"]
                 assert staged or stages == 1 or info.polish["stages"] <= 1
                 assert not (staged and stages == 1), info.polish["event"]
                 seen += staged if stages == 2 else info.polish["stages"] == 1

@@ -261,6 +261,16 @@ def shrunk_step(ne: NormalEquations, lam: float = 0.0, matrix: bool = False):
     return step, f, W
 
 
+def curvature_rel(ne: NormalEquations) -> float:
+    """The largest relative standard error of A's eigenvalues (SE over |λ|, from the
+    pixel blocks' spread): how far a chord step with this curvature held may fall short
+    of (or overshoot) the optimum along its least measured direction (∞ where unknown)."""
+    if ne.se_eig is None:
+        return float("inf")
+    w = np.linalg.eigvalsh(0.5 * (ne.A + ne.A.T))
+    return float(np.max(np.asarray(ne.se_eig) / np.maximum(np.abs(w), 1e-300)))
+
+
 def covariance(ne: NormalEquations) -> np.ndarray:
     """Covariance of the Gauss–Newton step's end point: A⁻¹ Cov(g) A⁻¹ (sandwich)."""
     Ai = np.linalg.inv(ne.curvature())
@@ -304,14 +314,23 @@ POLISH_CHUNK = 2048
 POLISH_MAX_SPP = 16384
 #: Without a time budget, the polishing step's spp over the last iteration's
 POLISH_GROWTH = 4
-#: Chord steps of a polish with a time budget: the first from its first render (a third
-#: of the spp the time left pays for), the last from the renders of the time then left
-POLISH_STAGES = 2
+#: With a time budget the polish is anytime: at most POLISH_STAGES chord steps, the
+#: first from POLISH_FIRST × the last pair's spp of residuals, each next stage
+#: POLISH_STAGE_GROWTH × the one before, the last from all the time then left
+POLISH_STAGES = 8
+POLISH_FIRST = 4
+POLISH_STAGE_GROWTH = 4
+#: … a later stage's step combined with the point it starts from (an earlier stage's
+#: end point: :func:`combine_polish`), so that the earlier stages' samples count
+POLISH_COMBINE = True
 #: With one, the fit may polish instead of rendering its next iteration (at s spp)
 #: where the last step was within its noise, the time left pays for at least this × s
 #: spp of residual, and the predicted covariance is smaller (:func:`run_gauss_newton`'s
 #: ``polish_now``)
 POLISH_EARLY = 4
+#: … and earlier than the last iteration the budget leaves room for where the held
+#: curvature is measured to this relative precision (:func:`curvature_rel`)
+POLISH_CURVATURE = 0.25
 
 
 class _Pair:
@@ -599,7 +618,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     polished = {}
 
     def finish(u_, cov_, why):
-        """(u, covariance) after the polishing step (``end_polish``: the docstring)."""
+        """(u, covariance) after the polishing steps (``end_polish``: the docstring)."""
         if not end_polish or pair is None or ne is None or cov_ is None or \
                 rate["jac"] is None:
             return u_, cov_
@@ -619,13 +638,6 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         if S - S % unit < max(at, unit):
             polished["event"] = f"no polishing step: the time left pays for {max(S, 0)} spp"
             return u_, cov_
-        # renders of `per` spp each, as many as fit: with a budget the first is a third
-        # of what the priced rate pays for, the others as many as its own measured cost
-        # per spp pays for (the rate, priced at the fit's smaller renders, carries their
-        # per-render overhead: 2× too dear on tests/test_fit_polish.py's model)
-        per = min(POLISH_CHUNK, S if time_budget is None else max(S // 3, unit))
-        per -= per % unit
-        chunks = -(-S // per) if time_budget is None else None
         theta = _theta(bounds, u_)
         t0 = recorder.elapsed
         Ja_, Jb_ = pair.side(0)[1], pair.side(1)[1]
@@ -635,69 +647,124 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             """(ok, pol, u, cov, …) of the chord step from u0_ with the residuals rs_."""
             pol = polish_step(Jh, ne, rs_, cov0_, block)
             wrel = rel_weights(u0_)
+            d, cov_new = pol.delta, pol.cov
+            if polish_average or (POLISH_COMBINE and steps):
+                # from an earlier stage's end point: the two combined (its samples count)
+                Lam, cov_new = combine_polish(cov0_, pol, ne)
+                d = Lam @ pol.delta
             tr_cur = float(np.sum(np.diag(cov0_) * wrel))
-            tr_pol = float(np.sum(np.diag(pol.cov) * wrel))
-            length = float(np.linalg.norm(pol.delta / scales))
-            ok = bool(np.all(np.isfinite(pol.delta)) and np.all(np.isfinite(pol.cov))
+            tr_pol = float(np.sum(np.diag(cov_new) * wrel))
+            length = float(np.linalg.norm(d / scales))
+            ok = bool(np.all(np.isfinite(d)) and np.all(np.isfinite(cov_new))
                       and length <= radius and tr_pol < tr_cur)
             if not ok:
                 return ok, pol, u0_, cov0_, tr_cur, tr_pol, length
-            if polish_average:
-                Lam, cov_new = combine_polish(cov0_, pol, ne)
-                return ok, pol, _clip_u(u0_ + Lam @ pol.delta, bounds), cov_new, \
-                    tr_cur, tr_pol, length
-            return ok, pol, _clip_u(u0_ + pol.delta, bounds), pol.cov, tr_cur, tr_pol, \
-                length
+            return ok, pol, _clip_u(u0_ + d, bounds), cov_new, tr_cur, tr_pol, length
 
-        # with a budget the polish is staged (POLISH_STAGES): the first render's chord
-        # step is taken before the rest of the time is rendered at its end point — the
-        # held curvature's noise leaves part of the distance to the optimum after one
-        # step (its contraction I − M⁻¹JhᵀJ̄), which a second step from fresh residuals
-        # cuts again (the fuzzy ball's 4 unknowns, seed 4: a step of 7.6 % along the
-        # α–density valley from a curvature capped at 8 spp)
-        staged = time_budget is not None and POLISH_STAGES > 1
-        rs, c, stages, S_stage = [], 0, 0, 0
-        first = None            # the spp of an earlier stage's step
-        while True:
-            t1 = recorder.elapsed
+        def render(per, c):
+            """G residual groups of one render at ``per`` spp at θ (its c-th seed)."""
             sd = tea(seed, 700001 + c)
             if grouped:
                 objective.spp = per
-                rs += [np.asarray(r, np.float64)
-                       for r in objective.residual_groups(theta, sd, G)]
-            else:
-                objective.spp = per // G
-                rs += [np.asarray(objective.residual(theta, tea(sd, k)), np.float64)
-                       for k in range(G)]
-            c += 1
-            S_stage += per
-            cost = recorder.elapsed - t1
-            if chunks is not None:
-                if c >= chunks:
+                return [np.asarray(r, np.float64)
+                        for r in objective.residual_groups(theta, sd, G)]
+            objective.spp = per // G
+            return [np.asarray(objective.residual(theta, tea(sd, k)), np.float64)
+                    for k in range(G)]
+
+        rs, c, stages, S_stage, steps, cov_prev = [], 0, 0, 0, [], cov_
+        polished["cov_start"] = np.asarray(cov_, np.float64).tolist()
+        if time_budget is None:
+            # one step from S spp at u, in renders of at most POLISH_CHUNK
+            per = min(POLISH_CHUNK, S)
+            per -= per % unit
+            for _ in range(-(-S // per)):
+                rs += render(per, c)
+                c += 1
+                S_stage += per
+        else:
+            # anytime stages (POLISH_STAGES chord steps at most): the first from
+            # POLISH_FIRST × the last pair's spp of residuals, each next stage
+            # POLISH_STAGE_GROWTH × larger, the last taking all the time then left; each
+            # accepted step is where the fit stands from then on (recorded as an iterate:
+            # the time to an error level sees it), the next stage renders at its end
+            # point — the held curvature's noise leaves part of the distance to the
+            # optimum after one step (its contraction I − M⁻¹JhᵀJ̄), which each further
+            # step from fresh residuals cuts again (the fuzzy ball's 4 unknowns, seed 4:
+            # a step of 7.6 % along the α–density valley from a curvature capped at
+            # 8 spp).  A stage whose step is rejected is not lost: the next renders at
+            # the same point add to its residuals (renders of the same spp: the groups
+            # stay equal)
+            size = max(POLISH_FIRST * at, unit)
+            size -= size % unit
+            per, cost_spp = None, 1.1 * res
+            while True:
+                R = int(left() / cost_spp) if cost_spp > 0 else 0
+                R = min(R, POLISH_MAX_SPP - sum(steps) - S_stage)
+                R -= R % unit
+                if R < unit:
                     break
-            elif (c + 1) * per > POLISH_MAX_SPP or 1.1 * cost > left():
-                break
-            if staged and stages < POLISH_STAGES - 1:
+                last = stages + 1 >= POLISH_STAGES or R < 2 * size
+                want = R if last else size
+                if per is not None and per > R:
+                    break
+                if per is None:
+                    # a stage's renders: equal, at most POLISH_CHUNK spp each; the last
+                    # stage's an eighth of it (of its priced spp): what is left unused
+                    # at the end is at most one of them
+                    k = max(-(-want // POLISH_CHUNK), 8 if last else 1)
+                    per = max(want // k - (want // k) % unit, unit)
+                # the last stage renders while another render fits by its own measured
+                # cost (the priced rate, from the fit's smaller renders, carries their
+                # per-render overhead: 2× too dear on tests/test_fit_polish.py's model)
+                n_r = max(want // per, 1)
+                done = 0
+                while done < n_r or last:
+                    if done and (1.05 * cost_spp * per > left() or
+                                 sum(steps) + S_stage + per > POLISH_MAX_SPP):
+                        break
+                    t1 = recorder.elapsed
+                    rs += render(per, c)
+                    c += 1
+                    done += 1
+                    S_stage += per
+                    cost_spp = max((recorder.elapsed - t1) / per, 1e-300)
+                if not done:
+                    break
                 ok, pol, u_s, cov_s, *_ = step(rs, u_, cov_)
-                if not ok:
-                    staged = False      # go on rendering at u_: one step at the end
-                    continue
-                recorder.record(pol.loss, _theta(bounds, u_s), spp=S_stage,
-                                kind="accepted")
-                first = S_stage if first is None else first
-                u_, cov_, theta = u_s, cov_s, _theta(bounds, u_s)
-                rs, S_stage, stages = [], 0, stages + 1
+                if ok and not last:
+                    recorder.record(pol.loss, _theta(bounds, u_s), spp=S_stage,
+                                    kind="accepted")
+                    steps.append(S_stage)
+                    cov_prev = cov_
+                    u_, cov_, theta = u_s, cov_s, _theta(bounds, u_s)
+                    rs, S_stage, stages, per = [], 0, stages + 1, None
+                    size *= POLISH_STAGE_GROWTH
+                elif not ok:
+                    size *= POLISH_STAGE_GROWTH
+                if last:
+                    break
         objective.spp = at
-        price("res", recorder.elapsed - t0, float(per * c), {jac_spp(per // G)})
-        S = per * c
+        if not rs:
+            # every stage's step taken (the time left paid for no last render)
+            polished.update(spp=int(sum(steps)), groups=0, accepted=bool(steps),
+                            theta_before=theta.tolist(), stages=stages,
+                            radius=float(radius),
+                            cov_before=np.asarray(cov_prev, np.float64).tolist())
+            polished["event"] = (f"polished: chord steps from {', '.join(map(str, steps))}"
+                                 " spp of residuals, the last Jacobian held"
+                                 if steps else "no polishing step: no render fitted")
+            return u_, cov_
+        price("res", recorder.elapsed - t0, float(sum(steps) + S_stage),
+              {jac_spp(per // G)})
         ok, pol, u_new, cov_new, tr_cur, tr_pol, length = step(rs, u_, cov_)
-        polished.update(spp=int(S), groups=len(rs), length=length,
+        polished.update(spp=int(sum(steps) + S_stage), groups=len(rs), length=length,
                         radius=float(radius), trace_before=tr_cur, trace_after=tr_pol,
-                        rho=pol.rho, accepted=ok or first is not None,
+                        rho=pol.rho, accepted=ok or bool(steps),
                         theta_before=theta.tolist(), stages=stages + int(ok),
                         cov_before=np.asarray(cov_, np.float64).tolist())
-        earlier = (f"a chord step from {first} spp, then " if first is not None
-                   else "")
+        earlier = (f"chord steps from {', '.join(map(str, steps))} spp, then "
+                   if steps else "")
         if not ok:
             why_not = ("outside the trust radius" if length > radius else
                        "its covariance is not smaller" if np.isfinite(tr_pol) else
@@ -737,10 +804,11 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         S_now = left / (1.1 * res)
         if S_now < POLISH_EARLY * cur_spp:
             return False
-        if left > ahead(cur_spp, pair.spp) + ahead(cur_spp, 0):
-            # only the last iteration the budget leaves room for is replaced: while two
-            # more fit, the iterations go on (the fuzzy ball's 2 unknowns, seed 2,
-            # polished from 16 spp at 8 CPU s reached 2 % at 68 CPU s instead of 10.6)
+        if left > ahead(cur_spp, pair.spp) + ahead(cur_spp, 0) and \
+                not curvature_rel(ne) <= POLISH_CURVATURE:
+            # while two more iterations fit, only a well-measured curvature is held
+            # for the anytime polish (the fuzzy ball's 2 unknowns, seed 2, polished
+            # from 16 spp at 8 CPU s reached 2 % at 68 CPU s instead of 10.6)
             return False
         S_next = max(left - ahead(cur_spp, pair.spp), 0.0) / (1.1 * res)
         Mi = np.linalg.inv(ne.curvature())
@@ -814,7 +882,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         z2 = ne.z2
         entry = {"iteration": it, "spp": cur_spp, "loss": ne.loss, "z2": z2, "lambda": lam,
                  "theta": theta.tolist(), "subpairs": len(pair.subs),
-                 "rendered_spp": fresh}
+                 "rendered_spp": fresh, "curvature_rel": curvature_rel(ne)}
         if average_ends and cur_spp >= max_spp and len(pair.subs) >= 2:
             # this iteration's undamped end point u − M⁻¹g: in the linear regime (the
             # step inside the trust radius) u* + its own render noise (+ the target's)
