@@ -241,7 +241,8 @@ def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
                weak=[w["message"] for w in r.identifiability],
                weak_at=[w.get("stage", "") for w in r.identifiability],
                error_cost=r.error_cost, notes_cpu=None,
-               end_points=av["end_points"] if av else 1, worst_alone=alone)
+               end_points=av["end_points"] if av else 1, worst_alone=alone,
+               polish=_polish_of(r))
     print(f"  {label:10s} n={len(unknowns)} {optimizer:12s} {wall:6.1f} s wall "
           f"({cpu:.1f} s process CPU) worst {row['worst']:.4f} to 2 %: {t2:.1f} s wall "
           f"({t2_cpu:.1f} s CPU) "
@@ -254,6 +255,30 @@ def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
     for w in r.identifiability:
         print(f"    identifiability [{w.get('stage', '')}]: {w['message']}", flush=True)
     return row
+
+
+def _polish_of(r):
+    """What LM/GN's end polish did (its spp, chord steps, accepted), or None."""
+    p = next((e["polish"] for e in (r.log or [])[::-1] if "polish" in e), None)
+    if not p:
+        return None
+    return {k: p.get(k) for k in ("spp", "stages", "accepted", "event")}
+
+
+def error_bars_cell(r):
+    """Where a row's ± come from: the polished point's covariance where the end polish
+    took a step (its residual renders' own groups), else the last iteration's own
+    sub-pairs or the pairs rendered at the result."""
+    c = r.get("error_cost") or {}
+    p = r.get("polish") or {}
+    if p.get("accepted"):
+        return (f"the polished point's: {p.get('stages') or 1} chord step(s) on "
+                f"{p.get('spp')} spp of residuals, the last Jacobian held")
+    if c.get("own"):
+        return f"own sub-pairs: {c['pairs']} at {c['spp']} spp, no extra renders"
+    if c:
+        return f"{c['pairs']} pairs at {c['spp']} spp: {c['cpu_seconds']:.1f} CPU s"
+    return "–"
 
 
 # -- costs -----------------------------------------------------------------------------
@@ -672,10 +697,7 @@ def headline_markdown(rows, budget, clock, info, load0, total):
              "| seed | optimizer | wall s | CPU s | to 2 %: CPU s | worst | "
              "fitted ± SE | error bars | stop |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        c = r.get("error_cost") or {}
-        eb = ("own sub-pairs: " + f"{c['pairs']} at {c['spp']} spp, no extra renders"
-              if c.get("own") else f"{c['pairs']} pairs at {c['spp']} spp: "
-              f"{c['cpu_seconds']:.1f} CPU s" if c else "–")
+        eb = error_bars_cell(r)
         fitted = ", ".join(f"{v:.4g}" + (f" ± {e:.2g}" if e == e else "")
                            for v, e in zip(r["values"], r["se"]))
         lines.append(f"| {r['seed']} | {r['optimizer']} | {r['seconds']:.1f} | "

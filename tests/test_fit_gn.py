@@ -164,3 +164,53 @@ def test_cli_lm_reports_error_bars(tmp_path, capsys):
     assert data["optimizer"] == "lm" and all(v > 0 for v in data["errors"].values())
     assert data["error_cost"]["jacobians"] == 8 and data["error_cost"]["cpu_seconds"] > 0
     assert data["log"] and "spp" in data["log"][0]
+
+
+@pytest.mark.parametrize("extra, want", [([], {"end_polish": True, "pairs_step": False}),
+                                         (["--no-end-polish"], {"end_polish": False}),
+                                         (["--pairs-step"], {"pairs_step": True}),
+                                         (["--polish"], {"pairs_step": True})])
+def test_cli_end_polish_and_pairs_step_switches(monkeypatch, extra, want):
+    """``mi-hypertex fit --no-end-polish`` turns fit()'s end polish off, ``--pairs-step``
+    (old name ``--polish``) is fit(pairs_step=True); the fit itself is not run (the
+    arguments fit() would get are captured)."""
+    import os
+
+    import mi_hypertex.fit.strategies as strategies
+    from mi_hypertex.cli import main
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake(*a, **kw):
+        seen.update(kw)
+        raise Stop
+    monkeypatch.setattr(strategies, "fit_strategies", fake)
+    src = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                       "scenes", "fuzzy_ball.xml")
+    with pytest.raises(Stop):
+        main(["fit", src, "--target", src, "--params", "alpha", "-D", "resx=4",
+              "-D", "resy=4", "-q"] + extra)
+    for k, v in want.items():
+        assert seen[k] is v, (k, seen.get(k))
+
+
+def test_cli_no_end_polish_is_refused_for_adam(capsys):
+    import os
+
+    from mi_hypertex.cli import main
+    src = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                       "scenes", "fuzzy_ball.xml")
+    rc = main(["fit", src, "--target", src, "--params", "alpha", "--optimizer", "adam",
+               "--no-end-polish", "-q"])
+    assert rc != 0
+    assert "--no-end-polish applies to lm and gauss-newton only" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kw, match", [({"pairs_step": "yes"}, "pairs_step"),
+                                       ({"polish": 1}, "polish"),
+                                       ({"polish": False, "pairs_step": True}, "old name")])
+def test_pairs_step_and_its_old_name_are_validated(kw, match):
+    with pytest.raises(FitError, match=match):
+        fit(None, None, "alpha", **kw)

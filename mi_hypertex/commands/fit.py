@@ -3,7 +3,7 @@
     mi-hypertex fit SCENE.xml [SCENE2.xml ...] --target IMG.exr [--target ...] --params alpha,density
         [--optimizer lm|gauss-newton|adam|bfgs|optx-lm|optx-gauss-newton] [--iterations N]
         [--spp N] [--max-spp N] [--jacobian-spp N] [--time-budget SECONDS] [--starts K [--ray]]
-        [--error-pairs K] [--error-spp N] [--polish]
+        [--error-pairs K] [--error-spp N] [--pairs-step] [--no-end-polish]
         [--film-levels K] [--loss l2|l1|multiscale] [-D name=value ...] -o FITTED.xml
         --report fit.json
 
@@ -64,8 +64,13 @@ def add_parser(sub, common):
     p.add_argument("--error-spp", type=positive, default=None, metavar="N",
                    help="spp of each of those renders (default: the final spp / K, at "
                    "least 4: the cost of one more iteration)")
-    p.add_argument("--polish", action="store_true", help="let the result take the "
-                   "error-bar pairs' mean Gauss-Newton step (off by default)")
+    p.add_argument("--pairs-step", "--polish", dest="pairs_step", action="store_true",
+                   help="let the result take the error-bar pairs' mean Gauss-Newton step "
+                   "(off by default; --polish is its old name)")
+    p.add_argument("--no-end-polish", dest="end_polish", action="store_false",
+                   help="lm/gn: do not spend the time a budget stop (or an imprecise "
+                   "noise floor) leaves on residual renders and chord steps with the "
+                   "last Jacobian held (on by default)")
     p.add_argument("--starts", type=positive, default=1, metavar="K",
                    help="K starting points (the given one and K-1 spread about it); "
                    "the best is kept, all are reported")
@@ -107,13 +112,15 @@ def _pairs(text: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from ._args import CLIError
-    from ..fit import fit
     from ..fit.xml import write_fitted
     from ..resources import find_scene
     from ..scene import load_file
 
     from ..atomic import check_output_path
     from ..fit.strategies import fit_strategies
+    if not args.end_polish and args.optimizer not in ("lm", "gauss-newton"):
+        raise CLIError(f"--no-end-polish applies to lm and gauss-newton only (the end "
+                       f"polish is theirs), not to --optimizer {args.optimizer}")
     try:
         args.scene = [str(find_scene(s)) for s in args.scene]   # bundled scenes by name
     except FileNotFoundError as e:
@@ -158,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
         jacobian_spp=args.jacobian_spp, integrator=args.integrator, lr=args.lr, seed=args.seed,
         coarse_to_fine=args.coarse_to_fine, progress=not args.quiet,
         error_bars=args.error_pairs if args.error_pairs else False,
-        error_spp=args.error_spp, polish=args.polish)
+        error_spp=args.error_spp, pairs_step=args.pairs_step, end_polish=args.end_polish)
     print(f"mi-hypertex fit: {result.optimizer} with {result.integrator}, "
           f"{result.iterations} iterations in {result.seconds:.2f} s, loss "
           f"{result.loss:.4g} ({result.message})")

@@ -41,10 +41,11 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         integrator=None, max_depth: int = 6, lr: float = 0.05, seed: int = 1,
         coarse_to_fine: int = 1, rtol: float = 1e-3, atol: float = 1e-6,
         time_budget: float | None = None, progress: bool = False, callback=None,
-        error_bars: bool | int = True, error_spp: int | None = None, polish: bool = False,
-        check_dependence: bool = True, majorant_grid="auto",
+        error_bars: bool | int = True, error_spp: int | None = None,
+        pairs_step: bool = False, check_dependence: bool = True, majorant_grid="auto",
         budget_clock: str = "wall", precision: float | None = None,
-        jacobian_spp: int | None = None, end_polish: bool = True) -> FitResult:
+        jacobian_spp: int | None = None, end_polish: bool = True,
+        polish: bool | None = None) -> FitResult:
     """Fit ``params`` of ``scene`` so that its renders match ``targets``.
 
     * ``scene``: an ``mi.Scene`` (changed in place: it ends at the fitted values), or a
@@ -79,7 +80,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
       their spread.  lm/gn at K·4 spp or more render each side of an iteration as K
       renders at spp/K, so that the last iteration's own K sub-pairs measure the
       covariance of its step's end point: no renders after the fit.  Otherwise (a fit
-      stopped below K·4 spp, ``error_spp`` given, ``polish``, other optimisers) K pairs
+      stopped below K·4 spp, ``error_spp`` given, ``pairs_step``, other optimisers) K pairs
       at the result at ``error_spp`` spp each (default: the fit's final spp / K, at
       least 4), inside the time budget; ``result.errors`` holds each value's standard error (the
       sandwich M⁻¹ Cov(g) M⁻¹), ``result.error_cost`` what they cost, and
@@ -92,11 +93,12 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     * ``precision``: lm/gn stop as soon as every unknown's standard error (measured from
       an iteration's own sub-pairs, at K·4 spp or more) is at most ``precision`` times
       its value, instead of climbing to the noise floor of ``max_spp`` (None: off);
-    * ``polish``: with error bars, the result takes the Gauss–Newton step of those K
-      pairs' mean normal equations (kept inside the first trust radius), and the error
-      bars are those of the polished point.  Off by default: on the fuzzy ball's four
-      unknowns the pairs' curvature (at final spp / K each) is noisier than the fit's
-      own last one, and the polished point was worse (4.6 % against 2.1 %);
+    * ``pairs_step`` (``polish``, its name until 2026-12-25, still accepted): with error
+      bars, the result takes the Gauss–Newton step of those K pairs' mean normal
+      equations (kept inside the first trust radius), and the error bars are those of
+      that point.  Off by default: on the fuzzy ball's four unknowns the pairs'
+      curvature (at final spp / K each) is noisier than the fit's own last one, and the
+      stepped point was worse (4.6 % against 2.1 %).  Not ``end_polish`` (below);
     * ``check_dependence``: before any step, unknowns the image does not depend on raise
       :class:`NotDependingError` naming them: lm/gn look at their first pair of
       Jacobians (no extra render), the others run one reverse-mode probe (random
@@ -117,10 +119,15 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     * ``end_polish`` (lm/gn): the time a budget stop leaves (the next iteration would
       not fit), or a fit that reached its noise floor at the largest spp allowed with a
       measured standard error above ``precision`` (or :data:`PLAN_PRECISION` where
-      max_spp is planned), goes to one residual render at the largest spp that fits and
-      a final step with the last Jacobian held, kept where it stays in the trust radius
-      and lowers the measured covariance, which is then the result's
-      (:func:`.gauss_newton.polish_step`; ``result.log[-1]['polish']`` says what it did).
+      max_spp is planned), goes to residual renders and chord steps with the last
+      Jacobian held, each kept where it stays in the trust radius and lowers the
+      measured covariance, which is then the result's (:func:`.gauss_newton.polish_step`;
+      ``result.log[-1]['polish']`` says what it did).  With a time budget it is anytime:
+      stages of growing spp (the first 4× the last iteration's, each next 4×, the last
+      the time then left), each stage's point an iterate of the curve, and the fit
+      starts it instead of its next iteration where the last step was within its noise
+      and more Jacobians would not be more precise (:mod:`.gauss_newton`'s
+      ``polish_now``).  ``mi-hypertex fit --no-end-polish`` is False.
       Where max_spp is planned, the noise floor of the planned max_spp stops the fit
       only if the measured standard errors are within that precision; otherwise max_spp
       grows (up to :data:`PLAN_MAX`·spp) while the budget allows;
@@ -166,6 +173,17 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
         raise FitError(f"fit: 'error_spp' must be a positive integer, got {error_spp!r}")
     if not isinstance(end_polish, (bool, np.bool_)):
         raise FitError(f"fit: 'end_polish' must be True or False, got {end_polish!r}")
+    if not isinstance(pairs_step, (bool, np.bool_)):
+        raise FitError(f"fit: 'pairs_step' must be True or False, got {pairs_step!r}")
+    if polish is not None:
+        # the old name of pairs_step
+        if not isinstance(polish, (bool, np.bool_)):
+            raise FitError(f"fit: 'polish' (now 'pairs_step') must be True or False, "
+                           f"got {polish!r}")
+        if pairs_step and not polish:
+            raise FitError("fit: 'polish' is the old name of 'pairs_step'; give one")
+        pairs_step = bool(polish)
+    end_polish, pairs_step = bool(end_polish), bool(pairs_step)
     if budget_clock not in ("wall", "process"):
         raise FitError(f"fit: 'budget_clock' must be 'wall' or 'process', got "
                        f"{budget_clock!r}")
@@ -252,7 +270,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
 
     # the error bars come from the last iteration's own K sub-pairs where it has them
     # (lm/gn at K·4 spp or more: no renders after the fit), else from K more pairs
-    own_pairs = n_pairs if n_pairs and error_spp is None and not polish else 0
+    own_pairs = n_pairs if n_pairs and error_spp is None and not pairs_step else 0
 
     def reserve(cur_spp):
         # the error bars' Jacobian·spp: 2K Jacobians at error_spp (see below)
@@ -287,7 +305,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                     names=labels if k == 0 else None, notify=recorder.note,
                     reserve=reserve if last else None, pairs=own_pairs if last else 0,
                     precision=precision if last and own_pairs else None,
-                    end_polish=bool(end_polish) and last, aim=aim if last else None,
+                    end_polish=end_polish and last, aim=aim if last else None,
                     spp_limit=max(int(spp_limit), int(max_spp)) if last else None)
                 weak += info.identifiability or []
                 messages.append(f"{optimizer}: {info.message}")
@@ -325,7 +343,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
             K = int(n_pairs)
             spp_e = int(error_spp) if error_spp is not None else max(final_spp // K, 4)
             u, cov_u, found, error_cost = _error_bars(objective, u, bounds, seed, spp_e, K,
-                                                      labels, polish)
+                                                      labels, pairs_step)
             if last_modes[0] is not None and last_modes[1] >= 2 * spp_e:
                 # the fit's own last curvature (one pair at the final spp) is measured
                 # better than the error bars' pairs (K at final spp / K): it decides
