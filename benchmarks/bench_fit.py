@@ -664,6 +664,50 @@ def adam2_markdown(cfg, seeds, info, t0):
     return "\n".join(lines)
 
 
+#: the versus part's Adam step counts (its cosine schedule spans them: fewer steps decay
+#: sooner) and budgets per number of unknowns (CPU s; Adam stops at whichever ends first)
+VERSUS_STEPS = (200, 400)
+
+
+def versus_markdown(cfg, n, seeds, steps, lr, info, t0):
+    """LM against a fairly tuned Adam on the fuzzy ball's ``n`` unknowns, per seed: LM
+    (fit()'s defaults, budget cfg['budget'][n][0]) and Adam at each of ``steps`` step
+    counts (lr ``lr``, budget cfg['budget'][n][1]), one after the other seed by seed;
+    the ratio is Adam's best time to 2 % over LM's (Adam's budget where no Adam run got
+    there: then a lower bound, '>')."""
+    b_lm, b_adam = cfg["budget"][n]
+    u = UNKNOWNS[n]
+    head = " | ".join(f"Adam {st} steps to 2 % (worst)" for st in steps)
+    lines = [f"### LM against Adam at {', '.join(map(str, steps))} steps, {n} unknowns "
+             f"(`{common.command_line()}`)", "",
+             f"| seed | LM to 2 % (CPU s) | LM worst | {head} | best Adam / LM |",
+             "|---|---|---|" + "---|" * len(steps) + "---|"]
+    ratios = []
+    for seed in seeds:
+        lm = run(FUZZY, cfg["res"], u, "lm", b_lm, cfg, seed=seed, label="fuzzy")
+        ads = [run(FUZZY, cfg["res"], u, "adam", b_adam, cfg, seed=seed, label="fuzzy",
+                   lr=lr, iterations=st) for st in steps]
+        times = [a["t2_cpu"] for a in ads if a["t2_cpu"] == a["t2_cpu"]]
+        best = min(times) if times else max(a["cpu"] for a in ads)
+        ratio = best / lm["t2_cpu"] if lm["t2_cpu"] == lm["t2_cpu"] else float("nan")
+        ratios.append((ratio, bool(times)))
+        cells = " | ".join((_f(a["t2_cpu"]) if a["t2_cpu"] == a["t2_cpu"] else
+                            f"– ({_f(a['cpu'])})") + f" ({100 * a['worst']:.2f} %)"
+                           for a in ads)
+        lines.append(f"| {seed} | {_f(lm['t2_cpu'])} | {100 * lm['worst']:.2f} % | "
+                     f"{cells} | {'' if times else '> '}**{_f(ratio)}** |")
+    met = sum(r >= 3 for r, _ in ratios)
+    lines += ["", f"Best Adam / LM ≥ 3 on {met} of {len(ratios)} seeds.  Fuzzy ball "
+              f"{cfg['res']}², {', '.join(f'{x[1]} {x[2]:g} from {x[3]:g}' for x in u)}. "
+              f"LM: `fit({lm_options()})`{'' if FUZZY_LM else ' (the defaults)'}, budget "
+              f"{b_lm} s; Adam: lr {lr:g}, 4 spp a step, cosine decay over its steps (or "
+              f"its budget, {b_adam} s, whichever ends first) and the mean of the last "
+              "quarter; *to 2 %*: process CPU s from the fit's start until every later "
+              "iterate is within 2 % ('– (s)': never, in s).",
+              run_note(info, time.perf_counter() - t0, "Run"), ""]
+    return "\n".join(lines)
+
+
 def costs_markdown(cfg, cost):
     n = cost["n"]
     return "\n".join([
@@ -765,7 +809,8 @@ def cover_markdown(cfg, cover, n):
 
 CACHE = os.path.join(common.HERE, "fit_parts.json")
 #: the order of the section's parts (each part's latest markdown is kept in CACHE)
-ORDER = ("fuzzy", "headline", "profile", "adam", "adam2", "views", "costs", "compile", "cover",
+ORDER = ("fuzzy", "headline", "versus4", "versus2", "profile", "adam", "adam2", "views",
+         "costs", "compile", "cover",
          "cover4", "variance", "fur", "fire")
 
 
@@ -1127,9 +1172,17 @@ def main():
     ap.add_argument("--parts", default="costs,fuzzy,fur,fire,cover",
                     help="comma-separated parts to run: costs, compile, profile, fuzzy, "
                     "adam, adam2 (2 unknowns per --seeds, LM and Adam alternating), "
+                    "versus (LM against Adam at --adam-steps, per --seeds, --versus), "
                     "views, cover "
                     "(α + albedo), cover4 (4 unknowns), fur, fire, basin, grid, jaccost; "
                     "each replaces its part of the RESULTS.md section")
+    ap.add_argument("--versus", default="4,2",
+                    help="with --parts versus: the numbers of unknowns (2, 4) whose LM "
+                    "runs against Adam at each --adam-steps, per --seeds")
+    ap.add_argument("--adam-steps", default=",".join(map(str, VERSUS_STEPS)),
+                    help="with --parts versus: Adam's step counts (default 200,400)")
+    ap.add_argument("--adam-lr", type=float, default=0.05,
+                    help="with --parts versus: Adam's step size (default 0.05)")
     ap.add_argument("--fur-budget", type=float, default=None,
                     help="with --parts fur: the fur ball's budget per fit (s, on --clock)")
     ap.add_argument("--fire-budget", type=float, default=None,
@@ -1256,6 +1309,13 @@ def main():
     if "adam2" in parts:
         seeds = [int(x) for x in (args.seeds or "1,2,3").split(",")]
         out["adam2"] = adam2_markdown(cfg, seeds, info, t0)
+    for nv in ((2, 4) if "versus" in parts else ()):
+        if str(nv) not in args.versus.split(","):
+            continue
+        seeds = [int(x) for x in (args.seeds or "1,2,3").split(",")]
+        steps = [int(x) for x in args.adam_steps.split(",")]
+        out[f"versus{nv}"] = versus_markdown(cfg, nv, seeds, steps, args.adam_lr, info,
+                                             t0)
     lm_kw = {k: v for k, v in (("jacobian_spp", args.jacobian_spp),
                                ("max_spp", args.max_spp)) if v is not None}
     if "views" in parts:
