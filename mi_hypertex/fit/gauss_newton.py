@@ -331,6 +331,10 @@ POLISH_EARLY = 4
 #: … and earlier than the last iteration the budget leaves room for where the held
 #: curvature is measured to this relative precision (:func:`curvature_rel`)
 POLISH_CURVATURE = 0.25
+#: … and, with such a curvature, right after an accepted step (not only after one
+#: within its noise): the iteration that would only find the step within its noise
+#: is replaced by the polish's first stage
+POLISH_AFTER_STEP = True
 
 
 class _Pair:
@@ -793,9 +797,14 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         step), against the next iteration's — its pair's residual samples or the
         polish it leaves time for, whichever is larger, and its curvature noise scaled
         by the Jacobians' spp (capped or not).  The target's noise is common to both."""
-        if not (end_polish and time_budget is not None and noise_step and
+        if not (end_polish and time_budget is not None and
+                (noise_step or (POLISH_AFTER_STEP and stepped)) and
                 pair is not None and ne is not None and rate["jac"] is not None
                 and ne.K is not None):
+            return False
+        if not noise_step and not curvature_rel(ne) <= POLISH_CURVATURE:
+            # after a step (not yet known to be within its noise): only with a
+            # well-measured curvature
             return False
         res = res_rate()
         if not res > 0:
@@ -821,7 +830,10 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             k = split(sp)
             return k * jac_spp(sp // k)
 
-        jr = jac_total(pair.spp) / max(jac_total(cur_spp), 1)
+        # after a step the next iteration renders at this spp, and the one after it (if
+        # that finds the step within its noise) at the grown spp: compare with that
+        grown = cur_spp if noise_step else min(max_spp, cur_spp * spp_growth)
+        jr = jac_total(pair.spp) / max(jac_total(grown), 1)
         if jr < 1.0:
             # the next iteration's Jacobians would be more precise (not yet at their
             # cap): its curvature and the distance it covers are worth more than a
@@ -836,6 +848,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     carry, pair, ne, trials = None, None, None, 0
     ends = []            # (end point u, pair, ne) of the iterations at max spp
     noise_step = False   # the last iteration grew the spp instead of taking its step
+    stepped = False      # the last iteration took a step
     W_step = None        # the last step's −∂δ/∂g (endpoint_covariance)
     converged = False
     for it in range(iterations):
@@ -843,8 +856,10 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         if it and (early or over_budget(cur_spp, carry.spp if carry is not None else 0)):
             message = (f"stopped by the time budget after {it} iterations (the next, at "
                        f"{cur_spp} spp, would end past it)") if not early else (
-                f"stopped after {it} iterations to polish: the last step was within "
-                f"its noise, and a residual with the time left is predicted to give a "
+                f"stopped after {it} iterations to polish: the last step was "
+                + ("within its noise" if noise_step else "taken with a curvature "
+                   "measured to its precision (curvature_rel)")
+                + f", and a residual with the time left is predicted to give a "
                 f"smaller covariance than the next iteration at {cur_spp} spp")
             if noise_step:
                 # the last iteration grew the spp and did not step: its step is the
@@ -856,7 +871,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0), W_step)
             u, cov_u = finish(u, cov_u, "budget")
             break
-        noise_step = False
+        noise_step = stepped = False
         theta = _theta(bounds, u)
         chain = _chain(bounds, u)
         pair, fresh = renders(theta, chain, it, carry)
@@ -962,7 +977,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 if dL < 0.0 and -dL > 0.25 * pred:
                     radius = min(2.0 * radius, max_step)
                     lam = max(lam / 3.0, 1e-7) if damped else 0.0
-                u = u_try
+                u, stepped = u_try, True
                 break
             rejected += 1
             radius = max(0.25 * float(np.linalg.norm(delta / scales)), 1e-4)
