@@ -271,7 +271,7 @@ def test_a_budget_stop_polishes_in_stages(monkeypatch):
             assert np.all(np.isfinite(u)) and t <= 30.0
             if info.polish and info.polish.get("accepted"):
                 assert info.polish["stages"] <= stages, info.polish
-                staged = "chord steps from" in info.polish["event"]
+                staged = "chord steps after" in info.polish["event"]
                 assert staged or stages == 1 or info.polish["stages"] <= 1
                 assert not (staged and stages == 1), info.polish["event"]
                 seen += staged if stages == 2 else info.polish["stages"] == 1

@@ -320,9 +320,6 @@ POLISH_GROWTH = 4
 POLISH_STAGES = 8
 POLISH_FIRST = 4
 POLISH_STAGE_GROWTH = 4
-#: … a later stage's step combined with the point it starts from (an earlier stage's
-#: end point: :func:`combine_polish`), so that the earlier stages' samples count
-POLISH_COMBINE = True
 #: With one, the fit may polish instead of rendering its next iteration (at s spp)
 #: where the last step was within its noise, the time left pays for at least this × s
 #: spp of residual, and the predicted covariance is smaller (:func:`run_gauss_newton`'s
@@ -647,13 +644,12 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         Ja_, Jb_ = pair.side(0)[1], pair.side(1)[1]
         Jh = 0.5 * (Ja_ + Jb_)
 
-        def step(rs_, u0_, cov0_):
+        def step(rs_, u0_, cov0_, shift=None):
             """(ok, pol, u, cov, …) of the chord step from u0_ with the residuals rs_."""
-            pol = polish_step(Jh, ne, rs_, cov0_, block)
+            pol = polish_step(Jh, ne, rs_, cov0_, block, shift=shift)
             wrel = rel_weights(u0_)
             d, cov_new = pol.delta, pol.cov
-            if polish_average or (POLISH_COMBINE and steps):
-                # from an earlier stage's end point: the two combined (its samples count)
+            if polish_average:
                 Lam, cov_new = combine_polish(cov0_, pol, ne)
                 d = Lam @ pol.delta
             tr_cur = float(np.sum(np.diag(cov0_) * wrel))
@@ -677,6 +673,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                     for k in range(G)]
 
         rs, c, stages, S_stage, steps, cov_prev = [], 0, 0, 0, [], cov_
+        shift_end = None
         polished["cov_start"] = np.asarray(cov_, np.float64).tolist()
         if time_budget is None:
             # one step from S spp at u, in renders of at most POLISH_CHUNK
@@ -694,94 +691,105 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             # the time to an error level sees it), the next stage renders at its end
             # point — the held curvature's noise leaves part of the distance to the
             # optimum after one step (its contraction I − M⁻¹JhᵀJ̄), which each further
-            # step from fresh residuals cuts again (the fuzzy ball's 4 unknowns, seed 4:
-            # a step of 7.6 % along the α–density valley from a curvature capped at
-            # 8 spp).  A stage whose step is rejected is not lost: the next renders at
-            # the same point add to its residuals (renders of the same spp: the groups
-            # stay equal)
+            # step cuts again (the fuzzy ball's 4 unknowns, seed 4: a step of 7.6 % along
+            # the α–density valley from a curvature capped at 8 spp).  No stage's samples
+            # are lost: every step uses all the residuals rendered so far, each carried
+            # to the current point u by the held Jacobian, r_k + Jh·(u − u_k), with the
+            # gradient's part of that shift, JhᵀJh·Δ, replaced by the unbiased A·Δ
+            # (½(J_aᵀJ_b + J_bᵀJ_a): JhᵀJh carries the Jacobians' own variance) — so the
+            # last step is that of all the polish's samples, as one stage's would be.
+            # All renders have one spp (the groups are then equal: their plain mean is
+            # the efficient one, their spread its covariance)
             size = max(POLISH_FIRST * at, unit)
             size -= size % unit
-            per, cost_spp = None, 1.1 * res
+            per = max(min(POLISH_CHUNK, size // 4) // unit * unit, unit)
+            cost_spp = 1.1 * res
+            kept = []           # (u_k, its renders' groups), every render of the polish
+            bias = Jh.T @ Jh - ne.A
+
+            def carried():
+                """Every group carried to u_, and the gradient's correction."""
+                out, du = [], np.zeros(len(u_))
+                for uk, gs in kept:
+                    shift = Jh @ (u_ - uk)
+                    out += [r + shift for r in gs]
+                    du = du + len(gs) * (u_ - uk)
+                return out, -bias @ (du / max(len(out), 1))
+
+            S_all = 0
             while True:
                 R = int(left() / cost_spp) if cost_spp > 0 else 0
-                R = min(R, POLISH_MAX_SPP - sum(steps) - S_stage)
-                R -= R % unit
-                if R < unit:
+                R = min(R, POLISH_MAX_SPP - S_all)
+                R -= R % per
+                if R < per:
                     break
                 last = stages + 1 >= POLISH_STAGES or R < 2 * size
-                want = R if last else size
-                if per is not None and per > R:
-                    break
-                if per is None:
-                    # a stage's renders: equal, at most POLISH_CHUNK spp each; the last
-                    # stage's an eighth of it (of its priced spp): what is left unused
-                    # at the end is at most one of them
-                    k = max(-(-want // POLISH_CHUNK), 8 if last else 1)
-                    per = max(want // k - (want // k) % unit, unit)
                 # the last stage renders while another render fits by its own measured
                 # cost (the priced rate, from the fit's smaller renders, carries their
                 # per-render overhead: 2× too dear on tests/test_fit_polish.py's model)
-                n_r = max(want // per, 1)
-                done = 0
+                n_r = max((R if last else size) // per, 1)
+                done, new = 0, []
                 while done < n_r or last:
                     if done and (1.05 * cost_spp * per > left() or
-                                 sum(steps) + S_stage + per > POLISH_MAX_SPP):
+                                 S_all + per > POLISH_MAX_SPP):
                         break
                     t1 = recorder.elapsed
-                    rs += render(per, c)
+                    new += render(per, c)
                     c += 1
                     done += 1
                     S_stage += per
+                    S_all += per
                     cost_spp = max((recorder.elapsed - t1) / per, 1e-300)
                 if not done:
                     break
-                ok, pol, u_s, cov_s, *_ = step(rs, u_, cov_)
+                kept.append((u_.copy(), new))
+                rs, shift = carried()
+                ok, pol, u_s, cov_s, *_ = step(rs, u_, cov_, shift)
                 if ok and not last:
-                    recorder.record(pol.loss, _theta(bounds, u_s), spp=S_stage,
+                    recorder.record(pol.loss, _theta(bounds, u_s), spp=S_all,
                                     kind="accepted")
-                    steps.append(S_stage)
+                    steps.append(S_all)
                     cov_prev = cov_
                     u_, cov_, theta = u_s, cov_s, _theta(bounds, u_s)
-                    rs, S_stage, stages, per = [], 0, stages + 1, None
-                    size *= POLISH_STAGE_GROWTH
-                elif not ok:
-                    size *= POLISH_STAGE_GROWTH
+                    S_stage, stages = 0, stages + 1
+                size *= POLISH_STAGE_GROWTH
                 if last:
                     break
+            rs, shift_end = carried() if kept and S_stage else ([], None)
+        total = S_stage if time_budget is None else S_all
         objective.spp = at
         if not rs:
             # every stage's step taken (the time left paid for no last render)
-            polished.update(spp=int(sum(steps)), groups=0, accepted=bool(steps),
+            polished.update(spp=int(total), groups=0, accepted=bool(steps),
                             theta_before=theta.tolist(), stages=stages,
                             radius=float(radius),
                             cov_before=np.asarray(cov_prev, np.float64).tolist())
-            polished["event"] = (f"polished: chord steps from {', '.join(map(str, steps))}"
-                                 " spp of residuals, the last Jacobian held"
+            polished["event"] = (f"polished: chord steps after {', '.join(map(str, steps))}"
+                                 " spp of residuals in all, the last Jacobian held"
                                  if steps else "no polishing step: no render fitted")
             return u_, cov_
-        price("res", recorder.elapsed - t0, float(sum(steps) + S_stage),
-              {jac_spp(per // G)})
-        ok, pol, u_new, cov_new, tr_cur, tr_pol, length = step(rs, u_, cov_)
-        polished.update(spp=int(sum(steps) + S_stage), groups=len(rs), length=length,
+        price("res", recorder.elapsed - t0, float(total), {jac_spp(per // G)})
+        ok, pol, u_new, cov_new, tr_cur, tr_pol, length = step(rs, u_, cov_, shift_end)
+        polished.update(spp=int(total), groups=len(rs), length=length,
                         radius=float(radius), trace_before=tr_cur, trace_after=tr_pol,
                         rho=pol.rho, accepted=ok or bool(steps),
                         theta_before=theta.tolist(), stages=stages + int(ok),
                         cov_before=np.asarray(cov_, np.float64).tolist())
-        earlier = (f"chord steps from {', '.join(map(str, steps))} spp, then "
+        earlier = (f"chord steps after {', '.join(map(str, steps))} spp, then "
                    if steps else "")
         if not ok:
             why_not = ("outside the trust radius" if length > radius else
                        "its covariance is not smaller" if np.isfinite(tr_pol) else
                        "not finite")
-            polished["event"] = (f"polishing: {earlier}the step at {S_stage} spp "
+            polished["event"] = (f"polishing: {earlier}the step at {total} spp "
                                  f"rejected: {why_not}")
             recorder.record(pol.loss, _theta(bounds, _clip_u(u_ + np.nan_to_num(
-                pol.delta), bounds)), spp=S_stage, kind="trial")
+                pol.delta), bounds)), spp=total, kind="trial")
             return u_, cov_
-        polished["event"] = (f"polished: {earlier}residuals at {S_stage} spp "
+        polished["event"] = (f"polished: {earlier}residuals at {total} spp "
                              f"({c} render(s) in all, {len(rs)} groups), the last "
                              "Jacobian held")
-        recorder.record(pol.loss, _theta(bounds, u_new), spp=S_stage,
+        recorder.record(pol.loss, _theta(bounds, u_new), spp=total,
                         kind="accepted")
         return u_new, cov_new
 
@@ -1098,7 +1106,8 @@ class Polish:
     target: np.ndarray | None = None   # cov_g's target part
 
 
-def polish_step(Jh, ne: NormalEquations, rs, cov_cur, block: int = 3) -> Polish:
+def polish_step(Jh, ne: NormalEquations, rs, cov_cur, block: int = 3,
+                shift=None) -> Polish:
     """The chord (Gauss–Newton with a held Jacobian) step from u with fresh residuals
     ``rs`` at u — G ≥ 2 independent renders (a render's sample groups) — and the
     Jacobian ``Jh`` (m×n, in u) and curvature ``ne`` of the fit's last iteration:
@@ -1127,6 +1136,9 @@ def polish_step(Jh, ne: NormalEquations, rs, cov_cur, block: int = 3) -> Polish:
     n = Jh.shape[1]
     rbar = R_.mean(axis=0)
     g = Jh.T @ rbar
+    if shift is not None:
+        # a correction of the gradient (the staged polish's carried residuals)
+        g = g + np.asarray(shift, np.float64)
     M = ne.curvature()
     Mi = np.linalg.inv(M)
     delta = -Mi @ g
