@@ -258,10 +258,10 @@ def test_a_second_chord_step_cuts_what_a_noisy_held_curvature_leaves():
 
 
 def test_a_budget_stop_polishes_in_stages(monkeypatch):
-    """With a time budget the polish takes its first chord step from its first render
-    and the last from the renders of the time then left (``POLISH_STAGES`` = 2): a
-    budget-stopped fit reports both steps, ends within its budget, finite; with one
-    stage, one step."""
+    """With a time budget the polish takes chord steps in stages of growing spp, at
+    most ``POLISH_STAGES`` (here 2: a first step, then the last from the time then
+    left): a budget-stopped fit reports both steps, ends within its budget, finite;
+    with one stage, one step."""
     import mi_hypertex.fit.gauss_newton as gn
     for stages in (2, 1):
         monkeypatch.setattr(gn, "POLISH_STAGES", stages)
@@ -276,3 +276,72 @@ def test_a_budget_stop_polishes_in_stages(monkeypatch):
                 assert not (staged and stages == 1), info.polish["event"]
                 seen += staged if stages == 2 else info.polish["stages"] == 1
         assert seen >= 5, (stages, seen)
+
+
+class _StampedClock:
+    """A counted clock whose curve entries carry the clock's reading ('clock')."""
+
+    def __new__(cls):
+        from mi_hypertex.fit.result import Recorder
+
+        class Stamped(Recorder):
+            now = 0.0
+
+            @property
+            def elapsed(self):
+                return self.now
+
+            def record(self, loss, theta, spp=None, kind="iterate"):
+                super().record(loss, theta, spp, kind)
+                self.curve[-1]["clock"] = self.now
+        return Stamped(["a", "b"], 30)
+
+
+def test_the_anytime_polish_stands_nearer_sooner_and_ends_as_near(monkeypatch):
+    """Oracle for the anytime polish (stages of growing spp, every stage's point an
+    iterate, every step from all the polish's residuals carried to the current point):
+    over 40 budget-stopped cases (the target's noise small, so that the render noise
+    is most of the error; stages doubling, so that the last holds only about half of
+    the polish's samples), the point the fit stands on at half and at 70 % of the budget
+    is nearer the truth than with a single polishing step at the end (rms over cases and
+    unknowns: measured 0.0074 / 0.0048 against 0.0165), and the end point is as near as
+    the single step's (measured 0.00182 / 0.00325 against 0.00182 / 0.00325: the earlier
+    stages' samples are not lost).  Fails if the stages' points were not recorded (the
+    curve would show the pre-polish point until the end), or if each step used only its
+    own stage's residuals (measured 0.00229 / 0.00401: 1.26× / 1.23×)."""
+    import mi_hypertex.fit.gauss_newton as gn
+
+    def run(stages):
+        monkeypatch.setattr(gn, "POLISH_STAGES", stages)
+        # stages doubling (not ×4): the last holds about half of the polish's samples,
+        # so that a step from its own alone would be clearly worse
+        monkeypatch.setattr(gn, "POLISH_STAGE_GROWTH", 2)
+        ends, mids, multi = [], [], 0
+        for case in range(1, 41):
+            clock = _StampedClock()
+            model = _Model(clock, case, tn=0.0005)
+            u, info = run_gauss_newton(model, np.array([2.0, 0.0]), [Bound(), Bound()],
+                                       clock, iterations=30, spp=4, max_spp=1024,
+                                       seed=case, pairs=4, time_budget=30.0,
+                                       end_polish=True)
+            pts = [(c["clock"], np.array(list(c["params"].values())))
+                   for c in clock.curve if c["kind"] != "trial"]
+            at = []
+            for f in (0.5, 0.7):
+                cur = pts[0][1]
+                for t, th in pts:
+                    if t <= f * 30.0:
+                        cur = th
+                at.append(cur - TRUTH)
+            ends.append(u - TRUTH)
+            mids.append(at)
+            multi += bool(info.polish) and (info.polish.get("stages") or 0) >= 2
+        rms = lambda e: np.sqrt(np.mean(np.square(e), axis=0))     # noqa: E731
+        return rms(np.array(ends)), np.sqrt(np.mean(np.square(np.array(mids)),
+                                                    axis=(0, 2))), multi
+
+    end_any, mid_any, multi = run(8)
+    end_one, mid_one, _ = run(1)
+    assert multi >= 30, multi
+    assert np.all(mid_any < 0.7 * mid_one), (mid_any, mid_one)
+    assert np.all(end_any <= 1.1 * end_one), (end_any, end_one)
