@@ -434,7 +434,12 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     and its covariance (measured from that render's own groups) has a smaller relative
     trace than the current point's; the result's covariance is then the polished
     point's (``polish_average``: the best linear combination of the two points,
-    :func:`combine_polish`)."""
+    :func:`combine_polish`).  With a budget the polish is anytime: chord steps in
+    stages of growing spp (``POLISH_FIRST``, ``POLISH_STAGE_GROWTH``, at most
+    ``POLISH_STAGES``), each stage's point recorded as an accepted iterate, each step
+    from all the polish's residuals so far carried to the current point; and it may
+    start in place of the next iteration (``polish_now``: POLISH_EARLY,
+    POLISH_CURVATURE, POLISH_AFTER_STEP)."""
     u = np.asarray(u0, np.float64).copy()
     n = len(u)
     # the trust radius is measured in u scaled per unknown: 1 for log/logistic ones
@@ -1127,7 +1132,9 @@ def polish_step(Jh, ne: NormalEquations, rs, cov_cur, block: int = 3,
     the signal cancel in them), scaled by ρ = tr(V·P_G)/tr(V·R) of the groups' own
     gradients' sample covariance P_G where that is above 1 by more than two of its
     standard deviations (noise correlated across blocks) — and T the target's part:
-    the blocks' centred spread of Jh⊙r̄ (render and target noise) less R."""
+    the blocks' centred spread of Jh⊙r̄ (render and target noise) less R.  ``shift``
+    (n): added to the gradient Jhᵀr̄ (the staged polish's correction of residuals
+    carried from earlier points: −(JhᵀJh − A)·Δ̄)."""
     Jh = np.asarray(Jh, np.float64)
     R_ = np.array([np.asarray(r, np.float64) for r in rs])
     G = len(R_)
