@@ -332,6 +332,13 @@ POLISH_CURVATURE = 0.25
 #: within its noise): the iteration that would only find the step within its noise
 #: is replaced by the polish's first stage
 POLISH_AFTER_STEP = True
+#: … and before the Jacobians' spp cap binds where the curvature is measured so
+#: (more precise Jacobians would change a step by less than that): off — the fuzzy
+#: ball's 2 unknowns, seed 1, reached 2 % at 9.9 CPU s instead of 11.4 (under load);
+#: on tests/test_fit_polish.py's model (80 cases, budget 12) it was better with
+#: uncapped Jacobians (rms 0.0049 / 0.0072 against 0.0060 / 0.0101) but worse with
+#: Jacobians capped at 8 (0.0051 / 0.0081 against 0.0039 / 0.0063)
+POLISH_UNCAPPED = False
 
 
 class _Pair:
@@ -847,7 +854,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         # that finds the step within its noise) at the grown spp: compare with that
         grown = cur_spp if noise_step else min(max_spp, cur_spp * spp_growth)
         jr = jac_total(pair.spp) / max(jac_total(grown), 1)
-        if jr < 1.0:
+        if jr < 1.0 and not (POLISH_UNCAPPED and curvature_rel(ne) <= POLISH_CURVATURE):
             # the next iteration's Jacobians would be more precise (not yet at their
             # cap): its curvature and the distance it covers are worth more than a
             # residual's samples (measured: the fuzzy ball's 2 unknowns polished from a
