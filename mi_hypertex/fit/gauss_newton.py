@@ -738,11 +738,13 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 last = stages + 1 >= POLISH_STAGES or R < 2 * size
                 # the last stage renders while another render fits by its own measured
                 # cost (the priced rate, from the fit's smaller renders, carries their
-                # per-render overhead: 2× too dear on tests/test_fit_polish.py's model)
+                # per-render overhead: 2× too dear on tests/test_fit_polish.py's model),
+                # with half a render to spare (a render's cost varies under load: at
+                # 1.05 the headline fits ended 0.2 s past their 105 CPU s)
                 n_r = max((R if last else size) // per, 1)
                 done, new = 0, []
                 while done < n_r or last:
-                    if done and (1.05 * cost_spp * per > left() or
+                    if done and (1.5 * cost_spp * per > left() or
                                  S_all + per > POLISH_MAX_SPP):
                         break
                     t1 = recorder.elapsed
