@@ -1031,7 +1031,8 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                              np.zeros((n, n)) if noise_step else W_step)
             u, cov_u = finish(u, cov_u, "iterations")
     if polished.get("event"):
-        log[-1]["event"] = log[-1].get("event", "") + "; " + polished["event"]
+        log[-1]["event"] = "; ".join(e for e in (log[-1].get("event"), polished["event"])
+                                     if e)
         log[-1]["polish"] = dict(polished)
         message += "; " + polished["event"]
     if len(ends) >= 2:
