@@ -757,6 +757,15 @@ def headline_markdown(rows, budget, clock, info, load0, total):
     return "\n".join(lines)
 
 
+def polish_note(rows):
+    """'; k of n fits …': where LM's end polish stepped, the ± are its point's."""
+    k = sum(bool((r.get("polish") or {}).get("accepted")) for r in rows)
+    return (f"; in {k} of {len(rows)} fits the end polish stepped (residual-only chord "
+            "steps, the last Jacobian held) and their ± are the polished point's "
+            "covariance (from its residual renders' groups), not the sub-pairs'"
+            if k else "")
+
+
 def cover_markdown(cfg, cover, n):
     hits = total_ = 0
     pairs = []
@@ -800,7 +809,8 @@ def cover_markdown(cfg, cover, n):
            f"independent pairs of Jacobians at the result ({cost[0].get('spp', '?')} spp "
            f"each{', the result polished by their mean step' if cost[0].get('polished') else ''}"
            ")") + f": on average "
-        f"{mean('cpu_seconds'):.1f} CPU s ({mean('seconds'):.1f} s wall) per fit.  "
+        f"{mean('cpu_seconds'):.1f} CPU s ({mean('seconds'):.1f} s wall) per fit"
+        + polish_note(cover) + ".  "
         "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + "." + rms + raw_note,
         "",
         "Stops: " + "; ".join(f"seed {r['seed']}: {r['iterations']} iterations, "
