@@ -262,7 +262,8 @@ def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
                weak=[w["message"] for w in r.identifiability],
                weak_at=[w.get("stage", "") for w in r.identifiability],
                error_cost=r.error_cost, notes_cpu=None,
-               end_points=av["end_points"] if av else 1, worst_alone=alone)
+               end_points=av["end_points"] if av else 1, worst_alone=alone,
+               polish=_polish_of(r))
     print(f"  {label:10s} n={len(unknowns)} {optimizer:12s} {wall:6.1f} s wall "
           f"({cpu:.1f} s process CPU) worst {row['worst']:.4f} to 2 %: {t2:.1f} s wall "
           f"({t2_cpu:.1f} s CPU) "
@@ -275,6 +276,30 @@ def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
     for w in r.identifiability:
         print(f"    identifiability [{w.get('stage', '')}]: {w['message']}", flush=True)
     return row
+
+
+def _polish_of(r):
+    """What LM/GN's end polish did (its spp, chord steps, accepted), or None."""
+    p = next((e["polish"] for e in (r.log or [])[::-1] if "polish" in e), None)
+    if not p:
+        return None
+    return {k: p.get(k) for k in ("spp", "stages", "accepted", "event")}
+
+
+def error_bars_cell(r):
+    """Where a row's ± come from: the polished point's covariance where the end polish
+    took a step (its residual renders' own groups), else the last iteration's own
+    sub-pairs or the pairs rendered at the result."""
+    c = r.get("error_cost") or {}
+    p = r.get("polish") or {}
+    if p.get("accepted"):
+        return (f"the polished point's: {p.get('stages') or 1} chord step(s) on "
+                f"{p.get('spp')} spp of residuals, the last Jacobian held")
+    if c.get("own"):
+        return f"own sub-pairs: {c['pairs']} at {c['spp']} spp, no extra renders"
+    if c:
+        return f"{c['pairs']} pairs at {c['spp']} spp: {c['cpu_seconds']:.1f} CPU s"
+    return "–"
 
 
 # -- costs -----------------------------------------------------------------------------
@@ -660,6 +685,50 @@ def adam2_markdown(cfg, seeds, info, t0):
     return "\n".join(lines)
 
 
+#: the versus part's Adam step counts (its cosine schedule spans them: fewer steps decay
+#: sooner) and budgets per number of unknowns (CPU s; Adam stops at whichever ends first)
+VERSUS_STEPS = (200, 400)
+
+
+def versus_markdown(cfg, n, seeds, steps, lr, info, t0):
+    """LM against a fairly tuned Adam on the fuzzy ball's ``n`` unknowns, per seed: LM
+    (fit()'s defaults, budget cfg['budget'][n][0]) and Adam at each of ``steps`` step
+    counts (lr ``lr``, budget cfg['budget'][n][1]), one after the other seed by seed;
+    the ratio is Adam's best time to 2 % over LM's (Adam's budget where no Adam run got
+    there: then a lower bound, '>')."""
+    b_lm, b_adam = cfg["budget"][n]
+    u = UNKNOWNS[n]
+    head = " | ".join(f"Adam {st} steps to 2 % (worst)" for st in steps)
+    lines = [f"### LM against Adam at {', '.join(map(str, steps))} steps, {n} unknowns "
+             f"(`{common.command_line()}`)", "",
+             f"| seed | LM to 2 % (CPU s) | LM worst | {head} | best Adam / LM |",
+             "|---|---|---|" + "---|" * len(steps) + "---|"]
+    ratios = []
+    for seed in seeds:
+        lm = run(FUZZY, cfg["res"], u, "lm", b_lm, cfg, seed=seed, label="fuzzy")
+        ads = [run(FUZZY, cfg["res"], u, "adam", b_adam, cfg, seed=seed, label="fuzzy",
+                   lr=lr, iterations=st) for st in steps]
+        times = [a["t2_cpu"] for a in ads if a["t2_cpu"] == a["t2_cpu"]]
+        best = min(times) if times else max(a["cpu"] for a in ads)
+        ratio = best / lm["t2_cpu"] if lm["t2_cpu"] == lm["t2_cpu"] else float("nan")
+        ratios.append((ratio, bool(times)))
+        cells = " | ".join((_f(a["t2_cpu"]) if a["t2_cpu"] == a["t2_cpu"] else
+                            f"– ({_f(a['cpu'])})") + f" ({100 * a['worst']:.2f} %)"
+                           for a in ads)
+        lines.append(f"| {seed} | {_f(lm['t2_cpu'])} | {100 * lm['worst']:.2f} % | "
+                     f"{cells} | {'' if times else '> '}**{_f(ratio)}** |")
+    met = sum(r >= 3 for r, _ in ratios)
+    lines += ["", f"Best Adam / LM ≥ 3 on {met} of {len(ratios)} seeds.  Fuzzy ball "
+              f"{cfg['res']}², {', '.join(f'{x[1]} {x[2]:g} from {x[3]:g}' for x in u)}. "
+              f"LM: `fit({lm_options()})`{'' if FUZZY_LM else ' (the defaults)'}, budget "
+              f"{b_lm} s; Adam: lr {lr:g}, 4 spp a step, cosine decay over its steps (or "
+              f"its budget, {b_adam} s, whichever ends first) and the mean of the last "
+              "quarter; *to 2 %*: process CPU s from the fit's start until every later "
+              "iterate is within 2 % ('– (s)': never, in s).",
+              run_note(info, time.perf_counter() - t0, "Run"), ""]
+    return "\n".join(lines)
+
+
 def costs_markdown(cfg, cost):
     n = cost["n"]
     return "\n".join([
@@ -693,10 +762,7 @@ def headline_markdown(rows, budget, clock, info, load0, total):
              "| seed | optimizer | wall s | CPU s | to 2 %: CPU s | worst | "
              "fitted ± SE | error bars | stop |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        c = r.get("error_cost") or {}
-        eb = ("own sub-pairs: " + f"{c['pairs']} at {c['spp']} spp, no extra renders"
-              if c.get("own") else f"{c['pairs']} pairs at {c['spp']} spp: "
-              f"{c['cpu_seconds']:.1f} CPU s" if c else "–")
+        eb = error_bars_cell(r)
         fitted = ", ".join(f"{v:.4g}" + (f" ± {e:.2g}" if e == e else "")
                            for v, e in zip(r["values"], r["se"]))
         lines.append(f"| {r['seed']} | {r['optimizer']} | {r['seconds']:.1f} | "
@@ -710,6 +776,15 @@ def headline_markdown(rows, budget, clock, info, load0, total):
               f"{budget:g} s, {clock} clock; quiet wall ≈ CPU / {CPU_PER_WALL:g} ≈ "
               f"{top / CPU_PER_WALL:.0f} s).", ""]
     return "\n".join(lines)
+
+
+def polish_note(rows):
+    """'; k of n fits …': where LM's end polish stepped, the ± are its point's."""
+    k = sum(bool((r.get("polish") or {}).get("accepted")) for r in rows)
+    return (f"; in {k} of {len(rows)} fits the end polish stepped (residual-only chord "
+            "steps, the last Jacobian held) and their ± are the polished point's "
+            "covariance (from its residual renders' groups), not the sub-pairs'"
+            if k else "")
 
 
 def cover_markdown(cfg, cover, n):
@@ -755,7 +830,8 @@ def cover_markdown(cfg, cover, n):
            f"independent pairs of Jacobians at the result ({cost[0].get('spp', '?')} spp "
            f"each{', the result polished by their mean step' if cost[0].get('polished') else ''}"
            ")") + f": on average "
-        f"{mean('cpu_seconds'):.1f} CPU s ({mean('seconds'):.1f} s wall) per fit.  "
+        f"{mean('cpu_seconds'):.1f} CPU s ({mean('seconds'):.1f} s wall) per fit"
+        + polish_note(cover) + ".  "
         "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + "." + rms + raw_note,
         "",
         "Stops: " + "; ".join(f"seed {r['seed']}: {r['iterations']} iterations, "
@@ -764,7 +840,8 @@ def cover_markdown(cfg, cover, n):
 
 CACHE = os.path.join(common.HERE, "fit_parts.json")
 #: the order of the section's parts (each part's latest markdown is kept in CACHE)
-ORDER = ("fuzzy", "headline", "profile", "adam", "adam2", "views", "costs", "compile", "cover",
+ORDER = ("fuzzy", "headline", "versus4", "versus2", "profile", "adam", "adam2", "views",
+         "costs", "compile", "cover",
          "cover4", "variance", "fur", "fire")
 
 
@@ -1200,9 +1277,17 @@ def main():
     ap.add_argument("--parts", default="costs,fuzzy,fur,fire,cover",
                     help="comma-separated parts to run: costs, compile, profile, fuzzy, "
                     "adam, adam2 (2 unknowns per --seeds, LM and Adam alternating), "
+                    "versus (LM against Adam at --adam-steps, per --seeds, --versus), "
                     "views, cover "
                     "(α + albedo), cover4 (4 unknowns), fur, fire, basin, grid, jaccost; "
                     "each replaces its part of the RESULTS.md section")
+    ap.add_argument("--versus", default="4,2",
+                    help="with --parts versus: the numbers of unknowns (2, 4) whose LM "
+                    "runs against Adam at each --adam-steps, per --seeds")
+    ap.add_argument("--adam-steps", default=",".join(map(str, VERSUS_STEPS)),
+                    help="with --parts versus: Adam's step counts (default 200,400)")
+    ap.add_argument("--adam-lr", type=float, default=0.05,
+                    help="with --parts versus: Adam's step size (default 0.05)")
     ap.add_argument("--fur-budget", type=float, default=None,
                     help="with --parts fur: the fur ball's budget per fit (s, on --clock)")
     ap.add_argument("--fire-budget", type=float, default=None,
@@ -1337,6 +1422,13 @@ def main():
     if "adam2" in parts:
         seeds = [int(x) for x in (args.seeds or "1,2,3").split(",")]
         out["adam2"] = adam2_markdown(cfg, seeds, info, t0)
+    for nv in ((2, 4) if "versus" in parts else ()):
+        if str(nv) not in args.versus.split(","):
+            continue
+        seeds = [int(x) for x in (args.seeds or "1,2,3").split(",")]
+        steps = [int(x) for x in args.adam_steps.split(",")]
+        out[f"versus{nv}"] = versus_markdown(cfg, nv, seeds, steps, args.adam_lr, info,
+                                             t0)
     lm_kw = {k: v for k, v in (("jacobian_spp", args.jacobian_spp),
                                ("max_spp", args.max_spp)) if v is not None}
     if "views" in parts:

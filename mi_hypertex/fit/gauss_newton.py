@@ -261,6 +261,16 @@ def shrunk_step(ne: NormalEquations, lam: float = 0.0, matrix: bool = False):
     return step, f, W
 
 
+def curvature_rel(ne: NormalEquations) -> float:
+    """The largest relative standard error of A's eigenvalues (SE over |λ|, from the
+    pixel blocks' spread): how far a chord step with this curvature held may fall short
+    of (or overshoot) the optimum along its least measured direction (∞ where unknown)."""
+    if ne.se_eig is None:
+        return float("inf")
+    w = np.linalg.eigvalsh(0.5 * (ne.A + ne.A.T))
+    return float(np.max(np.asarray(ne.se_eig) / np.maximum(np.abs(w), 1e-300)))
+
+
 def covariance(ne: NormalEquations) -> np.ndarray:
     """Covariance of the Gauss–Newton step's end point: A⁻¹ Cov(g) A⁻¹ (sandwich)."""
     Ai = np.linalg.inv(ne.curvature())
@@ -304,14 +314,31 @@ POLISH_CHUNK = 2048
 POLISH_MAX_SPP = 16384
 #: Without a time budget, the polishing step's spp over the last iteration's
 POLISH_GROWTH = 4
-#: Chord steps of a polish with a time budget: the first from its first render (a third
-#: of the spp the time left pays for), the last from the renders of the time then left
-POLISH_STAGES = 2
+#: With a time budget the polish is anytime: at most POLISH_STAGES chord steps, the
+#: first from POLISH_FIRST × the last pair's spp of residuals, each next stage
+#: POLISH_STAGE_GROWTH × the one before, the last from all the time then left
+POLISH_STAGES = 8
+POLISH_FIRST = 4
+POLISH_STAGE_GROWTH = 4
 #: With one, the fit may polish instead of rendering its next iteration (at s spp)
 #: where the last step was within its noise, the time left pays for at least this × s
 #: spp of residual, and the predicted covariance is smaller (:func:`run_gauss_newton`'s
 #: ``polish_now``)
 POLISH_EARLY = 4
+#: … and earlier than the last iteration the budget leaves room for where the held
+#: curvature is measured to this relative precision (:func:`curvature_rel`)
+POLISH_CURVATURE = 0.25
+#: … and, with such a curvature, right after an accepted step (not only after one
+#: within its noise): the iteration that would only find the step within its noise
+#: is replaced by the polish's first stage
+POLISH_AFTER_STEP = True
+#: … and before the Jacobians' spp cap binds where the curvature is measured so
+#: (more precise Jacobians would change a step by less than that): off — the fuzzy
+#: ball's 2 unknowns, seed 1, reached 2 % at 9.9 CPU s instead of 11.4 (under load);
+#: on tests/test_fit_polish.py's model (80 cases, budget 12) it was better with
+#: uncapped Jacobians (rms 0.0049 / 0.0072 against 0.0060 / 0.0101) but worse with
+#: Jacobians capped at 8 (0.0051 / 0.0081 against 0.0039 / 0.0063)
+POLISH_UNCAPPED = False
 
 
 class _Pair:
@@ -414,7 +441,12 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     and its covariance (measured from that render's own groups) has a smaller relative
     trace than the current point's; the result's covariance is then the polished
     point's (``polish_average``: the best linear combination of the two points,
-    :func:`combine_polish`)."""
+    :func:`combine_polish`).  With a budget the polish is anytime: chord steps in
+    stages of growing spp (``POLISH_FIRST``, ``POLISH_STAGE_GROWTH``, at most
+    ``POLISH_STAGES``), each stage's point recorded as an accepted iterate, each step
+    from all the polish's residuals so far carried to the current point; and it may
+    start in place of the next iteration (``polish_now``: POLISH_EARLY,
+    POLISH_CURVATURE, POLISH_AFTER_STEP)."""
     u = np.asarray(u0, np.float64).copy()
     n = len(u)
     # the trust radius is measured in u scaled per unknown: 1 for log/logistic ones
@@ -599,7 +631,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     polished = {}
 
     def finish(u_, cov_, why):
-        """(u, covariance) after the polishing step (``end_polish``: the docstring)."""
+        """(u, covariance) after the polishing steps (``end_polish``: the docstring)."""
         if not end_polish or pair is None or ne is None or cov_ is None or \
                 rate["jac"] is None:
             return u_, cov_
@@ -619,98 +651,159 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         if S - S % unit < max(at, unit):
             polished["event"] = f"no polishing step: the time left pays for {max(S, 0)} spp"
             return u_, cov_
-        # renders of `per` spp each, as many as fit: with a budget the first is a third
-        # of what the priced rate pays for, the others as many as its own measured cost
-        # per spp pays for (the rate, priced at the fit's smaller renders, carries their
-        # per-render overhead: 2× too dear on tests/test_fit_polish.py's model)
-        per = min(POLISH_CHUNK, S if time_budget is None else max(S // 3, unit))
-        per -= per % unit
-        chunks = -(-S // per) if time_budget is None else None
         theta = _theta(bounds, u_)
         t0 = recorder.elapsed
         Ja_, Jb_ = pair.side(0)[1], pair.side(1)[1]
         Jh = 0.5 * (Ja_ + Jb_)
 
-        def step(rs_, u0_, cov0_):
+        def step(rs_, u0_, cov0_, shift=None):
             """(ok, pol, u, cov, …) of the chord step from u0_ with the residuals rs_."""
-            pol = polish_step(Jh, ne, rs_, cov0_, block)
+            pol = polish_step(Jh, ne, rs_, cov0_, block, shift=shift)
             wrel = rel_weights(u0_)
+            d, cov_new = pol.delta, pol.cov
+            if polish_average:
+                Lam, cov_new = combine_polish(cov0_, pol, ne)
+                d = Lam @ pol.delta
             tr_cur = float(np.sum(np.diag(cov0_) * wrel))
-            tr_pol = float(np.sum(np.diag(pol.cov) * wrel))
-            length = float(np.linalg.norm(pol.delta / scales))
-            ok = bool(np.all(np.isfinite(pol.delta)) and np.all(np.isfinite(pol.cov))
+            tr_pol = float(np.sum(np.diag(cov_new) * wrel))
+            length = float(np.linalg.norm(d / scales))
+            ok = bool(np.all(np.isfinite(d)) and np.all(np.isfinite(cov_new))
                       and length <= radius and tr_pol < tr_cur)
             if not ok:
                 return ok, pol, u0_, cov0_, tr_cur, tr_pol, length
-            if polish_average:
-                Lam, cov_new = combine_polish(cov0_, pol, ne)
-                return ok, pol, _clip_u(u0_ + Lam @ pol.delta, bounds), cov_new, \
-                    tr_cur, tr_pol, length
-            return ok, pol, _clip_u(u0_ + pol.delta, bounds), pol.cov, tr_cur, tr_pol, \
-                length
+            return ok, pol, _clip_u(u0_ + d, bounds), cov_new, tr_cur, tr_pol, length
 
-        # with a budget the polish is staged (POLISH_STAGES): the first render's chord
-        # step is taken before the rest of the time is rendered at its end point — the
-        # held curvature's noise leaves part of the distance to the optimum after one
-        # step (its contraction I − M⁻¹JhᵀJ̄), which a second step from fresh residuals
-        # cuts again (the fuzzy ball's 4 unknowns, seed 4: a step of 7.6 % along the
-        # α–density valley from a curvature capped at 8 spp)
-        staged = time_budget is not None and POLISH_STAGES > 1
-        rs, c, stages, S_stage = [], 0, 0, 0
-        first = None            # the spp of an earlier stage's step
-        while True:
-            t1 = recorder.elapsed
+        def render(per, c):
+            """G residual groups of one render at ``per`` spp at θ (its c-th seed)."""
             sd = tea(seed, 700001 + c)
             if grouped:
                 objective.spp = per
-                rs += [np.asarray(r, np.float64)
-                       for r in objective.residual_groups(theta, sd, G)]
-            else:
-                objective.spp = per // G
-                rs += [np.asarray(objective.residual(theta, tea(sd, k)), np.float64)
-                       for k in range(G)]
-            c += 1
-            S_stage += per
-            cost = recorder.elapsed - t1
-            if chunks is not None:
-                if c >= chunks:
+                return [np.asarray(r, np.float64)
+                        for r in objective.residual_groups(theta, sd, G)]
+            objective.spp = per // G
+            return [np.asarray(objective.residual(theta, tea(sd, k)), np.float64)
+                    for k in range(G)]
+
+        rs, c, stages, S_stage, steps, cov_prev = [], 0, 0, 0, [], cov_
+        shift_end = None
+        polished["cov_start"] = np.asarray(cov_, np.float64).tolist()
+        if time_budget is None:
+            # one step from S spp at u, in renders of at most POLISH_CHUNK
+            per = min(POLISH_CHUNK, S)
+            per -= per % unit
+            for _ in range(-(-S // per)):
+                rs += render(per, c)
+                c += 1
+                S_stage += per
+        else:
+            # anytime stages (POLISH_STAGES chord steps at most): the first from
+            # POLISH_FIRST × the last pair's spp of residuals, each next stage
+            # POLISH_STAGE_GROWTH × larger, the last taking all the time then left; each
+            # accepted step is where the fit stands from then on (recorded as an iterate:
+            # the time to an error level sees it), the next stage renders at its end
+            # point — the held curvature's noise leaves part of the distance to the
+            # optimum after one step (its contraction I − M⁻¹JhᵀJ̄), which each further
+            # step cuts again (the fuzzy ball's 4 unknowns, seed 4: a step of 7.6 % along
+            # the α–density valley from a curvature capped at 8 spp).  No stage's samples
+            # are lost: every step uses all the residuals rendered so far, each carried
+            # to the current point u by the held Jacobian, r_k + Jh·(u − u_k), with the
+            # gradient's part of that shift, JhᵀJh·Δ, replaced by the unbiased A·Δ
+            # (½(J_aᵀJ_b + J_bᵀJ_a): JhᵀJh carries the Jacobians' own variance) — so the
+            # last step is that of all the polish's samples, as one stage's would be.
+            # All renders have one spp (the groups are then equal: their plain mean is
+            # the efficient one, their spread its covariance)
+            size = max(POLISH_FIRST * at, unit)
+            size -= size % unit
+            per = max(min(POLISH_CHUNK, size // 4) // unit * unit, unit)
+            cost_spp = 1.1 * res
+            kept = []           # (u_k, its renders' groups), every render of the polish
+            bias = Jh.T @ Jh - ne.A
+
+            def carried():
+                """Every group carried to u_, and the gradient's correction."""
+                out, du = [], np.zeros(len(u_))
+                for uk, gs in kept:
+                    shift = Jh @ (u_ - uk)
+                    out += [r + shift for r in gs]
+                    du = du + len(gs) * (u_ - uk)
+                return out, -bias @ (du / max(len(out), 1))
+
+            S_all = 0
+            while True:
+                R = int(left() / cost_spp) if cost_spp > 0 else 0
+                R = min(R, POLISH_MAX_SPP - S_all)
+                R -= R % per
+                if R < per:
                     break
-            elif (c + 1) * per > POLISH_MAX_SPP or 1.1 * cost > left():
-                break
-            if staged and stages < POLISH_STAGES - 1:
-                ok, pol, u_s, cov_s, *_ = step(rs, u_, cov_)
-                if not ok:
-                    staged = False      # go on rendering at u_: one step at the end
-                    continue
-                recorder.record(pol.loss, _theta(bounds, u_s), spp=S_stage,
-                                kind="accepted")
-                first = S_stage if first is None else first
-                u_, cov_, theta = u_s, cov_s, _theta(bounds, u_s)
-                rs, S_stage, stages = [], 0, stages + 1
+                last = stages + 1 >= POLISH_STAGES or R < 2 * size
+                # the last stage renders while another render fits by its own measured
+                # cost (the priced rate, from the fit's smaller renders, carries their
+                # per-render overhead: 2× too dear on tests/test_fit_polish.py's model),
+                # with half a render to spare (a render's cost varies under load: at
+                # 1.05 the headline fits ended 0.2 s past their 105 CPU s)
+                n_r = max((R if last else size) // per, 1)
+                done, new = 0, []
+                while done < n_r or last:
+                    if done and (1.5 * cost_spp * per > left() or
+                                 S_all + per > POLISH_MAX_SPP):
+                        break
+                    t1 = recorder.elapsed
+                    new += render(per, c)
+                    c += 1
+                    done += 1
+                    S_stage += per
+                    S_all += per
+                    cost_spp = max((recorder.elapsed - t1) / per, 1e-300)
+                if not done:
+                    break
+                kept.append((u_.copy(), new))
+                rs, shift = carried()
+                ok, pol, u_s, cov_s, *_ = step(rs, u_, cov_, shift)
+                if ok and not last:
+                    recorder.record(pol.loss, _theta(bounds, u_s), spp=S_all,
+                                    kind="accepted")
+                    steps.append(S_all)
+                    cov_prev = cov_
+                    u_, cov_, theta = u_s, cov_s, _theta(bounds, u_s)
+                    S_stage, stages = 0, stages + 1
+                size *= POLISH_STAGE_GROWTH
+                if last:
+                    break
+            rs, shift_end = carried() if kept and S_stage else ([], None)
+        total = S_stage if time_budget is None else S_all
         objective.spp = at
-        price("res", recorder.elapsed - t0, float(per * c), {jac_spp(per // G)})
-        S = per * c
-        ok, pol, u_new, cov_new, tr_cur, tr_pol, length = step(rs, u_, cov_)
-        polished.update(spp=int(S), groups=len(rs), length=length,
+        if not rs:
+            # every stage's step taken (the time left paid for no last render)
+            polished.update(spp=int(total), groups=0, accepted=bool(steps),
+                            theta_before=theta.tolist(), stages=stages,
+                            radius=float(radius),
+                            cov_before=np.asarray(cov_prev, np.float64).tolist())
+            polished["event"] = (f"polished: chord steps after {', '.join(map(str, steps))}"
+                                 " spp of residuals in all, the last Jacobian held"
+                                 if steps else "no polishing step: no render fitted")
+            return u_, cov_
+        price("res", recorder.elapsed - t0, float(total), {jac_spp(per // G)})
+        ok, pol, u_new, cov_new, tr_cur, tr_pol, length = step(rs, u_, cov_, shift_end)
+        polished.update(spp=int(total), groups=len(rs), length=length,
                         radius=float(radius), trace_before=tr_cur, trace_after=tr_pol,
-                        rho=pol.rho, accepted=ok or first is not None,
+                        rho=pol.rho, accepted=ok or bool(steps),
                         theta_before=theta.tolist(), stages=stages + int(ok),
                         cov_before=np.asarray(cov_, np.float64).tolist())
-        earlier = (f"a chord step from {first} spp, then " if first is not None
-                   else "")
+        earlier = (f"chord steps after {', '.join(map(str, steps))} spp, then "
+                   if steps else "")
         if not ok:
             why_not = ("outside the trust radius" if length > radius else
                        "its covariance is not smaller" if np.isfinite(tr_pol) else
                        "not finite")
-            polished["event"] = (f"polishing: {earlier}the step at {S_stage} spp "
+            polished["event"] = (f"polishing: {earlier}the step at {total} spp "
                                  f"rejected: {why_not}")
             recorder.record(pol.loss, _theta(bounds, _clip_u(u_ + np.nan_to_num(
-                pol.delta), bounds)), spp=S_stage, kind="trial")
+                pol.delta), bounds)), spp=total, kind="trial")
             return u_, cov_
-        polished["event"] = (f"polished: {earlier}residuals at {S_stage} spp "
+        polished["event"] = (f"polished: {earlier}residuals at {total} spp "
                              f"({c} render(s) in all, {len(rs)} groups), the last "
                              "Jacobian held")
-        recorder.record(pol.loss, _theta(bounds, u_new), spp=S_stage,
+        recorder.record(pol.loss, _theta(bounds, u_new), spp=total,
                         kind="accepted")
         return u_new, cov_new
 
@@ -726,9 +819,14 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         step), against the next iteration's — its pair's residual samples or the
         polish it leaves time for, whichever is larger, and its curvature noise scaled
         by the Jacobians' spp (capped or not).  The target's noise is common to both."""
-        if not (end_polish and time_budget is not None and noise_step and
+        if not (end_polish and time_budget is not None and
+                (noise_step or (POLISH_AFTER_STEP and stepped)) and
                 pair is not None and ne is not None and rate["jac"] is not None
                 and ne.K is not None):
+            return False
+        if not noise_step and not curvature_rel(ne) <= POLISH_CURVATURE:
+            # after a step (not yet known to be within its noise): only with a
+            # well-measured curvature
             return False
         res = res_rate()
         if not res > 0:
@@ -737,10 +835,11 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         S_now = left / (1.1 * res)
         if S_now < POLISH_EARLY * cur_spp:
             return False
-        if left > ahead(cur_spp, pair.spp) + ahead(cur_spp, 0):
-            # only the last iteration the budget leaves room for is replaced: while two
-            # more fit, the iterations go on (the fuzzy ball's 2 unknowns, seed 2,
-            # polished from 16 spp at 8 CPU s reached 2 % at 68 CPU s instead of 10.6)
+        if left > ahead(cur_spp, pair.spp) + ahead(cur_spp, 0) and \
+                not curvature_rel(ne) <= POLISH_CURVATURE:
+            # while two more iterations fit, only a well-measured curvature is held
+            # for the anytime polish (the fuzzy ball's 2 unknowns, seed 2, polished
+            # from 16 spp at 8 CPU s reached 2 % at 68 CPU s instead of 10.6)
             return False
         S_next = max(left - ahead(cur_spp, pair.spp), 0.0) / (1.1 * res)
         Mi = np.linalg.inv(ne.curvature())
@@ -753,8 +852,11 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             k = split(sp)
             return k * jac_spp(sp // k)
 
-        jr = jac_total(pair.spp) / max(jac_total(cur_spp), 1)
-        if jr < 1.0:
+        # after a step the next iteration renders at this spp, and the one after it (if
+        # that finds the step within its noise) at the grown spp: compare with that
+        grown = cur_spp if noise_step else min(max_spp, cur_spp * spp_growth)
+        jr = jac_total(pair.spp) / max(jac_total(grown), 1)
+        if jr < 1.0 and not (POLISH_UNCAPPED and curvature_rel(ne) <= POLISH_CURVATURE):
             # the next iteration's Jacobians would be more precise (not yet at their
             # cap): its curvature and the distance it covers are worth more than a
             # residual's samples (measured: the fuzzy ball's 2 unknowns polished from a
@@ -768,6 +870,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     carry, pair, ne, trials = None, None, None, 0
     ends = []            # (end point u, pair, ne) of the iterations at max spp
     noise_step = False   # the last iteration grew the spp instead of taking its step
+    stepped = False      # the last iteration took a step
     W_step = None        # the last step's −∂δ/∂g (endpoint_covariance)
     converged = False
     for it in range(iterations):
@@ -775,8 +878,10 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         if it and (early or over_budget(cur_spp, carry.spp if carry is not None else 0)):
             message = (f"stopped by the time budget after {it} iterations (the next, at "
                        f"{cur_spp} spp, would end past it)") if not early else (
-                f"stopped after {it} iterations to polish: the last step was within "
-                f"its noise, and a residual with the time left is predicted to give a "
+                f"stopped after {it} iterations to polish: the last step was "
+                + ("within its noise" if noise_step else "taken with a curvature "
+                   "measured to its precision (curvature_rel)")
+                + f", and a residual with the time left is predicted to give a "
                 f"smaller covariance than the next iteration at {cur_spp} spp")
             if noise_step:
                 # the last iteration grew the spp and did not step: its step is the
@@ -788,7 +893,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 cov_u = pair_cov(pair, ne, log[-1].get("lambda_step", 0.0), W_step)
             u, cov_u = finish(u, cov_u, "budget")
             break
-        noise_step = False
+        noise_step = stepped = False
         theta = _theta(bounds, u)
         chain = _chain(bounds, u)
         pair, fresh = renders(theta, chain, it, carry)
@@ -814,7 +919,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         z2 = ne.z2
         entry = {"iteration": it, "spp": cur_spp, "loss": ne.loss, "z2": z2, "lambda": lam,
                  "theta": theta.tolist(), "subpairs": len(pair.subs),
-                 "rendered_spp": fresh}
+                 "rendered_spp": fresh, "curvature_rel": curvature_rel(ne)}
         if average_ends and cur_spp >= max_spp and len(pair.subs) >= 2:
             # this iteration's undamped end point u − M⁻¹g: in the linear regime (the
             # step inside the trust radius) u* + its own render noise (+ the target's)
@@ -894,7 +999,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                 if dL < 0.0 and -dL > 0.25 * pred:
                     radius = min(2.0 * radius, max_step)
                     lam = max(lam / 3.0, 1e-7) if damped else 0.0
-                u = u_try
+                u, stepped = u_try, True
                 break
             rejected += 1
             radius = max(0.25 * float(np.linalg.norm(delta / scales)), 1e-4)
@@ -926,7 +1031,8 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                              np.zeros((n, n)) if noise_step else W_step)
             u, cov_u = finish(u, cov_u, "iterations")
     if polished.get("event"):
-        log[-1]["event"] = log[-1].get("event", "") + "; " + polished["event"]
+        log[-1]["event"] = "; ".join(e for e in (log[-1].get("event"), polished["event"])
+                                     if e)
         log[-1]["polish"] = dict(polished)
         message += "; " + polished["event"]
     if len(ends) >= 2:
@@ -1015,7 +1121,8 @@ class Polish:
     target: np.ndarray | None = None   # cov_g's target part
 
 
-def polish_step(Jh, ne: NormalEquations, rs, cov_cur, block: int = 3) -> Polish:
+def polish_step(Jh, ne: NormalEquations, rs, cov_cur, block: int = 3,
+                shift=None) -> Polish:
     """The chord (Gauss–Newton with a held Jacobian) step from u with fresh residuals
     ``rs`` at u — G ≥ 2 independent renders (a render's sample groups) — and the
     Jacobian ``Jh`` (m×n, in u) and curvature ``ne`` of the fit's last iteration:
@@ -1035,7 +1142,9 @@ def polish_step(Jh, ne: NormalEquations, rs, cov_cur, block: int = 3) -> Polish:
     the signal cancel in them), scaled by ρ = tr(V·P_G)/tr(V·R) of the groups' own
     gradients' sample covariance P_G where that is above 1 by more than two of its
     standard deviations (noise correlated across blocks) — and T the target's part:
-    the blocks' centred spread of Jh⊙r̄ (render and target noise) less R."""
+    the blocks' centred spread of Jh⊙r̄ (render and target noise) less R.  ``shift``
+    (n): added to the gradient Jhᵀr̄ (the staged polish's correction of residuals
+    carried from earlier points: −(JhᵀJh − A)·Δ̄)."""
     Jh = np.asarray(Jh, np.float64)
     R_ = np.array([np.asarray(r, np.float64) for r in rs])
     G = len(R_)
@@ -1044,6 +1153,9 @@ def polish_step(Jh, ne: NormalEquations, rs, cov_cur, block: int = 3) -> Polish:
     n = Jh.shape[1]
     rbar = R_.mean(axis=0)
     g = Jh.T @ rbar
+    if shift is not None:
+        # a correction of the gradient (the staged polish's carried residuals)
+        g = g + np.asarray(shift, np.float64)
     M = ne.curvature()
     Mi = np.linalg.inv(M)
     delta = -Mi @ g
