@@ -157,16 +157,20 @@ def load_at(spec, res, unknowns, which):
 _TARGETS = {}
 
 
-def target_of(spec, res, unknowns, cfg):
+TARGET_SEED = 12345
+
+
+def target_of(spec, res, unknowns, cfg, seed=TARGET_SEED):
     """The target (cached: the unknowns' truths are the scene's defaults, so one image
-    per scene and film)."""
+    per scene, film and ``seed``; sensor k renders at seed + k)."""
     key = (spec.get("file", spec["path"]), res, tuple((u[0], u[2]) for u in unknowns))
     if spec.get("truths_are_defaults"):      # the fur/fire rows: one target per film
         key = key[:2]
+    key += (seed,)
     if key not in _TARGETS:
         scene = load_at(spec, res, unknowns, 2)
         _TARGETS[key] = [np.array(scene.integrator().render(
-            scene, sensor, seed=12345 + k, spp=target_spp(spec, cfg)))[..., :3]
+            scene, sensor, seed=seed + k, spp=target_spp(spec, cfg)))[..., :3]
             for k, sensor in enumerate(scene.sensors())]
     return _TARGETS[key]
 
@@ -228,11 +232,14 @@ def rmse_cell(r):
 
 
 
-def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="", **kw):
+def run(spec, res, unknowns, optimizer, budget, cfg, seed=1, label="",
+        target_seed=TARGET_SEED, **kw):
+    """One fit from the start values to the target of ``target_seed`` (its render
+    noise: a coverage over seeds redraws it too, since a fit's error bars include it)."""
     if spec is FUZZY and optimizer != "adam":
         for k, v in cfg.get("fuzzy_lm", {}).items():
             kw.setdefault(k, v)
-    target = target_of(spec, res, unknowns, cfg)
+    target = target_of(spec, res, unknowns, cfg, target_seed)
     scene = load_at(spec, res, unknowns, 3)
     names = [u[1] for u in unknowns]
     truths = [u[2] for u in unknowns]
@@ -554,8 +561,11 @@ def profile(cfg, budget=None, seed=1):
 def coverage(cfg, n=2):
     rows = []
     for k in range(cfg["coverage_seeds"]):
+        # each fit against its own target: the target's noise is part of the error the
+        # standard errors must cover (one shared target is one draw of it for all)
         rows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], "lm", cfg["coverage_budget"][n], cfg,
-                        seed=100 + 17 * k, label=f"cover{k}", error_bars=True))
+                        seed=100 + 17 * k, label=f"cover{k}", error_bars=True,
+                        target_seed=TARGET_SEED + 7919 * (k + 1)))
     return rows
 
 
@@ -831,7 +841,9 @@ def cover_markdown(cfg, cover, n):
            f"each{', the result polished by their mean step' if cost[0].get('polished') else ''}"
            ")") + f": on average "
         f"{mean('cpu_seconds'):.1f} CPU s ({mean('seconds'):.1f} s wall) per fit"
-        + polish_note(cover) + ".  "
+        + polish_note(cover) + ".  Each fit has its own target (the same truth, "
+        f"{cfg['target_spp']} spp, its own seed), so the target's noise, part of every "
+        "standard error, is redrawn with the fit's.  "
         "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + "." + rms + raw_note,
         "",
         "Stops: " + "; ".join(f"seed {r['seed']}: {r['iterations']} iterations, "
