@@ -228,23 +228,22 @@ class PrismGrid:
         return (entries, owned(mi.UInt32, start), max_count, blocks, dims,
                 owned(mi.UInt32, hints), None)
 
+    def _record_words(self, k, drop_last=False):
+        """Word k of every slot record (:data:`INLINE`), less the closing record (its
+        start only) where ``drop_last``."""
+        width = self.inline + 2
+        count = dr.width(self.slots) // width - int(drop_last)
+        return dr.gather(mi.UInt32, self.slots, dr.arange(mi.UInt32, count) * width + k)
+
     @property
     def bucket_start(self):
         """Each slot's first entry, then the end of the last (width slots + 1)."""
-        if not self.inline:
-            return self._start
-        width = self.inline + 2
-        return dr.gather(mi.UInt32, self.slots,
-                         dr.arange(mi.UInt32, dr.width(self.slots) // width) * width)
+        return self._record_words(0) if self.inline else self._start
 
     @property
     def hints(self):
         """Per slot the 8 octant nibbles (:func:`_hints`)."""
-        if not self.inline:
-            return self._hints
-        width = self.inline + 2
-        return dr.gather(mi.UInt32, self.slots,
-                         dr.arange(mi.UInt32, dr.width(self.slots) // width - 1) * width + 1)
+        return self._record_words(1, drop_last=True) if self.inline else self._hints
 
     @hints.setter
     def hints(self, value):
