@@ -282,16 +282,12 @@ class Skin:
             if steps:
                 walked = (k >= 1) & (k <= steps)
                 k = dr.select(k > steps, k - steps, 0)
+            at = start + dr.select(k == 0, first, dr.select(k <= first, k - 1, k))
             if inline is None:
-                f = dr.gather(mi.UInt32, entries,
-                              start + dr.select(k == 0, first,
-                                                dr.select(k <= first, k - 1, k)))
+                f = dr.gather(mi.UInt32, entries, at)
             else:  # the hinted face from the slot record where it holds it
                 given = (k == 0) & (first < self.grid.inline)
-                f = dr.gather(mi.UInt32, entries,
-                              start + dr.select(k == 0, first,
-                                                dr.select(k <= first, k - 1, k)), ~given)
-                f = dr.select(given, inline, f)
+                f = dr.select(given, inline, dr.gather(mi.UInt32, entries, at, ~given))
             if steps:
                 f = dr.select(walked, nxt, f)
             # the whole face record in one 32-float packet gather (two cache lines,
