@@ -189,7 +189,13 @@ def counting_element(inner):
 
 
 def load(path, res, spp=4):
-    return mi_hypertex.load_file(path, resx=res, resy=res, spp=spp)
+    """The scene at ``res``² and ``spp``, rendered by Mitsuba's ``volpath`` (the method):
+    a scene that declares an ``integrator`` default (``scenes/fur_ball.xml`` defaults to
+    ``hypertexture_volpath``) gets ``volpath`` through it."""
+    with open(path) as f:
+        declares = '<default name="integrator"' in f.read()
+    extra = {"integrator": "volpath"} if declares else {}
+    return mi_hypertex.load_file(path, resx=res, resy=res, spp=spp, **extra)
 
 
 # -- counting medium samples ---------------------------------------------------------------

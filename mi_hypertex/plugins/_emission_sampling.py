@@ -244,7 +244,8 @@ class EmissionSampling:
         remaining_L = mi.Spectrum(0.0 if total is None else total)
         tangent = mi.Spectrum(0.0)
         events = mi.UInt32(0)
-        while dr.hint(active, label=f"{NAME} emission ray ({mode.name})"):
+        while dr.hint(active, label=f"{NAME} emission ray ({mode.name})",
+                      exclude=[scene, self]):
             remaining, active, events, needs_intersection, in_medium, on_surf = \
                 segment_start(scene, ray, max_dist, travelled, si_s, needs_intersection,
                               events, active, medium)

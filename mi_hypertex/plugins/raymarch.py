@@ -241,7 +241,7 @@ class HypertextureRaymarch(mi.SamplingIntegrator):
         # refine the bracket [t_a, t_b] by bisection
         i = mi.UInt32(0)
         refining = found & (i < self.bisection)
-        while dr.hint(refining, label="hypertexture_bisection"):
+        while dr.hint(refining, label="hypertexture_bisection", exclude=[self]):
             t_m = 0.5 * (t_a + t_b)
             w_m = field.eval(ray(t_m), refining).w
             if w_m > 0.0:

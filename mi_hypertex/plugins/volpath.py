@@ -240,7 +240,7 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         lane = dr.arange(mi.UInt32, dr.width(ray)) if direct else None
 
         events = mi.UInt32(0)
-        while dr.hint(active, label=f"{NAME} ({mode.name})"):
+        while dr.hint(active, label=f"{NAME} ({mode.name})", exclude=[scene, self]):
             active &= dr.any(β != 0.0) & (events < MAX_EVENTS)
             events += 1
 
@@ -576,7 +576,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         transmittance = mi.Spectrum(1.0)
         tangent = mi.Spectrum(0.0)
         events = mi.UInt32(0)
-        while dr.hint(active, label=f"{NAME} shadow ray ({mode.name})"):
+        while dr.hint(active, label=f"{NAME} shadow ray ({mode.name})",
+                      exclude=[scene, self]):
             remaining, active, events, needs_intersection, in_medium, on_surf = \
                 segment_start(scene, ray, max_dist, travelled, si_s, needs_intersection,
                               events, active, medium)
