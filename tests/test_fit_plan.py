@@ -79,6 +79,49 @@ def test_the_pair_measures_R_and_the_optimums_gradient_noise(corr):
                                np.diag(model.exact_C0(model.spp)), rtol=0.1)
 
 
+def test_one_home_for_R1_serves_the_plans_pair_and_the_floors_K_renders():
+    """gauss_newton.jacobian_noise_ratio: for K = 2 bit for bit the plan's old pair
+    expression ½Σ(J_a − J_b)²/ΣJ_aJ_b (a rounding change could flip plan_choice's
+    power-of-two cap) and what _plan_terms returns; the general K form agrees with it
+    to rounding at K = 2; for K > 2 bit for bit precision_floor's old
+    ΣVar/(ΣJ̄² − ΣVar/K) (× spp), and its mean over seeds within 10 % of the closed
+    form; fewer than 2 Jacobians refused."""
+    from mi_hypertex.fit.gauss_newton import jacobian_noise_ratio
+    from mi_hypertex.fit.objective import precision_floor
+    model = _Linear(corr=3.0)
+    theta = np.array([1.5, 0.3])
+    ra, Ja = model.residual_jacobian(theta, 11)
+    rb, Jb = model.residual_jacobian(theta, 12)
+    rc, rd = model.residual(theta, 13), model.residual(theta, 14)
+    var = 0.5 * np.square(Ja - Jb).sum(axis=0)
+    sig = (Ja * Jb).sum(axis=0)
+    old_pair = np.where(sig > 0.0, var / np.maximum(sig, 1e-300), np.inf)
+    assert np.array_equal(jacobian_noise_ratio((Ja, Jb)), old_pair)
+    assert np.array_equal(_plan_terms(ra, Ja, rb, Jb, rc, rd)[0], old_pair)
+    Js = np.stack([Ja, Jb])
+    v = Js.var(axis=0, ddof=1).sum(axis=0)
+    general = v / ((Js.mean(axis=0) ** 2).sum(axis=0) - v / 2)
+    np.testing.assert_allclose(general, old_pair, rtol=1e-12)
+
+    def old_floor(Js, s):
+        v = Js.var(axis=0, ddof=1).sum(axis=0)
+        sg = (Js.mean(axis=0) ** 2).sum(axis=0) - v / len(Js)
+        return np.where(sg > 0, s * v / np.maximum(sg, 1e-300), np.inf)
+    R1s = []
+    for seed in range(20):
+        Js = np.array([model.residual_jacobian(theta, 100 * seed + k)[1] for k in range(6)])
+        got = jacobian_noise_ratio(Js, model.spp)
+        assert np.array_equal(got, old_floor(Js, model.spp))
+        R1s.append(got)
+    np.testing.assert_allclose(np.mean(R1s, axis=0), model.exact_R1(), rtol=0.1)
+    out = precision_floor(model, theta, renders=6, target_spp=512, seed=3)
+    from mi_hypertex.fit.gauss_newton import tea
+    Js = np.array([model.residual_jacobian(theta, tea(3, 9100 + k))[1] for k in range(6)])
+    assert out["R1"] == old_floor(Js, model.spp).tolist()
+    with pytest.raises(FitError, match="2 Jacobians"):
+        jacobian_noise_ratio([Ja])
+
+
 def _choice(R1, se_at_s0, spp=4, K=4, precision=0.01, **kw):
     """plan_choice on a diagonal problem whose relative SE at s₀ = spp is ``se_at_s0``
     (uncapped Jacobians' inflation aside)."""

@@ -639,8 +639,9 @@ class SppPlan:
 def _plan_terms(ra, Ja, rb, Jb, rc, rd, block=3):
     """(R₁ per column, C₀, M) from one pair of independent renders at s₀ spp (J in u)
     and two more residuals (r_c, r_d) at independent seeds:
-    R₁ = s₀·Σ½(J_a − J_b)² / ΣJ_aJ_b per column (the Jacobian's per-pixel variance
-    against its signal, at one spp: numerator and denominator unbiased); C₀ = the
+    R₁/s₀ = Σ½(J_a − J_b)² / ΣJ_aJ_b per column (:func:`~.gauss_newton.
+    jacobian_noise_ratio`: the Jacobian's per-pixel variance against its signal, at s₀
+    spp; numerator and denominator unbiased); C₀ = the
     covariance, at s₀, of the gradient's noise *at the optimum* (r̄ = 0, g's noise
     J̄ᵀε̄): with d = ½(r_c − r_d) (zero mean, the noise of a pair's mean residual in
     distribution), the blocks' cross product of J_a⊙d and J_b⊙d, symmetrised — unbiased
@@ -651,12 +652,10 @@ def _plan_terms(ra, Ja, rb, Jb, rc, rd, block=3):
     itself carry the signal's spread and the Jacobian noise times r̄, which vanish
     there.  M: the pair's curvature at its lower confidence bound (eigenvalues less two
     standard errors).""" 
-    from .gauss_newton import _block_sums, _psd_part
+    from .gauss_newton import _block_sums, _psd_part, jacobian_noise_ratio
     ra, rb = np.asarray(ra, np.float64), np.asarray(rb, np.float64)
     Ja, Jb = np.asarray(Ja, np.float64), np.asarray(Jb, np.float64)
-    var = 0.5 * np.square(Ja - Jb).sum(axis=0)
-    sig = (Ja * Jb).sum(axis=0)
-    R = np.where(sig > 0.0, var / np.maximum(sig, 1e-300), np.inf)
+    R = jacobian_noise_ratio((Ja, Jb))
     d = 0.5 * (np.asarray(rc, np.float64) - np.asarray(rd, np.float64))
     Ga = _block_sums(Ja * d[:, None], block)
     Gb = _block_sums(Jb * d[:, None], block)

@@ -81,7 +81,8 @@ from .params import FitError
 
 __all__ = ["NormalEquations", "normal_equations", "solve_step", "run_gauss_newton",
            "covariance", "tea", "PairEstimate", "pair_estimate", "curvature_modes",
-           "identifiability", "Polish", "polish_step", "combine_polish"]
+           "identifiability", "Polish", "polish_step", "combine_polish",
+           "jacobian_noise_ratio"]
 
 
 def tea(a: int, b: int) -> int:
@@ -141,6 +142,30 @@ def _block_sums(x: np.ndarray, block: int) -> np.ndarray:
     if nb * block < m:
         head[-1] += x[nb * block:].sum(axis=0)
     return head
+
+
+def jacobian_noise_ratio(Js, spp: float = 1) -> np.ndarray:
+    """Per column: the Jacobians' per-pixel variance against their signal, ΣVar(J)/ΣJ̄²,
+    times ``spp`` (the renders' spp gives R₁, the ratio at one spp), from K ≥ 2
+    Jacobians (m×n each) of independent renders at one point; ``inf`` where the signal's
+    estimate is not positive.  Numerator and denominator unbiased: with J̄ the mean and
+    Var the per-pixel sample variance (K − 1), ΣJ̄² − ΣVar/K for ΣE[J]².  For K = 2 that
+    is ½Σ(J_a − J_b)² / ΣJ_aJ_b, which is computed in that form (the spp plan's, whose
+    power-of-two cap :func:`mi_hypertex.fit.fit.plan_choice` rounds from it: kept
+    bit for bit); K > 2 as :func:`mi_hypertex.fit.objective.precision_floor` measures
+    it at the truth."""
+    K = len(Js)
+    if K < 2:
+        raise FitError("jacobian_noise_ratio: needs at least 2 Jacobians")
+    if K == 2:
+        Ja, Jb = (np.asarray(J, np.float64) for J in Js)
+        var = 0.5 * np.square(Ja - Jb).sum(axis=0)
+        sig = (Ja * Jb).sum(axis=0)
+    else:
+        Js = np.asarray(Js, np.float64)
+        var = Js.var(axis=0, ddof=1).sum(axis=0)
+        sig = (Js.mean(axis=0) ** 2).sum(axis=0) - var / K
+    return np.where(sig > 0.0, spp * var / np.maximum(sig, 1e-300), np.inf)
 
 
 def normal_equations(ra, Ja, rb, Jb, block: int = 3) -> NormalEquations:

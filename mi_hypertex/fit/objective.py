@@ -695,7 +695,7 @@ def precision_floor(objective, theta, renders: int = 16, spp: int | None = None,
     ``fit_spp`` (``'fit'``: {S: relative SEs}); ``'R1'``: per column ΣVar(J)/ΣJ̄² at one
     spp.  Only the render noise is counted: a target from another renderer, or with
     noise of its own (a photograph), has its own."""
-    from .gauss_newton import tea
+    from .gauss_newton import jacobian_noise_ratio, tea
     if spp is not None:
         objective.spp = int(spp)
     s = int(objective.spp)
@@ -709,10 +709,7 @@ def precision_floor(objective, theta, renders: int = 16, spp: int | None = None,
     def rel(total):
         C = floor_covariance(rs, Js, s, total)
         return (np.sqrt(np.diag(C)) / scale).tolist()
-    Jm = Js.mean(axis=0)
-    var = Js.var(axis=0, ddof=1).sum(axis=0)
-    sig = (Jm ** 2).sum(axis=0) - var / len(Js)
-    R1 = np.where(sig > 0, s * var / np.maximum(sig, 1e-300), np.inf)
+    R1 = jacobian_noise_ratio(Js, s)
     return {"target": rel(target_spp), "target_spp": int(target_spp),
             "fit": {int(S): rel(2 * int(S)) for S in fit_spp}, "R1": R1.tolist(),
             "spp": s, "renders": int(renders)}
