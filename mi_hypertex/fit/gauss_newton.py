@@ -797,23 +797,25 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
             rs, shift_end = carried() if kept and S_stage else ([], None)
         total = S_stage if time_budget is None else S_all
         objective.spp = at
+
+        def record(groups, accepted, n_stages, cov_before, **last_step):
+            """What the polish did (``polished``: one shape with or without a last
+            render; ``last_step``: that render's step, where there is one)."""
+            polished.update(spp=int(total), groups=groups, **last_step,
+                            radius=float(radius), accepted=accepted,
+                            theta_before=theta.tolist(), stages=n_stages,
+                            cov_before=np.asarray(cov_before, np.float64).tolist())
         if not rs:
             # every stage's step taken (the time left paid for no last render)
-            polished.update(spp=int(total), groups=0, accepted=bool(steps),
-                            theta_before=theta.tolist(), stages=stages,
-                            radius=float(radius),
-                            cov_before=np.asarray(cov_prev, np.float64).tolist())
+            record(0, bool(steps), stages, cov_prev)
             polished["event"] = (f"polished: chord steps after {', '.join(map(str, steps))}"
                                  " spp of residuals in all, the last Jacobian held"
                                  if steps else "no polishing step: no render fitted")
             return u_, cov_
         price("res", recorder.elapsed - t0, float(total), {jac_spp(per // G)})
         ok, pol, u_new, cov_new, tr_cur, tr_pol, length = step(rs, u_, cov_, shift_end)
-        polished.update(spp=int(total), groups=len(rs), length=length,
-                        radius=float(radius), trace_before=tr_cur, trace_after=tr_pol,
-                        rho=pol.rho, accepted=ok or bool(steps),
-                        theta_before=theta.tolist(), stages=stages + int(ok),
-                        cov_before=np.asarray(cov_, np.float64).tolist())
+        record(len(rs), ok or bool(steps), stages + int(ok), cov_, length=length,
+               trace_before=tr_cur, trace_after=tr_pol, rho=pol.rho)
         earlier = (f"chord steps after {', '.join(map(str, steps))} spp, then "
                    if steps else "")
         if not ok:
