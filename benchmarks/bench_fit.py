@@ -657,47 +657,14 @@ def ratio_lines(rows):
     return lines + [""]
 
 
-#: the adam2 part's Adam step size: the adam part's best on one unknown (0.05 < 0.1 on
-#: 2 unknowns too: 20.0 / 59.1 / 20.7 against 90.1 / 76.1 / 56.4 CPU s, seeds 1–3)
-ADAM2_LR = 0.05
-
-
-def adam2_markdown(cfg, seeds, info, t0):
-    """The 2-unknown LM-against-Adam rows per seed, each seed's LM and Adam fits run one
-    after the other (LM first, then Adam, seed after seed: the load alike for both)."""
-    n = 2
-    b_lm, b_adam = cfg["budget"][n]
-    b_adam = cfg.get("adam_budget", {}).get(n, b_adam)
-    lines = ["### LM against Adam, 2 unknowns (α, albedo), per seed",
-             "", "| seed | LM to 2 % (CPU s) | LM worst | Adam to 2 % (CPU s) | Adam worst "
-             "| Adam / LM |", "|---|---|---|---|---|---|"]
-    ratios = []
-    for seed in seeds:
-        lm = run(FUZZY, cfg["res"], UNKNOWNS[n], "lm", b_lm, cfg, seed=seed, label="fuzzy")
-        ad = run(FUZZY, cfg["res"], UNKNOWNS[n], "adam", b_adam, cfg, seed=seed,
-                 label="fuzzy", lr=ADAM2_LR,
-                 iterations=cfg.get("adam_iterations", {}).get(n, 400))
-        reached = ad["t2_cpu"] == ad["t2_cpu"]
-        ta = ad["t2_cpu"] if reached else ad["cpu"]
-        ratio = ta / lm["t2_cpu"] if lm["t2_cpu"] == lm["t2_cpu"] else float("nan")
-        ratios.append(ratio)
-        lines.append(f"| {seed} | {_f(lm['t2_cpu'])} | {100 * lm['worst']:.2f} % | "
-                     f"{_f(ad['t2_cpu']) if reached else '– (' + _f(ad['cpu']) + ')'} | "
-                     f"{100 * ad['worst']:.2f} % | {'' if reached else '> '}"
-                     f"**{_f(ratio)}** |")
-    met = sum(r >= 3 for r in ratios)
-    lines += ["", f"Ratio ≥ 3 on {met} of {len(ratios)} seeds (goal: every seed).  LM: "
-              f"`fit({lm_options()})`, budget {b_lm} s; Adam: lr {ADAM2_LR:g}, budget "
-              f"{b_adam} s, otherwise as the part above.  Fuzzy ball {cfg['res']}², "
-              "α 0.6 from 0.45, albedo 0.7 from 0.55; *to 2 %*: process CPU seconds "
-              "from the fit's start until every later iterate is within 2 %.",
-              run_note(info, time.perf_counter() - t0, "Run"), ""]
-    return "\n".join(lines)
-
-
 #: the versus part's Adam step counts (its cosine schedule spans them: fewer steps decay
 #: sooner) and budgets per number of unknowns (CPU s; Adam stops at whichever ends first)
 VERSUS_STEPS = (200, 400)
+#: the versus part's Adam step size (``--adam-lr``): the adam part's best on one unknown
+#: (0.05 < 0.1 on 2 unknowns too: 20.0 / 59.1 / 20.7 against 90.1 / 76.1 / 56.4 CPU s to
+#: 2 %, seeds 1–3, measured by the since removed adam2 part, which ``--parts versus
+#: --versus 2`` supersedes)
+VERSUS_LR = 0.05
 
 
 def versus_markdown(cfg, n, seeds, steps, lr, info, t0):
@@ -850,9 +817,15 @@ def cover_markdown(cfg, cover, n):
                               f"{r['message'][:60]}" for r in cover) + ".", ""])
 
 
+#: the names ``--parts`` takes (each selects a part of the run; others are refused)
+PARTS = frozenset({"costs", "compile", "profile", "fuzzy", "adam", "versus", "views",
+                   "cover", "cover4", "fur", "fire", "basin", "grid", "jaccost"})
+#: removed parts, and what replaces each (named in ``--parts``' refusal)
+REMOVED = {"adam2": "`--parts versus --versus 2` (LM against Adam at 200 and 400 steps, "
+                    "per --seeds) supersedes it"}
 CACHE = os.path.join(common.HERE, "fit_parts.json")
 #: the order of the section's parts (each part's latest markdown is kept in CACHE)
-ORDER = ("fuzzy", "headline", "versus4", "versus2", "profile", "adam", "adam2", "views",
+ORDER = ("fuzzy", "headline", "versus4", "versus2", "profile", "adam", "views",
          "costs", "compile", "cover",
          "cover4", "variance", "fur", "fire")
 
@@ -1279,7 +1252,7 @@ def main():
     ap.add_argument("--seed", type=int, default=1, help="with --headline: the fit's seed")
     ap.add_argument("--seeds", default=None, metavar="a,b,...",
                     help="with --headline: several seeds, one row each (default: --seed); "
-                    "with --parts adam2: its seeds (default 1,2,3)")
+                    "with --parts versus: its seeds (default 1,2,3)")
     ap.add_argument("--budget", type=float, default=None,
                     help="with --headline: LM's time budget on --clock (default 60 s "
                     "wall, or 60 × 1.75 = 105 s of process CPU; Adam: 3×)")
@@ -1288,8 +1261,8 @@ def main():
                     "time, reproducible on a shared machine)")
     ap.add_argument("--parts", default="costs,fuzzy,fur,fire,cover",
                     help="comma-separated parts to run: costs, compile, profile, fuzzy, "
-                    "adam, adam2 (2 unknowns per --seeds, LM and Adam alternating), "
-                    "versus (LM against Adam at --adam-steps, per --seeds, --versus), "
+                    "adam, versus (LM against Adam at --adam-steps, per --seeds, "
+                    "--versus), "
                     "views, cover "
                     "(α + albedo), cover4 (4 unknowns), fur, fire, basin, grid, jaccost; "
                     "each replaces its part of the RESULTS.md section")
@@ -1298,8 +1271,8 @@ def main():
                     "runs against Adam at each --adam-steps, per --seeds")
     ap.add_argument("--adam-steps", default=",".join(map(str, VERSUS_STEPS)),
                     help="with --parts versus: Adam's step counts (default 200,400)")
-    ap.add_argument("--adam-lr", type=float, default=0.05,
-                    help="with --parts versus: Adam's step size (default 0.05)")
+    ap.add_argument("--adam-lr", type=float, default=VERSUS_LR,
+                    help=f"with --parts versus: Adam's step size (default {VERSUS_LR:g})")
     ap.add_argument("--fur-budget", type=float, default=None,
                     help="with --parts fur: the fur ball's budget per fit (s, on --clock)")
     ap.add_argument("--fire-budget", type=float, default=None,
@@ -1362,6 +1335,12 @@ def main():
                                 3 if args.quick else 12, 12 if args.quick else 48))
         return
     parts = set(args.parts.split(","))
+    unknown = sorted(parts - PARTS)
+    if unknown:
+        gone = {p: REMOVED[p] for p in unknown if p in REMOVED}
+        ap.error(f"--parts: unknown part(s) {', '.join(unknown)} (the parts: "
+                 f"{', '.join(sorted(PARTS))})"
+                 + "".join(f"; {p} was removed: {why}" for p, why in gone.items()))
     cfg = dict(QUICK if args.quick else FULL)
     cfg.update({k: getattr(args, k) for k in ("fur_budget", "fire_budget")
                 if getattr(args, k) is not None})
@@ -1431,9 +1410,6 @@ def main():
                + (" — not in this run (`--adam-only`): LM's rows are in the other "
                   "parts" if args.adam_only else "") + ".", ""]
             + ratio_lines(chosen) + [run_note(info, time.perf_counter() - t0, "Run")])
-    if "adam2" in parts:
-        seeds = [int(x) for x in (args.seeds or "1,2,3").split(",")]
-        out["adam2"] = adam2_markdown(cfg, seeds, info, t0)
     for nv in ((2, 4) if "versus" in parts else ()):
         if str(nv) not in args.versus.split(","):
             continue
