@@ -25,7 +25,9 @@ def add_parser(sub, common):
     p = sub.add_parser("fit", parents=[common], help="fit parameters to target images",
                        description="Fit continuous scene parameters (alpha, noise "
                        "frequency/offset/amplitude, density, albedo, ...) to target "
-                       "images, with Adam or optimistix (lm, gauss-newton, bfgs).")
+                       "images, with standard errors: Levenberg-Marquardt or Gauss-Newton "
+                       "on unbiased normal equations (lm, gauss-newton), Dr.Jit's Adam, "
+                       "or optimistix (bfgs, optx-lm, optx-gauss-newton).")
     p.add_argument("scene", metavar="SCENE.xml", nargs="+",
                    help="scene file(s); several are fitted together (shared parameters)")
     p.add_argument("--target", action="append", required=True, metavar="IMG.exr",
@@ -56,7 +58,9 @@ def add_parser(sub, common):
                    "from the Jacobians' measured noise R = sum Var(J) / sum mean(J)^2 at the "
                    "start, a cap where R is small; N >= --max-spp: both alike)")
     p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
-                   help="stop after the iteration that passes this wall time")
+                   help="wall-time budget: lm/gn start no iteration (or error bars) "
+                   "predicted to end past it and spend what is left on the end polish; "
+                   "the other optimisers stop after the step that passes it")
     p.add_argument("--error-pairs", type=_pairs, default=4, metavar="K",
                    help="error bars from K independent pairs of Jacobians at the result "
                    "(default 4; 0: none, lm/gn then report their last step's estimate); "

@@ -1,13 +1,17 @@
 """Inverse tuning: fit α and the noise parameters (any continuous ``mi.traverse`` key) to
-target images, with Dr.Jit's Adam or with optimistix (Levenberg–Marquardt, Gauss–Newton,
-BFGS) through a JAX bridge whose derivatives come from Dr.Jit.
+target images, with standard errors: Levenberg–Marquardt / Gauss–Newton on unbiased
+normal equations from independent renders (:mod:`.gauss_newton`, the default), Dr.Jit's
+Adam, or optimistix (BFGS, fixed-seed LM / Gauss–Newton) through a JAX bridge whose
+derivatives come from Dr.Jit.
 
     from mi_hypertex.fit import fit
     result = fit(scene, "target.exr", "alpha,perturbation.frequency", optimizer="lm")
 
 JAX and optimistix load only when an optimistix optimiser is chosen (``pip install
 'mi-hypertex[fit]'``).  Modules: :mod:`.params` (names, bounds, targets), :mod:`.losses`,
-:mod:`.objective` (renders and derivatives), :mod:`.adam`, :mod:`.bridge`,
+:mod:`.objective` (renders and derivatives), :mod:`.gauss_newton` (LM / GN, the end
+polish, the error bars), :mod:`.fit` (the entry point, the spp plan), :mod:`.split_spp`,
+:mod:`.strategies` (several starts, film levels), :mod:`.adam`, :mod:`.bridge`,
 :mod:`.result`, :mod:`.xml` (writing fitted values into a scene file).
 """
 
