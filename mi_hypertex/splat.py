@@ -161,6 +161,22 @@ def channel_values(film, block, value, weight, alpha, aovs, wavelengths):
     return [rgb.x, rgb.y, rgb.z, w] + list(aovs)
 
 
+def block_of(film, pos, value, valid, aovs, wavelengths, spp: int):
+    """The film's image block of the samples (value = L · weight) filled by
+    :func:`deterministic_block`, not yet put into the film: blocks of several passes put
+    one after another into a cleared film sum in the order they are put
+    (``film.put_block`` adds each pixel once), so their ``film.develop()`` is as
+    reproducible as one pass's (mi_hypertex.fit.render_reference).  A film with the
+    ``Special`` flag has no such block (ValueError)."""
+    block = film.create_block()
+    alpha = dr.select(valid, mi.Float(1), mi.Float(0))
+    vals = channel_values(film, block, value, 1.0, alpha, aovs, wavelengths)
+    if vals is None:
+        raise ValueError("block_of: a film with the Special flag develops its own samples")
+    zero = dr.zeros(mi.Float, dr.width(pos))
+    return deterministic_block(block, film, pos, [mi.Float(v) + zero for v in vals], spp)
+
+
 def develop(film, pos, value, valid, aovs, wavelengths, spp: int, groups: int = 1):
     """``film.develop()`` of the samples (value = L · weight), its block filled by
     :func:`deterministic_block`; Mitsuba's ``ImageBlock.put`` for a ``Special`` film.

@@ -24,6 +24,8 @@ does.
 
 from __future__ import annotations
 
+import contextlib
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -34,7 +36,7 @@ from .losses import Loss
 from .params import FitError, Unknown, placements
 
 __all__ = ["Objective", "ForwardModeError", "choose_integrator", "supports_forward",
-           "floor_covariance", "precision_floor",
+           "floor_covariance", "precision_floor", "render_reference",
            "FORWARD_INTEGRATOR"]
 
 #: Our volumetric path tracer with forward mode (preferred for media when registered).
@@ -499,13 +501,101 @@ def _primal_pass(obj, sensor, seed: int):
     """Mitsuba's ``ADIntegrator`` primal pass of one sensor at one seed (unevaluated):
     (sampler, spp, ray, weight, pos, L, valid, aovs, state).  The pass draws from a
     clone, so the sampler is left where a replay of the same paths starts."""
-    integ, scene = obj.integrator, obj.scene
-    sampler, spp = integ.prepare(sensor, seed, obj.spp, integ.aov_names())
+    return _ad_pass(obj.integrator, obj.scene, sensor, seed, obj.spp)
+
+
+def _ad_pass(integ, scene, sensor, seed: int, spp: int):
+    """:func:`_primal_pass` of any ``ADIntegrator`` at ``spp``."""
+    sampler, spp = integ.prepare(sensor, seed, spp, integ.aov_names())
     ray, weight, pos = integ.sample_rays(scene, sensor, sampler)
     L, valid, aovs, state = integ.sample(
         mode=dr.ADMode.Primal, scene=scene, sampler=sampler.clone(), ray=ray,
         depth=mi.UInt32(0), δL=None, state_in=None, active=mi.Bool(True))
     return sampler, spp, ray, weight, pos, L, valid, aovs, state
+
+
+#: samples per pass of :func:`render_reference` when no chunk is given (the chunk's spp:
+#: the largest power of two with at most this many samples in a pass, ≥ 1)
+REFERENCE_SAMPLES = 2 ** 21
+
+
+def render_reference(scene, spp: int, seed: int = 0, sensor=None, integrator=None,
+                     chunk: int | None = None):
+    """A reproducible image of ``scene`` (a fit's target, a reference): bitwise the same
+    for the same arguments in any process, where ``integrator.render``'s film adds its
+    samples with float atomics (``ImageBlock.put``) in an order thread timing decides.
+
+    The samples are those of ``integrator.render`` (its rays, its estimator: a Mitsuba
+    ``ADIntegrator``'s primal pass — hypertexture_volpath's with its ``one_walk``
+    tracking, as in ``render`` (its ``primal_render``) —, any other sampling integrator
+    through its ``sample``), splatted with the film's filter in a fixed order (:mod:`mi_hypertex.splat`).
+
+    ``spp`` is rendered in passes of ``chunk`` samples per pixel (the last one the
+    rest), so memory stays that of one pass; default: the largest power of two with at
+    most :data:`REFERENCE_SAMPLES` samples in a pass.  Pass i renders at seed ``seed``
+    (i = 0) or ``tea(seed, i)``, and the passes' image blocks are summed into the film in
+    pass order before it is developed: one pass's estimator (the filter weights summed
+    with the values), reproducible.  The random numbers depend on the chunk (a sampler
+    draws per sample of its pass), so a chunked image is another draw of the same
+    estimator, not the same bits: the result is a function of (scene, spp, seed, sensor,
+    integrator, chunk) — with the default chunk, of the film's size.
+
+    ``sensor``: an index or a ``mi.Sensor`` (one image), or None: the list of every
+    sensor's image, sensor k at seed ``seed + k``.  Returns the developed image(s) as
+    float64 arrays (H×W×channels, as ``integrator.render`` returns)."""
+    from .gauss_newton import tea
+    integ = scene.integrator() if integrator is None else integrator
+    if sensor is None:
+        return [render_reference(scene, spp, seed + k, s, integ, chunk)
+                for k, s in enumerate(scene.sensors())]
+    if isinstance(sensor, int):
+        sensor = scene.sensors()[sensor]
+    spp = int(spp)
+    if spp < 1:
+        raise FitError(f"render_reference: spp must be ≥ 1, not {spp}")
+    film = sensor.film()
+    if chunk is None:
+        _, (gw, gh) = splat._sample_grid(film)
+        chunk = 1 << max(0, (REFERENCE_SAMPLES // (gw * gh)).bit_length() - 1)
+    chunk = min(int(chunk), spp)
+    if chunk < 1:
+        raise FitError(f"render_reference: chunk must be ≥ 1, not {chunk}")
+    ad = isinstance(integ, mi.ad.integrators.common.ADIntegrator)
+    blocks = []
+    # render()'s own primal estimator (hypertexture_volpath: one_walk's tracking)
+    mode = getattr(integ, "primal_render", contextlib.nullcontext)
+    with dr.suspend_grad(), mode():
+        for i, start in enumerate(range(0, spp, chunk)):
+            n = min(chunk, spp - start)
+            s = int(seed) if i == 0 else tea(int(seed), i)
+            if ad:
+                _, n, ray, weight, pos, L, valid, aovs, _ = _ad_pass(
+                    integ, scene, sensor, s, n)
+            else:
+                _, n, ray, weight, pos, L, valid, aovs = _sampling_pass(
+                    integ, scene, sensor, s, n)
+            block = splat.block_of(film, pos, L * weight, valid, aovs,
+                                   ray.wavelengths, n)
+            dr.eval(block.tensor())
+            blocks.append(block)
+            del ray, weight, pos, L, valid, aovs
+    film.clear()
+    for block in blocks:
+        film.put_block(block)
+    return np.asarray(film.develop(), np.float64)
+
+
+def _sampling_pass(integ, scene, sensor, seed: int, spp: int):
+    """A plain ``SamplingIntegrator``'s samples of one pass (unevaluated): Mitsuba's
+    ``ADIntegrator`` sampler set-up and primary rays (the order ``render`` draws them),
+    then the integrator's own ``sample``: (sampler, spp, ray, weight, pos, L, valid,
+    aovs)."""
+    base = mi.ad.integrators.common.ADIntegrator
+    sampler, spp = base.prepare(integ, sensor, seed, spp, integ.aov_names())
+    ray, weight, pos = base.sample_rays(integ, scene, sensor, sampler)
+    L, valid, aovs = integ.sample(scene, sampler, ray, sensor.get_medium(),
+                                   mi.Bool(True))
+    return sampler, spp, ray, weight, pos, L, valid, list(aovs)
 
 
 def _develop(film, pos, value, valid, aovs, ray, spp, groups: int = 1):

@@ -3,6 +3,8 @@ medium emission, differentiable by path replay in reverse and forward mode."""
 
 from __future__ import annotations
 
+import contextlib
+
 import drjit as dr
 import mitsuba as mi
 
@@ -187,9 +189,16 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         # other random numbers) unless one_walk is false; path replay
         # (render_forward/backward, the fit's replayed columns) keeps one event per
         # tentative collision, which its primal pass must reproduce.
+        with self.primal_render():
+            return super().render(*args, **kwargs)
+
+    @contextlib.contextmanager
+    def primal_render(self):
+        """Inside: ``sample`` in primal mode is ``render``'s (one_walk as set), for a
+        caller that runs render's passes itself (mi_hypertex.fit.render_reference)."""
         self._plain = self.one_walk
         try:
-            return super().render(*args, **kwargs)
+            yield
         finally:
             self._plain = False
 
