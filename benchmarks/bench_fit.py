@@ -37,7 +37,7 @@ import common  # noqa: E402
 import mitsuba as mi  # noqa: E402
 
 import mi_hypertex  # noqa: E402,F401
-from mi_hypertex.fit import Objective, fit, l2, resolve  # noqa: E402
+from mi_hypertex.fit import Objective, fit, l2, render_reference, resolve  # noqa: E402
 from mi_hypertex.fit.gauss_newton import tea  # noqa: E402
 
 SECTION = "bench_fit"
@@ -162,16 +162,18 @@ TARGET_SEED = 12345
 
 def target_of(spec, res, unknowns, cfg, seed=TARGET_SEED):
     """The target (cached: the unknowns' truths are the scene's defaults, so one image
-    per scene, film and ``seed``; sensor k renders at seed + k)."""
+    per scene, film and ``seed``; sensor k renders at seed + k), by
+    ``fit.render_reference``: the same bits in every process (``integrator.render``'s
+    film adds with float atomics, so a figure's target, and its fit, moved from run to
+    run within their noise)."""
     key = (spec.get("file", spec["path"]), res, tuple((u[0], u[2]) for u in unknowns))
     if spec.get("truths_are_defaults"):      # the fur/fire rows: one target per film
         key = key[:2]
     key += (seed,)
     if key not in _TARGETS:
         scene = load_at(spec, res, unknowns, 2)
-        _TARGETS[key] = [np.array(scene.integrator().render(
-            scene, sensor, seed=seed + k, spp=target_spp(spec, cfg)))[..., :3]
-            for k, sensor in enumerate(scene.sensors())]
+        _TARGETS[key] = [img[..., :3] for img in
+                         render_reference(scene, target_spp(spec, cfg), seed)]
     return _TARGETS[key]
 
 

@@ -30,7 +30,8 @@ pytest.importorskip("optimistix")
 pytest.importorskip("skimage")
 
 from mi_hypertex import load_file  # noqa: E402
-from mi_hypertex.fit import Objective, fit, l2, multiscale, resolve  # noqa: E402
+from mi_hypertex.fit import (Objective, fit, l2, multiscale, render_reference,  # noqa: E402
+                             resolve)
 from mi_hypertex.fit.bridge import _Host, loss_function, residual_function  # noqa: E402
 from mi_hypertex.fit.result import Recorder  # noqa: E402
 
@@ -51,7 +52,7 @@ def surface_scene(alpha=0.5, amplitude=1.0, res=RES, spp=4):
 @pytest.fixture(scope="module")
 def surface_target():
     scene = surface_scene(0.5)
-    return np.array(mi.render(scene, spp=64, seed=11))[..., :3]
+    return render_reference(scene, 64, seed=11, sensor=0)[..., :3]
 
 
 def _objective(scene, target, names):
@@ -111,7 +112,8 @@ def test_lm_recovers_alpha_on_a_surface_with_prb(surface_target):
 def test_bfgs_recovers_alpha_of_a_medium_with_prbvolpath():
     from helpers import medium_scene
     truth = 0.6
-    target = np.array(mi.render(medium_scene(truth, spp=1024), seed=99))[..., :3]
+    target = render_reference(medium_scene(truth, spp=1024), 1024, seed=99,
+                              sensor=0)[..., :3]
     # 32 spp: the fixed-seed loss of a 4-spp delta-tracking render is too rough for the
     # line search (prbvolpath differentiates the expected loss, not the seed's decisions).
     # A fixed-seed L2 loss is biased: E‖I − T‖² = ‖Ī − T‖² + Var I(α), and Var I depends

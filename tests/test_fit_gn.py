@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from helpers import ortho_scene, sphere_medium
-from mi_hypertex.fit import FitError, fit
+from mi_hypertex.fit import FitError, fit, render_reference
 from mi_hypertex.fit.fit import NotDependingError
 
 RES = 12
@@ -34,7 +34,7 @@ def scene(res=RES, emitter=0.8, **kw):
 
 def target(spp=1024, **kw):
     s = scene(**kw)
-    return np.array(s.integrator().render(s, seed=4242, spp=spp))[..., :3]
+    return render_reference(s, spp, seed=4242, sensor=0)[..., :3]
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +150,7 @@ def test_cli_lm_reports_error_bars(tmp_path, capsys):
                        "scenes", "fuzzy_ball.xml")
     small = {"resx": "12", "resy": "12"}
     truth = load_file(src, small)
-    img = np.array(truth.integrator().render(truth, seed=5, spp=128))[..., :3]
+    img = render_reference(truth, 128, seed=5, sensor=0)[..., :3]
     write_image(tmp_path / "t.exr", img)
     rc = main(["fit", src, "--target", str(tmp_path / "t.exr"), "--params", "alpha",
                "-D", "resx=12", "-D", "resy=12", "-D", "alpha=0.45", "--max-spp", "8",

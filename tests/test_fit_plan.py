@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mi_hypertex.fit import FitError, fit
+from mi_hypertex.fit import FitError, fit, render_reference
 from mi_hypertex.fit.fit import PLAN_R, _plan_terms, plan_choice, plan_spp
 from mi_hypertex.fit.gauss_newton import normal_equations
 from mi_hypertex.fit.params import Bound
@@ -234,7 +234,7 @@ def test_the_plans_renders_count_in_the_time_budget_and_the_curve(monkeypatch):
                            max_depth=2, emitter=0.8)
 
     s = scene(0.6)
-    target = np.array(s.integrator().render(s, seed=5, spp=64))[..., :3]
+    target = render_reference(s, 64, seed=5, sensor=0)[..., :3]
     r = fit(scene(0.45), target, "alpha", budget_clock="process", iterations=3)
     assert r.spp_plan is not None
     assert r.curve[0]["cpu_seconds"] >= 1.5, r.curve[0]

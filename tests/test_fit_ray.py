@@ -7,12 +7,12 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 ray = pytest.importorskip("ray")
 
 import mi_hypertex  # noqa: E402
+from mi_hypertex.fit import render_reference  # noqa: E402
 from mi_hypertex.fit.strategies import fit_strategies  # noqa: E402
 
 FUZZY = str(Path(__file__).resolve().parents[1] / "scenes" / "fuzzy_ball.xml")
@@ -21,7 +21,7 @@ SMALL = {"resx": "8", "resy": "8", "max_depth": "2"}
 
 def test_starts_on_ray_report_every_start_and_keep_the_best():
     truth = mi_hypertex.load_file(FUZZY, SMALL)
-    target = np.array(truth.integrator().render(truth, seed=7, spp=64))[..., :3]
+    target = render_reference(truth, 64, seed=7, sensor=0)[..., :3]
     reload = functools.partial(mi_hypertex.load_file, FUZZY, dict(SMALL, alpha="0.5"))
     try:
         r = fit_strategies(reload(), target, "alpha", starts=2, ray=True, reload=reload,

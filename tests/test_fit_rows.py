@@ -17,7 +17,7 @@ import pytest
 
 from helpers import ortho_scene, sphere_medium
 
-from mi_hypertex.fit import FitError, Objective, fit, l2, resolve
+from mi_hypertex.fit import FitError, Objective, fit, l2, render_reference, resolve
 
 C = (0.1, -0.05, 0.0)                         # the start's placement: a translation
 KEY = "interior_medium.to_world"
@@ -118,7 +118,7 @@ def test_placement_start_reproduces_the_scene_and_validates():
 
 def test_placement_recovery_on_a_small_image():
     truth = _scene(t=(0.15, 0.0, 0.0), s=1.1)
-    target = np.array(truth.integrator().render(truth, seed=7, spp=256))[..., :3]
+    target = render_reference(truth, 256, seed=7, sensor=0)[..., :3]
     scene = _scene()
     names = [f"{KEY}.translate[0]", f"{KEY}.scale"]
     r = fit(scene, target, names, iterations=8, spp=4, seed=2)
