@@ -9,8 +9,8 @@ import numpy as np
 
 from ..scene_params import short_name
 from .adam import run_adam
-from .gauss_newton import identifiability, normal_equations, pair_estimate, \
-    run_gauss_newton, tea
+from .gauss_newton import cap_for_noise, identifiability, normal_equations, \
+    pair_estimate, run_gauss_newton, tea
 from .losses import make_loss
 from .objective import MultiObjective, Objective, choose_integrator, forward_mode_error, \
     integrator_name, supports_forward
@@ -250,6 +250,7 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
     aim = precision if precision is not None else (PLAN_PRECISION if max_spp is None
                                                    else None)
     spp_limit = PLAN_MAX * int(spp) if max_spp is None else max_spp
+    planned_cap = jacobian_spp is None      # the cap, if any, is the plan's (REPLAN_CAP)
     if optimizer in ("lm", "gauss-newton") and (max_spp is None or jacobian_spp is None):
         # the defaults: max_spp and the Jacobians' spp cap from one pair's measured
         # noise at the start (plan_spp; the dependence check on its columns)
@@ -306,7 +307,8 @@ def fit(scene, targets, params, *, loss="l2", optimizer: str = "lm",
                     reserve=reserve if last else None, pairs=own_pairs if last else 0,
                     precision=precision if last and own_pairs else None,
                     end_polish=end_polish and last, aim=aim if last else None,
-                    spp_limit=max(int(spp_limit), int(max_spp)) if last else None)
+                    spp_limit=max(int(spp_limit), int(max_spp)) if last else None,
+                    replan_cap=PLAN_R if REPLAN_CAP and planned_cap and last else None)
                 weak += info.identifiability or []
                 messages.append(f"{optimizer}: {info.message}")
                 if last:
@@ -611,6 +613,10 @@ PLAN_PRECISION = 0.01
 #: headline seed 2 ended 3.9 % off (density ± 6.6 %), since A's noise in the α–density
 #: valley, which it ignores, then dominates the end point's error.
 PLAN_R = 0.25
+#: Re-plan the planned Jacobian cap from every iteration's own Jacobians (run_gauss_newton's
+#: ``replan_cap``: raised where R₁ grows along the path).  Off: not measured better yet
+#: (/work/notes/fitrepro.md); a given ``jacobian_spp`` is never re-planned.
+REPLAN_CAP = False
 #: max_spp is at least this times spp (the old default) and at most …
 PLAN_MIN = 16
 #: … this times spp
@@ -707,8 +713,7 @@ def plan_choice(R1, C0, A, s0, spp, rel_chain, K, n, precision=PLAN_PRECISION,
         k = K if K >= 2 and S % K == 0 and S // K >= 4 else 1
         per = S // k
         if np.isfinite(Rmax):
-            want = Rmax / PLAN_R / k
-            cap = max(int(spp), 1 << max(0, int(round(np.log2(max(want, 1.0))))))
+            cap = cap_for_noise(Rmax, k, spp, PLAN_R)
         else:
             cap = per
         cap = None if cap >= per else cap

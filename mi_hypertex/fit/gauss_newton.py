@@ -82,7 +82,7 @@ from .params import FitError
 __all__ = ["NormalEquations", "normal_equations", "solve_step", "run_gauss_newton",
            "covariance", "tea", "PairEstimate", "pair_estimate", "curvature_modes",
            "identifiability", "Polish", "polish_step", "combine_polish",
-           "jacobian_noise_ratio"]
+           "jacobian_noise_ratio", "cap_for_noise"]
 
 
 def tea(a: int, b: int) -> int:
@@ -166,6 +166,16 @@ def jacobian_noise_ratio(Js, spp: float = 1) -> np.ndarray:
         var = Js.var(axis=0, ddof=1).sum(axis=0)
         sig = (Js.mean(axis=0) ** 2).sum(axis=0) - var / K
     return np.where(sig > 0.0, spp * var / np.maximum(sig, 1e-300), np.inf)
+
+
+def cap_for_noise(R1max: float, k: int, spp: int, target: float) -> int:
+    """The Jacobians' spp cap for the worst column's noise ``R1max`` (R₁, at one spp) and
+    ``k`` sub-renders a side: the power of two nearest (in log) to R₁/(k·``target``), at
+    least ``spp`` — so the sub-renders' R₁/(k·cap) is about ``target``
+    (:data:`mi_hypertex.fit.fit.PLAN_R`; the plan's rule, :func:`~mi_hypertex.fit.fit.
+    plan_choice`, and ``run_gauss_newton(replan_cap=…)``'s)."""
+    want = R1max / target / k
+    return max(int(spp), 1 << max(0, int(round(np.log2(max(want, 1.0))))))
 
 
 def normal_equations(ra, Ja, rb, Jb, block: int = 3) -> NormalEquations:
@@ -402,7 +412,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                      pairs: int = 0, sub_spp: int = 4, precision: float | None = None,
                      average_ends: bool = False, end_polish: bool = False,
                      aim: float | None = None, spp_limit: int | None = None,
-                     polish_average: bool = False):
+                     polish_average: bool = False, replan_cap: float | None = None):
     """Levenberg–Marquardt (``damped``) or Gauss–Newton on the unbiased normal equations;
     returns (u, :class:`GNInfo`).  The steps are kept inside a trust radius in u that
     starts at ``first_step`` (a log parameter changes by at most e^0.5 = 1.65×), doubles
@@ -471,7 +481,17 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     ``POLISH_STAGES``), each stage's point recorded as an accepted iterate, each step
     from all the polish's residuals so far carried to the current point; and it may
     start in place of the next iteration (``polish_now``: POLISH_EARLY,
-    POLISH_CURVATURE, POLISH_AFTER_STEP)."""
+    POLISH_CURVATURE, POLISH_AFTER_STEP).
+
+    **The Jacobians' cap re-planned** (``replan_cap`` = the target R, e.g. PLAN_R; off:
+    None): with an objective whose Jacobians are capped (``jacobian_cap``, SplitSpp), each
+    iteration's fresh Jacobians (2 or more independent renders at one point) measure R₁
+    there (:func:`jacobian_noise_ratio`); where the smaller of this and the last
+    iteration's R₁ asks for a larger cap (:func:`cap_for_noise`, k the sub-renders of an
+    iteration at ``max_spp``) the cap is raised to it, never lowered, at most to a
+    sub-render's spp at ``max_spp`` (the plan measured R₁ once, at the start: the fur
+    ball's density had R₁ ≈ 27 there and ≈ 120 at the truth).  A pair rendered under
+    another cap is not carried into the next iteration."""
     u = np.asarray(u0, np.float64).copy()
     n = len(u)
     # the trust radius is measured in u scaled per unknown: 1 for log/logistic ones
@@ -584,13 +604,14 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         K = split(cur_spp)
         s = cur_spp // K
         subs = []
-        if carry is not None and carry.spp == s and K > 1:
+        if carry is not None and carry.spp == s and K > 1 and \
+                getattr(carry, "cap", cap) == cap:
             subs.append(((carry.specs(0), *carry.side(0)), (carry.specs(1), *carry.side(1))))
         fresh = 0
         F = K - len(subs)
         if grouped and F >= 1:
             subs += group_pairs(theta, chain, tea(seed, 2 * it), s, F)
-            return _Pair(subs), 2 * s * F
+            return _mark(_Pair(subs), K - F, s), 2 * s * F
         for k in range(len(subs), K):
             sa, sb = tea(seed, 2 * it), tea(seed, 2 * it + 1)
             if k:
@@ -600,7 +621,36 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
                                     spp_total=float(s), spps={jac_spp(s)})
                               for sd in (sa, sb)))
             fresh += 2 * s
-        return _Pair(subs), fresh
+        return _mark(_Pair(subs), K - F, s), fresh
+
+    def _mark(pair_, carried, s):
+        pair_.cap, pair_.carried, pair_.sub = cap, carried, s
+        return pair_
+
+    last_R = [None]                 # replan_cap: the last iteration's R₁ (per column)
+
+    def replan(pair_, entry_):
+        """replan_cap: R₁ from the pair's fresh Jacobians, the cap raised to follow it."""
+        nonlocal cap
+        fresh_subs = pair_.subs[pair_.carried:]
+        Js = [side[2] for sub in fresh_subs for side in sub]
+        if len(Js) < 2:
+            return
+        R = jacobian_noise_ratio(Js, jac_spp(pair_.sub))
+        entry_["R1"] = R.tolist()
+        prev, last_R[0] = last_R[0], R
+        if prev is None:
+            return
+        both = np.minimum(prev, R)
+        if not np.all(np.isfinite(both)):
+            return
+        k = split(max_spp)
+        top = max_spp // k
+        new = min(cap_for_noise(float(np.max(both)), k, spp, replan_cap), top)
+        if new > cap:
+            entry_["jacobian_cap"] = new
+            cap = new
+            objective.jacobian_cap = new
 
     def residuals(theta, pair):
         # both sides timed together: where they are groups of one render, side a's call
@@ -930,6 +980,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         if it == 0 and check_columns is not None:
             check_columns(Ja, Jb)
         ne = normal_equations(ra, Ja, rb, Jb, block)
+        entry_cap = {}
+        if replan_cap is not None and cap:
+            replan(pair, entry_cap)
         if names is not None:
             # every iteration until reported: a confidently small curvature (its upper
             # bound below `small`), named as soon as the spp can show it
@@ -946,7 +999,7 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         z2 = ne.z2
         entry = {"iteration": it, "spp": cur_spp, "loss": ne.loss, "z2": z2, "lambda": lam,
                  "theta": theta.tolist(), "subpairs": len(pair.subs),
-                 "rendered_spp": fresh, "curvature_rel": curvature_rel(ne)}
+                 "rendered_spp": fresh, "curvature_rel": curvature_rel(ne), **entry_cap}
         if average_ends and cur_spp >= max_spp and len(pair.subs) >= 2:
             # this iteration's undamped end point u − M⁻¹g: in the linear regime (the
             # step inside the trust radius) u* + its own render noise (+ the target's)

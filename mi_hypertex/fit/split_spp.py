@@ -108,6 +108,8 @@ class SplitSpp:
     def __setattr__(self, name, value):
         if name == "spp":
             type(self).spp.fset(self, value)
+        elif name == "jacobian_cap":     # re-planned (run_gauss_newton's replan_cap)
+            object.__setattr__(self, "_cap", int(value))
         else:                        # loss stages and the like belong to the objective
             setattr(self._inner, name, value)
 
