@@ -490,8 +490,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
     iteration's R₁ asks for a larger cap (:func:`cap_for_noise`, k the sub-renders of an
     iteration at ``max_spp``) the cap is raised to it, never lowered, at most to a
     sub-render's spp at ``max_spp`` (the plan measured R₁ once, at the start: the fur
-    ball's density had R₁ ≈ 27 there and ≈ 120 at the truth).  A pair rendered under
-    another cap is not carried into the next iteration."""
+    ball's density had R₁ ≈ 27 there and ≈ 120 at the truth).  A pair whose Jacobians
+    the old cap limited (and the new would not) is not carried into the next
+    iteration."""
     u = np.asarray(u0, np.float64).copy()
     n = len(u)
     # the trust radius is measured in u scaled per unknown: 1 for log/logistic ones
@@ -604,8 +605,9 @@ def run_gauss_newton(objective, u0, bounds, recorder, *, damped: bool = True,
         K = split(cur_spp)
         s = cur_spp // K
         subs = []
+        # (replan_cap: a pair whose Jacobians another cap limited is not carried)
         if carry is not None and carry.spp == s and K > 1 and \
-                getattr(carry, "cap", cap) == cap:
+                jac_spp(s) == min(s, getattr(carry, "cap", cap) or s):
             subs.append(((carry.specs(0), *carry.side(0)), (carry.specs(1), *carry.side(1))))
         fresh = 0
         F = K - len(subs)
