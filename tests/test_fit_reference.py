@@ -7,7 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -169,4 +168,3 @@ def test_every_sensor_and_arguments():
         render_reference(two, 0, seed=3, sensor=0)
     with pytest.raises(FitError, match="chunk"):
         render_reference(two, 16, seed=3, sensor=0, chunk=0)
-    dr.sync_thread()

@@ -527,8 +527,9 @@ def render_reference(scene, spp: int, seed: int = 0, sensor=None, integrator=Non
 
     The samples are those of ``integrator.render`` (its rays, its estimator: a Mitsuba
     ``ADIntegrator``'s primal pass — hypertexture_volpath's with its ``one_walk``
-    tracking, as in ``render`` (its ``primal_render``) —, any other sampling integrator
-    through its ``sample``), splatted with the film's filter in a fixed order (:mod:`mi_hypertex.splat`).
+    tracking, as in ``render``: its ``primal_render`` —, any other sampling integrator
+    through its ``sample``), splatted with the film's filter in a fixed order
+    (:func:`mi_hypertex.splat.block_of`; a film with the Special flag: ValueError).
 
     ``spp`` is rendered in passes of ``chunk`` samples per pixel (the last one the
     rest), so memory stays that of one pass; default: the largest power of two with at
