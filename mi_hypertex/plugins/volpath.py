@@ -3,6 +3,8 @@ medium emission, differentiable by path replay in reverse and forward mode."""
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import drjit as dr
 import mitsuba as mi
 
@@ -180,8 +182,11 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         #: the derivative-NEE estimates of one primal pass, shared by its replays
         #: (plugins/_in_scatter.py, DirectCache; set by mi_hypertex.fit.objective)
         self._direct_cache = None
+        #: the scene whose media this render (render / render_forward / _backward)
+        #: collected before Mitsuba's trace began (None: sample() collects them)
+        self._media_ready = None
 
-    def render(self, *args, **kwargs):
+    def render(self, scene, sensor=0, *args, **kwargs):
         # A plain render takes each non-emissive field medium's null collisions inside one
         # tracking loop (tracking.track_real / track_transmittance: the same estimator,
         # other random numbers) unless one_walk is false; path replay
@@ -189,9 +194,39 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         # tentative collision, which its primal pass must reproduce.
         self._plain = self.one_walk
         try:
-            return super().render(*args, **kwargs)
+            with self._media_prepared(scene, sensor):
+                return super().render(scene, sensor, *args, **kwargs)
         finally:
             self._plain = False
+
+    def render_forward(self, scene, params, sensor=0, *args, **kwargs):
+        with self._media_prepared(scene, sensor):
+            return super().render_forward(scene, params, sensor, *args, **kwargs)
+
+    def render_backward(self, scene, params, grad_in, sensor=0, *args, **kwargs):
+        with self._media_prepared(scene, sensor):
+            return super().render_backward(scene, params, grad_in, sensor, *args, **kwargs)
+
+    @contextmanager
+    def _media_prepared(self, scene, sensor):
+        """Collect the scene's media and build (or refresh) their majorant grids and
+        emission tables before Mitsuba traces the sampler and the camera rays, so that
+        the build's evaluations fall before the render's trace, not inside it.  (Built
+        inside :meth:`sample`, after ``prepare`` and ``sample_rays``, a first render's
+        grid build evaluated kernels in the middle of the trace: Dr.Jit's value
+        numbering does not merge literals across an evaluation, so that render's kernel
+        held a few literals twice, a kernel of its own that no later render reuses: one
+        more compile, ~1 s on the cotton torus.)  :meth:`sample` then skips the
+        collection within this render."""
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        self._sensor_medium = sensor.get_medium()
+        self._collect_media(scene)
+        self._media_ready = scene
+        try:
+            yield
+        finally:
+            self._media_ready = None
 
     # -- Mitsuba interface -----------------------------------------------------------
     def sample_rays(self, scene, sensor, sampler):
@@ -200,7 +235,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
 
     @dr.syntax
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
-        self._collect_media(scene)
+        if dr.hint(self._media_ready is not scene, mode="scalar"):   # (no render() around)
+            self._collect_media(scene)
         primal = mode == dr.ADMode.Primal
         ctx = mi.BSDFContext()
 

@@ -1,0 +1,57 @@
+"""A scene's first render traces the same kernel as its later renders.
+
+``hypertexture_volpath`` builds its media's majorant grids (and emission tables) lazily, at
+the first render.  Built inside :meth:`sample`, after Mitsuba had traced the sampler's
+seeding and the camera rays, the build's evaluations split Dr.Jit's value numbering: that
+render's kernel held a few literals twice, a kernel of its own (another hash) that the next
+render did not reuse, so a scene compiled its render kernel twice (the CLI's two passes of
+the cotton torus did).  The integrator now prepares its media before Mitsuba's trace."""
+
+import drjit as dr
+import mitsuba as mi
+import pytest
+
+from helpers import PERLIN, grid_scene, jit_kernels, medium_of, skin_medium, sphere_mesh
+
+
+def _render_kernel(kernels):
+    """The hash of the largest kernel of one render (the path tracer's)."""
+    return max(kernels, key=kernels.get)
+
+
+@pytest.fixture(scope="module")
+def skin_scene():
+    medium = skin_medium(sphere_mesh(), perturbation=PERLIN, alpha=0.5,
+                         majorant_resolution=12)
+    return grid_scene(medium, res=8, spp=2)
+
+
+def test_first_render_traces_the_steady_kernel(skin_scene):
+    assert medium_of(skin_scene).majorant_builds == 0       # the grid is built lazily
+    first = jit_kernels(skin_scene, seed=1)[1]
+    assert medium_of(skin_scene).majorant_builds == 1       # by the first render
+    second = jit_kernels(skin_scene, seed=2)[1]
+    third = jit_kernels(skin_scene, seed=3)[1]
+    assert _render_kernel(second) == _render_kernel(third)
+    assert _render_kernel(first) == _render_kernel(second), (
+        "the first render's kernel differs from the steady one (an evaluation inside "
+        f"its trace?): {first[_render_kernel(first)]} against "
+        f"{second[_render_kernel(second)]} operations")
+    assert medium_of(skin_scene).majorant_builds == 1       # not rebuilt
+
+
+def test_direct_sample_calls_still_collect_the_media(skin_scene):
+    """sample() without render() around it (the fit's own split of render_forward)
+    collects the media itself."""
+    integrator = skin_scene.integrator()
+    assert integrator._media_ready is None                 # outside a render
+    sensor = skin_scene.sensors()[0]
+    with dr.suspend_grad():
+        sampler, _ = integrator.prepare(sensor, 0, 2, integrator.aov_names())
+        ray, _, _ = integrator.sample_rays(skin_scene, sensor, sampler)
+        integrator._field = None
+        L = integrator.sample(dr.ADMode.Primal, skin_scene, sampler, ray, None, None,
+                              mi.Bool(True))[0]
+        dr.eval(L)
+    assert len(integrator._field) == 1
+    assert dr.all(dr.isfinite(L), axis=None)
