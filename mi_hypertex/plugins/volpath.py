@@ -182,8 +182,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         #: the derivative-NEE estimates of one primal pass, shared by its replays
         #: (plugins/_in_scatter.py, DirectCache; set by mi_hypertex.fit.objective)
         self._direct_cache = None
-        #: the scene whose media this render (render / render_forward / _backward)
-        #: collected before Mitsuba's trace began (None: sample() collects them)
+        #: the scene whose media this render() collected before Mitsuba's trace
+        #: began (None: sample() collects them)
         self._media_ready = None
 
     def render(self, scene, sensor=0, *args, **kwargs):
@@ -199,14 +199,6 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         finally:
             self._plain = False
 
-    def render_forward(self, scene, params, sensor=0, *args, **kwargs):
-        with self._media_prepared(scene, sensor):
-            return super().render_forward(scene, params, sensor, *args, **kwargs)
-
-    def render_backward(self, scene, params, grad_in, sensor=0, *args, **kwargs):
-        with self._media_prepared(scene, sensor):
-            return super().render_backward(scene, params, grad_in, sensor, *args, **kwargs)
-
     @contextmanager
     def _media_prepared(self, scene, sensor):
         """Collect the scene's media and build (or refresh) their majorant grids and
@@ -217,7 +209,9 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         numbering does not merge literals across an evaluation, so that render's kernel
         held a few literals twice, a kernel of its own that no later render reuses: one
         more compile, ~1 s on the cotton torus.)  :meth:`sample` then skips the
-        collection within this render."""
+        collection within this render.  (render_forward / render_backward stay
+        Mitsuba's: the fit recognises a path-replay integrator by them, and splits them
+        itself, calling :meth:`sample`, which then collects the media.)"""
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         self._sensor_medium = sensor.get_medium()
