@@ -82,8 +82,9 @@ def load_file(path: str | os.PathLike, defaults: Mapping[str, str] | None = None
               check: bool = True, **kw: Any) -> "mi.Scene":
     """Load a Mitsuba XML scene, filling its ``<default name="x" .../>`` values (``$x``)
     from ``defaults`` (the CLI's ``-D x=value``); further keywords go to ``mi.load_file``
-    (e.g. ``parallel=False``, or more defaults).  A name the scene does not declare is
-    an error (Mitsuba's behaviour).  Runs :func:`check_scene` unless ``check=False``.
+    (e.g. ``parallel=True``, or more defaults).  Loads on one thread unless
+    ``parallel=True``: the same scene then gets the same kernels in every process.  A
+    name the scene does not declare is an error (Mitsuba's behaviour).  Runs :func:`check_scene` unless ``check=False``.
 
     ``path`` may also name a scene shipped with the package (``fur_ball`` or
     ``fur_ball.xml``, see :mod:`mi_hypertex.resources`); a file that exists wins.
@@ -100,6 +101,15 @@ def load_file(path: str | os.PathLike, defaults: Mapping[str, str] | None = None
         except FileNotFoundError as e:
             raise SceneError(f"scene file {e}") from None
     kwargs = _defaults(defaults, kw)
+    # One loader thread: Mitsuba's parallel loader numbers the C++ objects (emitters,
+    # BSDFs) in the order its threads finish, and a render kernel bakes some of those
+    # registry ids as literals (the environment emitter's, where a ray escapes): the
+    # cotton torus' render kernel came in two versions (its two emitters' ids swapped)
+    # in 1 of 6 to 2 of 5 fresh processes, each a kernel-cache miss, a compile of its
+    # own.  Serial loading gives the same ids, hence the same kernels, in every process
+    # (load time unchanged within noise: the Python plugins build on the calling thread
+    # either way).  ``parallel=True`` still asks for the threads.
+    kwargs.setdefault("parallel", False)
     if "optimize" not in kwargs and _has_python_meshes(path):
         # Mitsuba's parser merges meshes that share a BSDF into one plain Mesh, which
         # would drop our surfaces' fields and traversed parameters.

@@ -55,3 +55,30 @@ def test_direct_sample_calls_still_collect_the_media(skin_scene):
         dr.eval(L)
     assert len(integrator._field) == 1
     assert dr.all(dr.isfinite(L), axis=None)
+
+
+def test_scenes_load_on_one_thread_unless_asked(monkeypatch, tmp_path):
+    """Mitsuba's parallel loader numbers emitters in the order its threads finish, and
+    the render kernel bakes the environment emitter's id: the cotton torus got one of
+    two kernels per fresh process (a kernel-cache miss in 1 of 6 to 2 of 5).  Our
+    loader asks for one thread (the CLI, load_scene, load_file) unless told."""
+    import mi_hypertex
+    from mi_hypertex.scene import load_scene
+    seen = []
+    load = mi.load_file
+
+    def spy(path, **kw):
+        seen.append(kw.get("parallel", True))
+        return load(path, **kw)
+
+    monkeypatch.setattr(mi, "load_file", spy)
+    path = tmp_path / "s.xml"
+    path.write_text("<scene version='3.0.0'><emitter type='constant'/>"
+                    "<emitter type='directional'><vector name='direction' value='0,-1,0'/>"
+                    "</emitter><sensor type='perspective'><film type='hdrfilm'>"
+                    "<integer name='width' value='4'/><integer name='height' value='4'/>"
+                    "</film></sensor></scene>")
+    mi_hypertex.load_file(path)
+    load_scene(path, res=(2, 2))
+    mi_hypertex.load_file(path, parallel=True)
+    assert seen == [False, False, True]
