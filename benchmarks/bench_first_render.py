@@ -87,6 +87,7 @@ command.render(path, out, spp=spp, res=res, passes=2, progress=False)
 for a, k in list(kept["calls"]):          # the second render: the same passes again
     timed_render(kept["scene"], *a, **k)
 media = [s.interior_medium() for s in kept["scene"].shapes() if s.interior_medium() is not None]
+info["variant"] = mi.variant()
 info["majorant_builds"] = sum(getattr(m, "majorant_builds", 0) for m in media)
 print("RESULT " + json.dumps(info))
 '''
@@ -135,7 +136,7 @@ def main(argv=None):
     sys.path.insert(0, HERE)
     import common                                         # noqa: E402  (after the parse)
     t_start = time.perf_counter()
-    rows, counts = [], []
+    rows, counts, variant = [], [], [None]
     with tempfile.TemporaryDirectory() as tmp:
         before = os.path.join(tmp, "before")
         os.makedirs(before)
@@ -149,6 +150,7 @@ def main(argv=None):
                     home = tempfile.mkdtemp(dir=tmp)
                     for cache in ("cold", "warm"):
                         info = run_worker(tree, scene, args.res, args.spp, home, False, tmp)
+                        variant[0] = info["variant"]
                         first, second = summary(info)
                         row = [scene, name, cache, f"{info['load_s']:.2f}",
                                f"{first['cpu_s']:.2f} ({' + '.join(map(str, first['each']))})",
@@ -169,14 +171,14 @@ def main(argv=None):
                                    " + ".join(map(str, second["skin_lanes"]))])
                     print(counts[-1], flush=True)
     total = time.perf_counter() - t_start
-    body = report(rows, counts, args, common, total)
+    body = report(rows, counts, args, common, total, variant[0])
     print(body)
     if not args.quick:
         common.write_section(SECTION, body)
 
 
-def report(rows, counts, args, common, total):
-    info = common.machine_info()
+def report(rows, counts, args, common, total, variant):
+    info = {**common.machine_info(), "variant": variant}
     return "\n".join([
         "## A scene's first render against its second: the render command "
         "(`bench_first_render.py`)", "",
