@@ -75,7 +75,13 @@ def timed_render(scene, *a, **k):
     p["kernels"] = len(ks)
     p["compiled"] = sum(1 for x in ks if not x.get("cache_hit", False))
     p["compile_s"] = sum(x.get("codegen_time", 0.0) + x.get("backend_time", 0.0) for x in ks) / 1000
-    big = max(ks, key=lambda x: x.get("operation_count", 0))
+    p["compiled_ops"] = [(x.get("operation_count"), x.get("size")) for x in ks
+                         if not x.get("cache_hit", False)]
+    # the path tracer's kernel: the largest over the pass's wavefront (a grid build's
+    # kernels can be larger)
+    lanes = res[0] * res[1] * int(k.get("spp", 0))
+    big = max([x for x in ks if x.get("size") == lanes] or ks,
+              key=lambda x: x.get("operation_count", 0))
     p["render_kernel"] = big.get("hash", "")[:10]
     if count:
         p["skin_lanes"] = int(skin.STATS["count"][0])
