@@ -198,11 +198,7 @@ class EmissionPoints:
         self._mu = []                       # per medium: μ̄ per cell
         for m, values, res, lo, size, _, mu in parts:
             n = res[0] * res[1] * res[2]
-            # opaque: the cell counts follow the field's bounds (alpha, a skin's span);
-            # as literals each new count traced a new kernel
-            self._cells.append((m, values, dr.opaque(mi.UInt32, first),
-                                dr.opaque(mi.UInt32, n),
-                                tuple(dr.opaque(mi.UInt32, int(r)) for r in res),
+            self._cells.append((m, values, first, n, res,
                                 dr.opaque(mi.Point3f, [float(x) for x in lo]),
                                 dr.opaque(mi.Vector3f, [float(x) for x in size]),
                                 dr.opaque(mi.Float, 1.0 / self.total if self.total > 0 else 0)))
@@ -240,9 +236,8 @@ class EmissionPoints:
         out = mi.Float(0.0)
         for (m, values, first, n, res, lo, size, inv_total), mu in zip(self._cells, self._mu):
             rel = (p - lo) / size
-            res_i = mi.Vector3i(*(mi.Int32(r) for r in res))
-            inside = mi.Bool(active) & dr.all(rel >= 0.0) & dr.all(rel < mi.Vector3f(res_i))
-            idx = mi.Vector3u(dr.clip(mi.Vector3i(dr.floor(rel)), 0, res_i - 1))
+            inside = mi.Bool(active) & dr.all(rel >= 0.0) & dr.all(rel < mi.Vector3f(res))
+            idx = mi.Vector3u(dr.clip(mi.Vector3i(dr.floor(rel)), 0, mi.Vector3i(res) - 1))
             flat = (idx.z * res[1] + idx.y) * res[0] + idx.x
             if density:
                 out += dr.select(inside, dr.gather(mi.Float, values, flat, inside) * inv_total,

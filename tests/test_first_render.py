@@ -11,8 +11,7 @@ import drjit as dr
 import mitsuba as mi
 import pytest
 
-from helpers import (PERLIN, grid_plane, grid_scene, jit_kernels, medium_of, skin_medium,
-                     sphere_mesh)
+from helpers import PERLIN, grid_scene, jit_kernels, medium_of, skin_medium, sphere_mesh
 
 
 def _render_kernel(kernels):
@@ -84,22 +83,3 @@ def test_scenes_load_on_one_thread_unless_asked(monkeypatch, tmp_path):
     mi_hypertex.load_file(path, parallel=True)
     assert seen == [False, False, True]
 
-
-def test_the_kernel_stays_when_alpha_changes_the_grid_cell_counts():
-    """The majorant grid's cell counts follow the field's bounds (an open skin's height
-    span·(1 + alpha) here): as literals, a new count was a new kernel (the cotton torus
-    at span 0.15 or alpha 0.8: 28 cells along y became 26 / 27)."""
-    medium = skin_medium(grid_plane(), span=0.4, perturbation=PERLIN, alpha=0.5,
-                         majorant_resolution=12)
-    scene = grid_scene(medium, res=8, spp=2)
-    jit_kernels(scene, seed=1)
-    before = _render_kernel(jit_kernels(scene, seed=2)[1])
-    cells = medium_of(scene).majorant_grid().resolution
-    params = mi.traverse(scene)
-    key = [k for k in params.keys() if k.endswith("alpha")]
-    assert len(key) == 1
-    params[key[0]] = 1.0
-    params.update()
-    after = _render_kernel(jit_kernels(scene, seed=3)[1])
-    assert medium_of(scene).majorant_grid().resolution != cells     # the premise
-    assert after == before

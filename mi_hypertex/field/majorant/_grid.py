@@ -359,11 +359,6 @@ class MajorantGrid:
         self._inv_cell = opaque_vector(1.0 / size)
         self._res = dr.opaque(dr.uint32_array_t(mi.Vector3f), [nz, ny, nx])  # ZYX
         self._nx, self._ny = dr.opaque(mi.UInt32, nx), dr.opaque(mi.UInt32, ny)
-        # the cell counts as opaque values too: they follow the field's bounds (alpha,
-        # a skin's span), and as literals a new count was a new kernel (the cotton
-        # torus' 28 cells along y became 26 at span 0.15: a compile)
-        self._res_i = dr.opaque(mi.Vector3i, [nx, ny, nz])
-        self._res_f = dr.opaque(mi.Vector3f, [float(nx), float(ny), float(nz)])
         self._max = float(np.max(np.array(values.array)))     # global majorant
 
     # -- queries ---------------------------------------------------------------------
@@ -377,7 +372,7 @@ class MajorantGrid:
             p = mi.Point3f(dr.detach(p))
             inside = mi.Bool(active) & dr.all((p >= self.bbox_min) & (p <= self.bbox_max))
             rel = (p - self.bbox_min) * self._inv_cell
-            top = self._res_i - 1
+            top = mi.Vector3i(self.resolution) - 1
             idx = dr.clip(mi.Vector3i(dr.floor(rel)), 0, top)
             flat = mi.UInt32((idx.z * self._ny + idx.y) * self._nx + idx.x)
             return dr.select(inside, dr.gather(mi.Float, self.values.array, flat, inside), 0.0)
@@ -530,8 +525,12 @@ class _CellWalk:
         self.empty, self.k = grid.empty, grid.subdivision
         self.inv_sub = inv * grid.subdivision
         self.values, self.nx, self.ny = grid.values.array, grid._nx, grid._ny
-        self.res = grid._res_i
-        res_f = grid._res_f
+        # the cell counts stay literals, deliberately: they follow the field's bounds
+        # (alpha, a skin's span), so a new count traces a new kernel, but as opaque
+        # values the walk ran 10-15 % slower (fur ball 0.216 -> 0.252 CPU s, cotton torus
+        # 0.270 -> 0.297, fastest of 10-12 in one process; notes/firstrender.md)
+        self.res = mi.Vector3i(grid.resolution)
+        res_f = mi.Vector3f(grid.resolution)
         self.g0 = (o - mi.Vector3f(grid.bbox_min)) * inv
         self.dg = d * inv
         self.norm_d = dr.norm(d)
