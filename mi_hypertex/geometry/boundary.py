@@ -15,7 +15,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..numerics import safe_div
+from ..numerics import owned, safe_div
 
 #: Analytic Mitsuba shapes that enclose a volume.
 CLOSED_ANALYTIC = ("Sphere",)
@@ -264,9 +264,10 @@ def check_inside(boundary: Boundary, skeleton, owner: str = "hypertexture") -> N
 
 
 def to_points(a: np.ndarray):
-    """(N, 3) numpy → mi.Point3f."""
+    """(N, 3) numpy → mi.Point3f, in Dr.Jit's own memory (a numpy buffer's alignment
+    would be compiled into the kernels that read it: another kernel per process)."""
     a = np.asarray(a, dtype=np.float32)
-    return mi.Point3f(*(np.ascontiguousarray(a[:, k]) for k in range(3)))
+    return mi.Point3f(*(owned(mi.Float, a[:, k]) for k in range(3)))
 
 
 def _check_sphere_radius(shape, owner: str) -> None:

@@ -42,6 +42,7 @@ import mitsuba as mi
 import numpy as np
 
 from ...geometry.closest import closest_on_triangle
+from ...numerics import owned
 
 #: Most triangles whose exact distances each cell computes (cost per cell: one each);
 #: larger meshes are bounded through a lattice of points.
@@ -118,7 +119,7 @@ def _lattice_distance(boundary, centres, half_diagonal, max_voxels=None):
     box_lo, box_hi = origin, origin + shape * s
     gap = np.maximum(np.maximum(box_lo - p[~inside], p[~inside] - box_hi), 0.0)
     d[~inside] = np.linalg.norm(gap, axis=1)
-    return mi.Float(np.asarray(d * (1 - 1e-6) - slack, dtype=np.float32))
+    return owned(mi.Float, np.asarray(d * (1 - 1e-6) - slack, dtype=np.float32))
 
 
 def _lattice_query(centres, half_diagonal):
@@ -285,7 +286,7 @@ def _outward_sign(boundary, v):
 
 def _points(a):
     a = np.asarray(a, dtype=np.float32)
-    return mi.Point3f(*(mi.Float(np.ascontiguousarray(a[:, k])) for k in range(3)))
+    return mi.Point3f(*(owned(mi.Float, a[:, k]) for k in range(3)))
 
 
 # -- the shrink certificate: a bound of GR through the homothety about G -----------------
