@@ -564,8 +564,10 @@ def render_reference(scene, spp: int, seed: int = 0, sensor=None, integrator=Non
     ad = isinstance(integ, mi.ad.integrators.common.ADIntegrator)
     blocks = []
     # render()'s own primal estimator (hypertexture_volpath: one_walk's tracking)
-    mode = getattr(integ, "primal_render", contextlib.nullcontext)
-    with dr.suspend_grad(), mode():
+    # (its media collected before the passes' trace, as render() does)
+    mode = getattr(integ, "primal_render", None)
+    mode = contextlib.nullcontext() if mode is None else mode(scene, sensor)
+    with dr.suspend_grad(), mode:
         for i, start in enumerate(range(0, spp, chunk)):
             n = min(chunk, spp - start)
             s = int(seed) if i == 0 else tea(int(seed), i)

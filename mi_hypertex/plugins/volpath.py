@@ -182,25 +182,56 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         #: the derivative-NEE estimates of one primal pass, shared by its replays
         #: (plugins/_in_scatter.py, DirectCache; set by mi_hypertex.fit.objective)
         self._direct_cache = None
+        #: the scene whose media this render() collected before Mitsuba's trace
+        #: began (None: sample() collects them)
+        self._media_ready = None
 
-    def render(self, *args, **kwargs):
+    def render(self, scene, sensor=0, *args, **kwargs):
         # A plain render takes each non-emissive field medium's null collisions inside one
         # tracking loop (tracking.track_real / track_transmittance: the same estimator,
         # other random numbers) unless one_walk is false; path replay
         # (render_forward/backward, the fit's replayed columns) keeps one event per
         # tentative collision, which its primal pass must reproduce.
-        with self.primal_render():
-            return super().render(*args, **kwargs)
+        with self.primal_render(scene, sensor):
+            return super().render(scene, sensor, *args, **kwargs)
 
     @contextlib.contextmanager
-    def primal_render(self):
+    def primal_render(self, scene=None, sensor=0):
         """Inside: ``sample`` in primal mode is ``render``'s (one_walk as set), for a
-        caller that runs render's passes itself (mi_hypertex.fit.render_reference)."""
+        caller that runs render's passes itself (mi_hypertex.fit.render_reference); with
+        ``scene``, its media are collected first (:meth:`_media_prepared`)."""
         self._plain = self.one_walk
+        try:
+            if scene is None:
+                yield
+            else:
+                with self._media_prepared(scene, sensor):
+                    yield
+        finally:
+            self._plain = False
+
+    @contextlib.contextmanager
+    def _media_prepared(self, scene, sensor):
+        """Collect the scene's media and build (or refresh) their majorant grids and
+        emission tables before Mitsuba traces the sampler and the camera rays, so that
+        the build's evaluations fall before the render's trace, not inside it.  (Built
+        inside :meth:`sample`, after ``prepare`` and ``sample_rays``, a first render's
+        grid build evaluated kernels in the middle of the trace: Dr.Jit's value
+        numbering does not merge literals across an evaluation, so that render's kernel
+        held a few literals twice, a kernel of its own that no later render reuses: one
+        more compile, ~1 s on the cotton torus.)  :meth:`sample` then skips the
+        collection within this render.  (render_forward / render_backward stay
+        Mitsuba's: the fit recognises a path-replay integrator by them, and splits them
+        itself, calling :meth:`sample`, which then collects the media.)"""
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        self._sensor_medium = sensor.get_medium()
+        self._collect_media(scene)
+        self._media_ready = scene
         try:
             yield
         finally:
-            self._plain = False
+            self._media_ready = None
 
     # -- Mitsuba interface -----------------------------------------------------------
     def sample_rays(self, scene, sensor, sampler):
@@ -209,7 +240,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
 
     @dr.syntax
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
-        self._collect_media(scene)
+        if dr.hint(self._media_ready is not scene, mode="scalar"):   # (no render() around)
+            self._collect_media(scene)
         primal = mode == dr.ADMode.Primal
         ctx = mi.BSDFContext()
 

@@ -525,6 +525,10 @@ class _CellWalk:
         self.empty, self.k = grid.empty, grid.subdivision
         self.inv_sub = inv * grid.subdivision
         self.values, self.nx, self.ny = grid.values.array, grid._nx, grid._ny
+        # the cell counts stay literals, deliberately: they follow the field's bounds
+        # (alpha, a skin's span), so a new count traces a new kernel, but as opaque
+        # values the walk ran 10-15 % slower (fur ball 0.216 -> 0.252 CPU s, cotton torus
+        # 0.270 -> 0.297, fastest of 10-12 in one process; notes/firstrender.md)
         self.res = mi.Vector3i(grid.resolution)
         res_f = mi.Vector3f(grid.resolution)
         self.g0 = (o - mi.Vector3f(grid.bbox_min)) * inv
