@@ -83,3 +83,39 @@ def test_scenes_load_on_one_thread_unless_asked(monkeypatch, tmp_path):
     mi_hypertex.load_file(path, parallel=True)
     assert seen == [False, False, True]
 
+
+
+def test_the_fits_primal_pass_traces_one_kernel_whether_or_not_it_builds_the_grid():
+    """The fit's own primal pass (fit.objective._primal_pass: prepare, sample_rays,
+    sample, no render() around) builds the grid where a step left it stale: that pass
+    traced another kernel than a pass with the grid current, so a fit whose steps
+    rebuild the grid only now and then alternated between two kernels (compiles)."""
+    from types import SimpleNamespace
+
+    from mi_hypertex.fit.objective import _primal_pass
+    medium = skin_medium(sphere_mesh(), perturbation=PERLIN, alpha=0.5,
+                         majorant_resolution=12)
+    scene = grid_scene(medium, res=8, spp=2)
+    obj = SimpleNamespace(integrator=scene.integrator(), scene=scene, spp=2)
+    sensor = scene.sensors()[0]
+
+    def kernels(seed):
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        try:
+            dr.kernel_history()
+            with dr.suspend_grad():
+                L = _primal_pass(obj, sensor, seed)[5]
+                dr.eval(L)
+            history = dr.kernel_history()
+        finally:
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
+        return {k["hash"]: k["operation_count"] for k in history
+                if k["type"] == dr.KernelType.JIT}
+
+    assert medium_of(scene).majorant_builds == 0
+    building = kernels(1)                                   # builds the grid
+    assert medium_of(scene).majorant_builds == 1
+    steady = kernels(2)
+    assert _render_kernel(building) == _render_kernel(steady), (
+        f"{building[_render_kernel(building)]} against "
+        f"{steady[_render_kernel(steady)]} operations")

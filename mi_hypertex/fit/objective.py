@@ -501,7 +501,12 @@ def _primal_pass(obj, sensor, seed: int):
     """Mitsuba's ``ADIntegrator`` primal pass of one sensor at one seed (unevaluated):
     (sampler, spp, ray, weight, pos, L, valid, aovs, state).  The pass draws from a
     clone, so the sampler is left where a replay of the same paths starts."""
-    return _ad_pass(obj.integrator, obj.scene, sensor, seed, obj.spp)
+    # hypertexture_volpath: its media (majorant grids, emission tables: rebuilt where a
+    # step changed the field) prepared before the pass's trace, as its render() does,
+    # so the pass traces one kernel whether or not this step rebuilt a grid
+    prepared = getattr(obj.integrator, "media_prepared", None)
+    with contextlib.nullcontext() if prepared is None else prepared(obj.scene, sensor):
+        return _ad_pass(obj.integrator, obj.scene, sensor, seed, obj.spp)
 
 
 def _ad_pass(integ, scene, sensor, seed: int, spp: int):

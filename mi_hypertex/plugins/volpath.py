@@ -199,19 +199,19 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
     def primal_render(self, scene=None, sensor=0):
         """Inside: ``sample`` in primal mode is ``render``'s (one_walk as set), for a
         caller that runs render's passes itself (mi_hypertex.fit.render_reference); with
-        ``scene``, its media are collected first (:meth:`_media_prepared`)."""
+        ``scene``, its media are collected first (:meth:`media_prepared`)."""
         self._plain = self.one_walk
         try:
             if scene is None:
                 yield
             else:
-                with self._media_prepared(scene, sensor):
+                with self.media_prepared(scene, sensor):
                     yield
         finally:
             self._plain = False
 
     @contextlib.contextmanager
-    def _media_prepared(self, scene, sensor):
+    def media_prepared(self, scene, sensor):
         """Collect the scene's media and build (or refresh) their majorant grids and
         emission tables before Mitsuba traces the sampler and the camera rays, so that
         the build's evaluations fall before the render's trace, not inside it.  (Built
@@ -222,7 +222,8 @@ class HypertextureVolpath(mi.ad.integrators.common.RBIntegrator):
         more compile, ~1 s on the cotton torus.)  :meth:`sample` then skips the
         collection within this render.  (render_forward / render_backward stay
         Mitsuba's: the fit recognises a path-replay integrator by them, and splits them
-        itself, calling :meth:`sample`, which then collects the media.)"""
+        itself, calling :meth:`sample`, which then collects the media; its primal pass
+        wraps itself in this, ``mi_hypertex.fit.objective._primal_pass``.)"""
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         self._sensor_medium = sensor.get_medium()
