@@ -83,33 +83,9 @@ def _render(scene, seed):
 
 def _counting(inner_dict, scene_fn):
     """Samples (lanes of get_scattering_coefficients) of one render of the scene."""
-    import drjit as dr
-    import mitsuba as mi
+    import common                  # (this script's folder: sys.path[0] of the child)
 
-    class Counting(mi.Medium):
-        def __init__(self, props):
-            mi.Medium.__init__(self, props)
-            self.inner = props.get("inner")
-            self.m_is_homogeneous = False
-            self.m_has_spectral_extinction = False
-            self.counter = dr.zeros(mi.UInt32, 1)
-
-        def get_majorant(self, mei, active=True):
-            return self.inner.get_majorant(mei, active)
-
-        def intersect_aabb(self, ray):
-            return self.inner.intersect_aabb(ray)
-
-        def get_scattering_coefficients(self, mei, active=True):
-            dr.scatter_reduce(dr.ReduceOp.Add, self.counter, mi.UInt32(1), mi.UInt32(0),
-                              active)
-            return self.inner.get_scattering_coefficients(mei, active)
-
-        def traverse(self, cb):
-            pass
-
-    mi.register_medium("bench_field_cost_counting", lambda props: Counting(props))
-    scene = scene_fn({"type": "bench_field_cost_counting", "inner": inner_dict})
+    scene = scene_fn({"type": common.counting_medium(), "inner": inner_dict})
     medium = [s.interior_medium() for s in scene.shapes()
               if s.interior_medium() is not None][0]
     _render(scene, 7)
@@ -361,9 +337,7 @@ def main(argv=None):
     info = common.machine_info()
     results = {}
     with tempfile.TemporaryDirectory() as before:
-        archive = subprocess.run(["git", "archive", args.before], cwd=ROOT,
-                                 capture_output=True, check=True).stdout
-        subprocess.run(["tar", "-x", "-C", before], input=archive, check=True)
+        common.extract_tree(args.before, before)
         for part in (args.parts.split(",") if args.parts else PARTS):
             results[part] = {"before": run_in(before, part, args.quick),
                              "after": run_in(ROOT, part, args.quick)}

@@ -59,13 +59,10 @@ print(json.dumps(out))
 
 def part_eval(args):
     """Fireball time per spp, before (two evaluations) and after (one)."""
+    import common
     trees = {}
     tmp = tempfile.mkdtemp(prefix="bench_fire_")
-    before = os.path.join(tmp, "before")
-    os.makedirs(before)
-    archive = subprocess.run(["git", "archive", args.before], cwd=ROOT, check=True,
-                             capture_output=True).stdout
-    subprocess.run(["tar", "-x", "-C", before], input=archive, check=True)
+    before = common.extract_tree(args.before, os.path.join(tmp, "before"))
     trees[f"before ({args.before}, W twice)"] = before
     trees["after (one evaluation)"] = ROOT
     scene = os.path.join(before, "scenes", "fireball.xml")     # the same scene for both

@@ -144,11 +144,7 @@ def main(argv=None):
     t_start = time.perf_counter()
     rows, counts, variant = [], [], [None]
     with tempfile.TemporaryDirectory() as tmp:
-        before = os.path.join(tmp, "before")
-        os.makedirs(before)
-        archive = subprocess.run(["git", "archive", args.before], cwd=ROOT,
-                                 capture_output=True, check=True).stdout
-        subprocess.run(["tar", "-x", "-C", before], input=archive, check=True)
+        before = common.extract_tree(args.before, os.path.join(tmp, "before"))
         trees = {f"before ({args.before})": before, "after": ROOT}
         for scene in scenes:
             for r in range(args.rounds):

@@ -178,8 +178,9 @@ def heterogeneous_element(baked, original, folder, tag):
 
 
 def counting_element(inner):
-    """<medium type="bench_counting"> around a copy of ``inner`` (same phase)."""
-    el = ET.Element("medium", type="bench_counting", name=inner.get("name", "interior"))
+    """<medium type=common.counting_medium()> around a copy of ``inner`` (same phase)."""
+    el = ET.Element("medium", type=common.counting_medium(),
+                    name=inner.get("name", "interior"))
     nested = copy.deepcopy(inner)
     nested.set("name", "inner")
     el.append(nested)
@@ -196,37 +197,6 @@ def load(path, res, spp=4):
         declares = '<default name="integrator"' in f.read()
     extra = {"integrator": "volpath"} if declares else {}
     return mi_hypertex.load_file(path, resx=res, resy=res, spp=spp, **extra)
-
-
-# -- counting medium samples ---------------------------------------------------------------
-class CountingMedium(mi.Medium):
-    """Forwards to an inner medium and counts, with one atomic add per call and lane
-    (reduced per SIMD packet), how many points ``get_scattering_coefficients`` was
-    evaluated at.  Only for the counting renders (the timed renders use the bare media)."""
-
-    def __init__(self, props):
-        mi.Medium.__init__(self, props)
-        self.inner = props.get("inner")
-        self.m_is_homogeneous = False
-        self.m_has_spectral_extinction = False
-        self.counter = dr.zeros(mi.UInt32, 1)
-
-    def get_majorant(self, mei, active=True):
-        return self.inner.get_majorant(mei, active)
-
-    def intersect_aabb(self, ray):
-        return self.inner.intersect_aabb(ray)
-
-    def get_scattering_coefficients(self, mei, active=True):
-        dr.scatter_reduce(dr.ReduceOp.Add, self.counter, mi.UInt32(1), mi.UInt32(0), active,
-                          mode=dr.ReduceMode.Local)
-        return self.inner.get_scattering_coefficients(mei, active)
-
-    def traverse(self, cb):
-        pass
-
-
-mi.register_medium("bench_counting", lambda props: CountingMedium(props))
 
 
 def interior_of(scene):

@@ -328,13 +328,11 @@ def main(argv=None):
             write_section(SURFACE_SECTION, body)
         return None
 
+    sys.path.insert(0, HERE)
+    import common
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        before = os.path.join(tmp, "before")
-        os.makedirs(before)
-        archive = subprocess.run(["git", "archive", args.before], cwd=ROOT,
-                                 capture_output=True, check=True).stdout
-        subprocess.run(["tar", "-x", "-C", before], input=archive, check=True)
+        before = common.extract_tree(args.before, os.path.join(tmp, "before"))
         trees = {"before": before, "after": ROOT}
         if args.end_to_end:
             return end_to_end(trees, args, cfg, tmp, t0)

@@ -96,6 +96,55 @@ def stopwatch(out: dict, key: str = "seconds"):
         out[key] = time.perf_counter() - t0
 
 
+def extract_tree(rev: str, folder: str) -> str:
+    """The tree of git revision ``rev`` of this repository written into ``folder`` (the
+    *before* side of a same-run A/B: ``git archive`` | ``tar``); ``folder``."""
+    os.makedirs(folder, exist_ok=True)
+    archive = subprocess.run(["git", "archive", rev], cwd=ROOT, capture_output=True,
+                             check=True).stdout
+    subprocess.run(["tar", "-x", "-C", folder], input=archive, check=True)
+    return folder
+
+
+def counting_medium(name: str = "bench_counting"):
+    """Registers (once per name) and returns the plugin name of a medium that forwards
+    to its nested ``inner`` medium and counts in ``.counter``, with one atomic add per
+    call and lane, the points ``get_scattering_coefficients`` is evaluated at (the
+    medium samples of a render; for counting renders only, the timed ones use the bare
+    media)."""
+    if name in _COUNTING:
+        return name
+
+    class Counting(mi.Medium):
+        def __init__(self, props):
+            mi.Medium.__init__(self, props)
+            self.inner = props.get("inner")
+            self.m_is_homogeneous = False
+            self.m_has_spectral_extinction = False
+            self.counter = dr.zeros(mi.UInt32, 1)
+
+        def get_majorant(self, mei, active=True):
+            return self.inner.get_majorant(mei, active)
+
+        def intersect_aabb(self, ray):
+            return self.inner.intersect_aabb(ray)
+
+        def get_scattering_coefficients(self, mei, active=True):
+            dr.scatter_reduce(dr.ReduceOp.Add, self.counter, mi.UInt32(1), mi.UInt32(0),
+                              active, mode=dr.ReduceMode.Local)
+            return self.inner.get_scattering_coefficients(mei, active)
+
+        def traverse(self, cb):
+            pass
+
+    mi.register_medium(name, lambda props: Counting(props))
+    _COUNTING.add(name)
+    return name
+
+
+_COUNTING: set = set()
+
+
 def timed(fn, *args, **kw):
     """(result, seconds) of ``fn(*args, **kw)``, its Dr.Jit outputs evaluated."""
     sync()
