@@ -560,12 +560,22 @@ def profile(cfg, budget=None, seed=1):
     return text, row
 
 
-def coverage(cfg, n=2):
+#: the coverage parts: part -> (scene, film key of cfg, unknowns, budget key of cfg); the
+#: fur ball's 2-unknown row (α, density) is the noisiest Jacobian of the fits
+COVER_PARTS = {"cover": ("fuzzy ball", "res", UNKNOWNS[2], ("coverage_budget", 2)),
+               "cover4": ("fuzzy ball", "res", UNKNOWNS[4], ("coverage_budget", 4)),
+               "coverfur": ("fur ball", "fur_res", None, ("fur_budget", 2))}
+
+
+def coverage(cfg, part="cover"):
+    label, res, unknowns, (bkey, n) = COVER_PARTS[part]
+    spec = FUR if label == "fur ball" else FUZZY
+    unknowns = unknowns or FUR["rows"][2]
     rows = []
     for k in range(cfg["coverage_seeds"]):
         # each fit against its own target: the target's noise is part of the error the
         # standard errors must cover (one shared target is one draw of it for all)
-        rows.append(run(FUZZY, cfg["res"], UNKNOWNS[n], "lm", cfg["coverage_budget"][n], cfg,
+        rows.append(run(spec, cfg[res], unknowns, "lm", cfg[bkey][n], cfg,
                         seed=100 + 17 * k, label=f"cover{k}", error_bars=True,
                         target_seed=TARGET_SEED + 7919 * (k + 1)))
     return rows
@@ -766,7 +776,9 @@ def polish_note(rows):
             if k else "")
 
 
-def cover_markdown(cfg, cover, n):
+def cover_markdown(cfg, cover, part="cover"):
+    label, res, _, (bkey, n) = COVER_PARTS[part]
+    spp = target_spp(FUR if label == "fur ball" else FUZZY, cfg)
     hits = total_ = 0
     pairs = []
     for r in cover:
@@ -795,8 +807,8 @@ def cover_markdown(cfg, cover, n):
     rms = (f"  RMS of (θ − θ*)/SE over the {len(z)}: **{np.sqrt(np.mean(np.square(z))):.2f}** "
            "(≈ 1 for calibrated SEs; < 1 conservative).") if z else ""
     return "\n".join([
-        f"### Do the standard errors cover the true error? ({len(cover)} seeds, fuzzy ball, "
-        f"{names}, LM, {cfg['coverage_budget'][n]} s budget each)", "",
+        f"### Do the standard errors cover the true error? ({len(cover)} seeds, {label} "
+        f"{cfg[res]}², {names}, LM, {cfg[bkey][n]} s budget each)", "",
         f"|θ − θ*| ≤ SE in **{hits} of {total_}** (parameter, seed) pairs (≈ 68 % "
         f"expected for a correct SE; 2 SE: "
         f"{sum(abs(v - t) <= 2 * e for r in cover for v, t, e in zip(r['values'], r['truths'], r['se']))}"
@@ -811,7 +823,7 @@ def cover_markdown(cfg, cover, n):
            ")") + f": on average "
         f"{mean('cpu_seconds'):.1f} CPU s ({mean('seconds'):.1f} s wall) per fit"
         + polish_note(cover) + ".  Each fit has its own target (the same truth, "
-        f"{cfg['target_spp']} spp, its own seed), so the target's noise, part of every "
+        f"{spp} spp, its own seed), so the target's noise, part of every "
         "standard error, is redrawn with the fit's.  "
         "Signed errors (fitted − truth)/truth: " + "; ".join(pairs) + "." + rms + raw_note,
         "",
@@ -821,7 +833,8 @@ def cover_markdown(cfg, cover, n):
 
 #: the names ``--parts`` takes (each selects a part of the run; others are refused)
 PARTS = frozenset({"costs", "compile", "profile", "fuzzy", "adam", "versus", "views",
-                   "cover", "cover4", "fur", "fire", "basin", "grid", "jaccost"})
+                   "cover", "cover4", "coverfur", "fur", "fire", "basin", "grid",
+                   "jaccost"})
 #: removed parts, and what replaces each (named in ``--parts``' refusal)
 REMOVED = {"adam2": "`--parts versus --versus 2` (LM against Adam at 200 and 400 steps, "
                     "per --seeds) supersedes it"}
@@ -829,7 +842,7 @@ CACHE = os.path.join(common.HERE, "fit_parts.json")
 #: the order of the section's parts (each part's latest markdown is kept in CACHE)
 ORDER = ("fuzzy", "headline", "versus4", "versus2", "profile", "adam", "views",
          "costs", "compile", "cover",
-         "cover4", "variance", "fur", "fire")
+         "cover4", "coverfur", "variance", "fur", "fire")
 
 
 def write_parts(new: dict):
@@ -1266,7 +1279,8 @@ def main():
                     "adam, versus (LM against Adam at --adam-steps, per --seeds, "
                     "--versus), "
                     "views, cover "
-                    "(α + albedo), cover4 (4 unknowns), fur, fire, basin, grid, jaccost; "
+                    "(α + albedo), cover4 (4 unknowns), coverfur (the fur ball's α, density), fur, fire, "
+                    "basin, grid, jaccost; "
                     "each replaces its part of the RESULTS.md section")
     ap.add_argument("--versus", default="4,2",
                     help="with --parts versus: the numbers of unknowns (2, 4) whose LM "
@@ -1461,10 +1475,10 @@ def main():
         rows += prow
         out[part] = "\n".join(rows_markdown(prow, f"### {label}")
                                + [run_note(info, time.perf_counter() - t0, "Run")])
-    for part, n in (("cover", 2), ("cover4", 4)):
+    for part in COVER_PARTS:
         if part in parts:
             t1 = time.perf_counter()
-            out[part] = cover_markdown(cfg, coverage(cfg, n), n) + "\n" + run_note(
+            out[part] = cover_markdown(cfg, coverage(cfg, part), part) + "\n" + run_note(
                 info, time.perf_counter() - t1, "Run")
     total = time.perf_counter() - t0
     if parts == {"basin"}:
