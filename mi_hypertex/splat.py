@@ -161,6 +161,19 @@ def channel_values(film, block, value, weight, alpha, aovs, wavelengths):
     return [rgb.x, rgb.y, rgb.z, w] + list(aovs)
 
 
+def _channels(film, pos, value, valid, aovs, wavelengths):
+    """(a new block of the film, alpha, the samples' channel values as wide as ``pos``
+    or None for a film with the ``Special`` flag): what :func:`block_of` and
+    :func:`develop` fill a block from."""
+    block = film.create_block()
+    alpha = dr.select(valid, mi.Float(1), mi.Float(0))
+    vals = channel_values(film, block, value, 1.0, alpha, aovs, wavelengths)
+    if vals is not None:
+        zero = dr.zeros(mi.Float, dr.width(pos))
+        vals = [mi.Float(v) + zero for v in vals]
+    return block, alpha, vals
+
+
 def block_of(film, pos, value, valid, aovs, wavelengths, spp: int):
     """The film's image block of the samples (value = L · weight) filled by
     :func:`deterministic_block`, not yet put into the film: blocks of several passes put
@@ -168,13 +181,10 @@ def block_of(film, pos, value, valid, aovs, wavelengths, spp: int):
     (``film.put_block`` adds each pixel once), so their ``film.develop()`` is as
     reproducible as one pass's (mi_hypertex.fit.render_reference).  A film with the
     ``Special`` flag has no such block (ValueError)."""
-    block = film.create_block()
-    alpha = dr.select(valid, mi.Float(1), mi.Float(0))
-    vals = channel_values(film, block, value, 1.0, alpha, aovs, wavelengths)
+    block, _, vals = _channels(film, pos, value, valid, aovs, wavelengths)
     if vals is None:
         raise ValueError("block_of: a film with the Special flag develops its own samples")
-    zero = dr.zeros(mi.Float, dr.width(pos))
-    return deterministic_block(block, film, pos, [mi.Float(v) + zero for v in vals], spp)
+    return deterministic_block(block, film, pos, vals, spp)
 
 
 def develop(film, pos, value, valid, aovs, wavelengths, spp: int, groups: int = 1):
@@ -183,9 +193,7 @@ def develop(film, pos, value, valid, aovs, wavelengths, spp: int, groups: int = 
     ``groups`` > 1: the list of the ``groups`` sample groups' developed images (the film
     cleared before each), their channel values evaluated once — by the same kernel as
     one image's, so that grouping compiles nothing new (tests/test_fit_spp_kernels.py)."""
-    block = film.create_block()
-    alpha = dr.select(valid, mi.Float(1), mi.Float(0))
-    vals = channel_values(film, block, value, 1.0, alpha, aovs, wavelengths)
+    block, alpha, vals = _channels(film, pos, value, valid, aovs, wavelengths)
     if vals is None:
         if groups != 1:
             raise ValueError("develop: sample groups need a film without the Special flag")
@@ -195,8 +203,6 @@ def develop(film, pos, value, valid, aovs, wavelengths, spp: int, groups: int = 
             wavelengths=wavelengths)
         film.put_block(block)
         return film.develop()
-    zero = dr.zeros(mi.Float, dr.width(pos))
-    vals = [mi.Float(v) + zero for v in vals]
     out = []
     for k in range(groups):
         if k:
