@@ -41,6 +41,8 @@ import json, os, sys, time
 import drjit as dr, mitsuba as mi
 t0 = time.process_time()
 import mi_hypertex
+sys.path.insert(0, os.environ["BENCH_DIR"])
+from common import KernelLog              # (this checkout's benchmarks, either tree)
 from mi_hypertex.commands import render as command
 import mi_hypertex.scene as scene_mod
 import mi_hypertex.geometry.skin as skin
@@ -62,19 +64,16 @@ render = mi.render
 def timed_render(scene, *a, **k):
     kept.setdefault("scene", scene)
     kept.setdefault("calls", []).append((a, k))
-    was = dr.flag(dr.JitFlag.KernelHistory)
-    dr.kernel_history()
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    c, w = time.process_time(), time.perf_counter()
-    img = render(scene, *a, **k)
-    dr.eval(img)
-    dr.sync_thread()
-    p = {"cpu_s": time.process_time() - c, "wall_s": time.perf_counter() - w}
-    ks = [x for x in dr.kernel_history() if x.get("type") == dr.KernelType.JIT]
-    dr.set_flag(dr.JitFlag.KernelHistory, was)
+    with KernelLog() as log:
+        c, w = time.process_time(), time.perf_counter()
+        img = render(scene, *a, **k)
+        dr.eval(img)
+        dr.sync_thread()
+        p = {"cpu_s": time.process_time() - c, "wall_s": time.perf_counter() - w}
+    ks = log.kernels
     p["kernels"] = len(ks)
-    p["compiled"] = sum(1 for x in ks if not x.get("cache_hit", False))
-    p["compile_s"] = sum(x.get("codegen_time", 0.0) + x.get("backend_time", 0.0) for x in ks) / 1000
+    p["compiled"] = log.compiled
+    p["compile_s"] = log.codegen_s
     p["compiled_ops"] = [(x.get("operation_count"), x.get("size")) for x in ks
                          if not x.get("cache_hit", False)]
     # the path tracer's kernel: the largest over the pass's wavefront (a grid build's
@@ -103,7 +102,7 @@ def run_worker(tree, scene, res, spp, home, count, tmp):
     worker = os.path.join(tmp, "worker.py")
     with open(worker, "w") as f:
         f.write(WORKER)
-    env = {**os.environ, "PYTHONPATH": tree, "HOME": home}
+    env = {**os.environ, "PYTHONPATH": tree, "HOME": home, "BENCH_DIR": HERE}
     out = os.path.join(tmp, f"{scene}.exr")
     p = subprocess.run([sys.executable, worker, os.path.join("scenes", f"{scene}.xml"), out,
                         res, str(spp), "1" if count else "0"], cwd=tree, env=env,
